@@ -1,0 +1,222 @@
+"""Scene configuration: TOML presets -> frozen dataclasses.
+
+`scenes/stomach.toml` is the root preset and names every key; any other scene file is applied
+on top of it (or on top of the preset it names with `base = "..."`) and only says what it
+changes. Unknown keys are an error that lists the valid ones, so a typo never passes silently.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from endosim import EndosimError
+
+SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+ROOT_PRESET = "stomach"
+
+
+class ConfigError(EndosimError):
+    pass
+
+
+@dataclass(frozen=True)
+class AnatomyConfig:
+    centreline_mm: float
+    bend_deg: float
+    twist_mm: float
+    radius_profile: tuple[tuple[float, float], ...]
+    radius_jitter: float
+    rugae_count: int
+    rugae_height_mm: float
+    rugae_span: tuple[float, float]
+    noise_mm: float
+    rings: int
+    segments: int
+
+
+@dataclass(frozen=True)
+class TextureConfig:
+    width: int
+    height: int
+    mucosa_rgb: tuple[float, float, float]
+    mottle: float
+    vessels: float
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    fps: float
+    span: tuple[float, float]
+    cycle_s: float
+    rate_jitter: float
+    look_deg: float
+    roll_deg: float
+    offset: float
+    wall_margin_mm: float
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    width: int
+    height: int
+    fov_deg: float
+
+
+@dataclass(frozen=True)
+class LightConfig:
+    mode: str
+    intensity: float
+    cutoff_deg: float
+    beam_width_deg: float
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    spp: int
+    specular: float
+    roughness: float
+    exposure_percentile: float
+    exposure_level: float
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    name: str
+    anatomy: AnatomyConfig
+    texture: TextureConfig
+    trajectory: TrajectoryConfig
+    camera: CameraConfig
+    light: LightConfig
+    render: RenderConfig
+
+
+_SECTION_TYPES = {
+    "anatomy": AnatomyConfig,
+    "texture": TextureConfig,
+    "trajectory": TrajectoryConfig,
+    "camera": CameraConfig,
+    "light": LightConfig,
+    "render": RenderConfig,
+}
+LIGHT_MODES = ("spot", "flat")
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in SCENES_DIR.glob("*.toml"))
+
+
+def scene_path(scene: str | Path) -> Path:
+    """A preset name ('stomach') or a path to a .toml file -> the file's path."""
+    p = Path(scene)
+    if p.suffix == ".toml":
+        if not p.is_file():
+            raise ConfigError(f"{p}: scene file not found")
+        return p
+    preset = SCENES_DIR / f"{scene}.toml"
+    if not preset.is_file():
+        raise ConfigError(f"unknown scene '{scene}': presets are {', '.join(preset_names())}, "
+                          "or give a path to a .toml file")
+    return preset
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
+    return out
+
+
+def _resolve(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+    """The scene file merged on top of its base chain (default base: the root preset)."""
+    if path.resolve() in seen:
+        raise ConfigError(f"{path}: 'base' chain loops back to itself")
+    data = _read_toml(path)
+    base_name = data.pop("base", None)
+    root = scene_path(ROOT_PRESET).resolve()
+    if base_name is None and path.resolve() == root:
+        return data
+    base = _resolve(scene_path(base_name or ROOT_PRESET), seen + (path.resolve(),))
+    return _merge(base, data)
+
+
+def _as_tuple(v: Any) -> Any:
+    return tuple(_as_tuple(x) for x in v) if isinstance(v, list) else v
+
+
+def from_dict(data: dict, source: str = "<config>", name: str | None = None) -> SceneConfig:
+    """Build a SceneConfig from nested dicts; unknown or missing keys are a ConfigError."""
+    data = dict(data)
+    name = data.pop("name", name or "custom")
+    unknown = set(data) - set(_SECTION_TYPES)
+    if unknown:
+        raise ConfigError(f"{source}: unknown section(s) {sorted(unknown)}; "
+                          f"valid sections: {', '.join(_SECTION_TYPES)}")
+    sections = {}
+    for sec, cls in _SECTION_TYPES.items():
+        given = data.get(sec, {})
+        valid = [f.name for f in fields(cls)]
+        bad = sorted(set(given) - set(valid))
+        if bad:
+            raise ConfigError(f"{source}: unknown key(s) {', '.join(sec + '.' + k for k in bad)}; "
+                              f"valid keys in [{sec}]: {', '.join(valid)}")
+        missing = [k for k in valid if k not in given]
+        if missing:
+            raise ConfigError(f"{source}: missing key(s) in [{sec}]: {', '.join(missing)}")
+        sections[sec] = cls(**{k: _as_tuple(given[k]) for k in valid})
+    cfg = SceneConfig(name=name, **sections)
+    check(cfg, source)
+    return cfg
+
+
+def load(scene: str | Path = ROOT_PRESET) -> SceneConfig:
+    """Load a preset by name or a scene file by path, resolved on top of its base."""
+    path = scene_path(scene)
+    return from_dict(_resolve(path), source=str(path), name=path.stem)
+
+
+def to_dict(cfg: SceneConfig) -> dict:
+    """Plain JSON-able dict (tuples become lists), the inverse of from_dict."""
+    def plain(v):
+        return [plain(x) for x in v] if isinstance(v, (tuple, list)) else v
+    d = dataclasses.asdict(cfg)
+    return {k: ({kk: plain(vv) for kk, vv in v.items()} if isinstance(v, dict) else v)
+            for k, v in d.items()}
+
+
+def replace(cfg: SceneConfig, section: str, **changes) -> SceneConfig:
+    """Return cfg with some keys of one section changed (validated like a loaded file)."""
+    new = dataclasses.replace(cfg, **{section: dataclasses.replace(getattr(cfg, section), **changes)})
+    check(new, "<command line>")
+    return new
+
+
+def check(cfg: SceneConfig, source: str) -> None:
+    """Value checks that a wrong file would otherwise only reveal deep inside the renderer."""
+    def need(ok: bool, what: str):
+        if not ok:
+            raise ConfigError(f"{source}: {what}")
+    a, c, t, lt, r = cfg.anatomy, cfg.camera, cfg.trajectory, cfg.light, cfg.render
+    need(c.width >= 8 and c.height >= 8, f"camera size must be at least 8 x 8, got {c.width} x {c.height}")
+    need(0 < c.fov_deg < 170, f"camera.fov_deg must be in (0, 170), got {c.fov_deg}")
+    need(r.spp >= 1, f"render.spp must be >= 1, got {r.spp}")
+    need(lt.mode in LIGHT_MODES, f"light.mode must be one of {', '.join(LIGHT_MODES)}, got '{lt.mode}'")
+    need(0 < lt.beam_width_deg <= lt.cutoff_deg < 90, "light needs 0 < beam_width_deg <= cutoff_deg < 90")
+    need(a.rings >= 16 and a.segments >= 16, "anatomy.rings and anatomy.segments must be >= 16")
+    need(len(a.radius_profile) >= 2 and all(len(p) == 2 and p[1] > 0 for p in a.radius_profile),
+         "anatomy.radius_profile must be >= 2 pairs [fraction, radius_mm > 0]")
+    need(0 <= t.span[0] < t.span[1] <= 1, f"trajectory.span must be 0 <= a < b <= 1, got {list(t.span)}")
+    need(t.fps > 0 and t.cycle_s > 0, "trajectory.fps and trajectory.cycle_s must be > 0")
+    need(t.wall_margin_mm > 0, "trajectory.wall_margin_mm must be > 0")
+    need(0 <= t.offset < 1, "trajectory.offset must be in [0, 1)")

@@ -1,0 +1,749 @@
+"""The endosim sequence format, version 1: write, read and validate.
+
+One sequence is a folder (see ``DESIGN.md``, "Sequence format, version 1")::
+
+    <seq>/meta.json        format, version, frames, width, height, fps, K, units, light, source
+    <seq>/rgb/NNNNNN.png   8-bit sRGB, (H, W, 3), RGB order
+    <seq>/depth/NNNNNN.npy float32 (H, W), z-depth in mm, 0 = no surface
+    <seq>/poses.txt        TUM "timestamp tx ty tz qx qy qz qw", camera-to-world, mm, seconds
+    <seq>/mesh.ply         optional surface, world frame, mm
+
+A dataset is a folder whose subfolders are sequences.
+
+Every file is written through :func:`atomic_path`, so an interrupted writer never leaves a
+half-written file under its final name. A renderer drops :data:`INCOMPLETE_MARKER` into the
+sequence folder when it starts and removes it when the last file is written; readers refuse a
+sequence that still carries it.
+
+Only numpy, Pillow and the standard library are used here: both ``sim`` and ``train`` import
+this module.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import operator
+import os
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+import numpy as np
+from PIL import Image
+
+from endosim import EndosimError
+
+FORMAT_NAME = "endosim-sequence"
+FORMAT_VERSION = 1
+INCOMPLETE_MARKER = ".incomplete.json"
+
+META_FILE = "meta.json"
+POSES_FILE = "poses.txt"
+MESH_FILE = "mesh.ply"
+RGB_DIR = "rgb"
+DEPTH_DIR = "depth"
+
+# Keys read_sequence and validate insist on; "light" and "source" are written by make_meta but
+# not required, so adapters for real data (no known light, no generator) can still comply.
+REQUIRED_META_KEYS = (
+    "format", "version", "frames", "width", "height", "fps", "K",
+    "depth_unit", "camera_axes", "pose",
+)
+FIXED_META_VALUES = {"depth_unit": "mm", "camera_axes": "opencv", "pose": "camera-to-world"}
+
+# A quaternion read from poses.txt must have unit norm to this tolerance. Our writer prints 17
+# significant digits (norm error ~1e-16); the slack admits files from tools printing ~6 digits.
+QUAT_NORM_TOL = 1e-4
+# Rotation blocks handed to write_poses must be orthonormal to this tolerance.
+ROTATION_TOL = 1e-6
+# The last 12 bytes of every complete PNG: an empty IEND chunk with its CRC. Checking it catches
+# truncation even if some other module set PIL.ImageFile.LOAD_TRUNCATED_IMAGES = True.
+_PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
+
+
+class FormatError(EndosimError):
+    """A file does not follow the sequence format; the message is one line naming the file."""
+
+
+def _one_line(exc: BaseException) -> str:
+    """``TypeName: message`` of an exception, squeezed onto one line."""
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+
+
+# --------------------------------------------------------------------------------------------
+# Atomic writes
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; move it onto ``path`` only if the block succeeds.
+
+    The temporary name is ``.<name>.tmp-<pid><suffix>``: hidden, unique per process, and ending
+    in the target's suffix so that writers which look at the extension (Pillow picks the
+    encoder from it, ``np.save`` appends ``.npy`` when it is missing) behave as for the target.
+    If the writer still appended ``.npy`` (a target without that suffix) the appended file is
+    the one moved. On any exception the temporary file is removed and the old ``path``, if any,
+    is left untouched. The parent folder is created if needed.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}{path.suffix}")
+    candidates = [tmp] if tmp.suffix == ".npy" else [tmp, tmp.with_name(tmp.name + ".npy")]
+    try:
+        yield tmp
+        written = next((p for p in candidates if p.exists()), None)
+        if written is None:
+            raise FormatError(f"{path}: the writer produced no file at {tmp}")
+        # fsync before the rename, so that after a power loss the final name holds either the
+        # old content or the complete new one, never an empty file.
+        with open(written, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(written, path)
+    except BaseException:
+        for p in candidates:
+            with contextlib.suppress(OSError):
+                p.unlink()
+        raise
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`)."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def _atomic_write_json(path: Path, obj: Any) -> None:
+    try:
+        text = json.dumps(obj, indent=2, sort_keys=True, default=_json_default, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise FormatError(f"{path}: cannot be written as JSON ({_one_line(e)})") from e
+    atomic_write_bytes(path, (text + "\n").encode("utf-8"))
+
+
+def _json_default(obj: Any) -> Any:
+    """Let numpy arrays/scalars and paths into JSON (configs and K often carry them)."""
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+# --------------------------------------------------------------------------------------------
+# Frame files
+
+
+def frame_name(i: int) -> str:
+    """The 6-digit stem of frame ``i``: ``frame_name(3) == "000003"``."""
+    i = operator.index(i)
+    if i < 0:
+        raise ValueError(f"frame index must be >= 0, got {i}")
+    return f"{i:06d}"
+
+
+def rgb_path(seq: str | os.PathLike, i: int) -> Path:
+    """``<seq>/rgb/NNNNNN.png``."""
+    return Path(seq) / RGB_DIR / f"{frame_name(i)}.png"
+
+
+def depth_path(seq: str | os.PathLike, i: int) -> Path:
+    """``<seq>/depth/NNNNNN.npy``."""
+    return Path(seq) / DEPTH_DIR / f"{frame_name(i)}.npy"
+
+
+def write_rgb(seq: str | os.PathLike, i: int, rgb: np.ndarray) -> Path:
+    """Write frame ``i``'s image, ``rgb`` (H, W, 3) uint8 in RGB order, as an 8-bit PNG."""
+    path = rgb_path(seq, i)
+    if not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise FormatError(f"{path}: rgb must be an (H, W, 3) uint8 array, got {_describe(rgb)}")
+    image = Image.fromarray(np.ascontiguousarray(rgb))  # (H, W, 3) uint8 -> mode "RGB"
+    with atomic_path(path) as tmp:
+        image.save(tmp, format="PNG")
+    return path
+
+
+def write_depth(seq: str | os.PathLike, i: int, depth: np.ndarray) -> Path:
+    """Write frame ``i``'s depth, ``depth`` (H, W) float32 z-depth in mm (0 = no surface)."""
+    path = depth_path(seq, i)
+    if not isinstance(depth, np.ndarray) or depth.dtype != np.float32 or depth.ndim != 2:
+        raise FormatError(f"{path}: depth must be an (H, W) float32 array, got {_describe(depth)}")
+    _check_depth_values(path, depth)
+    with atomic_path(path) as tmp:
+        np.save(tmp, depth, allow_pickle=False)
+    return path
+
+
+def _describe(a: Any) -> str:
+    if isinstance(a, np.ndarray):
+        return f"shape {a.shape} dtype {a.dtype}"
+    return type(a).__name__
+
+
+def _check_depth_values(path: Path, depth: np.ndarray) -> None:
+    finite = np.isfinite(depth)
+    if not finite.all():
+        raise FormatError(f"{path}: depth has {int((~finite).sum())} non-finite values")
+    if (depth < 0).any():
+        raise FormatError(f"{path}: depth has negative values (min {float(depth.min())})")
+
+
+def _load_rgb(path: Path, height: int, width: int) -> np.ndarray:
+    """Read and check one frame image -> (H, W, 3) uint8; FormatError names the file."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise FormatError(f"{path}: missing frame file") from None
+    except OSError as e:
+        raise FormatError(f"{path}: unreadable ({_one_line(e)})") from e
+    if not data.endswith(_PNG_IEND):
+        raise FormatError(f"{path}: truncated or not a PNG (no IEND chunk at the end)")
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            im.load()
+            mode = im.mode
+            rgb = np.asarray(im)
+    except Exception as e:  # Pillow raises OSError, SyntaxError, ValueError, ... on bad data
+        raise FormatError(f"{path}: truncated or unreadable ({_one_line(e)})") from e
+    if mode != "RGB":
+        raise FormatError(f"{path}: expected an 8-bit RGB PNG, got mode {mode!r}")
+    if rgb.shape != (height, width, 3):
+        raise FormatError(f"{path}: expected shape {(height, width, 3)}, got {rgb.shape}")
+    return rgb
+
+
+def _load_depth(path: Path, height: int, width: int) -> np.ndarray:
+    """Read and check one depth map -> (H, W) float32 mm; FormatError names the file."""
+    try:
+        depth = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise FormatError(f"{path}: missing frame file") from None
+    except Exception as e:  # truncation shows up as ValueError or EOFError
+        raise FormatError(f"{path}: truncated or unreadable ({_one_line(e)})") from e
+    if not isinstance(depth, np.ndarray) or depth.dtype != np.float32:
+        raise FormatError(f"{path}: expected float32 depth, got {_describe(depth)}")
+    if depth.shape != (height, width):
+        raise FormatError(f"{path}: expected shape {(height, width)}, got {depth.shape}")
+    _check_depth_values(path, depth)
+    return depth
+
+
+# --------------------------------------------------------------------------------------------
+# Rotations <-> quaternions (Hamilton convention, (qx, qy, qz, qw) order as in TUM files)
+
+
+def rotation_to_quat(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices (3, 3) or (N, 3, 3) -> unit quaternions (4,) or (N, 4), ``qx qy qz qw``.
+
+    Shepperd's method: of the four algebraically equivalent formulas take, per matrix, the one
+    whose square root has the largest argument, so no branch divides by a small number (the
+    naive ``qw = sqrt(1 + trace) / 2`` loses all precision near 180 degrees). The result is
+    normalised and has ``qw >= 0`` (q and -q are the same rotation; one sign is canonical).
+    """
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape[-2:] != (3, 3):
+        raise ValueError(f"expected (..., 3, 3) rotation matrices, got shape {R.shape}")
+    single = R.ndim == 2
+    R = R.reshape(-1, 3, 3)
+    r00, r01, r02 = R[:, 0, 0], R[:, 0, 1], R[:, 0, 2]
+    r10, r11, r12 = R[:, 1, 0], R[:, 1, 1], R[:, 1, 2]
+    r20, r21, r22 = R[:, 2, 0], R[:, 2, 1], R[:, 2, 2]
+    # 4 * q_k^2 - 1 for k = w, x, y, z; the largest picks the branch.
+    choice = np.argmax(np.stack([r00 + r11 + r22, r00, r11, r22], axis=1), axis=1)
+    q = np.empty((R.shape[0], 4))
+    for branch in range(4):
+        m = choice == branch
+        if not m.any():
+            continue
+        a00, a01, a02, a10, a11, a12, a20, a21, a22 = (
+            x[m] for x in (r00, r01, r02, r10, r11, r12, r20, r21, r22)
+        )
+        if branch == 0:  # w largest
+            s = 2.0 * np.sqrt(np.maximum(1.0 + a00 + a11 + a22, 0.0))  # s = 4 qw
+            q[m] = np.stack([(a21 - a12) / s, (a02 - a20) / s, (a10 - a01) / s, s / 4], axis=1)
+        elif branch == 1:  # x largest
+            s = 2.0 * np.sqrt(np.maximum(1.0 + a00 - a11 - a22, 0.0))  # s = 4 qx
+            q[m] = np.stack([s / 4, (a01 + a10) / s, (a02 + a20) / s, (a21 - a12) / s], axis=1)
+        elif branch == 2:  # y largest
+            s = 2.0 * np.sqrt(np.maximum(1.0 - a00 + a11 - a22, 0.0))  # s = 4 qy
+            q[m] = np.stack([(a01 + a10) / s, s / 4, (a12 + a21) / s, (a02 - a20) / s], axis=1)
+        else:  # z largest
+            s = 2.0 * np.sqrt(np.maximum(1.0 - a00 - a11 + a22, 0.0))  # s = 4 qz
+            q[m] = np.stack([(a02 + a20) / s, (a12 + a21) / s, s / 4, (a10 - a01) / s], axis=1)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1.0
+    return q[0] if single else q
+
+
+def quat_to_rotation(q: np.ndarray) -> np.ndarray:
+    """Quaternions (4,) or (N, 4), ``qx qy qz qw`` (normalised here) -> rotations (3, 3) or (N, 3, 3)."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape[-1] != 4:
+        raise ValueError(f"expected (..., 4) quaternions, got shape {q.shape}")
+    single = q.ndim == 1
+    q = q.reshape(-1, 4)
+    norm = np.linalg.norm(q, axis=1, keepdims=True)
+    if not (np.isfinite(norm).all() and (norm > 0).all()):
+        raise ValueError("quaternions must be finite and non-zero")
+    x, y, z, w = (q / norm).T
+    R = np.empty((q.shape[0], 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - z * w)
+    R[:, 0, 2] = 2 * (x * z + y * w)
+    R[:, 1, 0] = 2 * (x * y + z * w)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - x * w)
+    R[:, 2, 0] = 2 * (x * z - y * w)
+    R[:, 2, 1] = 2 * (y * z + x * w)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R[0] if single else R
+
+
+# --------------------------------------------------------------------------------------------
+# Poses (TUM text)
+
+
+def write_poses(seq: str | os.PathLike, timestamps: np.ndarray, poses: np.ndarray) -> Path:
+    """Write ``<seq>/poses.txt``: ``timestamps`` (N,) seconds, ``poses`` (N, 4, 4) camera-to-world, mm.
+
+    One line per frame, ``timestamp tx ty tz qx qy qz qw``, no header, every number with 17
+    significant digits so that a float64 survives the round trip.
+    """
+    path = Path(seq) / POSES_FILE
+    t = np.asarray(timestamps, dtype=np.float64)
+    P = np.asarray(poses, dtype=np.float64)
+    if P.ndim != 3 or P.shape[1:] != (4, 4):
+        raise FormatError(f"{path}: poses must be (N, 4, 4), got shape {P.shape}")
+    if t.shape != (P.shape[0],):
+        raise FormatError(f"{path}: timestamps must be ({P.shape[0]},), got shape {t.shape}")
+    if not (np.isfinite(P).all() and np.isfinite(t).all()):
+        raise FormatError(f"{path}: poses and timestamps must be finite")
+    if np.abs(P[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(initial=0.0) > 1e-12:
+        raise FormatError(f"{path}: last row of every pose must be [0, 0, 0, 1]")
+    R = P[:, :3, :3]
+    q = np.zeros((0, 4))
+    if len(P):
+        err = np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)).max(axis=(1, 2))
+        bad = np.flatnonzero((err > ROTATION_TOL) | (np.linalg.det(R) <= 0))
+        if bad.size:
+            raise FormatError(f"{path}: pose {bad[0]} has a rotation block that is not a proper rotation")
+        q = rotation_to_quat(R)
+    rows = np.concatenate([t[:, None], P[:, :3, 3], q], axis=1)
+    text = "".join(" ".join(f"{v:.17g}" for v in row) + "\n" for row in rows)
+    atomic_write_bytes(path, text.encode("ascii"))
+    return path
+
+
+def _parse_tum(path: Path) -> tuple[np.ndarray, list[int]]:
+    """``poses.txt`` -> rows (N, 8) and the 1-based line number of each row.
+
+    Blank lines and ``#`` comments are skipped (TUM tools allow them); anything else must be 8
+    finite numbers with a unit-norm quaternion.
+    """
+    try:
+        lines = path.read_text(encoding="ascii").splitlines()
+    except FileNotFoundError:
+        raise FormatError(f"{path}: missing") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise FormatError(f"{path}: unreadable ({_one_line(e)})") from e
+    rows, numbers = [], []
+    for lineno, line in enumerate(lines, start=1):
+        fields = line.split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        if len(fields) != 8:
+            raise FormatError(
+                f"{path}: line {lineno}: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', "
+                f"got {len(fields)} fields"
+            )
+        try:
+            row = [float(f) for f in fields]
+        except ValueError:
+            raise FormatError(f"{path}: line {lineno}: not a number in {line.strip()!r}") from None
+        if not all(math.isfinite(v) for v in row):
+            raise FormatError(f"{path}: line {lineno}: non-finite value")
+        norm = math.sqrt(sum(v * v for v in row[4:]))
+        if abs(norm - 1.0) > QUAT_NORM_TOL:
+            raise FormatError(f"{path}: line {lineno}: quaternion norm {norm:.6g} is not 1")
+        rows.append(row)
+        numbers.append(lineno)
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 8), numbers
+
+
+def read_poses(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a TUM file -> ``timestamps`` (N,) seconds, ``poses`` (N, 4, 4) float64 camera-to-world."""
+    rows, _ = _parse_tum(Path(path))
+    poses = np.tile(np.eye(4), (rows.shape[0], 1, 1))
+    if rows.shape[0]:
+        poses[:, :3, :3] = quat_to_rotation(rows[:, 4:8])
+        poses[:, :3, 3] = rows[:, 1:4]
+    return rows[:, 0].copy(), poses
+
+
+# --------------------------------------------------------------------------------------------
+# Metadata
+
+
+def make_meta(
+    *, frames: int, width: int, height: int, K: Any, fps: float, light: dict, source: dict, **extra: Any
+) -> dict:
+    """Build a version-1 ``meta.json`` dict; ``K`` is 3x3 in pixels, ``light``/``source`` are dicts.
+
+    ``extra`` keys are added as they are (they may not override the fixed keys).
+    """
+    fixed = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **FIXED_META_VALUES}
+    clash = sorted(set(extra) & (set(fixed) | {"frames", "width", "height", "K", "fps", "light", "source"}))
+    if clash:
+        raise ValueError(f"make_meta: extra keys may not override {clash}")
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"make_meta: K must be 3x3, got shape {K.shape}")
+    return {
+        **fixed,
+        "frames": int(frames),
+        "width": int(width),
+        "height": int(height),
+        "fps": fps,
+        "K": K.tolist(),
+        "light": light,
+        "source": source,
+        **extra,
+    }
+
+
+def write_meta(seq: str | os.PathLike, meta: dict) -> Path:
+    """Write ``<seq>/meta.json`` atomically (indent 2, sorted keys)."""
+    path = Path(seq) / META_FILE
+    _atomic_write_json(path, meta)
+    return path
+
+
+def _read_json_object(path: Path) -> dict:
+    try:
+        obj = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FormatError(f"{path}: missing") from None
+    except (OSError, ValueError) as e:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise FormatError(f"{path}: unreadable ({_one_line(e)})") from e
+    if not isinstance(obj, dict):
+        raise FormatError(f"{path}: expected a JSON object, got {type(obj).__name__}")
+    return obj
+
+
+def read_meta(seq: str | os.PathLike) -> dict:
+    """Read ``<seq>/meta.json`` as a dict (no checks beyond being a JSON object)."""
+    return _read_json_object(Path(seq) / META_FILE)
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_meta(meta: dict, path: Path) -> None:
+    """Raise FormatError (naming ``path``, the meta.json) at the first thing wrong in ``meta``."""
+    missing = [k for k in REQUIRED_META_KEYS if k not in meta]
+    if missing:
+        raise FormatError(f"{path}: missing keys {missing}")
+    if meta["format"] != FORMAT_NAME:
+        raise FormatError(f"{path}: format is {meta['format']!r}, expected {FORMAT_NAME!r}")
+    if meta["version"] != FORMAT_VERSION or not _is_int(meta["version"]):
+        raise FormatError(
+            f"{path}: unsupported format version {meta['version']!r} (this endosim reads version {FORMAT_VERSION})"
+        )
+    for key in ("frames", "width", "height"):
+        if not _is_int(meta[key]) or meta[key] <= 0:
+            raise FormatError(f"{path}: {key} must be a positive integer, got {meta[key]!r}")
+    if not _is_number(meta["fps"]) or meta["fps"] <= 0:
+        raise FormatError(f"{path}: fps must be a positive number, got {meta['fps']!r}")
+    try:
+        K = np.asarray(meta["K"], dtype=np.float64)
+    except (TypeError, ValueError):
+        K = None
+    if K is None or K.shape != (3, 3) or not np.isfinite(K).all():
+        raise FormatError(f"{path}: K must be a finite 3x3 matrix, got {meta['K']!r}")
+    if K[2].tolist() != [0.0, 0.0, 1.0] or K[1, 0] != 0 or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise FormatError(f"{path}: K must be [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0, got {K.tolist()}")
+    for key, expected in FIXED_META_VALUES.items():
+        if meta[key] != expected:
+            raise FormatError(f"{path}: {key} is {meta[key]!r}, expected {expected!r}")
+
+
+# --------------------------------------------------------------------------------------------
+# Mesh
+
+
+def write_mesh(seq: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
+               uv: np.ndarray | None = None) -> Path:
+    """Write ``<seq>/mesh.ply``: binary little-endian PLY, vertices (V, 3) world mm as float32,
+    optional per-vertex ``u v`` texture coordinates, triangles (F, 3) as int32 indices.
+
+    PLY is the format of Greg Turk's 1994 specification; Mitsuba, trimesh and Open3D read it.
+    """
+    path = Path(seq) / MESH_FILE
+    vertices = np.asarray(vertices, dtype="<f4")
+    faces = np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise FormatError(f"{path}: need vertices (V, 3) and faces (F, 3), got "
+                          f"{_describe(vertices)} and {_describe(faces)}")
+    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise FormatError(f"{path}: face indices outside 0..{len(vertices) - 1}")
+    props = ["x", "y", "z"] + (["u", "v"] if uv is not None else [])
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(vertices)}",
+              *[f"property float {p}" for p in props],
+              f"element face {len(faces)}", "property list uchar int vertex_indices", "end_header"]
+    columns = [vertices] + ([np.asarray(uv, dtype="<f4")] if uv is not None else [])
+    vertex_block = np.concatenate(columns, axis=1).astype("<f4")
+    face_block = np.empty(len(faces), dtype=[("n", "u1"), ("idx", "<i4", (3,))])
+    face_block["n"], face_block["idx"] = 3, faces
+    atomic_write_bytes(path, ("\n".join(header) + "\n").encode("ascii")
+                       + vertex_block.tobytes() + face_block.tobytes())
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# Incomplete marker
+
+
+def write_incomplete_marker(seq: str | os.PathLike, config: Any) -> Path:
+    """Mark ``seq`` as being rendered; ``config`` (JSON-able) is what a resume should re-render."""
+    path = Path(seq) / INCOMPLETE_MARKER
+    _atomic_write_json(path, config)
+    return path
+
+
+def remove_incomplete_marker(seq: str | os.PathLike) -> None:
+    """Mark ``seq`` complete (call after its last file is written); no error if already absent."""
+    with contextlib.suppress(FileNotFoundError):
+        (Path(seq) / INCOMPLETE_MARKER).unlink()
+
+
+def read_incomplete_marker(seq: str | os.PathLike) -> dict:
+    """The config an interrupted render was writing (what :func:`write_incomplete_marker` got)."""
+    return _read_json_object(Path(seq) / INCOMPLETE_MARKER)
+
+
+def is_incomplete(seq: str | os.PathLike) -> bool:
+    """True if ``seq`` still carries the marker of an interrupted render."""
+    return (Path(seq) / INCOMPLETE_MARKER).exists()
+
+
+def _refuse_incomplete(seq: Path) -> None:
+    if is_incomplete(seq):
+        raise FormatError(
+            f"{seq}: incomplete sequence (rendering was interrupted); re-run the same render command to resume"
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Whole sequences
+
+
+def write_sequence(
+    seq: str | os.PathLike,
+    *,
+    rgbs: Iterable[np.ndarray],
+    depths: Iterable[np.ndarray],
+    timestamps: np.ndarray,
+    poses: np.ndarray,
+    meta: dict,
+) -> Path:
+    """Write a whole sequence: frames (H, W, 3) uint8 and (H, W) float32 mm, poses (N, 4, 4).
+
+    The folder carries :data:`INCOMPLETE_MARKER` (holding ``meta``) until everything is written,
+    so a crash midway leaves a sequence that readers refuse rather than a short one.
+    """
+    seq = Path(seq)
+    n = int(meta["frames"])
+    write_incomplete_marker(seq, meta)
+    count = 0
+    for i, (rgb, depth) in enumerate(zip(rgbs, depths, strict=True)):
+        write_rgb(seq, i, rgb)
+        write_depth(seq, i, depth)
+        count += 1
+    if count != n:
+        raise FormatError(f"{seq / META_FILE}: frames is {n} but {count} frames were given")
+    write_poses(seq, timestamps, poses)
+    write_meta(seq, meta)
+    remove_incomplete_marker(seq)
+    return seq
+
+
+class Sequence:
+    """A sequence on disk. Frames are read on demand (``rgb(i)``, ``depth(i)``), the rest at once.
+
+    Attributes: ``path`` (Path), ``meta`` (dict), ``K`` (3, 3) float64 pixels, ``poses``
+    (N, 4, 4) float64 camera-to-world mm, ``timestamps`` (N,) seconds, ``width``, ``height``,
+    ``fps``; ``mesh_path`` is where the optional mesh lives, ``has_mesh`` whether it is there.
+    """
+
+    def __init__(self, path: Path, meta: dict, timestamps: np.ndarray, poses: np.ndarray):
+        self.path = path
+        self.meta = meta
+        self.timestamps = timestamps
+        self.poses = poses
+        self.K = np.asarray(meta["K"], dtype=np.float64)
+        self.width = int(meta["width"])
+        self.height = int(meta["height"])
+        self.fps = meta["fps"]
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def __repr__(self) -> str:
+        return f"Sequence({str(self.path)!r}, frames={len(self)}, {self.width}x{self.height})"
+
+    def _index(self, i: int) -> int:
+        i = operator.index(i)
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame {i} out of range for {self.path} with {len(self)} frames")
+        return i
+
+    def rgb(self, i: int) -> np.ndarray:
+        """Frame ``i`` -> (H, W, 3) uint8, RGB order."""
+        return _load_rgb(rgb_path(self.path, self._index(i)), self.height, self.width)
+
+    def depth(self, i: int) -> np.ndarray:
+        """Frame ``i`` -> (H, W) float32 z-depth in mm, 0 = no surface."""
+        return _load_depth(depth_path(self.path, self._index(i)), self.height, self.width)
+
+    @property
+    def mesh_path(self) -> Path:
+        return self.path / MESH_FILE
+
+    @property
+    def has_mesh(self) -> bool:
+        return self.mesh_path.is_file()
+
+
+def is_sequence(path: str | os.PathLike) -> bool:
+    """True if ``path`` is a folder holding ``meta.json``."""
+    return (Path(path) / META_FILE).is_file()
+
+
+def _require_folder(path: Path) -> None:
+    if not path.exists():
+        raise FormatError(f"{path}: does not exist")
+    if not path.is_dir():
+        raise FormatError(f"{path}: is not a folder")
+
+
+def _read_checked(seq: Path) -> Sequence:
+    """Meta and poses of ``seq``, checked; frames untouched."""
+    _refuse_incomplete(seq)
+    if not is_sequence(seq):
+        raise FormatError(f"{seq / META_FILE}: missing (not a sequence folder)")
+    meta = read_meta(seq)
+    _check_meta(meta, seq / META_FILE)
+    timestamps, poses = read_poses(seq / POSES_FILE)
+    if len(poses) != meta["frames"]:
+        raise FormatError(
+            f"{seq / POSES_FILE}: has {len(poses)} poses but meta.json says frames = {meta['frames']}"
+        )
+    return Sequence(seq, meta, timestamps, poses)
+
+
+def read_sequence(path: str | os.PathLike) -> Sequence:
+    """Open the sequence folder ``path``; checks meta.json and poses.txt, opens no frame."""
+    path = Path(path)
+    _require_folder(path)
+    return _read_checked(path)
+
+
+def _check_frame_files(seq: Path, folder: str, suffix: str, n: int) -> None:
+    """``<seq>/<folder>`` holds exactly NNNNNN<suffix> for 0 <= i < n."""
+    d = seq / folder
+    if not d.is_dir():
+        raise FormatError(f"{d}: missing folder")
+    expected = {f"{frame_name(i)}{suffix}" for i in range(n)}
+    # Hidden names are skipped: a killed writer can leave its ".<name>.tmp-<pid>" file behind,
+    # and that is litter, not an extra frame.
+    present = {p.name for p in d.iterdir() if not p.name.startswith(".")}
+    missing = sorted(expected - present)
+    if missing:
+        raise FormatError(f"{d / missing[0]}: missing frame file ({len(missing)} missing in {d})")
+    extra = sorted(present - expected)
+    if extra:
+        raise FormatError(f"{d / extra[0]}: unexpected file (meta.json says frames = {n})")
+
+
+def _validate_sequence(seq: Path, deep: bool) -> dict:
+    s = _read_checked(seq)
+    n = len(s)
+    dt = np.diff(s.timestamps)
+    if (dt <= 0).any():
+        k = int(np.flatnonzero(dt <= 0)[0])
+        raise FormatError(f"{seq / POSES_FILE}: timestamps not strictly increasing at frame {k + 1}")
+    R = s.poses[:, :3, :3]
+    if np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)).max() > 1e-9 or (np.linalg.det(R) <= 0).any():
+        raise FormatError(f"{seq / POSES_FILE}: a rotation is not orthonormal with det +1")
+    _check_frame_files(seq, RGB_DIR, ".png", n)
+    _check_frame_files(seq, DEPTH_DIR, ".npy", n)
+
+    depth_stats: dict[str, Any] = {"depth_min_mm": None, "depth_max_mm": None, "depth_median_mm": None}
+    if deep:
+        for i in range(n):
+            s.rgb(i)
+            s.depth(i)
+        # Statistics from a handful of evenly spaced frames: enough to spot a wrong unit.
+        sampled = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(n, 5))})
+        valid = np.concatenate([d[d > 0] for d in (s.depth(i) for i in sampled)])
+        if valid.size:
+            depth_stats = {
+                "depth_min_mm": float(valid.min()),
+                "depth_max_mm": float(valid.max()),
+                "depth_median_mm": float(np.median(valid)),
+            }
+        depth_stats["depth_sampled_frames"] = sampled
+
+    centres = s.poses[:, :3, 3]
+    return {
+        "kind": "sequence",
+        "path": str(seq),
+        "frames": n,
+        "width": s.width,
+        "height": s.height,
+        "K": s.K.tolist(),
+        "fps": s.fps,
+        "duration_s": n / s.fps,
+        "path_length_mm": float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()),
+        **depth_stats,
+        "has_mesh": s.has_mesh,
+        "deep": deep,
+    }
+
+
+def validate(path: str | os.PathLike, deep: bool = True) -> dict:
+    """Check a sequence folder, or a dataset folder of sequences; raise FormatError at the first problem.
+
+    Always checked: meta.json, poses.txt (one unit-quaternion line per frame, increasing
+    timestamps) and that rgb/ and depth/ hold exactly the expected file names. ``deep`` also
+    opens every frame and checks its shape, dtype and depth values (finite, >= 0).
+
+    Returns a summary: for a sequence ``frames width height K fps duration_s (frames / fps)
+    path_length_mm (sum of camera-centre displacements) depth_min_mm depth_max_mm
+    depth_median_mm (valid pixels of up to 5 sampled frames; None unless deep) has_mesh``;
+    for a dataset ``count frames (total) sequences`` (name -> sequence summary).
+    """
+    path = Path(path)
+    _require_folder(path)
+    if is_sequence(path) or is_incomplete(path):
+        return _validate_sequence(path, deep)
+    children = sorted(p for p in path.iterdir() if p.is_dir() and (is_sequence(p) or is_incomplete(p)))
+    if not children:
+        what = "empty folder" if not any(path.iterdir()) else "no meta.json here or in any subfolder"
+        raise FormatError(f"{path}: not a sequence or dataset ({what})")
+    sequences = {p.name: _validate_sequence(p, deep) for p in children}
+    return {
+        "kind": "dataset",
+        "path": str(path),
+        "count": len(sequences),
+        "frames": sum(s["frames"] for s in sequences.values()),
+        "sequences": sequences,
+    }

@@ -1,0 +1,56 @@
+"""Pinhole camera: intrinsics, pixel rays, OpenCV <-> Mitsuba axes, ray length -> z-depth.
+
+Conventions (DESIGN.md): OpenCV camera axes (x right, y down, z forward); the centre of pixel
+(u, v) has coordinates (u, v), so a centred camera has cx = (W - 1) / 2. This is the only module
+that knows Mitsuba's camera axes (x left, y up, z forward).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Mitsuba's look_at frame is OpenCV's rotated 180 degrees about z (FACTS.md: a point to the
+# world's +x of the optical axis renders left of centre). Applying it on the right of a
+# camera-to-world pose converts the camera frame; it is its own inverse.
+OPENCV_TO_MITSUBA = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+def intrinsics(width: int, height: int, fov_x_deg: float) -> np.ndarray:
+    """3x3 K of a centred pinhole with square pixels and horizontal field of view fov_x_deg.
+
+    The horizontal FOV spans the full image width W (from the left edge of pixel 0 to the right
+    edge of pixel W-1), which is how Mitsuba's `perspective` sensor defines `fov` on axis x.
+    """
+    f = 0.5 * width / np.tan(0.5 * np.radians(fov_x_deg))
+    return np.array([[f, 0.0, (width - 1) / 2.0],
+                     [0.0, f, (height - 1) / 2.0],
+                     [0.0, 0.0, 1.0]])
+
+
+def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(H, W, 3) camera-frame directions through the pixel centres, with z = 1 (not unit length).
+
+    With z = 1, a hit at distance t along the *unit* direction has z-depth t / |d|.
+    """
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    x = (u - K[0, 2]) / K[0, 0]
+    y = (v - K[1, 2]) / K[1, 1]
+    return np.stack([x, y, np.ones_like(x)], axis=-1)
+
+
+def ray_length_to_z(length: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Distance along each pixel-centre ray (H, W) -> z-depth along the optical axis (H, W)."""
+    h, w = length.shape
+    d = pixel_rays(K, w, h)
+    return length / np.linalg.norm(d, axis=-1)
+
+
+def opencv_to_mitsuba(pose_world_cam: np.ndarray) -> np.ndarray:
+    """OpenCV camera-to-world (4x4) -> the to_world matrix of a Mitsuba sensor or spot light."""
+    return pose_world_cam @ OPENCV_TO_MITSUBA
+
+
+def project(K: np.ndarray, X_cam: np.ndarray) -> np.ndarray:
+    """(..., 3) camera-frame points -> (..., 2) pixel coordinates (u, v)."""
+    x = X_cam @ K.T
+    return x[..., :2] / x[..., 2:3]

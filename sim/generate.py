@@ -1,0 +1,189 @@
+"""generate_sequence(cfg, seed, out_dir, frames): anatomy -> trajectory -> render -> format.
+
+Everything is drawn from one numpy Generator seeded with `seed`, in a fixed order, so the same
+seed and config give the same stomach, path and images. Frames are written one by one, each
+atomically; the folder carries the format's incomplete marker (holding the config) until the
+last file is written, so an interrupted render resumes where it stopped and a reader never
+mistakes a partial sequence for a whole one.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+import endosim
+from endosim import EndosimError, config, format as fmt
+from sim import camera
+from sim.anatomy import make_stomach
+from sim.texture import make_albedo
+from sim.trajectory import make_trajectory, motion_stats
+
+
+@dataclass(frozen=True)
+class RenderReport:
+    path: Path
+    frames: int
+    rendered: int            # frames rendered by this call (the rest existed already)
+    seconds: float
+    render_seconds: float    # time spent inside mi.render for the RGB images
+    variant: str
+
+
+def srgb_encode(linear: np.ndarray) -> np.ndarray:
+    """Linear [0, 1] -> 8-bit sRGB (IEC 61966-2-1 transfer curve), rounded, clipped."""
+    x = np.clip(linear, 0.0, 1.0)
+    encoded = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(encoded * 255.0).astype(np.uint8)
+
+
+def frame_seed(seed: int, i: int, stream: int = 0) -> int:
+    """Sampler seed of frame i (stream 0: the frames, 1: exposure probes); it does not depend on
+    which frames were rendered before, so a resumed render gives the same images."""
+    return int(np.random.SeedSequence([seed, stream, i]).generate_state(1)[0])
+
+
+def fingerprint(cfg: config.SceneConfig, seed: int, frames: int) -> dict:
+    """What must match for an existing folder to be this sequence (or a resumable part of it)."""
+    return {"config": config.to_dict(cfg), "seed": int(seed), "frames": int(frames),
+            "format_version": fmt.FORMAT_VERSION}
+
+
+def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    keys = sorted(set(a) | set(b))
+    out = []
+    for k in keys:
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += _differences(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            out.append(f"{prefix}{k}")
+    return out
+
+
+def _prepare_folder(out: Path, wanted: dict, overwrite: bool) -> bool:
+    """Check what is already in `out`. Returns True if the sequence is complete already."""
+    if out.exists() and not out.is_dir():
+        raise EndosimError(f"{out}: exists and is not a folder")
+    if not out.exists() or not any(out.iterdir()):
+        return False
+    marker = out / fmt.INCOMPLETE_MARKER
+    if marker.exists():
+        existing = fmt.read_incomplete_marker(out)
+    elif fmt.is_sequence(out):
+        existing = fingerprint_of_meta(fmt.read_meta(out))
+    else:
+        raise EndosimError(f"{out}: folder is not empty and holds no endosim sequence; "
+                           "choose another --out")
+    if existing == wanted:
+        return not marker.exists()
+    if not overwrite:
+        diff = ", ".join(_differences(existing, wanted)) or "unknown fields"
+        raise EndosimError(f"{out}: holds a sequence made with a different config ({diff}); "
+                           "pass --overwrite to replace it, or choose another --out")
+    for name in (fmt.RGB_DIR, fmt.DEPTH_DIR):
+        shutil.rmtree(out / name, ignore_errors=True)
+    for name in (fmt.META_FILE, fmt.POSES_FILE, fmt.MESH_FILE, fmt.INCOMPLETE_MARKER):
+        (out / name).unlink(missing_ok=True)
+    return False
+
+
+def fingerprint_of_meta(meta: dict) -> dict:
+    src = meta.get("source", {})
+    return {"config": src.get("config"), "seed": src.get("seed"), "frames": meta.get("frames"),
+            "format_version": meta.get("version")}
+
+
+def choose_exposure(renderer, poses: np.ndarray, cfg: config.SceneConfig, seed: int) -> float:
+    """One exposure for the whole sequence: the chosen luminance percentile over a few probe
+    frames maps to exposure_level, so frames are neither black nor clipped. Flat lighting
+    shows the albedo itself (always < 1), so it keeps exposure 1."""
+    if cfg.light.mode == "flat":
+        return 1.0
+    probes = np.unique(np.linspace(0, len(poses) - 1, min(8, len(poses))).astype(int))
+    lum = []
+    for i in probes:
+        renderer.set_pose(poses[i])
+        img = renderer.rgb(seed=frame_seed(seed, int(i), stream=1), spp=4)
+        lum.append(img @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32))
+    level = np.percentile(np.concatenate([x.ravel() for x in lum]), cfg.render.exposure_percentile)
+    return float(cfg.render.exposure_level / max(level, 1e-12))
+
+
+def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, frames: int,
+                      overwrite: bool = False, progress: bool = True) -> RenderReport:
+    """Render one sequence in format v1 into out_dir (resuming a partial one)."""
+    from sim import render   # mitsuba is imported here, not when the package is
+    start = time.perf_counter()
+    if frames < 1:
+        raise EndosimError(f"--n must be at least 1, got {frames}")
+    out = Path(out_dir)
+    wanted = fingerprint(cfg, seed, frames)
+    if _prepare_folder(out, wanted, overwrite):
+        return RenderReport(out, frames, 0, time.perf_counter() - start, 0.0, render.variant())
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fmt.write_incomplete_marker(out, wanted)
+    except OSError as e:
+        raise EndosimError(f"{out}: cannot write there ({e.strerror})") from None
+
+    rng = np.random.default_rng(seed)
+    stomach = make_stomach(cfg.anatomy, rng)
+    circumference = 2 * np.pi * float(np.median(stomach.wall_min))
+    length = float(stomach.arc[-1] - stomach.arc[0])
+    albedo = make_albedo(cfg.texture, rng, (circumference / cfg.texture.height, length / cfg.texture.width))
+    timestamps, poses = make_trajectory(cfg.trajectory, stomach, frames, rng)
+    cam = cfg.camera
+    K = camera.intrinsics(cam.width, cam.height, cam.fov_deg)
+    if not (out / fmt.MESH_FILE).exists():
+        fmt.write_mesh(out, stomach.vertices, stomach.faces, stomach.uv)
+    fmt.write_poses(out, timestamps, poses)
+
+    renderer = render.Renderer(render.MeshData(stomach.vertices, stomach.faces, stomach.uv), albedo,
+                               K, cam.width, cam.height, cfg.light, cfg.render)
+    exposure = choose_exposure(renderer, poses, cfg, seed)
+    todo = [i for i in range(frames)
+            if not (fmt.rgb_path(out, i).exists() and fmt.depth_path(out, i).exists())]
+    render_seconds = 0.0
+    bar = _progress(len(todo), progress, f"render {out.name}")
+    for i in todo:
+        renderer.set_pose(poses[i])
+        t0 = time.perf_counter()
+        linear = renderer.rgb(seed=frame_seed(seed, i))
+        render_seconds += time.perf_counter() - t0
+        fmt.write_depth(out, i, renderer.depth(poses[i]))
+        fmt.write_rgb(out, i, srgb_encode(linear * exposure))
+        bar.update(1)
+    bar.close()
+
+    light = {"mode": cfg.light.mode, "exposure": exposure, "spp": cfg.render.spp,
+             "position": "camera centre", "direction": "optical axis (+z)"}
+    if cfg.light.mode == "spot":
+        light.update(intensity=cfg.light.intensity, cutoff_deg=cfg.light.cutoff_deg,
+                     beam_width_deg=cfg.light.beam_width_deg)
+    source = {"generator": f"endosim {endosim.__version__}", "seed": int(seed),
+              "config": wanted["config"], "versions": _versions(render),
+              "motion": motion_stats(poses)}
+    meta = fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
+                         fps=cfg.trajectory.fps, light=light, source=source)
+    fmt.write_meta(out, meta)
+    fmt.remove_incomplete_marker(out)
+    return RenderReport(out, frames, len(todo), time.perf_counter() - start, render_seconds,
+                        render.variant())
+
+
+def _versions(render) -> dict:
+    import platform
+    import trimesh
+    return {"endosim": endosim.__version__, "python": platform.python_version(),
+            "numpy": np.__version__, "trimesh": trimesh.__version__, **render.versions()}
+
+
+def _progress(total: int, enabled: bool, desc: str):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit="frame", disable=not enabled or total == 0,
+                dynamic_ncols=True, leave=False)

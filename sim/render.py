@@ -1,0 +1,204 @@
+"""The Mitsuba 3 renderer: the only module that imports mitsuba or drjit.
+
+A scene is built once per sequence (mesh, albedo texture, camera, light); per frame only the
+camera and the co-located spotlight move (`params.update()`, kernels are reused). RGB comes from
+`mi.render`; depth comes from casting one ray per pixel centre ourselves, because Mitsuba's depth
+AOV is ray length at jittered sample positions (FACTS.md), and DESIGN.md wants z-depth at the
+pixel centre.
+
+Lighting modes: "spot", a spotlight at the camera looking along the optical axis, shading the
+diffuse (optionally wet) mucosa; "flat", the wall emits its own albedo and nothing else lights
+it, so a surface point looks the same from every viewpoint.
+"""
+
+from __future__ import annotations
+
+import functools
+import glob
+import os
+import re
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from endosim.config import LightConfig, RenderConfig
+from sim import camera
+
+_LLVM_GLOBS = ("/usr/lib/x86_64-linux-gnu/libLLVM*.so*", "/usr/lib/aarch64-linux-gnu/libLLVM*.so*",
+               "/usr/lib/llvm-*/lib/libLLVM*.so*", "/usr/lib64/libLLVM*.so*",
+               "/usr/local/lib/libLLVM*.so*")
+FAST_LLVM_HINT = "apt-get update && apt-get install libllvm19"
+
+
+def libllvm_version(path: str) -> int | None:
+    """Major version from a libLLVM file name: libLLVM-15.so.1 -> 15, libLLVM.so.19.1 -> 19."""
+    m = re.search(r"libLLVM(?:-(\d+)|\.so\.(\d+))", os.path.basename(path))
+    return int(m.group(1) or m.group(2)) if m else None
+
+
+def find_libllvm(min_version: int = 16) -> str | None:
+    """Path of the newest libLLVM >= min_version on this machine, or None."""
+    found = [(libllvm_version(p), p) for pattern in _LLVM_GLOBS for p in glob.glob(pattern)]
+    good = sorted((v, p) for v, p in found if v is not None and v >= min_version)
+    return good[-1][1] if good else None
+
+
+def _has_cuda() -> bool:
+    return os.path.exists("/dev/nvidiactl") or os.path.exists("/dev/nvidia0")
+
+
+@functools.cache
+def variant() -> str:
+    """Pick and set the Mitsuba variant once per process.
+
+    ENDOSIM_VARIANT forces one. Otherwise cuda_ad_rgb when a GPU is there, llvm_ad_rgb when a
+    libLLVM >= 16 is found (drjit 1.5 aborts the whole process on the first render with 14 or
+    15, so this must be decided before drjit ever compiles a kernel), else scalar_rgb with a
+    one-line warning saying how to get the fast variant.
+    """
+    forced = os.environ.get("ENDOSIM_VARIANT")
+    if forced:
+        return _set_variant(forced)
+    if _has_cuda():
+        try:
+            return _set_variant("cuda_ad_rgb")
+        except Exception:   # noqa: BLE001  (no usable driver: fall through to the CPU)
+            pass
+    given = os.environ.get("DRJIT_LIBLLVM_PATH")
+    llvm = given if given and (libllvm_version(given) or 99) >= 16 else find_libllvm()
+    if llvm:
+        os.environ["DRJIT_LIBLLVM_PATH"] = llvm   # make drjit take this one, not an older one
+        return _set_variant("llvm_ad_rgb")
+    print("endosim: warning: libLLVM >= 16 not found, rendering with the ~20x slower scalar_rgb "
+          f"variant; for the fast llvm_ad_rgb one run (as root): {FAST_LLVM_HINT}", file=sys.stderr)
+    return _set_variant("scalar_rgb")
+
+
+def _set_variant(name: str) -> str:
+    import mitsuba as mi
+    mi.set_variant(name)
+    return name
+
+
+def versions() -> dict:
+    """Versions of the rendering stack, for meta.json."""
+    import drjit as dr
+    import mitsuba as mi
+    return {"mitsuba": mi.__version__, "drjit": dr.__version__, "variant": variant()}
+
+
+@dataclass(frozen=True)
+class MeshData:
+    """A triangle mesh in world millimetres: vertices (V,3), faces (F,3), uv (V,2) in [0,1]."""
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+
+
+class Renderer:
+    """One scene, many viewpoints. Poses are OpenCV camera-to-world 4x4 matrices in mm."""
+
+    def __init__(self, mesh: MeshData, albedo: np.ndarray, K: np.ndarray, width: int, height: int,
+                 light: LightConfig, render: RenderConfig):
+        variant()
+        import mitsuba as mi
+        self._mi = mi
+        self.K, self.width, self.height = np.asarray(K, float), width, height
+        self.spp = render.spp
+        self.mode = light.mode
+        fov_x = np.degrees(2 * np.arctan(0.5 * width / self.K[0, 0]))
+        if not np.isclose(self.K[0, 0], self.K[1, 1]) or not np.allclose(
+                self.K[:2, 2], [(width - 1) / 2, (height - 1) / 2]):
+            raise ValueError("Renderer needs a centred pinhole with square pixels (see sim.camera)")
+
+        texture = {"type": "bitmap", "data": mi.TensorXf(np.ascontiguousarray(albedo, dtype=np.float32)),
+                   "raw": True, "filter_type": "bilinear", "wrap_mode": "repeat"}
+        if light.mode == "flat":
+            surface = {"bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
+                       "emitter": {"type": "area", "radiance": texture}}
+            integrator = {"type": "path", "max_depth": 1}   # only directly seen emission
+        else:
+            diffuse = {"type": "diffuse", "reflectance": texture}
+            if render.specular > 0:
+                bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": render.roughness,
+                        "diffuse_reflectance": texture,
+                        "specular_reflectance": {"type": "rgb", "value": render.specular}}
+            else:
+                bsdf = diffuse
+            surface = {"bsdf": bsdf}
+            # A delta light can only be reached by emitter sampling: BSDF samples would be wasted.
+            integrator = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
+
+        mesh_obj = self._make_mesh(mesh, surface)
+        identity = mi.ScalarTransform4f()
+        scene = {
+            "type": "scene",
+            "integrator": integrator,
+            "camera": {
+                "type": "perspective", "fov": float(fov_x), "fov_axis": "x",
+                "near_clip": 0.05, "far_clip": 1e5, "to_world": identity,
+                "film": {"type": "hdrfilm", "width": width, "height": height,
+                         "pixel_format": "rgb", "rfilter": {"type": "box"}},
+                "sampler": {"type": "independent", "sample_count": render.spp},
+            },
+            "wall": mesh_obj,
+        }
+        if light.mode == "spot":
+            scene["spot"] = {"type": "spot", "intensity": {"type": "rgb", "value": light.intensity},
+                             "cutoff_angle": light.cutoff_deg, "beam_width": light.beam_width_deg,
+                             "to_world": identity}
+        self.scene = mi.load_dict(scene)
+        self.params = mi.traverse(self.scene)
+        self._movable = [k for k in ("camera.to_world", "spot.to_world") if k in self.params]
+        # Pixel-centre rays in the camera frame: unit directions and the z of each unit vector.
+        rays = camera.pixel_rays(self.K, width, height).reshape(-1, 3)
+        norm = np.linalg.norm(rays, axis=1, keepdims=True)
+        self._unit_dirs = rays / norm
+        self._z_per_length = (1.0 / norm[:, 0]).astype(np.float64)
+
+    def _make_mesh(self, mesh: MeshData, surface: dict):
+        mi = self._mi
+        props = mi.Properties()
+        for key, value in surface.items():
+            props[key] = mi.load_dict(value)
+        m = mi.Mesh("wall", len(mesh.vertices), len(mesh.faces), props=props,
+                    has_vertex_normals=True, has_vertex_texcoords=True)
+        p = mi.traverse(m)
+        p["vertex_positions"] = mi.Float(np.asarray(mesh.vertices, np.float32).ravel())
+        p["faces"] = mi.UInt32(np.asarray(mesh.faces, np.uint32).ravel())
+        p["vertex_texcoords"] = mi.Float(np.asarray(mesh.uv, np.float32).ravel())
+        p.update()
+        m.recompute_vertex_normals()   # smooth shading; depth uses the flat triangles
+        return m
+
+    def set_pose(self, pose_world_cam: np.ndarray) -> None:
+        """Move the camera (and the spotlight with it) to an OpenCV camera-to-world pose."""
+        to_world = self._mi.ScalarTransform4f(camera.opencv_to_mitsuba(np.asarray(pose_world_cam, float)))
+        for key in self._movable:
+            self.params[key] = to_world
+        self.params.update()
+
+    def rgb(self, seed: int, spp: int | None = None) -> np.ndarray:
+        """(H, W, 3) float32 linear radiance at the current pose; same seed, same image."""
+        img = self._mi.render(self.scene, seed=int(seed) & 0xFFFFFFFF, spp=spp or self.spp)
+        return np.asarray(img, dtype=np.float32)
+
+    def depth(self, pose_world_cam: np.ndarray) -> np.ndarray:
+        """(H, W) float32 z-depth (mm) of the surface through each pixel centre, 0 = no surface."""
+        mi = self._mi
+        pose = np.asarray(pose_world_cam, float)
+        dirs = self._unit_dirs @ pose[:3, :3].T
+        origin = np.broadcast_to(pose[:3, 3], dirs.shape)
+        if mi.variant().startswith("scalar"):
+            t = np.array([self._hit_scalar(o, d) for o, d in zip(origin, dirs)])
+        else:
+            ray = mi.Ray3f(mi.Point3f(*[mi.Float(np.ascontiguousarray(origin[:, k], np.float32)) for k in range(3)]),
+                           mi.Vector3f(*[mi.Float(np.ascontiguousarray(dirs[:, k], np.float32)) for k in range(3)]))
+            si = self.scene.ray_intersect(ray)
+            t = np.where(np.asarray(si.is_valid()), np.asarray(si.t, dtype=np.float64), 0.0)
+        return (t * self._z_per_length).astype(np.float32).reshape(self.height, self.width)
+
+    def _hit_scalar(self, o, d) -> float:
+        si = self.scene.ray_intersect(self._mi.Ray3f(o, d))
+        return float(si.t) if si.is_valid() else 0.0

@@ -1,0 +1,52 @@
+"""Procedural mucosa albedo: mottled reddish base, fine granular pits and a vessel network.
+
+The texture is periodic in both directions (it is built from filtered white noise in the
+Fourier domain), so it wraps around the circumference without a seam. Feature sizes are set in
+millimetres and converted with the texel size of the surface it is mapped onto.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from endosim.config import TextureConfig
+
+
+def smooth_noise(rng: np.random.Generator, shape: tuple[int, int],
+                 size_px: tuple[float, float]) -> np.ndarray:
+    """Periodic Gaussian random field, zero mean, unit std; features about size_px (rows, cols)."""
+    white = rng.standard_normal(shape)
+    fy = np.fft.fftfreq(shape[0])[:, None] * size_px[0]
+    fx = np.fft.rfftfreq(shape[1])[None, :] * size_px[1]
+    field = np.fft.irfft2(np.fft.rfft2(white) * np.exp(-2.0 * (fx ** 2 + fy ** 2)), s=shape)
+    return (field - field.mean()) / (field.std() + 1e-12)
+
+
+def make_albedo(cfg: TextureConfig, rng: np.random.Generator,
+                texel_mm: tuple[float, float] = (0.2, 0.2)) -> np.ndarray:
+    """(height, width, 3) float32 linear-RGB albedo in (0, 1).
+
+    Rows run around the circumference (v), columns along the centreline (u); texel_mm is the
+    size of one texel (along rows, along columns) on the surface, so that features come out
+    round and of the sizes below in millimetres.
+    """
+    shape = (cfg.height, cfg.width)
+
+    def noise(mm: float) -> np.ndarray:
+        return smooth_noise(rng, shape, (mm / texel_mm[0], mm / texel_mm[1]))
+
+    base = np.asarray(cfg.mucosa_rgb, dtype=np.float64)
+    # Mottling: blotches of 5-15 mm, redder where darker (more blood under thinner mucosa).
+    blotch = 0.65 * noise(14.0) + 0.35 * noise(5.0)
+    tint = 1.0 + cfg.mottle * blotch[..., None] * np.array([0.6, 1.2, 1.1])
+    # Gastric pits / areae gastricae: sub-millimetre granularity, the texture photometric
+    # losses lock onto at close range.
+    grain = 1.0 + 0.08 * noise(0.9)[..., None] + 0.05 * noise(0.4)[..., None]
+    # Vessels: thin lines along the zero crossings of smooth fields, two calibres. They absorb
+    # green and blue more than red, so they read as dark red-purple.
+    vessel = np.zeros(shape)
+    for size_mm, width, weight in ((12.0, 0.05, 1.0), (4.0, 0.06, 0.6)):
+        vessel = np.maximum(vessel, weight * np.exp(-(noise(size_mm) / width) ** 2))
+    absorb = 1.0 - cfg.vessels * vessel[..., None] * np.array([0.45, 0.85, 0.75])
+    albedo = base * tint * grain * absorb
+    return np.clip(albedo, 0.02, 0.95).astype(np.float32)
