@@ -162,7 +162,9 @@ def write_rgb(seq: str | os.PathLike, i: int, rgb: np.ndarray) -> Path:
         raise FormatError(f"{path}: rgb must be an (H, W, 3) uint8 array, got {_describe(rgb)}")
     image = Image.fromarray(np.ascontiguousarray(rgb))  # (H, W, 3) uint8 -> mode "RGB"
     with atomic_path(path) as tmp:
-        image.save(tmp, format="PNG")
+        # zlib level 1: ~4x faster than the default 6 for ~10% larger files; writing must not
+        # dominate rendering (the render benchmark's ratio)
+        image.save(tmp, format="PNG", compress_level=1)
     return path
 
 

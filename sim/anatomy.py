@@ -47,10 +47,10 @@ def _smoothstep(x: np.ndarray) -> np.ndarray:
 
 
 def _centreline(cfg: AnatomyConfig, s: np.ndarray, rng: np.random.Generator):
-    """Points and unit tangents of the J curve at arc lengths s in [0, L] (mm)."""
+    """Points, unit tangents and curvature vectors of the J curve at arc lengths s in [0, L]."""
     L = cfg.centreline_mm
-    bend = np.radians(cfg.bend_deg) * rng.uniform(0.9, 1.1)
-    bend_at, bend_len = rng.uniform(0.3, 0.4), rng.uniform(0.4, 0.5)
+    bend = np.radians(cfg.bend_deg) * rng.uniform(0.94, 1.06)
+    bend_at, bend_len = rng.uniform(0.25, 0.32), rng.uniform(0.55, 0.65)
     # Heading turns from straight down (-y) towards +x and up: the body descends, the antrum
     # bends, the pylorus points back up. Integrating the heading gives the planar curve.
     fine = np.linspace(0.0, L, 4001)
@@ -64,8 +64,13 @@ def _centreline(cfg: AnatomyConfig, s: np.ndarray, rng: np.random.Generator):
     pts = np.column_stack([xy, twist])
     out = np.stack([np.interp(s, fine, pts[:, k]) for k in range(3)], axis=1)
     tan = np.gradient(pts, fine, axis=0)
-    tan = np.stack([np.interp(s, fine, tan[:, k]) for k in range(3)], axis=1)
-    return out, tan / np.linalg.norm(tan, axis=1, keepdims=True)
+    tan /= np.linalg.norm(tan, axis=1, keepdims=True)
+    bend = np.gradient(tan, fine, axis=0)                  # curvature vector kappa * n
+
+    def at(a):
+        return np.stack([np.interp(s, fine, a[:, k]) for k in range(3)], axis=1)
+    tangent = at(tan)
+    return out, tangent / np.linalg.norm(tangent, axis=1, keepdims=True), at(bend)
 
 
 def _radius_profile(cfg: AnatomyConfig, s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -127,6 +132,24 @@ def _wall_offset(cfg: AnatomyConfig, s: np.ndarray, phi: np.ndarray, body_frac: 
     return noise - rugae
 
 
+def _clear_of_bend(wall: np.ndarray, direction: np.ndarray, bend: np.ndarray) -> np.ndarray:
+    """Pull the inner side of the bend in so that neighbouring rings never cross.
+
+    Ring planes at a bend of radius rho meet on a line rho from the centreline, on the side the
+    curve turns to; wall beyond it would fold over itself (inside-out faces). The component of
+    the wall towards the centre of curvature is squashed smoothly below 0.85 rho (a * tanh(x/a)),
+    which leaves the lesser curvature with a notch like the angular incisure.
+    """
+    kappa = np.linalg.norm(bend, axis=1)
+    towards = np.einsum("rsk,rk->rs", direction, bend / np.maximum(kappa, 1e-12)[:, None])
+    inner = np.maximum(wall * towards, 0.0)                      # distance towards the centre
+    limit = 0.85 / np.maximum(kappa, 1e-9)[:, None]
+    squashed = limit * np.tanh(inner / limit)
+    safe = np.maximum(inner, 1e-6)
+    scale = np.where(inner > 1e-6, squashed / safe, 1.0)
+    return wall * scale
+
+
 def make_stomach(cfg: AnatomyConfig, rng: np.random.Generator) -> Stomach:
     """Build the lumen surface of one subject; the same rng state gives the same stomach."""
     L, n_seg = cfg.centreline_mm, cfg.segments
@@ -146,7 +169,7 @@ def make_stomach(cfg: AnatomyConfig, rng: np.random.Generator) -> Stomach:
     shrink[-n_cap:] = np.sin(ang[::-1])
 
     # Centreline, continued straight past each end into the domes.
-    c_body, t_body = _centreline(cfg, np.clip(s, 0.0, L), rng)
+    c_body, t_body, bend = _centreline(cfg, np.clip(s, 0.0, L), rng)
     centres = c_body + np.minimum(s, 0.0)[:, None] * t_body + np.maximum(s - L, 0.0)[:, None] * t_body
     radius = np.interp(np.clip(s, 0.0, L), s_body, radius_body) * shrink
 
@@ -159,6 +182,7 @@ def make_stomach(cfg: AnatomyConfig, rng: np.random.Generator) -> Stomach:
     wall = np.maximum(wall, 0.3 * radius[:, None])           # folds never close the lumen
     direction = (np.cos(phi)[None, :, None] * normal[:, None, :]
                  + np.sin(phi)[None, :, None] * binormal[:, None, :])
+    wall = _clear_of_bend(wall, direction, bend)
     ring_pts = centres[:, None, :] + wall[..., None] * direction           # (R, S, 3)
     ring_pts = np.concatenate([ring_pts, ring_pts[:, :1]], axis=1)         # seam column
 

@@ -185,7 +185,11 @@ class Renderer:
         return np.asarray(img, dtype=np.float32)
 
     def depth(self, pose_world_cam: np.ndarray) -> np.ndarray:
-        """(H, W) float32 z-depth (mm) of the surface through each pixel centre, 0 = no surface."""
+        """(H, W) float32 z-depth (mm) of the surface through each pixel centre, 0 = no surface.
+
+        A ray that meets a back face (the outside of the wall: a ray slipping through a shared
+        edge, rare in float32) has no valid surface either, so it is 0 too.
+        """
         mi = self._mi
         pose = np.asarray(pose_world_cam, float)
         dirs = self._unit_dirs @ pose[:3, :3].T
@@ -193,12 +197,18 @@ class Renderer:
         if mi.variant().startswith("scalar"):
             t = np.array([self._hit_scalar(o, d) for o, d in zip(origin, dirs)])
         else:
-            ray = mi.Ray3f(mi.Point3f(*[mi.Float(np.ascontiguousarray(origin[:, k], np.float32)) for k in range(3)]),
-                           mi.Vector3f(*[mi.Float(np.ascontiguousarray(dirs[:, k], np.float32)) for k in range(3)]))
-            si = self.scene.ray_intersect(ray)
-            t = np.where(np.asarray(si.is_valid()), np.asarray(si.t, dtype=np.float64), 0.0)
+            import drjit as dr
+
+            def column(a, k):
+                return mi.Float(np.ascontiguousarray(a[:, k], np.float32))
+            ray = mi.Ray3f(mi.Point3f(*[column(origin, k) for k in range(3)]),
+                           mi.Vector3f(*[column(dirs, k) for k in range(3)]))
+            si = self.scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=True)
+            # one kernel: validity, facing and distance evaluated together
+            t = np.asarray(dr.select(si.is_valid() & (dr.dot(si.n, ray.d) < 0), si.t, 0.0), dtype=np.float64)
         return (t * self._z_per_length).astype(np.float32).reshape(self.height, self.width)
 
     def _hit_scalar(self, o, d) -> float:
         si = self.scene.ray_intersect(self._mi.Ray3f(o, d))
-        return float(si.t) if si.is_valid() else 0.0
+        front = float(np.dot(np.asarray(si.n), d)) < 0
+        return float(si.t) if si.is_valid() and front else 0.0
