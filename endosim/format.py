@@ -77,7 +77,7 @@ def _one_line(exc: BaseException) -> str:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike, durable: bool = True) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; move it onto ``path`` only if the block succeeds.
 
     The temporary name is ``.<name>.tmp-<pid><suffix>``: hidden, unique per process, and ending
@@ -97,9 +97,12 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         if written is None:
             raise FormatError(f"{path}: the writer produced no file at {tmp}")
         # fsync before the rename, so that after a power loss the final name holds either the
-        # old content or the complete new one, never an empty file.
-        with open(written, "rb+") as f:
-            os.fsync(f.fileno())
+        # old content or the complete new one, never an empty file. Frame files skip it
+        # (durable=False): a killed process still never leaves a partial file under the final
+        # name, and the fsync would cost ~5% of render time.
+        if durable:
+            with open(written, "rb+") as f:
+                os.fsync(f.fileno())
         os.replace(written, path)
     except BaseException:
         for p in candidates:
@@ -161,7 +164,7 @@ def write_rgb(seq: str | os.PathLike, i: int, rgb: np.ndarray) -> Path:
     if not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise FormatError(f"{path}: rgb must be an (H, W, 3) uint8 array, got {_describe(rgb)}")
     image = Image.fromarray(np.ascontiguousarray(rgb))  # (H, W, 3) uint8 -> mode "RGB"
-    with atomic_path(path) as tmp:
+    with atomic_path(path, durable=False) as tmp:
         # zlib level 1: ~4x faster than the default 6 for ~10% larger files; writing must not
         # dominate rendering (the render benchmark's ratio)
         image.save(tmp, format="PNG", compress_level=1)
@@ -174,7 +177,7 @@ def write_depth(seq: str | os.PathLike, i: int, depth: np.ndarray) -> Path:
     if not isinstance(depth, np.ndarray) or depth.dtype != np.float32 or depth.ndim != 2:
         raise FormatError(f"{path}: depth must be an (H, W) float32 array, got {_describe(depth)}")
     _check_depth_values(path, depth)
-    with atomic_path(path) as tmp:
+    with atomic_path(path, durable=False) as tmp:
         np.save(tmp, depth, allow_pickle=False)
     return path
 

@@ -24,6 +24,9 @@ from sim.texture import make_albedo
 from sim.trajectory import make_trajectory, motion_stats
 
 
+CHUNK = 8   # frames rendered before their depth pass and writes (see Renderer.depths)
+
+
 @dataclass(frozen=True)
 class RenderReport:
     path: Path
@@ -150,14 +153,18 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
             if not (fmt.rgb_path(out, i).exists() and fmt.depth_path(out, i).exists())]
     render_seconds = 0.0
     bar = _progress(len(todo), progress, f"render {out.name}")
-    for i in todo:
-        renderer.set_pose(poses[i])
-        t0 = time.perf_counter()
-        linear = renderer.rgb(seed=frame_seed(seed, i))
-        render_seconds += time.perf_counter() - t0
-        fmt.write_depth(out, i, renderer.depth(poses[i]))
-        fmt.write_rgb(out, i, srgb_encode(linear * exposure))
-        bar.update(1)
+    # Frames go in chunks: RGB of the chunk, then its depth in one ray cast, then the files.
+    for chunk in np.array_split(todo, max(1, -(-len(todo) // CHUNK))):
+        images = []
+        for i in chunk:
+            renderer.set_pose(poses[i])
+            t0 = time.perf_counter()
+            images.append(renderer.rgb(seed=frame_seed(seed, i)))
+            render_seconds += time.perf_counter() - t0
+        for i, linear, depth in zip(chunk, images, renderer.depths(poses[chunk])):
+            fmt.write_depth(out, i, depth)
+            fmt.write_rgb(out, i, srgb_encode(linear * exposure))
+            bar.update(1)
     bar.close()
 
     light = {"mode": cfg.light.mode, "exposure": exposure, "spp": cfg.render.spp,

@@ -15,9 +15,9 @@ from endosim.config import TextureConfig
 def smooth_noise(rng: np.random.Generator, shape: tuple[int, int],
                  size_px: tuple[float, float]) -> np.ndarray:
     """Periodic Gaussian random field, zero mean, unit std; features about size_px (rows, cols)."""
-    white = rng.standard_normal(shape)
-    fy = np.fft.fftfreq(shape[0])[:, None] * size_px[0]
-    fx = np.fft.rfftfreq(shape[1])[None, :] * size_px[1]
+    white = rng.standard_normal(shape, dtype=np.float32)   # float32: half the FFT time
+    fy = (np.fft.fftfreq(shape[0]) * size_px[0]).astype(np.float32)[:, None]
+    fx = (np.fft.rfftfreq(shape[1]) * size_px[1]).astype(np.float32)[None, :]
     field = np.fft.irfft2(np.fft.rfft2(white) * np.exp(-2.0 * (fx ** 2 + fy ** 2)), s=shape)
     return (field - field.mean()) / (field.std() + 1e-12)
 
@@ -35,18 +35,18 @@ def make_albedo(cfg: TextureConfig, rng: np.random.Generator,
     def noise(mm: float) -> np.ndarray:
         return smooth_noise(rng, shape, (mm / texel_mm[0], mm / texel_mm[1]))
 
-    base = np.asarray(cfg.mucosa_rgb, dtype=np.float64)
+    base = np.asarray(cfg.mucosa_rgb, dtype=np.float32)
     # Mottling: blotches of 5-15 mm, redder where darker (more blood under thinner mucosa).
     blotch = 0.65 * noise(14.0) + 0.35 * noise(5.0)
-    tint = 1.0 + cfg.mottle * blotch[..., None] * np.array([0.6, 1.2, 1.1])
+    tint = 1.0 + cfg.mottle * blotch[..., None] * np.array([0.6, 1.2, 1.1], np.float32)
     # Gastric pits / areae gastricae: sub-millimetre granularity, the texture photometric
     # losses lock onto at close range.
     grain = 1.0 + 0.08 * noise(0.9)[..., None] + 0.05 * noise(0.4)[..., None]
     # Vessels: thin lines along the zero crossings of smooth fields, two calibres. They absorb
     # green and blue more than red, so they read as dark red-purple.
-    vessel = np.zeros(shape)
+    vessel = np.zeros(shape, np.float32)
     for size_mm, width, weight in ((12.0, 0.05, 1.0), (4.0, 0.06, 0.6)):
         vessel = np.maximum(vessel, weight * np.exp(-(noise(size_mm) / width) ** 2))
-    absorb = 1.0 - cfg.vessels * vessel[..., None] * np.array([0.45, 0.85, 0.75])
+    absorb = 1.0 - cfg.vessels * vessel[..., None] * np.array([0.45, 0.85, 0.75], np.float32)
     albedo = base * tint * grain * absorb
     return np.clip(albedo, 0.02, 0.95).astype(np.float32)

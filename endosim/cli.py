@@ -1,0 +1,179 @@
+"""The `endosim` command. Each subcommand parses its flags, builds a config, and calls one
+library function; heavy modules (mitsuba, torch) are imported inside the subcommand that needs
+them. Errors the user can act on are printed as one line and exit with code 1."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from endosim import EndosimError
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must look like 288x256, got '{text}'") from None
+    if w < 8 or h < 8:
+        raise argparse.ArgumentTypeError(f"size must be at least 8x8, got '{text}'")
+    return w, h
+
+
+def _shard(text: str) -> tuple[int, int]:
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"shard must look like I/N (0 <= I < N), got '{text}'") from None
+    if not 0 <= i < n:
+        raise argparse.ArgumentTypeError(f"shard I/N needs 0 <= I < N, got '{text}'")
+    return i, n
+
+
+def _scene_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scene", default="stomach",
+                   help="preset name (stomach, stomach_flat, ...) or path to a .toml scene file")
+    p.add_argument("--size", type=_size, metavar="WxH", help="image size, e.g. 288x256 (scene default)")
+    p.add_argument("--spp", type=int, metavar="N", help="samples per pixel (scene default)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing sequence made with a different config")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _scene_config(args):
+    from endosim import config
+    cfg = config.load(args.scene)
+    if args.size:
+        cfg = config.replace(cfg, "camera", width=args.size[0], height=args.size[1])
+    if args.spp is not None:
+        cfg = config.replace(cfg, "render", spp=args.spp)
+    return cfg
+
+
+def _check_frames(n: int) -> None:
+    if n < 1:
+        raise EndosimError(f"--n must be at least 1, got {n}")
+
+
+def cmd_render(args) -> None:
+    from sim.generate import generate_sequence
+    _check_frames(args.n)
+    cfg = _scene_config(args)
+    out = Path(args.out or f"out/{cfg.name}_seed{args.seed}")
+    report = generate_sequence(cfg, args.seed, out, args.n, overwrite=args.overwrite,
+                               progress=not args.quiet)
+    print(_report_line(report))
+
+
+def _report_line(r) -> str:
+    if r.rendered == 0:
+        return f"{r.path}: already complete ({r.frames} frames), nothing to do"
+    resumed = f", resumed: {r.frames - r.rendered} were there" if r.rendered < r.frames else ""
+    return (f"wrote {r.rendered} frames to {r.path} in {r.seconds:.1f} s "
+            f"({r.rendered / r.seconds:.1f} frames/s, {r.variant}{resumed})")
+
+
+def cmd_dataset(args) -> None:
+    from sim.dataset import generate_dataset
+    _check_frames(args.n)
+    if args.subjects < 1:
+        raise EndosimError(f"--subjects must be at least 1, got {args.subjects}")
+    if args.workers < 1:
+        raise EndosimError(f"--workers must be at least 1, got {args.workers}")
+    cfg = _scene_config(args)
+    for report in generate_dataset(cfg, Path(args.out), args.subjects, args.n, seed=args.seed,
+                                   workers=args.workers, shard=args.shard,
+                                   overwrite=args.overwrite, progress=not args.quiet):
+        print(_report_line(report), flush=True)
+
+
+def cmd_info(args) -> None:
+    from endosim import format as fmt
+    summary = fmt.validate(args.path, deep=not args.shallow)
+    if summary["kind"] == "dataset":
+        print(f"{summary['path']}: dataset of {summary['count']} sequences, {summary['frames']} frames, valid")
+        for name, s in summary["sequences"].items():
+            print("  " + _sequence_line(name, s))
+    else:
+        print(f"{summary['path']}: valid")
+        print("  " + _sequence_line(Path(summary["path"]).name, summary))
+        K = summary["K"]
+        print(f"  K: fx={K[0][0]:.3f} fy={K[1][1]:.3f} cx={K[0][2]:.2f} cy={K[1][2]:.2f}; "
+              f"mesh.ply: {'yes' if summary['has_mesh'] else 'no'}")
+
+
+def _sequence_line(name: str, s: dict) -> str:
+    depth = ""
+    if s.get("depth_median_mm") is not None:
+        depth = (f", depth {s['depth_min_mm']:.1f}-{s['depth_max_mm']:.1f} mm "
+                 f"(median {s['depth_median_mm']:.1f})")
+    return (f"{name}: {s['frames']} frames {s['width']}x{s['height']} at {s['fps']:g} fps "
+            f"({s['duration_s']:.1f} s), camera path {s['path_length_mm']:.0f} mm{depth}")
+
+
+def cmd_preview(args) -> None:
+    from endosim.preview import contact_sheet
+    path = contact_sheet(args.path, args.output, frames=args.frames)
+    print(f"wrote {path}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="endosim", description=(
+        "Synthetic endoscope sequences of a procedural stomach with exact depth, pose and intrinsics."))
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("render", help="render one sequence", description=(
+        "Render one sequence (sequence format v1). Re-running the same command resumes an "
+        "interrupted render; a folder made with another config is refused unless --overwrite."))
+    r.add_argument("--n", type=int, default=500, help="number of frames (default 500)")
+    r.add_argument("--out", help="output folder (default out/<scene>_seed<seed>)")
+    r.add_argument("--seed", type=int, default=1, help="subject and trajectory seed (default 1)")
+    _scene_args(r)
+    r.set_defaults(func=cmd_render)
+
+    d = sub.add_parser("dataset", help="render one sequence per subject", description=(
+        "Render subject_1 ... subject_K, each a different stomach (seed + k). With --shard I/N "
+        "only subjects k with (k - 1) %% N == I are rendered, so N array jobs running the same "
+        "command build one dataset without coordination."))
+    d.add_argument("--subjects", type=int, default=6, help="number of subjects (default 6)")
+    d.add_argument("--n", type=int, default=500, help="frames per subject (default 500)")
+    d.add_argument("--out", required=True, help="dataset folder")
+    d.add_argument("--seed", type=int, default=0, help="subject k gets seed + k (default 0)")
+    d.add_argument("--workers", type=int, default=1, help="parallel render processes (default 1)")
+    d.add_argument("--shard", type=_shard, metavar="I/N", help="render only shard I of N (0-based)")
+    _scene_args(d)
+    d.set_defaults(func=cmd_dataset)
+
+    i = sub.add_parser("info", help="validate a sequence or dataset and summarise it")
+    i.add_argument("path")
+    i.add_argument("--shallow", action="store_true", help="check meta and poses only, open no frame")
+    i.set_defaults(func=cmd_info)
+
+    v = sub.add_parser("preview", help="contact sheet of frames beside colour-mapped depth")
+    v.add_argument("path", help="sequence folder")
+    v.add_argument("-o", "--output", default="sheet.png", help="PNG to write (default sheet.png)")
+    v.add_argument("--frames", type=int, default=6, help="frames on the sheet (default 6)")
+    v.set_defaults(func=cmd_preview)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except EndosimError as e:
+        print(f"endosim: error: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"endosim: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("endosim: interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
