@@ -1,0 +1,34 @@
+"""Shared fixtures: small scene configs and short rendered sequences (rendered once per run)."""
+
+from __future__ import annotations
+
+import pytest
+
+from endosim import config
+
+
+def small_config(scene: str = "stomach", width: int = 64, height: int = 56, spp: int = 2):
+    """The scene with a coarse mesh and texture and a tiny image: seconds to render."""
+    cfg = config.load(scene)
+    cfg = config.replace(cfg, "anatomy", rings=160, segments=72)
+    cfg = config.replace(cfg, "texture", width=256, height=128)
+    cfg = config.replace(cfg, "camera", width=width, height=height)
+    return config.replace(cfg, "render", spp=spp)
+
+
+@pytest.fixture(scope="session")
+def flat_sequence(tmp_path_factory):
+    """8 frames of stomach_flat at 288 x 256 with the scene's own mesh and texture."""
+    from sim.generate import generate_sequence
+    out = tmp_path_factory.mktemp("flat") / "seq"
+    generate_sequence(config.load("stomach_flat"), 3, out, 8, progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def spot_sequence(tmp_path_factory):
+    """8 frames of the default spotlight scene at 288 x 256 (same subject seed as flat)."""
+    from sim.generate import generate_sequence
+    out = tmp_path_factory.mktemp("spot") / "seq"
+    generate_sequence(config.load("stomach"), 3, out, 8, progress=False)
+    return out
