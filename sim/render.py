@@ -152,10 +152,10 @@ class Renderer:
         self.params = mi.traverse(self.scene)
         self._movable = [k for k in ("camera.to_world", "spot.to_world") if k in self.params]
         # Pixel-centre rays in the camera frame: unit directions and the z of each unit vector.
-        rays = camera.pixel_rays(self.K, width, height).reshape(-1, 3)
-        norm = np.linalg.norm(rays, axis=1, keepdims=True)
-        self._unit_dirs = rays / norm
-        self._z_per_length = (1.0 / norm[:, 0]).astype(np.float64)
+        self._pixel_rays = camera.pixel_rays(self.K, width, height).reshape(-1, 3)
+        norm = np.linalg.norm(self._pixel_rays, axis=1, keepdims=True)
+        self._unit_dirs = self._pixel_rays / norm
+        self._z_per_length = 1.0 / norm[:, 0]
 
     def _make_mesh(self, mesh: MeshData, surface: dict):
         mi = self._mi
@@ -165,9 +165,11 @@ class Renderer:
         m = mi.Mesh("wall", len(mesh.vertices), len(mesh.faces), props=props,
                     has_vertex_normals=True, has_vertex_texcoords=True)
         p = mi.traverse(m)
-        p["vertex_positions"] = mi.Float(np.asarray(mesh.vertices, np.float32).ravel())
-        p["faces"] = mi.UInt32(np.asarray(mesh.faces, np.uint32).ravel())
-        p["vertex_texcoords"] = mi.Float(np.asarray(mesh.uv, np.float32).ravel())
+        # buffer types differ between variants (llvm: Float, scalar: ArrayXf): ask the mesh
+        for key, data in (("vertex_positions", np.asarray(mesh.vertices, np.float32)),
+                          ("faces", np.asarray(mesh.faces, np.uint32)),
+                          ("vertex_texcoords", np.asarray(mesh.uv, np.float32))):
+            p[key] = type(p[key])(data.ravel())
         p.update()
         m.recompute_vertex_normals()   # smooth shading; depth uses the flat triangles
         return m
@@ -193,27 +195,42 @@ class Renderer:
 
         Casting several frames at once, after their RGB images, is ~2x faster per frame than
         alternating render and depth kernels (they evict each other's caches). A ray that meets
-        a back face (the outside of the wall: a ray slipping through a shared edge, rare in
-        float32) has no valid surface either, so it is 0 too.
+        a back face (the outside of the wall) has no valid surface either, so it is 0 too.
         """
-        mi = self._mi
         poses = np.asarray(poses_world_cam, float)
-        dirs = np.einsum("kij,nj->kni", poses[:, :3, :3], self._unit_dirs).reshape(-1, 3)
-        origin = np.repeat(poses[:, :3, 3], len(self._unit_dirs), axis=0)
-        if mi.variant().startswith("scalar"):
-            t = np.array([self._hit_scalar(o, d) for o, d in zip(origin, dirs)])
-        else:
-            import drjit as dr
-
-            def column(a, k):
-                return mi.Float(np.ascontiguousarray(a[:, k], np.float32))
-            ray = mi.Ray3f(mi.Point3f(*[column(origin, k) for k in range(3)]),
-                           mi.Vector3f(*[column(dirs, k) for k in range(3)]))
-            si = self.scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=True)
-            # one kernel: validity, facing and distance evaluated together
-            t = np.asarray(dr.select(si.is_valid() & (dr.dot(si.n, ray.d) < 0), si.t, 0.0), dtype=np.float64)
-        z = t.reshape(len(poses), -1) * self._z_per_length
+        R, origin = poses[:, :3, :3], poses[:, :3, 3]
+        n = len(self._unit_dirs)
+        t = self._cast(np.repeat(origin, n, axis=0),
+                       np.einsum("kij,nj->kni", R, self._unit_dirs).reshape(-1, 3)).reshape(len(poses), n)
+        z = t * self._z_per_length
+        # A pixel centre exactly on an edge shared by two triangles can slip between them in
+        # float32 (Embree is not watertight). Re-cast those (and any other miss) 1e-3 px away:
+        # a true miss stays 0, and the z error is 1e-3 px times the depth slope.
+        # Two nudges in perpendicular directions, since one could run along the edge.
+        for du, dv in ((1e-3, -0.6e-3), (0.6e-3, 1e-3)):
+            k, i = np.nonzero(z == 0)
+            if not len(i):
+                break
+            nudged = self._pixel_rays[i] + [du / self.K[0, 0], dv / self.K[1, 1], 0.0]
+            length = np.linalg.norm(nudged, axis=1)
+            dirs = np.einsum("mij,mj->mi", R[k], nudged / length[:, None])
+            z[k, i] = self._cast(origin[k], dirs) / length
         return z.astype(np.float32).reshape(len(poses), self.height, self.width)
+
+    def _cast(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """(M,) distance along unit world rays to the first front-facing hit; 0 = miss or back face."""
+        mi = self._mi
+        if mi.variant().startswith("scalar"):
+            return np.array([self._hit_scalar(o, d) for o, d in zip(origins, dirs)])
+        import drjit as dr
+
+        def column(a, k):
+            return mi.Float(np.ascontiguousarray(a[:, k], np.float32))
+        ray = mi.Ray3f(mi.Point3f(*[column(origins, k) for k in range(3)]),
+                       mi.Vector3f(*[column(dirs, k) for k in range(3)]))
+        si = self.scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=True)
+        # one kernel: validity, facing and distance evaluated together
+        return np.asarray(dr.select(si.is_valid() & (dr.dot(si.n, ray.d) < 0), si.t, 0.0), dtype=np.float64)
 
     def _hit_scalar(self, o, d) -> float:
         si = self.scene.ray_intersect(self._mi.Ray3f(o, d))

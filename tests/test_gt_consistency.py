@@ -1,0 +1,67 @@
+"""The rendered ground truth agrees with itself: with flat (viewpoint-independent) lighting,
+warping frame t+1 into frame t with the stored depth of t and the stored poses reproduces
+frame t, and a 1 mm or 1 degree pose error makes it clearly worse."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from endosim import format as fmt
+from warp_numpy import rotation, translation, warp
+
+
+def warp_error(seq, t: int, s: int, perturb: np.ndarray | None = None) -> tuple[float, int]:
+    """Mean absolute error (intensities in [0, 1]) over valid, unoccluded pixels."""
+    T_s_t = np.linalg.inv(seq.poses[s]) @ seq.poses[t]
+    if perturb is not None:
+        T_s_t = perturb @ T_s_t
+    target = seq.rgb(t) / 255.0
+    warped, valid = warp(seq.rgb(s) / 255.0, seq.depth(t), T_s_t, seq.K, depth_s=seq.depth(s))
+    return float(np.abs(warped - target)[valid].mean()), int(valid.sum())
+
+
+PERTURBATIONS = {
+    "+1mm x": translation([1, 0, 0]), "-1mm x": translation([-1, 0, 0]),
+    "+1mm z": translation([0, 0, 1]), "-1mm y": translation([0, -1, 0]),
+    "+1deg y": rotation([0, 1, 0], 1.0), "-1deg y": rotation([0, 1, 0], -1.0),
+    "+1deg x": rotation([1, 0, 0], 1.0), "-1deg z": rotation([0, 0, 1], -1.0),
+}
+
+
+def test_flat_warp_reproduces_the_next_frame(flat_sequence):
+    seq = fmt.read_sequence(flat_sequence)
+    h, w = seq.height, seq.width
+    for t in range(len(seq) - 1):
+        err, n = warp_error(seq, t, t + 1)
+        assert n > 0.5 * h * w, f"frame {t}: only {n} valid pixels"
+        assert err < 0.02, f"frame {t} <- {t + 1}: mean abs error {err:.4f}"
+
+
+@pytest.mark.parametrize("name", sorted(PERTURBATIONS))
+def test_pose_error_makes_the_warp_worse(flat_sequence, name):
+    seq = fmt.read_sequence(flat_sequence)
+    exact, _ = warp_error(seq, 2, 3)
+    wrong, _ = warp_error(seq, 2, 3, PERTURBATIONS[name])
+    assert wrong > 1.5 * exact, f"{name}: {wrong:.4f} vs exact {exact:.4f}"
+
+
+def test_scaled_depth_makes_the_warp_worse(flat_sequence):
+    seq = fmt.read_sequence(flat_sequence)
+    T_s_t = np.linalg.inv(seq.poses[4]) @ seq.poses[3]
+    target, src = seq.rgb(3) / 255.0, seq.rgb(4) / 255.0
+    errors = {}
+    for scale in (0.9, 1.0, 1.1):
+        warped, valid = warp(src, seq.depth(3) * scale, T_s_t, seq.K)
+        errors[scale] = np.abs(warped - target)[valid].mean()
+    assert errors[1.0] < errors[0.9] and errors[1.0] < errors[1.1], errors
+
+
+def test_transposed_pose_convention_is_wrong(flat_sequence):
+    """Using inv(P_t) @ P_s (the other direction) instead of inv(P_s) @ P_t must fail."""
+    seq = fmt.read_sequence(flat_sequence)
+    right, _ = warp_error(seq, 2, 3)
+    T_wrong = np.linalg.inv(seq.poses[2]) @ seq.poses[3]
+    target = seq.rgb(2) / 255.0
+    warped, valid = warp(seq.rgb(3) / 255.0, seq.depth(2), T_wrong, seq.K)
+    assert np.abs(warped - target)[valid].mean() > 1.5 * right
