@@ -156,7 +156,7 @@ def make_stomach(cfg: AnatomyConfig, rng: np.random.Generator) -> Stomach:
     # Arc lengths of the rings: the body tube uniformly, then each end dome closed by
     # rings whose radius falls as a quarter circle (sampled in angle, so the pole is fine).
     n_cap = max(8, cfg.rings // 12)
-    n_body = cfg.rings - 2 * n_cap
+    n_body = cfg.rings - 2 * n_cap + 2          # its two end rings are where the domes start
     s_body = np.linspace(0.0, L, n_body)
     radius_body = _radius_profile(cfg, s_body, rng)
     r0, r1 = radius_body[0], radius_body[-1]

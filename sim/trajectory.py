@@ -6,8 +6,9 @@ part of the lumen, and looks around (yaw, pitch, roll) while staying roughly aim
 centreline, the way an endoscopist surveys the stomach. All motion is a sum of a few smooth
 sinusoids drawn from the seed, so position and orientation are smooth in time.
 
-With the default scene at 30 fps the per-frame motion is about 0-1.5 mm of translation and
-0-1.5 degrees of rotation (`motion_stats` measures it; a test pins the ranges). The camera centre
+With the default scene at 30 fps the per-frame motion is 0-1 mm of translation (mean about
+0.33 mm, i.e. 10 mm/s; peaks of 0.55-0.75 mm) and 0-2 degrees of rotation (mean about 0.75);
+`motion_stats` measures it, meta.json records it, and a test pins the ranges. The camera centre
 never comes closer to the wall than `wall_margin_mm`: the lateral drift is shrunk wherever the
 distance to the mesh says it would.
 """
