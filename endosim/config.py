@@ -147,12 +147,52 @@ def _resolve(path: Path, seen: tuple[Path, ...] = ()) -> dict:
     root = scene_path(ROOT_PRESET).resolve()
     if base_name is None and path.resolve() == root:
         return data
+    if base_name is not None and not isinstance(base_name, str):
+        raise ConfigError(f"{path}: 'base' must be a preset name or a .toml path, got {base_name!r}")
+    if base_name and base_name.endswith(".toml") and not Path(base_name).is_absolute():
+        base_name = str(path.parent / base_name)      # relative to the file that names it
     base = _resolve(scene_path(base_name or ROOT_PRESET), seen + (path.resolve(),))
     return _merge(base, data)
 
 
 def _as_tuple(v: Any) -> Any:
     return tuple(_as_tuple(x) for x in v) if isinstance(v, list) else v
+
+
+def _check_type(value: Any, annotation: str, where: str) -> None:
+    """TOML values against the dataclass annotations (strings, as `from __future__` keeps them):
+    int, float (an int is fine), str, and tuples of those."""
+    def fits(v, ann: str) -> bool:
+        ann = ann.strip()
+        if ann == "int":
+            return isinstance(v, int) and not isinstance(v, bool)
+        if ann == "float":
+            return isinstance(v, (int, float)) and not isinstance(v, bool)
+        if ann == "str":
+            return isinstance(v, str)
+        if ann.startswith("tuple["):
+            inner = ann[len("tuple["):-1]
+            if not isinstance(v, (list, tuple)):
+                return False
+            if inner.endswith(", ..."):
+                return all(fits(x, inner[:-len(", ...")]) for x in v)
+            parts = _split_top(inner)
+            return len(v) == len(parts) and all(fits(x, a) for x, a in zip(v, parts))
+        return True
+    if not fits(value, annotation):
+        raise ConfigError(f"{where} must be {annotation}, got {value!r}")
+
+
+def _split_top(text: str) -> list[str]:
+    """'float, tuple[int, int]' -> ['float', 'tuple[int, int]'] (commas at bracket depth 0)."""
+    parts, depth, start = [], 0, 0
+    for i, ch in enumerate(text):
+        depth += ch == "["
+        depth -= ch == "]"
+        if ch == "," and depth == 0:
+            parts.append(text[start:i])
+            start = i + 1
+    return parts + [text[start:]]
 
 
 def from_dict(data: dict, source: str = "<config>", name: str | None = None) -> SceneConfig:
@@ -166,6 +206,8 @@ def from_dict(data: dict, source: str = "<config>", name: str | None = None) -> 
     sections = {}
     for sec, cls in _SECTION_TYPES.items():
         given = data.get(sec, {})
+        if not isinstance(given, dict):
+            raise ConfigError(f"{source}: [{sec}] must be a table of keys, got {given!r}")
         valid = [f.name for f in fields(cls)]
         bad = sorted(set(given) - set(valid))
         if bad:
@@ -174,6 +216,8 @@ def from_dict(data: dict, source: str = "<config>", name: str | None = None) -> 
         missing = [k for k in valid if k not in given]
         if missing:
             raise ConfigError(f"{source}: missing key(s) in [{sec}]: {', '.join(missing)}")
+        for f in fields(cls):
+            _check_type(given[f.name], f.type, f"{source}: {sec}.{f.name}")
         sections[sec] = cls(**{k: _as_tuple(given[k]) for k in valid})
     cfg = SceneConfig(name=name, **sections)
     check(cfg, source)

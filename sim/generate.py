@@ -75,13 +75,16 @@ def _prepare_folder(out: Path, wanted: dict, overwrite: bool) -> bool:
     if not out.exists() or not any(out.iterdir()):
         return False
     marker = out / fmt.INCOMPLETE_MARKER
-    if marker.exists():
-        existing = fmt.read_incomplete_marker(out)
-    elif fmt.is_sequence(out):
-        existing = fingerprint_of_meta(fmt.read_meta(out))
-    else:
+    if not (marker.exists() or fmt.is_sequence(out)):
         raise EndosimError(f"{out}: folder is not empty and holds no endosim sequence; "
                            "choose another --out")
+    try:
+        existing = (fmt.read_incomplete_marker(out) if marker.exists()
+                    else fingerprint_of_meta(fmt.read_meta(out)))
+    except fmt.FormatError:
+        if not overwrite:
+            raise
+        existing = None                                    # damaged: --overwrite replaces it
     if existing == wanted:
         return not marker.exists()
     if not overwrite:

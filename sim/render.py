@@ -96,6 +96,24 @@ class MeshData:
     uv: np.ndarray
 
 
+def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) float32 unit vertex normals for smooth shading: area-weighted face normals,
+    shared by vertices at the same position (so a texture seam shades without a crease).
+
+    Computed here rather than by Mitsuba's recompute_vertex_normals(), whose parallel sum
+    differs in the last bits from build to build and made spotlit images non-deterministic.
+    """
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces)
+    face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])   # length = 2 * area
+    _, group = np.unique(v, axis=0, return_inverse=True)
+    group = group.ravel()
+    acc = np.zeros((group.max() + 1, 3))
+    np.add.at(acc, group[f].ravel(), np.repeat(face_n, 3, axis=0))
+    n = acc[group]
+    return (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)).astype(np.float32)
+
+
 class Renderer:
     """One scene, many viewpoints. Poses are OpenCV camera-to-world 4x4 matrices in mm."""
 
@@ -168,10 +186,10 @@ class Renderer:
         # buffer types differ between variants (llvm: Float, scalar: ArrayXf): ask the mesh
         for key, data in (("vertex_positions", np.asarray(mesh.vertices, np.float32)),
                           ("faces", np.asarray(mesh.faces, np.uint32)),
-                          ("vertex_texcoords", np.asarray(mesh.uv, np.float32))):
+                          ("vertex_texcoords", np.asarray(mesh.uv, np.float32)),
+                          ("vertex_normals", smooth_normals(mesh.vertices, mesh.faces))):
             p[key] = type(p[key])(data.ravel())
         p.update()
-        m.recompute_vertex_normals()   # smooth shading; depth uses the flat triangles
         return m
 
     def set_pose(self, pose_world_cam: np.ndarray) -> None:
