@@ -10,6 +10,7 @@ mistakes a partial sequence for a whole one.
 from __future__ import annotations
 
 import shutil
+from concurrent.futures import ThreadPoolExecutor
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -114,7 +115,7 @@ def choose_exposure(renderer, poses: np.ndarray, cfg: config.SceneConfig, seed: 
     lum = []
     for i in probes:
         renderer.set_pose(poses[i])
-        img = renderer.rgb(seed=frame_seed(seed, int(i), stream=1), spp=4)
+        img = renderer.rgb(seed=frame_seed(seed, int(i), stream=1), spp=1)   # only AA differs
         lum.append(img @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32))
     level = np.percentile(np.concatenate([x.ravel() for x in lum]), cfg.render.exposure_percentile)
     return float(cfg.render.exposure_level / max(level, 1e-12))
@@ -156,17 +157,29 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
             if not (fmt.rgb_path(out, i).exists() and fmt.depth_path(out, i).exists())]
     render_seconds = 0.0
     bar = _progress(len(todo), progress, f"render {out.name}")
-    # Frames go in chunks: RGB of the chunk, then its depth in one ray cast, then the files.
-    for chunk in np.array_split(todo, max(1, -(-len(todo) // CHUNK))):
-        images = []
-        for i in chunk:
-            renderer.set_pose(poses[i])
-            t0 = time.perf_counter()
-            images.append(renderer.rgb(seed=frame_seed(seed, i)))
-            render_seconds += time.perf_counter() - t0
-        for i, linear, depth in zip(chunk, images, renderer.depths(poses[chunk])):
-            fmt.write_depth(out, i, depth)
-            fmt.write_rgb(out, i, srgb_encode(linear * exposure))
+
+    def write(i, linear, depth):
+        fmt.write_depth(out, i, depth)
+        fmt.write_rgb(out, i, srgb_encode(linear * exposure))
+
+    # Frames go in chunks: RGB of the chunk, then its depth in one ray cast; the files are
+    # written by a second thread while the next chunk renders.
+    with ThreadPoolExecutor(1) as writer:
+        pending = []
+        for chunk in np.array_split(todo, max(1, -(-len(todo) // CHUNK))):
+            images = []
+            for i in chunk:
+                renderer.set_pose(poses[i])
+                t0 = time.perf_counter()
+                images.append(renderer.rgb(seed=frame_seed(seed, i)))
+                render_seconds += time.perf_counter() - t0
+            for job in pending:
+                job.result()
+                bar.update(1)
+            pending = [writer.submit(write, i, linear, depth)
+                       for i, linear, depth in zip(chunk, images, renderer.depths(poses[chunk]))]
+        for job in pending:
+            job.result()
             bar.update(1)
     bar.close()
 

@@ -106,10 +106,11 @@ def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces)
     face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])   # length = 2 * area
-    _, group = np.unique(v, axis=0, return_inverse=True)
-    group = group.ravel()
-    acc = np.zeros((group.max() + 1, 3))
-    np.add.at(acc, group[f].ravel(), np.repeat(face_n, 3, axis=0))
+    rows = np.ascontiguousarray(v).view(np.dtype((np.void, 3 * v.dtype.itemsize))).ravel()
+    _, group = np.unique(rows, return_inverse=True)          # same position -> same group
+    corners = group[f].ravel()
+    acc = np.stack([np.bincount(corners, weights=np.repeat(face_n[:, k], 3), minlength=group.max() + 1)
+                    for k in range(3)], axis=1)
     n = acc[group]
     return (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)).astype(np.float32)
 
@@ -219,7 +220,7 @@ class Renderer:
         R, origin = poses[:, :3, :3], poses[:, :3, 3]
         n = len(self._unit_dirs)
         t = self._cast(np.repeat(origin, n, axis=0),
-                       np.einsum("kij,nj->kni", R, self._unit_dirs).reshape(-1, 3)).reshape(len(poses), n)
+                       (self._unit_dirs @ R.transpose(0, 2, 1)).reshape(-1, 3)).reshape(len(poses), n)
         z = t * self._z_per_length
         # A pixel centre exactly on an edge shared by two triangles can slip between them in
         # float32 (Embree is not watertight). Re-cast those (and any other miss) 1e-3 px away:
@@ -231,7 +232,7 @@ class Renderer:
                 break
             nudged = self._pixel_rays[i] + [du / self.K[0, 0], dv / self.K[1, 1], 0.0]
             length = np.linalg.norm(nudged, axis=1)
-            dirs = np.einsum("mij,mj->mi", R[k], nudged / length[:, None])
+            dirs = (R[k] @ (nudged / length[:, None])[:, :, None])[:, :, 0]
             z[k, i] = self._cast(origin[k], dirs) / length
         return z.astype(np.float32).reshape(len(poses), self.height, self.width)
 

@@ -195,3 +195,14 @@ def test_fallback_to_scalar_variant_warns_and_still_renders_depth():
     assert float(lines[1]) == pytest.approx(12.0, rel=1e-5) and float(lines[2]) == pytest.approx(12.0, rel=1e-5)
     warning = [line for line in out.stderr.splitlines() if "scalar_rgb" in line]
     assert len(warning) == 1 and "apt-get install libllvm19" in warning[0]
+
+
+def test_smooth_normals_of_a_sphere_point_outwards_and_share_seams():
+    sphere = trimesh.creation.uv_sphere(radius=5.0, count=[16, 24])   # has duplicated seam vertices
+    n = render.smooth_normals(sphere.vertices, sphere.faces)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, rtol=1e-6)
+    radial = sphere.vertices / np.linalg.norm(sphere.vertices, axis=1, keepdims=True)
+    assert (n * radial).sum(axis=1).min() > 0.99
+    # vertices at the same position get the same normal
+    _, first, group = np.unique(np.round(sphere.vertices, 9), axis=0, return_index=True, return_inverse=True)
+    np.testing.assert_array_equal(n, n[first][group.ravel()])
