@@ -158,14 +158,16 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
     render_seconds = 0.0
     bar = _progress(len(todo), progress, f"render {out.name}")
 
-    def write(i, linear, depth):
-        fmt.write_depth(out, i, depth)
-        fmt.write_rgb(out, i, srgb_encode(linear * exposure))
+    def write(chunk, images, depths):
+        for i, linear, depth in zip(chunk, images, depths):   # stops at the first failure
+            fmt.write_depth(out, i, depth)
+            fmt.write_rgb(out, i, srgb_encode(linear * exposure))
+        return len(chunk)
 
-    # Frames go in chunks: RGB of the chunk, then its depth in one ray cast; the files are
-    # written by a second thread while the next chunk renders.
+    # Frames go in chunks: the RGB images of a chunk, then their depth in one ray cast; a second
+    # thread writes the chunk's files while the next chunk renders.
     with ThreadPoolExecutor(1) as writer:
-        pending = []
+        pending = None
         for chunk in np.array_split(todo, max(1, -(-len(todo) // CHUNK))):
             images = []
             for i in chunk:
@@ -173,14 +175,11 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
                 t0 = time.perf_counter()
                 images.append(renderer.rgb(seed=frame_seed(seed, i)))
                 render_seconds += time.perf_counter() - t0
-            for job in pending:
-                job.result()
-                bar.update(1)
-            pending = [writer.submit(write, i, linear, depth)
-                       for i, linear, depth in zip(chunk, images, renderer.depths(poses[chunk]))]
-        for job in pending:
-            job.result()
-            bar.update(1)
+            if pending:
+                bar.update(pending.result())      # re-raises a failed write here
+            pending = writer.submit(write, chunk, images, renderer.depths(poses[chunk]))
+        if pending:
+            bar.update(pending.result())
     bar.close()
 
     light = {"mode": cfg.light.mode, "exposure": exposure, "spp": cfg.render.spp,
