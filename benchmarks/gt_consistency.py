@@ -42,12 +42,13 @@ def main() -> None:
     cases = {"true pose": None, "1 mm (x)": translation([1, 0, 0]), "1 mm (z)": translation([0, 0, 1]),
              "1 deg (yaw)": rotation([0, 1, 0], 1.0), "1 deg (roll)": rotation([0, 0, 1], 1.0)}
     with tempfile.TemporaryDirectory() as tmp:
-        print(f"{'scene':14s}" + "".join(f"{c:>14s}" for c in cases))
+        print(f"{'scene':14s}{'mean level':>12s}" + "".join(f"{c:>14s}" for c in cases))
         for scene in ("stomach_flat", "stomach"):
             out = Path(tmp) / scene
             generate_sequence(config.load(scene), args.seed, out, args.frames, progress=False)
             seq = fmt.read_sequence(out)
-            print(f"{scene:14s}" + "".join(f"{mean_error(seq, p):14.4f}" for p in cases.values()))
+            level = np.mean([seq.rgb(i).mean() / 255 for i in range(len(seq))])
+            print(f"{scene:14s}{level:12.3f}" + "".join(f"{mean_error(seq, p):14.4f}" for p in cases.values()))
 
 
 if __name__ == "__main__":

@@ -39,10 +39,8 @@ def main() -> None:
         whole = time.perf_counter() - t0
 
         from endosim import config, format as fmt
-        from sim import camera, render
-        from sim.anatomy import make_stomach
-        from sim.generate import frame_seed
-        from sim.texture import make_albedo
+        from sim import render
+        from sim.generate import build_subject, frame_seed, make_renderer
         cfg = config.load(args.scene)
         if args.spp:
             cfg = config.replace(cfg, "render", spp=args.spp)
@@ -50,16 +48,9 @@ def main() -> None:
             w, h = (int(x) for x in args.size.split("x"))
             cfg = config.replace(cfg, "camera", width=w, height=h)
         seq = fmt.read_sequence(out)
-        # the same stomach and texture as the command (same draws from the same seed)
-        rng = np.random.default_rng(args.seed)
-        st = make_stomach(cfg.anatomy, rng)
-        circumference = 2 * np.pi * float(np.median(st.wall_min))
-        length = float(st.arc[-1] - st.arc[0])
-        albedo = make_albedo(cfg.texture, rng, (circumference / cfg.texture.height, length / cfg.texture.width))
-        cam = cfg.camera
-        r = render.Renderer(render.MeshData(st.vertices, st.faces, st.uv), albedo,
-                            camera.intrinsics(cam.width, cam.height, cam.fov_deg),
-                            cam.width, cam.height, cfg.light, cfg.render)
+        subject = build_subject(cfg, args.seed, args.n)      # the same draws as the command
+        assert np.allclose(subject.poses, seq.poses, atol=1e-9)   # poses.txt is text
+        r = make_renderer(cfg, subject)
         r.set_pose(seq.poses[0])
         r.rgb(seed=0)                                   # JIT compilation, as the command pays once
         bare = 0.0
@@ -70,6 +61,7 @@ def main() -> None:
             bare += time.perf_counter() - t
 
     n = args.n
+    cam, st, albedo = cfg.camera, subject.stomach, subject.albedo
     print(f"scene {args.scene}, {n} frames, {cam.width}x{cam.height}, {cfg.render.spp} spp, "
           f"variant {render.variant()}, mesh {len(st.faces)} faces, texture {albedo.shape[1]}x{albedo.shape[0]}")
     print(f"endosim render (whole command): {whole:7.2f} s  {n / whole:6.2f} frames/s")

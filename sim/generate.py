@@ -20,7 +20,7 @@ import numpy as np
 import endosim
 from endosim import EndosimError, config, format as fmt
 from sim import camera
-from sim.anatomy import make_stomach
+from sim.anatomy import Stomach, make_stomach
 from sim.texture import make_albedo
 from sim.trajectory import make_trajectory, motion_stats
 
@@ -105,19 +105,50 @@ def fingerprint_of_meta(meta: dict) -> dict:
             "format_version": meta.get("version")}
 
 
+@dataclass(frozen=True)
+class Subject:
+    """Everything drawn from one seed: the stomach, its albedo, the endoscope path, K."""
+    stomach: Stomach
+    albedo: np.ndarray
+    timestamps: np.ndarray
+    poses: np.ndarray
+    K: np.ndarray
+
+
+def build_subject(cfg: config.SceneConfig, seed: int, frames: int) -> Subject:
+    """Stomach, texture and trajectory, drawn in this fixed order from one Generator."""
+    rng = np.random.default_rng(seed)
+    stomach = make_stomach(cfg.anatomy, rng)
+    # texel size on the wall, so that texture features come out in millimetres
+    circumference = 2 * np.pi * float(np.median(stomach.wall_min))
+    length = float(stomach.arc[-1] - stomach.arc[0])
+    albedo = make_albedo(cfg.texture, rng, (circumference / cfg.texture.height, length / cfg.texture.width))
+    timestamps, poses = make_trajectory(cfg.trajectory, stomach, frames, rng)
+    cam = cfg.camera
+    return Subject(stomach, albedo, timestamps, poses, camera.intrinsics(cam.width, cam.height, cam.fov_deg))
+
+
+def make_renderer(cfg: config.SceneConfig, subject: Subject):
+    from sim import render
+    st, cam = subject.stomach, cfg.camera
+    return render.Renderer(render.MeshData(st.vertices, st.faces, st.uv), subject.albedo, subject.K,
+                           cam.width, cam.height, cfg.light, cfg.render)
+
+
 def choose_exposure(renderer, poses: np.ndarray, cfg: config.SceneConfig, seed: int) -> float:
-    """One exposure for the whole sequence: the chosen luminance percentile over a few probe
-    frames maps to exposure_level, so frames are neither black nor clipped. Flat lighting
-    shows the albedo itself (always < 1), so it keeps exposure 1."""
+    """One exposure for the whole sequence: the chosen percentile of the brightest channel over
+    a few probe frames maps to exposure_level, so frames are neither black nor clipped. (Not
+    luminance: the mucosa is red, and a luminance-based exposure clips the red channel.) Flat
+    lighting shows the albedo itself (always < 1), so it keeps exposure 1."""
     if cfg.light.mode == "flat":
         return 1.0
     probes = np.unique(np.linspace(0, len(poses) - 1, min(8, len(poses))).astype(int))
-    lum = []
+    brightest = []
     for i in probes:
         renderer.set_pose(poses[i])
         img = renderer.rgb(seed=frame_seed(seed, int(i), stream=1), spp=1)   # only AA differs
-        lum.append(img @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32))
-    level = np.percentile(np.concatenate([x.ravel() for x in lum]), cfg.render.exposure_percentile)
+        brightest.append(img.max(axis=2).ravel())
+    level = np.percentile(np.concatenate(brightest), cfg.render.exposure_percentile)
     return float(cfg.render.exposure_level / max(level, 1e-12))
 
 
@@ -138,20 +169,13 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
     except OSError as e:
         raise EndosimError(f"{out}: cannot write there ({e.strerror})") from None
 
-    rng = np.random.default_rng(seed)
-    stomach = make_stomach(cfg.anatomy, rng)
-    circumference = 2 * np.pi * float(np.median(stomach.wall_min))
-    length = float(stomach.arc[-1] - stomach.arc[0])
-    albedo = make_albedo(cfg.texture, rng, (circumference / cfg.texture.height, length / cfg.texture.width))
-    timestamps, poses = make_trajectory(cfg.trajectory, stomach, frames, rng)
-    cam = cfg.camera
-    K = camera.intrinsics(cam.width, cam.height, cam.fov_deg)
+    subject = build_subject(cfg, seed, frames)
+    poses, K = subject.poses, subject.K
     if not (out / fmt.MESH_FILE).exists():
-        fmt.write_mesh(out, stomach.vertices, stomach.faces, stomach.uv)
-    fmt.write_poses(out, timestamps, poses)
+        fmt.write_mesh(out, subject.stomach.vertices, subject.stomach.faces, subject.stomach.uv)
+    fmt.write_poses(out, subject.timestamps, poses)
 
-    renderer = render.Renderer(render.MeshData(stomach.vertices, stomach.faces, stomach.uv), albedo,
-                               K, cam.width, cam.height, cfg.light, cfg.render)
+    renderer = make_renderer(cfg, subject)
     exposure = choose_exposure(renderer, poses, cfg, seed)
     todo = [i for i in range(frames)
             if not (fmt.rgb_path(out, i).exists() and fmt.depth_path(out, i).exists())]
@@ -182,14 +206,17 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
             bar.update(pending.result())
     bar.close()
 
-    light = {"mode": cfg.light.mode, "exposure": exposure, "spp": cfg.render.spp,
-             "position": "camera centre", "direction": "optical axis (+z)"}
+    light = {"mode": cfg.light.mode, "exposure": exposure, "spp": cfg.render.spp}
     if cfg.light.mode == "spot":
-        light.update(intensity=cfg.light.intensity, cutoff_deg=cfg.light.cutoff_deg,
+        light.update(position="camera centre", direction="optical axis (+z)",
+                     intensity=cfg.light.intensity, cutoff_deg=cfg.light.cutoff_deg,
                      beam_width_deg=cfg.light.beam_width_deg)
+    else:
+        light.update(description="the wall emits its own albedo; nothing else lights it")
     source = {"generator": f"endosim {endosim.__version__}", "seed": int(seed),
               "config": wanted["config"], "versions": _versions(render),
               "motion": motion_stats(poses)}
+    cam = cfg.camera
     meta = fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
                          fps=cfg.trajectory.fps, light=light, source=source)
     fmt.write_meta(out, meta)

@@ -1,0 +1,58 @@
+"""A rendered sequence carries its own truth: mesh.ply re-derives the stored depth, exposure
+keeps frames neither black nor clipped, and the optional wet layer changes the shading."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from endosim import config, format as fmt
+from sim import render
+
+
+def test_mesh_ply_re_derives_the_stored_depth(flat_sequence):
+    """Anyone can ray-cast mesh.ply (world frame, mm) with the stored poses and K and get the
+    stored depth back."""
+    seq = fmt.read_sequence(flat_sequence)
+    mesh = trimesh.load(seq.mesh_path, process=False)
+    cfg = config.load("stomach_flat")
+    r = render.Renderer(render.MeshData(mesh.vertices, mesh.faces, np.zeros((len(mesh.vertices), 2))),
+                        np.full((2, 2, 3), 0.5, np.float32), seq.K, seq.width, seq.height,
+                        cfg.light, cfg.render)
+    again = r.depths(seq.poses)
+    for i in range(len(seq)):
+        stored = seq.depth(i)
+        assert (stored > 0).mean() > 0.999              # a closed stomach: every pixel sees wall
+        np.testing.assert_allclose(again[i], stored, rtol=1e-6)
+
+
+def test_exposure_keeps_frames_neither_black_nor_clipped(spot_sequence):
+    seq = fmt.read_sequence(spot_sequence)
+    assert seq.meta["light"]["exposure"] > 0
+    for i in range(len(seq)):
+        rgb = seq.rgb(i)
+        assert (rgb == 255).any(axis=2).mean() < 0.01, f"frame {i}: clipped"
+        assert rgb.mean() / 255 > 0.1, f"frame {i}: nearly black"
+
+
+def test_flat_frames_show_the_albedo_unexposed(flat_sequence):
+    seq = fmt.read_sequence(flat_sequence)
+    assert seq.meta["light"]["exposure"] == 1.0
+    assert seq.rgb(0).max() < 255                         # albedo <= 0.95 never clips
+
+
+def test_wet_layer_changes_the_spotlit_image():
+    cfg = config.load("stomach")
+    plane = np.array([[-80, -80, 30], [80, -80, 30], [80, 80, 30], [-80, 80, 30.0]])
+    mesh = render.MeshData(plane, np.array([[0, 2, 1], [0, 3, 2]]), np.zeros((4, 2)))
+    K = np.array([[40.0, 0, 31.5], [0, 40.0, 23.5], [0, 0, 1]])
+    images = {}
+    for specular in (0.0, 0.5):
+        rc = config.replace(cfg, "render", specular=specular, spp=4).render
+        r = render.Renderer(mesh, np.full((2, 2, 3), 0.5, np.float32), K, 64, 48, cfg.light, rc)
+        r.set_pose(np.eye(4))
+        images[specular] = r.rgb(seed=0).mean(axis=2)
+    wet, dry = images[0.5], images[0.0]
+    # a highlight at the centre, where the view and light directions meet the plane's normal
+    assert wet[24, 32] > 1.2 * dry[24, 32]
+    assert np.abs(wet - dry).mean() > 0.01 * dry.mean()
