@@ -1,0 +1,210 @@
+"""Loss primitives of the paper (Sections II-B and II-C), as plain torch functions.
+
+Equation references are to the paper in shared/paper/ (Widya et al.): pe (eq. 1), the minimum
+reprojection L_p (eq. 3), the automask mu (eq. 4), the edge-aware smoothness L_s (eq. 5), the
+inverse-depth supervision L_dt (eqs. 7a-7c and 8) and the pose supervision L_pose (eq. 9).
+SSIM, the photometric error, the minimum reprojection, the automask and the mean-normalised
+smoothness follow monodepth2 (Godard et al., ICCV 2019); the code here is written from the
+formulas.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+__all__ = [
+    "masked_mean", "ssim", "photometric_error", "min_reprojection", "automask",
+    "smoothness", "inverse_depth_loss", "pose_loss",
+]
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean of x over the entries where mask is true -> scalar.
+
+    Args:
+        x: any shape.
+        mask: bool or 0/1 float, broadcastable to x (e.g. (B, 1, H, W) for (B, C, H, W)).
+            None averages everything.
+    Returns:
+        scalar; 0 when the mask selects nothing. Masked-out entries never enter the sum, so
+        inf or NaN there (e.g. 1/0 disparity) does not poison the result or its gradient.
+    """
+    if mask is None:
+        return x.mean()
+    m = mask.bool().expand_as(x)
+    return torch.where(m, x, torch.zeros_like(x)).sum() / m.sum().clamp(min=1)
+
+
+def ssim(x: torch.Tensor, y: torch.Tensor, c1: float = 0.01 ** 2, c2: float = 0.03 ** 2
+         ) -> torch.Tensor:
+    """SSIM index map with a 3x3 mean window over reflection-padded inputs (as monodepth2).
+
+    ``SSIM = (2 mu_x mu_y + c1)(2 s_xy + c2) / ((mu_x^2 + mu_y^2 + c1)(s_x^2 + s_y^2 + c2))``
+    (Wang et al. 2004) with local means and (biased) variances over each 3x3 window. c1, c2 are
+    the usual (0.01 L)^2, (0.03 L)^2 for intensities of range L = 1.
+
+    Args:
+        x, y: (B, C, H, W).
+    Returns:
+        (B, C, H, W) the SSIM *index*, in [-1, 1], 1 where the windows agree. A loss uses
+        ``clamp((1 - ssim) / 2, 0, 1)`` (see photometric_error).
+    """
+    pad = lambda t: F.pad(t, (1, 1, 1, 1), mode="reflect")   # noqa: E731
+    pool = lambda t: F.avg_pool2d(t, 3, stride=1)            # noqa: E731
+    x, y = pad(x), pad(y)
+    mu_x, mu_y = pool(x), pool(y)
+    var_x = pool(x * x) - mu_x ** 2
+    var_y = pool(y * y) - mu_y ** 2
+    cov_xy = pool(x * y) - mu_x * mu_y
+    num = (2 * mu_x * mu_y + c1) * (2 * cov_xy + c2)
+    den = (mu_x ** 2 + mu_y ** 2 + c1) * (var_x + var_y + c2)
+    return num / den
+
+
+def photometric_error(a: torch.Tensor, b: torch.Tensor, alpha: float = 0.85) -> torch.Tensor:
+    """Per-pixel photometric error pe(A, B) of eq. 1, channel-averaged.
+
+    DESIGN's formula ``alpha/2 * (1 - SSIM) + (1 - alpha) * |a - b|``, computed as
+    ``alpha * clamp((1 - SSIM) / 2, 0, 1) + (1 - alpha) * |a - b|``: the same thing, with the
+    SSIM term clamped to [0, 1] as monodepth2 does (round-off can push SSIM slightly past +-1).
+
+    Args:
+        a, b: (B, C, H, W) images, intensities in [0, 1].
+        alpha: weight of the SSIM term (0.85 in the paper, Sec. III-A).
+    Returns:
+        (B, 1, H, W) error, each term averaged over channels.
+    """
+    l1 = (a - b).abs().mean(1, keepdim=True)
+    ssim_term = ((1 - ssim(a, b)) / 2).clamp(0, 1).mean(1, keepdim=True)
+    return alpha * ssim_term + (1 - alpha) * l1
+
+
+def min_reprojection(errors: list[torch.Tensor], valid: list[torch.Tensor] | None = None
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-pixel minimum of the errors over the source frames (L_p, eq. 3).
+
+    Args:
+        errors: list of (B, 1, H, W), one per source frame (e.g. pe(I_t, I_{t'->t})).
+        valid: optional list of (B, 1, H, W) bool / 0-1 masks, one per source; an invalid
+            source pixel counts as +inf, i.e. it never wins the minimum.
+    Returns:
+        error: (B, 1, H, W) the minimum over the valid sources. Where no source is valid it is 0
+            (not +inf, so that products with a 0 mask and means stay finite).
+        any_valid: (B, 1, H, W) bool, False where no source is valid; all True without masks.
+            Multiply it into the loss mask (e.g. with the automask).
+    """
+    e = torch.stack(errors)                                 # (S, B, 1, H, W)
+    if valid is None:
+        return e.min(0).values, torch.ones_like(e[0], dtype=torch.bool)
+    v = torch.stack([m.bool() for m in valid])
+    best = torch.where(v, e, torch.full_like(e, float("inf"))).min(0).values
+    any_valid = v.any(0)
+    return torch.where(any_valid, best, torch.zeros_like(best)), any_valid
+
+
+def automask(reprojection_min: torch.Tensor, identity_min: torch.Tensor) -> torch.Tensor:
+    """Auto-mask mu of eq. 4 (monodepth2): 1 where warping beats not warping at all.
+
+    ``mu = [min_t' pe(I_t, I_t'->t) < min_t' pe(I_t, I_t')]``. Pixels that look the same in the
+    unwarped source (a static camera, a texture-less region, something moving with the camera)
+    are masked out. Ties count as masked out (strict <); monodepth2 breaks them with tiny random
+    noise instead, which is not needed here.
+
+    Args:
+        reprojection_min, identity_min: (B, 1, H, W), e.g. from min_reprojection.
+    Returns:
+        (B, 1, H, W) float 0/1, no gradient.
+    """
+    return (reprojection_min < identity_min).to(reprojection_min.dtype)
+
+
+def _dx(t: torch.Tensor) -> torch.Tensor:
+    """Forward difference along x (columns): (B, C, H, W) -> (B, C, H, W-1)."""
+    return t[..., :, 1:] - t[..., :, :-1]
+
+
+def _dy(t: torch.Tensor) -> torch.Tensor:
+    """Forward difference along y (rows): (B, C, H, W) -> (B, C, H-1, W)."""
+    return t[..., 1:, :] - t[..., :-1, :]
+
+
+def smoothness(disp: torch.Tensor, img: torch.Tensor) -> torch.Tensor:
+    """Edge-aware smoothness L_s of eq. 5 on the mean-normalised inverse depth -> scalar.
+
+    ``d* = disp / mean_HW(disp)`` (Wang et al. 2018: without it the loss shrinks by shrinking
+    the disparity), then ``mean |dx d*| exp(-mean_c |dx I|) + mean |dy d*| exp(-mean_c |dy I|)``:
+    disparity may change where the image has an edge.
+
+    Args:
+        disp: (B, 1, H, W) inverse depth, positive.
+        img: (B, C, H, W) the target image; gradients averaged over channels.
+    Returns:
+        scalar.
+    """
+    # clamp: only guards an all-zero disparity against 0/0; positive inputs keep exact scale
+    # invariance (monodepth2 adds 1e-7 instead, which breaks it slightly)
+    d = disp / disp.mean(dim=(2, 3), keepdim=True).clamp(min=1e-7)
+    wx = torch.exp(-_dx(img).abs().mean(1, keepdim=True))
+    wy = torch.exp(-_dy(img).abs().mean(1, keepdim=True))
+    return (_dx(d).abs() * wx).mean() + (_dy(d).abs() * wy).mean()
+
+
+def inverse_depth_loss(pred_disp: torch.Tensor, ref_disp: torch.Tensor,
+                       valid: torch.Tensor) -> torch.Tensor:
+    """Inverse-depth supervision L_dt of eqs. 7a-7c and 8 (after Alhashim & Wonka 2018) -> scalar.
+
+    ``L_dt = 1/N sum_i 0.1 |d^ - d| + |dx d^ - dx d| + |dy d^ - dy d| + (1 - SSIM(d^, d)) / 2``
+    with N the number of valid pixels. Only valid data enter: a gradient term only where both
+    pixels of the difference are valid, the SSIM term only where its whole 3x3 window (after
+    reflection padding) is valid. So the prediction at invalid pixels has no effect on the loss,
+    and the reference there may be anything (inf from 1/0 included).
+
+    SSIM uses the same window and constants as the photometric error; c1, c2 assume values of
+    order 1, so the disparity unit matters (e.g. 1/mm vs normalised disparity).
+
+    Args:
+        pred_disp, ref_disp: (B, 1, H, W) inverse depth.
+        valid: (B, 1, H, W) bool / 0-1, where the reference is defined (depth > 0).
+    Returns:
+        scalar.
+    """
+    m = valid.bool()
+    zero = torch.zeros_like(pred_disp)
+    # replace invalid values by a constant first, so nothing non-finite reaches any term
+    p = torch.where(m, pred_disp, zero)
+    r = torch.where(m, ref_disp, zero)
+    n = m.sum().clamp(min=1)
+
+    l1 = torch.where(m, (p - r).abs(), zero).sum()
+    mx = m[..., :, 1:] & m[..., :, :-1]
+    my = m[..., 1:, :] & m[..., :-1, :]
+    gx = (_dx(p) - _dx(r)).abs()
+    gy = (_dy(p) - _dy(r)).abs()
+    grad = (torch.where(mx, gx, torch.zeros_like(gx)).sum()
+            + torch.where(my, gy, torch.zeros_like(gy)).sum())
+    # a pixel's 3x3 window is all valid iff no invalid pixel lies in it
+    invalid = F.pad((~m).to(p.dtype), (1, 1, 1, 1), mode="reflect")
+    window_ok = F.max_pool2d(invalid, 3, stride=1) == 0
+    ssim_term = torch.where(window_ok, (1 - ssim(p, r)) / 2, zero).sum()
+    return (0.1 * l1 + grad + ssim_term) / n
+
+
+def pose_loss(pred_axis_angle: torch.Tensor, pred_translation: torch.Tensor,
+              ref_axis_angle: torch.Tensor, ref_translation: torch.Tensor,
+              zeta: float = 15.0, theta: float = 160.0) -> torch.Tensor:
+    """Direct pose supervision L_pose of eq. 9 for one direction t -> t', batch mean -> scalar.
+
+    ``zeta * ||x^ - x||_2 + theta * ||r^ - r||_2`` with x the translation and r the axis-angle
+    rotation vector of T_{t->t'}; zeta = 15, theta = 160 (Sec. III-A). Eq. 10 sums this over
+    the source frames: call once per direction and add.
+
+    Args:
+        pred_axis_angle, ref_axis_angle: (B, 3) radians.
+        pred_translation, ref_translation: (B, 3) in the data's unit (mm).
+    Returns:
+        scalar.
+    """
+    dx = torch.linalg.vector_norm(pred_translation - ref_translation, dim=-1)
+    dr = torch.linalg.vector_norm(pred_axis_angle - ref_axis_angle, dim=-1)
+    return (zeta * dx + theta * dr).mean()
