@@ -1,0 +1,124 @@
+"""Triplets from sequence folders: normalised units, resizing that keeps pixel centres, and the
+ground truth still consistent after resizing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from endosim import EndosimError
+from endosim import format as fmt
+from train.data import TripletDataset, resize_depth, resize_intrinsics, select_channels
+from warp_numpy import warp
+
+
+def test_resize_intrinsics_by_hand():
+    K = np.array([[100.0, 0, 143.5], [0, 100.0, 127.5], [0, 0, 1]])   # centred 288 x 256
+    K2 = resize_intrinsics(K, (288, 256), (144, 64))
+    # a centred camera stays centred: cx' = (W' - 1) / 2, cy' = (H' - 1) / 2
+    np.testing.assert_allclose(K2, [[50.0, 0, 71.5], [0, 25.0, 31.5], [0, 0, 1]])
+
+
+def test_resize_intrinsics_moves_projections_with_the_pixel_grid():
+    """A point projecting to old pixel coordinate u lands at u' = (u + 0.5) s - 0.5."""
+    K = np.array([[80.0, 0, 40.0], [0, 90.0, 30.0], [0, 0, 1]])
+    K2 = resize_intrinsics(K, (100, 60), (40, 45))
+    X = np.array([3.0, -2.0, 20.0])
+    u, v = (K @ X)[:2] / X[2]
+    u2, v2 = (K2 @ X)[:2] / X[2]
+    assert u2 == pytest.approx((u + 0.5) * 0.4 - 0.5)
+    assert v2 == pytest.approx((v + 0.5) * 0.75 - 0.5)
+
+
+def test_resize_depth_of_a_plane_is_exact_and_edges_are_dropped():
+    # a tilted plane: z linear in u and v, so bilinear interpolation at the new centres is exact
+    u, v = np.meshgrid(np.arange(12.0), np.arange(8.0))
+    z = 20.0 + 0.5 * u + 0.25 * v
+    out = resize_depth(torch.tensor(z, dtype=torch.float32)[None], (6, 4))[0].numpy()
+    u2, v2 = np.meshgrid((np.arange(6) + 0.5) * 2 - 0.5, (np.arange(4) + 0.5) * 2 - 0.5)
+    np.testing.assert_allclose(out, 20.0 + 0.5 * u2 + 0.25 * v2, rtol=1e-6)
+    # a depth step and an invalid pixel: no invented surface in between
+    z[:, 7:] += 30.0              # new column 3 sits at old u = 6.5, across the step
+    z[0, 0] = 0.0
+    out = resize_depth(torch.tensor(z, dtype=torch.float32)[None], (6, 4))[0].numpy()
+    assert out[0, 0] == 0 and (out[:, 3] == 0).all() and (out[:, 2] > 0).all() and (out[:, 4] > 0).all()
+
+
+def test_channels():
+    rgb = torch.rand(3, 4, 5)
+    assert torch.equal(select_channels(rgb, "red"), rgb[:1])
+    assert select_channels(rgb, "gray").shape == (1, 4, 5)
+    assert torch.equal(select_channels(rgb, "rgb"), rgb)
+    with pytest.raises(EndosimError, match="red"):
+        select_channels(rgb, "blue")
+
+
+def test_triplets_carry_the_ground_truth_in_normalised_units(flat_sequence):
+    seq = fmt.read_sequence(flat_sequence)
+    ds = TripletDataset([flat_sequence], channels="rgb")
+    assert len(ds) == len(seq) - 2
+    item = ds[0]                                            # target is frame 1
+    assert item["frame"] == 1
+    s = ds.depth_scale
+    valid = seq.depth(1) > 0
+    # the median over 5 evenly spaced frames of 8: 0, 1, 3, 5, 7
+    assert s == pytest.approx(np.median(np.concatenate([seq.depth(i)[seq.depth(i) > 0]
+                                                        for i in (0, 1, 3, 5, 7)])), rel=1e-6)
+    np.testing.assert_allclose(item["depth"][0].numpy() * s, seq.depth(1), rtol=1e-6)
+    T = np.linalg.inv(seq.poses[0]) @ seq.poses[1]
+    np.testing.assert_allclose(item["T_prev_t"][:3, :3].numpy(), T[:3, :3], atol=1e-6)
+    np.testing.assert_allclose(item["T_prev_t"][:3, 3].numpy() * s, T[:3, 3], atol=1e-4)
+    np.testing.assert_allclose(item["target"].permute(1, 2, 0).numpy(), seq.rgb(1) / 255.0, atol=1e-7)
+    assert valid.mean() > 0.99
+
+
+def test_ground_truth_stays_consistent_after_resizing(flat_sequence):
+    """At half size (and at a non-uniform 3x / 4x reduction) warping next into target with the
+    resized depth, rescaled K and the poses still reproduces the target; the K of the original
+    size does clearly worse. (A principal point off by a fraction of a pixel hardly changes a
+    warp between nearby frames: test_resize_intrinsics_* pin the centres instead.)"""
+    for size in ((144, 128), (96, 64)):
+        ds = TripletDataset([flat_sequence], size=size, channels="rgb")
+        item = ds[2]
+        tgt = item["target"].permute(1, 2, 0).numpy()
+        src = item["next"].permute(1, 2, 0).numpy()
+        depth = item["depth"][0].numpy()
+        T = item["T_next_t"].numpy().astype(np.float64)
+        K = item["K"].numpy().astype(np.float64)
+        warped, valid = warp(src, depth, T, K)
+        good = np.abs(warped - tgt)[valid].mean()
+        assert good < 0.02, (size, good)
+        K_native = ds.sequences[0].K
+        warped, valid = warp(src, depth, T, K_native)
+        assert np.abs(warped - tgt)[valid].mean() > 1.5 * good
+
+
+def test_augmentation_is_the_same_for_the_three_frames(flat_sequence):
+    plain = TripletDataset([flat_sequence], channels="red")[3]
+    aug = TripletDataset([flat_sequence], channels="red", augment=True, seed=5)[3]
+    assert not torch.allclose(plain["target"], aug["target"])
+    # one monotone intensity map for all frames: pixels equal in plain are equal in aug
+    a, b = plain["target"].flatten(), aug["target"].flatten()
+    order = torch.argsort(a)
+    assert (torch.diff(b[order]) >= -1e-6).all()
+    # the next frame goes through the same map: its pixels fall on the target's curve
+    a2, b2 = plain["next"].flatten(), aug["next"].flatten()
+    curve = np.interp(a2.numpy(), a[order].numpy(), b[order].numpy())
+    assert np.abs(curve - b2.numpy()).max() < 0.02
+
+
+def test_too_short_sequence_is_refused(tmp_path, flat_sequence):
+    import shutil
+    short = tmp_path / "short"
+    shutil.copytree(flat_sequence, short)
+    meta = fmt.read_meta(short)
+    meta["frames"] = 2
+    fmt.write_meta(short, meta)
+    ts, poses = fmt.read_poses(short / "poses.txt")
+    fmt.write_poses(short, ts[:2], poses[:2])
+    for i in range(2, 8):
+        fmt.rgb_path(short, i).unlink()
+        fmt.depth_path(short, i).unlink()
+    with pytest.raises(EndosimError, match="3 frames"):
+        TripletDataset([short])

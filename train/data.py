@@ -1,0 +1,161 @@
+"""Triplets (t-1, t, t+1) from sequence folders, for training and checking the losses.
+
+Units: everything geometric leaves here in one normalised unit, `depth_scale` millimetres
+(default: the median valid depth of the given sequences), so that the paper's loss weights and
+the network's depth range mean the same on every dataset. Multiply depths and translations by
+`depth_scale` to get millimetres back.
+
+Resizing keeps DESIGN.md's pixel-centre convention: pixel u' of the resized image covers old
+coordinates around u = (u' + 0.5) / s - 0.5, so fx' = s fx and cx' = s (cx + 0.5) - 0.5.
+Images are area-averaged (antialiased bilinear); depth is interpolated bilinearly at the new
+pixel centres and is 0 wherever one of the four source pixels is invalid or the four differ by
+more than 5% (a depth edge, where interpolation would invent a surface).
+
+Augmentation is photometric only (brightness, contrast, gamma), drawn once per triplet and
+applied to all three frames alike, so photometric constancy between the frames still holds.
+Geometric augmentation is left out: a flip is not a rigid motion and would break the poses, and
+crops would have to move K.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from endosim import EndosimError
+from endosim import format as fmt
+
+CHANNELS = ("red", "gray", "rgb")
+
+
+def select_channels(rgb: torch.Tensor, channels: str) -> torch.Tensor:
+    """(3, H, W) in [0, 1] -> (C, H, W): red (the paper's input), Rec. 601 gray, or rgb."""
+    if channels == "red":
+        return rgb[:1]
+    if channels == "gray":
+        return (0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2])[None]
+    if channels == "rgb":
+        return rgb
+    raise EndosimError(f"channels must be one of {', '.join(CHANNELS)}, got '{channels}'")
+
+
+def resize_intrinsics(K: np.ndarray, old_size: tuple[int, int], new_size: tuple[int, int]) -> np.ndarray:
+    """K for an image resized from (W, H) to (W', H'), pixel centres kept (see module doc)."""
+    sx, sy = new_size[0] / old_size[0], new_size[1] / old_size[1]
+    K2 = np.array(K, dtype=np.float64)
+    K2[0, 0], K2[0, 1], K2[0, 2] = K[0, 0] * sx, K[0, 1] * sx, sx * (K[0, 2] + 0.5) - 0.5
+    K2[1, 1], K2[1, 2] = K[1, 1] * sy, sy * (K[1, 2] + 0.5) - 0.5
+    return K2
+
+
+def resize_depth(depth: torch.Tensor, new_size: tuple[int, int]) -> torch.Tensor:
+    """(1, H, W) z-depth -> (1, H', W') sampled at the new pixel centres (0 = invalid)."""
+    h, w = depth.shape[-2:]
+    W2, H2 = new_size
+    # old coordinates of the new pixel centres, normalised for align_corners=True
+    u = (torch.arange(W2, dtype=torch.float64) + 0.5) * (w / W2) - 0.5
+    v = (torch.arange(H2, dtype=torch.float64) + 0.5) * (h / H2) - 0.5
+    u0 = u.floor().clamp(0, w - 2).long()
+    v0 = v.floor().clamp(0, h - 2).long()
+    fu = (u - u0).clamp(0, 1)[None, :]
+    fv = (v - v0).clamp(0, 1)[:, None]
+    d = depth[0].double()
+    a, b = d[v0][:, u0], d[v0][:, u0 + 1]
+    c, e = d[v0 + 1][:, u0], d[v0 + 1][:, u0 + 1]
+    out = (a * (1 - fu) + b * fu) * (1 - fv) + (c * (1 - fu) + e * fu) * fv
+    corners = torch.stack([a, b, c, e])
+    lo, hi = corners.min(0).values, corners.max(0).values
+    ok = (lo > 0) & (hi <= 1.05 * lo)
+    return torch.where(ok, out, torch.zeros_like(out)).float()[None]
+
+
+def median_depth(paths: list[Path], frames_per_sequence: int = 5) -> float:
+    """Median valid depth (mm) over a few evenly spaced frames of each sequence."""
+    values = []
+    for p in paths:
+        seq = fmt.read_sequence(p)
+        for i in np.unique(np.linspace(0, len(seq) - 1, min(len(seq), frames_per_sequence)).astype(int)):
+            d = seq.depth(int(i))
+            values.append(d[d > 0])
+    values = np.concatenate(values) if values else np.zeros(0)
+    if values.size == 0:
+        raise EndosimError(f"no valid depth in {', '.join(map(str, paths))}")
+    return float(np.median(values))
+
+
+def sequence_folders(paths: list[str | Path]) -> list[Path]:
+    """Sequence folders from a mix of sequence and dataset folders (validated shallowly)."""
+    out = []
+    for p in map(Path, paths):
+        summary = fmt.validate(p, deep=False)
+        out += [p] if summary["kind"] == "sequence" else [p / name for name in summary["sequences"]]
+    return out
+
+
+class TripletDataset(torch.utils.data.Dataset):
+    """Every (t-1, t, t+1) of the given sequences as a dict of tensors:
+
+    target, prev, next (C, H, W) float32 in [0, 1]; K (3, 3); depth (1, H, W) of the target in
+    units of depth_scale mm (0 = invalid); T_prev_t, T_next_t (4, 4) reference transforms that
+    map target-frame points into each source frame (translation in depth_scale units);
+    sequence, frame (ints) to find the triplet again.
+    """
+
+    def __init__(self, paths: list[str | Path], size: tuple[int, int] | None = None,
+                 channels: str = "red", depth_scale: float | None = None, augment: bool = False,
+                 seed: int = 0):
+        select_channels(torch.zeros(3, 1, 1), channels)            # validates the name
+        self.paths = sequence_folders(paths)
+        self.sequences = [fmt.read_sequence(p) for p in self.paths]
+        sizes = {(s.width, s.height) for s in self.sequences}
+        if size is None and len(sizes) > 1:
+            raise EndosimError(f"sequences have different sizes {sorted(sizes)}: pass size=(W, H)")
+        self.size = size or sizes.pop()
+        self.channels, self.augment, self.seed = channels, augment, seed
+        self.depth_scale = float(depth_scale or median_depth(self.paths))
+        self.items = [(k, t) for k, s in enumerate(self.sequences) for t in range(1, len(s) - 1)]
+        if not self.items:
+            raise EndosimError(f"no triplets: every sequence needs at least 3 frames ({self.paths})")
+        self._epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Reseed the augmentation per epoch (call from the training loop)."""
+        self._epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def _image(self, seq, i: int) -> torch.Tensor:
+        rgb = torch.from_numpy(np.array(seq.rgb(i))).permute(2, 0, 1).float() / 255.0
+        img = select_channels(rgb, self.channels)
+        if (seq.width, seq.height) != self.size:
+            img = F.interpolate(img[None], size=(self.size[1], self.size[0]), mode="bilinear",
+                                align_corners=False, antialias=True)[0]
+        return img
+
+    def __getitem__(self, index: int) -> dict:
+        k, t = self.items[index]
+        seq = self.sequences[k]
+        frames = [self._image(seq, i) for i in (t - 1, t, t + 1)]
+        if self.augment:
+            rng = np.random.default_rng([self.seed, self._epoch, index])
+            gain, contrast, gamma = rng.uniform(0.8, 1.2), rng.uniform(0.8, 1.2), rng.uniform(0.8, 1.2)
+            mean = frames[1].mean()
+            frames = [(((f - mean) * contrast + mean) * gain).clamp(0, 1) ** gamma for f in frames]
+        depth = torch.from_numpy(seq.depth(t))[None]
+        if (seq.width, seq.height) != self.size:
+            depth = resize_depth(depth, self.size)
+        K = resize_intrinsics(seq.K, (seq.width, seq.height), self.size)
+        P = seq.poses
+
+        def relative(s: int) -> torch.Tensor:
+            T = np.linalg.inv(P[s]) @ P[t]            # T_s_t: target points -> source frame
+            T[:3, 3] /= self.depth_scale
+            return torch.from_numpy(T).float()
+        return {"prev": frames[0], "target": frames[1], "next": frames[2],
+                "K": torch.from_numpy(K).float(), "depth": depth / self.depth_scale,
+                "T_prev_t": relative(t - 1), "T_next_t": relative(t + 1),
+                "sequence": k, "frame": t}
