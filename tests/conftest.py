@@ -18,10 +18,10 @@ def small_config(scene: str = "stomach", width: int = 64, height: int = 56, spp:
 
 @pytest.fixture(scope="session")
 def flat_sequence(tmp_path_factory):
-    """8 frames of stomach_flat at 288 x 256 with the scene's own mesh and texture."""
+    """16 frames of stomach_flat at 288 x 256 with the scene's own mesh and texture."""
     from sim.generate import generate_sequence
     out = tmp_path_factory.mktemp("flat") / "seq"
-    generate_sequence(config.load("stomach_flat"), 3, out, 8, progress=False)
+    generate_sequence(config.load("stomach_flat"), 3, out, 16, progress=False)
     return out
 
 

@@ -62,9 +62,9 @@ def test_triplets_carry_the_ground_truth_in_normalised_units(flat_sequence):
     assert item["frame"] == 1
     s = ds.depth_scale
     valid = seq.depth(1) > 0
-    # the median over 5 evenly spaced frames of 8: 0, 1, 3, 5, 7
+    # the median over 5 evenly spaced frames of 16: 0, 3, 7, 11, 15
     assert s == pytest.approx(np.median(np.concatenate([seq.depth(i)[seq.depth(i) > 0]
-                                                        for i in (0, 1, 3, 5, 7)])), rel=1e-6)
+                                                        for i in (0, 3, 7, 11, 15)])), rel=1e-6)
     np.testing.assert_allclose(item["depth"][0].numpy() * s, seq.depth(1), rtol=1e-6)
     T = np.linalg.inv(seq.poses[0]) @ seq.poses[1]
     np.testing.assert_allclose(item["T_prev_t"][:3, :3].numpy(), T[:3, :3], atol=1e-6)
@@ -94,6 +94,18 @@ def test_ground_truth_stays_consistent_after_resizing(flat_sequence):
         assert np.abs(warped - tgt)[valid].mean() > 1.5 * good
 
 
+def test_stride_spaces_the_sources(flat_sequence):
+    seq = fmt.read_sequence(flat_sequence)
+    ds = TripletDataset([flat_sequence], channels="rgb", stride=4)
+    assert len(ds) == len(seq) - 8
+    item = ds[0]
+    assert item["frame"] == 4
+    np.testing.assert_allclose(item["prev"].permute(1, 2, 0).numpy(), seq.rgb(0) / 255.0, atol=1e-7)
+    np.testing.assert_allclose(item["next"].permute(1, 2, 0).numpy(), seq.rgb(8) / 255.0, atol=1e-7)
+    T = np.linalg.inv(seq.poses[8]) @ seq.poses[4]
+    np.testing.assert_allclose(item["T_next_t"][:3, :3].numpy(), T[:3, :3], atol=1e-6)
+
+
 def test_augmentation_is_the_same_for_the_three_frames(flat_sequence):
     plain = TripletDataset([flat_sequence], channels="red")[3]
     aug = TripletDataset([flat_sequence], channels="red", augment=True, seed=5)[3]
@@ -117,8 +129,10 @@ def test_too_short_sequence_is_refused(tmp_path, flat_sequence):
     fmt.write_meta(short, meta)
     ts, poses = fmt.read_poses(short / "poses.txt")
     fmt.write_poses(short, ts[:2], poses[:2])
-    for i in range(2, 8):
+    for i in range(2, 16):
         fmt.rgb_path(short, i).unlink()
         fmt.depth_path(short, i).unlink()
     with pytest.raises(EndosimError, match="3 frames"):
         TripletDataset([short])
+    with pytest.raises(EndosimError, match="17 frames"):
+        TripletDataset([flat_sequence], stride=8)

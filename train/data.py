@@ -96,7 +96,7 @@ def sequence_folders(paths: list[str | Path]) -> list[Path]:
 
 
 class TripletDataset(torch.utils.data.Dataset):
-    """Every (t-1, t, t+1) of the given sequences as a dict of tensors:
+    """Every (t-k, t, t+k) of the given sequences (k = stride, default 1) as a dict of tensors:
 
     target, prev, next (C, H, W) float32 in [0, 1]; K (3, 3); depth (1, H, W) of the target in
     units of depth_scale mm (0 = invalid); T_prev_t, T_next_t (4, 4) reference transforms that
@@ -106,7 +106,7 @@ class TripletDataset(torch.utils.data.Dataset):
 
     def __init__(self, paths: list[str | Path], size: tuple[int, int] | None = None,
                  channels: str = "red", depth_scale: float | None = None, augment: bool = False,
-                 seed: int = 0):
+                 seed: int = 0, stride: int = 1):
         select_channels(torch.zeros(3, 1, 1), channels)            # validates the name
         self.paths = sequence_folders(paths)
         self.sequences = [fmt.read_sequence(p) for p in self.paths]
@@ -116,9 +116,13 @@ class TripletDataset(torch.utils.data.Dataset):
         self.size = size or sizes.pop()
         self.channels, self.augment, self.seed = channels, augment, seed
         self.depth_scale = float(depth_scale or median_depth(self.paths))
-        self.items = [(k, t) for k, s in enumerate(self.sequences) for t in range(1, len(s) - 1)]
+        if stride < 1:
+            raise EndosimError(f"stride must be at least 1, got {stride}")
+        self.stride = stride
+        self.items = [(k, t) for k, s in enumerate(self.sequences) for t in range(stride, len(s) - stride)]
         if not self.items:
-            raise EndosimError(f"no triplets: every sequence needs at least 3 frames ({self.paths})")
+            raise EndosimError(f"no triplets: every sequence needs at least {2 * stride + 1} frames "
+                               f"({', '.join(map(str, self.paths))})")
         self._epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -139,7 +143,7 @@ class TripletDataset(torch.utils.data.Dataset):
     def __getitem__(self, index: int) -> dict:
         k, t = self.items[index]
         seq = self.sequences[k]
-        frames = [self._image(seq, i) for i in (t - 1, t, t + 1)]
+        frames = [self._image(seq, i) for i in (t - self.stride, t, t + self.stride)]
         if self.augment:
             rng = np.random.default_rng([self.seed, self._epoch, index])
             gain, contrast, gamma = rng.uniform(0.8, 1.2), rng.uniform(0.8, 1.2), rng.uniform(0.8, 1.2)
@@ -157,5 +161,5 @@ class TripletDataset(torch.utils.data.Dataset):
             return torch.from_numpy(T).float()
         return {"prev": frames[0], "target": frames[1], "next": frames[2],
                 "K": torch.from_numpy(K).float(), "depth": depth / self.depth_scale,
-                "T_prev_t": relative(t - 1), "T_next_t": relative(t + 1),
+                "T_prev_t": relative(t - self.stride), "T_next_t": relative(t + self.stride),
                 "sequence": k, "frame": t}

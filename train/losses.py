@@ -10,12 +10,18 @@ formulas.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
+
+from train.geometry import mat_to_pose_vec, warp
+from train.networks import disp_to_depth
 
 __all__ = [
     "masked_mean", "ssim", "photometric_error", "min_reprojection", "automask",
     "smoothness", "inverse_depth_loss", "pose_loss",
+    "METHODS", "LossWeights", "PhotometricTerm", "photometric_term", "method_loss",
 ]
 
 
@@ -208,3 +214,123 @@ def pose_loss(pred_axis_angle: torch.Tensor, pred_translation: torch.Tensor,
     dx = torch.linalg.vector_norm(pred_translation - ref_translation, dim=-1)
     dr = torch.linalg.vector_norm(pred_axis_angle - ref_axis_angle, dim=-1)
     return (zeta * dx + theta * dr).mean()
+
+
+# --------------------------------------------------------------------------------------------
+# The three methods (Sections II-B, II-C, II-D). Sources are t-1 ("prev") and t+1 ("next"); a
+# transform T_s_t maps target-frame points into source s (the paper's T_{t -> t'}).
+
+METHODS = ("self", "direct", "generalized")
+SOURCES = ("prev", "next")
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """The paper's constants (Sec. III-A); all configurable."""
+    alpha: float = 0.85          # SSIM vs L1 in pe (eq. 1)
+    smoothness: float = 1e-3     # lambda (eq. 6)
+    gamma: float = 30.0          # L_dt in L_su (eq. 10)
+    psi: float = 15.0            # mu L_p in L_su
+    zeta: float = 15.0           # translation in L_pose (eq. 9)
+    theta: float = 160.0         # rotation in L_pose
+
+
+@dataclass(frozen=True)
+class PhotometricTerm:
+    """A min-reprojection photometric term with its automask: error and mask (B, 1, H, W)."""
+    error: torch.Tensor
+    mask: torch.Tensor
+
+    def loss(self) -> torch.Tensor:
+        """(1/N) sum_i mu^i L^i over all N pixels, as in eqs. 6, 10 and 13."""
+        return (self.mask * self.error).mean()
+
+    def masked_mean(self) -> torch.Tensor:
+        """Mean over the pixels the mask keeps (what 'near zero at the ground truth' means)."""
+        return masked_mean(self.error, self.mask > 0)
+
+
+def photometric_term(target: torch.Tensor, sources: list[torch.Tensor], depth: torch.Tensor,
+                     transforms: list[torch.Tensor], K: torch.Tensor, identity_min: torch.Tensor,
+                     alpha: float = 0.85) -> PhotometricTerm:
+    """min over sources of pe(I_t, I_s->t) warped with `depth` (B,1,H,W) and T_s_t (B,4,4),
+    masked by the automask against identity_min and by where some source is valid."""
+    errors, valid = [], []
+    for src, T in zip(sources, transforms):
+        warped, ok = warp(src, depth, T, K)
+        errors.append(photometric_error(target, warped, alpha))
+        valid.append(ok)
+    error, any_valid = min_reprojection(errors, valid)
+    return PhotometricTerm(error, automask(error, identity_min) * any_valid)
+
+
+def method_loss(method: str, batch: dict, disps: dict[int, torch.Tensor],
+                poses: dict[str, torch.Tensor], min_depth: float, max_depth: float,
+                weights: LossWeights = LossWeights()) -> tuple[torch.Tensor, dict[str, float]]:
+    """Total loss of one method and its terms (floats, for logging).
+
+    batch: the TripletDataset dict (target, prev, next, K, depth, T_prev_t, T_next_t).
+    disps: {scale: (B, 1, H/2^s, W/2^s) sigmoid disparity} from the depth network.
+    poses: {"prev": T_prev_t, "next": T_next_t} (B, 4, 4) predicted by the pose network.
+
+    Multi-scale as monodepth2: every scale's disparity is upsampled to the input size and the
+    photometric and depth terms are averaged over scales; the smoothness of scale s uses the
+    image at that scale, weighted 1 / 2^s. Terms that do not use the predicted depth (L_r->p,
+    L_pose) are counted once.
+      self:        L_un  = mean(mu L_p) + lambda L_s                                   (eq. 6)
+      direct:      L_su  = psi mean(mu L_p) + gamma L_dt + sum_s L_pose^{t->s}         (eq. 10)
+      generalized: L_gen = mean(mu_dp L_d->p) + mean(mu_rp L_r->p) + L_un              (eq. 13)
+    L_d->p warps with the predicted depth and the reference pose, so its gradient reaches only
+    the depth network; L_r->p warps with the reference depth and the predicted pose, so only the
+    pose network. Invalid reference depth (0) and out-of-view pixels never contribute.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got '{method}'")
+    w = weights
+    target, K = batch["target"], batch["K"]
+    sources = [batch[s] for s in SOURCES]
+    pred_T = [poses[s] for s in SOURCES]
+    ref_T = [batch[f"T_{s}_t"] for s in SOURCES]
+    ref_depth = batch["depth"]
+    H, W = target.shape[-2:]
+    with torch.no_grad():   # not warping at all: what the automask compares against
+        identity_min = torch.stack([photometric_error(target, s, w.alpha) for s in sources]).min(0).values
+
+    terms: dict[str, torch.Tensor] = {}
+
+    def add(name: str, value: torch.Tensor) -> None:
+        terms[name] = terms.get(name, 0) + value
+
+    scales = sorted(disps)
+    for s in scales:
+        disp = F.interpolate(disps[s], size=(H, W), mode="bilinear", align_corners=False)
+        scaled_disp, depth = disp_to_depth(disp, min_depth, max_depth)
+        photo = photometric_term(target, sources, depth, pred_T, K, identity_min, w.alpha)
+        add("photometric", photo.loss() / len(scales))
+        if method in ("self", "generalized"):
+            small = F.interpolate(target, size=disps[s].shape[-2:], mode="area") if s else target
+            add("smoothness", smoothness(disp_to_depth(disps[s], min_depth, max_depth)[0], small)
+                / 2 ** s / len(scales))
+        if method == "generalized":
+            d_to_p = photometric_term(target, sources, depth, ref_T, K, identity_min, w.alpha)
+            add("depth_to_photo", d_to_p.loss() / len(scales))
+        if method == "direct":
+            valid = ref_depth > 0
+            ref_disp = torch.where(valid, 1.0 / ref_depth.clamp(min=1e-6), torch.zeros_like(ref_depth))
+            add("depth", inverse_depth_loss(scaled_disp, ref_disp, valid) / len(scales))
+
+    if method == "self":
+        total = terms["photometric"] + w.smoothness * terms["smoothness"]
+    elif method == "direct":
+        for pred, ref in zip(pred_T, ref_T):
+            (r_hat, x_hat), (r, x) = mat_to_pose_vec(pred), mat_to_pose_vec(ref)
+            add("pose", pose_loss(r_hat, x_hat, r, x, w.zeta, w.theta))
+        total = w.psi * terms["photometric"] + w.gamma * terms["depth"] + terms["pose"]
+    else:
+        r_to_p = photometric_term(target, sources, ref_depth, pred_T, K, identity_min, w.alpha)
+        terms["ref_to_photo"] = r_to_p.loss()
+        total = (terms["depth_to_photo"] + terms["ref_to_photo"] + terms["photometric"]
+                 + w.smoothness * terms["smoothness"])
+    logged = {k: float(v.detach()) for k, v in terms.items()}
+    logged["total"] = float(total.detach())
+    return total, logged

@@ -30,6 +30,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from endosim import EndosimError
+from train.data import select_channels
+from train.geometry import pose_vec_to_mat
 
 # ImageNet statistics of RGB images in [0, 1] (what torchvision's pretrained weights expect).
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -361,3 +363,29 @@ class PoseNet(nn.Module):
         for f in frames:
             _check_image(f, self.in_channels_per_frame)
         return self.decoder(self.encoder(torch.cat(frames, dim=1)))
+
+
+class DepthPoseModel(nn.Module):
+    """The depth and pose networks together, as every method trains them.
+
+    forward(batch) with batch["prev"], ["target"], ["next"] (B, C, H, W) in [0, 1]
+    -> (disps {s: (B, 1, H/2^s, W/2^s)} of the target, poses {"prev": T_prev_t, "next": T_next_t}
+    (B, 4, 4), each mapping target-frame points into that source frame).
+
+    The pose network always sees a pair in temporal order (earlier, later) and predicts
+    T_later_earlier; for t-1 that is T_t_prev, inverted to T_prev_t.
+    """
+
+    def __init__(self, channels: str = "red", scales=(0, 1, 2, 3)):
+        super().__init__()
+        c = select_channels(torch.zeros(3, 1, 1), channels).shape[0]
+        self.channels = channels
+        self.depth = DepthNet(c, scales)
+        self.pose = PoseNet(c, frames=2)
+
+    def forward(self, batch: Mapping[str, torch.Tensor]):
+        prev, target, nxt = (normalise_input(batch[k], self.channels) for k in ("prev", "target", "next"))
+        disps = self.depth(target)
+        T_prev_t = pose_vec_to_mat(*self.pose(prev, target), invert=True)
+        T_next_t = pose_vec_to_mat(*self.pose(target, nxt))
+        return disps, {"prev": T_prev_t, "next": T_next_t}
