@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from endosim import EndosimError
@@ -118,6 +119,20 @@ def cmd_preview(args) -> None:
     print(f"wrote {path}")
 
 
+def cmd_train(args) -> None:
+    from train.trainer import make_config, train
+    cfg = make_config(args.method, args.data, args.preset, epochs=args.epochs,
+                      batch_size=args.batch_size, lr=args.lr, channels=args.channels,
+                      seed=args.seed, stride=args.stride, pretrained=args.pretrained,
+                      steps_per_epoch=args.steps_per_epoch,
+                      **({"width": args.size[0], "height": args.size[1]} if args.size else {}))
+    t0 = time.perf_counter()
+    summary = train(cfg, args.out, resume=args.resume, device=args.device, progress=not args.quiet)
+    print(f"trained {args.method} for {summary['epochs']} epochs ({summary['steps']} steps) in "
+          f"{time.perf_counter() - t0:.0f} s: {args.out}/last.pt, log.jsonl, losses.png; "
+          f"last loss {summary['terms'].get('total', float('nan')):.4f}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="endosim", description=(
         "Synthetic endoscope sequences of a procedural stomach with exact depth, pose and intrinsics."))
@@ -149,6 +164,27 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("path")
     i.add_argument("--shallow", action="store_true", help="check meta and poses only, open no frame")
     i.set_defaults(func=cmd_info)
+
+    t = sub.add_parser("train", help="train depth and pose networks with one of the paper's losses",
+                       description="Train the depth and pose networks with the self-supervised, "
+                       "direct or generalized loss. A checkpoint per epoch (RUN/last.pt); --resume continues.")
+    t.add_argument("--method", required=True, choices=["self", "direct", "generalized"])
+    t.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")
+    t.add_argument("--out", required=True, help="run folder")
+    t.add_argument("--preset", default="paper", choices=["paper", "small", "smoke"])
+    t.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
+    t.add_argument("--epochs", type=int)
+    t.add_argument("--steps-per-epoch", type=int, help="0 = the whole dataset")
+    t.add_argument("--batch-size", type=int)
+    t.add_argument("--lr", type=float)
+    t.add_argument("--size", type=_size, metavar="WxH", help="training size, divisible by 32")
+    t.add_argument("--channels", choices=["red", "gray", "rgb"], help="network input (default red)")
+    t.add_argument("--stride", type=int, help="sources at t - stride and t + stride (default 1)")
+    t.add_argument("--pretrained", metavar="FILE", help="local torchvision ResNet-18 state_dict")
+    t.add_argument("--seed", type=int)
+    t.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:1 ...")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_train)
 
     v = sub.add_parser("preview", help="contact sheet of frames beside colour-mapped depth")
     v.add_argument("path", help="sequence folder")

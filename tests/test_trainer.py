@@ -1,0 +1,149 @@
+"""The training loop: each method's smoke run learns, resume equals an uninterrupted run, a
+non-finite loss stops cleanly, and torchrun with two CPU processes works."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from conftest import small_config
+from endosim import EndosimError
+from train import trainer
+from train.trainer import NonFiniteLoss, make_config, train
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def tiny_seq(tmp_path_factory):
+    """10 flat-lit frames at 64 x 64: 8 triplets, seconds to train on."""
+    from sim.generate import generate_sequence
+    out = tmp_path_factory.mktemp("tiny") / "seq"
+    generate_sequence(small_config("stomach_flat", 64, 64, spp=2), 2, out, 10, progress=False)
+    return out
+
+
+def rows(run: Path) -> list[dict]:
+    return [json.loads(line) for line in open(run / trainer.LOG)]
+
+
+def loss_on_all_triplets(cfg, state_dict=None) -> float:
+    """The method's loss on one fixed batch of every triplet (train-mode forward, no update)."""
+    from train.data import TripletDataset
+    from train.losses import method_loss
+    from train.networks import DepthPoseModel
+    ds = TripletDataset(list(cfg.data), size=(cfg.width, cfg.height), channels=cfg.channels,
+                        stride=cfg.stride)
+    batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
+    torch.manual_seed(cfg.seed)                       # the trainer's initial weights
+    model = DepthPoseModel(cfg.channels, cfg.scales)
+    if state_dict is not None:
+        model.load_state_dict(state_dict)
+    with torch.no_grad():
+        disps, poses = model(batch)
+        return float(method_loss(cfg.method, batch, disps, poses, cfg.min_depth, cfg.max_depth)[0])
+
+
+@pytest.mark.parametrize("method", ["self", "direct", "generalized"])
+def test_smoke_run_lowers_the_training_loss(tiny_seq, tmp_path, method):
+    cfg = make_config(method, [str(tiny_seq)], "smoke", epochs=6, steps_per_epoch=4, lr=3e-4)
+    summary = train(cfg, tmp_path / "run", progress=False)
+    assert summary["steps"] == 24 and len(rows(tmp_path / "run")) == 24
+    before = loss_on_all_triplets(cfg)
+    after = loss_on_all_triplets(cfg, torch.load(tmp_path / "run" / trainer.CHECKPOINT,
+                                                 weights_only=False)["model"])
+    assert after < 0.9 * before, (before, after)
+    assert (tmp_path / "run" / "losses.png").stat().st_size > 1000
+
+
+def test_checkpoint_carries_everything_to_resume_or_evaluate(tiny_seq, tmp_path):
+    cfg = make_config("generalized", [str(tiny_seq)], "smoke", seed=3)
+    train(cfg, tmp_path / "run", progress=False)
+    state = torch.load(tmp_path / "run" / trainer.CHECKPOINT, weights_only=False)
+    assert state["method"] == "generalized" and state["seed"] == 3
+    assert state["epoch"] == 1 and state["step"] == 4
+    assert state["config"]["width"] == 64 and state["config"]["data"] == [str(tiny_seq)]
+    assert {"model", "optimizer", "scheduler"} <= set(state)
+    assert state["depth_scale"] > 0
+
+
+def test_resume_equals_an_uninterrupted_run(tiny_seq, tmp_path):
+    args = dict(steps_per_epoch=3, seed=7)
+    train(make_config("generalized", [str(tiny_seq)], "smoke", epochs=2, **args), tmp_path / "full",
+          progress=False)
+    train(make_config("generalized", [str(tiny_seq)], "smoke", epochs=1, **args), tmp_path / "part",
+          progress=False)
+    train(make_config("generalized", [str(tiny_seq)], "smoke", epochs=2, **args), tmp_path / "part",
+          resume=True, progress=False)
+    a = torch.load(tmp_path / "full" / trainer.CHECKPOINT, weights_only=False)
+    b = torch.load(tmp_path / "part" / trainer.CHECKPOINT, weights_only=False)
+    assert a["step"] == b["step"] == 6
+    for k, v in a["model"].items():
+        assert torch.equal(v, b["model"][k]), k
+    assert [r["total"] for r in rows(tmp_path / "full")] == [r["total"] for r in rows(tmp_path / "part")]
+
+
+def test_existing_run_needs_resume(tiny_seq, tmp_path):
+    cfg = make_config("self", [str(tiny_seq)], "smoke")
+    train(cfg, tmp_path / "run", progress=False)
+    with pytest.raises(EndosimError, match="--resume"):
+        train(cfg, tmp_path / "run", progress=False)
+    with pytest.raises(EndosimError, match="no checkpoint"):
+        train(cfg, tmp_path / "other", resume=True, progress=False)
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tiny_seq, tmp_path, monkeypatch):
+    cfg = make_config("direct", [str(tiny_seq)], "smoke", epochs=3, steps_per_epoch=2)
+    real = trainer.method_loss
+    calls = []
+
+    def nan_at_step_3(*a, **k):
+        total, terms = real(*a, **k)
+        calls.append(1)
+        if len(calls) == 4:                    # step index 3, in epoch 2
+            terms = {**terms, "depth": float("nan")}
+            total = total * float("nan")
+        return total, terms
+    monkeypatch.setattr(trainer, "method_loss", nan_at_step_3)
+    with pytest.raises(NonFiniteLoss, match=r"step 3 \(epoch 2\).*depth"):
+        train(cfg, tmp_path / "run", progress=False)
+    state = torch.load(tmp_path / "run" / trainer.CHECKPOINT, weights_only=False)
+    assert state["epoch"] == 1 and state["step"] == 2
+    for v in state["model"].values():
+        assert torch.isfinite(v.float()).all()
+
+
+def test_bad_settings_are_clear_errors(tiny_seq):
+    with pytest.raises(EndosimError, match="divisible by 32"):
+        make_config("self", [str(tiny_seq)], "smoke", width=70)
+    with pytest.raises(EndosimError, match="--method"):
+        make_config("supervised", [str(tiny_seq)], "smoke")
+
+
+def test_cli_train_smoke(tiny_seq, tmp_path, capsys):
+    from endosim.cli import main
+    code = main(["train", "--method", "self", "--data", str(tiny_seq), "--out", str(tmp_path / "r"),
+                 "--preset", "smoke", "--quiet"])
+    assert code == 0
+    assert capsys.readouterr().out.startswith("trained self for 1 epochs (4 steps)")
+
+
+def test_torchrun_with_two_cpu_processes(tiny_seq, tmp_path):
+    """DistributedDataParallel over gloo: both ranks train, rank 0 alone writes."""
+    run = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--standalone",
+           "-m", "endosim.cli", "train", "--method", "generalized", "--data", str(tiny_seq),
+           "--out", str(run), "--preset", "smoke", "--quiet", "--device", "cpu"]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    state = torch.load(run / trainer.CHECKPOINT, weights_only=False)
+    assert state["step"] == 4
+    assert len(rows(run)) == 4                 # one log, from rank 0
+    assert out.stdout.count("trained generalized") == 2   # each rank returns

@@ -1,0 +1,262 @@
+"""One training loop for the three methods; the method only picks the loss (train.losses).
+
+Read top to bottom: config -> data -> model and optimiser -> (resume) -> epochs of steps ->
+a checkpoint per epoch. Units: the data come in `depth_scale` millimetres (the training data's
+median depth, see train.data), so the paper's weights and the depth range [min_depth, max_depth]
+mean the same on every dataset; the checkpoint stores depth_scale to convert back to mm.
+
+Runs on CPU or CUDA, and under `torchrun` with DistributedDataParallel (gloo on CPU, nccl on
+CUDA): every rank sees its share of each epoch, rank 0 alone writes the log and checkpoints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from endosim import EndosimError
+from endosim import format as fmt
+from train.data import TripletDataset
+from train.losses import METHODS, LossWeights, method_loss
+from train.networks import DepthPoseModel, load_pretrained
+
+CHECKPOINT = "last.pt"
+LOG = "log.jsonl"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    method: str
+    data: tuple[str, ...]
+    width: int = 288
+    height: int = 256
+    epochs: int = 100
+    batch_size: int = 8            # the paper does not say; monodepth2 uses 12
+    lr: float = 1e-4
+    lr_decay_epoch: int = 50       # x0.1 after this many epochs (paper)
+    channels: str = "red"
+    min_depth: float = 0.1         # in units of depth_scale (the training data's median depth)
+    max_depth: float = 10.0
+    stride: int = 1                # sources at t - stride and t + stride
+    scales: tuple[int, ...] = (0, 1, 2, 3)
+    weights: LossWeights = field(default_factory=LossWeights)
+    augment: bool = True
+    seed: int = 0
+    steps_per_epoch: int = 0       # 0 = the whole dataset each epoch
+    loader_workers: int = 0
+    pretrained: str | None = None
+
+
+PRESETS = {
+    # The paper's setting (Sec. III-A).
+    "paper": dict(width=288, height=256, epochs=100, lr=1e-4, lr_decay_epoch=50, batch_size=8),
+    # Sized to train one method in under 10 minutes on 2 CPU cores (~0.3 s a step at 96 x 64,
+    # FACTS.md) and still learn depth.
+    "small": dict(width=96, height=64, epochs=6, lr=2e-4, lr_decay_epoch=4, batch_size=8,
+                  steps_per_epoch=250, stride=2),
+    # Seconds, for tests.
+    "smoke": dict(width=64, height=64, epochs=1, lr=1e-4, lr_decay_epoch=1, batch_size=2,
+                  steps_per_epoch=4, scales=(0, 1), augment=False),
+}
+
+
+def make_config(method: str, data: list[str], preset: str = "paper", **overrides) -> TrainConfig:
+    """A TrainConfig from a preset plus explicit overrides (None values are ignored)."""
+    if method not in METHODS:
+        raise EndosimError(f"--method must be one of {', '.join(METHODS)}, got '{method}'")
+    if preset not in PRESETS:
+        raise EndosimError(f"--preset must be one of {', '.join(PRESETS)}, got '{preset}'")
+    values = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
+    cfg = TrainConfig(method=method, data=tuple(map(str, data)), **values)
+    if cfg.width % 32 or cfg.height % 32:
+        raise EndosimError(f"image size {cfg.width}x{cfg.height} must be divisible by 32")
+    return cfg
+
+
+def config_to_dict(cfg: TrainConfig) -> dict:
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def config_from_dict(d: dict) -> TrainConfig:
+    d = dict(d)
+    d["weights"] = LossWeights(**d["weights"])
+    d["data"], d["scales"] = tuple(d["data"]), tuple(d["scales"])
+    return TrainConfig(**d)
+
+
+class NonFiniteLoss(EndosimError):
+    pass
+
+
+def _distributed() -> tuple[int, int]:
+    """(rank, world size); initialises the process group when launched by torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        torch.distributed.init_process_group(backend)
+    return (torch.distributed.get_rank(), world) if world > 1 else (0, 1)
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        if torch.cuda.is_available():
+            local = int(os.environ.get("LOCAL_RANK", "0"))
+            torch.cuda.set_device(local)
+            return torch.device("cuda", local)
+        return torch.device("cpu")
+    return torch.device(name)
+
+
+def _save_atomic(obj, path: Path) -> None:
+    with fmt.atomic_path(path) as tmp:
+        torch.save(obj, tmp)
+
+
+def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str = "auto",
+          progress: bool = True) -> dict:
+    """Train cfg.method; writes out/last.pt each epoch, out/log.jsonl, out/losses.png.
+
+    With resume=True the run continues from out/last.pt with the config saved there (the log
+    is cut back to that checkpoint's step). Returns a summary (epochs, steps, last terms)."""
+    out = Path(out)
+    rank, world = _distributed()
+    dev = _device(device)
+    ckpt_path = out / CHECKPOINT
+    state = None
+    if resume:
+        if not ckpt_path.is_file():
+            raise EndosimError(f"{ckpt_path}: no checkpoint to resume from")
+        state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        saved = config_from_dict(state["config"])
+        if saved.method != cfg.method:
+            raise EndosimError(f"{ckpt_path}: was trained with --method {saved.method}, not {cfg.method}")
+        # resume exactly what was started; only the number of epochs may grow
+        cfg = dataclasses.replace(saved, epochs=max(cfg.epochs, saved.epochs))
+    elif ckpt_path.exists():
+        raise EndosimError(f"{out}: holds a training run already; pass --resume or choose another --out")
+
+    torch.manual_seed(cfg.seed)
+    dataset = TripletDataset(list(cfg.data), size=(cfg.width, cfg.height), channels=cfg.channels,
+                             depth_scale=state["depth_scale"] if state else None,
+                             augment=cfg.augment, seed=cfg.seed, stride=cfg.stride)
+    model = DepthPoseModel(cfg.channels, cfg.scales)
+    if cfg.pretrained and not state:
+        load_pretrained(model.depth.encoder, cfg.pretrained, frames=1)
+        load_pretrained(model.pose.encoder, cfg.pretrained, frames=2)
+    model.to(dev)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_epoch, gamma=0.1)
+    start_epoch, step = 0, 0
+    if state:
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        start_epoch, step = state["epoch"], state["step"]
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
+
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        if state:
+            _truncate_log(out / LOG, step)
+    log = open(out / LOG, "a") if rank == 0 else None
+    last_terms: dict = {}
+    try:
+        for epoch in range(start_epoch, cfg.epochs):
+            batches = _epoch_batches(dataset, cfg, epoch, rank, world)
+            model.train()
+            bar = _progress(len(batches), progress and rank == 0, f"{cfg.method} epoch {epoch + 1}/{cfg.epochs}")
+            for indices in batches:
+                batch = _to(torch.utils.data.default_collate([dataset[i] for i in indices]), dev)
+                disps, poses = net(batch)
+                loss, terms = method_loss(cfg.method, batch, disps, poses, cfg.min_depth,
+                                          cfg.max_depth, cfg.weights)
+                bad = [k for k, v in terms.items() if not math.isfinite(v)]
+                if bad or not torch.isfinite(loss):
+                    raise NonFiniteLoss(f"non-finite loss at step {step} (epoch {epoch + 1}) in term(s) "
+                                        f"{', '.join(bad) or 'total'}; {ckpt_path} keeps the last good epoch")
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                step += 1
+                last_terms = terms
+                if log:
+                    log.write(json.dumps({"step": step, "epoch": epoch + 1, "lr": scheduler.get_last_lr()[0],
+                                          **terms}) + "\n")
+                bar.set_postfix(loss=f"{terms['total']:.4f}")
+                bar.update(1)
+            bar.close()
+            scheduler.step()
+            if rank == 0:
+                log.flush()
+                _save_atomic({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                              "scheduler": scheduler.state_dict(), "config": config_to_dict(cfg),
+                              "method": cfg.method, "seed": cfg.seed, "epoch": epoch + 1, "step": step,
+                              "depth_scale": dataset.depth_scale, "torch": torch.__version__}, ckpt_path)
+    finally:
+        if log:
+            log.close()
+    if rank == 0:
+        plot_log(out / LOG, out / "losses.png")
+    return {"epochs": cfg.epochs, "steps": step, "terms": last_terms, "depth_scale": dataset.depth_scale}
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log rows past the checkpoint's step (written by a run that died mid-epoch)."""
+    if path.exists():
+        keep = [line for line in open(path) if line.strip() and json.loads(line)["step"] <= step]
+        fmt.atomic_write_bytes(path, "".join(keep).encode())
+
+
+def _epoch_batches(dataset, cfg: TrainConfig, epoch: int, rank: int, world: int) -> list[list[int]]:
+    """This rank's batches of one epoch: a shuffle seeded by (seed, epoch), so a resumed run
+    sees the same order as an uninterrupted one, split across ranks like DistributedSampler."""
+    dataset.set_epoch(epoch)
+    order = np.random.default_rng([cfg.seed, epoch]).permutation(len(dataset))
+    per_epoch = cfg.steps_per_epoch * cfg.batch_size * world if cfg.steps_per_epoch else len(order)
+    order = np.resize(order, per_epoch) if per_epoch > len(order) else order[:per_epoch]
+    mine = order[rank::world]
+    n = len(mine) // cfg.batch_size
+    if n == 0:
+        raise EndosimError(f"{len(dataset)} triplets are fewer than one batch of {cfg.batch_size} per process")
+    return [mine[i * cfg.batch_size:(i + 1) * cfg.batch_size].tolist() for i in range(n)]
+
+
+def _to(batch: dict, dev: torch.device) -> dict:
+    return {k: v.to(dev) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+def _progress(total: int, enabled: bool, desc: str):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit="step", disable=not enabled, dynamic_ncols=True, leave=False)
+
+
+def plot_log(log_path: Path, png: Path) -> None:
+    """Every logged term against the step, one panel per term, into a PNG."""
+    rows = [json.loads(line) for line in open(log_path) if line.strip()]
+    if not rows:
+        return
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    keys = [k for k in rows[-1] if k not in ("step", "epoch", "lr")]
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 2.8), squeeze=False)
+    steps = [r["step"] for r in rows]
+    for ax, k in zip(axes[0], keys):
+        ax.plot(steps, [r.get(k, float("nan")) for r in rows], lw=0.8)
+        ax.set_title(k, fontsize=9)
+        ax.set_xlabel("step", fontsize=8)
+        ax.tick_params(labelsize=7)
+    fig.tight_layout()
+    with fmt.atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)
