@@ -147,3 +147,17 @@ def test_torchrun_with_two_cpu_processes(tiny_seq, tmp_path):
     assert state["step"] == 4
     assert len(rows(run)) == 4                 # one log, from rank 0
     assert out.stdout.count("trained generalized") == 2   # each rank returns
+
+
+def test_inference_gives_depth_in_mm_at_the_training_size(tiny_seq, tmp_path):
+    from train.inference import load_checkpoint, predict_depths
+    cfg = make_config("generalized", [str(tiny_seq)], "smoke")
+    train(cfg, tmp_path / "run", progress=False)
+    model, cfg2, scale = load_checkpoint(tmp_path / "run" / trainer.CHECKPOINT)
+    assert cfg2 == cfg
+    pred, ref = predict_depths(model, cfg2, scale, tiny_seq)
+    assert pred.shape == ref.shape == (10, 64, 64)
+    # depth_scale mm per unit, the network's range [min_depth, max_depth] units
+    assert (pred >= cfg.min_depth * scale * 0.999).all() and (pred <= cfg.max_depth * scale * 1.001).all()
+    with pytest.raises(EndosimError, match="not found"):
+        load_checkpoint(tmp_path / "nothing.pt")

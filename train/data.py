@@ -72,6 +72,22 @@ def resize_depth(depth: torch.Tensor, new_size: tuple[int, int]) -> torch.Tensor
     return torch.where(ok, out, torch.zeros_like(out)).float()[None]
 
 
+def load_image(seq, i: int, channels: str, size: tuple[int, int]) -> torch.Tensor:
+    """Frame i of a Sequence as (C, H', W') float32 in [0, 1] at size (W', H')."""
+    rgb = torch.from_numpy(np.array(seq.rgb(i))).permute(2, 0, 1).float() / 255.0
+    img = select_channels(rgb, channels)
+    if (seq.width, seq.height) != tuple(size):
+        img = F.interpolate(img[None], size=(size[1], size[0]), mode="bilinear",
+                            align_corners=False, antialias=True)[0]
+    return img
+
+
+def load_depth(seq, i: int, size: tuple[int, int]) -> torch.Tensor:
+    """Depth of frame i as (1, H', W') float32 mm at size (W', H') (0 = invalid)."""
+    depth = torch.from_numpy(seq.depth(i))[None]
+    return depth if (seq.width, seq.height) == tuple(size) else resize_depth(depth, size)
+
+
 def median_depth(paths: list[Path], frames_per_sequence: int = 5) -> float:
     """Median valid depth (mm) over a few evenly spaced frames of each sequence."""
     values = []
@@ -132,26 +148,16 @@ class TripletDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.items)
 
-    def _image(self, seq, i: int) -> torch.Tensor:
-        rgb = torch.from_numpy(np.array(seq.rgb(i))).permute(2, 0, 1).float() / 255.0
-        img = select_channels(rgb, self.channels)
-        if (seq.width, seq.height) != self.size:
-            img = F.interpolate(img[None], size=(self.size[1], self.size[0]), mode="bilinear",
-                                align_corners=False, antialias=True)[0]
-        return img
-
     def __getitem__(self, index: int) -> dict:
         k, t = self.items[index]
         seq = self.sequences[k]
-        frames = [self._image(seq, i) for i in (t - self.stride, t, t + self.stride)]
+        frames = [load_image(seq, i, self.channels, self.size) for i in (t - self.stride, t, t + self.stride)]
         if self.augment:
             rng = np.random.default_rng([self.seed, self._epoch, index])
             gain, contrast, gamma = rng.uniform(0.8, 1.2), rng.uniform(0.8, 1.2), rng.uniform(0.8, 1.2)
             mean = frames[1].mean()
             frames = [(((f - mean) * contrast + mean) * gain).clamp(0, 1) ** gamma for f in frames]
-        depth = torch.from_numpy(seq.depth(t))[None]
-        if (seq.width, seq.height) != self.size:
-            depth = resize_depth(depth, self.size)
+        depth = load_depth(seq, t, self.size)
         K = resize_intrinsics(seq.K, (seq.width, seq.height), self.size)
         P = seq.poses
 

@@ -58,10 +58,10 @@ class TrainConfig:
 PRESETS = {
     # The paper's setting (Sec. III-A).
     "paper": dict(width=288, height=256, epochs=100, lr=1e-4, lr_decay_epoch=50, batch_size=8),
-    # Sized to train one method in under 10 minutes on 2 CPU cores (~0.3 s a step at 96 x 64,
-    # FACTS.md) and still learn depth.
-    "small": dict(width=96, height=64, epochs=6, lr=2e-4, lr_decay_epoch=4, batch_size=8,
-                  steps_per_epoch=250, stride=2),
+    # Sized to train one method in under 10 minutes on 2 CPU cores (~0.5 s a step at 96 x 64
+    # with the loss) and still learn depth.
+    "small": dict(width=96, height=64, epochs=5, lr=2e-4, lr_decay_epoch=4, batch_size=8,
+                  steps_per_epoch=200, stride=2),
     # Seconds, for tests.
     "smoke": dict(width=64, height=64, epochs=1, lr=1e-4, lr_decay_epoch=1, batch_size=2,
                   steps_per_epoch=4, scales=(0, 1), augment=False),

@@ -1,0 +1,45 @@
+"""Depth from a trained checkpoint, in millimetres, for evaluation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from endosim import EndosimError
+from endosim import format as fmt
+from train.data import load_depth, load_image
+from train.networks import DepthPoseModel, disp_to_depth, normalise_input
+from train.trainer import config_from_dict
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu"):
+    """(model in eval mode, TrainConfig, depth_scale mm) from a trainer checkpoint."""
+    path = Path(path)
+    if not path.is_file():
+        raise EndosimError(f"{path}: checkpoint not found")
+    try:
+        state = torch.load(path, map_location=device, weights_only=False)
+        cfg = config_from_dict(state["config"])
+    except Exception as e:   # noqa: BLE001  (any unreadable file gets the same one-line error)
+        raise EndosimError(f"{path}: not an endosim checkpoint ({type(e).__name__}: {e})") from None
+    model = DepthPoseModel(cfg.channels, cfg.scales).to(device)
+    model.load_state_dict(state["model"])
+    return model.eval(), cfg, float(state["depth_scale"])
+
+
+@torch.no_grad()
+def predict_depths(model, cfg, depth_scale: float, seq_path: str | Path, batch: int = 8,
+                   device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
+    """(predicted, reference) depth (N, H, W) mm of every frame, at the training size."""
+    seq = fmt.read_sequence(seq_path)
+    size = (cfg.width, cfg.height)
+    preds, refs = [], []
+    for start in range(0, len(seq), batch):
+        idx = range(start, min(start + batch, len(seq)))
+        x = torch.stack([load_image(seq, i, cfg.channels, size) for i in idx]).to(device)
+        disp = model.depth(normalise_input(x, cfg.channels))[0]
+        preds.append(disp_to_depth(disp, cfg.min_depth, cfg.max_depth)[1][:, 0].cpu().numpy() * depth_scale)
+        refs.append(torch.stack([load_depth(seq, i, size)[0] for i in idx]).numpy())
+    return np.concatenate(preds), np.concatenate(refs)
