@@ -168,7 +168,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
         out.mkdir(parents=True, exist_ok=True)
         if state:
             _truncate_log(out / LOG, step)
-    log = open(out / LOG, "a") if rank == 0 else None
+    log = open(out / LOG, "a", buffering=1) if rank == 0 else None   # line-buffered: tail -f works
     last_terms: dict = {}
     try:
         for epoch in range(start_epoch, cfg.epochs):
