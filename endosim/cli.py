@@ -119,9 +119,26 @@ def cmd_preview(args) -> None:
     print(f"wrote {path}")
 
 
+def _weights(pairs: list[str] | None):
+    """['gamma=30', 'theta=160'] -> LossWeights with those changed (the paper's defaults else)."""
+    import dataclasses
+    from train.losses import LossWeights
+    names = [f.name for f in dataclasses.fields(LossWeights)]
+    changes = {}
+    for pair in pairs or []:
+        key, _, value = pair.partition("=")
+        if key not in names:
+            raise EndosimError(f"--weight {pair}: unknown weight '{key}'; valid: {', '.join(names)}")
+        try:
+            changes[key] = float(value)
+        except ValueError:
+            raise EndosimError(f"--weight {pair}: '{value}' is not a number") from None
+    return LossWeights(**changes) if changes else None
+
+
 def cmd_train(args) -> None:
     from train.trainer import make_config, train
-    cfg = make_config(args.method, args.data, args.preset, epochs=args.epochs,
+    cfg = make_config(args.method, args.data, args.preset, epochs=args.epochs, weights=_weights(args.weight),
                       batch_size=args.batch_size, lr=args.lr, channels=args.channels,
                       seed=args.seed, stride=args.stride, pretrained=args.pretrained,
                       steps_per_epoch=args.steps_per_epoch,
@@ -181,6 +198,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--channels", choices=["red", "gray", "rgb"], help="network input (default red)")
     t.add_argument("--stride", type=int, help="sources at t - stride and t + stride (default 1)")
     t.add_argument("--pretrained", metavar="FILE", help="local torchvision ResNet-18 state_dict")
+    t.add_argument("--weight", action="append", metavar="NAME=VALUE",
+                   help="change a loss constant: alpha, smoothness (lambda), gamma, psi, zeta, theta")
     t.add_argument("--seed", type=int)
     t.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:1 ...")
     t.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -161,3 +161,15 @@ def test_inference_gives_depth_in_mm_at_the_training_size(tiny_seq, tmp_path):
     assert (pred >= cfg.min_depth * scale * 0.999).all() and (pred <= cfg.max_depth * scale * 1.001).all()
     with pytest.raises(EndosimError, match="not found"):
         load_checkpoint(tmp_path / "nothing.pt")
+
+
+def test_cli_weight_flags(tiny_seq, tmp_path, capsys):
+    from endosim.cli import main
+    code = main(["train", "--method", "direct", "--data", str(tiny_seq), "--out", str(tmp_path / "r"),
+                 "--preset", "smoke", "--quiet", "--weight", "gamma=3", "--weight", "theta=16"])
+    assert code == 0
+    saved = torch.load(tmp_path / "r" / trainer.CHECKPOINT, weights_only=False)["config"]["weights"]
+    assert saved["gamma"] == 3.0 and saved["theta"] == 16.0 and saved["zeta"] == 15.0
+    code = main(["train", "--method", "direct", "--data", str(tiny_seq), "--out", str(tmp_path / "s"),
+                 "--preset", "smoke", "--weight", "beta=1"])
+    assert code == 1 and "unknown weight 'beta'" in capsys.readouterr().err
