@@ -205,6 +205,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
     finally:
         if log:
             log.close()
+        if world > 1:
+            torch.distributed.destroy_process_group()
     if rank == 0:
         plot_log(out / LOG, out / "losses.png")
     return {"epochs": cfg.epochs, "steps": step, "terms": last_terms, "depth_scale": dataset.depth_scale}
