@@ -125,7 +125,6 @@ class Renderer:
         self._mi = mi
         self.K, self.width, self.height = np.asarray(K, float), width, height
         self.spp = render.spp
-        self.mode = light.mode
         fov_x = np.degrees(2 * np.arctan(0.5 * width / self.K[0, 0]))
         if not np.isclose(self.K[0, 0], self.K[1, 1]) or not np.allclose(
                 self.K[:2, 2], [(width - 1) / 2, (height - 1) / 2]):
@@ -175,6 +174,9 @@ class Renderer:
         norm = np.linalg.norm(self._pixel_rays, axis=1, keepdims=True)
         self._unit_dirs = self._pixel_rays / norm
         self._z_per_length = 1.0 / norm[:, 0]
+        if not mi.variant().startswith("scalar"):   # the same directions, kept on the drjit side
+            self._dirs_dr = mi.Vector3f(*[mi.Float(np.ascontiguousarray(self._unit_dirs[:, k], np.float32))
+                                          for k in range(3)])
 
     def _make_mesh(self, mesh: MeshData, surface: dict):
         mi = self._mi
@@ -213,15 +215,19 @@ class Renderer:
         """(K, H, W) z-depth of K poses (K, 4, 4) in one ray cast.
 
         Casting several frames at once, after their RGB images, is ~2x faster per frame than
-        alternating render and depth kernels (they evict each other's caches). A ray that meets
+        alternating render and depth kernels (they evict each other's caches); building the
+        rays inside the kernel halves it again. A ray that meets
         a back face (the outside of the wall) has no valid surface either, so it is 0 too.
         """
         poses = np.asarray(poses_world_cam, float)
         R, origin = poses[:, :3, :3], poses[:, :3, 3]
         n = len(self._unit_dirs)
-        t = self._cast(np.repeat(origin, n, axis=0),
-                       (self._unit_dirs @ R.transpose(0, 2, 1)).reshape(-1, 3)).reshape(len(poses), n)
-        z = t * self._z_per_length
+        if self._mi.variant().startswith("scalar"):
+            t = self._cast(np.repeat(origin, n, axis=0),
+                           (self._unit_dirs @ R.transpose(0, 2, 1)).reshape(-1, 3))
+        else:
+            t = self._cast_frames(poses)
+        z = t.reshape(len(poses), n) * self._z_per_length
         # A pixel centre exactly on an edge shared by two triangles can slip between them in
         # float32 (Embree is not watertight). Re-cast those (and any other miss) 1e-3 px away:
         # a true miss stays 0, and the z error is 1e-3 px times the depth slope.
@@ -235,6 +241,24 @@ class Renderer:
             dirs = (R[k] @ (nudged / length[:, None])[:, :, None])[:, :, 0]
             z[k, i] = self._cast(origin[k], dirs) / length
         return z.astype(np.float32).reshape(len(poses), self.height, self.width)
+
+    def _cast_frames(self, poses: np.ndarray) -> np.ndarray:
+        """(K * N,) like _cast for every pixel ray of K poses, the rays built inside one drjit
+        kernel from the 12 numbers of each pose (no per-ray arrays cross from numpy)."""
+        mi = self._mi
+        import drjit as dr
+        n = len(self._unit_dirs)
+        idx = dr.arange(mi.UInt32, len(poses) * n)
+        frame, pixel = idx // n, idx % n
+        rows = mi.Float(np.ascontiguousarray(poses[:, :3, :4], np.float32).ravel())   # K x 12
+        m = [dr.gather(mi.Float, rows, frame * 12 + j) for j in range(12)]
+        d = dr.gather(mi.Vector3f, self._dirs_dr, pixel)
+        ray = mi.Ray3f(mi.Point3f(m[3], m[7], m[11]),
+                       mi.Vector3f(m[0] * d.x + m[1] * d.y + m[2] * d.z,
+                                   m[4] * d.x + m[5] * d.y + m[6] * d.z,
+                                   m[8] * d.x + m[9] * d.y + m[10] * d.z))
+        si = self.scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=True)
+        return np.asarray(dr.select(si.is_valid() & (dr.dot(si.n, ray.d) < 0), si.t, 0.0), dtype=np.float64)
 
     def _cast(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         """(M,) distance along unit world rays to the first front-facing hit; 0 = miss or back face."""
