@@ -150,6 +150,17 @@ def cmd_train(args) -> None:
           f"last loss {summary['terms'].get('total', float('nan')):.4f}")
 
 
+def cmd_eval(args) -> None:
+    from train.evaluate import evaluate
+    results = evaluate(args.ckpt, args.data, args.out, scaling=args.scaling)
+    for name, r in results["sequences"].items():
+        d, p = r["depth"], r["pose"]
+        print(f"{name}: a1 {d['a1']:.3f}, rel {d['rel_mean']:.3f}; rot {p['rot_mean']:.4f}, "
+              f"trans {p['trans_mean']:.2f} mm")
+    print(f"wrote {args.out}/metrics.json, metrics.md and figures; "
+          f"inference {results['inference_fps']:.1f} frames/s (depth + pose)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="endosim", description=(
         "Synthetic endoscope sequences of a procedural stomach with exact depth, pose and intrinsics."))
@@ -204,6 +215,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:1 ...")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("eval", help="score a checkpoint as the paper does (Tables I and II, figures)")
+    e.add_argument("--ckpt", required=True, help="RUN/last.pt")
+    e.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")
+    e.add_argument("--out", required=True, help="folder for metrics.json, metrics.md and figures")
+    e.add_argument("--scaling", default="sequence", choices=["sequence", "median"],
+                   help="depth scale: one least-squares factor per sequence (paper) or per-frame median")
+    e.set_defaults(func=cmd_eval)
 
     v = sub.add_parser("preview", help="contact sheet of frames beside colour-mapped depth")
     v.add_argument("path", help="sequence folder")

@@ -12,21 +12,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from conftest import small_config
 from endosim import EndosimError
 from train import trainer
 from train.trainer import NonFiniteLoss, make_config, train
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-@pytest.fixture(scope="module")
-def tiny_seq(tmp_path_factory):
-    """10 flat-lit frames at 64 x 64: 8 triplets, seconds to train on."""
-    from sim.generate import generate_sequence
-    out = tmp_path_factory.mktemp("tiny") / "seq"
-    generate_sequence(small_config("stomach_flat", 64, 64, spp=2), 2, out, 10, progress=False)
-    return out
 
 
 def rows(run: Path) -> list[dict]:

@@ -1,0 +1,69 @@
+"""endosim eval on a smoke checkpoint: metrics, tables and figures are written and consistent."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from train.evaluate import evaluate, predict_trajectory, tables_markdown
+from train.inference import load_checkpoint
+from train.trainer import make_config, train
+
+
+@pytest.fixture(scope="module")
+def run(tiny_seq, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    train(make_config("generalized", [str(tiny_seq)], "smoke"), out, progress=False)
+    return out / "last.pt"
+
+
+def test_evaluate_writes_metrics_tables_and_figures(run, tiny_seq, tmp_path):
+    results = evaluate(run, [tiny_seq], tmp_path / "ev", group=5)
+    name = tiny_seq.name
+    saved = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert saved["sequences"][name]["frames"] == 10
+    depth, pose = saved["sequences"][name]["depth"], saved["sequences"][name]["pose"]
+    assert set(("a1", "a2", "a3", "rel_mean", "rel_max", "rel_median")) <= set(depth)
+    assert set(("rot_mean", "rot_max", "rot_median", "trans_mean", "trans_max", "trans_median")) <= set(pose)
+    assert pose["frames"] == 10 and pose["groups"] == 2
+    assert results["inference_fps"] > 0
+    md = (tmp_path / "ev" / "metrics.md").read_text()
+    assert "Table I" in md and "Table II" in md and "**" in md
+    for f in (f"depth_{name}.png", f"trajectory_{name}.png"):
+        assert (tmp_path / "ev" / f).stat().st_size > 2000
+    cloud = trimesh.load(tmp_path / "ev" / f"cloud_{name}_ref.ply")
+    assert len(cloud.vertices) > 0.9 * 64 * 64 and cloud.vertices[:, 2].min() > 0
+
+
+def test_predicted_trajectory_starts_at_identity_and_is_rigid(run, tiny_seq):
+    model, cfg, scale = load_checkpoint(run)
+    traj = predict_trajectory(model, cfg, scale, tiny_seq)
+    assert traj.shape == (10, 4, 4)
+    np.testing.assert_array_equal(traj[0], np.eye(4))
+    R = traj[:, :3, :3]
+    np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-5)
+
+
+def test_tables_mark_the_best_value_per_column():
+    def run_with(a1, rot):
+        return {"sequences": {"s": {"depth": {"a1": a1, "a2": 1, "a3": 1, "rel_mean": 1 - a1, "rel_max": 1,
+                                              "rel_median": 1},
+                                    "pose": {"rot_mean": rot, "rot_max": 1, "rot_median": 1, "trans_mean": 1,
+                                             "trans_max": 1, "trans_median": 1}}}}
+    md = tables_markdown({"good": run_with(0.9, 0.1), "bad": run_with(0.5, 0.3)})
+    good = [line for line in md.splitlines() if line.startswith("| good")]
+    bad = [line for line in md.splitlines() if line.startswith("| bad")]
+    assert "**0.9000**" in good[0] and "**0.1000**" in good[1]       # a1 higher, rot lower wins
+    assert "**0.5000**" not in bad[0] and "**0.3000**" not in bad[1]
+
+
+def test_cli_eval(run, tiny_seq, tmp_path, capsys):
+    from endosim.cli import main
+    assert main(["eval", "--ckpt", str(run), "--data", str(tiny_seq), "--out", str(tmp_path / "e")]) == 0
+    out = capsys.readouterr().out
+    assert f"{tiny_seq.name}: a1 " in out and "frames/s (depth + pose)" in out
+    assert main(["eval", "--ckpt", str(tmp_path / "none.pt"), "--data", str(tiny_seq),
+                 "--out", str(tmp_path / "f")]) == 1

@@ -1,0 +1,176 @@
+"""Score a checkpoint the way the paper does (Sec. III-B/C) and draw its figures.
+
+evaluate(ckpt, [seq, ...], out) writes out/metrics.json, out/metrics.md (Tables I and II
+layout), out/depth_<seq>.png (input | reference | prediction | error, like Fig. 4),
+out/trajectory_<seq>.png (one 150-frame group, like Fig. 6) and out/cloud_<seq>_{pred,ref}.ply
+(one frame as a coloured point cloud, like Fig. 5), and measures the inference rate.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from endosim import format as fmt
+from train.data import load_image, resize_intrinsics, sequence_folders
+from train.geometry import pose_vec_to_mat
+from train.inference import load_checkpoint, predict_depths
+from train.metrics import depth_metrics, pose_ape
+from train.networks import normalise_input
+
+DEPTH_KEYS = ("a1", "a2", "a3", "rel_mean", "rel_max", "rel_median")
+POSE_KEYS = ("rot_mean", "rot_max", "rot_median", "trans_mean", "trans_max", "trans_median")
+
+
+@torch.no_grad()
+def predict_trajectory(model, cfg, depth_scale: float, seq_path, batch: int = 8) -> np.ndarray:
+    """(N, 4, 4) camera-to-world poses (mm) chained from the pose network's relative poses,
+    starting at the identity. The network sees (i, i+1) and predicts T_{i+1}_i; the chain needs
+    T_i_{i+1} = inv(T_{i+1}_i): P_{i+1} = P_i @ T_i_{i+1}."""
+    seq = fmt.read_sequence(seq_path)
+    size = (cfg.width, cfg.height)
+    frames = [normalise_input(load_image(seq, i, cfg.channels, size)[None], cfg.channels)
+              for i in range(len(seq))]
+    poses = [np.eye(4)]
+    for start in range(0, len(seq) - 1, batch):
+        idx = range(start, min(start + batch, len(seq) - 1))
+        a = torch.cat([frames[i] for i in idx])
+        b = torch.cat([frames[i + 1] for i in idx])
+        T_i_next = pose_vec_to_mat(*model.pose(a, b), invert=True).double().numpy()
+        for T in T_i_next:
+            T = T.copy()
+            T[:3, 3] *= depth_scale                      # normalised unit -> mm
+            poses.append(poses[-1] @ T)
+    return np.stack(poses)
+
+
+def inference_rate(model, cfg, frames: int = 20) -> float:
+    """Frames per second of depth + pose inference at the training size, batch 1."""
+    x = torch.rand(1, 1 if cfg.channels != "rgb" else 3, cfg.height, cfg.width)
+    with torch.no_grad():
+        model.depth(x), model.pose(x, x)                 # warm-up
+        t0 = time.perf_counter()
+        for _ in range(frames):
+            model.depth(x)
+            model.pose(x, x)
+    return frames / (time.perf_counter() - t0)
+
+
+def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling: str = "sequence",
+             group: int = 150) -> dict:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    model, cfg, depth_scale = load_checkpoint(ckpt)
+    results = {"checkpoint": str(ckpt), "method": cfg.method, "scaling": scaling, "sequences": {}}
+    for path in sequence_folders(data):
+        name = path.name
+        pred, ref = predict_depths(model, cfg, depth_scale, path)
+        seq = fmt.read_sequence(path)
+        traj = predict_trajectory(model, cfg, depth_scale, path)
+        entry = {"frames": len(seq), "depth": depth_metrics(pred, ref, scaling),
+                 "pose": pose_ape(traj, seq.poses, group=group)}
+        results["sequences"][name] = entry
+        depth_figure(seq, cfg, pred, ref, out / f"depth_{name}.png")
+        trajectory_figure(traj, seq.poses, group, out / f"trajectory_{name}.png")
+        K = resize_intrinsics(seq.K, (seq.width, seq.height), (cfg.width, cfg.height))
+        i = len(seq) // 2
+        img = load_image(seq, i, "rgb", (cfg.width, cfg.height)).permute(1, 2, 0).numpy()
+        s = entry["depth"]["scale"]
+        write_point_cloud(out / f"cloud_{name}_pred.ply", pred[i] * s, K, img)
+        write_point_cloud(out / f"cloud_{name}_ref.ply", ref[i], K, img)
+    results["inference_fps"] = inference_rate(model, cfg)
+    with fmt.atomic_path(out / "metrics.json") as tmp:
+        tmp.write_text(json.dumps(results, indent=2))
+    with fmt.atomic_path(out / "metrics.md") as tmp:
+        tmp.write_text(tables_markdown({cfg.method: results}))
+    return results
+
+
+def tables_markdown(runs: dict[str, dict]) -> str:
+    """Tables I (depth) and II (pose) in the paper's layout: one row per method and sequence,
+    the best value of each column in bold (highest accuracy, lowest error)."""
+    def table(kind: str, keys: tuple[str, ...], higher_is_better: set[str]) -> str:
+        rows = [(m, s, r["sequences"][s][kind]) for m, r in runs.items() for s in r["sequences"]]
+        best = {}
+        for k in keys:
+            values = [v[k] for _, _, v in rows]
+            best[k] = max(values) if k in higher_is_better else min(values)
+        lines = ["| method | data | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
+        for m, s, v in rows:
+            cells = [f"**{v[k]:.4f}**" if v[k] == best[k] else f"{v[k]:.4f}" for k in keys]
+            lines.append(f"| {m} | {s} | " + " | ".join(cells) + " |")
+        return "\n".join(lines)
+    return ("## Table I: depth (scaled per sequence)\n\n" + table("depth", DEPTH_KEYS, {"a1", "a2", "a3"})
+            + "\n\n## Table II: pose (groups of 150 frames, Umeyama Sim(3); rotation ||R - I||_F, "
+            "translation mm)\n\n" + table("pose", POSE_KEYS, set()) + "\n")
+
+
+def depth_figure(seq, cfg, pred: np.ndarray, ref: np.ndarray, png: Path, rows: int = 4) -> None:
+    """Fig. 4 style: for a few frames, input | reference | prediction (scaled) | |error|."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    picks = np.linspace(0, len(pred) - 1, min(rows, len(pred))).astype(int)
+    valid = ref > 0
+    s = np.sum(ref[valid] * pred[valid]) / np.sum(pred[valid] ** 2)
+    lo, hi = np.percentile(ref[valid], [1, 99])
+    fig, axes = plt.subplots(len(picks), 4, figsize=(10, 2.0 * len(picks)), squeeze=False)
+    for row, i in zip(axes, picks):
+        img = load_image(seq, int(i), "rgb", (cfg.width, cfg.height)).permute(1, 2, 0).numpy()
+        err = np.where(valid[i], np.abs(pred[i] * s - ref[i]), np.nan)
+        for ax, data, title, kw in ((row[0], img, f"frame {i}", {}),
+                                    (row[1], np.where(valid[i], ref[i], np.nan), "reference mm", dict(cmap="turbo_r", vmin=lo, vmax=hi)),
+                                    (row[2], pred[i] * s, "prediction (scaled)", dict(cmap="turbo_r", vmin=lo, vmax=hi)),
+                                    (row[3], err, "|error| mm", dict(cmap="magma", vmin=0, vmax=0.2 * hi))):
+            im = ax.imshow(data, **kw)
+            ax.set_title(title, fontsize=8)
+            ax.axis("off")
+            if kw:
+                fig.colorbar(im, ax=ax, fraction=0.04)
+    fig.tight_layout()
+    with fmt.atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=80, format="png")
+    plt.close(fig)
+
+
+def trajectory_figure(pred: np.ndarray, ref: np.ndarray, group: int, png: Path) -> None:
+    """Fig. 6 style: the first group's reference and Sim(3)-aligned predicted camera centres."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from train.metrics import umeyama
+    n = min(group, len(ref))
+    a, b = pred[:n, :3, 3], ref[:n, :3, 3]
+    s, R, t = umeyama(a, b, degenerate="minimal")
+    aligned = (s * a @ R.T) + t
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.6))
+    for ax, (i, j), lab in zip(axes, ((0, 1), (0, 2)), ("x-y", "x-z")):
+        ax.plot(b[:, i], b[:, j], "k-", lw=1.5, label="reference")
+        ax.plot(aligned[:, i], aligned[:, j], "r--", lw=1.2, label="prediction (aligned)")
+        ax.set_title(f"{lab} (mm), frames 0-{n - 1}", fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    with fmt.atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=80, format="png")
+    plt.close(fig)
+
+
+def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, rgb: np.ndarray) -> None:
+    """Fig. 5 style: one frame back-projected (camera frame, mm) as an ASCII PLY with colours."""
+    h, w = depth.shape
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    keep = depth > 0
+    z = depth[keep]
+    x = (u[keep] - K[0, 2]) / K[0, 0] * z
+    y = (v[keep] - K[1, 2]) / K[1, 1] * z
+    colours = (np.clip(rgb[keep], 0, 1) * 255).astype(np.uint8)
+    header = ["ply", "format ascii 1.0", f"element vertex {len(z)}", "property float x",
+              "property float y", "property float z", "property uchar red", "property uchar green",
+              "property uchar blue", "end_header"]
+    body = "\n".join(f"{a:.3f} {b:.3f} {c:.3f} {r} {g} {bl}" for a, b, c, (r, g, bl) in zip(x, y, z, colours))
+    fmt.atomic_write_bytes(path, ("\n".join(header) + "\n" + body + "\n").encode())
