@@ -161,6 +161,12 @@ def cmd_eval(args) -> None:
           f"inference {results['inference_fps']:.1f} frames/s (depth + pose)")
 
 
+def cmd_ablate(args) -> None:
+    from train.ablate import ablate
+    path = ablate(args.out, args.preset, seed=args.seed, progress=not args.quiet)
+    print(f"wrote {path}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="endosim", description=(
         "Synthetic endoscope sequences of a procedural stomach with exact depth, pose and intrinsics."))
@@ -223,6 +229,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--scaling", default="sequence", choices=["sequence", "median"],
                    help="depth scale: one least-squares factor per sequence (paper) or per-frame median")
     e.set_defaults(func=cmd_eval)
+
+    a = sub.add_parser("ablate", help="the paper's ablation: render subjects, train every method, tables")
+    a.add_argument("--out", required=True)
+    a.add_argument("--preset", default="small", choices=["paper", "small", "smoke"])
+    a.add_argument("--seed", type=int, default=0)
+    a.add_argument("--quiet", action="store_true")
+    a.set_defaults(func=cmd_ablate)
 
     v = sub.add_parser("preview", help="contact sheet of frames beside colour-mapped depth")
     v.add_argument("path", help="sequence folder")

@@ -31,7 +31,7 @@ def test_evaluate_writes_metrics_tables_and_figures(run, tiny_seq, tmp_path):
     assert pose["frames"] == 10 and pose["groups"] == 2
     assert results["inference_fps"] > 0
     md = (tmp_path / "ev" / "metrics.md").read_text()
-    assert "Table I" in md and "Table II" in md and "**" in md
+    assert "Table I" in md and "Table II" in md and "**" not in md      # one method: nothing to rank
     for f in (f"depth_{name}.png", f"trajectory_{name}.png"):
         assert (tmp_path / "ev" / f).stat().st_size > 2000
     cloud = trimesh.load(tmp_path / "ev" / f"cloud_{name}_ref.ply")

@@ -91,17 +91,19 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
 
 
 def tables_markdown(runs: dict[str, dict]) -> str:
-    """Tables I (depth) and II (pose) in the paper's layout: one row per method and sequence,
-    the best value of each column in bold (highest accuracy, lowest error)."""
+    """Tables I (depth) and II (pose) in the paper's layout: one row per method and data set;
+    with several methods, the best value per column among the methods on the same data is in
+    bold (highest accuracy, lowest error)."""
     def table(kind: str, keys: tuple[str, ...], higher_is_better: set[str]) -> str:
         rows = [(m, s, r["sequences"][s][kind]) for m, r in runs.items() for s in r["sequences"]]
-        best = {}
-        for k in keys:
-            values = [v[k] for _, _, v in rows]
-            best[k] = max(values) if k in higher_is_better else min(values)
         lines = ["| method | data | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
-        for m, s, v in rows:
-            cells = [f"**{v[k]:.4f}**" if v[k] == best[k] else f"{v[k]:.4f}" for k in keys]
+        for m, s, v in sorted(rows, key=lambda row: row[1]):
+            rivals = [w for _, s2, w in rows if s2 == s]
+            cells = []
+            for k in keys:
+                pick = max if k in higher_is_better else min
+                best = len(rivals) > 1 and v[k] == pick(w[k] for w in rivals)
+                cells.append(f"**{v[k]:.4f}**" if best else f"{v[k]:.4f}")
             lines.append(f"| {m} | {s} | " + " | ".join(cells) + " |")
         return "\n".join(lines)
     return ("## Table I: depth (scaled per sequence)\n\n" + table("depth", DEPTH_KEYS, {"a1", "a2", "a3"})
