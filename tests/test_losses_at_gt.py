@@ -9,7 +9,7 @@ import torch
 
 from train.data import TripletDataset
 from train.geometry import mat_to_pose_vec, pose_vec_to_mat
-from train.losses import (LossWeights, inverse_depth_loss, method_loss, photometric_error,
+from train.losses import (inverse_depth_loss, method_loss, photometric_error,
                           photometric_term, pose_loss)
 from train.networks import DepthPoseModel
 
