@@ -19,6 +19,7 @@ import numpy as np
 
 import endosim
 from endosim import EndosimError, config, format as fmt
+from endosim.progress import progress_bar
 from sim import camera
 from sim.anatomy import Stomach, make_stomach
 from sim.texture import make_albedo
@@ -180,7 +181,7 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
     todo = [i for i in range(frames)
             if not (fmt.rgb_path(out, i).exists() and fmt.depth_path(out, i).exists())]
     render_seconds = 0.0
-    bar = _progress(len(todo), progress, f"render {out.name}")
+    bar = progress_bar(len(todo), progress, f"render {out.name}", "frame")
 
     def write(chunk, images, depths):
         for i, linear, depth in zip(chunk, images, depths):   # stops at the first failure
@@ -231,8 +232,3 @@ def _versions(render) -> dict:
     return {"endosim": endosim.__version__, "python": platform.python_version(),
             "numpy": np.__version__, "trimesh": trimesh.__version__, **render.versions()}
 
-
-def _progress(total: int, enabled: bool, desc: str):
-    from tqdm import tqdm
-    return tqdm(total=total, desc=desc, unit="frame", disable=not enabled or total == 0,
-                dynamic_ncols=True, leave=False)

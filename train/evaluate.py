@@ -74,7 +74,7 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
         entry = {"frames": len(seq), "depth": depth_metrics(pred, ref, scaling),
                  "pose": pose_ape(traj, seq.poses, group=group)}
         results["sequences"][name] = entry
-        depth_figure(seq, cfg, pred, ref, out / f"depth_{name}.png")
+        depth_figure(seq, cfg, pred, ref, entry["depth"]["scale"], out / f"depth_{name}.png")
         trajectory_figure(traj, seq.poses, group, out / f"trajectory_{name}.png")
         K = resize_intrinsics(seq.K, (seq.width, seq.height), (cfg.width, cfg.height))
         i = len(seq) // 2
@@ -111,14 +111,14 @@ def tables_markdown(runs: dict[str, dict]) -> str:
             "translation mm)\n\n" + table("pose", POSE_KEYS, set()) + "\n")
 
 
-def depth_figure(seq, cfg, pred: np.ndarray, ref: np.ndarray, png: Path, rows: int = 4) -> None:
-    """Fig. 4 style: for a few frames, input | reference | prediction (scaled) | |error|."""
+def depth_figure(seq, cfg, pred: np.ndarray, ref: np.ndarray, s: float, png: Path, rows: int = 4) -> None:
+    """Fig. 4 style: for a few frames, input | reference | prediction scaled by s (the metrics'
+    scale) | |error|."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     picks = np.linspace(0, len(pred) - 1, min(rows, len(pred))).astype(int)
     valid = ref > 0
-    s = np.sum(ref[valid] * pred[valid]) / np.sum(pred[valid] ** 2)
     lo, hi = np.percentile(ref[valid], [1, 99])
     fig, axes = plt.subplots(len(picks), 4, figsize=(10, 2.0 * len(picks)), squeeze=False)
     for row, i in zip(axes, picks):

@@ -23,6 +23,7 @@ import torch
 
 from endosim import EndosimError
 from endosim import format as fmt
+from endosim.progress import progress_bar
 from train.data import TripletDataset
 from train.losses import METHODS, LossWeights, method_loss
 from train.networks import DepthPoseModel, load_pretrained
@@ -173,7 +174,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
         for epoch in range(start_epoch, cfg.epochs):
             batches = _epoch_batches(dataset, cfg, epoch, rank, world)
             model.train()
-            bar = _progress(len(batches), progress and rank == 0, f"{cfg.method} epoch {epoch + 1}/{cfg.epochs}")
+            bar = progress_bar(len(batches), progress and rank == 0,
+                               f"{cfg.method} epoch {epoch + 1}/{cfg.epochs}", "step")
             for indices in batches:
                 batch = _to(torch.utils.data.default_collate([dataset[i] for i in indices]), dev)
                 disps, poses = net(batch)
@@ -235,10 +237,6 @@ def _epoch_batches(dataset, cfg: TrainConfig, epoch: int, rank: int, world: int)
 def _to(batch: dict, dev: torch.device) -> dict:
     return {k: v.to(dev) if torch.is_tensor(v) else v for k, v in batch.items()}
 
-
-def _progress(total: int, enabled: bool, desc: str):
-    from tqdm import tqdm
-    return tqdm(total=total, desc=desc, unit="step", disable=not enabled, dynamic_ncols=True, leave=False)
 
 
 def plot_log(log_path: Path, png: Path) -> None:
