@@ -169,6 +169,37 @@ class Renderer:
         self.scene = mi.load_dict(scene)
         self.params = mi.traverse(self.scene)
         self._movable = [k for k in ("camera.to_world", "spot.to_world") if k in self.params]
+        self._two_sided = False
+        self._set_pixel_rays()
+
+    @classmethod
+    def depth_only(cls, vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int,
+                   *, two_sided: bool = False) -> "Renderer":
+        """A renderer that only casts z-depth (`depth`, `depths`; no `rgb`) from a bare mesh
+        (vertices (V, 3) world mm, faces (F, 3)) through the pixel centres of any pinhole K
+        (fx != fy, off-centre cx, cy): the rays come from `camera.pixel_rays(K, ...)`, no
+        Mitsuba sensor is involved, so the centred square-pixel rule of `__init__` is not needed.
+
+        `two_sided`: count hits on back faces too. A reconstructed mesh's winding is arbitrary,
+        while the generator's closed stomach faces the lumen (a back-face hit means "outside").
+        """
+        variant()
+        import mitsuba as mi
+        self = cls.__new__(cls)
+        self._mi = mi
+        self.K, self.width, self.height = np.asarray(K, float), int(width), int(height)
+        self.spp = 0
+        mesh = MeshData(np.asarray(vertices), np.asarray(faces), uv=None)
+        self.scene = mi.load_dict({"type": "scene", "wall": self._make_mesh(mesh, {}, shading=False)})
+        self.params = mi.traverse(self.scene)
+        self._movable = []
+        self._two_sided = bool(two_sided)
+        self._set_pixel_rays()
+        return self
+
+    def _set_pixel_rays(self) -> None:
+        mi = self._mi
+        width, height = self.width, self.height
         # Pixel-centre rays in the camera frame: unit directions and the z of each unit vector.
         self._pixel_rays = camera.pixel_rays(self.K, width, height).reshape(-1, 3)
         norm = np.linalg.norm(self._pixel_rays, axis=1, keepdims=True)
@@ -178,19 +209,21 @@ class Renderer:
             self._dirs_dr = mi.Vector3f(*[mi.Float(np.ascontiguousarray(self._unit_dirs[:, k], np.float32))
                                           for k in range(3)])
 
-    def _make_mesh(self, mesh: MeshData, surface: dict):
+    def _make_mesh(self, mesh: MeshData, surface: dict, shading: bool = True):
         mi = self._mi
         props = mi.Properties()
         for key, value in surface.items():
             props[key] = mi.load_dict(value)
         m = mi.Mesh("wall", len(mesh.vertices), len(mesh.faces), props=props,
-                    has_vertex_normals=True, has_vertex_texcoords=True)
+                    has_vertex_normals=shading, has_vertex_texcoords=shading)
         p = mi.traverse(m)
+        buffers = [("vertex_positions", np.asarray(mesh.vertices, np.float32)),
+                   ("faces", np.asarray(mesh.faces, np.uint32))]
+        if shading:   # depth needs neither normals nor UVs (the hit's facing uses the face normal)
+            buffers += [("vertex_texcoords", np.asarray(mesh.uv, np.float32)),
+                        ("vertex_normals", smooth_normals(mesh.vertices, mesh.faces))]
         # buffer types differ between variants (llvm: Float, scalar: ArrayXf): ask the mesh
-        for key, data in (("vertex_positions", np.asarray(mesh.vertices, np.float32)),
-                          ("faces", np.asarray(mesh.faces, np.uint32)),
-                          ("vertex_texcoords", np.asarray(mesh.uv, np.float32)),
-                          ("vertex_normals", smooth_normals(mesh.vertices, mesh.faces))):
+        for key, data in buffers:
             p[key] = type(p[key])(data.ravel())
         p.update()
         return m
@@ -204,6 +237,8 @@ class Renderer:
 
     def rgb(self, seed: int, spp: int | None = None) -> np.ndarray:
         """(H, W, 3) float32 linear radiance at the current pose; same seed, same image."""
+        if not self.spp:
+            raise RuntimeError("this Renderer was built with depth_only(): it has no camera or light")
         img = self._mi.render(self.scene, seed=int(seed) & 0xFFFFFFFF, spp=spp or self.spp)
         return np.asarray(img, dtype=np.float32)
 
@@ -258,7 +293,12 @@ class Renderer:
                                    m[4] * d.x + m[5] * d.y + m[6] * d.z,
                                    m[8] * d.x + m[9] * d.y + m[10] * d.z))
         si = self.scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=True)
-        return np.asarray(dr.select(si.is_valid() & (dr.dot(si.n, ray.d) < 0), si.t, 0.0), dtype=np.float64)
+        return np.asarray(dr.select(self._counts(si, ray), si.t, 0.0), dtype=np.float64)
+
+    def _counts(self, si, ray):
+        """Mask of the hits that count: valid and front-facing (or any side when two-sided)."""
+        import drjit as dr
+        return si.is_valid() if self._two_sided else si.is_valid() & (dr.dot(si.n, ray.d) < 0)
 
     def _cast(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         """(M,) distance along unit world rays to the first front-facing hit; 0 = miss or back face."""
@@ -273,9 +313,9 @@ class Renderer:
                        mi.Vector3f(*[column(dirs, k) for k in range(3)]))
         si = self.scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=True)
         # one kernel: validity, facing and distance evaluated together
-        return np.asarray(dr.select(si.is_valid() & (dr.dot(si.n, ray.d) < 0), si.t, 0.0), dtype=np.float64)
+        return np.asarray(dr.select(self._counts(si, ray), si.t, 0.0), dtype=np.float64)
 
     def _hit_scalar(self, o, d) -> float:
         si = self.scene.ray_intersect(self._mi.Ray3f(o, d))
-        front = float(np.dot(np.asarray(si.n), d)) < 0
+        front = self._two_sided or float(np.dot(np.asarray(si.n), d)) < 0
         return float(si.t) if si.is_valid() and front else 0.0

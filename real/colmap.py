@@ -1,0 +1,268 @@
+"""COLMAP sparse models in the text format: read and write cameras.txt, images.txt, points3D.txt.
+
+The file format is COLMAP's "Output Format" page (https://colmap.github.io/format.html):
+
+- ``cameras.txt``: ``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]`` per line;
+- ``images.txt``: two lines per image, ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME`` and then
+  ``POINTS2D[] as (X, Y, POINT3D_ID)`` (that second line may be empty). The pose "is specified as
+  the projection from world to the camera coordinate system of an image using a quaternion (QW,
+  QX, QY, QZ) and a translation vector (TX, TY, TZ)", Hamilton convention, and the camera axes
+  are x right, y down, z forward: OpenCV's, so only the direction of the transform differs from
+  DESIGN.md's camera-to-world poses;
+- lines starting with ``#`` are comments.
+
+Pixel centres: COLMAP "uses the convention that the upper left image corner has coordinate
+(0, 0) and the center of the upper left most pixel has coordinate (0.5, 0.5)" (COLMAP docs,
+"Database Format", section "Keypoints and Descriptors", https://colmap.github.io/database.html).
+DESIGN.md puts that centre at (0, 0), so ``cx_ours = cx_colmap - 0.5`` (and ``cy`` likewise);
+focal lengths and distortion act on normalised coordinates and do not change.
+
+Camera models read (parameter order as COLMAP's ``camera_models.h``): SIMPLE_PINHOLE
+``f cx cy``, PINHOLE ``fx fy cx cy``, SIMPLE_RADIAL ``f cx cy k``, RADIAL ``f cx cy k1 k2``,
+OPENCV ``fx fy cx cy k1 k2 p1 p2``, OPENCV_FISHEYE ``fx fy cx cy k1 k2 k3 k4``. SIMPLE_RADIAL
+and RADIAL are OPENCV with the missing coefficients zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from endosim import EndosimError
+from endosim.format import atomic_write_bytes, quat_to_rotation, rotation_to_quat
+from endosim.lens import Lens
+
+CAMERAS_FILE, IMAGES_FILE, POINTS_FILE = "cameras.txt", "images.txt", "points3D.txt"
+
+# model -> number of parameters; how the intrinsics and the lens are taken from them below
+MODEL_PARAMS = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 4, "RADIAL": 5,
+                "OPENCV": 8, "OPENCV_FISHEYE": 8}
+COLMAP_PIXEL_OFFSET = 0.5   # cx_colmap = cx_ours + 0.5 (see the module docstring)
+
+
+class ColmapError(EndosimError):
+    """A COLMAP model that cannot be read; the message names the file (and line)."""
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One line of cameras.txt; ``params`` exactly as in the file (COLMAP's pixel convention)."""
+    camera_id: int
+    model: str
+    width: int
+    height: int
+    params: tuple[float, ...]
+
+    def K(self) -> np.ndarray:
+        """3x3 intrinsics in DESIGN.md's pixel convention (centre of pixel (u, v) at (u, v))."""
+        p = self.params
+        one_focal = self.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL")
+        fx, fy, cx, cy = (p[0], p[0], p[1], p[2]) if one_focal else p[:4]
+        return np.array([[fx, 0.0, cx - COLMAP_PIXEL_OFFSET],
+                         [0.0, fy, cy - COLMAP_PIXEL_OFFSET],
+                         [0.0, 0.0, 1.0]])
+
+    def lens(self) -> Lens:
+        p = self.params
+        if self.model == "SIMPLE_RADIAL":
+            return Lens("OPENCV", (p[3], 0.0, 0.0, 0.0))
+        if self.model == "RADIAL":
+            return Lens("OPENCV", (p[3], p[4], 0.0, 0.0))
+        if self.model in ("OPENCV", "OPENCV_FISHEYE"):
+            return Lens(self.model, p[4:8])
+        return Lens()
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.width, self.height
+
+
+@dataclass(frozen=True)
+class Image:
+    """One image of images.txt: world-to-camera rotation ``q_wxyz`` (QW first) and ``t``."""
+    image_id: int
+    q_wxyz: tuple[float, float, float, float]
+    t: tuple[float, float, float]
+    camera_id: int
+    name: str
+    line: int = 0   # where it was read, for messages
+
+    def world_to_camera(self) -> np.ndarray:
+        """4x4 ``T_cam_world``: X_cam = R X_world + t."""
+        qw, qx, qy, qz = self.q_wxyz
+        T = np.eye(4)
+        T[:3, :3] = quat_to_rotation(np.array([qx, qy, qz, qw]))   # endosim's order is qw last
+        T[:3, 3] = self.t
+        return T
+
+    def camera_to_world(self) -> np.ndarray:
+        """4x4 ``P_world_cam``, DESIGN.md's pose: the inverse of :meth:`world_to_camera`."""
+        T = self.world_to_camera()
+        P = np.eye(4)
+        P[:3, :3] = T[:3, :3].T
+        P[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+        return P
+
+
+@dataclass(frozen=True)
+class Model:
+    cameras: dict[int, Camera]
+    images: list[Image]
+
+
+def camera_from_K(camera_id: int, K: np.ndarray, width: int, height: int, lens: Lens = Lens()) -> Camera:
+    """A COLMAP camera (PINHOLE, OPENCV or OPENCV_FISHEYE) from DESIGN.md's K (0.5 px shift added)."""
+    K = np.asarray(K, dtype=np.float64)
+    if K[0, 1] != 0:
+        raise ColmapError("COLMAP camera models have no skew: K[0, 1] must be 0")
+    base = (K[0, 0], K[1, 1], K[0, 2] + COLMAP_PIXEL_OFFSET, K[1, 2] + COLMAP_PIXEL_OFFSET)
+    model = "PINHOLE" if lens.model == "PINHOLE" else lens.model
+    return Camera(camera_id, model, int(width), int(height), tuple(float(v) for v in base) + lens.params)
+
+
+def image_from_pose(image_id: int, pose_world_cam: np.ndarray, camera_id: int, name: str) -> Image:
+    """A COLMAP image from DESIGN.md's camera-to-world pose (inverted to world-to-camera)."""
+    P = np.asarray(pose_world_cam, dtype=np.float64)
+    R = P[:3, :3].T
+    t = -R @ P[:3, 3]
+    qx, qy, qz, qw = rotation_to_quat(R)
+    return Image(image_id, (qw, qx, qy, qz), tuple(t), camera_id, name)
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+
+
+def _data_lines(path: Path):
+    """(line number, stripped text) of every line, comments included as None text."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ColmapError(f"{path}: missing (a COLMAP text model needs cameras.txt and images.txt)") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ColmapError(f"{path}: unreadable ({type(e).__name__}: {e})") from e
+    for number, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        yield number, (None if line.startswith("#") else line)
+
+
+def read_cameras(path: str | Path) -> dict[int, Camera]:
+    path = Path(path)
+    cameras = {}
+    for number, line in _data_lines(path):
+        if not line:
+            continue
+        where = f"{path}:{number}"
+        f = line.split()
+        if len(f) < 4:
+            raise ColmapError(f"{where}: expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]', got {line!r}")
+        model = f[1]
+        if model not in MODEL_PARAMS:
+            raise ColmapError(f"{where}: unsupported camera model {model} "
+                              f"(supported: {', '.join(MODEL_PARAMS)})")
+        try:
+            camera_id, width, height = int(f[0]), int(f[2]), int(f[3])
+            params = tuple(float(v) for v in f[4:])
+        except ValueError:
+            raise ColmapError(f"{where}: a number does not parse in {line!r}") from None
+        if len(params) != MODEL_PARAMS[model]:
+            raise ColmapError(f"{where}: {model} takes {MODEL_PARAMS[model]} parameters, got {len(params)}")
+        if width <= 0 or height <= 0 or not np.isfinite(params).all():
+            raise ColmapError(f"{where}: size must be positive and parameters finite, got {line!r}")
+        if camera_id in cameras:
+            raise ColmapError(f"{where}: camera {camera_id} is defined twice")
+        cameras[camera_id] = Camera(camera_id, model, width, height, params)
+    return cameras
+
+
+def read_images(path: str | Path) -> list[Image]:
+    """The images of images.txt in file order (each header line is followed by its POINTS2D line,
+    which may be empty and is not parsed further)."""
+    path = Path(path)
+    images, names, ids = [], set(), set()
+    lines = iter(_data_lines(path))
+    for number, line in lines:
+        if not line:
+            continue
+        where = f"{path}:{number}"
+        f = line.split()
+        if len(f) < 10:
+            raise ColmapError(f"{where}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', got {line!r}")
+        try:
+            image_id, camera_id = int(f[0]), int(f[8])
+            q, t = tuple(float(v) for v in f[1:5]), tuple(float(v) for v in f[5:8])
+        except ValueError:
+            raise ColmapError(f"{where}: a number does not parse in {line!r}") from None
+        norm = float(np.linalg.norm(q))
+        if not (np.isfinite(q + t).all() and abs(norm - 1.0) < 1e-3):
+            raise ColmapError(f"{where}: QW QX QY QZ must be a unit quaternion and T finite, got {line!r}")
+        name = " ".join(f[9:])
+        if name in names or image_id in ids:
+            raise ColmapError(f"{where}: image {image_id} {name!r} is listed twice")
+        names.add(name)
+        ids.add(image_id)
+        images.append(Image(image_id, tuple(v / norm for v in q), t, camera_id, name, number))
+        next(lines, None)   # its POINTS2D line
+    return images
+
+
+def read_model(sparse_dir: str | Path) -> Model:
+    """Read ``cameras.txt`` and ``images.txt`` of a COLMAP text model folder (points are ignored)."""
+    sparse_dir = Path(sparse_dir)
+    if not sparse_dir.is_dir():
+        raise ColmapError(f"{sparse_dir}: not a folder (expected a COLMAP text model with cameras.txt, images.txt)")
+    if not (sparse_dir / CAMERAS_FILE).exists() and (sparse_dir / "cameras.bin").exists():
+        raise ColmapError(f"{sparse_dir / CAMERAS_FILE}: missing; this is a binary model, convert it with "
+                          f"'colmap model_converter --output_type TXT'")
+    cameras = read_cameras(sparse_dir / CAMERAS_FILE)
+    images = read_images(sparse_dir / IMAGES_FILE)
+    for im in images:
+        if im.camera_id not in cameras:
+            raise ColmapError(f"{sparse_dir / IMAGES_FILE}:{im.line}: image {im.name!r} uses camera "
+                              f"{im.camera_id}, which cameras.txt does not define")
+    return Model(cameras, images)
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+
+
+def _num(v: float) -> str:
+    return f"{float(v):.17g}"   # 17 significant digits: a float64 survives the round trip
+
+
+def write_model(sparse_dir: str | Path, cameras: list[Camera], images: list[Image]) -> Path:
+    """Write a COLMAP text model: cameras.txt, images.txt (empty POINTS2D lines), empty points3D.txt."""
+    sparse_dir = Path(sparse_dir)
+    cam_lines = ["# Camera list with one line of data per camera:",
+                 "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
+                 f"# Number of cameras: {len(cameras)}"]
+    cam_lines += [" ".join([str(c.camera_id), c.model, str(c.width), str(c.height), *map(_num, c.params)])
+                  for c in cameras]
+    img_lines = ["# Image list with two lines of data per image:",
+                 "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+                 "#   POINTS2D[] as (X, Y, POINT3D_ID)",
+                 f"# Number of images: {len(images)}, mean observations per image: 0"]
+    for im in images:
+        img_lines.append(" ".join([str(im.image_id), *map(_num, im.q_wxyz), *map(_num, im.t),
+                                   str(im.camera_id), im.name]))
+        img_lines.append("")
+    points = ["# 3D point list with one line of data per point:",
+              "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
+              "# Number of points: 0, mean track length: 0"]
+    for name, lines in ((CAMERAS_FILE, cam_lines), (IMAGES_FILE, img_lines), (POINTS_FILE, points)):
+        atomic_write_bytes(sparse_dir / name, ("\n".join(lines) + "\n").encode("utf-8"))
+    return sparse_dir
+
+
+def export_sequence(seq: str | Path, sparse_dir: str | Path) -> Path:
+    """Write sequence ``seq`` as a COLMAP text model in ``sparse_dir``: one PINHOLE camera, one
+    image per frame named as its file in ``seq/rgb`` (so COLMAP's image path is ``seq/rgb``),
+    poses inverted to world-to-camera. Translations stay in mm."""
+    from endosim.format import read_sequence, rgb_path
+    s = read_sequence(seq)
+    camera = camera_from_K(1, s.K, s.width, s.height)
+    images = [image_from_pose(i + 1, P, 1, rgb_path(seq, i).name) for i, P in enumerate(s.poses)]
+    return write_model(sparse_dir, [camera], images)

@@ -1,0 +1,220 @@
+"""Reference data from a reconstruction: COLMAP poses + a mesh -> sequences in format v1.
+
+``import_reference`` reads a COLMAP text model (``real/colmap.py``), orders the registered images
+by name, undistorts every image to one pinhole (``endosim/lens.py``), renders the z-depth of that
+pinhole through each pixel centre from the mesh (``sim.render.Renderer.depth_only``; no
+resampling of depth), and writes the frames through ``endosim.format`` (incomplete marker first,
+so a crash leaves a folder readers refuse).
+
+Images of IMAGES_DIR that COLMAP did not register break the sequence where they lie: without
+breaks OUT is one sequence, with breaks OUT is a dataset folder OUT/part_01, OUT/part_02, ...
+Unregistered images before the first or after the last registered one break nothing; all of
+them are reported and recorded in every part's meta.json.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+import endosim
+from endosim import EndosimError
+from endosim import format as fmt
+from endosim import lens as lenses
+from real import colmap
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
+DEPTH_BATCH = 8   # poses per ray cast (one drjit kernel for several frames)
+
+
+class ReferenceError(EndosimError):
+    """Input to the reference importer that cannot be used; the message names the file."""
+
+
+@dataclass(frozen=True)
+class ReferenceReport:
+    out: Path
+    parts: list[Path]          # the sequence folders written (one: out itself)
+    frames: int                # frames written in all parts
+    unregistered: list[str]    # image names in IMAGES_DIR that COLMAP did not register
+    K: np.ndarray              # the output pinhole (DESIGN.md's pixel convention)
+
+
+def natural_key(name: str) -> tuple:
+    """Sort key comparing digit runs as numbers: img_2 < img_10 (and 000009 < 000010)."""
+    return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", name))
+
+
+def list_images(images_dir: Path) -> list[str]:
+    """Image files under images_dir (recursively), as COLMAP names them: relative, '/'-separated."""
+    if not images_dir.is_dir():
+        raise ReferenceError(f"{images_dir}: not a folder (--images must be COLMAP's image folder)")
+    return sorted((p.relative_to(images_dir).as_posix() for p in images_dir.rglob("*")
+                   if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") and p.is_file()),
+                  key=natural_key)
+
+
+def split_at_gaps(all_names: list[str], registered: set[str]) -> list[list[str]]:
+    """Runs of consecutive registered names in all_names' order (unregistered ones split them)."""
+    parts, run = [], []
+    for name in all_names:
+        if name in registered:
+            run.append(name)
+        elif run:
+            parts.append(run)
+            run = []
+    return parts + ([run] if run else [])
+
+
+def load_mesh(path: Path, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """(V, 3) vertices times scale (mm) and (F, 3) triangles of a PLY/OBJ mesh."""
+    import trimesh
+    if not path.is_file():
+        raise ReferenceError(f"{path}: mesh file not found")
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+        vertices, faces = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    except Exception as e:   # noqa: BLE001  trimesh raises many kinds on bad files
+        raise ReferenceError(f"{path}: mesh does not load ({type(e).__name__}: {' '.join(str(e).split())})") from e
+    if faces.ndim != 2 or faces.shape[1:] != (3,) or len(faces) == 0:
+        raise ReferenceError(f"{path}: mesh has no triangles (a point cloud cannot give depth)")
+    if not np.isfinite(vertices).all():
+        raise ReferenceError(f"{path}: mesh has non-finite vertex coordinates")
+    return vertices * scale, faces
+
+
+def read_rgb(path: Path, size: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of an image file whose size must be ``size`` (W, H)."""
+    import cv2
+    # COLMAP reads the pixels as stored, so the EXIF orientation is ignored here too.
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    if bgr is None:
+        raise ReferenceError(f"{path}: not a readable image")
+    if (bgr.shape[1], bgr.shape[0]) != tuple(size):
+        raise ReferenceError(f"{path}: image is {bgr.shape[1]}x{bgr.shape[0]}, "
+                             f"but its COLMAP camera is {size[0]}x{size[1]}")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def output_pinhole(camera: colmap.Camera, balance: float | None) -> tuple[np.ndarray, str]:
+    """The pinhole K to undistort into, and how it was chosen (for meta.json).
+
+    balance None: a distortion-free or OPENCV-family camera keeps its own K (same focal lengths,
+    principal point and size: a pinhole image is copied untouched); a fisheye gets
+    ``lens.choose_pinhole(balance=0)`` (no empty border), since at its own focal length a pinhole
+    would crop most of the fisheye's field. A number: ``lens.choose_pinhole(balance=...)``.
+    """
+    lens, K_raw = camera.lens(), camera.K()
+    if balance is None and lens.model != "OPENCV_FISHEYE":
+        return K_raw, "the COLMAP camera's own K"
+    b = 0.0 if balance is None else float(balance)
+    return lenses.choose_pinhole(K_raw, lens, camera.size, balance=b), f"lens.choose_pinhole(balance={b:g})"
+
+
+def _one_camera(model: colmap.Model, names: set[str], sparse_dir: Path) -> colmap.Camera:
+    used = {model.cameras[im.camera_id] for im in model.images if im.name in names}
+    distinct = {(c.model, c.width, c.height, c.params) for c in used}
+    if len(distinct) != 1:
+        raise ReferenceError(f"{sparse_dir / colmap.CAMERAS_FILE}: the images use {len(distinct)} different "
+                             "cameras; a sequence has one K (reconstruct with one shared camera)")
+    return min(used, key=lambda c: c.camera_id)
+
+
+def _prepare_out(out: Path, overwrite: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise ReferenceError(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise ReferenceError(f"{out}: exists and is not empty (pass --overwrite to replace it)")
+        ours = fmt.is_sequence(out) or fmt.is_incomplete(out) or all(
+            p.is_dir() and (fmt.is_sequence(p) or fmt.is_incomplete(p)) for p in out.iterdir())
+        if not ours:
+            raise ReferenceError(f"{out}: is not a sequence or dataset folder; refusing to replace it")
+        shutil.rmtree(out)
+
+
+def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: str | Path,
+                     out: str | Path, *, scale: float = 1.0, fps: float = 30.0,
+                     balance: float | None = None, overwrite: bool = False) -> ReferenceReport:
+    """Write reference sequences (format v1) from a COLMAP text model and a mesh.
+
+    scale: mm per reconstruction unit (applied to the poses' translations and to the mesh).
+    fps: timestamps are (position of the image in IMAGES_DIR's name order) / fps, so frames
+    keep their time in the video across breaks. balance: how the output pinhole is chosen
+    (see :func:`output_pinhole`). Hits on both sides of the mesh count (a reconstructed mesh's
+    winding is arbitrary). Pixels of the undistorted image that see no raw pixel are black and
+    have depth 0.
+    """
+    from sim.render import Renderer   # mitsuba is imported here, not with the package
+    sparse_dir, mesh_path, images_dir, out = map(Path, (sparse_dir, mesh_path, images_dir, out))
+    if not (np.isfinite(scale) and scale > 0):
+        raise ReferenceError(f"--scale must be a positive number of mm per unit, got {scale}")
+    if not (np.isfinite(fps) and fps > 0):
+        raise ReferenceError(f"--fps must be positive, got {fps}")
+    if balance is not None and not 0.0 <= balance <= 1.0:
+        raise ReferenceError(f"--balance must be in [0, 1], got {balance}")
+
+    model = colmap.read_model(sparse_dir)
+    if not model.images:
+        raise ReferenceError(f"{sparse_dir / colmap.IMAGES_FILE}: no registered images")
+    all_names = list_images(images_dir)
+    present = set(all_names)
+    for im in model.images:
+        if im.name not in present:
+            raise ReferenceError(f"{sparse_dir / colmap.IMAGES_FILE}:{im.line}: image {im.name!r} "
+                                 f"is not in {images_dir}")
+    by_name = {im.name: im for im in model.images}
+    unregistered = [n for n in all_names if n not in by_name]
+    parts = split_at_gaps(all_names, set(by_name))
+    camera = _one_camera(model, set(by_name), sparse_dir)
+    lens, K_raw = camera.lens(), camera.K()
+    K_out, rule = output_pinhole(camera, balance)
+    size = camera.size
+    vertices, faces = load_mesh(mesh_path, scale)
+
+    copy_pixels = lens.is_pinhole and np.array_equal(K_out, K_raw)
+    maps = None if copy_pixels else lenses.undistort_maps(K_raw, lens, K_out, size)
+    seen = np.ones((size[1], size[0]), bool) if copy_pixels else lenses.sampled_inside(*maps, size)
+    renderer = Renderer.depth_only(vertices, faces, K_out, size[0], size[1], two_sided=True)
+    position = {n: k for k, n in enumerate(all_names)}
+
+    _prepare_out(out, overwrite)
+    folders = [out] if len(parts) == 1 else [out / f"part_{k:0{max(2, len(str(len(parts))))}d}"
+                                             for k in range(1, len(parts) + 1)]
+    common = {"generator": f"endosim {endosim.__version__} reference",
+              "colmap": {"sparse_dir": str(sparse_dir.resolve()), "camera_id": camera.camera_id,
+                         "model": camera.model, "width": camera.width, "height": camera.height,
+                         "params": list(camera.params), "pixel_convention": "centre of top-left pixel at (0.5, 0.5)"},
+              "lens": lens.to_dict(), "K_raw": K_raw.tolist(), "pinhole": rule,
+              "images_dir": str(images_dir.resolve()), "unregistered": unregistered,
+              "mesh": str(mesh_path.resolve()), "scale_mm_per_unit": float(scale),
+              "depth": "rendered from the mesh for the output pinhole, both faces count; 0 where "
+                       "no surface or no raw pixel"}
+    light = {"mode": "unknown", "description": "real endoscope light; not modelled"}
+    total = 0
+    for k, (names, folder) in enumerate(zip(parts, folders), start=1):
+        source = {**common, "part": k, "parts": len(parts), "images": names}
+        poses = np.stack([by_name[n].camera_to_world() for n in names])
+        poses[:, :3, 3] *= scale
+        timestamps = np.array([position[n] / fps for n in names])
+        meta = fmt.make_meta(frames=len(names), width=size[0], height=size[1], K=K_out, fps=fps,
+                             light=light, source=source)
+        fmt.write_incomplete_marker(folder, meta)
+        for start in range(0, len(names), DEPTH_BATCH):
+            chunk = names[start:start + DEPTH_BATCH]
+            depths = renderer.depths(poses[start:start + len(chunk)])
+            for i, name, depth in zip(range(start, start + len(chunk)), chunk, depths):
+                raw = read_rgb(images_dir / name, size)
+                rgb = raw if copy_pixels else lenses.remap(raw, *maps)
+                fmt.write_rgb(folder, i, rgb)
+                fmt.write_depth(folder, i, np.where(seen, depth, 0).astype(np.float32))
+        fmt.write_poses(folder, timestamps, poses)
+        fmt.write_mesh(folder, vertices, faces)
+        fmt.write_meta(folder, meta)
+        fmt.remove_incomplete_marker(folder)
+        total += len(names)
+    return ReferenceReport(out, folders, total, unregistered, K_out)

@@ -1,0 +1,293 @@
+"""COLMAP text models and `endosim reference`: conventions pinned by hand, and the round trip
+sequence -> COLMAP model + mesh -> sequence giving back the same poses and depth."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+from PIL import Image as PILImage
+
+from endosim import EndosimError, cli
+from endosim import format as fmt
+from endosim import lens as L
+from real import colmap
+from real.reference import import_reference, natural_key
+
+SQ = np.sqrt(0.5)
+
+
+def write_text(path, text):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# Conventions, by hand
+
+
+def test_pixel_centre_shift_cx_ours_is_cx_colmap_minus_half(tmp_path):
+    """COLMAP puts the centre of the top-left pixel at (0.5, 0.5): a camera centred in COLMAP's
+    convention (cx = W / 2) is centred in ours at (W - 1) / 2."""
+    write_text(tmp_path / "cameras.txt", "# comment\n1 PINHOLE 100 80 90 95 50 40\n2 SIMPLE_PINHOLE 64 48 70 32 24\n")
+    cams = colmap.read_cameras(tmp_path / "cameras.txt")
+    np.testing.assert_array_equal(cams[1].K(), [[90, 0, 49.5], [0, 95, 39.5], [0, 0, 1]])
+    np.testing.assert_array_equal(cams[2].K(), [[70, 0, 31.5], [0, 70, 23.5], [0, 0, 1]])
+
+
+def test_writer_adds_the_half_pixel_back():
+    K = np.array([[200.0, 0, 143.5], [0, 210.0, 127.5], [0, 0, 1]])
+    cam = colmap.camera_from_K(1, K, 288, 256)
+    assert cam.model == "PINHOLE" and cam.params == (200.0, 210.0, 144.0, 128.0)
+    np.testing.assert_array_equal(cam.K(), K)
+
+
+def test_quaternion_is_read_qw_first(tmp_path):
+    """qw qx qy qz = (cos 45, 0, 0, sin 45) is 90 degrees about z; read qx-first it would be
+    a rotation about x."""
+    write_text(tmp_path / "images.txt", f"1 {SQ} 0 0 {SQ} 0 0 0 1 a.png\n\n")
+    (im,) = colmap.read_images(tmp_path / "images.txt")
+    np.testing.assert_allclose(im.world_to_camera()[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
+
+
+def test_colmap_pose_is_world_to_camera_and_is_inverted(tmp_path):
+    """X_cam = R X_world + t, so the camera centre is -R^T t, not t."""
+    write_text(tmp_path / "images.txt", f"1 {SQ} 0 0 {SQ} 1 2 3 1 a.png\n\n")
+    (im,) = colmap.read_images(tmp_path / "images.txt")
+    P = im.camera_to_world()
+    np.testing.assert_allclose(P[:3, 3], [-2.0, 1.0, -3.0], atol=1e-12)
+    np.testing.assert_allclose(P[:3, :3], [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=1e-12)
+    X_world = np.array([4.0, -5.0, 6.0, 1.0])
+    np.testing.assert_allclose(im.world_to_camera() @ P @ X_world, X_world, atol=1e-12)
+
+
+def test_writer_puts_qw_first_and_world_to_camera(tmp_path):
+    P = np.eye(4)
+    P[:3, :3] = [[0, 1, 0], [-1, 0, 0], [0, 0, 1]]
+    P[:3, 3] = [-2.0, 1.0, -3.0]
+    colmap.write_model(tmp_path, [colmap.camera_from_K(1, np.eye(3), 4, 4)],
+                       [colmap.image_from_pose(1, P, 1, "a.png")])
+    line = [ln for ln in (tmp_path / "images.txt").read_text().splitlines() if ln and not ln.startswith("#")][0]
+    values = [float(v) for v in line.split()[1:8]]
+    np.testing.assert_allclose(values, [SQ, 0, 0, SQ, 1, 2, 3], atol=1e-12)
+    assert (tmp_path / "points3D.txt").exists()
+
+
+def test_lens_models_map_to_endosim_lens(tmp_path):
+    write_text(tmp_path / "cameras.txt", "1 OPENCV 10 10 5 6 5 5 -0.1 0.01 0.001 0.002\n"
+               "2 OPENCV_FISHEYE 10 10 5 5 5 5 0.1 0.2 0.3 0.4\n3 SIMPLE_RADIAL 10 10 5 5 5 0.05\n")
+    cams = colmap.read_cameras(tmp_path / "cameras.txt")
+    assert cams[1].lens() == L.Lens("OPENCV", (-0.1, 0.01, 0.001, 0.002))
+    assert cams[2].lens() == L.Lens("OPENCV_FISHEYE", (0.1, 0.2, 0.3, 0.4))
+    assert cams[3].lens() == L.Lens("OPENCV", (0.05, 0, 0, 0))
+    np.testing.assert_array_equal(cams[1].K()[:2], [[5, 0, 4.5], [0, 6, 4.5]])
+
+
+def test_natural_order_of_names():
+    assert sorted(["img_10.png", "img_2.png", "img_1.png"], key=natural_key) == ["img_1.png", "img_2.png", "img_10.png"]
+
+
+# --------------------------------------------------------------------------------------------
+# Round trips through a rendered sequence
+
+
+@pytest.fixture(scope="module")
+def exported(flat_sequence, tmp_path_factory):
+    sparse = tmp_path_factory.mktemp("colmap") / "sparse"
+    colmap.export_sequence(flat_sequence, sparse)
+    return sparse
+
+
+def assert_same_depth(a, b):
+    valid = (a > 0) & (b > 0)
+    assert valid.mean() > 0.9
+    assert ((a > 0) != (b > 0)).mean() < 1e-3
+    np.testing.assert_allclose(b[valid], a[valid], rtol=1e-4)
+
+
+def test_export_then_import_gives_the_same_sequence(flat_sequence, exported, tmp_path):
+    out = tmp_path / "ref"
+    report = import_reference(exported, flat_sequence / "mesh.ply", flat_sequence / "rgb", out)
+    assert report.parts == [out] and report.unregistered == []
+    fmt.validate(out)
+    a, b = fmt.read_sequence(flat_sequence), fmt.read_sequence(out)
+    assert len(b) == len(a) == 16
+    np.testing.assert_allclose(b.poses, a.poses, atol=1e-6)
+    np.testing.assert_array_equal(b.K, a.K)
+    np.testing.assert_allclose(b.timestamps, np.arange(16) / 30.0)
+    for i in (0, 7, 15):
+        np.testing.assert_array_equal(b.rgb(i), a.rgb(i))     # a pinhole camera: pixels copied
+        assert_same_depth(a.depth(i), b.depth(i))
+    src = b.meta["source"]
+    assert src["colmap"]["model"] == "PINHOLE" and src["images"][3] == "000003.png"
+    assert src["unregistered"] == [] and src["mesh"].endswith("mesh.ply")
+
+
+def test_unregistered_image_in_the_middle_splits_into_two_parts(flat_sequence, exported, tmp_path):
+    model = colmap.read_model(exported)
+    sparse = colmap.write_model(tmp_path / "sparse", list(model.cameras.values()),
+                                [im for im in model.images if im.name != "000005.png"])
+    out = tmp_path / "ref"
+    report = import_reference(sparse, flat_sequence / "mesh.ply", flat_sequence / "rgb", out)
+    assert report.unregistered == ["000005.png"]
+    assert report.parts == [out / "part_01", out / "part_02"]
+    summary = fmt.validate(out)
+    assert summary["kind"] == "dataset" and summary["frames"] == 15
+    a = fmt.read_sequence(flat_sequence)
+    p1, p2 = fmt.read_sequence(out / "part_01"), fmt.read_sequence(out / "part_02")
+    assert len(p1) == 5 and len(p2) == 10
+    np.testing.assert_allclose(p2.poses, a.poses[6:], atol=1e-6)
+    np.testing.assert_allclose(p2.timestamps, np.arange(6, 16) / 30.0)   # time in the video kept
+    assert_same_depth(a.depth(6), p2.depth(0))
+    assert p2.meta["source"]["unregistered"] == ["000005.png"] and p2.meta["source"]["part"] == 2
+
+
+def test_scale_applies_to_poses_and_mesh_and_trailing_gaps_do_not_split(flat_sequence, exported, tmp_path):
+    """A reconstruction in half-millimetre units with --scale 0.5 gives the same mm sequence;
+    only the first 3 images are registered, the unregistered rest ends the video and splits nothing."""
+    import trimesh
+    model = colmap.read_model(exported)
+    halved = [colmap.Image(im.image_id, im.q_wxyz, tuple(2 * np.array(im.t)), im.camera_id, im.name)
+              for im in model.images[:3]]
+    sparse = colmap.write_model(tmp_path / "sparse", list(model.cameras.values()), halved)
+    mesh = trimesh.load(flat_sequence / "mesh.ply", process=False)
+    obj = tmp_path / "mesh.obj"
+    trimesh.Trimesh(np.asarray(mesh.vertices) * 2, mesh.faces, process=False).export(obj)
+    report = import_reference(sparse, obj, flat_sequence / "rgb", tmp_path / "ref", scale=0.5, fps=10)
+    assert report.parts == [tmp_path / "ref"] and len(report.unregistered) == 13
+    a, b = fmt.read_sequence(flat_sequence), fmt.read_sequence(tmp_path / "ref")
+    np.testing.assert_allclose(b.poses, a.poses[:3], atol=1e-6)
+    np.testing.assert_allclose(b.timestamps, [0.0, 0.1, 0.2])
+    assert_same_depth(a.depth(2), b.depth(2))
+
+
+def test_opencv_camera_is_undistorted_to_its_own_K(flat_sequence, exported, tmp_path):
+    """Frames distorted with lens.py's forward model and declared as OPENCV come back close to
+    the originals, with the depth of the original pinhole (same K: same depth, no resampling)."""
+    a = fmt.read_sequence(flat_sequence)
+    lens = L.Lens("OPENCV", (-0.25, 0.06, 0.001, -0.0015))
+    images = tmp_path / "images"
+    images.mkdir()
+    model = colmap.read_model(exported)
+    for im in model.images[:4]:
+        i = int(im.name[:6])
+        PILImage.fromarray(L.distort_image(a.rgb(i), a.K, lens, a.K, (a.width, a.height))).save(images / im.name)
+    sparse = colmap.write_model(tmp_path / "sparse", [colmap.camera_from_K(1, a.K, a.width, a.height, lens)],
+                                model.images[:4])
+    assert " OPENCV " in (sparse / "cameras.txt").read_text()
+    b = fmt.read_sequence(import_reference(sparse, flat_sequence / "mesh.ply", images, tmp_path / "ref").out)
+    np.testing.assert_array_equal(b.K, a.K)
+    interior = np.zeros((a.height, a.width), bool)
+    interior[20:-20, 20:-20] = True
+    for i in range(4):
+        raw = np.asarray(PILImage.open(images / f"{i:06d}.png")).astype(int)
+        err = np.abs(b.rgb(i).astype(int) - a.rgb(i))[interior].mean()
+        assert err < 0.3 * np.abs(raw - a.rgb(i))[interior].mean()
+        assert_same_depth(a.depth(i), b.depth(i))
+    assert b.meta["source"]["lens"] == lens.to_dict()
+
+
+def test_a_crash_midway_leaves_a_folder_readers_refuse(flat_sequence, exported, tmp_path, monkeypatch):
+    real_write = fmt.write_depth
+    calls = []
+
+    def failing(seq, i, depth):
+        calls.append(i)
+        if len(calls) == 3:
+            raise OSError("disk full")
+        return real_write(seq, i, depth)
+    monkeypatch.setattr(fmt, "write_depth", failing)
+    with pytest.raises(OSError):
+        import_reference(exported, flat_sequence / "mesh.ply", flat_sequence / "rgb", tmp_path / "ref")
+    with pytest.raises(fmt.FormatError, match="incomplete"):
+        fmt.read_sequence(tmp_path / "ref")
+
+
+def test_existing_output_is_refused_without_overwrite(flat_sequence, exported, tmp_path):
+    model = colmap.read_model(exported)
+    sparse = colmap.write_model(tmp_path / "sparse", list(model.cameras.values()), model.images[:2])
+    args = (sparse, flat_sequence / "mesh.ply", flat_sequence / "rgb", tmp_path / "ref")
+    import_reference(*args)
+    with pytest.raises(EndosimError, match="not empty"):
+        import_reference(*args)
+    import_reference(*args, overwrite=True)
+    assert len(fmt.read_sequence(tmp_path / "ref")) == 2
+
+
+# --------------------------------------------------------------------------------------------
+# Bad input: one line naming the file and the problem
+
+
+@pytest.fixture
+def tiny(tmp_path):
+    """A valid 2-image model of 8x6 images with a one-triangle mesh."""
+    images = tmp_path / "images"
+    images.mkdir()
+    for name in ("a.png", "b.png"):
+        PILImage.fromarray(np.zeros((6, 8, 3), np.uint8)).save(images / name)
+    sparse = tmp_path / "sparse"
+    write_text(sparse / "cameras.txt", "1 PINHOLE 8 6 10 10 4 3\n")
+    write_text(sparse / "images.txt", "1 1 0 0 0 0 0 0 1 a.png\n\n2 1 0 0 0 0 0 1 1 b.png\n\n")
+    mesh = write_text(tmp_path / "mesh.obj", "v -50 -50 20\nv 50 -50 20\nv 0 50 20\nf 1 2 3\n")
+    return sparse, mesh, images, tmp_path / "out"
+
+
+def run_cli(capsys, tiny):
+    sparse, mesh, images, out = tiny
+    code = cli.main(["reference", "--colmap", str(sparse), "--mesh", str(mesh), "--images", str(images),
+                     "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    return code, err
+
+
+def test_tiny_model_imports(tiny, capsys):
+    code, err = run_cli(capsys, tiny)
+    assert code == 0, err
+    s = fmt.read_sequence(tiny[3])
+    assert len(s) == 2 and (s.depth(0) > 0).any()
+
+
+def test_missing_cameras_txt(tiny, capsys):
+    (tiny[0] / "cameras.txt").unlink()
+    code, err = run_cli(capsys, tiny)
+    assert code == 1 and len(err.splitlines()) == 1 and "cameras.txt: missing" in err
+
+
+def test_line_that_does_not_parse(tiny, capsys):
+    write_text(tiny[0] / "images.txt", "1 1 0 0 0 0 0 0 1 a.png\n\n2 1 0 0 zero 0 0 1 1 b.png\n\n")
+    code, err = run_cli(capsys, tiny)
+    assert code == 1 and len(err.splitlines()) == 1 and "images.txt:3: a number does not parse" in err
+
+
+def test_unsupported_camera_model(tiny, capsys):
+    write_text(tiny[0] / "cameras.txt", "1 FOV 8 6 10 10 4 3 0.9\n")
+    code, err = run_cli(capsys, tiny)
+    assert code == 1 and "cameras.txt:1: unsupported camera model FOV" in err
+
+
+def test_image_missing_from_images_dir(tiny, capsys):
+    (tiny[2] / "b.png").unlink()
+    code, err = run_cli(capsys, tiny)
+    assert code == 1 and "images.txt:3: image 'b.png' is not in" in err
+
+
+def test_mesh_that_does_not_load(tiny, capsys):
+    write_text(tiny[1].with_suffix(".ply"), "ply\nthis is not a mesh\n")
+    code, err = run_cli(capsys, (tiny[0], tiny[1].with_suffix(".ply"), tiny[2], tiny[3]))
+    assert code == 1 and len(err.splitlines()) == 1 and "mesh.ply: mesh does not load" in err
+
+
+def test_image_of_the_wrong_size(tiny, capsys):
+    PILImage.fromarray(np.zeros((7, 8, 3), np.uint8)).save(tiny[2] / "b.png")
+    code, err = run_cli(capsys, tiny)
+    assert code == 1 and "b.png: image is 8x7, but its COLMAP camera is 8x6" in err
+    assert not fmt.is_sequence(tiny[3])
+
+
+def test_export_colmap_command(flat_sequence, tmp_path, capsys):
+    assert cli.main(["export-colmap", str(flat_sequence), "--out", str(tmp_path / "sp")]) == 0
+    model = colmap.read_model(tmp_path / "sp")
+    assert len(model.images) == 16 and model.cameras[1].params[2] == 144.0   # 288 / 2
+    shutil.rmtree(tmp_path / "sp")
