@@ -4,6 +4,7 @@ evaluate(ckpt, [seq, ...], out) writes out/metrics.json, out/metrics.md (Tables 
 layout), out/depth_<seq>.png (input | reference | prediction | error, like Fig. 4),
 out/trajectory_<seq>.png (one 150-frame group, like Fig. 6) and out/cloud_<seq>_{pred,ref}.ply
 (one frame as a coloured point cloud, like Fig. 5), and measures the inference rate.
+evaluate_vo(...) scores the classical visual-odometry baseline the same way.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from train.networks import normalise_input
 
 DEPTH_KEYS = ("a1", "a2", "a3", "rel_mean", "rel_max", "rel_median")
 POSE_KEYS = ("rot_mean", "rot_max", "rot_median", "trans_mean", "trans_max", "trans_median")
+VO_NAME = "VO (OpenCV)"
 
 
 @torch.no_grad()
@@ -90,19 +92,48 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
     return results
 
 
+def evaluate_vo(data: list[str | Path], out: str | Path, group: int = 150) -> dict:
+    """The classical baseline of Table II: OpenCV monocular visual odometry on each sequence,
+    scored like the networks (pose_ape), plus the fraction of steps it tracked. Writes
+    out/metrics.json, out/metrics.md and out/trajectory_<seq>.png."""
+    from train.visual_odometry import run_vo
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = {"method": VO_NAME, "sequences": {}}
+    for path in sequence_folders(data):
+        seq = fmt.read_sequence(path)
+        vo = run_vo((seq.rgb(i) for i in range(len(seq))), seq.K)
+        pose = pose_ape(vo.poses, seq.poses, group=group)
+        pose["tracked"] = vo.tracked
+        results["sequences"][path.name] = {"frames": len(seq), "pose": pose}
+        trajectory_figure(vo.poses, seq.poses, group, out / f"trajectory_{path.name}.png")
+    with fmt.atomic_path(out / "metrics.json") as tmp:
+        tmp.write_text(json.dumps(results, indent=2))
+    with fmt.atomic_path(out / "metrics.md") as tmp:
+        tmp.write_text(tables_markdown({VO_NAME: results}))
+    return results
+
+
 def tables_markdown(runs: dict[str, dict]) -> str:
     """Tables I (depth) and II (pose) in the paper's layout: one row per method and data set;
     with several methods, the best value per column among the methods on the same data is in
-    bold (highest accuracy, lowest error)."""
+    bold (highest accuracy, lowest error). A run without depth (the VO baseline) has no row in
+    Table I; Table II gets a `tracked` column when a run reports one."""
     def table(kind: str, keys: tuple[str, ...], higher_is_better: set[str]) -> str:
-        rows = [(m, s, r["sequences"][s][kind]) for m, r in runs.items() for s in r["sequences"]]
+        rows = [(m, s, r["sequences"][s][kind]) for m, r in runs.items() for s in r["sequences"]
+                if kind in r["sequences"][s]]
+        if any("tracked" in v for _, _, v in rows):
+            keys = keys + ("tracked",)
         lines = ["| method | data | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
         for m, s, v in sorted(rows, key=lambda row: row[1]):
             rivals = [w for _, s2, w in rows if s2 == s]
             cells = []
             for k in keys:
+                if k not in v:
+                    cells.append("-")
+                    continue
                 pick = max if k in higher_is_better else min
-                best = len(rivals) > 1 and v[k] == pick(w[k] for w in rivals)
+                best = len(rivals) > 1 and k != "tracked" and v[k] == pick(w[k] for w in rivals if k in w)
                 cells.append(f"**{v[k]:.4f}**" if best else f"{v[k]:.4f}")
             lines.append(f"| {m} | {s} | " + " | ".join(cells) + " |")
         return "\n".join(lines)
