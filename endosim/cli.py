@@ -119,6 +119,53 @@ def cmd_preview(args) -> None:
     print(f"wrote {path}")
 
 
+def cmd_reference(args) -> None:
+    from real.reference import import_reference
+    report = import_reference(args.colmap, args.mesh, args.images, args.out, scale=args.scale,
+                              fps=args.fps, balance=args.balance, overwrite=args.overwrite)
+    if report.unregistered:
+        shown = ", ".join(report.unregistered[:10]) + (" ..." if len(report.unregistered) > 10 else "")
+        print(f"endosim: {len(report.unregistered)} images in {args.images} not registered by COLMAP: "
+              f"{shown} (recorded in meta.json)", file=sys.stderr)
+    K = report.K
+    where = (f"{report.out}" if len(report.parts) == 1 else
+             f"{report.out} as {len(report.parts)} parts (split at unregistered images)")
+    print(f"wrote {report.frames} frames to {where}; pinhole fx={K[0, 0]:.3f} fy={K[1, 1]:.3f} "
+          f"cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}")
+
+
+def cmd_export_colmap(args) -> None:
+    from real.colmap import export_sequence
+    out = export_sequence(args.path, args.out)
+    print(f"wrote {out}/cameras.txt, images.txt, points3D.txt (images: {Path(args.path) / 'rgb'})")
+
+
+def _intrinsics(text: str) -> tuple[float, float, float, float]:
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(f"intrinsics must look like fx,fy,cx,cy, got '{text}'")
+    return values
+
+
+def cmd_import(args) -> None:
+    from endosim import format as fmt
+    if args.dataset == "c3vd":
+        from real.c3vd import import_c3vd
+        out = import_c3vd(args.src, args.out, intrinsics=args.intrinsics, size=args.size, fps=args.fps,
+                          overwrite=args.overwrite, progress=not args.quiet)
+    else:
+        from real.simcol3d import import_simcol3d
+        out = import_simcol3d(args.src, args.out, scene=args.scene, size=args.size, fps=args.fps,
+                              cam_pixels=args.cam_pixels, overwrite=args.overwrite, progress=not args.quiet)
+    s = fmt.validate(out, deep=False)
+    K = s["K"]
+    print(f"wrote {s['frames']} frames {s['width']}x{s['height']} to {out} (a converted copy of {args.src}); "
+          f"fx={K[0][0]:.3f} fy={K[1][1]:.3f} cx={K[0][2]:.2f} cy={K[1][2]:.2f}")
+
+
 def _weights(pairs: list[str] | None):
     """['gamma=30', 'theta=160'] -> LossWeights with those changed (the paper's defaults else)."""
     import dataclasses
@@ -163,8 +210,19 @@ def cmd_eval(args) -> None:
 
 def cmd_ablate(args) -> None:
     from train.ablate import ablate
-    path = ablate(args.out, args.preset, seed=args.seed, progress=not args.quiet)
+    path = ablate(args.out, args.preset, seed=args.seed, progress=not args.quiet,
+                  train_data=args.train, test_data=args.test)
     print(f"wrote {path}")
+
+
+def cmd_vo(args) -> None:
+    from train.evaluate import evaluate_vo
+    results = evaluate_vo(args.data, args.out)
+    for name, r in results["sequences"].items():
+        p = r["pose"]
+        print(f"{name}: tracked {p['tracked']:.1%} of steps; rot {p['rot_mean']:.4f}, "
+              f"trans {p['trans_mean']:.2f} mm")
+    print(f"wrote {args.out}/metrics.json, metrics.md and trajectory figures")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -234,14 +292,68 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--out", required=True)
     a.add_argument("--preset", default="small", choices=["paper", "small", "smoke"])
     a.add_argument("--seed", type=int, default=0)
+    a.add_argument("--train", metavar="DIR", nargs="+", help="train on these sequence or dataset "
+                   "folders instead of rendering the paper's subjects (needs --test)")
+    a.add_argument("--test", metavar="DIR", nargs="+", help="test sets (each a sequence or dataset)")
     a.add_argument("--quiet", action="store_true")
     a.set_defaults(func=cmd_ablate)
+
+    o = sub.add_parser("vo", help="the classical visual-odometry baseline (OpenCV), scored as Table II")
+    o.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")
+    o.add_argument("--out", required=True, help="folder for metrics.json, metrics.md and figures")
+    o.set_defaults(func=cmd_vo)
 
     v = sub.add_parser("preview", help="contact sheet of frames beside colour-mapped depth")
     v.add_argument("path", help="sequence folder")
     v.add_argument("-o", "--output", default="sheet.png", help="PNG to write (default sheet.png)")
     v.add_argument("--frames", type=int, default=6, help="frames on the sheet (default 6)")
     v.set_defaults(func=cmd_preview)
+
+    ref = sub.add_parser("reference", help="reference sequences from a COLMAP model and a mesh", description=(
+        "Undistort the images COLMAP registered to a pinhole, render their z-depth from the mesh, "
+        "and write sequence format v1 (poses camera-to-world, mm). Unregistered images are "
+        "reported and split the output into OUT/part_01, OUT/part_02, ..."))
+    ref.add_argument("--colmap", required=True, metavar="SPARSE_DIR", help="COLMAP text model (cameras.txt, images.txt)")
+    ref.add_argument("--mesh", required=True, metavar="MESH", help="surface mesh (.ply or .obj), reconstruction units")
+    ref.add_argument("--images", required=True, metavar="IMAGES_DIR", help="COLMAP's image folder")
+    ref.add_argument("--out", required=True, help="output sequence (or dataset of parts)")
+    ref.add_argument("--scale", type=float, default=1.0, help="mm per reconstruction unit (default 1)")
+    ref.add_argument("--fps", type=float, default=30.0, help="frame rate for timestamps (default 30)")
+    ref.add_argument("--balance", type=float, metavar="B", help=(
+        "output pinhole: centred, focal length from 0 (no empty border) to 1 (every raw pixel kept); "
+        "default: the camera's own K, or 0 for OPENCV_FISHEYE"))
+    ref.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    ref.set_defaults(func=cmd_reference)
+
+    x = sub.add_parser("export-colmap", help="write a sequence as a COLMAP text model")
+    x.add_argument("path", help="sequence folder")
+    x.add_argument("--out", required=True, help="folder for cameras.txt, images.txt, points3D.txt")
+    x.set_defaults(func=cmd_export_colmap)
+
+    imp = sub.add_parser("import", help="convert a public endoscopy dataset into sequence format v1",
+                         description="Read a public dataset in its own layout and write a converted COPY "
+                         "in sequence format v1 (mm, OpenCV axes, camera-to-world); the source is only read.")
+    isub = imp.add_subparsers(dest="dataset", required=True, metavar="DATASET")
+    c3 = isub.add_parser("c3vd", help="one registered C3VD video folder (NNNN_color.png, NNNN_depth.tiff, pose.txt)",
+                         description="Default: undistort C3VD's omnidirectional camera to a pinhole (f = a0). "
+                         "--intrinsics copies the frames unresampled with the K you give.")
+    c3.add_argument("--intrinsics", type=_intrinsics, metavar="FX,FY,CX,CY", help=(
+        "pinhole K of the source frames in OpenCV pixels (centre of pixel (u, v) at (u, v)): frames are "
+        "copied without undistortion"))
+    sc = isub.add_parser("simcol3d", help="one SimCol3D trajectory (a Frames_<scene> folder, or its anatomy folder)")
+    sc.add_argument("--scene", help="e.g. S1, when SRC is an anatomy folder holding several Frames_* folders")
+    sc.add_argument("--cam-pixels", choices=["corner", "centre"], default="corner", help=(
+        "origin of cam.txt's cx, cy: 'corner' (default: the top-left image corner, as cx = W/2 of Unity's "
+        "centred camera says; shifted by -0.5 to OpenCV) or 'centre' (already OpenCV pixels)"))
+    for q in (c3, sc):
+        q.add_argument("src", metavar="SRC", help="the dataset folder (only read)")
+        q.add_argument("--out", required=True, help="output sequence folder")
+        q.add_argument("--size", type=_size, metavar="WxH", help="downscale (K follows, depth nearest)")
+        q.add_argument("--fps", type=float, default=30.0, help="frame rate for timestamps (default 30: "
+                       "the dataset's files carry none)")
+        q.add_argument("--overwrite", action="store_true", help="replace an existing sequence in --out")
+        q.add_argument("--quiet", action="store_true", help="no progress bar")
+        q.set_defaults(func=cmd_import)
     return p
 
 

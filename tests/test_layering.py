@@ -32,3 +32,9 @@ def test_train_never_imports_mitsuba_or_sim():
 def test_import_endosim_is_light():
     mods = top(loaded_after("import endosim, endosim.cli, endosim.format, endosim.config"))
     assert not {"torch", "mitsuba", "drjit", "trimesh", "sim", "train"} & mods
+
+
+def test_real_never_imports_torch_or_train():
+    mods = top(loaded_after("import real.reference, real.colmap, real.c3vd, real.simcol3d, endosim.lens"))
+    assert "cv2" in mods or "numpy" in mods
+    assert not {"torch", "train"} & mods

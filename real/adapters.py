@@ -1,0 +1,247 @@
+"""What the public-dataset adapters (``real/c3vd.py``, ``real/simcol3d.py``) share.
+
+An adapter reads a dataset's own files and WRITES A COPY in sequence format v1; the source is
+only read. Here: finding numbered frame files (a gap is an error, never skipped), reading 8-bit
+colour and 16-bit depth images with checks that name the file, the optional downscale (``--size``)
+with the pixel-centre rule of DESIGN.md, and writing the output folder the way ``write_sequence``
+does (incomplete marker first, removed last), with a progress bar.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import sys
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from PIL import Image
+
+from endosim import EndosimError, __version__
+from endosim import format as fmt
+from endosim.progress import progress_bar
+
+
+class DatasetError(EndosimError):
+    """A source dataset file is missing or malformed; the message is one line naming the file."""
+
+
+def numbered_files(folder: Path, pattern: str) -> dict[int, Path]:
+    """Files of ``folder`` whose name matches ``pattern`` (one group: the frame number) -> {n: path}."""
+    if not folder.is_dir():
+        raise DatasetError(f"{folder}: no such folder")
+    rx = re.compile(pattern)
+    found: dict[int, Path] = {}
+    for p in folder.iterdir():
+        m = rx.fullmatch(p.name)
+        if m:
+            found[int(m.group(1))] = p
+    return found
+
+
+def check_numbering(found: dict[int, Path], folder: Path, name_of: Callable[[int], str], what: str) -> int:
+    """The frame numbers must be exactly 0..N-1; returns N. A gap is reported, not skipped."""
+    if not found:
+        raise DatasetError(f"{folder}: no {what} files ({name_of(0)}, ...)")
+    n = max(found) + 1
+    missing = [i for i in range(n) if i not in found]
+    if missing:
+        raise DatasetError(f"{folder / name_of(missing[0])}: missing frame ({len(missing)} gaps in the "
+                           f"numbering 0..{n - 1} of the {what} files)")
+    return n
+
+
+def read_rgb8(path: Path) -> np.ndarray:
+    """An 8-bit colour image -> (H, W, 3) uint8 in RGB order (an alpha channel is dropped).
+
+    Pillow decodes PNG in RGB order, so no BGR conversion can slip in here.
+    """
+    try:
+        with Image.open(path) as im:
+            im.load()
+            mode = im.mode
+            if mode not in ("RGB", "RGBA"):
+                raise DatasetError(f"{path}: expected an 8-bit RGB or RGBA image, got mode {mode!r}")
+            return np.asarray(im.convert("RGB"))
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: missing") from None
+    except DatasetError:
+        raise
+    except Exception as e:  # Pillow raises OSError, SyntaxError, ValueError on damaged files
+        raise DatasetError(f"{path}: unreadable image ({type(e).__name__}: {e})") from e
+
+
+def read_u16(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """A single-channel 16-bit image (PNG or TIFF) -> (H, W) uint16; ``shape`` (H, W) is checked."""
+    import cv2  # imported here: opencv is only needed once a conversion runs
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing")
+    a = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)  # keeps 16 bits, unlike the default flags
+    if a is None:
+        raise DatasetError(f"{path}: unreadable image")
+    if a.dtype != np.uint16 or a.ndim != 2:
+        chans = 1 if a.ndim == 2 else a.shape[2]
+        raise DatasetError(f"{path}: expected a single-channel 16-bit depth image, got {a.dtype} "
+                           f"with {chans} channel(s)")
+    if shape is not None and a.shape != tuple(shape):
+        raise DatasetError(f"{path}: expected size {shape[1]}x{shape[0]} (WxH), got {a.shape[1]}x{a.shape[0]}")
+    return a
+
+
+def read_number_rows(path: Path, count: int, sep: str | None = None) -> np.ndarray:
+    """A text file of numeric rows, ``count`` values each (blank lines skipped) -> (N, count) float64."""
+    try:
+        lines = path.read_text(encoding="utf-8", errors="strict").splitlines()
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: missing") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{path}: unreadable ({type(e).__name__}: {e})") from e
+    rows = []
+    for lineno, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        if sep:
+            fields = [f.strip() for f in line.strip().split(sep)]
+            if fields and fields[-1] == "":   # a trailing separator ends the line, adds no value
+                fields.pop()
+        else:
+            fields = line.split()
+        if len(fields) != count:
+            raise DatasetError(f"{path}: line {lineno}: expected {count} values, got {len(fields)}")
+        try:
+            row = [float(f) for f in fields]
+        except ValueError:
+            raise DatasetError(f"{path}: line {lineno}: not a number in {line.strip()!r}") from None
+        if not np.isfinite(row).all():
+            raise DatasetError(f"{path}: line {lineno}: non-finite value")
+        rows.append(row)
+    if not rows:
+        raise DatasetError(f"{path}: empty")
+    return np.asarray(rows, dtype=np.float64)
+
+
+# --------------------------------------------------------------------------------------------
+# Downscaling with the pixel-centre rule
+
+
+def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """K for an image resized by (sx, sy). Pixel centres sit at integers, so the image edge is at
+    -0.5 and a coordinate maps as u' = sx (u + 0.5) - 0.5 (DESIGN.md, "Pixels")."""
+    K2 = np.array(K, dtype=np.float64)
+    K2[0, 0] *= sx
+    K2[0, 1] *= sx
+    K2[1, 1] *= sy
+    K2[0, 2] = sx * (K[0, 2] + 0.5) - 0.5
+    K2[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
+    return K2
+
+
+def nearest_indices(n_src: int, n_dst: int) -> np.ndarray:
+    """For each destination pixel, the source pixel containing its centre: floor((i + 0.5) n_src / n_dst).
+
+    Nearest, never interpolated: a depth edge (surface against background, or a fold against
+    the wall behind it) must not produce depths of surfaces that are not there.
+    """
+    idx = np.floor((np.arange(n_dst) + 0.5) * (n_src / n_dst)).astype(np.int64)
+    return np.minimum(idx, n_src - 1)
+
+
+def resize_frame(rgb: np.ndarray, depth: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Resize a frame to ``size`` (W, H): colour by area averaging, depth by nearest pixel centre."""
+    import cv2
+    w, h = size
+    if rgb.shape[1] == w and rgb.shape[0] == h:
+        return rgb, depth
+    # INTER_AREA (box filter) for shrinking, bilinear for enlarging; both align pixel centres
+    # with the same half-pixel rule as scale_intrinsics.
+    shrink = w <= rgb.shape[1] and h <= rgb.shape[0]
+    rgb2 = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    rows = nearest_indices(depth.shape[0], h)
+    cols = nearest_indices(depth.shape[1], w)
+    return np.ascontiguousarray(rgb2), np.ascontiguousarray(depth[rows[:, None], cols[None, :]])
+
+
+# --------------------------------------------------------------------------------------------
+# The output folder
+
+
+def prepare_output(out: Path, fingerprint: dict, overwrite: bool) -> None:
+    """Make ``out`` ready: empty, or our own interrupted import of the same source, or replaced
+    with ``overwrite``. A non-empty folder holding no sequence is never touched."""
+    if out.exists() and not out.is_dir():
+        raise EndosimError(f"{out}: exists and is not a folder")
+    if not out.exists() or not any(out.iterdir()):
+        return
+    marker = out / fmt.INCOMPLETE_MARKER
+    if not (marker.exists() or fmt.is_sequence(out)):
+        raise EndosimError(f"{out}: folder is not empty and holds no endosim sequence; choose another --out")
+    same_import = False
+    if marker.exists():
+        try:
+            same_import = fmt.read_incomplete_marker(out) == fingerprint
+        except fmt.FormatError:
+            same_import = False
+    if not (same_import or overwrite):
+        raise EndosimError(f"{out}: already holds a sequence; pass --overwrite to replace it, "
+                           "or choose another --out")
+    # Only the names of the format are removed: anything else a user keeps there survives.
+    for name in (fmt.RGB_DIR, fmt.DEPTH_DIR):
+        shutil.rmtree(out / name, ignore_errors=True)
+    for name in (fmt.META_FILE, fmt.POSES_FILE, fmt.MESH_FILE, fmt.INCOMPLETE_MARKER):
+        (out / name).unlink(missing_ok=True)
+
+
+def orthonormalize(R: np.ndarray) -> tuple[np.ndarray, float]:
+    """Nearest rotations (N, 3, 3) by SVD, and the largest entry change it made.
+
+    Datasets print rotations with ~6 significant digits; write_poses wants orthonormality to
+    1e-6, and the quaternion it stores would otherwise absorb the rounding silently.
+    """
+    U, _, Vt = np.linalg.svd(R)
+    D = np.ones((R.shape[0], 3))
+    D[:, 2] = np.sign(np.linalg.det(U @ Vt))
+    Rn = (U * D[:, None, :]) @ Vt
+    return Rn, float(np.abs(Rn - R).max(initial=0.0))
+
+
+def versions() -> dict:
+    import cv2
+    import PIL
+    return {"endosim": __version__, "numpy": np.__version__, "opencv": cv2.__version__,
+            "pillow": PIL.__version__, "python": sys.version.split()[0]}
+
+
+def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[int], tuple[np.ndarray, np.ndarray]],
+                    K: np.ndarray, poses: np.ndarray, fps: float, light: dict, source: dict,
+                    overwrite: bool, progress: bool, desc: str) -> Path:
+    """Write frames ``frame(i) -> (rgb uint8 (H, W, 3), depth float32 mm (H, W))``, poses and meta.
+
+    The folder carries the incomplete marker (holding ``fingerprint``) until the last file is
+    written, so a crash or a bad source file midway leaves a folder that readers refuse.
+    """
+    if not (np.isfinite(fps) and fps > 0):
+        raise EndosimError(f"--fps must be a positive number, got {fps}")
+    prepare_output(out, fingerprint, overwrite)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fmt.write_incomplete_marker(out, fingerprint)
+    except OSError as e:
+        raise EndosimError(f"{out}: cannot write there ({e.strerror})") from None
+    shape = None
+    bar = progress_bar(n, progress, desc, "frame")
+    try:
+        for i in range(n):
+            rgb, depth = frame(i)
+            if shape is None:
+                shape = depth.shape
+            fmt.write_rgb(out, i, rgb)
+            fmt.write_depth(out, i, depth)
+            bar.update(1)
+    finally:
+        bar.close()
+    fmt.write_poses(out, np.arange(n) / fps, poses)
+    meta = fmt.make_meta(frames=n, width=shape[1], height=shape[0], K=K, fps=fps, light=light, source=source)
+    fmt.write_meta(out, meta)
+    fmt.remove_incomplete_marker(out)
+    return out

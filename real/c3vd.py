@@ -1,0 +1,288 @@
+"""C3VD -> sequence format v1 (a converted copy; the source folder is only read).
+
+C3VD, the Colonoscopy 3D Video Dataset (Bobrow et al., "Colonoscopy 3D video dataset with
+paired depth from 2D-3D registration", Medical Image Analysis 2023, https://durrlab.github.io/C3VD/):
+an Olympus CF-HQ190L colonoscope filming silicone colon phantoms, each frame registered to the
+phantom's 3D model, which is then rendered for ground truth. One registered video is a folder::
+
+    NNNN_color.png    8-bit colour frame, 1350 x 1080
+    NNNN_depth.tiff   16-bit z-depth, mm = v / 65535 * 100 (clamped to 0-100 mm)
+    pose.txt          one line per frame: 16 comma-separated values, camera-to-world, mm
+    (normals, flow, occlusion, coverage mesh: not read)
+
+What the dataset's own code establishes (github.com/DurrLab/C3VD):
+
+- Camera model: Scaramuzza's omnidirectional model (IROS 2006), as MATLAB's fisheye calibration
+  parameterises it: a pixel (u, v) minus the centre (cx, cy), times the inverse of a stretch
+  matrix, gives (u'', v''); its ray is (u'', v'', a0 + a2 rho^2 + a3 rho^3 + a4 rho^4), rho =
+  |(u'', v'')| (render/Render.cu, pixel2Ray). No pinhole K describes it: near the centre it acts
+  like focal length a0, at rho = 500 px the polynomial has fallen by ~26%.
+- Pixel convention: the renderer casts the ray of pixel (ix, iy) at the integer launch index,
+  so (cx, cy) are in the OpenCV convention (centre of pixel (u, v) at (u, v)).
+- Stretch matrix: Intrinsics.h builds ``glm::mat2(c, d, e, 1)``; glm is column-major, so the
+  renderer's matrix is [[c, e], [d, 1]] (python/exampleDataLoader.py writes [[c, d], [e, 1]]; the
+  depth maps come from the renderer, so its matrix is used; the two differ by ~0.006 shear).
+- Camera axes: the ray's x grows with the column, y with the row, z (= a0 > 0 near the centre) is
+  forward: OpenCV axes already, no flip. Depth is z of the hit point in that frame (Render.cu,
+  ``prd.depth``); 0 = no surface, 65535 = clamped at 100 mm: both are invalid here, as in the
+  dataset's loader (``load_depth_map`` sets them to NaN).
+- Poses: the renderer's ``t_curr`` is camera-to-world (ray origin = its 4th column, directions
+  rotated by it). pose.txt stores it flattened column-major (the repository README: "homogenous
+  pose in column-major form"; the web page's "row-major" contradicts the files): reshaped 4 x 4
+  row by row, the translation lands in the last ROW, and the loader applies it as
+  ``points @ M``. So P_world_cam = reshape(line, 4, 4).T. Values are mm (translations of tens of
+  mm beside depths of 0-100 mm).
+- Calibration: the published omnidirectional parameters of the CF-HQ190L at 1350 x 1080
+  (python/exampleDataLoader.py, the same for every registered video) are the default below.
+
+Two ways to get a pinhole sequence, both written down in meta.json's "source":
+
+- default: undistort. Every output pixel's pinhole ray is projected through the omnidirectional
+  model into the source frame; colour is sampled bilinearly, depth takes the nearest source pixel
+  (z-depth needs no conversion: both cameras share one frame, so z of a surface point is the same
+  number). K = [[f, 0, cx], [0, f, cy]] with f = a0 (the model's focal length on the axis) and the
+  calibration's centre: the centre of the image looks the same, the wide periphery (beyond
+  ~41 deg horizontally at full size) is cropped, as any pinhole view of a fisheye must be.
+- ``intrinsics=(fx, fy, cx, cy)``: frames are copied as they are and K is what the user gives,
+  OpenCV convention, at the source resolution (e.g. from C3VD's own pinhole calibration, or for
+  frames undistorted elsewhere). This keeps every pixel but states a pinhole model the depth maps
+  were not rendered with: the user's choice, recorded as "user" in meta.json.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from real.adapters import (DatasetError, check_numbering, numbered_files, orthonormalize, read_number_rows,
+                           read_rgb8, read_u16, resize_frame, scale_intrinsics, versions, write_converted)
+
+POSE_FILE = "pose.txt"
+DEPTH_MAX_MM = 100.0     # Render.cu MAX_DEPTH: depth / 100 mm is scaled to 0..65535
+DEPTH_CODE_MAX = 65535   # also the clamped value: "at least 100 mm", not a depth
+# Rotations are printed with ~6 significant digits; more than this change by the SVD means the
+# 16 values are not a rigid transform at all.
+ROTATION_SLACK = 1e-3
+
+
+@dataclass(frozen=True)
+class OmniCalibration:
+    """Scaramuzza omnidirectional intrinsics as C3VD ships them (a1 = 0 is left out of the model)."""
+    width: int
+    height: int
+    cx: float
+    cy: float
+    a0: float
+    a2: float
+    a3: float
+    a4: float
+    c: float
+    d: float
+    e: float
+
+    def stretch(self) -> np.ndarray:
+        """The renderer's stretch matrix: glm::mat2(c, d, e, 1) has columns (c, d) and (e, 1)."""
+        return np.array([[self.c, self.e], [self.d, 1.0]])
+
+    def _z(self, rho: np.ndarray) -> np.ndarray:
+        return self.a0 + self.a2 * rho**2 + self.a3 * rho**3 + self.a4 * rho**4
+
+    def project(self, X: np.ndarray) -> np.ndarray:
+        """Camera-frame points (N, 3), OpenCV axes -> pixels (N, 2); NaN where no pixel sees them.
+
+        The model's ray of radius rho has slope z/r = f(rho)/rho; for a point that slope is
+        m = Z / sqrt(X^2 + Y^2), so rho solves f(rho) = m rho (Render.cu's forwardProjectVertex
+        solves this quartic). Here: invert the tabulated, decreasing f(rho)/rho over the radii
+        the image covers, then polish with Newton steps on f(rho) - m rho.
+        """
+        X = np.asarray(X, dtype=np.float64)
+        x, y, z = X[:, 0], X[:, 1], X[:, 2]
+        r = np.hypot(x, y)
+        A = self.stretch()
+        Ainv = np.linalg.inv(A)
+        corners = np.array([[-0.5, -0.5], [self.width - 0.5, -0.5], [-0.5, self.height - 0.5],
+                            [self.width - 0.5, self.height - 0.5]]) - [self.cx, self.cy]
+        rho_max = 1.01 * np.linalg.norm(corners @ Ainv.T, axis=1).max()
+        rho_t = np.linspace(0.0, rho_max, 8193)[1:]
+        g = self._z(rho_t) / rho_t
+        # keep the decreasing stretch: past it the model folds back and is not invertible
+        rising = np.flatnonzero(np.diff(g) >= 0)
+        if rising.size:
+            rho_t, g = rho_t[: rising[0] + 1], g[: rising[0] + 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            m = z / r
+        rho = np.interp(m, g[::-1], rho_t[::-1])
+        near_axis = m > g[0]
+        rho[near_axis] = self.a0 / m[near_axis]       # f(rho) ~ a0 there
+        for _ in range(3):
+            h = self._z(rho) - m * rho
+            dh = 2 * self.a2 * rho + 3 * self.a3 * rho**2 + 4 * self.a4 * rho**3 - m
+            rho = rho - h / dh
+        outside = (m < g[-1]) | ~np.isfinite(rho)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            raw = np.stack([x / r * rho, y / r * rho], axis=1)
+        on_axis = r == 0
+        raw[on_axis] = 0.0
+        uv = raw @ A.T + [self.cx, self.cy]
+        bad = (outside & ~on_axis) | (z <= 0) & on_axis
+        uv[bad] = np.nan
+        return uv
+
+
+# The CF-HQ190L calibration published with C3VD (DurrLab/C3VD, python/exampleDataLoader.py).
+C3VD_CALIBRATION = OmniCalibration(
+    width=1350, height=1080, cx=678.544839263292, cy=542.975887548343,
+    a0=769.243600037458, a2=-0.000812770624150226, a3=6.25674244578925e-07, a4=-1.19662182144280e-09,
+    c=0.999986882249990, d=0.00288273829525059, e=-0.00296316513429569,
+)
+
+
+def read_c3vd_poses(path: Path) -> np.ndarray:
+    """pose.txt -> (N, 4, 4) camera-to-world, mm. Column-major lines: the reshaped matrix is transposed."""
+    rows = read_number_rows(path, 16, sep=",")
+    M = rows.reshape(-1, 4, 4)
+    # Column-major: values 4, 8, 12 (M[:, :3, 3]) are the zeros of the bottom row, value 16 is 1.
+    bad = np.flatnonzero((np.abs(M[:, :3, 3]).max(axis=1) > 1e-6) | (np.abs(M[:, 3, 3] - 1) > 1e-6))
+    if bad.size:
+        raise DatasetError(
+            f"{path}: line {bad[0] + 1}: values 4, 8, 12 must be 0 and value 16 must be 1 (C3VD writes the "
+            f"camera-to-world matrix column-major, translation in values 13-15); got {rows[bad[0]].tolist()}")
+    P = np.transpose(M, (0, 2, 1)).copy()
+    R, change = orthonormalize(P[:, :3, :3])
+    per_pose = np.abs(R - P[:, :3, :3]).max(axis=(1, 2))
+    if change > ROTATION_SLACK or (np.linalg.det(P[:, :3, :3]) <= 0).any():
+        k = int(np.argmax(per_pose)) if change > ROTATION_SLACK else int(np.flatnonzero(np.linalg.det(P[:, :3, :3]) <= 0)[0])
+        raise DatasetError(f"{path}: line {k + 1}: the rotation part is not a rotation")
+    P[:, :3, :3] = R
+    P[:, 3] = [0.0, 0.0, 0.0, 1.0]
+    return P
+
+
+def depth_mm(code: np.ndarray) -> np.ndarray:
+    """uint16 depth codes -> float32 mm; 0 (no surface) and 65535 (clamped at 100 mm) -> 0."""
+    d = (code.astype(np.float64) * (DEPTH_MAX_MM / DEPTH_CODE_MAX)).astype(np.float32)
+    d[(code == 0) | (code == DEPTH_CODE_MAX)] = 0.0
+    return d
+
+
+def undistort_maps(cal: OmniCalibration, K: np.ndarray, size: tuple[int, int]
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Source-pixel coordinates (H, W) float32 of every output pinhole pixel, and where they lie
+    inside the source frame (elsewhere the maps hold -10: remap gives black there)."""
+    w, h = size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+    uv = cal.project(rays.reshape(-1, 3))
+    inside = (np.isfinite(uv).all(axis=1) & (uv[:, 0] > -0.5) & (uv[:, 0] < cal.width - 0.5)
+              & (uv[:, 1] > -0.5) & (uv[:, 1] < cal.height - 0.5))
+    uv[~inside] = -10.0
+    return (uv[:, 0].reshape(h, w).astype(np.float32), uv[:, 1].reshape(h, w).astype(np.float32),
+            inside.reshape(h, w))
+
+
+def _frame_files(src: Path) -> tuple[int, dict[int, Path], dict[int, Path]]:
+    colors = numbered_files(src, r"(\d+)_color\.png")
+    n = check_numbering(colors, src, lambda i: f"{i:04d}_color.png", "NNNN_color.png")
+    depths = numbered_files(src, r"(\d+)_depth\.tiff")
+    for i in range(n):
+        if i not in depths:
+            raise DatasetError(f"{src / f'{i:04d}_depth.tiff'}: missing (frame {i} has a colour image)")
+    if max(depths) >= n:
+        extra = depths[max(depths)]
+        raise DatasetError(f"{extra}: depth without a colour frame ({colors[0].name} ... has {n} frames)")
+    return n, colors, depths
+
+
+def import_c3vd(src: str | Path, out: str | Path, *, intrinsics: tuple[float, float, float, float] | None = None,
+                calibration: OmniCalibration = C3VD_CALIBRATION, size: tuple[int, int] | None = None,
+                fps: float = 30.0, focal: float | None = None, overwrite: bool = False,
+                progress: bool = True) -> Path:
+    """Convert one registered C3VD video folder ``src`` into the sequence ``out``; returns ``out``.
+
+    ``intrinsics`` (fx, fy, cx, cy; OpenCV pixels of the source frames): copy frames as they are
+    with that K. Otherwise undistort through ``calibration`` into a pinhole camera of focal length
+    ``focal`` px (default a0) at the source resolution. ``size`` (W, H) resizes the output (K
+    follows the pixel-centre rule). ``fps`` is not in the dataset's files: 30 is assumed.
+    """
+    import cv2
+    src, out = Path(src), Path(out)
+    if not src.is_dir():
+        raise DatasetError(f"{src}: no such folder")
+    n, colors, depths = _frame_files(src)
+    poses = read_c3vd_poses(src / POSE_FILE)
+    if len(poses) != n:
+        raise DatasetError(f"{src / POSE_FILE}: has {len(poses)} poses but the folder has {n} frames")
+
+    conversions = [
+        "pose.txt: 16 values per line reshaped 4x4 and transposed (C3VD stores column-major), rotation "
+        "re-orthonormalised by SVD (6 printed digits); already camera-to-world, OpenCV axes, mm",
+        "depth: mm = v / 65535 * 100; v = 0 (no surface) and v = 65535 (clamped at 100 mm) -> 0 (invalid)",
+        "colour: PNG decoded in RGB order, alpha dropped if present",
+    ]
+    if intrinsics is not None:
+        fx, fy, cx, cy = (float(x) for x in intrinsics)
+        if not (fx > 0 and fy > 0):
+            raise DatasetError(f"--intrinsics: fx and fy must be positive, got {intrinsics}")
+        K_src = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        first = read_rgb8(colors[0])
+        src_size = (first.shape[1], first.shape[0])
+        out_size = size or src_size
+        K = scale_intrinsics(K_src, out_size[0] / src_size[0], out_size[1] / src_size[1])
+        intr = {"origin": "user", "model": "pinhole", "convention": "opencv (pixel centre of (u, v) at (u, v))",
+                "given": [fx, fy, cx, cy], "at_size": list(src_size),
+                "note": "frames copied without undistortion; C3VD's depth maps were rendered through the "
+                        "omnidirectional model, so this K is the user's approximation"}
+        conversions.append("frames copied without resampling" if out_size == src_size else
+                           f"frames resized to {out_size[0]}x{out_size[1]}: colour area-averaged, depth "
+                           "nearest pixel centre; K scaled with u' = s (u + 0.5) - 0.5")
+        maps = None
+    else:
+        cal = calibration
+        src_size = (cal.width, cal.height)
+        out_size = size or src_size
+        f = float(focal) if focal is not None else cal.a0
+        if not f > 0:
+            raise DatasetError(f"focal must be positive, got {focal}")
+        K_full = np.array([[f, 0.0, cal.cx], [0.0, f, cal.cy], [0.0, 0.0, 1.0]])
+        K = scale_intrinsics(K_full, out_size[0] / src_size[0], out_size[1] / src_size[1])
+        map_x, map_y, valid = undistort_maps(cal, K, out_size)
+        nearest = np.rint(map_x).astype(np.int64), np.rint(map_y).astype(np.int64)
+        maps = (map_x, map_y, nearest, valid)
+        intr = {"origin": "C3VD calibration (Scaramuzza omnidirectional model), undistorted to pinhole",
+                "calibration": asdict(cal), "stretch_matrix": cal.stretch().tolist(),
+                "pinhole_focal_px_at_source_size": f,
+                "calibration_source": "DurrLab/C3VD python/exampleDataLoader.py (Olympus CF-HQ190L, 1350x1080)"
+                if cal == C3VD_CALIBRATION else "given by the caller"}
+        conversions.append(
+            f"undistorted to a pinhole camera at {out_size[0]}x{out_size[1]} through the omnidirectional model: "
+            "colour bilinear, depth nearest source pixel (z-depth unchanged: same camera frame); "
+            "pixels whose ray leaves the source frame are black with depth 0")
+
+    def frame(i: int) -> tuple[np.ndarray, np.ndarray]:
+        rgb = read_rgb8(colors[i])
+        if (rgb.shape[1], rgb.shape[0]) != src_size:
+            raise DatasetError(f"{colors[i]}: expected size {src_size[0]}x{src_size[1]}, "
+                               f"got {rgb.shape[1]}x{rgb.shape[0]}")
+        depth = depth_mm(read_u16(depths[i], (src_size[1], src_size[0])))
+        if maps is None:
+            return resize_frame(rgb, depth, out_size)
+        map_x, map_y, (ix, iy), valid = maps
+        rgb_out = cv2.remap(rgb, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        depth_out = np.where(valid, depth[np.clip(iy, 0, src_size[1] - 1), np.clip(ix, 0, src_size[0] - 1)], 0)
+        return np.ascontiguousarray(rgb_out), depth_out.astype(np.float32)
+
+    fingerprint = {"importer": "c3vd", "source": str(src.resolve()),
+                   "intrinsics": list(intrinsics) if intrinsics is not None else None,
+                   "size": list(out_size), "fps": fps, "focal": focal}
+    source = {"dataset": "C3VD (Bobrow et al., Medical Image Analysis 2023; https://durrlab.github.io/C3VD/)",
+              "adapter": "real.c3vd.import_c3vd", "source_folder": str(src.resolve()),
+              "sequence": src.name, "conversions": conversions, "intrinsics": intr,
+              "fps_origin": "assumed (the dataset files carry no timestamps)", "versions": versions()}
+    light = {"mode": "endoscope",
+             "description": "the colonoscope's own light at its tip (Olympus CF-HQ190L) in a silicone "
+                            "phantom; intensity and exposure not recorded"}
+    return write_converted(out, fingerprint=fingerprint, n=n, frame=frame, K=K, poses=poses, fps=fps,
+                           light=light, source=source, overwrite=overwrite, progress=progress,
+                           desc=f"import {src.name}")

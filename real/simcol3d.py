@@ -1,0 +1,186 @@
+"""SimCol3D -> sequence format v1 (a converted copy; the source folder is only read).
+
+SimCol3D (Rau et al., "SimCol3D - 3D reconstruction during colonoscopy challenge", MICCAI 2022
+EndoVis; data at https://rdr.ucl.ac.uk/articles/dataset/Simcol3D_-_3D_Reconstruction_during_Colonoscopy_Challenge_Dataset/24077763,
+code at github.com/anitarau/simcol): synthetic colonoscopy rendered in Unity from CT colons.
+One anatomy is a folder (e.g. ``SyntheticColon_I``) holding::
+
+    cam.txt                              intrinsics: 9 numbers, the 3x3 K row by row
+    SavedPosition_<scene>.txt            per frame "x y z": camera position, Unity world, cm
+    SavedRotationQuaternion_<scene>.txt  per frame "x y z w": camera rotation, Unity world
+    Frames_<scene>/FrameBuffer_NNNN.png  colour (RGBA), 475 x 475
+    Frames_<scene>/Depth_NNNN.png        16-bit depth, cm = v / 255 / 256 * 20
+
+Sources of each rule: the layout and the K reshape from the dataset's loader
+(bimodal_camera_pose/datasets/sequence_folders_quat.py: ``np.genfromtxt(cam.txt).reshape((3, 3))``,
+``R.from_quat`` i.e. x y z w order, "in cm"); the depth scale from the challenge's evaluation
+(evaluation/eval_synthetic_depth.py: ``/255/256`` "please use this to load ground truth", ``* 20``
+"to get centimeters"), so mm = v / 65280 * 200; the handedness change from the same files
+(``TM = diag(1, -1, 1, 1)``, ``Pi_left = TM @ Pi @ TM`` "Translate between left and right handed
+systems"), derived here from first principles:
+
+Handedness. Unity's world is left-handed with y up; a camera's local frame is x right, y up,
+z forward (the view direction); ``transform.rotation`` (the saved quaternion) and
+``transform.position`` map camera-local points to the world: X_uw = R_u X_uc + t_u. Let
+S = diag(1, -1, 1), a reflection (S = S^-1, det S = -1).
+- Camera: OpenCV's frame is x right, y DOWN, z forward, so X_uc = S X_c.
+- World: flipping y makes Unity's left-handed world a right-handed one: X_w = S X_uw
+  (the choice of the dataset's own code; any reflection would do, this one keeps z and x).
+Then X_w = S R_u S X_c + S t_u, so P_world_cam = [[S R_u S, S t_u], [0, 1]] = T P_u T with
+T = diag(1, -1, 1, 1). S R_u S has det (+1)(-1)(-1) = +1: a proper rotation, as it must be
+(a quaternion gives the same matrix in either handedness; only the axes it acts on are
+mirrored). Positions and depths are scaled cm -> mm (x 10).
+
+Pixels. Unity renders a symmetric frustum, so the principal point is the image centre; cam.txt
+gives cx = cy = 237.5 = W / 2 for 475 px (and fx = 227.60416 = 237.5 * 23 / 24, a half-width
+over tan(fov / 2)): coordinates measured from the image's top-left CORNER. In the OpenCV
+convention (centre of pixel (u, v) at (u, v)) that centre is (W - 1) / 2 = 237, so by default
+cx, cy are shifted by -0.5 (``cam_pixels="corner"``); ``cam_pixels="centre"`` takes cam.txt as
+OpenCV pixels unchanged (as the dataset's own warping code does).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from endosim import format as fmt
+from real.adapters import (DatasetError, check_numbering, numbered_files, read_number_rows, read_rgb8, read_u16,
+                           resize_frame, scale_intrinsics, versions, write_converted)
+
+CAM_FILE = "cam.txt"
+CM_TO_MM = 10.0
+DEPTH_MM_PER_CODE = 20.0 * CM_TO_MM / (255 * 256)   # eval_synthetic_depth.py: v / 255 / 256 * 20 cm
+FLIP = np.diag([1.0, -1.0, 1.0, 1.0])              # T of the module docstring
+
+
+def unity_to_opencv(positions_cm: np.ndarray, quats_xyzw: np.ndarray) -> np.ndarray:
+    """Unity camera positions (N, 3) cm and rotations (N, 4) x y z w -> (N, 4, 4) OpenCV camera-to-world, mm."""
+    P = np.tile(np.eye(4), (len(positions_cm), 1, 1))
+    P[:, :3, :3] = fmt.quat_to_rotation(quats_xyzw)   # Hamilton, x y z w: scipy's from_quat order
+    P[:, :3, 3] = positions_cm * CM_TO_MM
+    return FLIP @ P @ FLIP
+
+
+def read_cam(path: Path, cam_pixels: str) -> np.ndarray:
+    """cam.txt -> K (3, 3) in OpenCV pixels."""
+    try:
+        tokens = path.read_text(encoding="utf-8").split()
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: missing (SimCol3D keeps the intrinsics next to the Frames_* folders)") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{path}: unreadable ({type(e).__name__}: {e})") from e
+    if len(tokens) != 9:
+        raise DatasetError(f"{path}: expected 9 numbers (the 3x3 K row by row), got {len(tokens)}")
+    try:
+        K = np.array([float(t) for t in tokens]).reshape(3, 3)
+    except ValueError:
+        raise DatasetError(f"{path}: not a number among {tokens}") from None
+    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and K[1, 0] == 0
+            and K[2].tolist() == [0.0, 0.0, 1.0]):
+        raise DatasetError(f"{path}: not an intrinsic matrix [[fx,0,cx],[0,fy,cy],[0,0,1]]: {K.tolist()}")
+    if cam_pixels == "corner":
+        K[0, 2] -= 0.5
+        K[1, 2] -= 0.5
+    elif cam_pixels != "centre":
+        raise DatasetError(f"cam_pixels must be 'corner' or 'centre', got {cam_pixels!r}")
+    return K
+
+
+def _locate(src: Path, scene: str | None) -> tuple[Path, Path, str]:
+    """(anatomy folder, frames folder, scene name) from a Frames_<scene> folder or an anatomy folder."""
+    if not src.is_dir():
+        raise DatasetError(f"{src}: no such folder")
+    if src.name.startswith("Frames_") and scene in (None, src.name[len("Frames_"):]):
+        return src.parent, src, src.name[len("Frames_"):]
+    if scene is None:
+        found = sorted(p.name[len("Frames_"):] for p in src.iterdir() if p.is_dir() and p.name.startswith("Frames_"))
+        if len(found) != 1:
+            what = f"several ({', '.join(found)})" if found else "none"
+            raise DatasetError(f"{src}: expected one Frames_<scene> folder, found {what}; pass the "
+                               "Frames_<scene> folder itself or --scene")
+        scene = found[0]
+    frames = src / f"Frames_{scene}"
+    if not frames.is_dir():
+        raise DatasetError(f"{frames}: no such folder")
+    return src, frames, scene
+
+
+def import_simcol3d(src: str | Path, out: str | Path, *, scene: str | None = None,
+                    size: tuple[int, int] | None = None, fps: float = 30.0, cam_pixels: str = "corner",
+                    overwrite: bool = False, progress: bool = True) -> Path:
+    """Convert one SimCol3D trajectory into the sequence ``out``; returns ``out``.
+
+    ``src`` is a ``Frames_<scene>`` folder, or the anatomy folder holding it (then ``scene``, e.g.
+    "S1", picks it when there are several). ``size`` (W, H) resizes (K follows the pixel-centre
+    rule, depth nearest). ``fps`` is not in the dataset's files: 30 is assumed. ``cam_pixels``:
+    see the module docstring.
+    """
+    root, frames_dir, scene = _locate(Path(src), scene)
+    out = Path(out)
+    cam = root / CAM_FILE
+    if not cam.is_file() and (frames_dir / CAM_FILE).is_file():   # a copy kept beside the frames
+        cam = frames_dir / CAM_FILE
+    K_src = read_cam(cam, cam_pixels)
+    colors = numbered_files(frames_dir, r"FrameBuffer_(\d+)\.png")
+    n = check_numbering(colors, frames_dir, lambda i: f"FrameBuffer_{i:04d}.png", "FrameBuffer_NNNN.png")
+    depths = numbered_files(frames_dir, r"Depth_(\d+)\.png")
+    for i in range(n):
+        if i not in depths:
+            raise DatasetError(f"{frames_dir / f'Depth_{i:04d}.png'}: missing (frame {i} has a colour image)")
+    if max(depths) >= n:
+        raise DatasetError(f"{depths[max(depths)]}: depth without a colour frame (FrameBuffer has {n} frames)")
+
+    pos_path = root / f"SavedPosition_{scene}.txt"
+    rot_path = root / f"SavedRotationQuaternion_{scene}.txt"
+    positions = read_number_rows(pos_path, 3)
+    quats = read_number_rows(rot_path, 4)
+    for path, rows in ((pos_path, positions), (rot_path, quats)):
+        if len(rows) != n:
+            raise DatasetError(f"{path}: has {len(rows)} lines but {frames_dir} has {n} frames")
+    norms = np.linalg.norm(quats, axis=1)
+    if (np.abs(norms - 1) > 1e-3).any():
+        k = int(np.flatnonzero(np.abs(norms - 1) > 1e-3)[0])
+        raise DatasetError(f"{rot_path}: line {k + 1}: quaternion norm {norms[k]:.6g} is not 1")
+    poses = unity_to_opencv(positions, quats)
+
+    first = read_rgb8(colors[0])
+    src_size = (first.shape[1], first.shape[0])
+    out_size = size or src_size
+    K = scale_intrinsics(K_src, out_size[0] / src_size[0], out_size[1] / src_size[1])
+
+    def frame(i: int) -> tuple[np.ndarray, np.ndarray]:
+        rgb = read_rgb8(colors[i])
+        if (rgb.shape[1], rgb.shape[0]) != src_size:
+            raise DatasetError(f"{colors[i]}: expected size {src_size[0]}x{src_size[1]} like frame 0, "
+                               f"got {rgb.shape[1]}x{rgb.shape[0]}")
+        code = read_u16(depths[i], (src_size[1], src_size[0]))
+        depth = (code.astype(np.float64) * DEPTH_MM_PER_CODE).astype(np.float32)
+        return resize_frame(rgb, depth, out_size)
+
+    conversions = [
+        "poses: Unity left-handed (camera x right, y up, z forward; world y up) -> OpenCV right-handed: "
+        "P = T [R(q) | t] T with T = diag(1, -1, 1, 1) (as the dataset's loader); q read as x y z w",
+        "positions cm -> mm (x 10)",
+        "depth: mm = v / 65280 * 200 (v / 255 / 256 * 20 cm, as the challenge's evaluation)",
+        "colour: PNG decoded in RGB order, alpha dropped",
+        "K: cam.txt cx, cy shifted by -0.5 (image-corner origin -> OpenCV pixel centres)"
+        if cam_pixels == "corner" else "K: cam.txt taken as OpenCV pixels unchanged",
+    ]
+    if out_size != src_size:
+        conversions.append(f"frames resized to {out_size[0]}x{out_size[1]}: colour area-averaged, depth nearest "
+                           "pixel centre; K scaled with u' = s (u + 0.5) - 0.5")
+    fingerprint = {"importer": "simcol3d", "source": str(frames_dir.resolve()), "size": list(out_size),
+                   "fps": fps, "cam_pixels": cam_pixels}
+    source = {"dataset": "SimCol3D (Rau et al., MICCAI 2022 EndoVis challenge; github.com/anitarau/simcol)",
+              "adapter": "real.simcol3d.import_simcol3d", "source_folder": str(frames_dir.resolve()),
+              "sequence": scene, "conversions": conversions,
+              "intrinsics": {"origin": f"dataset ({cam})", "model": "pinhole",
+                             "cam_txt_pixels": cam_pixels, "K_source_opencv": K_src.tolist(),
+                             "at_size": list(src_size)},
+              "fps_origin": "assumed (the dataset files carry no timestamps)", "versions": versions()}
+    light = {"mode": "unknown", "description": "Unity rendering; the light setup is not in the dataset's files"}
+    return write_converted(out, fingerprint=fingerprint, n=n, frame=frame, K=K, poses=poses, fps=fps,
+                           light=light, source=source, overwrite=overwrite, progress=progress,
+                           desc=f"import {scene}")

@@ -1,0 +1,393 @@
+"""Public-dataset adapters (real/c3vd.py, real/simcol3d.py) on small FAKE datasets.
+
+Each fake is written the way the dataset writes its files (uint16 TIFF, 16-bit PNG, the pose
+text formats) from a geometry the test knows; the conversion must give that geometry back in
+the sequence format's conventions (mm, OpenCV camera axes, camera-to-world, pixel centres at
+integers). The fakes' geometry is computed here independently of the adapters: C3VD depth by
+back-projecting pixels (the adapter projects forwards), Unity poses by building Unity's camera
+basis vectors from the right-handed truth (the adapter applies a matrix formula).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from PIL import Image
+from scipy.spatial.transform import Rotation
+
+from endosim import EndosimError, cli
+from endosim import format as fmt
+from real.c3vd import C3VD_CALIBRATION, OmniCalibration, import_c3vd, read_c3vd_poses
+from real.simcol3d import import_simcol3d
+
+
+def truth_poses(n: int, seed: int = 0) -> np.ndarray:
+    """(n, 4, 4) camera-to-world: non-symmetric rotations and translations of tens of mm."""
+    rng = np.random.default_rng(seed)
+    P = np.tile(np.eye(4), (n, 1, 1))
+    P[:, :3, :3] = Rotation.from_rotvec(rng.normal(0, 0.6, (n, 3))).as_matrix()
+    P[:, :3, 3] = rng.normal(0, 30, (n, 3))
+    return P
+
+
+# --------------------------------------------------------------------------------------------
+# C3VD
+
+S = 1 / 15   # the fake frames are 1350x1080 / 15 = 90x72
+
+
+def small_calibration() -> OmniCalibration:
+    """C3VD's calibration for images scaled by S: pixel offsets scale by S, so the ray
+    (u', v', f'(rho')) must stay parallel to (u, v, f(rho)): f'(rho') = S f(rho' / S), i.e.
+    a0' = S a0, a2' = a2 / S, a3' = a3 / S^2, a4' = a4 / S^3; centres follow c' = S (c + 0.5) - 0.5."""
+    c = C3VD_CALIBRATION
+    return dataclasses.replace(c, width=90, height=72, cx=S * (c.cx + 0.5) - 0.5, cy=S * (c.cy + 0.5) - 0.5,
+                               a0=S * c.a0, a2=c.a2 / S, a3=c.a3 / S**2, a4=c.a4 / S**3)
+
+
+def omni_rays(cal: OmniCalibration) -> np.ndarray:
+    """(H, W, 3) ray of every pixel centre, as C3VD's renderer casts them (Render.cu, pixel2Ray):
+    stretch matrix glm::mat2(c, d, e, 1), column-major = [[c, e], [d, 1]]."""
+    u, v = np.meshgrid(np.arange(cal.width, dtype=float), np.arange(cal.height, dtype=float))
+    A = np.array([[cal.c, cal.e], [cal.d, 1.0]])
+    uvpp = np.stack([u - cal.cx, v - cal.cy], axis=-1) @ np.linalg.inv(A).T
+    rho = np.linalg.norm(uvpp, axis=-1)
+    z = cal.a0 + cal.a2 * rho**2 + cal.a3 * rho**3 + cal.a4 * rho**4
+    return np.concatenate([uvpp, z[..., None]], axis=-1)
+
+
+PLANE_N, PLANE_C = np.array([0.15, -0.1, 1.0]), 40.0   # camera-frame plane n . X = c (mm)
+MARKER = np.array([0.6, 0.45, 1.0]) * PLANE_C / (PLANE_N @ [0.6, 0.45, 1.0])   # a point on it
+MARKER_RADIUS_MM = 2.0
+HOLE = (slice(30, 34), slice(20, 26))    # source pixels marked "no surface" (0)
+CLAMP = (slice(40, 44), slice(60, 66))   # source pixels clamped at 100 mm (65535)
+
+
+def write_c3vd(folder, n=3, cal=None, poses=None):
+    """A fake registered C3VD video: frames of a tilted plane with a red disc, the poses written
+    column-major with 16 comma-separated values per line. Returns (poses, true z per source pixel)."""
+    cal = cal or small_calibration()
+    folder.mkdir(parents=True, exist_ok=True)
+    rays = omni_rays(cal)
+    t = PLANE_C / (rays @ PLANE_N)
+    hits = rays * t[..., None]
+    z = hits[..., 2]
+    # the widest rays of the model look sideways or back and miss the plane: no surface (0)
+    code = np.where((t > 0) & (z > 0), np.clip(np.round(z / 100.0 * 65535), 1, 65535), 0).astype(np.uint16)
+    code[HOLE] = 0
+    code[CLAMP] = 65535
+    rgb = np.full((cal.height, cal.width, 3), 90, np.uint8)
+    rgb[np.linalg.norm(hits - MARKER, axis=-1) < MARKER_RADIUS_MM] = (255, 0, 0)
+    for i in range(n):
+        Image.fromarray(rgb).save(folder / f"{i:04d}_color.png")
+        Image.fromarray(code).save(folder / f"{i:04d}_depth.tiff")   # PIL mode I;16: uint16 TIFF
+        Image.fromarray(code[:, :, None].repeat(3, 2).astype(np.uint8)).save(folder / f"{i:04d}_occlusion.png")
+    poses = truth_poses(n) if poses is None else poses
+    # column-major: the 4x4 camera-to-world matrix's columns one after the other
+    lines = [",".join(repr(float(x)) for x in P.T.ravel()) for P in poses]
+    (folder / "pose.txt").write_text("\n".join(lines) + "\n")
+    return poses, z, code
+
+
+def test_c3vd_pose_line_as_the_dataset_prints_it(tmp_path):
+    # A line as C3VD's files print it (6 digits, translation in values 13-15, mm).
+    line = "0.9481,0.31052,-0.068436,0,-0.314613,0.947302,-0.0603197,0,0.046099,0.0787199,0.99583,0,55.2977,39.3949,-109.741,1"
+    (tmp_path / "pose.txt").write_text(line + "\n")
+    P = read_c3vd_poses(tmp_path / "pose.txt")[0]
+    np.testing.assert_array_equal(P[:3, 3], [55.2977, 39.3949, -109.741])
+    np.testing.assert_array_equal(P[3], [0, 0, 0, 1])
+    raw = np.array([float(x) for x in line.split(",")]).reshape(4, 4).T[:3, :3]
+    assert np.abs(P[:3, :3] - raw).max() < 1e-5               # only the printing's rounding removed
+    np.testing.assert_allclose(P[:3, :3] @ P[:3, :3].T, np.eye(3), atol=1e-12)
+
+
+def test_c3vd_undistorted(tmp_path):
+    src, out = tmp_path / "cecum_t1_a", tmp_path / "seq"
+    cal = small_calibration()
+    poses, _, code = write_c3vd(src, cal=cal)
+    import_c3vd(src, out, calibration=cal, progress=False)
+    fmt.validate(out)
+    seq = fmt.read_sequence(out)
+    # poses: equal to the truth (this fails if the column-major matrix were not transposed)
+    np.testing.assert_allclose(seq.poses, poses, atol=1e-6)
+    # K: the model's focal length on the axis, the calibration's centre, OpenCV convention
+    K = seq.K
+    np.testing.assert_allclose(K, [[cal.a0, 0, cal.cx], [0, cal.a0, cal.cy], [0, 0, 1]], atol=1e-9)
+    assert (seq.width, seq.height) == (90, 72)
+    # depth: the plane's z through every output pixel centre of the pinhole camera
+    u, v = np.meshgrid(np.arange(90.0), np.arange(72.0))
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    expected = PLANE_C / (rays @ PLANE_N)
+    d = seq.depth(0)
+    valid = d > 0
+    assert valid.mean() > 0.95
+    err = np.abs(d - expected)[valid]
+    # Nearest source pixel: its centre is at most 0.71 source px from the exact point, so the
+    # error is bounded by 0.71 x the steepest depth change per source pixel where the output looks.
+    rays_src = omni_rays(cal)
+    gy, gx = np.gradient(rays_src[..., 2] * PLANE_C / (rays_src @ PLANE_N))
+    seen = ((np.abs(rays_src[..., 0]) < 0.9 * rays_src[..., 2]) & (np.abs(rays_src[..., 1]) < 0.75 * rays_src[..., 2]))
+    bound = 0.71 * np.hypot(gx, gy)[seen].max() + 100 / 65535
+    assert np.median(err) < 0.05 and err.max() < bound, (np.median(err), err.max(), bound)
+    # nearest, never interpolated: every depth is one of the source's
+    source_values = (code.astype(np.float64) * (100 / 65535)).astype(np.float32)
+    assert np.isin(d[valid], source_values).all()
+    # copying the distorted frame unresampled would be far off at the periphery
+    assert np.abs(source_values - expected)[code > 0].max() > 1.0
+    # the red disc: red stays red (RGB order) and lands where K projects the marker
+    rgb = seq.rgb(0)
+    redness = np.clip(rgb[..., 0].astype(float) - rgb[..., 1], 0, None)
+    assert redness.max() > 150
+    centroid = np.array([(redness * u).sum(), (redness * v).sum()]) / redness.sum()
+    want = (K @ MARKER)[:2] / MARKER[2]
+    assert np.linalg.norm(centroid - want) < 0.5, (centroid, want)
+    # where the source marked no surface (0) or clamped (65535), depth is 0 (invalid): look at
+    # the pinhole pixel of the middle of each block
+    for block in (HOLE, CLAMP):
+        r = rays_src[(block[0].start + block[0].stop) // 2, (block[1].start + block[1].stop) // 2]
+        pu, pv = np.rint((K @ r)[:2] / r[2]).astype(int)
+        assert d[pv, pu] == 0 and (d[pv - 1:pv + 2, pu - 1:pu + 2] == 0).sum() >= 4
+    meta = seq.meta
+    assert meta["source"]["dataset"].startswith("C3VD")
+    assert "omnidirectional" in meta["source"]["intrinsics"]["origin"]
+    assert meta["light"]["mode"] == "endoscope"
+
+
+def test_c3vd_user_intrinsics_copy_and_resize(tmp_path):
+    src = tmp_path / "src"
+    poses, _, code = write_c3vd(src, n=2)
+    given = (50.0, 51.0, 44.2, 35.7)
+    out = import_c3vd(src, tmp_path / "seq", intrinsics=given, progress=False)
+    fmt.validate(out)
+    seq = fmt.read_sequence(out)
+    np.testing.assert_allclose(seq.K, [[50, 0, 44.2], [0, 51, 35.7], [0, 0, 1]])
+    d = seq.depth(1)
+    want = (code.astype(np.float64) * (100 / 65535)).astype(np.float32)
+    want[(code == 0) | (code == 65535)] = 0
+    np.testing.assert_array_equal(d, want)               # mm = v / 65535 * 100, exactly
+    assert (d[HOLE] == 0).all() and (d[CLAMP] == 0).all()
+    src_rgb = np.asarray(Image.open(src / "0001_color.png"))
+    np.testing.assert_array_equal(seq.rgb(1), src_rgb)
+    assert seq.meta["source"]["intrinsics"]["origin"] == "user"
+
+    small = import_c3vd(src, tmp_path / "small", intrinsics=given, size=(45, 36), progress=False)
+    fmt.validate(small)
+    s2 = fmt.read_sequence(small)
+    # pixel-centre rule: cx' = s (cx + 0.5) - 0.5 with s = 1/2
+    np.testing.assert_allclose(s2.K, [[25, 0, (44.2 + 0.5) / 2 - 0.5], [0, 25.5, (35.7 + 0.5) / 2 - 0.5], [0, 0, 1]])
+    # depth by nearest: output (x, y) holds the source pixel containing its centre, (2x + 1, 2y + 1)
+    np.testing.assert_array_equal(s2.depth(0), want[1::2, 1::2])
+
+
+def test_c3vd_default_calibration_refuses_other_sizes(tmp_path):
+    src = tmp_path / "src"
+    write_c3vd(src, n=1)
+    with pytest.raises(EndosimError, match=r"0000_color\.png: expected size 1350x1080"):
+        import_c3vd(src, tmp_path / "seq", progress=False)
+
+
+@pytest.mark.parametrize("damage, where", [
+    ("no_pose", r"pose\.txt: missing"),
+    ("short_line", r"pose\.txt: line 2: expected 16 values, got 15"),
+    ("row_major", r"pose\.txt: line 1: values 4, 8, 12 must be 0"),
+    ("gap", r"0001_color\.png: missing frame"),
+    ("no_depth", r"0002_depth\.tiff: missing"),
+    ("depth_8bit", r"0001_depth\.tiff: expected a single-channel 16-bit"),
+    ("depth_size", r"0002_depth\.tiff: expected size 90x72"),
+    ("pose_count", r"pose\.txt: has 2 poses but the folder has 3 frames"),
+])
+def test_c3vd_bad_input_names_the_file(tmp_path, damage, where):
+    src = tmp_path / "src"
+    poses, _, code = write_c3vd(src, n=3)
+    pose_txt = src / "pose.txt"
+    lines = pose_txt.read_text().splitlines()
+    if damage == "no_pose":
+        pose_txt.unlink()
+    elif damage == "short_line":
+        lines[1] = lines[1].rsplit(",", 1)[0]
+        pose_txt.write_text("\n".join(lines))
+    elif damage == "row_major":
+        lines[0] = ",".join(repr(float(x)) for x in poses[0].ravel())
+        pose_txt.write_text("\n".join(lines))
+    elif damage == "gap":
+        (src / "0001_color.png").unlink()
+    elif damage == "no_depth":
+        (src / "0002_depth.tiff").unlink()
+    elif damage == "depth_8bit":
+        Image.fromarray((code // 256).astype(np.uint8)).save(src / "0001_depth.tiff")
+    elif damage == "depth_size":
+        Image.fromarray(code[:-2]).save(src / "0002_depth.tiff")
+    elif damage == "pose_count":
+        pose_txt.write_text("\n".join(lines[:2]))
+    with pytest.raises(EndosimError, match=where):
+        import_c3vd(src, tmp_path / "seq", intrinsics=(50, 50, 44.5, 35.5), progress=False)
+
+
+def test_c3vd_failure_midway_leaves_a_folder_readers_refuse(tmp_path):
+    src, out = tmp_path / "src", tmp_path / "seq"
+    _, _, code = write_c3vd(src, n=3)
+    Image.fromarray(code[:-2]).save(src / "0002_depth.tiff")
+    with pytest.raises(EndosimError, match="0002_depth"):
+        import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), progress=False)
+    assert fmt.is_incomplete(out) and fmt.rgb_path(out, 1).exists()
+    with pytest.raises(fmt.FormatError, match="incomplete"):
+        fmt.validate(out)
+    Image.fromarray(code).save(src / "0002_depth.tiff")   # fixed: the same command now completes
+    import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), progress=False)
+    assert fmt.validate(out)["frames"] == 3
+    with pytest.raises(EndosimError, match="--overwrite"):  # a finished sequence is not replaced silently
+        import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), progress=False)
+    import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), overwrite=True, progress=False)
+
+
+def test_cli_import_c3vd_then_info(tmp_path, capsys):
+    src, out = tmp_path / "src", tmp_path / "seq"
+    write_c3vd(src, n=2)
+    assert cli.main(["import", "c3vd", str(src), "--out", str(out), "--intrinsics", "50,50,44.5,35.5",
+                     "--quiet"]) == 0
+    assert "wrote 2 frames 90x72" in capsys.readouterr().out
+    assert cli.main(["info", str(out)]) == 0
+    assert f"{out}: valid" in capsys.readouterr().out
+    # bad input: one line naming the file, exit code 1
+    (src / "pose.txt").unlink()
+    assert cli.main(["import", "c3vd", str(src), "--out", str(tmp_path / "b"), "--quiet",
+                     "--intrinsics", "50,50,44.5,35.5"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("endosim: error:") and "pose.txt: missing" in err[0]
+
+
+# --------------------------------------------------------------------------------------------
+# SimCol3D
+
+FLIP_Y = np.diag([1.0, -1.0, 1.0])   # mirrors the right-handed world into Unity's (y up, left-handed)
+
+
+def unity_from_truth(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unity's transform of a camera whose OpenCV camera-to-world pose (right-handed world) is P.
+
+    Unity's world is the truth's mirrored in y. The camera's Unity basis in that world: right =
+    OpenCV x, up = minus OpenCV y (OpenCV's y points down), forward = OpenCV z, each mirrored.
+    transform.rotation is the matrix with those columns; position is the mirrored centre, in cm.
+    """
+    R, t = P[:3, :3], P[:3, 3]
+    right, up, forward = FLIP_Y @ R[:, 0], FLIP_Y @ -R[:, 1], FLIP_Y @ R[:, 2]
+    R_unity = np.stack([right, up, forward], axis=1)
+    assert np.linalg.det(R_unity) > 0          # a rotation, as a Unity quaternion must be
+    return FLIP_Y @ t / 10.0, Rotation.from_matrix(R_unity).as_quat()   # cm; x y z w
+
+
+def write_simcol(root, n=3, W=48, scene="S1"):
+    root.mkdir(parents=True, exist_ok=True)
+    frames = root / f"Frames_{scene}"
+    frames.mkdir()
+    # cam.txt as SimCol3D's, scaled to W: fx = (W/2) * 23/24, cx = cy = W/2
+    (root / "cam.txt").write_text(f"{W / 2 * 23 / 24} 0 {W / 2}\n0 {W / 2 * 23 / 24} {W / 2}\n0 0 1\n")
+    poses = truth_poses(n, seed=1)
+    unity = [unity_from_truth(P) for P in poses]
+    (root / f"SavedPosition_{scene}.txt").write_text("".join(" ".join(repr(float(x)) for x in p) + "\n" for p, _ in unity))
+    (root / f"SavedRotationQuaternion_{scene}.txt").write_text(
+        "".join(" ".join(repr(float(x)) for x in q) + "\n" for _, q in unity))
+    yy, xx = np.mgrid[0:W, 0:W]
+    depth_mm = 30.0 + 1.5 * xx + 0.7 * yy                      # 30-130 mm
+    code = np.round(depth_mm / 200.0 * 65280).astype(np.uint16)
+    rgba = np.zeros((W, W, 4), np.uint8)
+    rgba[..., :3], rgba[..., 3] = 60, 255
+    rgba[7, 5] = (255, 0, 0, 255)
+    for i in range(n):
+        Image.fromarray(rgba, "RGBA").save(frames / f"FrameBuffer_{i:04d}.png")
+        Image.fromarray(code).save(frames / f"Depth_{i:04d}.png")   # mode I;16: a 16-bit PNG
+    return frames, poses, unity, depth_mm
+
+
+def test_simcol3d_poses_depth_rgb_K(tmp_path):
+    frames, poses, unity, depth_mm = write_simcol(tmp_path / "SyntheticColon_I")
+    out = import_simcol3d(frames, tmp_path / "seq", progress=False)
+    fmt.validate(out)
+    seq = fmt.read_sequence(out)
+    np.testing.assert_allclose(seq.poses, poses, atol=1e-6)
+    # cam.txt's centre W/2 = 24 (from the image corner) is (W - 1)/2 = 23.5 in OpenCV pixels
+    np.testing.assert_allclose(seq.K, [[23, 0, 23.5], [0, 23, 23.5], [0, 0, 1]])
+    d = seq.depth(2)
+    assert np.abs(d - depth_mm).max() <= 200 / 65280 / 2 + 1e-5   # within half a quantisation step
+    rgb = seq.rgb(0)
+    assert rgb[7, 5].tolist() == [255, 0, 0] and rgb[0, 0].tolist() == [60, 60, 60]
+    meta = seq.meta
+    assert meta["light"] == {"mode": "unknown", "description": meta["light"]["description"]}
+    assert any("diag(1, -1, 1, 1)" in c for c in meta["source"]["conversions"])
+    # the anatomy folder works too, and 'centre' takes cam.txt as OpenCV pixels
+    out2 = import_simcol3d(tmp_path / "SyntheticColon_I", tmp_path / "seq2", cam_pixels="centre", progress=False)
+    np.testing.assert_allclose(fmt.read_sequence(out2).K[:2, 2], [24, 24])
+
+
+def test_simcol3d_handedness_right_is_right_and_up_is_up(tmp_path):
+    """A point right of and in front of the Unity camera (its local +x, +z) must land right of
+    the image centre with positive depth; one above it (Unity +y) above the centre. Fails for a
+    missing or wrong flip (e.g. flipping z, or only the camera, or only the world)."""
+    frames, poses, unity, _ = write_simcol(tmp_path / "col", n=2)
+    seq = fmt.read_sequence(import_simcol3d(frames, tmp_path / "seq", progress=False))
+    for i, (pos_cm, q) in enumerate(unity):
+        R_u = Rotation.from_quat(q).as_matrix()
+        for local, check in (([2.0, 0.0, 5.0], "right"), ([0.0, 2.0, 5.0], "up")):
+            world_unity_cm = pos_cm + R_u @ local            # Unity: world = R local + position
+            world_mm = FLIP_Y @ world_unity_cm * 10.0        # the right-handed world the truth lives in
+            X = np.linalg.inv(seq.poses[i]) @ np.append(world_mm, 1.0)
+            assert X[2] > 0                                  # in front: positive depth
+            u, v = (seq.K @ X[:3])[:2] / X[2]
+            if check == "right":
+                assert u > seq.K[0, 2] + 5 and abs(v - seq.K[1, 2]) < 1e-6
+            else:
+                assert v < seq.K[1, 2] - 5 and abs(u - seq.K[0, 2]) < 1e-6
+
+
+def test_simcol3d_resize(tmp_path):
+    frames, _, _, depth_mm = write_simcol(tmp_path / "col", n=1, W=48)
+    seq = fmt.read_sequence(import_simcol3d(frames, tmp_path / "seq", size=(24, 24), progress=False))
+    np.testing.assert_allclose(seq.K, [[11.5, 0, 11.5], [0, 11.5, 11.5], [0, 0, 1]])   # 0.5 (23.5 + 0.5) - 0.5
+    code = np.round(depth_mm / 200.0 * 65280).astype(np.uint16)
+    np.testing.assert_array_equal(seq.depth(0), (code * (200 / 65280)).astype(np.float32)[1::2, 1::2])
+
+
+@pytest.mark.parametrize("damage, where", [
+    ("no_cam", r"cam\.txt: missing"),
+    ("positions_short", r"SavedPosition_S1\.txt: has 2 lines but .* has 3 frames"),
+    ("quat_values", r"SavedRotationQuaternion_S1\.txt: line 2: expected 4 values, got 3"),
+    ("quat_norm", r"SavedRotationQuaternion_S1\.txt: line 3: quaternion norm"),
+    ("gap", r"FrameBuffer_0001\.png: missing frame"),
+    ("depth_8bit", r"Depth_0001\.png: expected a single-channel 16-bit"),
+    ("rgb_gray", r"FrameBuffer_0002\.png: expected an 8-bit RGB or RGBA image"),
+])
+def test_simcol3d_bad_input_names_the_file(tmp_path, damage, where):
+    root = tmp_path / "col"
+    frames, *_ = write_simcol(root, n=3)
+    pos, rot = root / "SavedPosition_S1.txt", root / "SavedRotationQuaternion_S1.txt"
+    if damage == "no_cam":
+        (root / "cam.txt").unlink()
+    elif damage == "positions_short":
+        pos.write_text("".join(pos.read_text().splitlines(keepends=True)[:2]))
+    elif damage == "quat_values":
+        lines = rot.read_text().splitlines()
+        lines[1] = lines[1].rsplit(" ", 1)[0]
+        rot.write_text("\n".join(lines))
+    elif damage == "quat_norm":
+        lines = rot.read_text().splitlines()
+        lines[2] = " ".join(str(2 * float(x)) for x in lines[2].split())
+        rot.write_text("\n".join(lines))
+    elif damage == "gap":
+        (frames / "FrameBuffer_0001.png").unlink()
+    elif damage == "depth_8bit":
+        Image.fromarray(np.zeros((48, 48), np.uint8)).save(frames / "Depth_0001.png")
+    elif damage == "rgb_gray":
+        Image.fromarray(np.zeros((48, 48), np.uint8)).save(frames / "FrameBuffer_0002.png")
+    with pytest.raises(EndosimError, match=where):
+        import_simcol3d(frames, tmp_path / "seq", progress=False)
+
+
+def test_cli_import_simcol3d_then_info(tmp_path, capsys):
+    frames, *_ = write_simcol(tmp_path / "col", n=2)
+    out = tmp_path / "seq"
+    assert cli.main(["import", "simcol3d", str(frames), "--out", str(out), "--quiet"]) == 0
+    capsys.readouterr()
+    assert cli.main(["info", str(out)]) == 0
+    assert f"{out}: valid" in capsys.readouterr().out
