@@ -45,6 +45,7 @@ class TextureConfig:
     mucosa_rgb: tuple[float, float, float]
     mottle: float
     vessels: float
+    feature_scale: float
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,31 @@ class RenderConfig:
 
 
 @dataclass(frozen=True)
+class RandomizeConfig:
+    """Domain-randomisation ranges (sim/randomize.py). Each range is [lo, hi], drawn uniformly
+    once per sequence from its seed, or [] for off (keep the scene's own value, no effect)."""
+    mucosa_rgb: tuple[tuple[float, float, float], ...]   # [] or [[lo r, g, b], [hi r, g, b]]
+    feature_scale: tuple[float, ...]
+    specular: tuple[float, ...]
+    roughness: tuple[float, ...]
+    exposure_level: tuple[float, ...]
+    cutoff_deg: tuple[float, ...]
+    beam_width_deg: tuple[float, ...]
+    fov_deg: tuple[float, ...]
+    vignetting: tuple[float, ...]
+    shot_noise: tuple[float, ...]
+    read_noise: tuple[float, ...]
+    motion_blur: tuple[float, ...]
+    blur_subframes: int
+    gain: tuple[float, ...]
+    gain_step: float
+    lens_k1: tuple[float, ...]
+    lens_k2: tuple[float, ...]
+    lens_p1: tuple[float, ...]
+    lens_p2: tuple[float, ...]
+
+
+@dataclass(frozen=True)
 class SceneConfig:
     name: str
     anatomy: AnatomyConfig
@@ -92,6 +118,7 @@ class SceneConfig:
     camera: CameraConfig
     light: LightConfig
     render: RenderConfig
+    randomize: RandomizeConfig
 
 
 _SECTION_TYPES = {
@@ -101,6 +128,7 @@ _SECTION_TYPES = {
     "camera": CameraConfig,
     "light": LightConfig,
     "render": RenderConfig,
+    "randomize": RandomizeConfig,
 }
 LIGHT_MODES = ("spot", "flat")
 
@@ -264,3 +292,44 @@ def check(cfg: SceneConfig, source: str) -> None:
     need(t.fps > 0 and t.cycle_s > 0, "trajectory.fps and trajectory.cycle_s must be > 0")
     need(t.wall_margin_mm > 0, "trajectory.wall_margin_mm must be > 0")
     need(0 <= t.offset < 1, "trajectory.offset must be in [0, 1)")
+    need(cfg.texture.feature_scale > 0, "texture.feature_scale must be > 0")
+    _check_randomize(cfg, need)
+
+
+# [randomize] key -> the rule every end of its range must satisfy (keys not named: any value)
+_RANGE_RULES = {
+    "mucosa_rgb": (lambda v: 0 < v <= 1, "in (0, 1]"),
+    "feature_scale": (lambda v: v > 0, "> 0"),
+    "specular": (lambda v: v >= 0, ">= 0"),
+    "roughness": (lambda v: 0 < v <= 1, "in (0, 1]"),
+    "exposure_level": (lambda v: v > 0, "> 0"),
+    "fov_deg": (lambda v: 0 < v < 170, "in (0, 170)"),
+    "vignetting": (lambda v: 0 <= v < 1, "in [0, 1)"),
+    "shot_noise": (lambda v: v >= 0, ">= 0"),
+    "read_noise": (lambda v: v >= 0, ">= 0"),
+    "motion_blur": (lambda v: 0 <= v <= 1, "in [0, 1]"),
+    "gain": (lambda v: v > 0, "> 0"),
+}
+
+
+def _check_randomize(cfg: SceneConfig, need) -> None:
+    rz = cfg.randomize
+    for f in fields(RandomizeConfig):
+        rng = getattr(rz, f.name)
+        if not isinstance(rng, tuple):
+            continue
+        need(len(rng) in (0, 2), f"randomize.{f.name} must be [] (off) or [lo, hi], got {list(rng)}")
+        if not rng:
+            continue
+        lo, hi = (v if isinstance(v, tuple) else (v,) for v in rng)
+        need(all(a <= b for a, b in zip(lo, hi)), f"randomize.{f.name} needs lo <= hi, got {list(rng)}")
+        rule, what = _RANGE_RULES.get(f.name, (lambda v: True, ""))
+        need(all(rule(v) for v in lo + hi), f"randomize.{f.name} values must be {what}, got {list(rng)}")
+    # any drawn beam width must fit inside any drawn cutoff (the light's own rule)
+    beam = rz.beam_width_deg or (cfg.light.beam_width_deg,) * 2
+    cutoff = rz.cutoff_deg or (cfg.light.cutoff_deg,) * 2
+    need(0 < beam[0] and beam[1] <= cutoff[0] and cutoff[1] < 90,
+         "randomize needs 0 < beam_width_deg <= cutoff_deg < 90 for every drawn pair "
+         f"(beam {list(beam)}, cutoff {list(cutoff)})")
+    need(1 <= rz.blur_subframes <= 64, f"randomize.blur_subframes must be in [1, 64], got {rz.blur_subframes}")
+    need(rz.gain_step >= 0, f"randomize.gain_step must be >= 0, got {rz.gain_step}")

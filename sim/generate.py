@@ -20,13 +20,15 @@ import numpy as np
 import endosim
 from endosim import EndosimError, config, format as fmt
 from endosim.progress import progress_bar
-from sim import camera
+from sim import camera, randomize, sensor
 from sim.anatomy import Stomach, make_stomach
 from sim.texture import make_albedo
 from sim.trajectory import make_trajectory, motion_stats
 
 
 CHUNK = 8   # frames rendered before their depth pass and writes (see Renderer.depths)
+# frame_seed streams (randomize.py draws its per-sequence values from SeedSequence([seed, 2]))
+FRAME_STREAM, PROBE_STREAM, NOISE_STREAM, SUBFRAME_STREAM = 0, 1, 3, 4   # sub-frame k: 4 + k
 
 
 @dataclass(frozen=True)
@@ -47,15 +49,20 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
 
 
 def frame_seed(seed: int, i: int, stream: int = 0) -> int:
-    """Sampler seed of frame i (stream 0: the frames, 1: exposure probes); it does not depend on
-    which frames were rendered before, so a resumed render gives the same images."""
+    """Seed of frame i (stream 0: the frames' sampler, 1: exposure probes, 3: sensor noise,
+    4 + k: sub-frame k of a motion-blurred frame); it does not depend on which frames were
+    rendered before, so a resumed render gives the same images."""
     return int(np.random.SeedSequence([seed, stream, i]).generate_state(1)[0])
 
 
-def fingerprint(cfg: config.SceneConfig, seed: int, frames: int) -> dict:
-    """What must match for an existing folder to be this sequence (or a resumable part of it)."""
+def fingerprint(cfg: config.SceneConfig, seed: int, frames: int, drawn: dict | None = None) -> dict:
+    """What must match for an existing folder to be this sequence (or a resumable part of it).
+    The randomised values are in it too (`drawn`, from randomize.draw), so a change in how they
+    are drawn is caught, not only a change of their ranges."""
+    if drawn is None:
+        drawn = randomize.draw(cfg, seed, frames)[1]
     return {"config": config.to_dict(cfg), "seed": int(seed), "frames": int(frames),
-            "format_version": fmt.FORMAT_VERSION}
+            "format_version": fmt.FORMAT_VERSION, "randomization": drawn}
 
 
 def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
@@ -103,7 +110,7 @@ def _prepare_folder(out: Path, wanted: dict, overwrite: bool) -> bool:
 def fingerprint_of_meta(meta: dict) -> dict:
     src = meta.get("source", {})
     return {"config": src.get("config"), "seed": src.get("seed"), "frames": meta.get("frames"),
-            "format_version": meta.get("version")}
+            "format_version": meta.get("version"), "randomization": src.get("randomization")}
 
 
 @dataclass(frozen=True)
@@ -129,11 +136,33 @@ def build_subject(cfg: config.SceneConfig, seed: int, frames: int) -> Subject:
     return Subject(stomach, albedo, timestamps, poses, camera.intrinsics(cam.width, cam.height, cam.fov_deg))
 
 
-def make_renderer(cfg: config.SceneConfig, subject: Subject):
+def make_renderer(cfg: config.SceneConfig, subject: Subject, K: np.ndarray | None = None,
+                  size: tuple[int, int] | None = None):
+    """The subject's renderer, for its own K and the camera size unless K and size (W, H) say
+    otherwise (the wide pinhole of a lens, sim/sensor.py)."""
     from sim import render
     st, cam = subject.stomach, cfg.camera
-    return render.Renderer(render.MeshData(st.vertices, st.faces, st.uv), subject.albedo, subject.K,
-                           cam.width, cam.height, cfg.light, cfg.render)
+    w, h = size or (cam.width, cam.height)
+    return render.Renderer(render.MeshData(st.vertices, st.faces, st.uv), subject.albedo,
+                           subject.K if K is None else K, w, h, cfg.light, cfg.render)
+
+
+def render_frame(renderer, poses: np.ndarray, i: int, seed: int, drawn: dict) -> np.ndarray:
+    """Linear RGB of frame i. With motion blur: the mean of sub-frame renders along the path
+    around the frame's pose (sensor.subframe_poses), the spp split among them so the cost stays
+    about that of one frame."""
+    shutter = drawn.get("motion_blur", 0.0)
+    if not shutter or len(poses) < 2:
+        renderer.set_pose(poses[i])
+        return renderer.rgb(seed=frame_seed(seed, i))
+    subframes = drawn["blur_subframes"]
+    spp = max(1, round(renderer.spp / subframes))
+    total = None
+    for k, pose in enumerate(sensor.subframe_poses(poses, i, shutter, subframes)):
+        renderer.set_pose(pose)
+        img = renderer.rgb(seed=frame_seed(seed, i, stream=SUBFRAME_STREAM + k), spp=spp)
+        total = img if total is None else total + img
+    return total / np.float32(subframes)
 
 
 def choose_exposure(renderer, poses: np.ndarray, cfg: config.SceneConfig, seed: int) -> float:
@@ -161,7 +190,14 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
     if frames < 1:
         raise EndosimError(f"--n must be at least 1, got {frames}")
     out = Path(out_dir)
-    wanted = fingerprint(cfg, seed, frames)
+    cfg_drawn, drawn = randomize.draw(cfg, seed, frames)   # cfg itself when nothing is randomised
+    cam = cfg_drawn.camera
+    optics = None
+    if "lens" in drawn:   # before the folder is touched: a lens that folds over is refused here
+        from endosim.lens import Lens
+        optics = sensor.make_optics(camera.intrinsics(cam.width, cam.height, cam.fov_deg),
+                                    (cam.width, cam.height), Lens.from_dict(drawn["lens"]))
+    wanted = fingerprint(cfg, seed, frames, drawn)
     if _prepare_folder(out, wanted, overwrite):
         return RenderReport(out, frames, 0, time.perf_counter() - start, 0.0, render.variant())
     try:
@@ -170,14 +206,24 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
     except OSError as e:
         raise EndosimError(f"{out}: cannot write there ({e.strerror})") from None
 
-    subject = build_subject(cfg, seed, frames)
+    subject = build_subject(cfg_drawn, seed, frames)
     poses, K = subject.poses, subject.K
     if not (out / fmt.MESH_FILE).exists():
         fmt.write_mesh(out, subject.stomach.vertices, subject.stomach.faces, subject.stomach.uv)
     fmt.write_poses(out, subject.timestamps, poses)
 
-    renderer = make_renderer(cfg, subject)
-    exposure = choose_exposure(renderer, poses, cfg, seed)
+    if optics is not None:
+        # the RGB is rendered wide and goes through the lens (sensor.py); depth is cast for
+        # the output pinhole by a second, depth-only scene of the same mesh
+        assert np.array_equal(optics.K_raw, K)
+        renderer = make_renderer(cfg_drawn, subject, optics.K_render, optics.size_render)
+        K = optics.K_out
+        depth_renderer = render.Renderer.depth_only(subject.stomach.vertices, subject.stomach.faces,
+                                                    K, cam.width, cam.height)
+    else:
+        renderer = depth_renderer = make_renderer(cfg_drawn, subject)
+    exposure = choose_exposure(renderer, poses, cfg_drawn, seed)
+    chain = sensor.Sensor.from_drawn(drawn, exposure, optics)
     todo = [i for i in range(frames)
             if not (fmt.rgb_path(out, i).exists() and fmt.depth_path(out, i).exists())]
     render_seconds = 0.0
@@ -186,7 +232,7 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
     def write(chunk, images, depths):
         for i, linear, depth in zip(chunk, images, depths):   # stops at the first failure
             fmt.write_depth(out, i, depth)
-            fmt.write_rgb(out, i, srgb_encode(linear * exposure))
+            fmt.write_rgb(out, i, srgb_encode(chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM))))
         return len(chunk)
 
     # Frames go in chunks: the RGB images of a chunk, then their depth in one ray cast; a second
@@ -196,28 +242,29 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
         for chunk in np.array_split(todo, max(1, -(-len(todo) // CHUNK))):
             images = []
             for i in chunk:
-                renderer.set_pose(poses[i])
                 t0 = time.perf_counter()
-                images.append(renderer.rgb(seed=frame_seed(seed, i)))
+                images.append(render_frame(renderer, poses, i, seed, drawn))
                 render_seconds += time.perf_counter() - t0
             if pending:
                 bar.update(pending.result())      # re-raises a failed write here
-            pending = writer.submit(write, chunk, images, renderer.depths(poses[chunk]))
+            pending = writer.submit(write, chunk, images, depth_renderer.depths(poses[chunk]))
         if pending:
             bar.update(pending.result())
     bar.close()
 
-    light = {"mode": cfg.light.mode, "exposure": exposure, "spp": cfg.render.spp}
-    if cfg.light.mode == "spot":
+    lt = cfg_drawn.light
+    light = {"mode": lt.mode, "exposure": exposure, "spp": cfg.render.spp}
+    if lt.mode == "spot":
         light.update(position="camera centre", direction="optical axis (+z)",
-                     intensity=cfg.light.intensity, cutoff_deg=cfg.light.cutoff_deg,
-                     beam_width_deg=cfg.light.beam_width_deg)
+                     intensity=lt.intensity, cutoff_deg=lt.cutoff_deg,
+                     beam_width_deg=lt.beam_width_deg)
     else:
         light.update(description="the wall emits its own albedo; nothing else lights it")
     source = {"generator": f"endosim {endosim.__version__}", "seed": int(seed),
               "config": wanted["config"], "versions": _versions(render),
-              "motion": motion_stats(poses)}
-    cam = cfg.camera
+              "motion": motion_stats(poses), "randomization": drawn}
+    if optics is not None:
+        source["raw_camera"] = optics.to_dict()
     meta = fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
                          fps=cfg.trajectory.fps, light=light, source=source)
     fmt.write_meta(out, meta)

@@ -28,11 +28,12 @@ def make_albedo(cfg: TextureConfig, rng: np.random.Generator,
 
     Rows run around the circumference (v), columns along the centreline (u); texel_mm is the
     size of one texel (along rows, along columns) on the surface, so that features come out
-    round and of the sizes below in millimetres.
+    round and of the sizes below in millimetres (times cfg.feature_scale).
     """
     shape = (cfg.height, cfg.width)
 
-    def noise(mm: float) -> np.ndarray:
+    def noise(mm: float) -> np.ndarray:   # feature_scale 1.0 leaves every size (and bit) as is
+        mm = mm * cfg.feature_scale
         return smooth_noise(rng, shape, (mm / texel_mm[0], mm / texel_mm[1]))
 
     base = np.asarray(cfg.mucosa_rgb, dtype=np.float32)

@@ -52,8 +52,26 @@ def test_stomach_flat_differs_only_in_light_mode():
 
 def test_preset_names_lists_shipped_presets():
     names = config.preset_names()
-    assert "stomach" in names and "stomach_flat" in names
+    assert {"stomach", "stomach_flat", "stomach_random"} <= set(names)
     assert names == sorted(names)
+
+
+@pytest.mark.parametrize("scene", config.preset_names())
+def test_every_shipped_preset_loads(scene):
+    assert config.load(scene).name == scene
+
+
+def test_stomach_random_only_turns_randomisation_on():
+    """stomach_random is stomach plus ranges: every other section is the same, and in
+    stomach.toml every range is off ([])."""
+    plain, rnd = config.load("stomach"), config.load("stomach_random")
+    for sec in ("anatomy", "texture", "trajectory", "camera", "light", "render"):
+        assert getattr(plain, sec) == getattr(rnd, sec), sec
+    ranges = [f.name for f in dataclasses.fields(config.RandomizeConfig)
+              if isinstance(getattr(plain.randomize, f.name), tuple)]
+    assert len(ranges) == 17
+    assert all(getattr(plain.randomize, k) == () for k in ranges)
+    assert all(len(getattr(rnd.randomize, k)) == 2 for k in ranges)
 
 
 def test_configs_are_frozen():
@@ -210,7 +228,7 @@ def test_section_that_is_not_a_table_is_a_config_error(tmp_path):
 # from_dict / to_dict
 
 
-@pytest.mark.parametrize("scene", ["stomach", "stomach_flat"])
+@pytest.mark.parametrize("scene", ["stomach", "stomach_flat", "stomach_random"])
 def test_to_dict_from_dict_round_trip(scene):
     cfg = config.load(scene)
     d = config.to_dict(cfg)
@@ -221,7 +239,8 @@ def test_to_dict_from_dict_round_trip(scene):
 
 def test_to_dict_is_plain_json():
     d = config.to_dict(config.load())
-    assert set(d) == {"name", "anatomy", "texture", "trajectory", "camera", "light", "render"}
+    assert set(d) == {"name", "anatomy", "texture", "trajectory", "camera", "light", "render",
+                      "randomize"}
     assert isinstance(d["anatomy"]["radius_profile"], list)
     assert isinstance(d["anatomy"]["radius_profile"][0], list)
     assert json.loads(json.dumps(d)) == d

@@ -218,7 +218,7 @@ def interrupt_render(out: Path, monkeypatch, cfg, on_call: int) -> int:
     return on_call - 1
 
 
-@pytest.mark.parametrize("scene", ["stomach", "stomach_flat"])
+@pytest.mark.parametrize("scene", ["stomach", "stomach_flat", "stomach_random"])
 def test_resume_after_interruption(reference, tmp_path, monkeypatch, scene):
     cfg = small_config(scene)
     if scene == "stomach":
