@@ -26,9 +26,19 @@ Models (names and parameter order as COLMAP's camera models, which are OpenCV's 
   ``(x_d, y_d) = (theta_d / r) (x, y)`` (OpenCV's ``cv2.fisheye`` model). Only rays in front of
   the camera (theta < 90 degrees) have normalised coordinates; wider ones are NaN here.
 
-Inverting the distortion (:func:`undistort_points`) is a per-point Newton iteration; a point
-where it does not converge (outside the domain where the polynomial is monotonic) is NaN, and
-the images get 0 there, never a wrong value.
+Where a lens is one-to-one. The radial polynomials turn back at a finite radius for many
+calibrations (``k1 < 0`` alone: ``r_d = r (1 + k1 r^2)`` peaks at ``r = 1 / sqrt(-3 k1)``): beyond
+that radius a ray lands where a smaller one already lands, and a raw pixel there would be used
+for two rays (a mirrored ghost). :func:`monotonic_radius` is that radius (the first zero of
+``d r_d / d r``; for the fisheye the first zero of ``d theta_d / d theta``, at most 90 degrees).
+The lens's domain is the open disk inside it (:func:`in_domain`, which also checks the round
+trip where tangential terms bend the rays). Outside it:
+
+- :func:`undistort_points` gives NaN (also where its Newton iteration does not converge);
+- :func:`undistort_maps` and :func:`distort_maps` point outside any image, so
+  :func:`remap` gives 0 and :func:`sampled_inside` is False: such pixels are black, and their
+  depth must be set to 0 with that mask, never a wrong value;
+- :func:`choose_pinhole` keeps its output inside the domain.
 
 Resampling uses ``cv2.remap`` (imported inside the functions so ``import endosim`` stays light).
 Its bilinear weights are quantised to 1/32 px (OpenCV's INTER_TAB_SIZE); the maps are exact
@@ -55,6 +65,16 @@ _NEWTON_STEPS = 30
 # A Newton result is accepted when re-distorting it lands this close to the target
 # (normalised units; 1e-9 is ~1e-6 px for a 1000 px focal length).
 _NEWTON_TOL = 1e-9
+# Undistorting a distorted point must give the point back to this much (normalised units) for
+# the point to count as inside the lens's domain (see in_domain).
+_ROUND_TRIP_TOL = 1e-6
+# Maps send pixels outside the lens's domain here: outside any image, so remap gives 0.
+_OUTSIDE = -1e6
+# choose_pinhole samples the raw outline this many times per pixel and keeps this relative
+# margin on the focal length, so that the discrete outline and float32 maps cannot put an
+# extreme output pixel a hair outside the raw image (1e-5 of a 320 px half-width: 3e-3 px).
+_OUTLINE_SAMPLES_PER_PIXEL = 4
+_FOCAL_MARGIN = 1e-5
 _INTERPOLATION = {"linear": 1, "nearest": 0, "cubic": 2}   # cv2.INTER_* values
 
 
@@ -88,8 +108,12 @@ class Lens:
 
     @property
     def is_pinhole(self) -> bool:
-        """True when the lens does not distort (PINHOLE, or all coefficients zero)."""
-        return not any(self.params)
+        """True when the lens does not distort: PINHOLE, or OPENCV with all coefficients zero.
+
+        OPENCV_FISHEYE with zero coefficients is not a pinhole: it is the equidistant fisheye
+        (``theta_d = theta``), a lens of its own.
+        """
+        return self.model == "PINHOLE" or (self.model == "OPENCV" and not any(self.params))
 
     def to_dict(self) -> dict:
         """``{"model": ..., "k1": ..., ...}``, for meta.json; :meth:`from_dict` reads it back."""
@@ -100,6 +124,10 @@ class Lens:
         model = d.get("model", "PINHOLE")
         if model not in PARAM_NAMES:
             raise LensError(f"unknown lens model {model!r} (known: {', '.join(PARAM_NAMES)})")
+        missing = [name for name in PARAM_NAMES[model] if name not in d]
+        if missing:
+            raise LensError(f"lens {model} needs {' '.join(PARAM_NAMES[model])}; "
+                            f"missing: {' '.join(missing)} (got {d})")
         return cls(model, tuple(d[name] for name in PARAM_NAMES[model]))
 
 
@@ -131,7 +159,9 @@ def distort_points(xy: np.ndarray, lens: Lens) -> np.ndarray:
 def undistort_points(xy_d: np.ndarray, lens: Lens) -> np.ndarray:
     """Distorted normalised coordinates (..., 2) -> undistorted (..., 2); NaN where not invertible.
 
-    Newton's method from the distorted point itself; the result re-distorts to within 1e-9.
+    Newton's method from the distorted point itself; the result re-distorts to within 1e-9 and
+    lies inside :func:`monotonic_radius` (a root beyond it is a ray the lens folds back onto
+    this point, not the one the calibration describes: NaN).
     """
     xy_d = np.asarray(xy_d, dtype=np.float64)
     if lens.is_pinhole:
@@ -143,8 +173,57 @@ def undistort_points(xy_d: np.ndarray, lens: Lens) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         err = np.linalg.norm(distort_points(out, lens) - xy_d, axis=-1)
         bad = ~(err <= _NEWTON_TOL * np.maximum(1.0, np.linalg.norm(xy_d, axis=-1)))
+        bad |= ~(np.linalg.norm(out, axis=-1) < monotonic_radius(lens))
     out[bad] = np.nan
     return out
+
+
+def monotonic_radius(lens: Lens) -> float:
+    """The undistorted normalised radius ``r = |(x, y)|`` where the lens's radial distortion
+    stops growing (``inf`` if it never does); the lens is one-to-one inside it.
+
+    OPENCV: the first positive zero of ``d r_d / d r = 1 + 3 k1 r^2 + 5 k2 r^4`` (the tangential
+    terms are left to :func:`in_domain`'s round trip). OPENCV_FISHEYE: ``tan`` of the first
+    positive zero of ``d theta_d / d theta = 1 + 3 k1 theta^2 + ... + 9 k4 theta^8``, or of 90
+    degrees (a pinhole has no ray beyond), whichever comes first.
+    """
+    if lens.is_pinhole:
+        return float("inf")
+    if lens.model == "OPENCV":
+        k1, k2 = lens.params[:2]
+        t = _first_positive_root([5 * k2, 3 * k1, 1.0])          # t = r^2
+        return float(np.sqrt(t))
+    k1, k2, k3, k4 = lens.params
+    t = _first_positive_root([9 * k4, 7 * k3, 5 * k2, 3 * k1, 1.0])   # t = theta^2
+    theta = np.sqrt(t)
+    return float(np.tan(theta)) if theta < np.pi / 2 else float("inf")
+
+
+def _first_positive_root(coeffs) -> float:
+    """Smallest positive real root of the polynomial (highest power first), or inf."""
+    coeffs = np.trim_zeros(np.asarray(coeffs, dtype=np.float64), "f")
+    if len(coeffs) < 2:
+        return float("inf")
+    roots = np.roots(coeffs)
+    real = roots.real[(np.abs(roots.imag) <= 1e-12 * np.maximum(1.0, np.abs(roots.real))) & (roots.real > 0)]
+    return float(real.min()) if real.size else float("inf")
+
+
+def in_domain(xy: np.ndarray, lens: Lens) -> np.ndarray:
+    """(...,) bool: True where the undistorted normalised point ``xy`` (..., 2) is inside the
+    lens's one-to-one domain: inside :func:`monotonic_radius`, and (with tangential terms)
+    undistorting its distorted position gives it back. Elsewhere the raw pixel it lands on
+    belongs to another ray, and an image must not take it."""
+    xy = np.asarray(xy, dtype=np.float64)
+    if lens.is_pinhole:
+        return np.isfinite(xy).all(axis=-1)
+    with np.errstate(invalid="ignore"):
+        ok = np.linalg.norm(xy, axis=-1) < monotonic_radius(lens)
+        if lens.model == "OPENCV" and any(lens.params[2:]):
+            back = undistort_points(distort_points(xy, lens), lens)
+            ok &= np.linalg.norm(back - xy, axis=-1) <= _ROUND_TRIP_TOL * np.maximum(
+                1.0, np.linalg.norm(xy, axis=-1))
+    return ok
 
 
 def _undistort_opencv(xy_d: np.ndarray, params) -> np.ndarray:
@@ -163,9 +242,16 @@ def _undistort_opencv(xy_d: np.ndarray, params) -> np.ndarray:
             c = x * y * dr + 2 * p1 * x + 2 * p2 * y              # d fy / dx (= d fx / dy)
             d = radial + y * y * dr + 6 * p1 * y + 2 * p2 * x     # d fy / dy
             det = a * d - b * c
-            x = x - (d * fx - b * fy) / det
-            y = y - (a * fy - c * fx) / det
+            step_x, step_y = (d * fx - b * fy) / det, (a * fy - c * fx) / det
+            x, y = x - step_x, y - step_y
+            if not _moving(step_x, x) and not _moving(step_y, y):
+                break
     return np.stack([x, y], axis=-1)
+
+
+def _moving(step: np.ndarray, x: np.ndarray) -> bool:
+    """Whether any finite Newton step is still above rounding (NaN compares False: diverged)."""
+    return bool(np.any(np.abs(step) > 1e-15 * (1.0 + np.abs(x))))
 
 
 def _fisheye_theta_d(theta: np.ndarray, params) -> np.ndarray:
@@ -182,7 +268,10 @@ def _undistort_fisheye(xy_d: np.ndarray, params) -> np.ndarray:
         for _ in range(_NEWTON_STEPS):
             t2 = theta * theta
             slope = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
-            theta = theta - (_fisheye_theta_d(theta, params) - r_d) / slope
+            step = (_fisheye_theta_d(theta, params) - r_d) / slope
+            theta = theta - step
+            if not _moving(step, theta):
+                break
         theta = np.where((theta >= 0) & (theta < np.pi / 2), theta, np.nan)
         scale = np.where(r_d > 0, np.tan(theta) / np.where(r_d > 0, r_d, 1.0), 1.0)
     return xy_d * scale[..., None]
@@ -229,10 +318,16 @@ def raw_pixel_rays(K_raw: np.ndarray, lens: Lens, size_raw: tuple[int, int]) -> 
 def undistort_maps(K_raw: np.ndarray, lens: Lens, K_out: np.ndarray,
                    size_out: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Maps (map_x, map_y), each (H_out, W_out) float32: the raw-image pixel coordinates that
-    each pixel of the undistorted pinhole (K_out, size_out) samples. NaN never occurs (the
-    distortion is a polynomial); points outside the raw image give 0 when remapped."""
+    each pixel of the undistorted pinhole (K_out, size_out) samples.
+
+    An output pixel whose ray is outside the lens's one-to-one domain (:func:`in_domain`:
+    beyond the radius where the distortion folds back) gets -1e6, outside any image: the
+    polynomial would put it on a raw pixel that belongs to a smaller ray, a mirrored ghost.
+    So :func:`remap` gives 0 there and :func:`sampled_inside` is False; use that mask for depth.
+    """
     xy = _from_pixels(_pixel_grid(size_out), K_out)
     uv = _to_pixels(distort_points(xy, lens), K_raw)
+    uv[~in_domain(xy, lens)] = _OUTSIDE
     return uv[..., 0].astype(np.float32), uv[..., 1].astype(np.float32)
 
 
@@ -242,7 +337,7 @@ def distort_maps(K_pinhole: np.ndarray, lens: Lens, K_raw: np.ndarray,
     (intrinsics K_pinhole) that each pixel of the distorted raw image (K_raw, lens, size_raw)
     samples. Pixels where the lens is not invertible get -1e6 (outside any image, so 0)."""
     xy = undistort_points(_from_pixels(_pixel_grid(size_raw), K_raw), lens)
-    uv = np.nan_to_num(_to_pixels(xy, K_pinhole), nan=-1e6, posinf=-1e6, neginf=-1e6)
+    uv = np.nan_to_num(_to_pixels(xy, K_pinhole), nan=_OUTSIDE, posinf=_OUTSIDE, neginf=_OUTSIDE)
     return uv[..., 0].astype(np.float32), uv[..., 1].astype(np.float32)
 
 
@@ -262,8 +357,10 @@ def remap(img: np.ndarray, map_x: np.ndarray, map_y: np.ndarray,
 
 
 def sampled_inside(map_x: np.ndarray, map_y: np.ndarray, size_src: tuple[int, int]) -> np.ndarray:
-    """(H, W) bool: True where the map samples inside the source image of size (W, H) (every
-    bilinear tap inside, so the output pixel owes nothing to the zero border)."""
+    """(H, W) bool: True where the map samples inside the source image of size (W, H): within
+    the rectangle of its pixel centres, [0, W - 1] x [0, H - 1], so every bilinear tap is a
+    source pixel and the output pixel owes nothing to the zero border. (:func:`choose_pinhole`
+    fits the same rectangle.) Pixels the maps mark outside the lens's domain are False."""
     w, h = size_src
     return (map_x >= 0) & (map_x <= w - 1) & (map_y >= 0) & (map_y <= h - 1)
 
@@ -298,30 +395,96 @@ def choose_pinhole(K_raw: np.ndarray, lens: Lens, size_raw: tuple[int, int], *,
     undistort the raw camera into; its optical axis is the raw camera's.
 
     ``balance`` 0: the largest focal length at which every output pixel still sees the raw
-    image (no empty border, the raw image's rim is cropped); 1: the smallest at which the whole
-    raw image fits in the output (empty corners); in between, the focal length is interpolated
-    linearly (as OpenCV's ``fisheye.estimateNewCameraMatrixForUndistortRectify`` does). Rays at
-    or beyond 90 degrees (fisheye) fit in no pinhole and are left out.
+    image (no empty border, the raw image's rim is cropped): :func:`sampled_inside` of
+    :func:`undistort_maps` is True everywhere. 1: the smallest at which every raw pixel
+    centre lands inside the output's (empty corners). In between, the focal length is
+    interpolated linearly (as OpenCV's ``fisheye.estimateNewCameraMatrixForUndistortRectify``).
 
-    The undistorted raw outline (pixel edges, one sample per pixel) is a star-shaped region
-    around the axis; the centred rectangle of half-size (W/2, H/2) / f contains a boundary point
-    b exactly when f < g(b) = min(W / 2|b_x|, H / 2|b_y|), so the crop focal is max g and the
-    fit-all focal is min g.
+    "Inside" is one rule for both images, the one :func:`sampled_inside` uses: the rectangle of
+    pixel centres, [0, W - 1] x [0, H - 1]. The undistorted raw outline (that rectangle's border,
+    4 samples per pixel) is a star-shaped region around the axis; the output's centre rectangle,
+    half-size ((W_out - 1) / 2, (H_out - 1) / 2) / f, contains a boundary point b exactly when
+    f < g(b) = min((W_out - 1) / 2|b_x|, (H_out - 1) / 2|b_y|), so the crop focal is max g and
+    the fit-all focal is min g (each with a 1e-5 margin for the sampling of a curved outline;
+    the crop focal is then checked, and grown by 1e-4 steps if needed, on the output's border
+    pixels themselves).
+
+    Where part of the raw outline lies beyond the lens's one-to-one domain (the distortion folds
+    back before the rim, or a fisheye sees beyond 90 degrees there), balance 0 crops inside the
+    domain (the fold circle is part of the boundary); balance > 0 raises :class:`LensError`,
+    since no pinhole can keep raw pixels the lens model cannot undistort.
     """
     if not 0.0 <= balance <= 1.0:
         raise ValueError(f"balance must be in [0, 1], got {balance}")
     w, h = size_raw
     w_out, h_out = size_out or size_raw
-    us, vs = np.arange(-0.5, w), np.arange(-0.5, h)   # pixel edges, one sample per pixel
-    edge = np.concatenate([
-        np.stack([us, np.full_like(us, -0.5)], 1), np.stack([us, np.full_like(us, h - 0.5)], 1),
-        np.stack([np.full_like(vs, -0.5), vs], 1), np.stack([np.full_like(vs, w - 0.5), vs], 1)])
-    b = undistort_points(_from_pixels(edge, K_raw), lens)
-    b = b[np.isfinite(b).all(axis=1)]
-    if not len(b):
-        raise LensError(f"lens {lens.model} {lens.params}: no point of the image outline can be undistorted")
+    b = undistort_points(_from_pixels(_centre_outline(size_raw), K_raw), lens)
+    lost = ~np.isfinite(b).all(axis=1)
+    if lost.any():
+        if balance > 0:
+            r = monotonic_radius(lens)
+            why = (f"the distortion folds back at normalised radius {r:.4g}, before the rim" if np.isfinite(r)
+                   else "the rim sees at or beyond 90 degrees")
+            raise LensError(
+                f"lens {lens.to_dict()}: {int(lost.sum())} of {lost.size} points of the {w}x{h} raw image's "
+                f"outline cannot be undistorted ({why}), so no pinhole keeps every raw pixel (balance "
+                f"{balance:g}); use balance 0 (crop inside the lens's domain) or a calibration valid up to "
+                "the image corners")
+        b = np.concatenate([b[~lost], _fold_circle(K_raw, lens, size_raw)])
+        if not len(b):
+            raise LensError(f"lens {lens.to_dict()}: no point of the image outline can be undistorted")
     with np.errstate(divide="ignore"):
-        g = np.minimum(w_out / 2 / np.abs(b[:, 0]), h_out / 2 / np.abs(b[:, 1]))
-    f_crop, f_all = float(g.max()), float(g.min())
+        g = np.minimum((w_out - 1) / 2 / np.abs(b[:, 0]), (h_out - 1) / 2 / np.abs(b[:, 1]))
+    margin = 0.0 if lens.is_pinhole else _FOCAL_MARGIN   # a pinhole's outline is straight: exact
+    f_crop, f_all = float(g.max()) * (1 + margin), float(g.min()) * (1 - margin)
+    if not lens.is_pinhole:
+        f_crop = _grow_until_sampled_inside(f_crop, K_raw, lens, size_raw, (w_out, h_out))
     f = (1 - balance) * f_crop + balance * f_all
-    return np.array([[f, 0.0, (w_out - 1) / 2], [0.0, f, (h_out - 1) / 2], [0.0, 0.0, 1.0]])
+    return _centred_K(f, (w_out, h_out))
+
+
+def _centred_K(f: float, size: tuple[int, int]) -> np.ndarray:
+    w, h = size
+    return np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def _grow_until_sampled_inside(f: float, K_raw: np.ndarray, lens: Lens, size_raw: tuple[int, int],
+                               size_out: tuple[int, int]) -> float:
+    """The crop focal length, made exact for the output's border pixels: where the rectangle's
+    corner touches the outline, max g has a kink and the sampled outline misses it by up to
+    ~1e-3 relative. Grow f in steps of 1e-4 until every border pixel centre samples inside
+    (tested on float32 coordinates, as the maps hold them)."""
+    border = _centre_outline(size_out, samples_per_pixel=1)
+    w, h = size_raw
+    for _ in range(1000):
+        xy = _from_pixels(border, _centred_K(f, size_out))
+        uv = _to_pixels(distort_points(xy, lens), K_raw).astype(np.float32)
+        if (in_domain(xy, lens) & (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1)
+                & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)).all():
+            return f
+        f *= 1 + 1e-4
+    raise LensError(f"lens {lens.to_dict()}: found no pinhole whose every pixel sees the raw image")
+
+
+def _centre_outline(size: tuple[int, int], samples_per_pixel: int = _OUTLINE_SAMPLES_PER_PIXEL) -> np.ndarray:
+    """(N, 2) pixel coordinates along the border of the pixel-centre rectangle [0, W-1] x [0, H-1]."""
+    w, h = size
+    n = samples_per_pixel
+    us, vs = np.linspace(0, w - 1, n * (w - 1) + 1), np.linspace(0, h - 1, n * (h - 1) + 1)
+    return np.concatenate([
+        np.stack([us, np.zeros_like(us)], 1), np.stack([us, np.full_like(us, h - 1.0)], 1),
+        np.stack([np.zeros_like(vs), vs], 1), np.stack([np.full_like(vs, w - 1.0), vs], 1)])
+
+
+def _fold_circle(K_raw: np.ndarray, lens: Lens, size_raw: tuple[int, int]) -> np.ndarray:
+    """(N, 2) undistorted points just inside :func:`monotonic_radius` whose raw pixel lies inside
+    the raw centre rectangle: the part of the domain's boundary that runs through the image."""
+    r = monotonic_radius(lens)
+    if not np.isfinite(r):
+        return np.zeros((0, 2))
+    w, h = size_raw
+    phi = np.linspace(0.0, 2 * np.pi, _OUTLINE_SAMPLES_PER_PIXEL * 2 * (w + h), endpoint=False)
+    xy = (r * (1 - 1e-9)) * np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    uv = _to_pixels(distort_points(xy, lens), K_raw)
+    keep = (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+    return xy[keep]

@@ -3,12 +3,14 @@
 An adapter reads a dataset's own files and WRITES A COPY in sequence format v1; the source is
 only read. Here: finding numbered frame files (a gap is an error, never skipped), reading 8-bit
 colour and 16-bit depth images with checks that name the file, the optional downscale (``--size``)
-with the pixel-centre rule of DESIGN.md, and writing the output folder the way ``write_sequence``
-does (incomplete marker first, removed last), with a progress bar.
+with the pixel-centre rule of DESIGN.md, the one rule for preparing an output folder
+(:func:`prepare_output`, also used by ``real/reference.py``), and writing the output folder the
+way ``write_sequence`` does (incomplete marker first, removed last), with a progress bar.
 """
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import sys
@@ -166,30 +168,65 @@ def resize_frame(rgb: np.ndarray, depth: np.ndarray, size: tuple[int, int]) -> t
 # The output folder
 
 
+# Output folders of an importer: OUT itself (one sequence) or OUT/part_NN (a dataset of parts,
+# real/reference.py). Only these are ever cleaned.
+PART_PATTERN = re.compile(r"part_\d+")
+
+
+def _our_folders(out: Path) -> list[Path]:
+    """``out`` and its ``part_NN`` subfolders that hold a sequence or an interrupted one."""
+    candidates = [out] + sorted(p for p in out.iterdir() if p.is_dir() and PART_PATTERN.fullmatch(p.name))
+    return [p for p in candidates if fmt.is_sequence(p) or fmt.is_incomplete(p)]
+
+
+def _remove_format_files(folder: Path) -> None:
+    """Delete the names the sequence format owns in ``folder``; anything else survives."""
+    for name in (fmt.RGB_DIR, fmt.DEPTH_DIR):
+        shutil.rmtree(folder / name, ignore_errors=True)
+    for name in (fmt.META_FILE, fmt.POSES_FILE, fmt.MESH_FILE, fmt.INCOMPLETE_MARKER):
+        (folder / name).unlink(missing_ok=True)
+
+
 def prepare_output(out: Path, fingerprint: dict, overwrite: bool) -> None:
-    """Make ``out`` ready: empty, or our own interrupted import of the same source, or replaced
-    with ``overwrite``. A non-empty folder holding no sequence is never touched."""
+    """Make ``out`` ready for an importer that writes one sequence there, or a dataset of
+    ``out/part_NN`` sequences. The one rule of every importer (adapters and ``reference``):
+
+    - missing or empty: ready;
+    - holding no sequence (neither ``out`` nor a ``part_NN`` folder is one, finished or
+      interrupted): refused, never touched;
+    - interrupted (an incomplete marker left by a crash) by the same command, i.e. every marker
+      holds ``fingerprint``: re-running redoes it, without ``overwrite``;
+    - finished, or interrupted by another command: replaced only with ``overwrite``.
+
+    Preparing deletes only the format's own files (rgb/, depth/, meta.json, poses.txt,
+    mesh.ply, the marker) of ``out`` and of its part folders, and part folders left empty:
+    anything else a user keeps there survives.
+    """
     if out.exists() and not out.is_dir():
         raise EndosimError(f"{out}: exists and is not a folder")
     if not out.exists() or not any(out.iterdir()):
         return
-    marker = out / fmt.INCOMPLETE_MARKER
-    if not (marker.exists() or fmt.is_sequence(out)):
+    ours = _our_folders(out)
+    if not ours:
         raise EndosimError(f"{out}: folder is not empty and holds no endosim sequence; choose another --out")
-    same_import = False
-    if marker.exists():
+    interrupted = [p for p in ours if fmt.is_incomplete(p)]
+    wanted = json.loads(json.dumps(fingerprint, default=str))   # as the marker holds it
+    same = bool(interrupted)
+    for p in interrupted:
         try:
-            same_import = fmt.read_incomplete_marker(out) == fingerprint
+            same = same and fmt.read_incomplete_marker(p) == wanted
         except fmt.FormatError:
-            same_import = False
-    if not (same_import or overwrite):
-        raise EndosimError(f"{out}: already holds a sequence; pass --overwrite to replace it, "
-                           "or choose another --out")
-    # Only the names of the format are removed: anything else a user keeps there survives.
-    for name in (fmt.RGB_DIR, fmt.DEPTH_DIR):
-        shutil.rmtree(out / name, ignore_errors=True)
-    for name in (fmt.META_FILE, fmt.POSES_FILE, fmt.MESH_FILE, fmt.INCOMPLETE_MARKER):
-        (out / name).unlink(missing_ok=True)
+            same = False
+    if not (same or overwrite):
+        if interrupted:
+            raise EndosimError(f"{out}: holds an interrupted import of another command; pass --overwrite "
+                               "to replace it, or choose another --out")
+        raise EndosimError(f"{out}: already holds a finished sequence; pass --overwrite to replace it "
+                           "(only the format's own files are deleted), or choose another --out")
+    for p in ours:
+        _remove_format_files(p)
+        if p != out and not any(p.iterdir()):
+            p.rmdir()
 
 
 def orthonormalize(R: np.ndarray) -> tuple[np.ndarray, float]:

@@ -40,7 +40,9 @@ Two ways to get a pinhole sequence, both written down in meta.json's "source":
 - default: undistort. Every output pixel's pinhole ray is projected through the omnidirectional
   model into the source frame; colour is sampled bilinearly, depth takes the nearest source pixel
   (z-depth needs no conversion: both cameras share one frame, so z of a surface point is the same
-  number). K = [[f, 0, cx], [0, f, cy]] with f = a0 (the model's focal length on the axis) and the
+  number). This happens at the source resolution; ``size`` then downscales the undistorted
+  frame like any other (colour area-averaged, so fine texture does not alias).
+  K = [[f, 0, cx], [0, f, cy]] with f = a0 (the model's focal length on the axis) and the
   calibration's centre: the centre of the image looks the same, the wide periphery (beyond
   ~41 deg horizontally at full size) is cropped, as any pinhole view of a fisheye must be.
 - ``intrinsics=(fx, fy, cx, cy)``: frames are copied as they are and K is what the user gives,
@@ -56,6 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
+from endosim import lens as lenses
 from real.adapters import (DatasetError, check_numbering, numbered_files, orthonormalize, read_number_rows,
                            read_rgb8, read_u16, resize_frame, scale_intrinsics, versions, write_converted)
 
@@ -150,11 +153,12 @@ def read_c3vd_poses(path: Path) -> np.ndarray:
             f"{path}: line {bad[0] + 1}: values 4, 8, 12 must be 0 and value 16 must be 1 (C3VD writes the "
             f"camera-to-world matrix column-major, translation in values 13-15); got {rows[bad[0]].tolist()}")
     P = np.transpose(M, (0, 2, 1)).copy()
-    R, change = orthonormalize(P[:, :3, :3])
-    per_pose = np.abs(R - P[:, :3, :3]).max(axis=(1, 2))
-    if change > ROTATION_SLACK or (np.linalg.det(P[:, :3, :3]) <= 0).any():
-        k = int(np.argmax(per_pose)) if change > ROTATION_SLACK else int(np.flatnonzero(np.linalg.det(P[:, :3, :3]) <= 0)[0])
-        raise DatasetError(f"{path}: line {k + 1}: the rotation part is not a rotation")
+    R, _ = orthonormalize(P[:, :3, :3])
+    # a rotation: orthonormal up to the printing's rounding, and not a reflection
+    not_rotation = (np.abs(R - P[:, :3, :3]).max(axis=(1, 2)) > ROTATION_SLACK) | (np.linalg.det(P[:, :3, :3]) <= 0)
+    if not_rotation.any():
+        line = int(np.flatnonzero(not_rotation)[0]) + 1
+        raise DatasetError(f"{path}: line {line}: the rotation part is not a rotation")
     P[:, :3, :3] = R
     P[:, 3] = [0.0, 0.0, 0.0, 1.0]
     return P
@@ -167,19 +171,18 @@ def depth_mm(code: np.ndarray) -> np.ndarray:
     return d
 
 
-def undistort_maps(cal: OmniCalibration, K: np.ndarray, size: tuple[int, int]
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Source-pixel coordinates (H, W) float32 of every output pinhole pixel, and where they lie
-    inside the source frame (elsewhere the maps hold -10: remap gives black there)."""
+def omni_to_pinhole_maps(cal: OmniCalibration, K: np.ndarray, size: tuple[int, int]
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Maps (map_x, map_y), each (H, W) float32, for ``endosim.lens.remap``: the source-frame
+    pixel that each pixel of the pinhole (K, size) samples through the omnidirectional model.
+    Where no source pixel sees the ray they hold -1e6 (remap gives 0, ``lens.sampled_inside``
+    is False, the same convention as ``lens.undistort_maps``)."""
     w, h = size
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
     uv = cal.project(rays.reshape(-1, 3))
-    inside = (np.isfinite(uv).all(axis=1) & (uv[:, 0] > -0.5) & (uv[:, 0] < cal.width - 0.5)
-              & (uv[:, 1] > -0.5) & (uv[:, 1] < cal.height - 0.5))
-    uv[~inside] = -10.0
-    return (uv[:, 0].reshape(h, w).astype(np.float32), uv[:, 1].reshape(h, w).astype(np.float32),
-            inside.reshape(h, w))
+    uv[~np.isfinite(uv).all(axis=1)] = -1e6
+    return uv[:, 0].reshape(h, w).astype(np.float32), uv[:, 1].reshape(h, w).astype(np.float32)
 
 
 def _frame_files(src: Path) -> tuple[int, dict[int, Path], dict[int, Path]]:
@@ -195,6 +198,75 @@ def _frame_files(src: Path) -> tuple[int, dict[int, Path], dict[int, Path]]:
     return n, colors, depths
 
 
+BASE_CONVERSIONS = [
+    "pose.txt: 16 values per line reshaped 4x4 and transposed (C3VD stores column-major), rotation "
+    "re-orthonormalised by SVD (6 printed digits); already camera-to-world, OpenCV axes, mm",
+    "depth: mm = v / 65535 * 100; v = 0 (no surface) and v = 65535 (clamped at 100 mm) -> 0 (invalid)",
+    "colour: PNG decoded in RGB order, alpha dropped if present",
+]
+RESIZE_NOTE = "colour area-averaged, depth nearest pixel centre; K scaled with u' = s (u + 0.5) - 0.5"
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """How source frames become output frames: at the source size either copied (maps None) or
+    undistorted through the maps, then resized to ``out_size`` (area colour, nearest depth)."""
+    src_size: tuple[int, int]
+    out_size: tuple[int, int]
+    K: np.ndarray                 # intrinsics of the output frames
+    maps: tuple | None            # (map_x, map_y) at the source size, or None
+    intrinsics: dict              # meta.json's "intrinsics"
+    conversion: str               # what was done to the pixels, for meta.json
+
+    def convert(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.maps is not None:
+            # Undistort at the source resolution, where bilinear sampling of colour does not
+            # alias, then let resize_frame area-average down to out_size.
+            valid = lenses.sampled_inside(*self.maps, self.src_size)
+            rgb = np.where(valid[..., None], lenses.remap(rgb, *self.maps), 0).astype(np.uint8)
+            depth = np.where(valid, lenses.remap(depth, *self.maps, interpolation="nearest"), 0).astype(np.float32)
+        return resize_frame(rgb, depth, self.out_size)
+
+
+def _user_plan(intrinsics, first_frame: Path, size: tuple[int, int] | None) -> _Plan:
+    fx, fy, cx, cy = (float(x) for x in intrinsics)
+    if not (fx > 0 and fy > 0):
+        raise DatasetError(f"--intrinsics: fx and fy must be positive, got {intrinsics}")
+    first = read_rgb8(first_frame)
+    src_size = (first.shape[1], first.shape[0])
+    out_size = size or src_size
+    K_src = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    K = scale_intrinsics(K_src, out_size[0] / src_size[0], out_size[1] / src_size[1])
+    intr = {"origin": "user", "model": "pinhole", "convention": "opencv (pixel centre of (u, v) at (u, v))",
+            "given": [fx, fy, cx, cy], "at_size": list(src_size),
+            "note": "frames copied without undistortion; C3VD's depth maps were rendered through the "
+                    "omnidirectional model, so this K is the user's approximation"}
+    conversion = ("frames copied without resampling" if out_size == src_size else
+                  f"frames resized to {out_size[0]}x{out_size[1]}: {RESIZE_NOTE}")
+    return _Plan(src_size, out_size, K, None, intr, conversion)
+
+
+def _undistort_plan(cal: OmniCalibration, focal: float | None, size: tuple[int, int] | None) -> _Plan:
+    src_size = (cal.width, cal.height)
+    out_size = size or src_size
+    f = float(focal) if focal is not None else cal.a0
+    if not f > 0:
+        raise DatasetError(f"focal must be positive, got {focal}")
+    K_full = np.array([[f, 0.0, cal.cx], [0.0, f, cal.cy], [0.0, 0.0, 1.0]])
+    K = scale_intrinsics(K_full, out_size[0] / src_size[0], out_size[1] / src_size[1])
+    intr = {"origin": "C3VD calibration (Scaramuzza omnidirectional model), undistorted to pinhole",
+            "calibration": asdict(cal), "stretch_matrix": cal.stretch().tolist(),
+            "pinhole_focal_px_at_source_size": f,
+            "calibration_source": "DurrLab/C3VD python/exampleDataLoader.py (Olympus CF-HQ190L, 1350x1080)"
+            if cal == C3VD_CALIBRATION else "given by the caller"}
+    conversion = (f"undistorted to a pinhole camera at {src_size[0]}x{src_size[1]} through the omnidirectional "
+                  "model: colour bilinear, depth nearest source pixel (z-depth unchanged: same camera frame); "
+                  "pixels whose ray leaves the source frame are black with depth 0")
+    if out_size != src_size:
+        conversion += f"; then resized to {out_size[0]}x{out_size[1]}: {RESIZE_NOTE}"
+    return _Plan(src_size, out_size, K, omni_to_pinhole_maps(cal, K_full, src_size), intr, conversion)
+
+
 def import_c3vd(src: str | Path, out: str | Path, *, intrinsics: tuple[float, float, float, float] | None = None,
                 calibration: OmniCalibration = C3VD_CALIBRATION, size: tuple[int, int] | None = None,
                 fps: float = 30.0, focal: float | None = None, overwrite: bool = False,
@@ -203,10 +275,10 @@ def import_c3vd(src: str | Path, out: str | Path, *, intrinsics: tuple[float, fl
 
     ``intrinsics`` (fx, fy, cx, cy; OpenCV pixels of the source frames): copy frames as they are
     with that K. Otherwise undistort through ``calibration`` into a pinhole camera of focal length
-    ``focal`` px (default a0) at the source resolution. ``size`` (W, H) resizes the output (K
-    follows the pixel-centre rule). ``fps`` is not in the dataset's files: 30 is assumed.
+    ``focal`` px (default a0) at the source resolution. ``size`` (W, H) then resizes the output
+    (colour area-averaged, depth nearest; K follows the pixel-centre rule). ``fps`` is not in the
+    dataset's files: 30 is assumed.
     """
-    import cv2
     src, out = Path(src), Path(out)
     if not src.is_dir():
         raise DatasetError(f"{src}: no such folder")
@@ -214,75 +286,28 @@ def import_c3vd(src: str | Path, out: str | Path, *, intrinsics: tuple[float, fl
     poses = read_c3vd_poses(src / POSE_FILE)
     if len(poses) != n:
         raise DatasetError(f"{src / POSE_FILE}: has {len(poses)} poses but the folder has {n} frames")
-
-    conversions = [
-        "pose.txt: 16 values per line reshaped 4x4 and transposed (C3VD stores column-major), rotation "
-        "re-orthonormalised by SVD (6 printed digits); already camera-to-world, OpenCV axes, mm",
-        "depth: mm = v / 65535 * 100; v = 0 (no surface) and v = 65535 (clamped at 100 mm) -> 0 (invalid)",
-        "colour: PNG decoded in RGB order, alpha dropped if present",
-    ]
-    if intrinsics is not None:
-        fx, fy, cx, cy = (float(x) for x in intrinsics)
-        if not (fx > 0 and fy > 0):
-            raise DatasetError(f"--intrinsics: fx and fy must be positive, got {intrinsics}")
-        K_src = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-        first = read_rgb8(colors[0])
-        src_size = (first.shape[1], first.shape[0])
-        out_size = size or src_size
-        K = scale_intrinsics(K_src, out_size[0] / src_size[0], out_size[1] / src_size[1])
-        intr = {"origin": "user", "model": "pinhole", "convention": "opencv (pixel centre of (u, v) at (u, v))",
-                "given": [fx, fy, cx, cy], "at_size": list(src_size),
-                "note": "frames copied without undistortion; C3VD's depth maps were rendered through the "
-                        "omnidirectional model, so this K is the user's approximation"}
-        conversions.append("frames copied without resampling" if out_size == src_size else
-                           f"frames resized to {out_size[0]}x{out_size[1]}: colour area-averaged, depth "
-                           "nearest pixel centre; K scaled with u' = s (u + 0.5) - 0.5")
-        maps = None
-    else:
-        cal = calibration
-        src_size = (cal.width, cal.height)
-        out_size = size or src_size
-        f = float(focal) if focal is not None else cal.a0
-        if not f > 0:
-            raise DatasetError(f"focal must be positive, got {focal}")
-        K_full = np.array([[f, 0.0, cal.cx], [0.0, f, cal.cy], [0.0, 0.0, 1.0]])
-        K = scale_intrinsics(K_full, out_size[0] / src_size[0], out_size[1] / src_size[1])
-        map_x, map_y, valid = undistort_maps(cal, K, out_size)
-        nearest = np.rint(map_x).astype(np.int64), np.rint(map_y).astype(np.int64)
-        maps = (map_x, map_y, nearest, valid)
-        intr = {"origin": "C3VD calibration (Scaramuzza omnidirectional model), undistorted to pinhole",
-                "calibration": asdict(cal), "stretch_matrix": cal.stretch().tolist(),
-                "pinhole_focal_px_at_source_size": f,
-                "calibration_source": "DurrLab/C3VD python/exampleDataLoader.py (Olympus CF-HQ190L, 1350x1080)"
-                if cal == C3VD_CALIBRATION else "given by the caller"}
-        conversions.append(
-            f"undistorted to a pinhole camera at {out_size[0]}x{out_size[1]} through the omnidirectional model: "
-            "colour bilinear, depth nearest source pixel (z-depth unchanged: same camera frame); "
-            "pixels whose ray leaves the source frame are black with depth 0")
+    plan = (_user_plan(intrinsics, colors[0], size) if intrinsics is not None
+            else _undistort_plan(calibration, focal, size))
 
     def frame(i: int) -> tuple[np.ndarray, np.ndarray]:
         rgb = read_rgb8(colors[i])
-        if (rgb.shape[1], rgb.shape[0]) != src_size:
-            raise DatasetError(f"{colors[i]}: expected size {src_size[0]}x{src_size[1]}, "
+        if (rgb.shape[1], rgb.shape[0]) != plan.src_size:
+            raise DatasetError(f"{colors[i]}: expected size {plan.src_size[0]}x{plan.src_size[1]}, "
                                f"got {rgb.shape[1]}x{rgb.shape[0]}")
-        depth = depth_mm(read_u16(depths[i], (src_size[1], src_size[0])))
-        if maps is None:
-            return resize_frame(rgb, depth, out_size)
-        map_x, map_y, (ix, iy), valid = maps
-        rgb_out = cv2.remap(rgb, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        depth_out = np.where(valid, depth[np.clip(iy, 0, src_size[1] - 1), np.clip(ix, 0, src_size[0] - 1)], 0)
-        return np.ascontiguousarray(rgb_out), depth_out.astype(np.float32)
+        depth = depth_mm(read_u16(depths[i], (plan.src_size[1], plan.src_size[0])))
+        return plan.convert(rgb, depth)
 
     fingerprint = {"importer": "c3vd", "source": str(src.resolve()),
                    "intrinsics": list(intrinsics) if intrinsics is not None else None,
-                   "size": list(out_size), "fps": fps, "focal": focal}
+                   "size": list(plan.out_size), "fps": fps, "focal": focal}
     source = {"dataset": "C3VD (Bobrow et al., Medical Image Analysis 2023; https://durrlab.github.io/C3VD/)",
               "adapter": "real.c3vd.import_c3vd", "source_folder": str(src.resolve()),
-              "sequence": src.name, "conversions": conversions, "intrinsics": intr,
+              "sequence": src.name, "conversions": BASE_CONVERSIONS + [plan.conversion],
+              "intrinsics": plan.intrinsics,
               "fps_origin": "assumed (the dataset files carry no timestamps)", "versions": versions()}
     light = {"mode": "endoscope",
              "description": "the colonoscope's own light at its tip (Olympus CF-HQ190L) in a silicone "
                             "phantom; intensity and exposure not recorded"}
-    return write_converted(out, fingerprint=fingerprint, n=n, frame=frame, K=K, poses=poses, fps=fps,
+    return write_converted(out, fingerprint=fingerprint, n=n, frame=frame, K=plan.K, poses=poses, fps=fps,
                            light=light, source=source, overwrite=overwrite, progress=progress,
                            desc=f"import {src.name}")

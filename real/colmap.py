@@ -4,7 +4,8 @@ The file format is COLMAP's "Output Format" page (https://colmap.github.io/forma
 
 - ``cameras.txt``: ``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]`` per line;
 - ``images.txt``: two lines per image, ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME`` and then
-  ``POINTS2D[] as (X, Y, POINT3D_ID)`` (that second line may be empty). The pose "is specified as
+  ``POINTS2D[] as (X, Y, POINT3D_ID)`` (that second line may be empty; a file with one line per
+  image is read too, see :func:`read_images`). The pose "is specified as
   the projection from world to the camera coordinate system of an image using a quaternion (QW,
   QX, QY, QZ) and a translation vector (TX, TY, TZ)", Hamilton convention, and the camera axes
   are x right, y down, z forward: OpenCV's, so only the direction of the transform differs from
@@ -25,6 +26,7 @@ and RADIAL are OPENCV with the missing coefficients zero.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -118,8 +120,7 @@ def camera_from_K(camera_id: int, K: np.ndarray, width: int, height: int, lens: 
     if K[0, 1] != 0:
         raise ColmapError("COLMAP camera models have no skew: K[0, 1] must be 0")
     base = (K[0, 0], K[1, 1], K[0, 2] + COLMAP_PIXEL_OFFSET, K[1, 2] + COLMAP_PIXEL_OFFSET)
-    model = "PINHOLE" if lens.model == "PINHOLE" else lens.model
-    return Camera(camera_id, model, int(width), int(height), tuple(float(v) for v in base) + lens.params)
+    return Camera(camera_id, lens.model, int(width), int(height), tuple(float(v) for v in base) + lens.params)
 
 
 def image_from_pose(image_id: int, pose_world_cam: np.ndarray, camera_id: int, name: str) -> Image:
@@ -136,23 +137,23 @@ def image_from_pose(image_id: int, pose_world_cam: np.ndarray, camera_id: int, n
 
 
 def _data_lines(path: Path):
-    """(line number, stripped text) of every line, comments included as None text."""
+    """(line number, text) of every line, with only the line end removed; comments as None."""
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ColmapError(f"{path}: missing (a COLMAP text model needs cameras.txt and images.txt)") from None
     except (OSError, UnicodeDecodeError) as e:
         raise ColmapError(f"{path}: unreadable ({type(e).__name__}: {e})") from e
-    for number, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        yield number, (None if line.startswith("#") else line)
+    for number, line in enumerate(text.split("\n"), start=1):
+        line = line.removesuffix("\r")
+        yield number, (None if line.lstrip().startswith("#") else line)
 
 
 def read_cameras(path: str | Path) -> dict[int, Camera]:
     path = Path(path)
     cameras = {}
     for number, line in _data_lines(path):
-        if not line:
+        if not line or not line.strip():
             continue
         where = f"{path}:{number}"
         f = line.split()
@@ -177,34 +178,90 @@ def read_cameras(path: str | Path) -> dict[int, Camera]:
     return cameras
 
 
+# IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID, then NAME: the rest of the line as it is
+_HEADER = re.compile(r"\s*((?:\S+\s+){9})(.*)", re.DOTALL)
+
+
+def _is_points2d(line: str) -> bool:
+    """A POINTS2D line: empty, or triples ``X Y POINT3D_ID`` (two numbers and an integer)."""
+    f = line.split()
+    if len(f) % 3:
+        return False
+    try:
+        for k in range(0, len(f), 3):
+            float(f[k]), float(f[k + 1]), int(f[k + 2])
+    except ValueError:
+        return False
+    return True
+
+
+def _looks_like_header(line: str) -> bool:
+    """An image line: an integer, 7 numbers, an integer, then a name that is not a number."""
+    m = _HEADER.fullmatch(line)
+    if not m or not m.group(2).strip():
+        return False
+    f = m.group(1).split()
+    try:
+        int(f[0]), int(f[8])
+        [float(v) for v in f[1:8]]
+    except ValueError:
+        return False
+    return True
+
+
+def _parse_header(line: str, where: str) -> tuple[int, tuple, tuple, int, str]:
+    m = _HEADER.fullmatch(line)
+    if not m or not m.group(2):
+        raise ColmapError(f"{where}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', got {line!r}")
+    f = m.group(1).split()
+    try:
+        image_id, camera_id = int(f[0]), int(f[8])
+        q, t = tuple(float(v) for v in f[1:5]), tuple(float(v) for v in f[5:8])
+    except ValueError:
+        raise ColmapError(f"{where}: a number does not parse in {line!r}") from None
+    norm = float(np.linalg.norm(q))
+    if not (np.isfinite(q + t).all() and abs(norm - 1.0) < 1e-3):
+        raise ColmapError(f"{where}: QW QX QY QZ must be a unit quaternion and T finite, got {line!r}")
+    return image_id, tuple(v / norm for v in q), t, camera_id, m.group(2)
+
+
 def read_images(path: str | Path) -> list[Image]:
-    """The images of images.txt in file order (each header line is followed by its POINTS2D line,
-    which may be empty and is not parsed further)."""
+    """The images of images.txt in file order.
+
+    COLMAP writes two lines per image: the image line, then its POINTS2D line (possibly empty;
+    not parsed further here). The line after an image line is taken as its POINTS2D line when it
+    is one (empty, or triples of two numbers and an integer); when it is instead another image
+    line (an integer, 7 numbers, an integer and a name), the file has one line per image and it
+    is read as the next image. Anything else is an error naming file:line, never silently skipped.
+
+    NAME is the rest of the line after CAMERA_ID, verbatim (inner and trailing spaces kept): the
+    file name relative to the image folder. (COLMAP's own reader stops at the first space; a
+    name with spaces would then not match its file, so this reader takes all of it.)
+    """
     path = Path(path)
     images, names, ids = [], set(), set()
-    lines = iter(_data_lines(path))
-    for number, line in lines:
-        if not line:
+    expect_points = False
+    for number, line in _data_lines(path):
+        if line is None:   # a comment
             continue
         where = f"{path}:{number}"
-        f = line.split()
-        if len(f) < 10:
-            raise ColmapError(f"{where}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', got {line!r}")
-        try:
-            image_id, camera_id = int(f[0]), int(f[8])
-            q, t = tuple(float(v) for v in f[1:5]), tuple(float(v) for v in f[5:8])
-        except ValueError:
-            raise ColmapError(f"{where}: a number does not parse in {line!r}") from None
-        norm = float(np.linalg.norm(q))
-        if not (np.isfinite(q + t).all() and abs(norm - 1.0) < 1e-3):
-            raise ColmapError(f"{where}: QW QX QY QZ must be a unit quaternion and T finite, got {line!r}")
-        name = " ".join(f[9:])
+        if expect_points:
+            expect_points = False
+            if _is_points2d(line):
+                continue
+            if not _looks_like_header(line):
+                raise ColmapError(f"{where}: expected the POINTS2D line of the image above (triples "
+                                  f"'X Y POINT3D_ID', or empty) or the next image line, got {line[:80]!r}")
+        elif not line.strip():
+            continue
+        image_id, q, t, camera_id, name = _parse_header(line, where)
         if name in names or image_id in ids:
-            raise ColmapError(f"{where}: image {image_id} {name!r} is listed twice")
+            what = f"image id {image_id}" if image_id in ids else f"image name {name!r}"
+            raise ColmapError(f"{where}: {what} is listed twice")
         names.add(name)
         ids.add(image_id)
-        images.append(Image(image_id, tuple(v / norm for v in q), t, camera_id, name, number))
-        next(lines, None)   # its POINTS2D line
+        images.append(Image(image_id, q, t, camera_id, name, number))
+        expect_points = True
     return images
 
 

@@ -4,7 +4,7 @@
 by name, undistorts every image to one pinhole (``endosim/lens.py``), renders the z-depth of that
 pinhole through each pixel centre from the mesh (``sim.render.Renderer.depth_only``; no
 resampling of depth), and writes the frames through ``endosim.format`` (incomplete marker first,
-so a crash leaves a folder readers refuse).
+so a crash leaves a folder readers refuse; re-running the same command redoes it).
 
 Images of IMAGES_DIR that COLMAP did not register break the sequence where they lie: without
 breaks OUT is one sequence, with breaks OUT is a dataset folder OUT/part_01, OUT/part_02, ...
@@ -15,7 +15,6 @@ them are reported and recorded in every part's meta.json.
 from __future__ import annotations
 
 import re
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from endosim import EndosimError
 from endosim import format as fmt
 from endosim import lens as lenses
 from real import colmap
+from real.adapters import prepare_output
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 DEPTH_BATCH = 8   # poses per ray cast (one drjit kernel for several frames)
@@ -124,17 +124,87 @@ def _one_camera(model: colmap.Model, names: set[str], sparse_dir: Path) -> colma
     return min(used, key=lambda c: c.camera_id)
 
 
-def _prepare_out(out: Path, overwrite: bool) -> None:
-    if out.exists() and not out.is_dir():
-        raise ReferenceError(f"{out}: exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()):
-        if not overwrite:
-            raise ReferenceError(f"{out}: exists and is not empty (pass --overwrite to replace it)")
-        ours = fmt.is_sequence(out) or fmt.is_incomplete(out) or all(
-            p.is_dir() and (fmt.is_sequence(p) or fmt.is_incomplete(p)) for p in out.iterdir())
-        if not ours:
-            raise ReferenceError(f"{out}: is not a sequence or dataset folder; refusing to replace it")
-        shutil.rmtree(out)
+@dataclass(frozen=True)
+class _Registered:
+    """Which images of IMAGES_DIR COLMAP registered, and how they split into parts."""
+    all_names: list[str]               # every image of IMAGES_DIR, in name order
+    by_name: dict[str, colmap.Image]   # the registered ones
+    unregistered: list[str]
+    parts: list[list[str]]             # runs of registered names
+
+
+def _registered(model: colmap.Model, sparse_dir: Path, images_dir: Path) -> _Registered:
+    if not model.images:
+        raise ReferenceError(f"{sparse_dir / colmap.IMAGES_FILE}: no registered images")
+    all_names = list_images(images_dir)
+    present = set(all_names)
+    for im in model.images:
+        if im.name not in present:
+            raise ReferenceError(f"{sparse_dir / colmap.IMAGES_FILE}:{im.line}: image {im.name!r} "
+                                 f"is not in {images_dir}")
+    by_name = {im.name: im for im in model.images}
+    return _Registered(all_names, by_name, [n for n in all_names if n not in by_name],
+                       split_at_gaps(all_names, set(by_name)))
+
+
+@dataclass(frozen=True)
+class _Pixels:
+    """How raw images become output images: the output pinhole and the undistortion maps."""
+    K_out: np.ndarray
+    rule: str                    # how K_out was chosen, for meta.json
+    maps: tuple | None           # None: the raw pixels are copied untouched
+    seen: np.ndarray             # (H, W) bool: output pixels that see a raw pixel (else depth 0)
+
+    def rgb(self, raw: np.ndarray) -> np.ndarray:
+        if self.maps is None:
+            return raw
+        # black where depth is 0 too: not a half-blend with remap's zero border at the rim
+        return np.where(self.seen[..., None], lenses.remap(raw, *self.maps), 0).astype(raw.dtype)
+
+
+def _pixels(camera: colmap.Camera, balance: float | None) -> _Pixels:
+    lens, K_raw, size = camera.lens(), camera.K(), camera.size
+    try:
+        K_out, rule = output_pinhole(camera, balance)
+    except lenses.LensError as e:
+        raise ReferenceError(f"camera {camera.camera_id} ({camera.model}): {e}") from None
+    if lens.is_pinhole and np.array_equal(K_out, K_raw):
+        return _Pixels(K_out, rule, None, np.ones((size[1], size[0]), bool))
+    maps = lenses.undistort_maps(K_raw, lens, K_out, size)
+    # sampled_inside is also False where the lens folds back (undistort_maps marks those)
+    return _Pixels(K_out, rule, maps, lenses.sampled_inside(*maps, size))
+
+
+def _part_folders(out: Path, n: int) -> list[Path]:
+    if n == 1:
+        return [out]
+    digits = max(2, len(str(n)))
+    return [out / f"part_{k:0{digits}d}" for k in range(1, n + 1)]
+
+
+def _write_part(folder: Path, names: list[str], meta: dict, poses: np.ndarray, timestamps: np.ndarray,
+                renderer, pixels: _Pixels, images_dir: Path, size: tuple[int, int],
+                vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Frames, poses, mesh and meta of one part; its incomplete marker is removed last."""
+    for start in range(0, len(names), DEPTH_BATCH):
+        chunk = names[start:start + DEPTH_BATCH]
+        depths = renderer.depths(poses[start:start + len(chunk)])
+        for i, name, depth in zip(range(start, start + len(chunk)), chunk, depths):
+            fmt.write_rgb(folder, i, pixels.rgb(read_rgb(images_dir / name, size)))
+            fmt.write_depth(folder, i, np.where(pixels.seen, depth, 0).astype(np.float32))
+    fmt.write_poses(folder, timestamps, poses)
+    fmt.write_mesh(folder, vertices, faces)
+    fmt.write_meta(folder, meta)
+    fmt.remove_incomplete_marker(folder)
+
+
+def _check_options(scale: float, fps: float, balance: float | None) -> None:
+    if not (np.isfinite(scale) and scale > 0):
+        raise ReferenceError(f"--scale must be a positive number of mm per unit, got {scale}")
+    if not (np.isfinite(fps) and fps > 0):
+        raise ReferenceError(f"--fps must be positive, got {fps}")
+    if balance is not None and not 0.0 <= balance <= 1.0:
+        raise ReferenceError(f"--balance must be in [0, 1], got {balance}")
 
 
 def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: str | Path,
@@ -146,75 +216,48 @@ def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: 
     fps: timestamps are (position of the image in IMAGES_DIR's name order) / fps, so frames
     keep their time in the video across breaks. balance: how the output pinhole is chosen
     (see :func:`output_pinhole`). Hits on both sides of the mesh count (a reconstructed mesh's
-    winding is arbitrary). Pixels of the undistorted image that see no raw pixel are black and
-    have depth 0.
+    winding is arbitrary). Pixels of the undistorted image that see no raw pixel (outside the
+    raw image, or beyond the radius where the lens folds back) are black and have depth 0.
+
+    OUT is prepared by ``real.adapters.prepare_output``: a finished OUT is replaced only with
+    ``overwrite`` (deleting only the format's own files), an interrupted run of the same
+    command is redone without it.
     """
     from sim.render import Renderer   # mitsuba is imported here, not with the package
     sparse_dir, mesh_path, images_dir, out = map(Path, (sparse_dir, mesh_path, images_dir, out))
-    if not (np.isfinite(scale) and scale > 0):
-        raise ReferenceError(f"--scale must be a positive number of mm per unit, got {scale}")
-    if not (np.isfinite(fps) and fps > 0):
-        raise ReferenceError(f"--fps must be positive, got {fps}")
-    if balance is not None and not 0.0 <= balance <= 1.0:
-        raise ReferenceError(f"--balance must be in [0, 1], got {balance}")
-
+    _check_options(scale, fps, balance)
     model = colmap.read_model(sparse_dir)
-    if not model.images:
-        raise ReferenceError(f"{sparse_dir / colmap.IMAGES_FILE}: no registered images")
-    all_names = list_images(images_dir)
-    present = set(all_names)
-    for im in model.images:
-        if im.name not in present:
-            raise ReferenceError(f"{sparse_dir / colmap.IMAGES_FILE}:{im.line}: image {im.name!r} "
-                                 f"is not in {images_dir}")
-    by_name = {im.name: im for im in model.images}
-    unregistered = [n for n in all_names if n not in by_name]
-    parts = split_at_gaps(all_names, set(by_name))
-    camera = _one_camera(model, set(by_name), sparse_dir)
-    lens, K_raw = camera.lens(), camera.K()
-    K_out, rule = output_pinhole(camera, balance)
+    reg = _registered(model, sparse_dir, images_dir)
+    camera = _one_camera(model, set(reg.by_name), sparse_dir)
+    pixels = _pixels(camera, balance)
     size = camera.size
     vertices, faces = load_mesh(mesh_path, scale)
+    renderer = Renderer.depth_only(vertices, faces, pixels.K_out, size[0], size[1], two_sided=True)
 
-    copy_pixels = lens.is_pinhole and np.array_equal(K_out, K_raw)
-    maps = None if copy_pixels else lenses.undistort_maps(K_raw, lens, K_out, size)
-    seen = np.ones((size[1], size[0]), bool) if copy_pixels else lenses.sampled_inside(*maps, size)
-    renderer = Renderer.depth_only(vertices, faces, K_out, size[0], size[1], two_sided=True)
-    position = {n: k for k, n in enumerate(all_names)}
-
-    _prepare_out(out, overwrite)
-    folders = [out] if len(parts) == 1 else [out / f"part_{k:0{max(2, len(str(len(parts))))}d}"
-                                             for k in range(1, len(parts) + 1)]
+    fingerprint = {"importer": "reference", "colmap": str(sparse_dir.resolve()),
+                   "mesh": str(mesh_path.resolve()), "images": str(images_dir.resolve()),
+                   "scale": float(scale), "fps": float(fps), "balance": balance}
+    prepare_output(out, fingerprint, overwrite)
+    folders = _part_folders(out, len(reg.parts))
+    for folder in folders:   # every part is marked before any is written: a crash leaves a marker
+        fmt.write_incomplete_marker(folder, fingerprint)
     common = {"generator": f"endosim {endosim.__version__} reference",
               "colmap": {"sparse_dir": str(sparse_dir.resolve()), "camera_id": camera.camera_id,
                          "model": camera.model, "width": camera.width, "height": camera.height,
                          "params": list(camera.params), "pixel_convention": "centre of top-left pixel at (0.5, 0.5)"},
-              "lens": lens.to_dict(), "K_raw": K_raw.tolist(), "pinhole": rule,
-              "images_dir": str(images_dir.resolve()), "unregistered": unregistered,
+              "lens": camera.lens().to_dict(), "K_raw": camera.K().tolist(), "pinhole": pixels.rule,
+              "images_dir": str(images_dir.resolve()), "unregistered": reg.unregistered,
               "mesh": str(mesh_path.resolve()), "scale_mm_per_unit": float(scale),
               "depth": "rendered from the mesh for the output pinhole, both faces count; 0 where "
                        "no surface or no raw pixel"}
     light = {"mode": "unknown", "description": "real endoscope light; not modelled"}
-    total = 0
-    for k, (names, folder) in enumerate(zip(parts, folders), start=1):
-        source = {**common, "part": k, "parts": len(parts), "images": names}
-        poses = np.stack([by_name[n].camera_to_world() for n in names])
+    position = {n: k for k, n in enumerate(reg.all_names)}
+    for k, (names, folder) in enumerate(zip(reg.parts, folders), start=1):
+        source = {**common, "part": k, "parts": len(reg.parts), "images": names}
+        poses = np.stack([reg.by_name[n].camera_to_world() for n in names])
         poses[:, :3, 3] *= scale
         timestamps = np.array([position[n] / fps for n in names])
-        meta = fmt.make_meta(frames=len(names), width=size[0], height=size[1], K=K_out, fps=fps,
+        meta = fmt.make_meta(frames=len(names), width=size[0], height=size[1], K=pixels.K_out, fps=fps,
                              light=light, source=source)
-        fmt.write_incomplete_marker(folder, meta)
-        for start in range(0, len(names), DEPTH_BATCH):
-            chunk = names[start:start + DEPTH_BATCH]
-            depths = renderer.depths(poses[start:start + len(chunk)])
-            for i, name, depth in zip(range(start, start + len(chunk)), chunk, depths):
-                raw = read_rgb(images_dir / name, size)
-                rgb = raw if copy_pixels else lenses.remap(raw, *maps)
-                fmt.write_rgb(folder, i, rgb)
-                fmt.write_depth(folder, i, np.where(seen, depth, 0).astype(np.float32))
-        fmt.write_poses(folder, timestamps, poses)
-        fmt.write_mesh(folder, vertices, faces)
-        fmt.write_meta(folder, meta)
-        fmt.remove_incomplete_marker(folder)
-        total += len(names)
-    return ReferenceReport(out, folders, total, unregistered, K_out)
+        _write_part(folder, names, meta, poses, timestamps, renderer, pixels, images_dir, size, vertices, faces)
+    return ReferenceReport(out, folders, sum(map(len, reg.parts)), reg.unregistered, pixels.K_out)

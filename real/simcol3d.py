@@ -31,6 +31,13 @@ T = diag(1, -1, 1, 1). S R_u S has det (+1)(-1)(-1) = +1: a proper rotation, as 
 (a quaternion gives the same matrix in either handedness; only the axes it acts on are
 mirrored). Positions and depths are scaled cm -> mm (x 10).
 
+Depth range. The challenge's evaluation loads ground truth as ``v / 255 / 256`` (1.0 = 20 cm),
+warns about predictions beyond 20 cm and clips predictions to [0, 1], but uses every ground-truth
+pixel as it is, the top code 65535 (200.8 mm) included; neither its code nor its README says
+that Unity clamps far surfaces there. So 65535 is kept as a depth here (C3VD, whose renderer
+does clamp at 100 mm and whose loader drops that code, is converted differently); meta.json's
+"conversions" records this. A user who knows a clamp can mask ``depth >= 200.78`` afterwards.
+
 Pixels. Unity renders a symmetric frustum, so the principal point is the image centre; cam.txt
 gives cx = cy = 237.5 = W / 2 for 475 px (and fx = 227.60416 = 237.5 * 23 / 24, a half-width
 over tan(fov / 2)): coordinates measured from the image's top-left CORNER. In the OpenCV
@@ -53,6 +60,11 @@ CAM_FILE = "cam.txt"
 CM_TO_MM = 10.0
 DEPTH_MM_PER_CODE = 20.0 * CM_TO_MM / (255 * 256)   # eval_synthetic_depth.py: v / 255 / 256 * 20 cm
 FLIP = np.diag([1.0, -1.0, 1.0, 1.0])              # T of the module docstring
+# The top code, 65535 (200.8 mm), stays a depth: nothing in the dataset's code says it saturates
+# (unlike C3VD's clamp, which its loader drops). See the module docstring, "Depth range".
+SATURATION_NOTE = ("depth: the top code v = 65535 (200.8 mm) is kept as a valid depth: the dataset's "
+                   "code does not treat it as saturated (eval_synthetic_depth.py scores every ground-truth "
+                   "pixel); only v = 0 (0 mm) means no depth")
 
 
 def unity_to_opencv(positions_cm: np.ndarray, quats_xyzw: np.ndarray) -> np.ndarray:
@@ -164,6 +176,7 @@ def import_simcol3d(src: str | Path, out: str | Path, *, scene: str | None = Non
         "P = T [R(q) | t] T with T = diag(1, -1, 1, 1) (as the dataset's loader); q read as x y z w",
         "positions cm -> mm (x 10)",
         "depth: mm = v / 65280 * 200 (v / 255 / 256 * 20 cm, as the challenge's evaluation)",
+        SATURATION_NOTE,
         "colour: PNG decoded in RGB order, alpha dropped",
         "K: cam.txt cx, cy shifted by -0.5 (image-corner origin -> OpenCV pixel centres)"
         if cam_pixels == "corner" else "K: cam.txt taken as OpenCV pixels unchanged",

@@ -120,11 +120,7 @@ class Renderer:
 
     def __init__(self, mesh: MeshData, albedo: np.ndarray, K: np.ndarray, width: int, height: int,
                  light: LightConfig, render: RenderConfig):
-        variant()
-        import mitsuba as mi
-        self._mi = mi
-        self.K, self.width, self.height = np.asarray(K, float), width, height
-        self.spp = render.spp
+        mi = self._start(K, width, height, spp=render.spp, two_sided=False)
         fov_x = np.degrees(2 * np.arctan(0.5 * width / self.K[0, 0]))
         if not np.isclose(self.K[0, 0], self.K[1, 1]) or not np.allclose(
                 self.K[:2, 2], [(width - 1) / 2, (height - 1) / 2]):
@@ -148,7 +144,7 @@ class Renderer:
             # A delta light can only be reached by emitter sampling: BSDF samples would be wasted.
             integrator = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
 
-        mesh_obj = self._make_mesh(mesh, surface)
+        mesh_obj = self._make_mesh(mesh.vertices, mesh.faces, surface, uv=mesh.uv)
         identity = mi.ScalarTransform4f()
         scene = {
             "type": "scene",
@@ -166,11 +162,7 @@ class Renderer:
             scene["spot"] = {"type": "spot", "intensity": {"type": "rgb", "value": light.intensity},
                              "cutoff_angle": light.cutoff_deg, "beam_width": light.beam_width_deg,
                              "to_world": identity}
-        self.scene = mi.load_dict(scene)
-        self.params = mi.traverse(self.scene)
-        self._movable = [k for k in ("camera.to_world", "spot.to_world") if k in self.params]
-        self._two_sided = False
-        self._set_pixel_rays()
+        self._finish(scene)
 
     @classmethod
     def depth_only(cls, vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int,
@@ -183,19 +175,27 @@ class Renderer:
         `two_sided`: count hits on back faces too. A reconstructed mesh's winding is arbitrary,
         while the generator's closed stomach faces the lumen (a back-face hit means "outside").
         """
+        self = cls.__new__(cls)   # __init__ builds a camera, light and texture this one lacks
+        self._start(K, width, height, spp=0, two_sided=two_sided)
+        self._finish({"type": "scene", "wall": self._make_mesh(vertices, faces, {})})
+        return self
+
+    def _start(self, K: np.ndarray, width: int, height: int, *, spp: int, two_sided: bool):
+        """The setup both constructors share before the scene is built; returns mitsuba."""
         variant()
         import mitsuba as mi
-        self = cls.__new__(cls)
         self._mi = mi
         self.K, self.width, self.height = np.asarray(K, float), int(width), int(height)
-        self.spp = 0
-        mesh = MeshData(np.asarray(vertices), np.asarray(faces), uv=None)
-        self.scene = mi.load_dict({"type": "scene", "wall": self._make_mesh(mesh, {}, shading=False)})
-        self.params = mi.traverse(self.scene)
-        self._movable = []
+        self.spp = spp                     # 0: depth only (rgb() refuses)
         self._two_sided = bool(two_sided)
+        return mi
+
+    def _finish(self, scene: dict) -> None:
+        """Load the scene and prepare what per-frame calls reuse (movable keys, pixel rays)."""
+        self.scene = self._mi.load_dict(scene)
+        self.params = self._mi.traverse(self.scene)
+        self._movable = [k for k in ("camera.to_world", "spot.to_world") if k in self.params]
         self._set_pixel_rays()
-        return self
 
     def _set_pixel_rays(self) -> None:
         mi = self._mi
@@ -209,19 +209,22 @@ class Renderer:
             self._dirs_dr = mi.Vector3f(*[mi.Float(np.ascontiguousarray(self._unit_dirs[:, k], np.float32))
                                           for k in range(3)])
 
-    def _make_mesh(self, mesh: MeshData, surface: dict, shading: bool = True):
+    def _make_mesh(self, vertices: np.ndarray, faces: np.ndarray, surface: dict, uv: np.ndarray | None = None):
+        """A Mitsuba mesh; with ``uv`` also texture coordinates and smooth normals for shading
+        (depth needs neither: the hit's facing uses the face normal)."""
         mi = self._mi
+        shading = uv is not None
         props = mi.Properties()
         for key, value in surface.items():
             props[key] = mi.load_dict(value)
-        m = mi.Mesh("wall", len(mesh.vertices), len(mesh.faces), props=props,
+        m = mi.Mesh("wall", len(vertices), len(faces), props=props,
                     has_vertex_normals=shading, has_vertex_texcoords=shading)
         p = mi.traverse(m)
-        buffers = [("vertex_positions", np.asarray(mesh.vertices, np.float32)),
-                   ("faces", np.asarray(mesh.faces, np.uint32))]
-        if shading:   # depth needs neither normals nor UVs (the hit's facing uses the face normal)
-            buffers += [("vertex_texcoords", np.asarray(mesh.uv, np.float32)),
-                        ("vertex_normals", smooth_normals(mesh.vertices, mesh.faces))]
+        buffers = [("vertex_positions", np.asarray(vertices, np.float32)),
+                   ("faces", np.asarray(faces, np.uint32))]
+        if shading:
+            buffers += [("vertex_texcoords", np.asarray(uv, np.float32)),
+                        ("vertex_normals", smooth_normals(vertices, faces))]
         # buffer types differ between variants (llvm: Float, scalar: ArrayXf): ask the mesh
         for key, data in buffers:
             p[key] = type(p[key])(data.ravel())

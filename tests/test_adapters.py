@@ -3,9 +3,10 @@
 Each fake is written the way the dataset writes its files (uint16 TIFF, 16-bit PNG, the pose
 text formats) from a geometry the test knows; the conversion must give that geometry back in
 the sequence format's conventions (mm, OpenCV camera axes, camera-to-world, pixel centres at
-integers). The fakes' geometry is computed here independently of the adapters: C3VD depth by
-back-projecting pixels (the adapter projects forwards), Unity poses by building Unity's camera
-basis vectors from the right-handed truth (the adapter applies a matrix formula).
+integers). The fakes' geometry is computed here by another route than the adapters': C3VD depth
+by back-projecting pixels (the adapter projects forwards), Unity poses by building Unity's camera
+basis vectors from the right-handed truth (the adapter applies a matrix formula). Not
+independent: both C3VD routes read the stretch matrix the same way (see omni_rays).
 """
 
 from __future__ import annotations
@@ -49,7 +50,11 @@ def small_calibration() -> OmniCalibration:
 
 def omni_rays(cal: OmniCalibration) -> np.ndarray:
     """(H, W, 3) ray of every pixel centre, as C3VD's renderer casts them (Render.cu, pixel2Ray):
-    stretch matrix glm::mat2(c, d, e, 1), column-major = [[c, e], [d, 1]]."""
+    stretch matrix glm::mat2(c, d, e, 1), column-major = [[c, e], [d, 1]].
+
+    This is the same reading of the stretch matrix as the adapter's (OmniCalibration.stretch),
+    taken from Render.cu: the test cannot catch a wrong reading of it (the two candidates differ
+    by ~0.006 shear); it checks the projection, the inversion and everything after it."""
     u, v = np.meshgrid(np.arange(cal.width, dtype=float), np.arange(cal.height, dtype=float))
     A = np.array([[cal.c, cal.e], [cal.d, 1.0]])
     uvpp = np.stack([u - cal.cx, v - cal.cy], axis=-1) @ np.linalg.inv(A).T
@@ -391,3 +396,35 @@ def test_cli_import_simcol3d_then_info(tmp_path, capsys):
     capsys.readouterr()
     assert cli.main(["info", str(out)]) == 0
     assert f"{out}: valid" in capsys.readouterr().out
+
+
+def test_c3vd_undistorted_and_downscaled_colour_is_area_averaged(tmp_path):
+    """--size after undistortion: undistort at the source resolution, then area-average. A
+    one-pixel checkerboard (mean 127.5) must come out a flat grey; point-sampling it bilinearly
+    at the output resolution (as before) aliases into blobs of black and white."""
+    src = tmp_path / "src"
+    cal = small_calibration()
+    write_c3vd(src, n=1, cal=cal)
+    v, u = np.mgrid[0:cal.height, 0:cal.width]
+    checker = np.where((u + v) % 2 == 0, 255, 0).astype(np.uint8)
+    Image.fromarray(np.repeat(checker[..., None], 3, axis=2)).save(src / "0000_color.png")
+    seq = fmt.read_sequence(import_c3vd(src, tmp_path / "seq", calibration=cal, size=(45, 36), progress=False))
+    grey = seq.rgb(0)[..., 0].astype(float)
+    inner = np.zeros_like(grey, bool)
+    inner[3:-3, 3:-3] = True
+    inner &= seq.depth(0) > 0
+    assert inner.mean() > 0.5
+    assert abs(grey[inner].mean() - 127.5) < 10 and grey[inner].std() < 20, (grey[inner].mean(), grey[inner].std())
+    assert any("then resized to 45x36: colour area-averaged" in c for c in seq.meta["source"]["conversions"])
+
+
+def test_simcol3d_top_depth_code_is_kept_valid_and_recorded(tmp_path):
+    """65535 (200.8 mm) is not documented as saturated by SimCol3D's code (its evaluation scores
+    every ground-truth pixel): it stays a depth, and meta.json says so."""
+    frames, *_ = write_simcol(tmp_path / "col", n=1)
+    code = np.asarray(Image.open(frames / "Depth_0000.png")).copy()
+    code[:2, :3] = 65535
+    Image.fromarray(code).save(frames / "Depth_0000.png")
+    seq = fmt.read_sequence(import_simcol3d(frames, tmp_path / "seq", progress=False))
+    np.testing.assert_allclose(seq.depth(0)[:2, :3], 65535 * 200 / 65280, rtol=1e-6)
+    assert any("65535" in c and "valid" in c for c in seq.meta["source"]["conversions"])

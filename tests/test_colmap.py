@@ -3,8 +3,6 @@ sequence -> COLMAP model + mesh -> sequence giving back the same poses and depth
 
 from __future__ import annotations
 
-import shutil
-
 import numpy as np
 import pytest
 from PIL import Image as PILImage
@@ -83,6 +81,66 @@ def test_lens_models_map_to_endosim_lens(tmp_path):
     assert cams[2].lens() == L.Lens("OPENCV_FISHEYE", (0.1, 0.2, 0.3, 0.4))
     assert cams[3].lens() == L.Lens("OPENCV", (0.05, 0, 0, 0))
     np.testing.assert_array_equal(cams[1].K()[:2], [[5, 0, 4.5], [0, 6, 4.5]])
+
+
+def test_radial_models_take_k1_k2_from_params_3_and_4(tmp_path):
+    """RADIAL is f cx cy k1 k2: p[3] -> k1, p[4] -> k2, tangential 0; SIMPLE_RADIAL f cx cy k."""
+    write_text(tmp_path / "cameras.txt",
+               "7 RADIAL 64 48 55.5 32 24 -0.125 0.0375\n8 SIMPLE_RADIAL 64 48 60 31 25 0.02\n")
+    cams = colmap.read_cameras(tmp_path / "cameras.txt")
+    assert cams[7].lens() == L.Lens("OPENCV", (-0.125, 0.0375, 0.0, 0.0))
+    np.testing.assert_array_equal(cams[7].K(), [[55.5, 0, 31.5], [0, 55.5, 23.5], [0, 0, 1]])
+    assert cams[8].lens() == L.Lens("OPENCV", (0.02, 0.0, 0.0, 0.0))
+    np.testing.assert_array_equal(cams[8].K(), [[60, 0, 30.5], [0, 60, 24.5], [0, 0, 1]])
+    # and a point: x = 0.4, y = 0.2 -> r^2 = 0.2, radial = 1 - 0.125 * 0.2 + 0.0375 * 0.04 = 0.9765
+    np.testing.assert_allclose(L.project_points(np.array([0.4, 0.2, 1.0]), cams[7].K(), cams[7].lens()),
+                               [55.5 * 0.4 * 0.9765 + 31.5, 55.5 * 0.2 * 0.9765 + 23.5], rtol=1e-12)
+
+
+IMG = "1 1 0 0 0 0 0 0 1 a.png"
+
+
+def test_images_txt_with_one_line_per_image_keeps_every_image(tmp_path):
+    """Before, the line after an image line was always taken as its POINTS2D line: a file with
+    one line per image lost every second image, silently."""
+    write_text(tmp_path / "images.txt", "# one line per image\n1 1 0 0 0 0 0 0 1 a.png\n"
+               "2 1 0 0 0 0 0 1 1 b.png\n3 1 0 0 0 0 0 2 1 c.png\n")
+    assert [im.name for im in colmap.read_images(tmp_path / "images.txt")] == ["a.png", "b.png", "c.png"]
+    # the two-line form, POINTS2D lines empty or with triples (integer-looking coordinates too)
+    write_text(tmp_path / "images.txt", "1 1 0 0 0 0 0 0 1 a.png\n10.5 20 -1 30 40 7\n"
+               "2 1 0 0 0 0 0 1 1 b.png\n\n3 1 0 0 0 0 0 2 1 c.png\n1 2 3\n")
+    images = colmap.read_images(tmp_path / "images.txt")
+    assert [im.name for im in images] == ["a.png", "b.png", "c.png"] and images[2].line == 5
+
+
+def test_images_txt_line_that_is_neither_points2d_nor_an_image_is_an_error(tmp_path):
+    write_text(tmp_path / "images.txt", f"{IMG}\n12.5 30.25\n2 1 0 0 0 0 0 1 1 b.png\n\n")
+    with pytest.raises(colmap.ColmapError, match=r"images\.txt:2: expected the POINTS2D line"):
+        colmap.read_images(tmp_path / "images.txt")
+
+
+def test_image_name_is_the_rest_of_the_line_verbatim(tmp_path):
+    write_text(tmp_path / "images.txt", "1 1 0 0 0 0 0 0 1 case 1/frame  007.png\n\n"
+               "2  1 0 0 0 0 0 1 1   b.png\r\n\r\n")
+    names = [im.name for im in colmap.read_images(tmp_path / "images.txt")]
+    assert names == ["case 1/frame  007.png", "b.png"]
+
+
+@pytest.mark.parametrize("second, what", [
+    ("1 1 0 0 0 0 0 1 1 b.png", "image id 1 is listed twice"),
+    ("2 1 0 0 0 0 0 1 1 a.png", "image name 'a.png' is listed twice"),
+])
+def test_image_listed_twice(tmp_path, second, what):
+    write_text(tmp_path / "images.txt", f"{IMG}\n\n{second}\n\n")
+    with pytest.raises(colmap.ColmapError, match=rf"images\.txt:3: {what}"):
+        colmap.read_images(tmp_path / "images.txt")
+
+
+def test_binary_model_gets_the_converter_hint(tmp_path):
+    (tmp_path / "cameras.bin").write_bytes(b"\0" * 8)
+    (tmp_path / "images.bin").write_bytes(b"\0" * 8)
+    with pytest.raises(colmap.ColmapError, match="binary model, convert it with 'colmap model_converter"):
+        colmap.read_model(tmp_path)
 
 
 def test_natural_order_of_names():
@@ -189,6 +247,90 @@ def test_opencv_camera_is_undistorted_to_its_own_K(flat_sequence, exported, tmp_
     assert b.meta["source"]["lens"] == lens.to_dict()
 
 
+FISHEYE = L.Lens("OPENCV_FISHEYE", (0.08, -0.03, 0.01, -0.002))
+
+
+def pinhole_view(img, K_from, K_to, size, interpolation="linear"):
+    """What a pinhole camera K_to sees, resampled from the same camera's pinhole image K_from."""
+    v, u = np.mgrid[0:size[1], 0:size[0]].astype(np.float64)
+    mx = (u - K_to[0, 2]) / K_to[0, 0] * K_from[0, 0] + K_from[0, 2]
+    my = (v - K_to[1, 2]) / K_to[1, 1] * K_from[1, 1] + K_from[1, 2]
+    return L.remap(img, mx.astype(np.float32), my.astype(np.float32), interpolation)
+
+
+@pytest.mark.parametrize("balance", [None, 1.0])
+def test_opencv_fisheye_camera_end_to_end(flat_sequence, exported, tmp_path, capsys, balance):
+    """Fisheye frames (lens.py's forward model) declared OPENCV_FISHEYE: by default undistorted
+    to choose_pinhole(balance=0), every pixel seeing the raw image; with --balance 1 (through the
+    CLI) to the wider pinhole, whose corners are black with depth 0. Colour and depth match the
+    original sequence seen through the output pinhole."""
+    a = fmt.read_sequence(flat_sequence)
+    size = (a.width, a.height)
+    K_raw = a.K.copy()     # a longer focal length than the pinhole's: the fisheye's rim stays < 60 deg
+    K_raw[0, 0] = K_raw[1, 1] = 1.5 * a.K[0, 0]
+    images = tmp_path / "images"
+    images.mkdir()
+    model = colmap.read_model(exported)
+    for im in model.images[:3]:
+        raw = L.distort_image(a.rgb(int(im.name[:6])), a.K, FISHEYE, K_raw, size)
+        PILImage.fromarray(raw).save(images / im.name)
+    sparse = colmap.write_model(tmp_path / "sparse", [colmap.camera_from_K(1, K_raw, *size, FISHEYE)],
+                                model.images[:3])
+    assert " OPENCV_FISHEYE " in (sparse / "cameras.txt").read_text()
+    out = tmp_path / "ref"
+    if balance is None:
+        import_reference(sparse, flat_sequence / "mesh.ply", images, out)
+    else:
+        assert cli.main(["reference", "--colmap", str(sparse), "--mesh", str(flat_sequence / "mesh.ply"),
+                         "--images", str(images), "--out", str(out), "--balance", str(balance)]) == 0, \
+            capsys.readouterr().err
+    b = fmt.read_sequence(out)
+    K_out = L.choose_pinhole(K_raw, FISHEYE, size, balance=balance or 0.0)
+    np.testing.assert_allclose(b.K, K_out, rtol=1e-12)
+    assert b.meta["source"]["pinhole"] == f"lens.choose_pinhole(balance={balance or 0:g})"
+    assert b.meta["source"]["lens"] == FISHEYE.to_dict()
+    seen = L.sampled_inside(*L.undistort_maps(K_raw, FISHEYE, K_out, size), size)
+    assert seen.all() if balance is None else 0.05 < (~seen).mean() < 0.5
+    # where the original pinhole also sees it (K_out is wider or narrower than a.K)
+    v, u = np.mgrid[0:size[1], 0:size[0]]
+    ua = (u - K_out[0, 2]) / K_out[0, 0] * a.K[0, 0] + a.K[0, 2]
+    va = (v - K_out[1, 2]) / K_out[1, 1] * a.K[1, 1] + a.K[1, 2]
+    both = seen & (ua > 3) & (ua < size[0] - 4) & (va > 3) & (va < size[1] - 4)
+    assert both.mean() > 0.3
+    for i in range(3):
+        rgb, depth = b.rgb(i).astype(int), b.depth(i)
+        want_rgb = pinhole_view(a.rgb(i), a.K, K_out, size).astype(int)
+        assert np.abs(rgb - want_rgb)[both].mean() < 4
+        want_depth = pinhole_view(a.depth(i), a.K, K_out, size, "nearest")
+        ok = both & (want_depth > 0) & (depth > 0)
+        assert ok.mean() > 0.25
+        assert np.median(np.abs(depth[ok] / want_depth[ok] - 1)) < 0.01
+        assert (depth[~seen] == 0).all() and (rgb[~seen] == 0).all()
+
+
+def test_pixels_beyond_the_lens_fold_are_black_with_depth_0(tmp_path):
+    """OPENCV k1 = -0.35 with f = 20 px at 40 x 30: the corners' rays are beyond the radius
+    where r_d = r (1 - 0.35 r^2) turns back (0.976). The polynomial puts them back inside the
+    raw image; before, they took that (mirrored) colour and the depth of their own ray."""
+    images = tmp_path / "images"
+    images.mkdir()
+    PILImage.fromarray(np.full((30, 40, 3), 200, np.uint8)).save(images / "a.png")
+    sparse = tmp_path / "sparse"
+    write_text(sparse / "cameras.txt", "1 OPENCV 40 30 20 20 20 15 -0.35 0 0 0\n")
+    write_text(sparse / "images.txt", "1 1 0 0 0 0 0 0 1 a.png\n\n")
+    mesh = write_text(tmp_path / "mesh.obj", "v -500 -500 20\nv 500 -500 20\nv 500 500 20\nv -500 500 20\n"
+                                            "f 1 2 3\nf 1 3 4\n")
+    s = fmt.read_sequence(import_reference(sparse, mesh, images, tmp_path / "out").out)
+    v, u = np.mgrid[0:30, 0:40]
+    r = np.hypot(u - 19.5, v - 14.5) / 20.0
+    beyond = r >= 1 / np.sqrt(1.05)
+    assert beyond.sum() > 50
+    rgb, depth = s.rgb(0), s.depth(0)
+    assert (depth[beyond] == 0).all() and (rgb[beyond] == 0).all()
+    inner = r < 0.85
+    assert (depth[inner] == pytest.approx(20.0, rel=1e-5)) and (rgb[inner] == 200).all()
+
+
 def test_a_crash_midway_leaves_a_folder_readers_refuse(flat_sequence, exported, tmp_path, monkeypatch):
     real_write = fmt.write_depth
     calls = []
@@ -203,17 +345,56 @@ def test_a_crash_midway_leaves_a_folder_readers_refuse(flat_sequence, exported, 
         import_reference(exported, flat_sequence / "mesh.ply", flat_sequence / "rgb", tmp_path / "ref")
     with pytest.raises(fmt.FormatError, match="incomplete"):
         fmt.read_sequence(tmp_path / "ref")
+    # re-running the same command redoes it, without --overwrite (before: "pass --overwrite")
+    monkeypatch.setattr(fmt, "write_depth", real_write)
+    import_reference(exported, flat_sequence / "mesh.ply", flat_sequence / "rgb", tmp_path / "ref")
+    assert fmt.validate(tmp_path / "ref")["frames"] == 16
 
 
-def test_existing_output_is_refused_without_overwrite(flat_sequence, exported, tmp_path):
+def test_a_crash_in_the_second_part_is_redone_by_the_same_command(flat_sequence, exported, tmp_path, monkeypatch):
+    """Every part is marked incomplete before any is written, so a crash after part 1 is
+    finished still leaves a marker: the same command redoes the dataset, another one may not."""
+    model = colmap.read_model(exported)
+    sparse = colmap.write_model(tmp_path / "sparse", list(model.cameras.values()),
+                                [im for im in model.images[:5] if im.name != "000002.png"])
+    out = tmp_path / "ref"
+    real_write, calls = fmt.write_depth, []
+
+    def failing(seq, i, depth):
+        calls.append(seq)
+        if len(calls) == 3:   # part_01 has 2 frames: the first of part_02
+            raise OSError("disk full")
+        return real_write(seq, i, depth)
+    monkeypatch.setattr(fmt, "write_depth", failing)
+    args = (sparse, flat_sequence / "mesh.ply", flat_sequence / "rgb", out)
+    with pytest.raises(OSError):
+        import_reference(*args)
+    assert fmt.is_sequence(out / "part_01") and fmt.is_incomplete(out / "part_02")
+    monkeypatch.setattr(fmt, "write_depth", real_write)
+    with pytest.raises(EndosimError, match="interrupted import of another command"):
+        import_reference(*args, fps=10)
+    import_reference(*args)
+    assert fmt.validate(out)["frames"] == 4
+
+
+def test_existing_output_is_refused_without_overwrite_and_user_files_survive(flat_sequence, exported, tmp_path):
+    """One rule with the dataset adapters: a finished OUT needs --overwrite, which deletes only
+    the format's own files (before, reference deleted the whole folder, notes included)."""
     model = colmap.read_model(exported)
     sparse = colmap.write_model(tmp_path / "sparse", list(model.cameras.values()), model.images[:2])
     args = (sparse, flat_sequence / "mesh.ply", flat_sequence / "rgb", tmp_path / "ref")
     import_reference(*args)
-    with pytest.raises(EndosimError, match="not empty"):
+    (tmp_path / "ref" / "notes.txt").write_text("mine")
+    with pytest.raises(EndosimError, match="finished sequence; pass --overwrite"):
         import_reference(*args)
     import_reference(*args, overwrite=True)
     assert len(fmt.read_sequence(tmp_path / "ref")) == 2
+    assert (tmp_path / "ref" / "notes.txt").read_text() == "mine"
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "x.txt").write_text("not a sequence")
+    with pytest.raises(EndosimError, match="holds no endosim sequence"):
+        import_reference(*args[:3], tmp_path / "other", overwrite=True)
+    assert (tmp_path / "other" / "x.txt").exists()
 
 
 # --------------------------------------------------------------------------------------------
@@ -279,6 +460,17 @@ def test_mesh_that_does_not_load(tiny, capsys):
     assert code == 1 and len(err.splitlines()) == 1 and "mesh.ply: mesh does not load" in err
 
 
+def test_images_with_several_cameras(tiny, capsys):
+    write_text(tiny[0] / "cameras.txt", "1 PINHOLE 8 6 10 10 4 3\n2 PINHOLE 8 6 11 10 4 3\n")
+    write_text(tiny[0] / "images.txt", "1 1 0 0 0 0 0 0 1 a.png\n\n2 1 0 0 0 0 0 1 2 b.png\n\n")
+    code, err = run_cli(capsys, tiny)
+    assert code == 1 and "cameras.txt: the images use 2 different cameras" in err
+    # two ids with the same parameters are one camera
+    write_text(tiny[0] / "cameras.txt", "1 PINHOLE 8 6 10 10 4 3\n2 PINHOLE 8 6 10 10 4 3\n")
+    code, err = run_cli(capsys, tiny)
+    assert code == 0, err
+
+
 def test_image_of_the_wrong_size(tiny, capsys):
     PILImage.fromarray(np.zeros((7, 8, 3), np.uint8)).save(tiny[2] / "b.png")
     code, err = run_cli(capsys, tiny)
@@ -290,4 +482,3 @@ def test_export_colmap_command(flat_sequence, tmp_path, capsys):
     assert cli.main(["export-colmap", str(flat_sequence), "--out", str(tmp_path / "sp")]) == 0
     model = colmap.read_model(tmp_path / "sp")
     assert len(model.images) == 16 and model.cameras[1].params[2] == 144.0   # 288 / 2
-    shutil.rmtree(tmp_path / "sp")

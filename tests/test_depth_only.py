@@ -34,8 +34,8 @@ def plane(P, n_cam, d, facing=True, size=500.0):
 
 
 def test_tilted_plane_with_an_arbitrary_K_has_the_analytic_z_depth():
-    """z(u, v) = d / (n . K^-1 [u, v, 1]) with this K; the same rays with fx and fy swapped, or
-    cx shifted by half a pixel, are far outside the tolerance."""
+    """z(u, v) = d / (n . K^-1 [u, v, 1]) with this K; the same rays with fx and fy swapped (cx,
+    cy kept), or cx shifted by half a pixel, are far outside the tolerance."""
     P = a_pose()
     n = np.array([0.4, -0.35, 1.0])
     n /= np.linalg.norm(n)
@@ -43,7 +43,9 @@ def test_tilted_plane_with_an_arbitrary_K_has_the_analytic_z_depth():
     depth = r.depth(P).astype(np.float64)
     expected = 30.0 / (camera.pixel_rays(K, W, H) @ n)
     np.testing.assert_allclose(depth, expected, rtol=1e-5)
-    for wrong in (K[[1, 0, 2]][:, [1, 0, 2]], K + np.array([[0, 0, 0.5], [0, 0, 0], [0, 0, 0]])):
+    swapped = K.copy()
+    swapped[0, 0], swapped[1, 1] = K[1, 1], K[0, 0]
+    for wrong in (swapped, K + np.array([[0, 0, 0.5], [0, 0, 0], [0, 0, 0]])):
         other = 30.0 / (camera.pixel_rays(wrong, W, H) @ n)
         assert np.abs(other - depth).max() > 100 * np.abs(expected - depth).max()
 
