@@ -268,9 +268,22 @@ def to_dict(cfg: SceneConfig) -> dict:
 
 
 def replace(cfg: SceneConfig, section: str, **changes) -> SceneConfig:
-    """Return cfg with some keys of one section changed (validated like a loaded file)."""
+    """Return cfg with some keys of one section changed (validated like a loaded file: types
+    against the annotations, lists turned into tuples as from_dict does, then `check`)."""
+    source = "<command line>"
+    cls = _SECTION_TYPES.get(section)
+    if cls is None:
+        raise ConfigError(f"{source}: unknown section '{section}'; valid sections: {', '.join(_SECTION_TYPES)}")
+    types = {f.name: f.type for f in fields(cls)}
+    bad = sorted(set(changes) - set(types))
+    if bad:
+        raise ConfigError(f"{source}: unknown key(s) {', '.join(section + '.' + k for k in bad)}; "
+                          f"valid keys in [{section}]: {', '.join(types)}")
+    for key, value in changes.items():
+        _check_type(value, types[key], f"{source}: {section}.{key}")
+    changes = {key: _as_tuple(value) for key, value in changes.items()}
     new = dataclasses.replace(cfg, **{section: dataclasses.replace(getattr(cfg, section), **changes)})
-    check(new, "<command line>")
+    check(new, source)
     return new
 
 
@@ -315,10 +328,11 @@ _RANGE_RULES = {
 def _check_randomize(cfg: SceneConfig, need) -> None:
     rz = cfg.randomize
     for f in fields(RandomizeConfig):
-        rng = getattr(rz, f.name)
-        if not isinstance(rng, tuple):
+        if not f.type.startswith("tuple["):      # a setting (blur_subframes, gain_step), not a range
             continue
-        need(len(rng) in (0, 2), f"randomize.{f.name} must be [] (off) or [lo, hi], got {list(rng)}")
+        rng = getattr(rz, f.name)
+        need(isinstance(rng, tuple) and len(rng) in (0, 2),
+             f"randomize.{f.name} must be [] (off) or [lo, hi] (a tuple), got {rng!r}")
         if not rng:
             continue
         lo, hi = (v if isinstance(v, tuple) else (v,) for v in rng)
@@ -331,5 +345,7 @@ def _check_randomize(cfg: SceneConfig, need) -> None:
     need(0 < beam[0] and beam[1] <= cutoff[0] and cutoff[1] < 90,
          "randomize needs 0 < beam_width_deg <= cutoff_deg < 90 for every drawn pair "
          f"(beam {list(beam)}, cutoff {list(cutoff)})")
-    need(1 <= rz.blur_subframes <= 64, f"randomize.blur_subframes must be in [1, 64], got {rz.blur_subframes}")
+    need(isinstance(rz.blur_subframes, int) and not isinstance(rz.blur_subframes, bool)
+         and 1 <= rz.blur_subframes <= 64,
+         f"randomize.blur_subframes must be an integer in [1, 64], got {rz.blur_subframes!r}")
     need(rz.gain_step >= 0, f"randomize.gain_step must be >= 0, got {rz.gain_step}")

@@ -1,7 +1,9 @@
 """generate_sequence(cfg, seed, out_dir, frames): anatomy -> trajectory -> render -> format.
 
-Everything is drawn from one numpy Generator seeded with `seed`, in a fixed order, so the same
-seed and config give the same stomach, path and images. Frames are written one by one, each
+The stomach, texture and path are drawn from one numpy Generator seeded with `seed`, in a fixed
+order; domain randomisation draws from its own stream (sim/randomize.py), and every frame's
+samplers and noise are seeded by (seed, stream, frame) (`frame_seed`, `subframe_seed`), so the
+same seed and config give the same stomach, path and images. Frames are written one by one, each
 atomically; the folder carries the format's incomplete marker (holding the config) until the
 last file is written, so an interrupted render resumes where it stopped and a reader never
 mistakes a partial sequence for a whole one.
@@ -27,8 +29,10 @@ from sim.trajectory import make_trajectory, motion_stats
 
 
 CHUNK = 8   # frames rendered before their depth pass and writes (see Renderer.depths)
-# frame_seed streams (randomize.py draws its per-sequence values from SeedSequence([seed, 2]))
-FRAME_STREAM, PROBE_STREAM, NOISE_STREAM, SUBFRAME_STREAM = 0, 1, 3, 4   # sub-frame k: 4 + k
+# Seed streams: SeedSequence([seed, stream, frame]) (frame_seed), [seed, SUBFRAME_STREAM, frame,
+# k] (subframe_seed); randomize.py draws its per-sequence values from [seed, RANDOMIZE_STREAM].
+# A new stream takes the next free number.
+FRAME_STREAM, PROBE_STREAM, NOISE_STREAM, SUBFRAME_STREAM = 0, 1, 3, 4
 
 
 @dataclass(frozen=True)
@@ -48,11 +52,17 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
     return np.round(encoded * 255.0).astype(np.uint8)
 
 
-def frame_seed(seed: int, i: int, stream: int = 0) -> int:
-    """Seed of frame i (stream 0: the frames' sampler, 1: exposure probes, 3: sensor noise,
-    4 + k: sub-frame k of a motion-blurred frame); it does not depend on which frames were
-    rendered before, so a resumed render gives the same images."""
+def frame_seed(seed: int, i: int, stream: int = FRAME_STREAM) -> int:
+    """Seed of frame i in one stream (FRAME_STREAM: the frames' sampler, PROBE_STREAM: exposure
+    probes, NOISE_STREAM: sensor noise); it does not depend on which frames were rendered
+    before, so a resumed render gives the same images."""
     return int(np.random.SeedSequence([seed, stream, i]).generate_state(1)[0])
+
+
+def subframe_seed(seed: int, i: int, k: int) -> int:
+    """Sampler seed of sub-frame k of motion-blurred frame i: SeedSequence([seed,
+    SUBFRAME_STREAM, i, k]), its own stream whatever the number of sub-frames."""
+    return int(np.random.SeedSequence([seed, SUBFRAME_STREAM, i, k]).generate_state(1)[0])
 
 
 def fingerprint(cfg: config.SceneConfig, seed: int, frames: int, drawn: dict | None = None) -> dict:
@@ -147,20 +157,26 @@ def make_renderer(cfg: config.SceneConfig, subject: Subject, K: np.ndarray | Non
                            subject.K if K is None else K, w, h, cfg.light, cfg.render)
 
 
+def blur_samples(spp: int, drawn: dict, frames: int) -> tuple[int, int]:
+    """(sub-frames, spp of each) that render_frame takes per frame: (1, spp) without motion
+    blur, else the spp split among the sub-frames (so a frame costs about one render)."""
+    if not drawn.get("motion_blur", 0.0) or frames < 2:
+        return 1, spp
+    subframes = drawn["blur_subframes"]
+    return subframes, max(1, round(spp / subframes))
+
+
 def render_frame(renderer, poses: np.ndarray, i: int, seed: int, drawn: dict) -> np.ndarray:
     """Linear RGB of frame i. With motion blur: the mean of sub-frame renders along the path
-    around the frame's pose (sensor.subframe_poses), the spp split among them so the cost stays
-    about that of one frame."""
-    shutter = drawn.get("motion_blur", 0.0)
-    if not shutter or len(poses) < 2:
+    around the frame's pose (sensor.subframe_poses), the spp split among them (blur_samples)."""
+    subframes, spp = blur_samples(renderer.spp, drawn, len(poses))
+    if subframes == 1:
         renderer.set_pose(poses[i])
-        return renderer.rgb(seed=frame_seed(seed, i))
-    subframes = drawn["blur_subframes"]
-    spp = max(1, round(renderer.spp / subframes))
+        return renderer.rgb(seed=frame_seed(seed, i, FRAME_STREAM))
     total = None
-    for k, pose in enumerate(sensor.subframe_poses(poses, i, shutter, subframes)):
+    for k, pose in enumerate(sensor.subframe_poses(poses, i, drawn["motion_blur"], subframes)):
         renderer.set_pose(pose)
-        img = renderer.rgb(seed=frame_seed(seed, i, stream=SUBFRAME_STREAM + k), spp=spp)
+        img = renderer.rgb(seed=subframe_seed(seed, i, k), spp=spp)
         total = img if total is None else total + img
     return total / np.float32(subframes)
 
@@ -176,10 +192,57 @@ def choose_exposure(renderer, poses: np.ndarray, cfg: config.SceneConfig, seed: 
     brightest = []
     for i in probes:
         renderer.set_pose(poses[i])
-        img = renderer.rgb(seed=frame_seed(seed, int(i), stream=1), spp=1)   # only AA differs
+        img = renderer.rgb(seed=frame_seed(seed, int(i), PROBE_STREAM), spp=1)   # only AA differs
         brightest.append(img.max(axis=2).ravel())
     level = np.percentile(np.concatenate(brightest), cfg.render.exposure_percentile)
     return float(cfg.render.exposure_level / max(level, 1e-12))
+
+
+def make_optics(cfg_drawn: config.SceneConfig, drawn: dict) -> sensor.Optics | None:
+    """The drawn lens around the (drawn) camera, or None without one. A lens that folds over
+    inside the sensor is an EndosimError here."""
+    if "lens" not in drawn:
+        return None
+    from endosim.lens import Lens
+    cam = cfg_drawn.camera
+    return sensor.make_optics(camera.intrinsics(cam.width, cam.height, cam.fov_deg),
+                              (cam.width, cam.height), Lens.from_dict(drawn["lens"]))
+
+
+def make_renderers(cfg_drawn: config.SceneConfig, subject: Subject, optics: sensor.Optics | None):
+    """(RGB renderer, depth renderer, K of the depth and of meta.json). Without a lens one
+    renderer does both at the subject's K; with one, the RGB is rendered wide (optics.K_render)
+    and goes through the lens (sensor.py), and depth is cast for the output pinhole by a
+    second, depth-only scene of the same mesh."""
+    if optics is None:
+        renderer = make_renderer(cfg_drawn, subject)
+        return renderer, renderer, subject.K
+    from sim import render
+    if not np.array_equal(optics.K_raw, subject.K):
+        raise EndosimError(f"the lens was made for K_raw {optics.K_raw.tolist()}, but the subject's "
+                           f"camera is {subject.K.tolist()}")
+    cam = cfg_drawn.camera
+    renderer = make_renderer(cfg_drawn, subject, optics.K_render, optics.size_render)
+    depth_renderer = render.Renderer.depth_only(subject.stomach.vertices, subject.stomach.faces,
+                                                optics.K_out, cam.width, cam.height)
+    return renderer, depth_renderer, optics.K_out
+
+
+def light_meta(cfg_drawn: config.SceneConfig, drawn: dict, frames: int, exposure: float) -> dict:
+    """meta.json's "light": the (drawn) light, the exposure, and the samples per pixel actually
+    taken (with motion blur: blur_subframes renders of spp_per_subframe each)."""
+    lt = cfg_drawn.light
+    subframes, spp = blur_samples(cfg_drawn.render.spp, drawn, frames)
+    light = {"mode": lt.mode, "exposure": exposure, "spp": subframes * spp}
+    if subframes > 1:
+        light.update(blur_subframes=subframes, spp_per_subframe=spp)
+    if lt.mode == "spot":
+        light.update(position="camera centre", direction="optical axis (+z)",
+                     intensity=lt.intensity, cutoff_deg=lt.cutoff_deg,
+                     beam_width_deg=lt.beam_width_deg)
+    else:
+        light.update(description="the wall emits its own albedo; nothing else lights it")
+    return light
 
 
 def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, frames: int,
@@ -192,11 +255,7 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
     out = Path(out_dir)
     cfg_drawn, drawn = randomize.draw(cfg, seed, frames)   # cfg itself when nothing is randomised
     cam = cfg_drawn.camera
-    optics = None
-    if "lens" in drawn:   # before the folder is touched: a lens that folds over is refused here
-        from endosim.lens import Lens
-        optics = sensor.make_optics(camera.intrinsics(cam.width, cam.height, cam.fov_deg),
-                                    (cam.width, cam.height), Lens.from_dict(drawn["lens"]))
+    optics = make_optics(cfg_drawn, drawn)   # before the folder is touched: a bad lens is refused here
     wanted = fingerprint(cfg, seed, frames, drawn)
     if _prepare_folder(out, wanted, overwrite):
         return RenderReport(out, frames, 0, time.perf_counter() - start, 0.0, render.variant())
@@ -207,21 +266,12 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
         raise EndosimError(f"{out}: cannot write there ({e.strerror})") from None
 
     subject = build_subject(cfg_drawn, seed, frames)
-    poses, K = subject.poses, subject.K
+    poses = subject.poses
     if not (out / fmt.MESH_FILE).exists():
         fmt.write_mesh(out, subject.stomach.vertices, subject.stomach.faces, subject.stomach.uv)
     fmt.write_poses(out, subject.timestamps, poses)
 
-    if optics is not None:
-        # the RGB is rendered wide and goes through the lens (sensor.py); depth is cast for
-        # the output pinhole by a second, depth-only scene of the same mesh
-        assert np.array_equal(optics.K_raw, K)
-        renderer = make_renderer(cfg_drawn, subject, optics.K_render, optics.size_render)
-        K = optics.K_out
-        depth_renderer = render.Renderer.depth_only(subject.stomach.vertices, subject.stomach.faces,
-                                                    K, cam.width, cam.height)
-    else:
-        renderer = depth_renderer = make_renderer(cfg_drawn, subject)
+    renderer, depth_renderer, K = make_renderers(cfg_drawn, subject, optics)
     exposure = choose_exposure(renderer, poses, cfg_drawn, seed)
     chain = sensor.Sensor.from_drawn(drawn, exposure, optics)
     todo = [i for i in range(frames)
@@ -252,21 +302,14 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
             bar.update(pending.result())
     bar.close()
 
-    lt = cfg_drawn.light
-    light = {"mode": lt.mode, "exposure": exposure, "spp": cfg.render.spp}
-    if lt.mode == "spot":
-        light.update(position="camera centre", direction="optical axis (+z)",
-                     intensity=lt.intensity, cutoff_deg=lt.cutoff_deg,
-                     beam_width_deg=lt.beam_width_deg)
-    else:
-        light.update(description="the wall emits its own albedo; nothing else lights it")
     source = {"generator": f"endosim {endosim.__version__}", "seed": int(seed),
               "config": wanted["config"], "versions": _versions(render),
               "motion": motion_stats(poses), "randomization": drawn}
     if optics is not None:
         source["raw_camera"] = optics.to_dict()
     meta = fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
-                         fps=cfg.trajectory.fps, light=light, source=source)
+                         fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames, exposure),
+                         source=source)
     fmt.write_meta(out, meta)
     fmt.remove_incomplete_marker(out)
     return RenderReport(out, frames, len(todo), time.perf_counter() - start, render_seconds,

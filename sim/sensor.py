@@ -4,12 +4,14 @@ What happens to a rendered frame between Mitsuba's linear radiance and the sRGB 
 randomisation (sim/randomize.py) turns it on, in a real endoscope's order:
 
     [lens: the wide pinhole render is distorted into the raw sensor image]
-    -> vignetting -> exposure x auto-gain -> shot + read noise -> clip (the sensor saturates)
+    -> vignetting -> exposure -> shot + read noise (at the sensor)
+    -> x auto-gain (the camera's processing: it amplifies the noise too) -> clip
     -> [lens: the raw image is undistorted to the output pinhole, meta.json's K]
 
-generate.py then encodes sRGB. With everything off, `Sensor.apply` is `linear * exposure`, the
-expression generate.py always used, so unrandomised frames keep their bytes. Motion blur acts
-before, in the renderer: a frame is the mean of sub-frame renders at `subframe_poses`.
+generate.py then encodes sRGB (which clips to [0, 1]). With everything off, `Sensor.apply` is
+`linear * exposure`, the expression generate.py always used, so unrandomised frames keep their
+bytes. Motion blur acts before, in the renderer: a frame is the mean of sub-frame renders at
+`subframe_poses`.
 
 Depth never goes through this module: it is cast for the output pinhole at the frame's own
 pose, so depth, K and pose stay exact whatever the image went through.
@@ -95,7 +97,7 @@ class Optics:
     raw: the sensor (K_raw, the lens); out: the centred pinhole the raw image is undistorted to
     (the largest focal length whose every pixel sees the raw image), which meta.json's K and the
     depth are for; render: the wide centred pinhole the renderer draws, covering every raw pixel,
-    with the smaller of the raw and output focal lengths.
+    at least as finely as the raw pixels sample it anywhere on the sensor.
     """
     lens: lenses.Lens
     K_raw: np.ndarray
@@ -120,20 +122,16 @@ def make_optics(K_raw: np.ndarray, size: tuple[int, int], lens: lenses.Lens) -> 
         raise EndosimError(f"lens {lens.to_dict()} folds over inside the {w} x {h} sensor (the "
                            "distortion cannot be inverted at its rim): narrow randomize.lens_* or fov_deg")
     K_out = lenses.choose_pinhole(K_raw, lens, size, balance=0.0)
-    # choose_pinhole fits pixel *edges*; grow the focal length until every output pixel's
-    # bilinear taps fall inside the raw image, so no rim pixel blends with the black border
-    for _ in range(100):
-        maps = lenses.undistort_maps(K_raw, lens, K_out, size)
-        if lenses.sampled_inside(*maps, size).all():
-            break
-        K_out = K_out.copy()
-        K_out[0, 0] = K_out[1, 1] = K_out[0, 0] * 1.002
-    else:
-        raise EndosimError(f"lens {lens.to_dict()}: found no output pinhole inside the raw image")
-    # A detail reaches the output only if both the raw image and the output pinhole resolve it:
-    # at most min(f_raw, f_out) pixels per unit of tan(angle) at the centre, and less outward
-    # under barrel distortion (the raw density falls off). Rendering finer only costs pixels.
-    f = min(float(K_raw[0, 0]), float(K_out[0, 0]))
+    maps = lenses.undistort_maps(K_raw, lens, K_out, size)
+    if not lenses.sampled_inside(*maps, size).all():     # choose_pinhole promises it
+        raise EndosimError(f"lens {lens.to_dict()}: the output pinhole samples outside the raw image")
+    # The render must resolve what the raw sensor samples: its pixel spacing (1 / f in
+    # normalised coordinates) is at most the smallest spacing of neighbouring raw pixels' rays
+    # anywhere on the sensor (f_raw at the centre; more where the lens's local radial or
+    # tangential magnification exceeds the centre's). Finer would only cost pixels.
+    spacing = min(np.linalg.norm(np.diff(rays[..., :2], axis=1), axis=-1).min(),
+                  np.linalg.norm(np.diff(rays[..., :2], axis=0), axis=-1).min())
+    f = max(float(K_raw[0, 0]), 1.0 / float(spacing))
     # (W' - 1) / 2 >= f * max|x| + 1: every raw pixel's bilinear taps inside the render
     rw = 2 * math.ceil(f * np.abs(rays[..., 0]).max() + 1) + 1
     rh = 2 * math.ceil(f * np.abs(rays[..., 1]).max() + 1) + 1
@@ -148,10 +146,13 @@ def make_optics(K_raw: np.ndarray, size: tuple[int, int], lens: lenses.Lens) -> 
 
 @dataclass(frozen=True)
 class Sensor:
-    """Per-frame image effects of one sequence; `apply(linear, i, noise_seed)` -> linear [0, 1]
-    output image (H, W, 3) float32, before sRGB encoding."""
+    """Per-frame image effects of one sequence; `apply(linear, i, noise_seed)` -> the linear
+    output image (H, W, 3) float32, before sRGB encoding. It is clipped to [0, 1] only where a
+    lens resamples it (the raw image saturates before undistortion); elsewhere values above 1
+    (or, with noise, below 0) are left to srgb_encode's clip, so the off path stays exactly
+    `linear * exposure`."""
     exposure: float
-    gain: tuple[float, ...] | None = None    # per-frame auto-gain multiplier
+    gain: tuple[float, ...] | None = None    # per-frame auto-gain, applied after the noise
     vignetting: float = 0.0
     shot_noise: float = 0.0
     read_noise: float = 0.0
@@ -170,9 +171,11 @@ class Sensor:
         if self.vignetting:
             h, w = x.shape[:2]
             x = x * vignetting_falloff(w, h, self.vignetting)
-        x = x * (self.exposure * self.gain[i] if self.gain is not None else self.exposure)
-        if self.shot_noise or self.read_noise:
+        x = x * self.exposure
+        if self.shot_noise or self.read_noise:   # at the sensor: its levels do not follow the gain
             x = add_noise(x, self.shot_noise, self.read_noise, np.random.default_rng(noise_seed))
+        if self.gain is not None:                # the camera's gain amplifies signal and noise alike
+            x = x * np.float32(self.gain[i])
         if self.optics is not None:
             x = lenses.remap(np.clip(x, 0.0, 1.0), *self.optics.undistort_maps)
         return x

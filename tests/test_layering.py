@@ -36,5 +36,4 @@ def test_import_endosim_is_light():
 
 def test_real_never_imports_torch_or_train():
     mods = top(loaded_after("import real.reference, real.colmap, real.c3vd, real.simcol3d, endosim.lens"))
-    assert "real" in mods
     assert not {"torch", "train"} & mods

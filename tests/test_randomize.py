@@ -16,8 +16,8 @@ from endosim.config import ConfigError
 from endosim import lens as lenses
 from endosim.lens import Lens
 from sim import camera, randomize, sensor
-from sim.generate import (build_subject, choose_exposure, frame_seed, generate_sequence,
-                          make_renderer, render_frame, srgb_encode)
+from sim.generate import (NOISE_STREAM, SUBFRAME_STREAM, build_subject, choose_exposure, frame_seed,
+                          generate_sequence, make_renderer, render_frame, srgb_encode, subframe_seed)
 
 SEED = 11
 RANDOM = "stomach_random"
@@ -110,10 +110,37 @@ def test_drawing_does_not_touch_the_subject():
     ("beam_width_deg", (30.0, 75.0), "beam_width_deg <= cutoff_deg"),
     ("mucosa_rgb", ((0.5, 0.5, 0.5), (0.4, 0.6, 0.6)), "lo <= hi"),
     ("blur_subframes", 0, "blur_subframes"),
+    # lists, as a caller writes them (they used to skip every range check)
+    ("fov_deg", [120.0, 90.0], "lo <= hi"),
+    ("vignetting", [0.0, 5.0], "[0, 1)"),
+    ("mucosa_rgb", [[0.5, 0.5, 0.5], [0.4, 0.6, 0.6]], "lo <= hi"),
+    # np.arange(2.5) renders 3 sub-frames and the mean divides by 2.5
+    ("blur_subframes", 2.5, "blur_subframes must be int"),
 ])
 def test_bad_ranges_are_config_errors(key, value, match):
     with pytest.raises(ConfigError, match=match.replace("[", r"\[").replace("(", r"\(").replace(")", r"\)")):
         config.replace(config.load(), "randomize", **{key: value})
+
+
+def test_replace_turns_list_ranges_into_tuples():
+    cfg = config.replace(config.load(), "randomize", fov_deg=[90.0, 100.0],
+                         mucosa_rgb=[[0.6, 0.3, 0.2], [0.8, 0.4, 0.3]])
+    assert cfg.randomize.fov_deg == (90.0, 100.0)
+    assert cfg.randomize.mucosa_rgb == ((0.6, 0.3, 0.2), (0.8, 0.4, 0.3))
+    assert 90.0 <= randomize.draw(cfg, SEED, 2)[0].camera.fov_deg <= 100.0
+
+
+@pytest.mark.parametrize("changes, match", [
+    ({"vignetting": [0.0, 5.0]}, "randomize.vignetting must be"),
+    ({"fov_deg": 100.0}, "randomize.fov_deg must be"),
+    ({"blur_subframes": 2.5}, "integer"),
+])
+def test_check_refuses_ranges_that_are_not_tuples_and_fractional_subframes(changes, match):
+    """Also a config built with dataclasses.replace (no type check) is caught by check()."""
+    cfg = config.load()
+    bad = dataclasses.replace(cfg, randomize=dataclasses.replace(cfg.randomize, **changes))
+    with pytest.raises(ConfigError, match=match):
+        config.check(bad, "test")
 
 
 def test_feature_scale_makes_texture_features_larger():
@@ -180,6 +207,20 @@ def test_gain_walk_stays_within_its_bounds_and_drifts_smoothly():
     d = np.diff(np.log(g))
     inside = (g[1:-1] > lo * 1.05) & (g[1:-1] < hi / 1.05)
     assert np.corrcoef(d[:-1][inside], d[1:][inside])[0, 1] > 0.7
+
+
+def test_gain_amplifies_the_noise_as_a_camera_gain_does():
+    """Noise is added at the sensor, the gain after it: for signal x before the gain g, the
+    output variance is g^2 (shot^2 x + read^2), so its std scales with g (an exposure-like gain,
+    before the noise, would give sqrt(shot^2 g x + read^2) instead)."""
+    shot, read, level = 0.02, 0.01, 0.25
+    flat = np.full((200, 200, 3), level, np.float32)
+    chain = sensor.Sensor(exposure=1.0, gain=(1.0, 2.0), shot_noise=shot, read_noise=read)
+    a, b = chain.apply(flat, 0, noise_seed=7), chain.apply(flat, 1, noise_seed=7)
+    expected = np.sqrt(shot ** 2 * level + read ** 2)
+    assert a.std() == pytest.approx(expected, rel=0.02)
+    assert b.std() == pytest.approx(2 * expected, rel=0.02)
+    assert b.mean() == pytest.approx(2 * level, rel=1e-3)
 
 
 def test_gain_multiplies_the_exposure_per_frame():
@@ -296,6 +337,37 @@ def test_every_corner_of_stomach_randoms_lens_ranges_is_usable():
                            Lens("OPENCV", tuple(k)))
 
 
+def test_stomach_randoms_lens_is_barrel_at_the_raw_corners():
+    """r_d / r_u < 1 at the raw image's corners (and so everywhere inside: with k1 < 0 < k2 the
+    radial factor 1 + k1 r^2 + k2 r^4 only grows outward past its minimum, it stays < 1 while
+    k1 + k2 r^2 < 0) for every corner of the fov x k1 x k2 x p1 x p2 ranges."""
+    import itertools
+    rz, cam = random_cfg().randomize, config.load().camera
+    w, h = cam.width, cam.height
+    corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], float)
+    for fov, *k in itertools.product(rz.fov_deg, rz.lens_k1, rz.lens_k2, rz.lens_p1, rz.lens_p2):
+        K = camera.intrinsics(w, h, fov)
+        xy_d = (corners - K[:2, 2]) / K[0, 0]
+        xy_u = lenses.undistort_points(xy_d, Lens("OPENCV", tuple(k)))
+        ratio = np.linalg.norm(xy_d, axis=1) / np.linalg.norm(xy_u, axis=1)
+        assert (ratio < 1).all(), (fov, k, ratio)
+
+
+@pytest.mark.parametrize("fov, k", [
+    (100.0, (-0.07, 0.01, 0.0015, -0.001)),     # strong barrel: the output pinhole is wider than raw
+    (115.0, (-0.03, 0.005, 0.002, 0.002)),      # weak barrel: raw pixels are densest near the corners
+])
+def test_the_render_resolves_what_the_raw_pixels_sample(fov, k):
+    """Neighbouring raw pixels look up render pixels at least one render pixel apart: the wide
+    render is at least as fine as the raw sensor's sampling anywhere on it."""
+    size = (96, 80)
+    o = sensor.make_optics(camera.intrinsics(*size, fov), size, Lens("OPENCV", k))
+    mx, my = (m.astype(np.float64) for m in o.distort_maps)
+    step_u = np.hypot(np.diff(mx, axis=1), np.diff(my, axis=1))
+    step_v = np.hypot(np.diff(mx, axis=0), np.diff(my, axis=0))
+    assert min(step_u.min(), step_v.min()) >= 1 - 1e-4
+
+
 def test_lens_image_is_the_output_pinholes_image():
     """A frame through the lens chain (no noise) matches a direct render at the output K."""
     cfg = small_config(spp=8, width=96, height=80)
@@ -327,6 +399,15 @@ def random_seq(tmp_path_factory):
     return out
 
 
+def test_subframe_seeds_have_their_own_stream():
+    """Sub-frame k of frame i is seeded by (seed, SUBFRAME_STREAM, i, k), not by stream 4 + k:
+    no sub-frame (up to the 64 allowed) shares a seed with another frame stream."""
+    others = {frame_seed(SEED, i, s) for i in range(5) for s in range(100) if s != SUBFRAME_STREAM}
+    subs = {subframe_seed(SEED, i, k) for i in range(5) for k in range(64)}
+    assert len(subs) == 5 * 64
+    assert not subs & others
+
+
 def test_stomach_random_writes_a_valid_sequence_with_its_draws_in_meta(random_seq):
     summary = fmt.validate(random_seq)
     assert summary["frames"] == 5 and (summary["width"], summary["height"]) == (96, 80)
@@ -342,6 +423,9 @@ def test_stomach_random_writes_a_valid_sequence_with_its_draws_in_meta(random_se
     np.testing.assert_allclose(meta["K"], o.K_out)
     raw = meta["source"]["raw_camera"]
     assert raw["lens"] == drawn["lens"] and np.allclose(raw["K_raw"], o.K_raw)
+    # the samples actually taken: spp 4 split among 3 sub-frames is 3 x 1
+    assert drawn["motion_blur"] > 0 and drawn["blur_subframes"] == 3
+    assert (meta["light"]["spp"], meta["light"]["blur_subframes"], meta["light"]["spp_per_subframe"]) == (3, 3, 1)
 
 
 def mesh_z(seq, K: np.ndarray, i: int, pixels: np.ndarray) -> np.ndarray:
@@ -390,6 +474,33 @@ def test_unrandomised_render_is_the_plain_pipeline(tmp_path):
         assert np.array_equal(seq.rgb(i), srgb_encode(r.rgb(seed=frame_seed(SEED, i)) * exposure))
         assert np.array_equal(seq.depth(i), depths[i])
     assert fmt.read_meta(out)["source"]["randomization"] == {}
+
+
+def test_stomach_random_pngs_carry_the_drawn_effects(tmp_path):
+    """The PNGs are the drawn effects applied to the drawn scene: frame 0 rebuilt from
+    render_frame + Sensor.from_drawn(meta's draws, meta's exposure, the drawn lens) + srgb_encode
+    is the stored PNG byte for byte, and differs from the frame without those effects."""
+    cfg = small_config(RANDOM)
+    out = tmp_path / "seq"
+    generate_sequence(cfg, SEED, out, 3, progress=False)
+    seq = fmt.read_sequence(out)
+    drawn = seq.meta["source"]["randomization"]
+    exposure = seq.meta["light"]["exposure"]
+    cfg_drawn = randomize.draw(cfg, SEED, 3)[0]
+    subject = build_subject(cfg_drawn, SEED, 3)
+    w, h = cfg.camera.width, cfg.camera.height
+    optics = sensor.make_optics(camera.intrinsics(w, h, drawn["fov_deg"]), (w, h), Lens.from_dict(drawn["lens"]))
+    r = make_renderer(cfg_drawn, subject, optics.K_render, optics.size_render)
+    noise_seed = frame_seed(SEED, 0, NOISE_STREAM)
+    blurred = render_frame(r, subject.poses, 0, SEED, drawn)
+    chain = sensor.Sensor.from_drawn(drawn, exposure, optics)
+    png = seq.rgb(0)
+    assert np.array_equal(png, srgb_encode(chain.apply(blurred, 0, noise_seed)))
+    sharp = render_frame(r, subject.poses, 0, SEED, {})
+    no_effects = sensor.Sensor.from_drawn({}, exposure, optics)   # the lens only
+    assert not np.array_equal(png, srgb_encode(no_effects.apply(sharp, 0, noise_seed)))
+    assert not np.array_equal(png, srgb_encode(chain.apply(sharp, 0, noise_seed)))      # no blur
+    assert not np.array_equal(png, srgb_encode(no_effects.apply(blurred, 0, noise_seed)))  # no sensor
 
 
 def test_resume_with_other_drawn_values_is_refused(random_seq, monkeypatch):
