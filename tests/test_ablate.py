@@ -30,7 +30,7 @@ def test_any_train_and_test_sets(tmp_path, tiny_seq, flat_sequence):
                  "--train", str(tiny_seq), "--test", str(tiny_seq), str(flat_sequence)]) == 0
     text = (out / "ablation.md").read_text()
     table1, table2 = text.split("## Table II")
-    for label in (str(tiny_seq), str(flat_sequence), f"train ({tiny_seq})"):
+    for label in (str(tiny_seq), str(flat_sequence), "train (1 sequence)"):
         assert f"| generalized | {label} |" in table1 and f"| generalized | {label} |" in table2
         assert f"| VO (OpenCV) | {label} |" in table2
     assert "VO (OpenCV)" not in table1.split("Table I")[1].split("## Figures")[0]

@@ -96,8 +96,8 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, methods=METHOD
         train_dirs = sequence_folders(train_data)
         names = " ".join(map(str, train_data))
         test_sets = {str(t): sequence_folders([t]) for t in test_data}
-        test_sets[f"train ({names})"] = train_dirs
         count = f"{len(train_dirs)} sequence" + ("s" if len(train_dirs) > 1 else "")
+        test_sets[f"train ({count})"] = train_dirs
         split = (f"Train on `{names}` ({count}); each test set's row is the "
                  "mean over its sequences; the `train (...)` row is the training data itself.")
     runs, timings = {}, {}

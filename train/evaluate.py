@@ -29,17 +29,19 @@ VO_NAME = "VO (OpenCV)"
 
 
 @torch.no_grad()
-def predict_trajectory(model, cfg, depth_scale: float, seq_path, batch: int = 8) -> np.ndarray:
-    """(N, 4, 4) camera-to-world poses (mm) chained from the pose network's relative poses,
-    starting at the identity. The network sees (i, i+1) and predicts T_{i+1}_i; the chain needs
-    T_i_{i+1} = inv(T_{i+1}_i): P_{i+1} = P_i @ T_i_{i+1}."""
+def predict_trajectory(model, cfg, depth_scale: float, seq_path, batch: int = 8,
+                       stride: int = 1) -> np.ndarray:
+    """(M, 4, 4) camera-to-world poses (mm) of frames 0, s, 2s, ... (s = stride, M = ceil(N / s)),
+    chained from the pose network's relative poses, starting at the identity. The network sees
+    (i, i+s) and predicts T_{i+s}_i; the chain needs T_i_{i+s} = inv(T_{i+s}_i):
+    P_{i+s} = P_i @ T_i_{i+s}."""
     seq = fmt.read_sequence(seq_path)
     size = (cfg.width, cfg.height)
     frames = [normalise_input(load_image(seq, i, cfg.channels, size)[None], cfg.channels)
-              for i in range(len(seq))]
+              for i in range(0, len(seq), stride)]
     poses = [np.eye(4)]
-    for start in range(0, len(seq) - 1, batch):
-        idx = range(start, min(start + batch, len(seq) - 1))
+    for start in range(0, len(frames) - 1, batch):
+        idx = range(start, min(start + batch, len(frames) - 1))
         a = torch.cat([frames[i] for i in idx])
         b = torch.cat([frames[i + 1] for i in idx])
         T_i_next = pose_vec_to_mat(*model.pose(a, b), invert=True).double().numpy()
@@ -72,12 +74,18 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
         name = path.name
         pred, ref = predict_depths(model, cfg, depth_scale, path)
         seq = fmt.read_sequence(path)
-        traj = predict_trajectory(model, cfg, depth_scale, path)
-        entry = {"frames": len(seq), "depth": depth_metrics(pred, ref, scaling),
-                 "pose": pose_ape(traj, seq.poses, group=group)}
+        # The pose network is run at the frame spacing it was trained on: at another one it
+        # sees baselines it never learnt (a small-preset network trained at stride 2 predicted
+        # about the same motion for pairs 1, 2 or 3 frames apart). Groups still span `group`
+        # frames of video, so they hold group / stride poses.
+        s = cfg.stride
+        traj = predict_trajectory(model, cfg, depth_scale, path, stride=s)
+        pose_group = max(3, group // s)
+        pose = {**pose_ape(traj, seq.poses[::s], group=pose_group), "stride": s}
+        entry = {"frames": len(seq), "depth": depth_metrics(pred, ref, scaling), "pose": pose}
         results["sequences"][name] = entry
         depth_figure(seq, cfg, pred, ref, entry["depth"]["scale"], out / f"depth_{name}.png")
-        trajectory_figure(traj, seq.poses, group, out / f"trajectory_{name}.png")
+        trajectory_figure(traj, seq.poses[::s], pose_group, out / f"trajectory_{name}.png", s)
         K = resize_intrinsics(seq.K, (seq.width, seq.height), (cfg.width, cfg.height))
         i = len(seq) // 2
         img = load_image(seq, i, "rgb", (cfg.width, cfg.height)).permute(1, 2, 0).numpy()
@@ -170,8 +178,9 @@ def depth_figure(seq, cfg, pred: np.ndarray, ref: np.ndarray, s: float, png: Pat
     plt.close(fig)
 
 
-def trajectory_figure(pred: np.ndarray, ref: np.ndarray, group: int, png: Path) -> None:
-    """Fig. 6 style: the first group's reference and Sim(3)-aligned predicted camera centres."""
+def trajectory_figure(pred: np.ndarray, ref: np.ndarray, group: int, png: Path, stride: int = 1) -> None:
+    """Fig. 6 style: the first group's reference and Sim(3)-aligned predicted camera centres
+    (poses of every stride-th frame)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -184,7 +193,8 @@ def trajectory_figure(pred: np.ndarray, ref: np.ndarray, group: int, png: Path) 
     for ax, (i, j), lab in zip(axes, ((0, 1), (0, 2)), ("x-y", "x-z")):
         ax.plot(b[:, i], b[:, j], "k-", lw=1.5, label="reference")
         ax.plot(aligned[:, i], aligned[:, j], "r--", lw=1.2, label="prediction (aligned)")
-        ax.set_title(f"{lab} (mm), frames 0-{n - 1}", fontsize=9)
+        ax.set_title(f"{lab} (mm), frames 0-{(n - 1) * stride}" + (f" every {stride}" if stride > 1 else ""),
+                     fontsize=9)
         ax.set_aspect("equal", adjustable="datalim")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
