@@ -54,6 +54,26 @@ def check_numbering(found: dict[int, Path], folder: Path, name_of: Callable[[int
     return n
 
 
+def paired_frames(folder: Path, colour: str, depth: str) -> tuple[int, dict[int, Path], dict[int, Path]]:
+    """Colour and depth files numbered 0..N-1 in pairs -> (N, {i: colour}, {i: depth}).
+
+    colour, depth: file name patterns with one ``{}`` for the frame number, e.g.
+    ``"{}_color.png"``; any number of digits matches; messages name files with four (NNNN), as both datasets do. A missing depth, a
+    depth without its colour frame or a gap in the numbering is an error naming the file."""
+    def regex(name: str) -> str:
+        return re.escape(name).replace(r"\{\}", r"(\d+)")
+    colours = numbered_files(folder, regex(colour))
+    n = check_numbering(colours, folder, lambda i: colour.format(f"{i:04d}"), colour.format("NNNN"))
+    depths = numbered_files(folder, regex(depth))
+    for i in range(n):
+        if i not in depths:
+            raise DatasetError(f"{folder / depth.format(f'{i:04d}')}: missing (frame {i} has a colour image)")
+    if depths and max(depths) >= n:
+        raise DatasetError(f"{depths[max(depths)]}: depth without a colour frame "
+                           f"({colour.format('NNNN')} has {n} frames)")
+    return n, colours, depths
+
+
 def read_rgb8(path: Path) -> np.ndarray:
     """An 8-bit colour image -> (H, W, 3) uint8 in RGB order (an alpha channel is dropped).
 

@@ -59,7 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from endosim import lens as lenses
-from real.adapters import (DatasetError, check_numbering, numbered_files, orthonormalize, read_number_rows,
+from real.adapters import (DatasetError, orthonormalize, paired_frames, read_number_rows,
                            read_rgb8, read_u16, resize_frame, scale_intrinsics, versions, write_converted)
 
 POSE_FILE = "pose.txt"
@@ -185,19 +185,6 @@ def omni_to_pinhole_maps(cal: OmniCalibration, K: np.ndarray, size: tuple[int, i
     return uv[:, 0].reshape(h, w).astype(np.float32), uv[:, 1].reshape(h, w).astype(np.float32)
 
 
-def _frame_files(src: Path) -> tuple[int, dict[int, Path], dict[int, Path]]:
-    colors = numbered_files(src, r"(\d+)_color\.png")
-    n = check_numbering(colors, src, lambda i: f"{i:04d}_color.png", "NNNN_color.png")
-    depths = numbered_files(src, r"(\d+)_depth\.tiff")
-    for i in range(n):
-        if i not in depths:
-            raise DatasetError(f"{src / f'{i:04d}_depth.tiff'}: missing (frame {i} has a colour image)")
-    if max(depths) >= n:
-        extra = depths[max(depths)]
-        raise DatasetError(f"{extra}: depth without a colour frame ({colors[0].name} ... has {n} frames)")
-    return n, colors, depths
-
-
 BASE_CONVERSIONS = [
     "pose.txt: 16 values per line reshaped 4x4 and transposed (C3VD stores column-major), rotation "
     "re-orthonormalised by SVD (6 printed digits); already camera-to-world, OpenCV axes, mm",
@@ -282,7 +269,7 @@ def import_c3vd(src: str | Path, out: str | Path, *, intrinsics: tuple[float, fl
     src, out = Path(src), Path(out)
     if not src.is_dir():
         raise DatasetError(f"{src}: no such folder")
-    n, colors, depths = _frame_files(src)
+    n, colors, depths = paired_frames(src, "{}_color.png", "{}_depth.tiff")
     poses = read_c3vd_poses(src / POSE_FILE)
     if len(poses) != n:
         raise DatasetError(f"{src / POSE_FILE}: has {len(poses)} poses but the folder has {n} frames")

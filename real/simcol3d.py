@@ -53,7 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from endosim import format as fmt
-from real.adapters import (DatasetError, check_numbering, numbered_files, read_number_rows, read_rgb8, read_u16,
+from real.adapters import (DatasetError, paired_frames, read_number_rows, read_rgb8, read_u16,
                            resize_frame, scale_intrinsics, versions, write_converted)
 
 CAM_FILE = "cam.txt"
@@ -135,14 +135,7 @@ def import_simcol3d(src: str | Path, out: str | Path, *, scene: str | None = Non
     if not cam.is_file() and (frames_dir / CAM_FILE).is_file():   # a copy kept beside the frames
         cam = frames_dir / CAM_FILE
     K_src = read_cam(cam, cam_pixels)
-    colors = numbered_files(frames_dir, r"FrameBuffer_(\d+)\.png")
-    n = check_numbering(colors, frames_dir, lambda i: f"FrameBuffer_{i:04d}.png", "FrameBuffer_NNNN.png")
-    depths = numbered_files(frames_dir, r"Depth_(\d+)\.png")
-    for i in range(n):
-        if i not in depths:
-            raise DatasetError(f"{frames_dir / f'Depth_{i:04d}.png'}: missing (frame {i} has a colour image)")
-    if max(depths) >= n:
-        raise DatasetError(f"{depths[max(depths)]}: depth without a colour frame (FrameBuffer has {n} frames)")
+    n, colors, depths = paired_frames(frames_dir, "FrameBuffer_{}.png", "Depth_{}.png")
 
     pos_path = root / f"SavedPosition_{scene}.txt"
     rot_path = root / f"SavedRotationQuaternion_{scene}.txt"

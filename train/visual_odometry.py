@@ -22,7 +22,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from endosim import format as fmt
 
 MIN_TRACKS = 30          # fewer surviving tracks than this: the step is lost
 MIN_INLIERS = 20         # fewer cheirality inliers than this: the step is lost
