@@ -58,8 +58,9 @@ def paired_frames(folder: Path, colour: str, depth: str) -> tuple[int, dict[int,
     """Colour and depth files numbered 0..N-1 in pairs -> (N, {i: colour}, {i: depth}).
 
     colour, depth: file name patterns with one ``{}`` for the frame number, e.g.
-    ``"{}_color.png"``; any number of digits matches; messages name files with four (NNNN), as both datasets do. A missing depth, a
-    depth without its colour frame or a gap in the numbering is an error naming the file."""
+    ``"{}_color.png"`` (any number of digits matches; messages name files with four, as both
+    datasets do). A missing depth, a depth without its colour frame or a gap in the numbering
+    is an error naming the file."""
     def regex(name: str) -> str:
         return re.escape(name).replace(r"\{\}", r"(\d+)")
     colours = numbered_files(folder, regex(colour))
