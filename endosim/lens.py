@@ -135,6 +135,17 @@ class Lens:
 # Points
 
 
+def resize_intrinsics(K: np.ndarray, old_size: tuple[int, int], new_size: tuple[int, int]) -> np.ndarray:
+    """K for an image resized from (W, H) to (W', H'). Pixel centres sit at integers, so the
+    image edge is at -0.5 and a coordinate maps as u' = s (u + 0.5) - 0.5 (DESIGN.md, "Pixels").
+    One function for the trainer's resizing and the dataset converters'."""
+    sx, sy = new_size[0] / old_size[0], new_size[1] / old_size[1]
+    K2 = np.array(K, dtype=np.float64)
+    K2[0, 0], K2[0, 1], K2[0, 2] = K[0, 0] * sx, K[0, 1] * sx, sx * (K[0, 2] + 0.5) - 0.5
+    K2[1, 1], K2[1, 2] = K[1, 1] * sy, sy * (K[1, 2] + 0.5) - 0.5
+    return K2
+
+
 def distort_points(xy: np.ndarray, lens: Lens) -> np.ndarray:
     """Undistorted normalised coordinates (..., 2) -> distorted normalised coordinates (..., 2)."""
     xy = np.asarray(xy, dtype=np.float64)

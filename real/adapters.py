@@ -112,14 +112,20 @@ def read_u16(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
     return a
 
 
+def read_text(path: Path, missing: str = "missing", error: type[Exception] = DatasetError) -> str:
+    """A UTF-8 text file's contents; a missing or unreadable file is one `error` naming it
+    (`missing` is the message for the first case)."""
+    try:
+        return path.read_text(encoding="utf-8", errors="strict")
+    except FileNotFoundError:
+        raise error(f"{path}: {missing}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise error(f"{path}: unreadable ({type(e).__name__}: {e})") from e
+
+
 def read_number_rows(path: Path, count: int, sep: str | None = None) -> np.ndarray:
     """A text file of numeric rows, ``count`` values each (blank lines skipped) -> (N, count) float64."""
-    try:
-        lines = path.read_text(encoding="utf-8", errors="strict").splitlines()
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: missing") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise DatasetError(f"{path}: unreadable ({type(e).__name__}: {e})") from e
+    lines = read_text(path).splitlines()
     rows = []
     for lineno, line in enumerate(lines, start=1):
         if not line.strip():
@@ -148,18 +154,6 @@ def read_number_rows(path: Path, count: int, sep: str | None = None) -> np.ndarr
 # Downscaling with the pixel-centre rule
 
 
-def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
-    """K for an image resized by (sx, sy). Pixel centres sit at integers, so the image edge is at
-    -0.5 and a coordinate maps as u' = sx (u + 0.5) - 0.5 (DESIGN.md, "Pixels")."""
-    K2 = np.array(K, dtype=np.float64)
-    K2[0, 0] *= sx
-    K2[0, 1] *= sx
-    K2[1, 1] *= sy
-    K2[0, 2] = sx * (K[0, 2] + 0.5) - 0.5
-    K2[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
-    return K2
-
-
 def nearest_indices(n_src: int, n_dst: int) -> np.ndarray:
     """For each destination pixel, the source pixel containing its centre: floor((i + 0.5) n_src / n_dst).
 
@@ -177,7 +171,7 @@ def resize_frame(rgb: np.ndarray, depth: np.ndarray, size: tuple[int, int]) -> t
     if rgb.shape[1] == w and rgb.shape[0] == h:
         return rgb, depth
     # INTER_AREA (box filter) for shrinking, bilinear for enlarging; both align pixel centres
-    # with the same half-pixel rule as scale_intrinsics.
+    # with the same half-pixel rule as endosim.lens.resize_intrinsics.
     shrink = w <= rgb.shape[1] and h <= rgb.shape[0]
     rgb2 = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
     rows = nearest_indices(depth.shape[0], h)

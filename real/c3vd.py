@@ -60,7 +60,7 @@ import numpy as np
 
 from endosim import lens as lenses
 from real.adapters import (DatasetError, orthonormalize, paired_frames, read_number_rows,
-                           read_rgb8, read_u16, resize_frame, scale_intrinsics, versions, write_converted)
+                           read_rgb8, read_u16, resize_frame, versions, write_converted)
 
 POSE_FILE = "pose.txt"
 DEPTH_MAX_MM = 100.0     # Render.cu MAX_DEPTH: depth / 100 mm is scaled to 0..65535
@@ -223,7 +223,7 @@ def _user_plan(intrinsics, first_frame: Path, size: tuple[int, int] | None) -> _
     src_size = (first.shape[1], first.shape[0])
     out_size = size or src_size
     K_src = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    K = scale_intrinsics(K_src, out_size[0] / src_size[0], out_size[1] / src_size[1])
+    K = lenses.resize_intrinsics(K_src, src_size, out_size)
     intr = {"origin": "user", "model": "pinhole", "convention": "opencv (pixel centre of (u, v) at (u, v))",
             "given": [fx, fy, cx, cy], "at_size": list(src_size),
             "note": "frames copied without undistortion; C3VD's depth maps were rendered through the "
@@ -240,7 +240,7 @@ def _undistort_plan(cal: OmniCalibration, focal: float | None, size: tuple[int, 
     if not f > 0:
         raise DatasetError(f"focal must be positive, got {focal}")
     K_full = np.array([[f, 0.0, cal.cx], [0.0, f, cal.cy], [0.0, 0.0, 1.0]])
-    K = scale_intrinsics(K_full, out_size[0] / src_size[0], out_size[1] / src_size[1])
+    K = lenses.resize_intrinsics(K_full, src_size, out_size)
     intr = {"origin": "C3VD calibration (Scaramuzza omnidirectional model), undistorted to pinhole",
             "calibration": asdict(cal), "stretch_matrix": cal.stretch().tolist(),
             "pinhole_focal_px_at_source_size": f,

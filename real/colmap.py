@@ -35,6 +35,7 @@ import numpy as np
 from endosim import EndosimError
 from endosim.format import atomic_write_bytes, quat_to_rotation, rotation_to_quat
 from endosim.lens import Lens
+from real.adapters import read_text
 
 CAMERAS_FILE, IMAGES_FILE, POINTS_FILE = "cameras.txt", "images.txt", "points3D.txt"
 
@@ -138,12 +139,7 @@ def image_from_pose(image_id: int, pose_world_cam: np.ndarray, camera_id: int, n
 
 def _data_lines(path: Path):
     """(line number, text) of every line, with only the line end removed; comments as None."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ColmapError(f"{path}: missing (a COLMAP text model needs cameras.txt and images.txt)") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ColmapError(f"{path}: unreadable ({type(e).__name__}: {e})") from e
+    text = read_text(path, "missing (a COLMAP text model needs cameras.txt and images.txt)", ColmapError)
     for number, line in enumerate(text.split("\n"), start=1):
         line = line.removesuffix("\r")
         yield number, (None if line.lstrip().startswith("#") else line)

@@ -53,8 +53,9 @@ from pathlib import Path
 import numpy as np
 
 from endosim import format as fmt
-from real.adapters import (DatasetError, paired_frames, read_number_rows, read_rgb8, read_u16,
-                           resize_frame, scale_intrinsics, versions, write_converted)
+from endosim import lens as lenses
+from real.adapters import (DatasetError, paired_frames, read_number_rows, read_rgb8, read_text, read_u16,
+                           resize_frame, versions, write_converted)
 
 CAM_FILE = "cam.txt"
 CM_TO_MM = 10.0
@@ -77,12 +78,7 @@ def unity_to_opencv(positions_cm: np.ndarray, quats_xyzw: np.ndarray) -> np.ndar
 
 def read_cam(path: Path, cam_pixels: str) -> np.ndarray:
     """cam.txt -> K (3, 3) in OpenCV pixels."""
-    try:
-        tokens = path.read_text(encoding="utf-8").split()
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: missing (SimCol3D keeps the intrinsics next to the Frames_* folders)") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise DatasetError(f"{path}: unreadable ({type(e).__name__}: {e})") from e
+    tokens = read_text(path, "missing (SimCol3D keeps the intrinsics next to the Frames_* folders)").split()
     if len(tokens) != 9:
         raise DatasetError(f"{path}: expected 9 numbers (the 3x3 K row by row), got {len(tokens)}")
     try:
@@ -153,7 +149,7 @@ def import_simcol3d(src: str | Path, out: str | Path, *, scene: str | None = Non
     first = read_rgb8(colors[0])
     src_size = (first.shape[1], first.shape[0])
     out_size = size or src_size
-    K = scale_intrinsics(K_src, out_size[0] / src_size[0], out_size[1] / src_size[1])
+    K = lenses.resize_intrinsics(K_src, src_size, out_size)
 
     def frame(i: int) -> tuple[np.ndarray, np.ndarray]:
         rgb = read_rgb8(colors[i])

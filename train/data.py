@@ -27,6 +27,7 @@ import torch.nn.functional as F
 
 from endosim import EndosimError
 from endosim import format as fmt
+from endosim.lens import resize_intrinsics
 
 CHANNELS = ("red", "gray", "rgb")
 
@@ -40,15 +41,6 @@ def select_channels(rgb: torch.Tensor, channels: str) -> torch.Tensor:
     if channels == "rgb":
         return rgb
     raise EndosimError(f"channels must be one of {', '.join(CHANNELS)}, got '{channels}'")
-
-
-def resize_intrinsics(K: np.ndarray, old_size: tuple[int, int], new_size: tuple[int, int]) -> np.ndarray:
-    """K for an image resized from (W, H) to (W', H'), pixel centres kept (see module doc)."""
-    sx, sy = new_size[0] / old_size[0], new_size[1] / old_size[1]
-    K2 = np.array(K, dtype=np.float64)
-    K2[0, 0], K2[0, 1], K2[0, 2] = K[0, 0] * sx, K[0, 1] * sx, sx * (K[0, 2] + 0.5) - 0.5
-    K2[1, 1], K2[1, 2] = K[1, 1] * sy, sy * (K[1, 2] + 0.5) - 0.5
-    return K2
 
 
 def resize_depth(depth: torch.Tensor, new_size: tuple[int, int]) -> torch.Tensor:
