@@ -61,6 +61,7 @@ import numpy as np
 from endosim import lens as lenses
 from real.adapters import (DatasetError, orthonormalize, paired_frames, read_number_rows,
                            read_rgb8, read_u16, resize_frame, versions, write_converted)
+from sim import camera
 
 POSE_FILE = "pose.txt"
 DEPTH_MAX_MM = 100.0     # Render.cu MAX_DEPTH: depth / 100 mm is scaled to 0..65535
@@ -178,9 +179,7 @@ def omni_to_pinhole_maps(cal: OmniCalibration, K: np.ndarray, size: tuple[int, i
     Where no source pixel sees the ray they hold -1e6 (remap gives 0, ``lens.sampled_inside``
     is False, the same convention as ``lens.undistort_maps``)."""
     w, h = size
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
-    uv = cal.project(rays.reshape(-1, 3))
+    uv = cal.project(camera.pixel_rays(K, w, h).reshape(-1, 3))
     uv[~np.isfinite(uv).all(axis=1)] = -1e6
     return uv[:, 0].reshape(h, w).astype(np.float32), uv[:, 1].reshape(h, w).astype(np.float32)
 
