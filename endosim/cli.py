@@ -91,17 +91,24 @@ def cmd_dataset(args) -> None:
 
 def cmd_info(args) -> None:
     from endosim import format as fmt
+    from endosim.motion import format_statistics, motion_statistics
     summary = fmt.validate(args.path, deep=not args.shallow)
     if summary["kind"] == "dataset":
         print(f"{summary['path']}: dataset of {summary['count']} sequences, {summary['frames']} frames, valid")
         for name, s in summary["sequences"].items():
             print("  " + _sequence_line(name, s))
+        folders = [Path(args.path) / name for name in summary["sequences"]]
     else:
         print(f"{summary['path']}: valid")
         print("  " + _sequence_line(Path(summary["path"]).name, summary))
         K = summary["K"]
         print(f"  K: fx={K[0][0]:.3f} fy={K[1][1]:.3f} cx={K[0][2]:.2f} cy={K[1][2]:.2f}; "
               f"mesh.ply: {'yes' if summary['has_mesh'] else 'no'}")
+        folders = [Path(args.path)]
+    # how the camera moves, pooled over every sequence (endosim/motion.py says how)
+    stats = motion_statistics([fmt.read_poses(f / fmt.POSES_FILE)[1] for f in folders])
+    for line in format_statistics(stats):
+        print("  " + line)
 
 
 def _sequence_line(name: str, s: dict) -> str:

@@ -52,10 +52,14 @@ class TextureConfig:
 class TrajectoryConfig:
     fps: float
     span: tuple[float, float]
-    cycle_s: float
-    rate_jitter: float
+    speed_mm_s: tuple[float, float]
+    stroke_s: tuple[float, float]
+    pause: float
     look_deg: float
     roll_deg: float
+    glance_s: tuple[float, float]
+    burst: float
+    burst_deg: float
     offset: float
     wall_margin_mm: float
 
@@ -302,7 +306,15 @@ def check(cfg: SceneConfig, source: str) -> None:
     need(len(a.radius_profile) >= 2 and all(len(p) == 2 and p[1] > 0 for p in a.radius_profile),
          "anatomy.radius_profile must be >= 2 pairs [fraction, radius_mm > 0]")
     need(0 <= t.span[0] < t.span[1] <= 1, f"trajectory.span must be 0 <= a < b <= 1, got {list(t.span)}")
-    need(t.fps > 0 and t.cycle_s > 0, "trajectory.fps and trajectory.cycle_s must be > 0")
+    need(t.fps > 0, f"trajectory.fps must be > 0, got {t.fps}")
+    for key in ("speed_mm_s", "stroke_s", "glance_s"):
+        lo_hi = getattr(t, key)
+        need(len(lo_hi) == 2 and 0 < lo_hi[0] <= lo_hi[1],
+             f"trajectory.{key} must be [lo, hi] with 0 < lo <= hi, got {list(lo_hi)}")
+    need(0 <= t.pause < 1, f"trajectory.pause must be in [0, 1), got {t.pause}")
+    need(0 <= t.burst <= 1, f"trajectory.burst must be in [0, 1], got {t.burst}")
+    need(t.burst_deg > 0, f"trajectory.burst_deg must be > 0, got {t.burst_deg}")
+    need(t.look_deg >= 0 and t.roll_deg >= 0, "trajectory.look_deg and roll_deg must be >= 0")
     need(t.wall_margin_mm > 0, "trajectory.wall_margin_mm must be > 0")
     need(0 <= t.offset < 1, "trajectory.offset must be in [0, 1)")
     need(cfg.texture.feature_scale > 0, "texture.feature_scale must be > 0")

@@ -131,6 +131,7 @@ class Subject:
     timestamps: np.ndarray
     poses: np.ndarray
     K: np.ndarray
+    motion: dict             # the path's drawn values (speed, start, ...), for meta.json
 
 
 def build_subject(cfg: config.SceneConfig, seed: int, frames: int) -> Subject:
@@ -141,9 +142,10 @@ def build_subject(cfg: config.SceneConfig, seed: int, frames: int) -> Subject:
     circumference = 2 * np.pi * float(np.median(stomach.wall_min))
     length = float(stomach.arc[-1] - stomach.arc[0])
     albedo = make_albedo(cfg.texture, rng, (circumference / cfg.texture.height, length / cfg.texture.width))
-    timestamps, poses = make_trajectory(cfg.trajectory, stomach, frames, rng)
+    path = make_trajectory(cfg.trajectory, stomach, frames, rng)
     cam = cfg.camera
-    return Subject(stomach, albedo, timestamps, poses, camera.intrinsics(cam.width, cam.height, cam.fov_deg))
+    return Subject(stomach, albedo, path.timestamps, path.poses,
+                   camera.intrinsics(cam.width, cam.height, cam.fov_deg), path.drawn)
 
 
 def make_renderer(cfg: config.SceneConfig, subject: Subject, K: np.ndarray | None = None,
@@ -304,7 +306,7 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
 
     source = {"generator": f"endosim {endosim.__version__}", "seed": int(seed),
               "config": wanted["config"], "versions": _versions(render),
-              "motion": motion_stats(poses), "randomization": drawn}
+              "motion": {"drawn": subject.motion, **motion_stats(poses)}, "randomization": drawn}
     if optics is not None:
         source["raw_camera"] = optics.to_dict()
     meta = fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),

@@ -1,19 +1,31 @@
 """Endoscope path inside the lumen: (N, 4, 4) OpenCV camera-to-world poses and timestamps.
 
-The tip advances from the upper body towards the antrum and withdraws again (one cycle every
-`cycle_s` seconds at the mean rate, the rate itself drifting), drifts sideways within the free
-part of the lumen, and looks around (yaw, pitch, roll) while staying roughly aimed down the
-centreline, the way an endoscopist surveys the stomach. All motion is a sum of a few smooth
-sinusoids drawn from the seed, so position and orientation are smooth in time.
-
-With the default scene at 30 fps the per-frame motion is 0-1 mm of translation (mean about
-0.33 mm, i.e. 10 mm/s; peaks of 0.55-0.75 mm) and 0-2 degrees of rotation (mean about 0.75);
-`motion_stats` measures it, meta.json records it, and a test pins the ranges. The camera centre
-never comes closer to the wall than `wall_margin_mm`: the lateral drift is shrunk wherever the
-distance to the mesh says it would.
+The path is drawn per sequence so that a dataset's clips move the way an endoscopist moves the
+tip, not all the same way:
+- Along the lumen, the tip makes strokes: it pushes (advances towards the antrum), pulls back,
+  or pauses and only looks around, each stroke lasting `stroke_s` seconds. The sequence's own
+  speed is drawn log-uniformly from `speed_mm_s` (a few mm/s to about 40 mm/s); each stroke
+  moves at 0.7-1.3 times it. A stroke heads back towards where the clip started with
+  probability 0.5 + 0.45 min(1, distance / HOME_MM), as when surveying one region; one that
+  would leave `span` turns back or stops at its end. It starts anywhere in `span`, in
+  either direction. The planned arc length is smoothed by a Hann window sized from the speed,
+  so acceleration stays below ACCEL_MM (mm per frame^2) and the smoothed path, a weighted mean
+  of planned positions, never leaves `span`.
+- Sideways, it drifts slowly within the free part of the lumen (`offset`), shrunk wherever the
+  exact distance to the mesh says it would come closer to the wall than `wall_margin_mm`.
+- The view direction holds for `glance_s` seconds, then turns to a new yaw / pitch (up to
+  `look_deg` off the centreline direction) and roll (up to `roll_deg`) along a raised-cosine
+  profile. A fraction `burst` of the turns are fast re-orientations whose peak rate is
+  `burst_deg` per frame; every turn keeps its angular acceleration below ACCEL_DEG.
+Each random process is drawn in time order from its own Generator (split off the given one with
+a fixed number of draws), so the first k poses do not depend on how many frames are asked for.
+The drawn values are returned with the poses (meta.json records them under source.motion), and
+endosim.motion measures what they give.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 import trimesh
@@ -21,6 +33,7 @@ from scipy.spatial import cKDTree
 
 from endosim import EndosimError
 from endosim.config import TrajectoryConfig
+from endosim.motion import steps
 from sim.anatomy import Stomach
 
 
@@ -79,19 +92,105 @@ class WallProximity:
         return out
 
 
+# Smoothness guarantees (tests pin them): translation acceleration and angular acceleration of
+# each view angle, per frame^2.
+ACCEL_MM = 0.12
+ACCEL_DEG = 0.25
+NORMAL_TURN_DEG = 1.0        # peak rate of an ordinary (non-burst) turn, degrees per frame
+HOME_MM = 30.0               # strokes head back to the start the more surely the farther away
+
+
+class Trajectory(NamedTuple):
+    timestamps: np.ndarray       # (N,) s
+    poses: np.ndarray            # (N, 4, 4) camera-to-world, OpenCV axes, mm
+    drawn: dict                  # the per-sequence values drawn (JSON-ready)
+
+
+def _stroke_arc(cfg: TrajectoryConfig, rng: np.random.Generator, frames: int, lo: float,
+                hi: float) -> tuple[np.ndarray, dict]:
+    """(arc length (frames,) mm, drawn values): strokes planned frame by frame, then smoothed."""
+    speed = float(np.exp(rng.uniform(*np.log(cfg.speed_mm_s)))) / cfg.fps      # mm per frame
+    # a Hann window of 2w + 1 taps turns a velocity step dv into accelerations <= dv / (w + 1);
+    # the largest step is a reversal at the fastest stroke (2 x 1.3 x speed)
+    w = max(int(np.ceil(2.6 * speed / ACCEL_MM)) - 1, round(0.25 * cfg.fps), 1)
+    arc0 = float(rng.uniform(lo, hi))
+    direction = 1.0 if rng.random() < 0.5 else -1.0
+    start_direction = direction
+    n = frames + 2 * w                      # planned from frame -w to frame frames - 1 + w
+    velocity = np.zeros(n)
+    arc, k = arc0, 0
+    while k < n:
+        length = max(1, round(rng.uniform(*cfg.stroke_s) * cfg.fps))
+        if rng.random() < cfg.pause:
+            v = 0.0
+        else:
+            # survey around where the clip started: far from it, head back (balances advancing
+            # and withdrawing, and the turn the bent lumen imposes on the view, within a clip)
+            home = -np.sign(arc - arc0) or direction
+            toward = 0.5 + 0.45 * min(1.0, abs(arc - arc0) / HOME_MM)
+            direction = home if rng.random() < toward else -home
+            v = speed * rng.uniform(0.7, 1.3)
+            if direction == home and arc != arc0:    # a return stroke ends about at the start
+                length = max(1, min(length, round(abs(arc - arc0) / v * rng.uniform(0.8, 1.2))))
+            room = hi - arc if direction > 0 else arc - lo
+            if v * length > room:           # turn back, or stop at the end of the span
+                other = arc - lo if direction > 0 else hi - arc
+                if other > room:
+                    direction, room = -direction, other
+                length = max(1, min(length, int(room / v)))
+                v = min(v, room / length)
+        velocity[k:k + length] = direction * v
+        arc = float(np.clip(arc + direction * v * min(length, n - k), lo, hi))
+        k += length
+    planned = np.clip(arc0 + np.concatenate([[0.0], np.cumsum(velocity[:-1])]), lo, hi)
+    taps = 1.0 + np.cos(np.pi * np.arange(-w, w + 1) / (w + 1))
+    smoothed = np.convolve(planned, taps / taps.sum(), mode="valid")
+    return smoothed, {"speed_mm_s": speed * cfg.fps, "start_arc_mm": arc0,
+                      "start_direction": "advance" if start_direction > 0 else "withdraw",
+                      "smoothing_frames": 2 * w + 1}
+
+
+def _glances(rng: np.random.Generator, frames: int, amplitude_deg: float, fps: float,
+             glance_s: tuple[float, float], burst: float, burst_deg: float) -> tuple[np.ndarray, int]:
+    """(angle (frames,) degrees in [-amplitude, amplitude], number of bursts): holds of glance_s
+    seconds joined by raised-cosine turns; a turn of A degrees over D frames peaks at
+    pi A / (2 D) deg/frame and pi^2 A / (2 D^2) deg/frame^2, so D is chosen to keep both limits."""
+    out = np.empty(frames)
+    value = rng.uniform(-1.0, 1.0)
+    k, bursts = 0, 0
+    while k < frames:
+        hold = max(1, round(rng.uniform(*glance_s) * fps))
+        out[k:k + hold] = value
+        k += hold
+        fast = rng.random() < burst
+        target = rng.uniform(-1.0, 1.0)
+        if fast:    # a burst swings across: from one side of the range to the other
+            target = -np.sign(value or 1.0) * rng.uniform(0.5, 1.0)
+        a = abs(target - value) * amplitude_deg
+        peak = burst_deg if fast else min(NORMAL_TURN_DEG, burst_deg)
+        d = max(np.pi * a / (2 * peak), np.pi * np.sqrt(a / (2 * ACCEL_DEG)), 2.0)
+        d = int(np.ceil(d if fast else max(d, rng.uniform(1.0, 3.0) * fps)))
+        tau = np.arange(1, d + 1) / d
+        turn = value + (target - value) * 0.5 * (1.0 - np.cos(np.pi * tau))
+        out[k:k + d] = turn[:max(0, min(d, frames - k))]
+        k += d
+        bursts += fast and k - d < frames
+        value = target
+    return amplitude_deg * out, int(bursts)
+
+
 def make_trajectory(cfg: TrajectoryConfig, stomach: Stomach, frames: int,
-                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """(timestamps (N,) s, poses (N, 4, 4) camera-to-world, OpenCV axes, mm)."""
+                    rng: np.random.Generator) -> Trajectory:
+    """The endoscope path of one sequence: timestamps, camera-to-world poses, drawn values."""
     if frames < 1:
         raise EndosimError(f"a trajectory needs at least 1 frame, got {frames}")
+    # one Generator per process, split off with a fixed number of draws: prefix-stable paths
+    seeds = rng.integers(0, 2**63, size=6)
+    r_arc, r_drift, r_yaw, r_pitch, r_roll, r_wobble = (np.random.default_rng(int(s)) for s in seeds)
     t = np.arange(frames) / cfg.fps
     lo, hi = stomach.body
     a_lo, a_hi = lo + cfg.span[0] * (hi - lo), lo + cfg.span[1] * (hi - lo)
-
-    # Advance / withdraw: a cosine cycle in arc length driven by a drifting, always positive rate.
-    rate = (1.0 + cfg.rate_jitter * smooth_signal(rng, t, (0.03, 0.15))) / cfg.cycle_s
-    phase = rng.uniform(0.0, 0.1) + np.concatenate([[0.0], np.cumsum(rate[1:] + rate[:-1]) / (2 * cfg.fps)])
-    arc = a_lo + (a_hi - a_lo) * 0.5 * (1.0 - np.cos(2 * np.pi * phase))
+    arc, drawn = _stroke_arc(cfg, r_arc, frames, a_lo, a_hi)
 
     centre = _interp_rows(arc, stomach.arc, stomach.centres)
     tangent = _interp_rows(arc, stomach.arc, stomach.tangent)
@@ -107,7 +206,7 @@ def make_trajectory(cfg: TrajectoryConfig, stomach: Stomach, frames: int,
         i = int(np.argmax(free <= 0))
         raise EndosimError(f"the lumen at arc {arc[i]:.0f} mm is narrower than trajectory.wall_margin_mm "
                            f"= {cfg.wall_margin_mm} mm: reduce the margin or trajectory.span")
-    u, v = smooth_signal(rng, t, (0.05, 0.3)), smooth_signal(rng, t, (0.05, 0.3))
+    u, v = smooth_signal(r_drift, t, (0.04, 0.15)), smooth_signal(r_drift, t, (0.04, 0.15))
     drift = cfg.offset * free[:, None] * (u[:, None] * normal + v[:, None] * binormal) / np.sqrt(2)
     position = centre + drift
     wall = WallProximity(stomach.vertices, stomach.faces)
@@ -122,10 +221,14 @@ def make_trajectory(cfg: TrajectoryConfig, stomach: Stomach, frames: int,
                            "reduce the margin, trajectory.offset or trajectory.span")
 
     # Orientation: start from the centreline frame (optical axis along the tangent, image x to
-    # the greater curvature), then yaw, pitch and roll away from it.
-    yaw = np.radians(cfg.look_deg) * smooth_signal(rng, t, (0.05, 0.25))
-    pitch = np.radians(cfg.look_deg) * smooth_signal(rng, t, (0.05, 0.25))
-    roll = np.radians(cfg.roll_deg) * smooth_signal(rng, t, (0.03, 0.15))
+    # the greater curvature), then yaw, pitch and roll away from it. 10 % of each view angle is
+    # a slow wobble, so the view is never exactly still.
+    def angle(r, amplitude, burst):
+        glance, bursts = _glances(r, frames, 0.9 * amplitude, cfg.fps, cfg.glance_s, burst, cfg.burst_deg)
+        return np.radians(glance + 0.1 * amplitude * smooth_signal(r_wobble, t, (0.05, 0.25))), bursts
+    yaw, n_yaw = angle(r_yaw, cfg.look_deg, cfg.burst)
+    pitch, n_pitch = angle(r_pitch, cfg.look_deg, cfg.burst)
+    roll, n_roll = angle(r_roll, cfg.roll_deg, cfg.burst / 2)    # twisting the scope is slower
     base = np.stack([normal, np.cross(tangent, normal), tangent], axis=2)   # columns x, y, z
     R = base @ _rotation(np.tile([0.0, 1.0, 0.0], (frames, 1)), yaw) \
         @ _rotation(np.tile([1.0, 0.0, 0.0], (frames, 1)), pitch) \
@@ -133,15 +236,16 @@ def make_trajectory(cfg: TrajectoryConfig, stomach: Stomach, frames: int,
     poses = np.tile(np.eye(4), (frames, 1, 1))
     poses[:, :3, :3] = R
     poses[:, :3, 3] = position
-    return t, poses
+    drawn["bursts"] = n_yaw + n_pitch + n_roll
+    return Trajectory(t, poses, drawn)
 
 
 def motion_stats(poses: np.ndarray) -> dict:
-    """Per-frame translation (mm) and rotation (deg) between consecutive poses: min/mean/max."""
-    if len(poses) < 2:
+    """Per-frame translation (mm) and rotation (deg) between consecutive poses: min/mean/max
+    (meta.json's summary; endosim.motion.motion_statistics has the full picture)."""
+    trans, rot = steps(poses)
+    if len(trans) == 0:
         return {}
-    T = np.linalg.inv(poses[:-1]) @ poses[1:]
-    trans = np.linalg.norm(T[:, :3, 3], axis=1)
-    rot = np.degrees(np.arccos(np.clip((np.trace(T[:, :3, :3], axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    trans, rot = np.linalg.norm(trans, axis=1), np.linalg.norm(rot, axis=1)
     return {"translation_mm": [float(trans.min()), float(trans.mean()), float(trans.max())],
             "rotation_deg": [float(rot.min()), float(rot.mean()), float(rot.max())]}

@@ -140,6 +140,18 @@ def test_info_on_sequence(rendered, capsys):
     assert "3 frames" in stdout and "48x40" in stdout
     assert "depth" in stdout and "mm" in stdout
     assert "mesh.ply: yes" in stdout
+    # how the camera moves: the statistics of the two steps between the 3 frames
+    assert "motion over 2 steps: forward (camera +z)" in stdout
+    assert "rotation rate deg/frame (mean +- std) about camera x" in stdout
+
+
+def test_info_on_a_dataset_pools_the_motion_of_its_sequences(rendered, tmp_path, capsys):
+    import shutil
+    for k in (1, 2):
+        shutil.copytree(rendered, tmp_path / "D" / f"subject_{k}")
+    code, stdout, err = run(capsys, "info", "--shallow", tmp_path / "D")
+    assert code == 0, err
+    assert "dataset of 2 sequences" in stdout and "motion over 4 steps" in stdout
 
 
 def test_info_shallow(rendered, capsys):

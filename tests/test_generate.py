@@ -165,7 +165,7 @@ def test_renderer_build_is_deterministic():
                          rings=config.load().anatomy.rings, segments=config.load().anatomy.segments)
     rng = np.random.default_rng(SEED)
     stomach = make_stomach(cfg.anatomy, rng)
-    _, poses = make_trajectory(cfg.trajectory, stomach, 2, rng)
+    poses = make_trajectory(cfg.trajectory, stomach, 2, rng).poses
     albedo = np.full((16, 16, 3), 0.5, dtype=np.float32)
     K = camera.intrinsics(32, 24, cfg.camera.fov_deg)
     normals, images = [], []
