@@ -21,6 +21,8 @@ from scipy.spatial.transform import Rotation
 from endosim import EndosimError, cli
 from endosim import format as fmt
 from real.c3vd import C3VD_CALIBRATION, OmniCalibration, import_c3vd, read_c3vd_poses
+from real import simcol3d
+from real.consistency import depth_consistency
 from real.simcol3d import import_simcol3d
 
 
@@ -287,8 +289,10 @@ def write_simcol(root, n=3, W=48, scene="S1"):
     root.mkdir(parents=True, exist_ok=True)
     frames = root / f"Frames_{scene}"
     frames.mkdir()
-    # cam.txt as SimCol3D's, scaled to W: fx = (W/2) * 23/24, cx = cy = W/2
-    (root / "cam.txt").write_text(f"{W / 2 * 23 / 24} 0 {W / 2}\n0 {W / 2 * 23 / 24} {W / 2}\n0 0 1\n")
+    # cam.txt in SimCol3D's layout (one line "fx 0 fy 0 cx cy 0 0 1", no newline), scaled to W:
+    # fx = (W/2) * 23/24, cx = cy = W/2
+    f, c = W / 2 * 23 / 24, W / 2
+    (root / "cam.txt").write_bytes(f"{f:g} 0 {f:g} 0 {c:g} {c:g} 0 0 1".encode())
     poses = truth_poses(n, seed=1)
     unity = [unity_from_truth(P) for P in poses]
     (root / f"SavedPosition_{scene}.txt").write_text("".join(" ".join(repr(float(x)) for x in p) + "\n" for p, _ in unity))
@@ -428,3 +432,190 @@ def test_simcol3d_top_depth_code_is_kept_valid_and_recorded(tmp_path):
     seq = fmt.read_sequence(import_simcol3d(frames, tmp_path / "seq", progress=False))
     np.testing.assert_allclose(seq.depth(0)[:2, :3], 65535 * 200 / 65280, rtol=1e-6)
     assert any("65535" in c and "valid" in c for c in seq.meta["source"]["conversions"])
+
+
+# --------------------------------------------------------------------------------------------
+# SimCol3D as its real files are (issue 12)
+
+# SyntheticColon_I's cam.txt, byte for byte: one line of 41 bytes, no trailing newline.
+REAL_CAM_TXT = b"227.60416 0 227.60416 0 237.5 237.5 0 0 1"
+# What this importer used to make of it (row by row, centre shifted by -0.5): fx 227.604,
+# fy 237.5, cx 227.10, cy 237.0.
+FORMER_K = np.array([[227.60416, 0, 227.10416], [0, 237.5, 237.0], [0, 0, 1]])
+
+
+def test_real_cam_txt_line_is_read_as_fx_fy_cx_cy_pairs(tmp_path):
+    assert len(REAL_CAM_TXT) == 41 and not REAL_CAM_TXT.endswith(b"\n")
+    path = tmp_path / "cam.txt"
+    path.write_bytes(REAL_CAM_TXT)
+    K, layout = simcol3d.read_cam(path, "corner", (475, 475))
+    assert layout == simcol3d.SIMCOL_PAIRS
+    # fx = fy = value 1 = value 3; cx = cy = 237.5 from the corner = (475 - 1) / 2 in OpenCV pixels
+    np.testing.assert_array_equal(K, [[227.60416, 0, 237.0], [0, 227.60416, 237.0], [0, 0, 1]])
+    K, _ = simcol3d.read_cam(path, "centre", (475, 475))
+    np.testing.assert_array_equal(K[:2, 2], [237.5, 237.5])
+
+
+def test_row_major_cam_txt_stays_readable(tmp_path):
+    path = tmp_path / "cam.txt"
+    path.write_text("230 0 240\n0 231 236\n0 0 1\n")
+    K, layout = simcol3d.read_cam(path, "corner", (475, 475))
+    assert layout == simcol3d.ROW_MAJOR
+    np.testing.assert_array_equal(K, [[230, 0, 239.5], [0, 231, 235.5], [0, 0, 1]])
+
+
+@pytest.mark.parametrize("text, where", [
+    ("100 0 237.5 0 300 237.5 0 0 1", r"cam\.txt: read as row-major, fx = 100 and fy = 300 are not a camera"),
+    ("227 0 227 0 600 600 0 0 1", r"cam\.txt: read as simcol-pairs, the principal point \(599\.5, 599\.5\).* outside the 475x475"),
+    ("227 0 237.5 0 227 -3 0 0 1", r"cam\.txt: read as row-major, the principal point \(237, -3\.5\)"),
+    ("1 2 3 4 5 6 7 8 9", r"cam\.txt: neither SimCol3D's"),
+    ("227 0 227 0 237.5 237.5 0 0", r"cam\.txt: expected 9 numbers, got 8"),
+    ("227 0 227 0 237.5 x 0 0 1", r"cam\.txt: not a number"),
+])
+def test_cam_txt_that_is_no_camera_is_refused_in_one_line(tmp_path, text, where):
+    path = tmp_path / "cam.txt"
+    path.write_text(text)
+    with pytest.raises(EndosimError, match=where) as e:
+        simcol3d.read_cam(path, "corner", (475, 475))
+    assert "\n" not in str(e.value)
+
+
+def test_bad_cam_txt_is_refused_before_any_output(tmp_path):
+    frames, *_ = write_simcol(tmp_path / "col", n=2)
+    (tmp_path / "col" / "cam.txt").write_text("227 0 227 0 600 600 0 0 1")
+    with pytest.raises(EndosimError, match="principal point"):
+        import_simcol3d(frames, tmp_path / "seq", progress=False)
+    assert not (tmp_path / "seq").exists()
+
+
+def test_depth_codes_are_multiples_of_256_up_to_65280(tmp_path):
+    """The real Depth_NNNN.png hold 8-bit values times 256: code k * 256 is k * 200 / 255 mm, 65280
+    exactly 200 mm (eval_synthetic_depth.py: v / 255 / 256 is 1.0 at 20 cm)."""
+    frames, *_ = write_simcol(tmp_path / "col", n=1)
+    k = (np.arange(48 * 48) % 256).reshape(48, 48).astype(np.uint16)
+    Image.fromarray(k * 256).save(frames / "Depth_0000.png")
+    assert np.asarray(Image.open(frames / "Depth_0000.png")).max() == 65280
+    d = fmt.read_sequence(import_simcol3d(frames, tmp_path / "seq", progress=False)).depth(0)
+    np.testing.assert_allclose(d, k * (200.0 / 255.0), rtol=1e-6, atol=0)
+    assert d.max() == np.float32(200.0) and d[k == 0].max() == 0
+    steps = np.unique(np.diff(np.unique(d)))
+    np.testing.assert_allclose(steps, 200 / 255, rtol=1e-4)       # 0.78 mm steps
+
+
+def test_quaternion_sign_flips_do_not_change_the_poses(tmp_path):
+    """Consecutive quaternions in the real files can flip sign; q and -q are one rotation and the
+    importer converts each line on its own, so flipping every other line changes nothing."""
+    frames, poses, *_ = write_simcol(tmp_path / "col", n=4)
+    rot = tmp_path / "col" / "SavedRotationQuaternion_S1.txt"
+    plain = fmt.read_sequence(import_simcol3d(frames, tmp_path / "a", progress=False)).poses
+    lines = rot.read_text().splitlines()
+    flipped = [" ".join(repr(-float(x)) for x in line.split()) if i % 2 else line for i, line in enumerate(lines)]
+    assert flipped != lines
+    rot.write_text("\n".join(flipped) + "\n")
+    q = np.loadtxt(rot)
+    assert (np.sum(q[1:] * q[:-1], axis=1) < 0).all()   # neighbours now on opposite hemispheres
+    again = fmt.read_sequence(import_simcol3d(frames, tmp_path / "b", progress=False)).poses
+    np.testing.assert_allclose(again, plain, atol=1e-12)
+    np.testing.assert_allclose(again, poses, atol=1e-6)
+
+
+def test_values_printed_with_capital_e_exponents_parse(tmp_path):
+    frames, poses, unity, _ = write_simcol(tmp_path / "col", n=2)
+    pos, rot = tmp_path / "col" / "SavedPosition_S1.txt", tmp_path / "col" / "SavedRotationQuaternion_S1.txt"
+    pos.write_text("".join(" ".join(f"{x:.6E}" for x in p) + "\n" for p, _ in unity))
+    rot.write_text("".join(" ".join(f"{x:.6E}" for x in q) + "\n" for _, q in unity))
+    assert "E-0" in rot.read_text() or "E+0" in rot.read_text()
+    (tmp_path / "col" / "one.txt").write_text("1.905216E-05 0 0\n")
+    from real.adapters import read_number_rows
+    assert read_number_rows(tmp_path / "col" / "one.txt", 3)[0, 0] == 1.905216e-05
+    seq = fmt.read_sequence(import_simcol3d(frames, tmp_path / "seq", progress=False))
+    np.testing.assert_allclose(seq.poses, poses, atol=1e-4)
+
+
+# --- depth consistency: frames rendered with SimCol3D's camera, written in its layout
+
+SIMCOL_W = 475
+SIMCOL_FOV_DEG = float(np.degrees(2 * np.arctan(237.5 / 227.60416)))   # f = 237.5 / tan(fov / 2)
+
+
+def write_simcol_layout(root, seq, scene="S1"):
+    """Write a rendered sequence the way SimCol3D stores one: the real cam.txt line, Unity positions
+    (cm) and x y z w quaternions, RGBA frames and depth codes that are multiples of 256 (k * 256,
+    k = round(mm / 200 * 255), as the real files)."""
+    frames = root / f"Frames_{scene}"
+    frames.mkdir(parents=True)
+    (root / "cam.txt").write_bytes(REAL_CAM_TXT)
+    unity = [unity_from_truth(P) for P in seq.poses]
+    (root / f"SavedPosition_{scene}.txt").write_text("".join(" ".join(f"{x:.7g}" for x in p) + "\n" for p, _ in unity))
+    (root / f"SavedRotationQuaternion_{scene}.txt").write_text(
+        "".join(" ".join(f"{x:.7g}" for x in q) + "\n" for _, q in unity))
+    for i in range(len(seq)):
+        rgba = np.concatenate([seq.rgb(i), np.full((seq.height, seq.width, 1), 255, np.uint8)], axis=2)
+        Image.fromarray(rgba, "RGBA").save(frames / f"FrameBuffer_{i:04d}.png")
+        k = np.clip(np.round(seq.depth(i) / 200.0 * 255), 0, 255).astype(np.uint16)
+        Image.fromarray(k * 256).save(frames / f"Depth_{i:04d}.png")
+    return frames
+
+
+@pytest.fixture(scope="module")
+def simcol_like(tmp_path_factory):
+    """10 frames rendered at 475 x 475 with SimCol3D's camera (f = 227.60416, centred), stored in
+    SimCol3D's layout and imported back."""
+    from endosim import config
+    from sim.generate import generate_sequence
+    from conftest import small_config
+    base = tmp_path_factory.mktemp("simcol_like")
+    cfg = small_config("stomach_flat", SIMCOL_W, SIMCOL_W, spp=1)
+    cfg = config.replace(cfg, "camera", fov_deg=SIMCOL_FOV_DEG)
+    cfg = config.replace(cfg, "trajectory", fps=4.0)    # more motion between frames: more parallax
+    rendered = fmt.read_sequence(generate_sequence(cfg, 2, base / "rendered", 10, progress=False).path)
+    frames = write_simcol_layout(base / "SyntheticColon_I", rendered)
+    return rendered, fmt.read_sequence(import_simcol3d(frames, base / "imported", progress=False))
+
+
+def test_simcol_like_fixture_has_the_real_camera(simcol_like):
+    rendered, seq = simcol_like
+    np.testing.assert_allclose(rendered.K, [[227.60416, 0, 237], [0, 227.60416, 237], [0, 0, 1]], atol=1e-9)
+    np.testing.assert_allclose(seq.K, rendered.K, atol=1e-9)    # the fixed reading gives the render's K back
+    np.testing.assert_allclose(seq.poses, rendered.poses, atol=1e-4)
+
+
+def test_depth_consistency_prefers_the_fixed_cam_txt_reading(simcol_like):
+    """Frame 0 against frames 9, 6, 3 as for the real SyntheticColon_I: the fixed reading agrees
+    with the frames to the depth codes' quantisation (0.78 mm steps), the former one clearly not."""
+    rendered, seq = simcol_like
+    pairs = [(0, 9), (0, 6), (0, 3)]
+    exact = depth_consistency(rendered, pairs)                     # float depth, the render's K
+    fixed = depth_consistency(seq, pairs)
+    former = depth_consistency(seq, pairs, K=FORMER_K)
+    loader = depth_consistency(seq, pairs, K=[[227.60416, 0, 227.60416], [0, 237.5, 237.5], [0, 0, 1]])
+    assert exact < 0.01, exact
+    assert fixed < 0.3, fixed                                       # quantisation: 0.78 mm steps
+    # measured: fixed 0.20, former 0.41, loader 0.40 (the real SyntheticColon_I: 0.32, 0.51, 0.50)
+    assert former > 1.5 * fixed and loader > 1.5 * fixed, (fixed, former, loader)
+
+
+def test_depth_consistency_is_zero_for_a_flat_wall_and_grows_with_a_wrong_focal_length(tmp_path):
+    """Without rendering: two views of a plane z = 50 mm, the second moved 5 mm sideways."""
+    K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
+    P1 = np.eye(4)
+    P1[0, 3] = 5.0
+    depth = np.full((48, 64), 50.0, np.float32)
+    meta = fmt.make_meta(frames=2, width=64, height=48, K=K, fps=10.0, light={}, source={})
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    fmt.write_sequence(tmp_path / "s", rgbs=[rgb, rgb], depths=[depth, depth], timestamps=np.array([0, 0.1]),
+                       poses=np.stack([np.eye(4), P1]), meta=meta)
+    assert depth_consistency(tmp_path / "s", [(0, 1)]) < 1e-4
+    # a tilted wall: a wrong focal length bends it
+    v, u = np.mgrid[0:48, 0:64]
+    X = (u - 31.5) / 60.0
+    tilted = (50.0 / (1 + 0.5 * X)).astype(np.float32)                # plane z = 50 - 0.5 x
+    tilted_b = np.empty_like(tilted)
+    # frame b sees the plane z + 0.5 x = 50 in world coordinates, camera shifted by +5 in x:
+    # in camera b, x_w = x_b + 5, so z + 0.5 x_b = 47.5
+    tilted_b[:] = 47.5 / (1 + 0.5 * X)
+    fmt.write_sequence(tmp_path / "t", rgbs=[rgb, rgb], depths=[tilted, tilted_b.astype(np.float32)],
+                       timestamps=np.array([0, 0.1]), poses=np.stack([np.eye(4), P1]), meta=meta)
+    good = depth_consistency(tmp_path / "t", [(0, 1)])
+    bad = depth_consistency(tmp_path / "t", [(0, 1)], K=[[45.0, 0, 31.5], [0, 45.0, 23.5], [0, 0, 1]])
+    assert good < 1e-3 and bad > 0.1, (good, bad)
