@@ -10,6 +10,18 @@ One sequence is a folder (see ``DESIGN.md``, "Sequence format, version 1")::
 
 A dataset is a folder whose subfolders are sequences.
 
+Sequences without ground truth (real frames, ``endosim import frames``) declare it in meta.json
+with two optional keys, each either absent (the default: the data are there) or ``"none"``:
+
+- ``"depth": "none"``: there is no ``depth/`` folder; ``Sequence.depth(i)`` returns all zeros
+  (0 = no depth, as everywhere in this format) and ``has_depth`` is False;
+- ``"poses": "none"``: there is no ``poses.txt``; timestamps are ``i / fps``, ``Sequence.poses``
+  are identities (placeholders, never a measurement) and ``has_poses`` is False.
+
+Version 1 still: a reader older than these keys opens no such sequence silently wrong, it
+refuses it (``poses.txt: missing``, ``depth/: missing folder``). Code that needs ground truth
+(direct or generalized training, evaluation) must check ``has_depth`` / ``has_poses``.
+
 Every file is written through :func:`atomic_path`, so an interrupted writer never leaves a
 half-written file under its final name. A renderer drops :data:`INCOMPLETE_MARKER` into the
 sequence folder when it starts and removes it when the last file is written; readers refuse a
@@ -52,6 +64,9 @@ REQUIRED_META_KEYS = (
     "depth_unit", "camera_axes", "pose",
 )
 FIXED_META_VALUES = {"depth_unit": "mm", "camera_axes": "opencv", "pose": "camera-to-world"}
+# Optional keys declaring missing ground truth (see the module docstring); "none" is the only value.
+NO_GROUND_TRUTH = "none"
+GROUND_TRUTH_KEYS = ("depth", "poses")
 
 # A quaternion read from poses.txt must have unit norm to this tolerance. Our writer prints 17
 # significant digits (norm error ~1e-16); the slack admits files from tools printing ~6 digits.
@@ -478,6 +493,20 @@ def _check_meta(meta: dict, path: Path) -> None:
     for key, expected in FIXED_META_VALUES.items():
         if meta[key] != expected:
             raise FormatError(f"{path}: {key} is {meta[key]!r}, expected {expected!r}")
+    for key in GROUND_TRUTH_KEYS:
+        if key in meta and meta[key] != NO_GROUND_TRUTH:
+            raise FormatError(f"{path}: {key} is {meta[key]!r}; the only value this key takes is "
+                              f"{NO_GROUND_TRUTH!r} (leave it out when the sequence has {key})")
+
+
+def declares_no_depth(meta: dict) -> bool:
+    """meta.json says the sequence has no depth maps (``"depth": "none"``)."""
+    return meta.get("depth") == NO_GROUND_TRUTH
+
+
+def declares_no_poses(meta: dict) -> bool:
+    """meta.json says the sequence has no poses (``"poses": "none"``)."""
+    return meta.get("poses") == NO_GROUND_TRUTH
 
 
 # --------------------------------------------------------------------------------------------
@@ -585,7 +614,9 @@ class Sequence:
 
     Attributes: ``path`` (Path), ``meta`` (dict), ``K`` (3, 3) float64 pixels, ``poses``
     (N, 4, 4) float64 camera-to-world mm, ``timestamps`` (N,) seconds, ``width``, ``height``,
-    ``fps``; ``mesh_path`` is where the optional mesh lives, ``has_mesh`` whether it is there.
+    ``fps``; ``mesh_path`` is where the optional mesh lives, ``has_mesh`` whether it is there;
+    ``has_depth`` / ``has_poses``: False when meta.json declares none (then depth(i) is all zeros
+    and poses are identity placeholders).
     """
 
     def __init__(self, path: Path, meta: dict, timestamps: np.ndarray, poses: np.ndarray):
@@ -597,6 +628,8 @@ class Sequence:
         self.width = int(meta["width"])
         self.height = int(meta["height"])
         self.fps = meta["fps"]
+        self.has_depth = not declares_no_depth(meta)
+        self.has_poses = not declares_no_poses(meta)
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -615,7 +648,10 @@ class Sequence:
         return _load_rgb(rgb_path(self.path, self._index(i)), self.height, self.width)
 
     def depth(self, i: int) -> np.ndarray:
-        """Frame ``i`` -> (H, W) float32 z-depth in mm, 0 = no surface."""
+        """Frame ``i`` -> (H, W) float32 z-depth in mm, 0 = no surface (all 0 without depth maps)."""
+        if not self.has_depth:
+            self._index(i)
+            return np.zeros((self.height, self.width), np.float32)
         return _load_depth(depth_path(self.path, self._index(i)), self.height, self.width)
 
     @property
@@ -646,6 +682,12 @@ def _read_checked(seq: Path) -> Sequence:
         raise FormatError(f"{seq / META_FILE}: missing (not a sequence folder)")
     meta = read_meta(seq)
     _check_meta(meta, seq / META_FILE)
+    if declares_no_poses(meta):
+        if (seq / POSES_FILE).exists():
+            raise FormatError(f"{seq / POSES_FILE}: present, but meta.json declares \"poses\": \"none\"")
+        timestamps = np.arange(meta["frames"]) / float(meta["fps"])
+        poses = np.tile(np.eye(4), (meta["frames"], 1, 1))
+        return Sequence(seq, meta, timestamps, poses)
     timestamps, poses = read_poses(seq / POSES_FILE)
     if len(poses) != meta["frames"]:
         raise FormatError(
@@ -689,10 +731,16 @@ def _validate_sequence(seq: Path, deep: bool) -> dict:
     if np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)).max() > 1e-9 or (np.linalg.det(R) <= 0).any():
         raise FormatError(f"{seq / POSES_FILE}: a rotation is not orthonormal with det +1")
     _check_frame_files(seq, RGB_DIR, ".png", n)
-    _check_frame_files(seq, DEPTH_DIR, ".npy", n)
+    if s.has_depth:
+        _check_frame_files(seq, DEPTH_DIR, ".npy", n)
+    elif (seq / DEPTH_DIR).exists():
+        raise FormatError(f"{seq / DEPTH_DIR}: present, but meta.json declares \"depth\": \"none\"")
 
     depth_stats: dict[str, Any] = {"depth_min_mm": None, "depth_max_mm": None, "depth_median_mm": None}
-    if deep:
+    if deep and not s.has_depth:
+        for i in range(n):
+            s.rgb(i)
+    elif deep:
         for i in range(n):
             s.rgb(i)
             s.depth(i)
@@ -717,8 +765,10 @@ def _validate_sequence(seq: Path, deep: bool) -> dict:
         "K": s.K.tolist(),
         "fps": s.fps,
         "duration_s": n / s.fps,
-        "path_length_mm": float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()),
+        "path_length_mm": float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()) if s.has_poses else None,
         **depth_stats,
+        "has_depth": s.has_depth,
+        "has_poses": s.has_poses,
         "has_mesh": s.has_mesh,
         "deep": deep,
     }
@@ -732,8 +782,9 @@ def validate(path: str | os.PathLike, deep: bool = True) -> dict:
     opens every frame and checks its shape, dtype and depth values (finite, >= 0).
 
     Returns a summary: for a sequence ``frames width height K fps duration_s (frames / fps)
-    path_length_mm (sum of camera-centre displacements) depth_min_mm depth_max_mm
-    depth_median_mm (valid pixels of up to 5 sampled frames; None unless deep) has_mesh``;
+    path_length_mm (sum of camera-centre displacements; None without poses) depth_min_mm
+    depth_max_mm depth_median_mm (valid pixels of up to 5 sampled frames; None unless deep, or
+    without depth) has_depth has_poses has_mesh``;
     for a dataset ``count frames (total) sequences`` (name -> sequence summary).
     """
     path = Path(path)

@@ -415,3 +415,69 @@ def test_is_sequence(seq, tmp_path):
     assert fmt.is_sequence(seq)
     assert not fmt.is_sequence(tmp_path)
     assert not fmt.is_sequence(tmp_path / "nope")
+
+
+# --------------------------------------------------------------------------------------------
+# Sequences declaring no ground truth ("depth": "none", "poses": "none")
+
+
+def _no_truth_sequence(path, n=3, w=16, h=12, **keys):
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        fmt.write_rgb(path, i, rng.integers(0, 256, (h, w, 3), dtype=np.uint8))
+    K = [[20.0, 0, (w - 1) / 2], [0, 20.0, (h - 1) / 2], [0, 0, 1]]
+    meta = fmt.make_meta(frames=n, width=w, height=h, K=K, fps=25.0, light={"mode": "unknown"}, source={},
+                         **(keys or {"depth": "none", "poses": "none"}))
+    fmt.write_meta(path, meta)
+    return path
+
+
+def test_sequence_without_depth_and_poses_reads_and_validates(tmp_path):
+    seq_path = _no_truth_sequence(tmp_path / "s")
+    assert not (seq_path / fmt.DEPTH_DIR).exists() and not (seq_path / fmt.POSES_FILE).exists()
+    s = fmt.read_sequence(seq_path)
+    assert not s.has_depth and not s.has_poses
+    np.testing.assert_array_equal(s.depth(2), np.zeros((12, 16), np.float32))
+    np.testing.assert_array_equal(s.poses, np.tile(np.eye(4), (3, 1, 1)))
+    np.testing.assert_allclose(s.timestamps, [0, 0.04, 0.08])
+    with pytest.raises(IndexError):
+        s.depth(3)
+    summary = fmt.validate(seq_path, deep=True)
+    assert summary["has_depth"] is False and summary["has_poses"] is False
+    assert summary["path_length_mm"] is None and summary["depth_median_mm"] is None
+    # only depth declared none: poses are read from poses.txt
+    d = _no_truth_sequence(tmp_path / "d", depth="none")
+    fmt.write_poses(d, np.arange(3) / 25.0, np.tile(np.eye(4), (3, 1, 1)))
+    s = fmt.read_sequence(d)
+    assert s.has_poses and not s.has_depth and fmt.validate(d)["path_length_mm"] == 0.0
+
+
+def test_old_readers_refuse_rather_than_misread(tmp_path):
+    """A reader that predates the keys looks for poses.txt and depth/: both are absent, so it
+    stops with 'missing' instead of reading identity poses or empty depth as data."""
+    seq_path = _no_truth_sequence(tmp_path / "s")
+    meta = fmt.read_meta(seq_path)
+    assert meta["version"] == 1
+    with pytest.raises(fmt.FormatError, match=r"poses\.txt: missing"):
+        fmt.read_poses(seq_path / fmt.POSES_FILE)
+
+
+@pytest.mark.parametrize("keys, where", [
+    ({"depth": "yes"}, r"meta\.json: depth is 'yes'; the only value this key takes is 'none'"),
+    ({"poses": None}, r"meta\.json: poses is None"),
+])
+def test_ground_truth_keys_take_only_none(tmp_path, keys, where):
+    seq_path = _no_truth_sequence(tmp_path / "s", **keys)
+    with pytest.raises(fmt.FormatError, match=where):
+        fmt.read_sequence(seq_path)
+
+
+def test_declared_none_but_present_is_an_error(tmp_path):
+    seq_path = _no_truth_sequence(tmp_path / "s")
+    fmt.write_poses(seq_path, np.arange(3) / 25.0, np.tile(np.eye(4), (3, 1, 1)))
+    with pytest.raises(fmt.FormatError, match=r"poses\.txt: present, but meta\.json declares"):
+        fmt.read_sequence(seq_path)
+    (seq_path / fmt.POSES_FILE).unlink()
+    fmt.write_depth(seq_path, 0, np.zeros((12, 16), np.float32))
+    with pytest.raises(fmt.FormatError, match=r"depth: present, but meta\.json declares"):
+        fmt.validate(seq_path)
