@@ -313,7 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
         "Undistort the images COLMAP registered to a pinhole, render their z-depth from the mesh, "
         "and write sequence format v1 (poses camera-to-world, mm). Unregistered images are "
         "reported and split the output into OUT/part_01, OUT/part_02, ..."))
-    ref.add_argument("--colmap", required=True, metavar="SPARSE_DIR", help="COLMAP text model (cameras.txt, images.txt)")
+    ref.add_argument("--colmap", required=True, metavar="SPARSE_DIR", help="COLMAP model folder: text (cameras.txt, images.txt) or binary (cameras.bin, images.bin)")
     ref.add_argument("--mesh", required=True, metavar="MESH", help="surface mesh (.ply or .obj), reconstruction units")
     ref.add_argument("--images", required=True, metavar="IMAGES_DIR", help="COLMAP's image folder")
     ref.add_argument("--out", required=True, help="output sequence (or dataset of parts)")

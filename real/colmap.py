@@ -1,4 +1,5 @@
-"""COLMAP sparse models in the text format: read and write cameras.txt, images.txt, points3D.txt.
+"""COLMAP sparse models: read the text (cameras.txt, images.txt) and the binary (cameras.bin,
+images.bin) format; write the text format (cameras.txt, images.txt, points3D.txt).
 
 The file format is COLMAP's "Output Format" page (https://colmap.github.io/format.html):
 
@@ -18,6 +19,21 @@ Pixel centres: COLMAP "uses the convention that the upper left image corner has 
 DESIGN.md puts that centre at (0, 0), so ``cx_ours = cx_colmap - 0.5`` (and ``cy`` likewise);
 focal lengths and distortion act on normalised coordinates and do not change.
 
+Binary models (what COLMAP writes by default) follow the layout of COLMAP's writer
+(src/colmap/scene/reconstruction_io.cc, WriteCamerasBinary / WriteImagesBinary; the docs'
+"Output Format" page; scripts/python/read_write_model.py reads the same layout), all little-endian,
+with COLMAP's id types camera_t = image_t = uint32, point3D_t = uint64 (src/colmap/util/types.h):
+
+- ``cameras.bin``: uint64 count; per camera uint32 camera_id, int32 model_id, uint64 width,
+  uint64 height, float64 params[n] (n fixed by the model);
+- ``images.bin``: uint64 count; per image uint32 image_id, float64 qw qx qy qz tx ty tz, uint32
+  camera_id, the name as UTF-8 bytes ending in a NUL, uint64 num_points2D, then per point float64
+  x, float64 y, uint64 point3D_id (skipped here).
+
+The values mean exactly what the text format's do (same quaternion order and direction, same
+pixel convention); only the encoding differs. ``points3D.bin``, like points3D.txt, is not read.
+A folder holding cameras.txt is read as text, otherwise as binary.
+
 Camera models read (parameter order as COLMAP's ``camera_models.h``): SIMPLE_PINHOLE
 ``f cx cy``, PINHOLE ``fx fy cx cy``, SIMPLE_RADIAL ``f cx cy k``, RADIAL ``f cx cy k1 k2``,
 OPENCV ``fx fy cx cy k1 k2 p1 p2``, OPENCV_FISHEYE ``fx fy cx cy k1 k2 k3 k4``. SIMPLE_RADIAL
@@ -27,6 +43,7 @@ and RADIAL are OPENCV with the missing coefficients zero.
 from __future__ import annotations
 
 import re
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +59,11 @@ CAMERAS_FILE, IMAGES_FILE, POINTS_FILE = "cameras.txt", "images.txt", "points3D.
 # model -> number of parameters; how the intrinsics and the lens are taken from them below
 MODEL_PARAMS = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 4, "RADIAL": 5,
                 "OPENCV": 8, "OPENCV_FISHEYE": 8}
+# model_id of cameras.bin -> name (COLMAP's camera_models.h, kModelId of each model)
+MODEL_IDS = {0: "SIMPLE_PINHOLE", 1: "PINHOLE", 2: "SIMPLE_RADIAL", 3: "RADIAL", 4: "OPENCV",
+             5: "OPENCV_FISHEYE", 6: "FULL_OPENCV", 7: "FOV", 8: "SIMPLE_RADIAL_FISHEYE",
+             9: "RADIAL_FISHEYE", 10: "THIN_PRISM_FISHEYE"}
+CAMERAS_BIN, IMAGES_BIN = "cameras.bin", "images.bin"
 COLMAP_PIXEL_OFFSET = 0.5   # cx_colmap = cx_ours + 0.5 (see the module docstring)
 
 
@@ -261,20 +283,113 @@ def read_images(path: str | Path) -> list[Image]:
     return images
 
 
+class _Bytes:
+    """A binary file read front to back; a short read is a ColmapError naming the file and offset."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        try:
+            self.data = path.read_bytes()
+        except FileNotFoundError:
+            raise ColmapError(f"{path}: missing (a COLMAP binary model needs cameras.bin and images.bin)") from None
+        except OSError as e:
+            raise ColmapError(f"{path}: unreadable ({e.strerror})") from e
+        self.at = 0
+
+    def take(self, fmt: str):
+        size = struct.calcsize(fmt)
+        if self.at + size > len(self.data):
+            raise ColmapError(f"{self.path}: truncated at byte {self.at} (file has {len(self.data)} bytes)")
+        values = struct.unpack_from(fmt, self.data, self.at)
+        self.at += size
+        return values
+
+    def name(self) -> str:
+        end = self.data.find(b"\0", self.at)
+        if end < 0:
+            raise ColmapError(f"{self.path}: truncated at byte {self.at} (an image name without its NUL)")
+        raw, self.at = self.data[self.at:end], end + 1
+        try:
+            return raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise ColmapError(f"{self.path}: image name at byte {end - len(raw)} is not UTF-8") from None
+
+    def done(self) -> None:
+        if self.at != len(self.data):
+            raise ColmapError(f"{self.path}: {len(self.data) - self.at} bytes after the last record")
+
+
+def read_cameras_binary(path: str | Path) -> dict[int, Camera]:
+    """cameras.bin -> {camera_id: Camera} (layout in the module docstring)."""
+    f = _Bytes(Path(path))
+    (count,) = f.take("<Q")
+    cameras = {}
+    for k in range(count):
+        camera_id, model_id, width, height = f.take("<IiQQ")
+        model = MODEL_IDS.get(model_id)
+        if model not in MODEL_PARAMS:
+            raise ColmapError(f"{path}: camera {camera_id}: unsupported camera model "
+                              f"{model or f'id {model_id}'} (supported: {', '.join(MODEL_PARAMS)})")
+        params = f.take(f"<{MODEL_PARAMS[model]}d")
+        if width <= 0 or height <= 0 or not np.isfinite(params).all():
+            raise ColmapError(f"{path}: camera {camera_id}: size must be positive and parameters finite")
+        if camera_id in cameras:
+            raise ColmapError(f"{path}: camera {camera_id} is defined twice")
+        cameras[camera_id] = Camera(camera_id, model, int(width), int(height), tuple(params))
+    f.done()
+    return cameras
+
+
+def read_images_binary(path: str | Path) -> list[Image]:
+    """images.bin -> the images in file order (layout in the module docstring; 2D points skipped)."""
+    path = Path(path)
+    f = _Bytes(path)
+    (count,) = f.take("<Q")
+    images, names, ids = [], set(), set()
+    for k in range(count):
+        image_id, qw, qx, qy, qz, tx, ty, tz, camera_id = f.take("<I7dI")
+        name = f.name()
+        (n_points,) = f.take("<Q")
+        f.take(f"<{24 * n_points}x")   # x, y float64 and point3D_id uint64 per point
+        q, t = (qw, qx, qy, qz), (tx, ty, tz)
+        norm = float(np.linalg.norm(q))
+        if not (np.isfinite(q + t).all() and abs(norm - 1.0) < 1e-3):
+            raise ColmapError(f"{path}: image {image_id} ({name!r}): QW QX QY QZ must be a unit quaternion "
+                              "and T finite")
+        if name in names or image_id in ids:
+            what = f"image id {image_id}" if image_id in ids else f"image name {name!r}"
+            raise ColmapError(f"{path}: {what} is listed twice")
+        names.add(name)
+        ids.add(image_id)
+        images.append(Image(image_id, tuple(v / norm for v in q), t, camera_id, name))
+    f.done()
+    return images
+
+
+def model_files(sparse_dir: Path) -> tuple[Path, Path]:
+    """(cameras file, images file) of a model folder: text when cameras.txt is there, else binary."""
+    if (sparse_dir / CAMERAS_FILE).exists() or not (sparse_dir / CAMERAS_BIN).exists():
+        return sparse_dir / CAMERAS_FILE, sparse_dir / IMAGES_FILE
+    return sparse_dir / CAMERAS_BIN, sparse_dir / IMAGES_BIN
+
+
 def read_model(sparse_dir: str | Path) -> Model:
-    """Read ``cameras.txt`` and ``images.txt`` of a COLMAP text model folder (points are ignored)."""
+    """Read the cameras and images of a COLMAP model folder, text (cameras.txt, images.txt) or
+    binary (cameras.bin, images.bin; read when there is no cameras.txt). Points are ignored."""
     sparse_dir = Path(sparse_dir)
     if not sparse_dir.is_dir():
-        raise ColmapError(f"{sparse_dir}: not a folder (expected a COLMAP text model with cameras.txt, images.txt)")
-    if not (sparse_dir / CAMERAS_FILE).exists() and (sparse_dir / "cameras.bin").exists():
-        raise ColmapError(f"{sparse_dir / CAMERAS_FILE}: missing; this is a binary model, convert it with "
-                          f"'colmap model_converter --output_type TXT'")
-    cameras = read_cameras(sparse_dir / CAMERAS_FILE)
-    images = read_images(sparse_dir / IMAGES_FILE)
+        raise ColmapError(f"{sparse_dir}: not a folder (expected a COLMAP model: cameras.txt and images.txt, "
+                          "or cameras.bin and images.bin)")
+    cameras_path, images_path = model_files(sparse_dir)
+    if cameras_path.suffix == ".bin":
+        cameras, images = read_cameras_binary(cameras_path), read_images_binary(images_path)
+    else:
+        cameras, images = read_cameras(cameras_path), read_images(images_path)
     for im in images:
         if im.camera_id not in cameras:
-            raise ColmapError(f"{sparse_dir / IMAGES_FILE}:{im.line}: image {im.name!r} uses camera "
-                              f"{im.camera_id}, which cameras.txt does not define")
+            where = f"{images_path}:{im.line}" if im.line else f"{images_path} (image {im.image_id})"
+            raise ColmapError(f"{where}: image {im.name!r} uses camera "
+                              f"{im.camera_id}, which {cameras_path.name} does not define")
     return Model(cameras, images)
 
 

@@ -119,7 +119,7 @@ def _one_camera(model: colmap.Model, names: set[str], sparse_dir: Path) -> colma
     used = {model.cameras[im.camera_id] for im in model.images if im.name in names}
     distinct = {(c.model, c.width, c.height, c.params) for c in used}
     if len(distinct) != 1:
-        raise ReferenceError(f"{sparse_dir / colmap.CAMERAS_FILE}: the images use {len(distinct)} different "
+        raise ReferenceError(f"{colmap.model_files(sparse_dir)[0]}: the images use {len(distinct)} different "
                              "cameras; a sequence has one K (reconstruct with one shared camera)")
     return min(used, key=lambda c: c.camera_id)
 
@@ -135,13 +135,14 @@ class _Registered:
 
 def _registered(model: colmap.Model, sparse_dir: Path, images_dir: Path) -> _Registered:
     if not model.images:
-        raise ReferenceError(f"{sparse_dir / colmap.IMAGES_FILE}: no registered images")
+        raise ReferenceError(f"{colmap.model_files(sparse_dir)[1]}: no registered images")
     all_names = list_images(images_dir)
     present = set(all_names)
     for im in model.images:
         if im.name not in present:
-            raise ReferenceError(f"{sparse_dir / colmap.IMAGES_FILE}:{im.line}: image {im.name!r} "
-                                 f"is not in {images_dir}")
+            where = (f"{sparse_dir / colmap.IMAGES_FILE}:{im.line}" if im.line
+                     else f"{colmap.model_files(sparse_dir)[1]} (image {im.image_id})")
+            raise ReferenceError(f"{where}: image {im.name!r} is not in {images_dir}")
     by_name = {im.name: im for im in model.images}
     return _Registered(all_names, by_name, [n for n in all_names if n not in by_name],
                        split_at_gaps(all_names, set(by_name)))
@@ -243,6 +244,7 @@ def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: 
         fmt.write_incomplete_marker(folder, fingerprint)
     common = {"generator": f"endosim {endosim.__version__} reference",
               "colmap": {"sparse_dir": str(sparse_dir.resolve()), "camera_id": camera.camera_id,
+                         "model_files": colmap.model_files(sparse_dir)[0].suffix[1:],
                          "model": camera.model, "width": camera.width, "height": camera.height,
                          "params": list(camera.params), "pixel_convention": "centre of top-left pixel at (0.5, 0.5)"},
               "lens": camera.lens().to_dict(), "K_raw": camera.K().tolist(), "pinhole": pixels.rule,

@@ -3,6 +3,8 @@ sequence -> COLMAP model + mesh -> sequence giving back the same poses and depth
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 import pytest
 from PIL import Image as PILImage
@@ -136,11 +138,6 @@ def test_image_listed_twice(tmp_path, second, what):
         colmap.read_images(tmp_path / "images.txt")
 
 
-def test_binary_model_gets_the_converter_hint(tmp_path):
-    (tmp_path / "cameras.bin").write_bytes(b"\0" * 8)
-    (tmp_path / "images.bin").write_bytes(b"\0" * 8)
-    with pytest.raises(colmap.ColmapError, match="binary model, convert it with 'colmap model_converter"):
-        colmap.read_model(tmp_path)
 
 
 def test_natural_order_of_names():
@@ -482,3 +479,96 @@ def test_export_colmap_command(flat_sequence, tmp_path, capsys):
     assert cli.main(["export-colmap", str(flat_sequence), "--out", str(tmp_path / "sp")]) == 0
     model = colmap.read_model(tmp_path / "sp")
     assert len(model.images) == 16 and model.cameras[1].params[2] == 144.0   # 288 / 2
+
+
+# --------------------------------------------------------------------------------------------
+# Binary models (cameras.bin, images.bin): a writer of the test's own, from COLMAP's layout
+# (src/colmap/scene/reconstruction_io.cc, WriteCamerasBinary / WriteImagesBinary)
+
+MODEL_ID = {"SIMPLE_PINHOLE": 0, "PINHOLE": 1, "SIMPLE_RADIAL": 2, "RADIAL": 3, "OPENCV": 4, "OPENCV_FISHEYE": 5}
+
+
+def write_binary_model(sparse, cameras, images, points2d=2):
+    """cameras.bin, images.bin (each image with `points2d` dummy 2D points) and an empty points3D.bin."""
+    sparse.mkdir(parents=True, exist_ok=True)
+    cams = struct.pack("<Q", len(cameras))
+    for c in cameras:
+        cams += struct.pack("<IiQQ", c.camera_id, MODEL_ID[c.model], c.width, c.height)
+        cams += struct.pack(f"<{len(c.params)}d", *c.params)
+    imgs = struct.pack("<Q", len(images))
+    for im in images:
+        imgs += struct.pack("<I7dI", im.image_id, *im.q_wxyz, *im.t, im.camera_id)
+        imgs += im.name.encode("utf-8") + b"\0" + struct.pack("<Q", points2d)
+        for k in range(points2d):
+            imgs += struct.pack("<ddQ", 1.5 * k, 2.5 * k, 2**64 - 1)   # point3D_id -1: not triangulated
+    (sparse / "cameras.bin").write_bytes(cams)
+    (sparse / "images.bin").write_bytes(imgs)
+    (sparse / "points3D.bin").write_bytes(struct.pack("<Q", 0))
+    return sparse
+
+
+def test_binary_model_reads_as_its_text_twin(tmp_path):
+    text = tmp_path / "txt"
+    write_text(text / "cameras.txt", "1 PINHOLE 8 6 10 11 4.25 3.5\n2 OPENCV 8 6 9 9 4 3 0.1 -0.02 0.001 0.002\n")
+    write_text(text / "images.txt", f"7 {SQ} {SQ} 0 0 1 2 3 2 a b.png\n\n3 1 0 0 0 -1 0 4 1 c.png\n\n")
+    m_txt = colmap.read_model(text)
+    m_bin = colmap.read_model(write_binary_model(tmp_path / "bin", list(m_txt.cameras.values()), m_txt.images))
+    assert m_bin.cameras == m_txt.cameras
+    assert [(i.image_id, i.q_wxyz, i.t, i.camera_id, i.name) for i in m_bin.images] == \
+        [(i.image_id, i.q_wxyz, i.t, i.camera_id, i.name) for i in m_txt.images]
+    assert m_bin.images[0].name == "a b.png"        # names may hold spaces: they end at the NUL
+
+
+@pytest.mark.parametrize("damage, where", [
+    ("truncated", r"images\.bin: truncated at byte"),
+    ("model", r"cameras\.bin: camera 1: unsupported camera model FOV"),
+    ("extra", r"cameras\.bin: 3 bytes after the last record"),
+    ("no_images", r"images\.bin: missing"),
+    ("camera", r"images\.bin \(image 2\): image 'b\.png' uses camera 5, which cameras\.bin does not define"),
+])
+def test_damaged_binary_model_is_one_line_naming_the_file(tiny, capsys, damage, where):
+    sparse = tiny[0]
+    model = colmap.read_model(sparse)
+    for name in ("cameras.txt", "images.txt"):
+        (sparse / name).unlink()
+    images = model.images
+    if damage == "camera":
+        images = [images[0], colmap.Image(2, images[1].q_wxyz, images[1].t, 5, "b.png")]
+    write_binary_model(sparse, list(model.cameras.values()), images)
+    cams, imgs = sparse / "cameras.bin", sparse / "images.bin"
+    if damage == "truncated":
+        imgs.write_bytes(imgs.read_bytes()[:-5])
+    elif damage == "model":
+        data = bytearray(cams.read_bytes())
+        data[12:16] = struct.pack("<i", 7)
+        cams.write_bytes(bytes(data))
+    elif damage == "extra":
+        cams.write_bytes(cams.read_bytes() + b"abc")
+    elif damage == "no_images":
+        imgs.unlink()
+    code, err = run_cli(capsys, tiny)
+    assert code == 1 and len(err.splitlines()) == 1, err
+    assert __import__("re").search(where, err), err
+
+
+def test_text_and_binary_models_give_identical_sequences(flat_sequence, exported, tmp_path, capsys):
+    """`endosim reference` on the exported text model and on the same model written binary."""
+    model = colmap.read_model(exported)
+    binary = write_binary_model(tmp_path / "bin", list(model.cameras.values()), model.images)
+    outs = {}
+    for kind, sparse in (("txt", exported), ("bin", binary)):
+        outs[kind] = tmp_path / f"ref_{kind}"
+        assert cli.main(["reference", "--colmap", str(sparse), "--mesh", str(flat_sequence / "mesh.ply"),
+                         "--images", str(flat_sequence / "rgb"), "--out", str(outs[kind])]) == 0, capsys.readouterr().err
+    a, b = fmt.read_sequence(outs["txt"]), fmt.read_sequence(outs["bin"])
+    assert len(a) == len(b) == 16
+    np.testing.assert_array_equal(a.K, b.K)
+    np.testing.assert_array_equal(a.poses, b.poses)
+    assert (outs["txt"] / "poses.txt").read_bytes() == (outs["bin"] / "poses.txt").read_bytes()
+    for i in range(16):
+        np.testing.assert_array_equal(a.rgb(i), b.rgb(i))
+        np.testing.assert_array_equal(a.depth(i), b.depth(i))
+    ca, cb = a.meta["source"]["colmap"], b.meta["source"]["colmap"]
+    assert (ca.pop("model_files"), cb.pop("model_files")) == ("txt", "bin")
+    ca.pop("sparse_dir"), cb.pop("sparse_dir")
+    assert ca == cb
