@@ -106,11 +106,15 @@ def cmd_info(args) -> None:
 
 def _sequence_line(name: str, s: dict) -> str:
     depth = ""
-    if s.get("depth_median_mm") is not None:
+    if s.get("has_depth") is False:
+        depth = ", no depth"
+    elif s.get("depth_median_mm") is not None:
         depth = (f", depth {s['depth_min_mm']:.1f}-{s['depth_max_mm']:.1f} mm "
                  f"(median {s['depth_median_mm']:.1f})")
+    path = ("no poses" if s.get("path_length_mm") is None
+            else f"camera path {s['path_length_mm']:.0f} mm")
     return (f"{name}: {s['frames']} frames {s['width']}x{s['height']} at {s['fps']:g} fps "
-            f"({s['duration_s']:.1f} s), camera path {s['path_length_mm']:.0f} mm{depth}")
+            f"({s['duration_s']:.1f} s), {path}{depth}")
 
 
 def cmd_preview(args) -> None:
@@ -152,7 +156,11 @@ def _intrinsics(text: str) -> tuple[float, float, float, float]:
 
 def cmd_import(args) -> None:
     from endosim import format as fmt
-    if args.dataset == "c3vd":
+    if args.dataset == "frames":
+        from real.frames import import_frames
+        out = import_frames(args.src, args.out, K=args.K, size=args.size, fps=args.fps,
+                            overwrite=args.overwrite, progress=not args.quiet)
+    elif args.dataset == "c3vd":
         from real.c3vd import import_c3vd
         out = import_c3vd(args.src, args.out, intrinsics=args.intrinsics, size=args.size, fps=args.fps,
                           overwrite=args.overwrite, progress=not args.quiet)
@@ -345,7 +353,14 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--cam-pixels", choices=["corner", "centre"], default="corner", help=(
         "origin of cam.txt's cx, cy: 'corner' (default: the top-left image corner, as cx = W/2 of Unity's "
         "centred camera says; shifted by -0.5 to OpenCV) or 'centre' (already OpenCV pixels)"))
-    for q in (c3, sc):
+    fr = isub.add_parser("frames", help="a folder of real images (png/jpg, in name order) without depth or poses",
+                         description="Copy the images of SRC (natural name order) into a sequence that "
+                         "declares no depth and no poses (meta.json \"depth\": \"none\", \"poses\": \"none\"): "
+                         "for self-supervised training, info and preview.")
+    fr.add_argument("--K", required=True, type=_intrinsics, metavar="FX,FY,CX,CY", help=(
+        "pinhole K of the images in OpenCV pixels (centre of pixel (u, v) at (u, v)); frames are copied "
+        "without undistortion"))
+    for q in (c3, sc, fr):
         q.add_argument("src", metavar="SRC", help="the dataset folder (only read)")
         q.add_argument("--out", required=True, help="output sequence folder")
         q.add_argument("--size", type=_size, metavar="WxH", help="downscale (K follows, depth nearest)")

@@ -20,7 +20,8 @@ def colour_depth(depth: np.ndarray, lo: float, hi: float) -> np.ndarray:
 
 
 def contact_sheet(seq_path: str | Path, output: str | Path, frames: int = 6) -> Path:
-    """Write a PNG with `frames` evenly spaced frames, each row: RGB | depth, labelled."""
+    """Write a PNG with `frames` evenly spaced frames, each row: RGB | depth, labelled. A sequence
+    without depth maps (meta.json "depth": "none") gets a blank depth panel marked "no depth"."""
     if frames < 1:
         raise EndosimError(f"--frames must be at least 1, got {frames}")
     seq = fmt.read_sequence(seq_path)
@@ -30,13 +31,17 @@ def contact_sheet(seq_path: str | Path, output: str | Path, frames: int = 6) -> 
     lo, hi = np.percentile(valid, [1, 99])
     rows = []
     for i, d in zip(picks, depths):
-        row = Image.fromarray(np.concatenate([seq.rgb(i), colour_depth(d, lo, hi)], axis=1))
+        panel = colour_depth(d, lo, hi) if seq.has_depth else np.full((seq.height, seq.width, 3), 40, np.uint8)
+        row = Image.fromarray(np.concatenate([seq.rgb(i), panel], axis=1))
+        if not seq.has_depth:
+            ImageDraw.Draw(row).text((seq.width + 4, seq.height // 2 - 5), "no depth", fill=(255, 255, 255))
         ImageDraw.Draw(row).text((4, 2), f"frame {i}  t={seq.timestamps[i]:.2f} s", fill=(255, 255, 255))
         rows.append(np.asarray(row))
     sheet = Image.fromarray(np.concatenate(rows, axis=0))
     legend = Image.new("RGB", (sheet.width, 18), (0, 0, 0))
-    ImageDraw.Draw(legend).text((4, 3), f"{seq.path.name}: depth colour map {lo:.0f} mm (red) "
-                                         f"to {hi:.0f} mm (blue), black = no surface", fill=(255, 255, 255))
+    caption = (f"{seq.path.name}: depth colour map {lo:.0f} mm (red) to {hi:.0f} mm (blue), black = no surface"
+               if seq.has_depth else f"{seq.path.name}: no depth (meta.json declares none)")
+    ImageDraw.Draw(legend).text((4, 3), caption, fill=(255, 255, 255))
     out = Image.new("RGB", (sheet.width, sheet.height + legend.height))
     out.paste(sheet, (0, 0))
     out.paste(legend, (0, sheet.height))
