@@ -81,9 +81,13 @@ def load_depth(seq, i: int, size: tuple[int, int]) -> torch.Tensor:
 
 
 def median_depth(paths: list[Path], frames_per_sequence: int = 5) -> float:
-    """Median valid depth (mm) over a few evenly spaced frames of each sequence."""
+    """Median valid depth (mm) over a few evenly spaced frames of each sequence with depth maps;
+    1.0 when none has any (frames without ground truth: self-supervised depth is up to scale)."""
     values = []
-    for p in paths:
+    with_depth = [p for p in paths if fmt.read_sequence(p).has_depth]
+    if paths and not with_depth:
+        return 1.0
+    for p in with_depth:
         seq = fmt.read_sequence(p)
         for i in np.unique(np.linspace(0, len(seq) - 1, min(len(seq), frames_per_sequence)).astype(int)):
             d = seq.depth(int(i))
@@ -92,6 +96,23 @@ def median_depth(paths: list[Path], frames_per_sequence: int = 5) -> float:
     if values.size == 0:
         raise EndosimError(f"no valid depth in {', '.join(map(str, paths))}")
     return float(np.median(values))
+
+
+# Methods whose loss uses the reference depth and poses (train.losses); "self" needs neither.
+NEEDS_GROUND_TRUTH = ("direct", "generalized")
+
+
+def require_ground_truth(method: str, paths: list[str | Path]) -> None:
+    """Refuse, in one line naming the sequence, direct or generalized training on a sequence whose
+    meta.json declares no depth or no poses (endosim import frames)."""
+    if method not in NEEDS_GROUND_TRUTH:
+        return
+    for p in sequence_folders(paths):
+        seq = fmt.read_sequence(p)
+        missing = [what for what, has in (("depth", seq.has_depth), ("poses", seq.has_poses)) if not has]
+        if missing:
+            raise EndosimError(f"{p}: has no ground-truth {' or '.join(missing)} (meta.json declares none); "
+                               f"--method {method} needs both, --method self needs neither")
 
 
 def sequence_folders(paths: list[str | Path]) -> list[Path]:

@@ -24,7 +24,7 @@ import torch
 from endosim import EndosimError
 from endosim import format as fmt
 from endosim.progress import progress_bar
-from train.data import TripletDataset
+from train.data import TripletDataset, require_ground_truth
 from train.losses import METHODS, LossWeights, method_loss
 from train.networks import DepthPoseModel, load_pretrained
 
@@ -144,6 +144,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
         raise EndosimError(f"{out}: holds a training run already; pass --resume or choose another --out")
 
     torch.manual_seed(cfg.seed)
+    require_ground_truth(cfg.method, list(cfg.data))
     dataset = TripletDataset(list(cfg.data), size=(cfg.width, cfg.height), channels=cfg.channels,
                              depth_scale=state["depth_scale"] if state else None,
                              augment=cfg.augment, seed=cfg.seed, stride=cfg.stride)
