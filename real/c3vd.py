@@ -34,6 +34,21 @@ What the dataset's own code establishes (github.com/DurrLab/C3VD):
   mm beside depths of 0-100 mm).
 - Calibration: the published omnidirectional parameters of the CF-HQ190L at 1350 x 1080
   (python/exampleDataLoader.py, the same for every registered video) are the default below.
+- Principal point: (678.5448, 542.9759), the example loader's, not the calibration values
+  file's (679.5448, 543.9759, from cfhq190l_omnidirectional_params.zip on the dataset's page),
+  which is exactly +1 on both axes. Evidence: the renderer that made the depth maps casts the ray
+  of pixel (ix, iy) at its integer launch index, ``uvp = px - intrinsics.center`` with ``px =
+  optixGetLaunchIndex()`` (render/Render.cu, pixel2Ray); ``center`` is cx, cy as given
+  (render/Intrinsics.h), read unchanged from the working folder's config.ini
+  (RenderingModule.cpp, loadParams). So the renderer's centre is in 0-based pixel indices, the
+  OpenCV convention, and so is the example loader's, which builds its rays the same way from
+  ``np.meshgrid(np.arange(width), ...)`` (python/exampleDataLoader.py). The values file comes from
+  Scaramuzza's MATLAB toolbox, whose image coordinates put the top-left pixel's centre at (1, 1):
+  +1 is that 1-based origin, and 678.5448 is the same point 0-based. Not verified: the config.ini
+  of the registered videos is not in the repository, and no C3VD frames are at hand to run
+  real.consistency.depth_consistency on imports with both centres (a synthetic fixture would
+  only give back the centre it was rendered with). The importer is unchanged; docs/real-data.md
+  says how to run that check on real data.
 
 Two ways to get a pinhole sequence, both written down in meta.json's "source":
 

@@ -619,3 +619,11 @@ def test_depth_consistency_is_zero_for_a_flat_wall_and_grows_with_a_wrong_focal_
     good = depth_consistency(tmp_path / "t", [(0, 1)])
     bad = depth_consistency(tmp_path / "t", [(0, 1)], K=[[45.0, 0, 31.5], [0, 45.0, 23.5], [0, 0, 1]])
     assert good < 1e-3 and bad > 0.1, (good, bad)
+
+
+def test_c3vd_centre_is_the_loaders_0_based_value():
+    """The importer keeps exampleDataLoader.py's centre, the calibration values file's (MATLAB,
+    1-based) minus 1 on both axes: Render.cu casts pixel (ix, iy) at its integer index (0-based)."""
+    values_file_cx, values_file_cy = 679.544839263292, 543.975887548343   # cfhq190l_omnidirectional_params
+    assert C3VD_CALIBRATION.cx == pytest.approx(values_file_cx - 1, abs=1e-9)
+    assert C3VD_CALIBRATION.cy == pytest.approx(values_file_cy - 1, abs=1e-9)
