@@ -105,10 +105,12 @@ def cmd_info(args) -> None:
         print(f"  K: fx={K[0][0]:.3f} fy={K[1][1]:.3f} cx={K[0][2]:.2f} cy={K[1][2]:.2f}; "
               f"mesh.ply: {'yes' if summary['has_mesh'] else 'no'}")
         folders = [Path(args.path)]
-    # how the camera moves, pooled over every sequence (endosim/motion.py says how)
-    stats = motion_statistics([fmt.read_poses(f / fmt.POSES_FILE)[1] for f in folders])
-    for line in format_statistics(stats):
-        print("  " + line)
+    # how the camera moves, pooled over every sequence with poses (endosim/motion.py says how)
+    posed = [f for f in folders if not fmt.declares_no_poses(fmt.read_meta(f))]
+    if posed:
+        stats = motion_statistics([fmt.read_poses(f / fmt.POSES_FILE)[1] for f in posed])
+        for line in format_statistics(stats):
+            print("  " + line)
 
 
 def _sequence_line(name: str, s: dict) -> str:
