@@ -188,7 +188,7 @@ def cmd_train(args) -> None:
     cfg = make_config(args.method, args.data, args.preset, epochs=args.epochs, weights=_weights(args.weight),
                       batch_size=args.batch_size, lr=args.lr, channels=args.channels,
                       seed=args.seed, stride=args.stride, pretrained=args.pretrained,
-                      steps_per_epoch=args.steps_per_epoch,
+                      steps_per_epoch=args.steps_per_epoch, light=args.light,
                       **({"width": args.size[0], "height": args.size[1]} if args.size else {}))
     t0 = time.perf_counter()
     summary = train(cfg, args.out, resume=args.resume, device=args.device, progress=not args.quiet)
@@ -275,6 +275,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--pretrained", metavar="FILE", help="local torchvision ResNet-18 state_dict")
     t.add_argument("--weight", action="append", metavar="NAME=VALUE",
                    help="change a loss constant: alpha, smoothness (lambda), gamma, psi, zeta, theta")
+    t.add_argument("--light", choices=["off", "known", "learned"],
+                   help="light-aware photometric terms (docs/light.md): off (default, the paper), "
+                   "known (the spotlight in the data's meta.json), learned (fit its profile)")
     t.add_argument("--seed", type=int)
     t.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:1 ...")
     t.add_argument("--quiet", action="store_true", help="no progress bar")

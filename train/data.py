@@ -12,9 +12,11 @@ pixel centres and is 0 wherever one of the four source pixels is invalid or the 
 more than 5% (a depth edge, where interpolation would invent a surface).
 
 Augmentation is photometric only (brightness, contrast, gamma), drawn once per triplet and
-applied to all three frames alike, so photometric constancy between the frames still holds.
-Geometric augmentation is left out: a flip is not a rigid motion and would break the poses, and
-crops would have to move K.
+applied to all three frames alike. It changes only what the networks see (aug_prev, aug_target,
+aug_next); the losses compare the clean frames under prev, target, next, as monodepth2 does, so
+the loss at the ground truth does not depend on the augmentation, and the light model
+(train.lighting) gets the camera's own values. Geometric augmentation is left out: a flip is
+not a rigid motion and would break the poses, and crops would have to move K.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import torch.nn.functional as F
 from endosim import EndosimError
 from endosim import format as fmt
 from endosim.lens import resize_intrinsics
+from train.lighting import SpotLight
 
 CHANNELS = ("red", "gray", "rgb")
 
@@ -106,15 +109,19 @@ def sequence_folders(paths: list[str | Path]) -> list[Path]:
 class TripletDataset(torch.utils.data.Dataset):
     """Every (t-k, t, t+k) of the given sequences (k = stride, default 1) as a dict of tensors:
 
-    target, prev, next (C, H, W) float32 in [0, 1]; K (3, 3); depth (1, H, W) of the target in
-    units of depth_scale mm (0 = invalid); T_prev_t, T_next_t (4, 4) reference transforms that
-    map target-frame points into each source frame (translation in depth_scale units);
-    sequence, frame (ints) to find the triplet again.
+    target, prev, next (C, H, W) float32 in [0, 1], the frames as stored (never augmented);
+    with augment on also aug_target, aug_prev, aug_next, the augmented frames the networks see;
+    K (3, 3); depth (1, H, W) of the target in units of depth_scale mm (0 = invalid);
+    T_prev_t, T_next_t (4, 4) reference transforms that map target-frame points into each
+    source frame (translation in depth_scale units); sequence, frame (ints) to find the triplet
+    again. With light=True also light_cutoff, light_beam_width (float32 scalars, radians): the
+    spotlight of the item's sequence from its meta.json "light" (train.lighting.SpotLight);
+    every sequence must then be spotlit.
     """
 
     def __init__(self, paths: list[str | Path], size: tuple[int, int] | None = None,
                  channels: str = "red", depth_scale: float | None = None, augment: bool = False,
-                 seed: int = 0, stride: int = 1):
+                 seed: int = 0, stride: int = 1, light: bool = False):
         select_channels(torch.zeros(3, 1, 1), channels)            # validates the name
         self.paths = sequence_folders(paths)
         self.sequences = [fmt.read_sequence(p) for p in self.paths]
@@ -132,6 +139,14 @@ class TripletDataset(torch.utils.data.Dataset):
             raise EndosimError(f"no triplets: every sequence needs at least {2 * stride + 1} frames "
                                f"({', '.join(map(str, self.paths))})")
         self._epoch = 0
+        self.lights = None
+        if light:
+            self.lights = []
+            for p, seq in zip(self.paths, self.sequences):
+                try:
+                    self.lights.append(SpotLight.from_meta(seq.meta.get("light"), allow_flat=False))
+                except EndosimError as e:
+                    raise EndosimError(f"{p}: cannot use the known light: {e}") from None
 
     def set_epoch(self, epoch: int) -> None:
         """Reseed the augmentation per epoch (call from the training loop)."""
@@ -144,11 +159,16 @@ class TripletDataset(torch.utils.data.Dataset):
         k, t = self.items[index]
         seq = self.sequences[k]
         frames = [load_image(seq, i, self.channels, self.size) for i in (t - self.stride, t, t + self.stride)]
+        item = {"prev": frames[0], "target": frames[1], "next": frames[2]}
         if self.augment:
             rng = np.random.default_rng([self.seed, self._epoch, index])
             gain, contrast, gamma = rng.uniform(0.8, 1.2), rng.uniform(0.8, 1.2), rng.uniform(0.8, 1.2)
             mean = frames[1].mean()
-            frames = [(((f - mean) * contrast + mean) * gain).clamp(0, 1) ** gamma for f in frames]
+            aug = [(((f - mean) * contrast + mean) * gain).clamp(0, 1) ** gamma for f in frames]
+            item.update(aug_prev=aug[0], aug_target=aug[1], aug_next=aug[2])
+        if self.lights is not None:
+            item["light_cutoff"] = torch.tensor(self.lights[k].cutoff, dtype=torch.float32)
+            item["light_beam_width"] = torch.tensor(self.lights[k].beam_width, dtype=torch.float32)
         depth = load_depth(seq, t, self.size)
         K = resize_intrinsics(seq.K, (seq.width, seq.height), self.size)
         P = seq.poses
@@ -157,7 +177,7 @@ class TripletDataset(torch.utils.data.Dataset):
             T = np.linalg.inv(P[s]) @ P[t]            # T_s_t: target points -> source frame
             T[:3, 3] /= self.depth_scale
             return torch.from_numpy(T).float()
-        return {"prev": frames[0], "target": frames[1], "next": frames[2],
+        return {**item,
                 "K": torch.from_numpy(K).float(), "depth": depth / self.depth_scale,
                 "T_prev_t": relative(t - self.stride), "T_next_t": relative(t + self.stride),
                 "sequence": k, "frame": t}

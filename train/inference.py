@@ -24,7 +24,7 @@ def load_checkpoint(path: str | Path, device: str = "cpu"):
         cfg = config_from_dict(state["config"])
     except Exception as e:   # noqa: BLE001  (any unreadable file gets the same one-line error)
         raise EndosimError(f"{path}: not an endosim checkpoint ({type(e).__name__}: {e})") from None
-    model = DepthPoseModel(cfg.channels, cfg.scales).to(device)
+    model = DepthPoseModel(cfg.channels, cfg.scales, learned_light=cfg.light == "learned").to(device)
     model.load_state_dict(state["model"])
     return model.eval(), cfg, float(state["depth_scale"])
 

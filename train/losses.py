@@ -16,11 +16,12 @@ import torch
 import torch.nn.functional as F
 
 from train.geometry import mat_to_pose_vec, warp
+from train.lighting import Compensation, compensate
 from train.networks import disp_to_depth
 
 __all__ = [
     "masked_mean", "ssim", "photometric_error", "min_reprojection", "automask",
-    "smoothness", "inverse_depth_loss", "pose_loss",
+    "smoothness", "inverse_depth_loss", "pose_loss", "pose_loss_parts",
     "METHODS", "LossWeights", "PhotometricTerm", "photometric_term", "method_loss",
 ]
 
@@ -207,13 +208,25 @@ def pose_loss(pred_axis_angle: torch.Tensor, pred_translation: torch.Tensor,
 
     Args:
         pred_axis_angle, ref_axis_angle: (B, 3) radians.
-        pred_translation, ref_translation: (B, 3) in the data's unit (mm).
+        pred_translation, ref_translation: (B, 3) in the data's unit: train.data hands out
+            translations in units of depth_scale (the training data's median depth, mm), not
+            mm, so zeta weighs a translation error of one median depth like 15 / 160 rad.
     Returns:
-        scalar.
+        scalar, the sum of pose_loss_parts.
     """
+    trans, rot = pose_loss_parts(pred_axis_angle, pred_translation, ref_axis_angle,
+                                 ref_translation, zeta, theta)
+    return trans + rot
+
+
+def pose_loss_parts(pred_axis_angle: torch.Tensor, pred_translation: torch.Tensor,
+                    ref_axis_angle: torch.Tensor, ref_translation: torch.Tensor,
+                    zeta: float = 15.0, theta: float = 160.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two weighted parts of pose_loss, (zeta * mean ||x^ - x||, theta * mean ||r^ - r||),
+    scalars; logged apart (pose_trans, pose_rot) so the balance the constants strike is seen."""
     dx = torch.linalg.vector_norm(pred_translation - ref_translation, dim=-1)
     dr = torch.linalg.vector_norm(pred_axis_angle - ref_axis_angle, dim=-1)
-    return (zeta * dx + theta * dr).mean()
+    return zeta * dx.mean(), theta * dr.mean()
 
 
 # --------------------------------------------------------------------------------------------
@@ -252,12 +265,20 @@ class PhotometricTerm:
 
 def photometric_term(target: torch.Tensor, sources: list[torch.Tensor], depth: torch.Tensor,
                      transforms: list[torch.Tensor], K: torch.Tensor, identity_min: torch.Tensor,
-                     alpha: float = 0.85) -> PhotometricTerm:
+                     alpha: float = 0.85, light: Compensation | None = None) -> PhotometricTerm:
     """min over sources of pe(I_t, I_s->t) warped with `depth` (B,1,H,W) and T_s_t (B,4,4),
-    masked by the automask against identity_min and by where some source is valid."""
+    masked by the automask against identity_min and by where some source is valid.
+
+    light: None compares the plain warped source (photometric constancy, the paper). A
+    Compensation relights the warped source for the co-located spotlight first
+    (train.lighting.compensate: linear light x E_t/E_s x per-pair gain, back to sRGB) and drops
+    the pixels its model cannot explain (saturated, grazing, outside the beam)."""
     errors, valid = [], []
     for src, T in zip(sources, transforms):
-        warped, ok = warp(src, depth, T, K)
+        if light is None:
+            warped, ok = warp(src, depth, T, K)
+        else:
+            warped, ok = compensate(target, src, depth, T, K, light)
         errors.append(photometric_error(target, warped, alpha))
         valid.append(ok)
     error, any_valid = min_reprojection(errors, valid)
@@ -266,7 +287,8 @@ def photometric_term(target: torch.Tensor, sources: list[torch.Tensor], depth: t
 
 def method_loss(method: str, batch: dict, disps: dict[int, torch.Tensor],
                 poses: dict[str, torch.Tensor], min_depth: float, max_depth: float,
-                weights: LossWeights = LossWeights()) -> tuple[torch.Tensor, dict[str, float]]:
+                weights: LossWeights = LossWeights(), light: Compensation | None = None
+                ) -> tuple[torch.Tensor, dict[str, float]]:
     """Total loss of one method and its terms (floats, for logging).
 
     batch: the TripletDataset dict (target, prev, next, K, depth, T_prev_t, T_next_t).
@@ -283,6 +305,11 @@ def method_loss(method: str, batch: dict, disps: dict[int, torch.Tensor],
     L_d->p warps with the predicted depth and the reference pose, so its gradient reaches only
     the depth network; L_r->p warps with the reference depth and the predicted pose, so only the
     pose network. Invalid reference depth (0) and out-of-view pixels never contribute.
+
+    light: None (the paper) or a Compensation: every photometric term (L_p, L_d->p, L_r->p)
+    then relights its warped sources (photometric_term). The images must be the un-augmented
+    frames (TripletDataset's prev/target/next), as the light model needs the camera's values.
+    The direct method logs L_pose's parts too (pose_trans + pose_rot = pose).
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got '{method}'")
@@ -305,14 +332,14 @@ def method_loss(method: str, batch: dict, disps: dict[int, torch.Tensor],
     for s in scales:
         disp = F.interpolate(disps[s], size=(H, W), mode="bilinear", align_corners=False)
         scaled_disp, depth = disp_to_depth(disp, min_depth, max_depth)
-        photo = photometric_term(target, sources, depth, pred_T, K, identity_min, w.alpha)
+        photo = photometric_term(target, sources, depth, pred_T, K, identity_min, w.alpha, light)
         add("photometric", photo.loss() / len(scales))
         if method in ("self", "generalized"):
             small = F.interpolate(target, size=disps[s].shape[-2:], mode="area") if s else target
             add("smoothness", smoothness(disp_to_depth(disps[s], min_depth, max_depth)[0], small)
                 / 2 ** s / len(scales))
         if method == "generalized":
-            d_to_p = photometric_term(target, sources, depth, ref_T, K, identity_min, w.alpha)
+            d_to_p = photometric_term(target, sources, depth, ref_T, K, identity_min, w.alpha, light)
             add("depth_to_photo", d_to_p.loss() / len(scales))
         if method == "direct":
             valid = ref_depth > 0
@@ -324,10 +351,13 @@ def method_loss(method: str, batch: dict, disps: dict[int, torch.Tensor],
     elif method == "direct":
         for pred, ref in zip(pred_T, ref_T):
             (r_hat, x_hat), (r, x) = mat_to_pose_vec(pred), mat_to_pose_vec(ref)
-            add("pose", pose_loss(r_hat, x_hat, r, x, w.zeta, w.theta))
+            trans, rot = pose_loss_parts(r_hat, x_hat, r, x, w.zeta, w.theta)
+            add("pose", trans + rot)
+            add("pose_trans", trans)
+            add("pose_rot", rot)
         total = w.psi * terms["photometric"] + w.gamma * terms["depth"] + terms["pose"]
     else:
-        r_to_p = photometric_term(target, sources, ref_depth, pred_T, K, identity_min, w.alpha)
+        r_to_p = photometric_term(target, sources, ref_depth, pred_T, K, identity_min, w.alpha, light)
         terms["ref_to_photo"] = r_to_p.loss()
         total = (terms["depth_to_photo"] + terms["ref_to_photo"] + terms["photometric"]
                  + w.smoothness * terms["smoothness"])

@@ -31,6 +31,7 @@ from torch import nn
 
 from endosim import EndosimError
 from train.data import select_channels
+from train.lighting import LearnedSpotProfile
 from train.geometry import pose_vec_to_mat
 
 # ImageNet statistics of RGB images in [0, 1] (what torchvision's pretrained weights expect).
@@ -368,23 +369,32 @@ class PoseNet(nn.Module):
 class DepthPoseModel(nn.Module):
     """The depth and pose networks together, as every method trains them.
 
-    forward(batch) with batch["prev"], ["target"], ["next"] (B, C, H, W) in [0, 1]
+    forward(batch) with batch["prev"], ["target"], ["next"] (B, C, H, W) in [0, 1] (or
+    batch["aug_prev"], ... where present: the networks see the augmented frames)
     -> (disps {s: (B, 1, H/2^s, W/2^s)} of the target, poses {"prev": T_prev_t, "next": T_next_t}
     (B, 4, 4), each mapping target-frame points into that source frame).
 
     The pose network always sees a pair in temporal order (earlier, later) and predicts
     T_later_earlier; for t-1 that is T_t_prev, inverted to T_prev_t.
+
+    learned_light: also hold a train.lighting.LearnedSpotProfile as ``light`` (``--light
+    learned``), fitted with the networks by the light-aware loss and saved in the state_dict
+    (keys light.*); forward does not use it.
     """
 
-    def __init__(self, channels: str = "red", scales=(0, 1, 2, 3)):
+    def __init__(self, channels: str = "red", scales=(0, 1, 2, 3), learned_light: bool = False):
         super().__init__()
         c = select_channels(torch.zeros(3, 1, 1), channels).shape[0]
         self.channels = channels
         self.depth = DepthNet(c, scales)
         self.pose = PoseNet(c, frames=2)
+        self.light = LearnedSpotProfile() if learned_light else None
 
     def forward(self, batch: Mapping[str, torch.Tensor]):
-        prev, target, nxt = (normalise_input(batch[k], self.channels) for k in ("prev", "target", "next"))
+        # the augmented frames when the dataset made them: augmentation is for the networks'
+        # eyes only, the losses compare the clean prev/target/next
+        prev, target, nxt = (normalise_input(batch.get("aug_" + k, batch[k]), self.channels)
+                             for k in ("prev", "target", "next"))
         disps = self.depth(target)
         T_prev_t = pose_vec_to_mat(*self.pose(prev, target), invert=True)
         T_next_t = pose_vec_to_mat(*self.pose(target, nxt))

@@ -25,9 +25,11 @@ from endosim import EndosimError
 from endosim import format as fmt
 from endosim.progress import progress_bar
 from train.data import TripletDataset
+from train.lighting import Compensation, SpotLight
 from train.losses import METHODS, LossWeights, method_loss
 from train.networks import DepthPoseModel, load_pretrained
 
+LIGHTS = ("off", "known", "learned")
 CHECKPOINT = "last.pt"
 LOG = "log.jsonl"
 
@@ -53,6 +55,12 @@ class TrainConfig:
     steps_per_epoch: int = 0       # 0 = the whole dataset each epoch
     loader_workers: int = 0
     pretrained: str | None = None
+    # Light-aware photometric terms (train.lighting, docs/light.md): "off" (the paper: plain
+    # photometric constancy), "known" (the spot profile from the data's meta.json), "learned"
+    # (a monotone profile fitted with the networks). Absent in older checkpoints: "off".
+    light: str = "off"
+    light_gain: bool = True        # per-pair least-squares gain (auto-gain drift) when light is on
+    light_lr_factor: float = 100.0  # the learned profile's lr is lr x this (few, slow parameters)
 
 
 PRESETS = {
@@ -76,6 +84,8 @@ def make_config(method: str, data: list[str], preset: str = "paper", **overrides
         raise EndosimError(f"--preset must be one of {', '.join(PRESETS)}, got '{preset}'")
     values = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
     cfg = TrainConfig(method=method, data=tuple(map(str, data)), **values)
+    if cfg.light not in LIGHTS:
+        raise EndosimError(f"--light must be one of {', '.join(LIGHTS)}, got '{cfg.light}'")
     if cfg.width % 32 or cfg.height % 32:
         raise EndosimError(f"image size {cfg.width}x{cfg.height} must be divisible by 32")
     return cfg
@@ -146,13 +156,18 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
     torch.manual_seed(cfg.seed)
     dataset = TripletDataset(list(cfg.data), size=(cfg.width, cfg.height), channels=cfg.channels,
                              depth_scale=state["depth_scale"] if state else None,
-                             augment=cfg.augment, seed=cfg.seed, stride=cfg.stride)
-    model = DepthPoseModel(cfg.channels, cfg.scales)
+                             augment=cfg.augment, seed=cfg.seed, stride=cfg.stride,
+                             light=cfg.light == "known")
+    model = DepthPoseModel(cfg.channels, cfg.scales, learned_light=cfg.light == "learned")
     if cfg.pretrained and not state:
         load_pretrained(model.depth.encoder, cfg.pretrained, frames=1)
         load_pretrained(model.pose.encoder, cfg.pretrained, frames=2)
     model.to(dev)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    nets = [p for name, p in model.named_parameters() if not name.startswith("light.")]
+    groups = [{"params": nets}]
+    if model.light is not None:
+        groups.append({"params": list(model.light.parameters()), "lr": cfg.lr * cfg.light_lr_factor})
+    optimizer = torch.optim.Adam(groups, lr=cfg.lr)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_epoch, gamma=0.1)
     start_epoch, step = 0, 0
     if state:
@@ -180,7 +195,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
                 batch = _to(torch.utils.data.default_collate([dataset[i] for i in indices]), dev)
                 disps, poses = net(batch)
                 loss, terms = method_loss(cfg.method, batch, disps, poses, cfg.min_depth,
-                                          cfg.max_depth, cfg.weights)
+                                          cfg.max_depth, cfg.weights, _compensation(cfg, batch, model))
                 bad = [k for k, v in terms.items() if not math.isfinite(v)]
                 if bad or not torch.isfinite(loss):
                     raise NonFiniteLoss(f"non-finite loss at step {step} (epoch {epoch + 1}) in term(s) "
@@ -232,6 +247,14 @@ def _epoch_batches(dataset, cfg: TrainConfig, epoch: int, rank: int, world: int)
     if n == 0:
         raise EndosimError(f"{len(dataset)} triplets are fewer than one batch of {cfg.batch_size} per process")
     return [mine[i * cfg.batch_size:(i + 1) * cfg.batch_size].tolist() for i in range(n)]
+
+
+def _compensation(cfg: TrainConfig, batch: dict, model: DepthPoseModel) -> Compensation | None:
+    """The light model of this batch's photometric terms (None: light off)."""
+    if cfg.light == "off":
+        return None
+    light = SpotLight.from_batch(batch) if cfg.light == "known" else model.light
+    return Compensation(light, gain=cfg.light_gain)
 
 
 def _to(batch: dict, dev: torch.device) -> dict:
