@@ -178,8 +178,8 @@ class LearnedSpotProfile(nn.Module):
     constant beyond. The knot values are ``S_0 = 1`` (normalised on the axis: the loss sees
     only ratios S_t / S_s, so the scale is not observable) and
     ``S_k = exp(-sum_{i<k} softplus(p_i))``: positive, non-increasing, any shape. Initialised
-    flat: p_i = init_logit gives S(max_angle) = exp(-bins * softplus(init_logit)) ~ 0.98 at the
-    default; Adam's steps do not scale with softplus's small slope there, so it still moves.
+    flat: p_i = init_logit gives S(max_angle) = exp(-bins * softplus(init_logit)) ~ 0.96 at the
+    defaults; Adam's steps do not scale with softplus's small slope there, so it still moves.
 
     The default 5-degree knots follow a beam edge anywhere to within 5 % (Mitsuba's kink at the
     beam width lies between two knots). Parameters: ``logits`` (bins,), in the state_dict.
