@@ -4,7 +4,12 @@ For each scene: render a short sequence, warp frame t+1 into t with the stored d
 and print the mean absolute error (intensities in [0, 1]) over valid, unoccluded pixels, at the
 true pose and with 1 mm / 1 degree errors.
 
-    .venv/bin/python benchmarks/gt_consistency.py [--frames 12] [--seed 3]
+Then the light model's gate (docs/light.md): on the fast spotlit test scene of
+tests/light_scene.py, the true-depth-and-pose warp error at gaps 1, 2, 4 frames flat-lit,
+spotlit, and spotlit relit by train.lighting (torch, train.geometry.warp); and on a specular
+version of that scene, the relit error with and without the saturation mask.
+
+    .venv/bin/python benchmarks/gt_consistency.py [--frames 12] [--seed 3] [--light-only]
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from warp_numpy import rotation, translation, warp  # noqa: E402
+from light_scene import gt_warp_errors, render_light_scene  # noqa: E402
 
 from endosim import config, format as fmt  # noqa: E402
 from sim.generate import generate_sequence  # noqa: E402
@@ -38,7 +44,43 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=12)
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--light-only", action="store_true", help="only the light model's tables")
     args = ap.parse_args()
+    if not args.light_only:
+        consistency(args)
+    light_gate(args)
+
+
+def light_gate(args) -> None:
+    from train.lighting import Compensation, SpotLight
+    with tempfile.TemporaryDirectory() as tmp:
+        spot = fmt.read_sequence(render_light_scene(Path(tmp) / "spot", "spot", seed=args.seed, frames=13))
+        flat = fmt.read_sequence(render_light_scene(Path(tmp) / "flat", "flat", seed=args.seed, frames=13))
+        steps = np.linalg.norm(np.diff(spot.poses[:, :3, 3], axis=0), axis=1)
+        print(f"\nlight model gate: tests/light_scene.py, {spot.width}x{spot.height}, {len(spot)} frames, "
+              f"mean step {steps.mean():.2f} mm; mean |warped - target| at the true depth and pose")
+        light = SpotLight.from_meta(spot.meta["light"])
+        rows = {"flat-lit": ("flat", Compensation(light)), "spotlit": ("spot", Compensation(light)),
+                "spotlit modelled": ("modelled", Compensation(light)),
+                "  without S": ("modelled", Compensation(SpotLight(1.5, 1.5))),
+                "  without gain": ("modelled", Compensation(light, gain=False))}
+        gaps = (1, 2, 4)
+        print(f"{'':20s}" + "".join(f"{'gap ' + str(g):>10s}" for g in gaps))
+        for name, (key, comp) in rows.items():
+            print(f"{name:20s}" + "".join(f"{gt_warp_errors(spot, flat, g, comp)[key]:10.4f}" for g in gaps))
+
+        spec = fmt.read_sequence(render_light_scene(Path(tmp) / "spec", "spot", specular=0.2,
+                                                    seed=args.seed, frames=13))
+        sat = np.mean([(np.array(spec.rgb(i)).max(axis=2) >= 250).mean() for i in range(len(spec))])
+        print(f"\nspecular 0.2 (roughness {spec.meta['source']['config']['render']['roughness']}), "
+              f"{100 * sat:.2f} % of pixels saturated: spotlit modelled")
+        print(f"{'':20s}" + "".join(f"{'gap ' + str(g):>10s}" for g in gaps))
+        for name, comp in (("saturation mask", Compensation(light)),
+                           ("no saturation mask", Compensation(light, saturation=2.0))):
+            print(f"{name:20s}" + "".join(f"{gt_warp_errors(spec, flat, g, comp)['modelled']:10.4f}" for g in gaps))
+
+
+def consistency(args) -> None:
     cases = {"true pose": None, "1 mm (x)": translation([1, 0, 0]), "1 mm (z)": translation([0, 0, 1]),
              "1 deg (yaw)": rotation([0, 1, 0], 1.0), "1 deg (roll)": rotation([0, 0, 1], 1.0)}
     with tempfile.TemporaryDirectory() as tmp:

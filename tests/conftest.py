@@ -41,3 +41,13 @@ def tiny_seq(tmp_path_factory):
     out = tmp_path_factory.mktemp("tiny") / "seq"
     generate_sequence(small_config("stomach_flat", 64, 64, spp=2), 2, out, 10, progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def light_sequences(tmp_path_factory):
+    """The light gate's scene (tests/light_scene.py), spotlit and flat-lit: same stomach, path
+    and texture, 13 frames at 128 x 96. Returns (spot folder, flat folder)."""
+    from light_scene import render_light_scene
+    root = tmp_path_factory.mktemp("light")
+    return (render_light_scene(root / "spot", "spot", frames=13),
+            render_light_scene(root / "flat", "flat", frames=13))

@@ -109,13 +109,13 @@ def test_stride_spaces_the_sources(flat_sequence):
 def test_augmentation_is_the_same_for_the_three_frames(flat_sequence):
     plain = TripletDataset([flat_sequence], channels="red")[3]
     aug = TripletDataset([flat_sequence], channels="red", augment=True, seed=5)[3]
-    assert not torch.allclose(plain["target"], aug["target"])
+    assert not torch.allclose(plain["target"], aug["aug_target"])
     # one monotone intensity map for all frames: pixels equal in plain are equal in aug
-    a, b = plain["target"].flatten(), aug["target"].flatten()
+    a, b = plain["target"].flatten(), aug["aug_target"].flatten()
     order = torch.argsort(a)
     assert (torch.diff(b[order]) >= -1e-6).all()
     # the next frame goes through the same map: its pixels fall on the target's curve
-    a2, b2 = plain["next"].flatten(), aug["next"].flatten()
+    a2, b2 = plain["next"].flatten(), aug["aug_next"].flatten()
     curve = np.interp(a2.numpy(), a[order].numpy(), b[order].numpy())
     assert np.abs(curve - b2.numpy()).max() < 0.02
 
@@ -136,3 +136,46 @@ def test_too_short_sequence_is_refused(tmp_path, flat_sequence):
         TripletDataset([short])
     with pytest.raises(EndosimError, match="17 frames"):
         TripletDataset([flat_sequence], stride=8)
+
+
+def test_augmentation_only_changes_what_the_networks_see(flat_sequence):
+    """The losses read the clean frames (monodepth2): with augment on, prev/target/next are the
+    stored frames, the augmented ones come under aug_*, and the loss at the ground truth does
+    not change; the model's forward sees the augmented frames."""
+    from train.losses import method_loss
+    from train.networks import DepthPoseModel
+    plain_ds = TripletDataset([flat_sequence], channels="red", stride=4)
+    aug_ds = TripletDataset([flat_sequence], channels="red", stride=4, augment=True, seed=5)
+    assert "aug_target" not in plain_ds[0]
+    items = [0, 2]
+    plain = torch.utils.data.default_collate([plain_ds[i] for i in items])
+    aug = torch.utils.data.default_collate([aug_ds[i] for i in items])
+    for k in ("prev", "target", "next"):
+        assert torch.equal(plain[k], aug[k])
+        assert not torch.allclose(aug[k], aug["aug_" + k])
+    seq = aug_ds.sequences[0]
+    np.testing.assert_allclose(aug["target"][0].permute(1, 2, 0).numpy(), seq.rgb(4)[..., :1] / 255.0, atol=1e-7)
+    d = plain["depth"].clamp(min=0.1, max=10.0)
+    disps = {0: (1 / d - 0.1) / (10.0 - 0.1)}
+    poses = {"prev": plain["T_prev_t"], "next": plain["T_next_t"]}
+    for method in ("self", "generalized"):
+        assert method_loss(method, aug, disps, poses, 0.1, 10.0)[1] == method_loss(method, plain, disps, poses, 0.1, 10.0)[1]
+    # the networks see the augmented frames
+    torch.manual_seed(0)
+    model = DepthPoseModel("red", scales=(0,)).eval()
+    with torch.no_grad():
+        d_aug = model(aug)[0][0]
+        d_plain = model(plain)[0][0]
+        d_swapped = model({**aug, "target": aug["aug_target"], "prev": aug["aug_prev"], "next": aug["aug_next"]})[0][0]
+    assert not torch.allclose(d_aug, d_plain) and torch.allclose(d_aug, d_swapped)
+
+
+def test_light_items_carry_the_sequences_spot(light_sequences, flat_sequence):
+    import math
+    from endosim import EndosimError
+    item = TripletDataset([light_sequences[0]], channels="red", light=True)[0]
+    assert float(item["light_cutoff"]) == pytest.approx(math.radians(70.0))
+    assert float(item["light_beam_width"]) == pytest.approx(math.radians(45.0))
+    assert "light_cutoff" not in TripletDataset([light_sequences[0]], channels="red")[0]
+    with pytest.raises(EndosimError, match="flat-lit"):
+        TripletDataset([flat_sequence], channels="red", light=True)

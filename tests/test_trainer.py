@@ -116,6 +116,50 @@ def test_bad_settings_are_clear_errors(tiny_seq):
         make_config("supervised", [str(tiny_seq)], "smoke")
 
 
+def test_light_settings(tiny_seq, tmp_path, capsys):
+    assert make_config("self", [str(tiny_seq)], "smoke").light == "off"
+    with pytest.raises(EndosimError, match="--light"):
+        make_config("self", [str(tiny_seq)], "smoke", light="on")
+    with pytest.raises(EndosimError, match="flat-lit"):
+        train(make_config("self", [str(tiny_seq)], "smoke", light="known"), tmp_path / "r", progress=False)
+    from endosim.cli import main
+    code = main(["train", "--method", "self", "--data", str(tiny_seq), "--out", str(tmp_path / "c"),
+                 "--preset", "smoke", "--quiet", "--light", "known"])
+    assert code == 1 and "flat-lit" in capsys.readouterr().err
+    # a checkpoint written before the light fields existed still loads, with light off
+    d = trainer.config_to_dict(make_config("self", [str(tiny_seq)], "smoke"))
+    for key in ("light", "light_gain", "light_lr_factor"):
+        del d[key]
+    assert trainer.config_from_dict(d).light == "off"
+
+
+@pytest.mark.parametrize("method,light", [("self", "known"), ("generalized", "learned")])
+def test_light_aware_runs_train_and_resume(light_sequences, tmp_path, method, light):
+    """make_config(method, data, preset, light=...) trains on spotlit data; the learned profile
+    is in the checkpoint and comes back on resume and in inference."""
+    from train.inference import load_checkpoint
+    cfg = make_config(method, [str(light_sequences[0])], "smoke", light=light)
+    summary = train(cfg, tmp_path / "run", progress=False)
+    assert summary["steps"] == 4 and all(torch.isfinite(torch.tensor(v)) for v in summary["terms"].values())
+    state = torch.load(tmp_path / "run" / trainer.CHECKPOINT, weights_only=False)
+    assert state["config"]["light"] == light
+    assert ("light.logits" in state["model"]) == (light == "learned")
+    if light == "learned":
+        # 4 steps at lr x light_lr_factor moved the profile off its flat start
+        assert not torch.allclose(state["model"]["light.logits"], torch.full((16,), -6.0))
+        model, _, _ = load_checkpoint(tmp_path / "run" / trainer.CHECKPOINT)
+        assert torch.equal(model.light.logits.detach(), state["model"]["light.logits"])
+        train(make_config(method, [str(light_sequences[0])], "smoke", light=light, epochs=2),
+              tmp_path / "run", resume=True, progress=False)
+
+
+def test_direct_logs_the_two_parts_of_the_pose_loss(tiny_seq, tmp_path):
+    train(make_config("direct", [str(tiny_seq)], "smoke"), tmp_path / "run", progress=False)
+    first = rows(tmp_path / "run")[0]
+    assert first["pose_trans"] > 0 and first["pose_rot"] > 0
+    assert first["pose"] == pytest.approx(first["pose_trans"] + first["pose_rot"], rel=1e-5)
+
+
 def test_cli_train_smoke(tiny_seq, tmp_path, capsys):
     from endosim.cli import main
     code = main(["train", "--method", "self", "--data", str(tiny_seq), "--out", str(tmp_path / "r"),
