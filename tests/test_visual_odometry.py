@@ -84,12 +84,13 @@ def test_follows_a_rendered_sequence(flat_sequence):
     ape = pose_ape(result.poses, seq.poses)
     path = np.linalg.norm(np.diff(seq.poses[:, :3, 3], axis=0), axis=1).sum()
     assert ape["trans_mean"] < 0.1 * path
-    # frame-to-frame rotations: well within the true per-frame rotation (an inverted step would
-    # be off by twice it). Two frames 0.3 mm apart leave rotation and translation entangled,
-    # so the error per step is about a tenth of a degree (0.09 against 0.55 measured).
+    # frame-to-frame rotations: far closer than an inverted step (off by twice the true turn).
+    # Two frames a fraction of a mm apart leave rotation and translation entangled, so the error
+    # per step is about a tenth of a degree (0.08-0.09 measured, whatever the true turn).
     est, ref = relative_from_absolute(result.poses), relative_from_absolute(seq.poses)
     error = _angles(np.swapaxes(ref[:, :3, :3], 1, 2) @ est[:, :3, :3])
-    assert error.mean() < 0.3 * _angles(ref[:, :3, :3]).mean()
+    inverted = _angles(np.swapaxes(ref[:, :3, :3], 1, 2) @ np.swapaxes(ref[:, :3, :3], 1, 2))
+    assert error.mean() < 0.5 * inverted.mean() and error.mean() < 0.15
 
 
 def _angles(R):
