@@ -27,9 +27,19 @@ def depth_metrics(pred, ref, scaling: str = "sequence") -> dict:
     ref = np.asarray(ref, dtype=np.float64)
     if pred.shape != ref.shape:
         raise ValueError(f"pred {pred.shape} and ref {ref.shape} differ in shape")
+    rel, ratio, _, factors = _depth_errors(pred, ref, scaling)
+    return {"a1": float(np.mean(ratio < 1.25)), "a2": float(np.mean(ratio < 1.25 ** 2)),
+            "a3": float(np.mean(ratio < 1.25 ** 3)), "rel_mean": float(rel.mean()),
+            "rel_max": float(rel.max()), "rel_median": float(np.median(rel)),
+            "scale": float(np.median(factors)), "scaling": scaling}
+
+
+def _depth_errors(pred: np.ndarray, ref: np.ndarray, scaling: str):
+    """Per valid pixel, in frame order: (rel, ratio, frame index, scale factors) after scaling."""
     valid = (ref > 0) & np.isfinite(pred) & (pred > 0)
     if not valid.any():
         raise ValueError("no valid pixel (reference depth > 0 and positive prediction)")
+    frame_of = np.nonzero(valid)[0]
     if scaling == "sequence":
         p, r = pred[valid], ref[valid]
         factors = np.array([np.sum(r * p) / np.sum(p * p)])
@@ -41,10 +51,54 @@ def depth_metrics(pred, ref, scaling: str = "sequence") -> dict:
         r = np.concatenate([ref[i][valid[i]] for i in frames])
     rel = np.abs(scaled - r) / r
     ratio = np.maximum(r / scaled, scaled / r)
-    return {"a1": float(np.mean(ratio < 1.25)), "a2": float(np.mean(ratio < 1.25 ** 2)),
-            "a3": float(np.mean(ratio < 1.25 ** 3)), "rel_mean": float(rel.mean()),
-            "rel_max": float(rel.max()), "rel_median": float(np.median(rel)),
-            "scale": float(np.median(factors)), "scaling": scaling}
+    return rel, ratio, frame_of, factors
+
+
+# Relative-error histogram of depth_groups: 50 log-spaced bins per decade from 1e-5 to 1e2, plus
+# one bin below and one above. A median read from it (pooled_rel_median) is interpolated inside
+# one bin, so it is within a factor 10^(1/50) = 1.047 of the exact one (in practice far closer).
+REL_BINS_PER_DECADE = 50
+REL_EDGES = np.logspace(-5, 2, 7 * REL_BINS_PER_DECADE + 1)
+
+
+def depth_groups(pred, ref, scaling: str = "sequence", group: int = 150) -> list[dict]:
+    """Additive per-block counts of depth_metrics, the blocks being groups of `group` frames
+    (split_groups), with the same scaling as depth_metrics over the whole sequence.
+
+    pred, ref: (N, H, W). Returns per group: frames [start, stop), valid (pixels), a1 a2 a3
+    (pixels within 1.25^k), rel_sum, rel_max (nan without valid pixels) and rel_hist (counts
+    over [0, REL_EDGES[0]), the REL_EDGES bins, [REL_EDGES[-1], inf))."""
+    pred = np.asarray(pred, dtype=np.float64)
+    ref = np.asarray(ref, dtype=np.float64)
+    rel, ratio, frame_of, _ = _depth_errors(pred, ref, scaling)
+    bins = np.searchsorted(REL_EDGES, rel, side="right")   # 0 below the first edge
+    out = []
+    for g in split_groups(len(pred), group):
+        sel = (frame_of >= g.start) & (frame_of < g.stop)
+        r = rel[sel]
+        out.append({"frames": [g.start, g.stop], "valid": int(sel.sum()),
+                    **{f"a{k}": int(np.sum(ratio[sel] < 1.25 ** k)) for k in (1, 2, 3)},
+                    "rel_sum": float(r.sum()), "rel_max": float(r.max()) if r.size else float("nan"),
+                    "rel_hist": np.bincount(bins[sel], minlength=len(REL_EDGES) + 1).tolist()})
+    return out
+
+
+def pooled_rel_median(hist) -> float:
+    """Median relative error from a summed rel_hist (see REL_EDGES), interpolated linearly in
+    log(rel) inside the bin that holds it; nan for an empty histogram."""
+    hist = np.asarray(hist, dtype=np.float64)
+    n = hist.sum()
+    if n == 0:
+        return float("nan")
+    cum = np.cumsum(hist)
+    k = int(np.searchsorted(cum, n / 2))                  # bin holding the middle
+    if k == 0:
+        return float(REL_EDGES[0])
+    if k > len(REL_EDGES) - 1:
+        return float(REL_EDGES[-1])
+    lo, hi = np.log(REL_EDGES[k - 1]), np.log(REL_EDGES[k])
+    frac = (n / 2 - (cum[k - 1] - hist[k])) / hist[k]
+    return float(np.exp(lo + frac * (hi - lo)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -225,7 +279,8 @@ def pose_ape(pred, ref, group: int = 150, min_group: int = 3) -> dict:
     trans_max trans_median (||trans(E)||_2, mm) pooled over all frames of all groups, plus
     frames (N), groups (count), group_sizes (frames per group), short_group (None, or
     {"frames": length, "merged": bool} when the last `N % group` frames form no full group),
-    degenerate_groups (count aligned by the minimal-rotation fallback) and scales (per group)."""
+    degenerate_groups (count aligned by the minimal-rotation fallback), scales (per group) and
+    rot_errors, trans_errors (per frame, for pooling over sequences and block bootstraps)."""
     pred = _check_poses(pred, "pred")
     ref = _check_poses(ref, "ref")
     if pred.shape != ref.shape:
@@ -254,4 +309,5 @@ def pose_ape(pred, ref, group: int = 150, min_group: int = 3) -> dict:
             "rot_median": float(np.median(rot_err)), "trans_mean": float(trans_err.mean()),
             "trans_max": float(trans_err.max()), "trans_median": float(np.median(trans_err)),
             "frames": n, "groups": len(groups), "group_sizes": [len(g) for g in groups],
-            "short_group": short, "degenerate_groups": int(degenerate), "scales": scales}
+            "short_group": short, "degenerate_groups": int(degenerate), "scales": scales,
+            "rot_errors": rot_err.tolist(), "trans_errors": trans_err.tolist()}
