@@ -29,9 +29,23 @@ def test_evaluate_writes_metrics_tables_and_figures(run, tiny_seq, tmp_path):
     assert set(("a1", "a2", "a3", "rel_mean", "rel_max", "rel_median")) <= set(depth)
     assert set(("rot_mean", "rot_max", "rot_median", "trans_mean", "trans_max", "trans_median")) <= set(pose)
     assert pose["frames"] == 10 and pose["groups"] == 2
+    assert len(pose["rot_errors"]) == len(pose["trans_errors"]) == 10
+    assert np.mean(pose["rot_errors"]) == pytest.approx(pose["rot_mean"])
+    groups = saved["sequences"][name]["depth_groups"]
+    assert [g["frames"] for g in groups] == [[0, 5], [5, 10]]
+    valid = sum(g["valid"] for g in groups)
+    assert sum(g["a1"] for g in groups) / valid == pytest.approx(depth["a1"])
+    assert sum(g["rel_sum"] for g in groups) / valid == pytest.approx(depth["rel_mean"])
+    assert sum(sum(g["rel_hist"]) for g in groups) == valid
+    diag = saved["sequences"][name]["pose_diagnostics"]
+    for key in ("identity_pair_mm", "identity_pair_deg", "true_step_mm", "reversal_mm", "reversal_deg"):
+        assert diag[key] is None or diag[key] >= 0, key
+    assert set(diag["corr"]) == {"rot_x", "rot_y", "rot_z", "trans_x", "trans_y", "trans_z"}
+    assert set(diag["stride_slope"]) == {"trans", "rot"} and diag["pairs"] == 9
     assert results["inference_fps"] > 0
     md = (tmp_path / "ev" / "metrics.md").read_text()
     assert "Table I" in md and "Table II" in md and "**" not in md      # one method: nothing to rank
+    assert "## Pose diagnostics" in md and "| generalized | " + name + " |" in md
     for f in (f"depth_{name}.png", f"trajectory_{name}.png"):
         assert (tmp_path / "ev" / f).stat().st_size > 2000
     cloud = trimesh.load(tmp_path / "ev" / f"cloud_{name}_ref.ply")
@@ -71,6 +85,20 @@ def test_tables_mark_the_best_value_per_column():
     bad = [line for line in md.splitlines() if line.startswith("| bad")]
     assert "**0.9000**" in good[0] and "**0.1000**" in good[1]       # a1 higher, rot lower wins
     assert "**0.5000**" not in bad[0] and "**0.3000**" not in bad[1]
+    assert "\u2020" not in md                                  # no mean-motion row: nothing to compare
+
+
+def test_tables_show_spread_over_seeds_and_mark_rows_that_lose_to_mean_motion():
+    pose = {k: 1.0 for k in ("rot_max", "rot_median", "trans_max", "trans_median")}
+    runs = {"direct": {"sequences": {"s": {"pose": {**pose, "rot_mean": [0.5, 0.01], "trans_mean": [2.0, 0.1]}}}},
+            "mean motion": {"sequences": {"s": {"pose": {**pose, "rot_mean": 0.6, "trans_mean": 1.5}}}}}
+    md = tables_markdown(runs)
+    row = next(line for line in md.splitlines() if line.startswith("| direct"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2] == "**0.5000 \u00b1 0.0100**"                # beats mean motion in rotation: no mark
+    assert cells[5] == "2.0000 \u00b1 0.1000 \u2020"               # loses in translation: marked
+    assert "\u2020 does not beat `mean motion`" in md
+    assert "\u2020" not in next(line for line in md.splitlines() if line.startswith("| mean motion"))
 
 
 def test_cli_eval(run, tiny_seq, tmp_path, capsys):

@@ -3,13 +3,16 @@
 evaluate(ckpt, [seq, ...], out) writes out/metrics.json, out/metrics.md (Tables I and II
 layout), out/depth_<seq>.png (input | reference | prediction | error, like Fig. 4),
 out/trajectory_<seq>.png (one 150-frame group, like Fig. 6) and out/cloud_<seq>_{pred,ref}.ply
-(one frame as a coloured point cloud, like Fig. 5), and measures the inference rate.
+(one frame as a coloured point cloud, like Fig. 5), and measures the inference rate. Per
+sequence metrics.json also holds what pooling over sequences and the block bootstrap need
+(depth_groups, the pose's per-frame errors) and the pose_diagnostics (train.diagnostics).
 evaluate_vo(...) scores the classical visual-odometry baseline the same way.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
@@ -17,15 +20,57 @@ import numpy as np
 import torch
 
 from endosim import format as fmt
+from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME
 from train.data import load_image, resize_intrinsics, sequence_folders
+from train.diagnostics import flatten, pose_diagnostics
 from train.geometry import pose_vec_to_mat
 from train.inference import load_checkpoint, predict_depths
-from train.metrics import depth_metrics, pose_ape
+from train.metrics import depth_groups, depth_metrics, pose_ape
 from train.networks import normalise_input
 
 DEPTH_KEYS = ("a1", "a2", "a3", "rel_mean", "rel_max", "rel_median")
 POSE_KEYS = ("rot_mean", "rot_max", "rot_median", "trans_mean", "trans_max", "trans_median")
 VO_NAME = "VO (OpenCV)"
+# Rows that learn nothing from images; every other row of Table II is checked against mean motion.
+NOT_LEARNED = (VO_NAME, IDENTITY_NAME, MEAN_MOTION_NAME)
+DAGGER = "\u2020"
+
+
+def json_text(obj) -> str:
+    """JSON with nan and inf written as null (json.dumps would write NaN, which is not JSON)."""
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+    return json.dumps(clean(obj), indent=2)
+
+
+def network_predictor(model, cfg, depth_scale: float, seq, batch: int = 8):
+    """predict(i, j) -> (K, 4, 4) T_j_i in mm for frame index arrays i, j (K,): the pose
+    network shown (i, j), run in batches (the predictor of train.diagnostics)."""
+    size = (cfg.width, cfg.height)
+    frames: dict[int, torch.Tensor] = {}
+
+    def frame(k: int) -> torch.Tensor:
+        if k not in frames:
+            frames[k] = normalise_input(load_image(seq, k, cfg.channels, size)[None], cfg.channels)
+        return frames[k]
+
+    @torch.no_grad()
+    def predict(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        out = []
+        for start in range(0, len(i), batch):
+            a = torch.cat([frame(int(k)) for k in i[start:start + batch]])
+            b = torch.cat([frame(int(k)) for k in j[start:start + batch]])
+            out.append(pose_vec_to_mat(*model.pose(a, b)).double().numpy())   # T_b_a
+        T = np.concatenate(out) if out else np.zeros((0, 4, 4))
+        T[:, :3, 3] *= depth_scale                       # normalised unit -> mm
+        return T
+    return predict
 
 
 @torch.no_grad()
@@ -82,7 +127,10 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
         traj = predict_trajectory(model, cfg, depth_scale, path, stride=s)
         pose_group = max(3, group // s)
         pose = {**pose_ape(traj, seq.poses[::s], group=pose_group), "stride": s}
-        entry = {"frames": len(seq), "depth": depth_metrics(pred, ref, scaling), "pose": pose}
+        entry = {"frames": len(seq), "depth": depth_metrics(pred, ref, scaling),
+                 "depth_groups": depth_groups(pred, ref, scaling, group), "pose": pose,
+                 "pose_diagnostics": pose_diagnostics(network_predictor(model, cfg, depth_scale, seq),
+                                                      seq.poses, stride=s)}
         results["sequences"][name] = entry
         depth_figure(seq, cfg, pred, ref, entry["depth"]["scale"], out / f"depth_{name}.png")
         trajectory_figure(traj, seq.poses[::s], pose_group, out / f"trajectory_{name}.png", s)
@@ -94,9 +142,9 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
         write_point_cloud(out / f"cloud_{name}_ref.ply", ref[i], K, img)
     results["inference_fps"] = inference_rate(model, cfg)
     with fmt.atomic_path(out / "metrics.json") as tmp:
-        tmp.write_text(json.dumps(results, indent=2))
+        tmp.write_text(json_text(results))
     with fmt.atomic_path(out / "metrics.md") as tmp:
-        tmp.write_text(tables_markdown({cfg.method: results}))
+        tmp.write_text(tables_markdown({cfg.method: results}) + "\n" + diagnostics_markdown({cfg.method: results}))
     return results
 
 
@@ -116,17 +164,36 @@ def evaluate_vo(data: list[str | Path], out: str | Path, group: int = 150) -> di
         results["sequences"][path.name] = {"frames": len(seq), "pose": pose}
         trajectory_figure(vo.poses, seq.poses, group, out / f"trajectory_{path.name}.png")
     with fmt.atomic_path(out / "metrics.json") as tmp:
-        tmp.write_text(json.dumps(results, indent=2))
+        tmp.write_text(json_text(results))
     with fmt.atomic_path(out / "metrics.md") as tmp:
         tmp.write_text(tables_markdown({VO_NAME: results}))
     return results
+
+
+def _value(v):
+    """A table value: a float, None (not computable) or [mean, std] over seeds -> (mean, std)."""
+    if isinstance(v, (list, tuple)):
+        return (None if v[0] is None else float(v[0])), (None if v[1] is None else float(v[1]))
+    return (None if v is None or (isinstance(v, float) and not math.isfinite(v)) else float(v)), None
+
+
+def _cell(v, digits: int = 4) -> str:
+    mean, std = _value(v)
+    if mean is None or not math.isfinite(mean):
+        return "-"
+    return f"{mean:.{digits}f}" + ("" if std is None or not math.isfinite(std) else f" \u00b1 {std:.{digits}f}")
 
 
 def tables_markdown(runs: dict[str, dict]) -> str:
     """Tables I (depth) and II (pose) in the paper's layout: one row per method and data set;
     with several methods, the best value per column among the methods on the same data is in
     bold (highest accuracy, lowest error). A run without depth (the VO baseline) has no row in
-    Table I; Table II gets a `tracked` column when a run reports one."""
+    Table I; Table II gets a `tracked` column when a run reports one. A value may be a float or
+    [mean, std] over seeds (written "mean \u00b1 std", ranked by the mean). Where a `mean motion`
+    row exists, a learned row's trans_mean or rot_mean that does not beat it on the same data
+    gets a \u2020."""
+    marked = []
+
     def table(kind: str, keys: tuple[str, ...], higher_is_better: set[str]) -> str:
         rows = [(m, s, r["sequences"][s][kind]) for m, r in runs.items() for s in r["sequences"]
                 if kind in r["sequences"][s]]
@@ -135,19 +202,68 @@ def tables_markdown(runs: dict[str, dict]) -> str:
         lines = ["| method | data | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
         for m, s, v in sorted(rows, key=lambda row: row[1]):
             rivals = [w for _, s2, w in rows if s2 == s]
+            floor = next((w for m2, s2, w in rows if m2 == MEAN_MOTION_NAME and s2 == s), None)
             cells = []
             for k in keys:
-                if k not in v:
+                mean = _value(v[k])[0] if k in v else None
+                if mean is None:
                     cells.append("-")
                     continue
                 pick = max if k in higher_is_better else min
-                best = len(rivals) > 1 and k != "tracked" and v[k] == pick(w[k] for w in rivals if k in w)
-                cells.append(f"**{v[k]:.4f}**" if best else f"{v[k]:.4f}")
+                means = [_value(w[k])[0] for w in rivals if k in w]
+                best = len(rivals) > 1 and k != "tracked" and mean == pick(x for x in means if x is not None)
+                text = f"**{_cell(v[k])}**" if best else _cell(v[k])
+                if (kind == "pose" and k in ("trans_mean", "rot_mean") and floor is not None
+                        and m not in NOT_LEARNED and k in floor and mean >= _value(floor[k])[0]):
+                    text += " " + DAGGER
+                    marked.append(m)
+                cells.append(text)
             lines.append(f"| {m} | {s} | " + " | ".join(cells) + " |")
         return "\n".join(lines)
-    return ("## Table I: depth (scaled per sequence)\n\n" + table("depth", DEPTH_KEYS, {"a1", "a2", "a3"})
+    depth = table("depth", DEPTH_KEYS, {"a1", "a2", "a3"})
+    pose = table("pose", POSE_KEYS, set())
+    legend = (f"\n\n{DAGGER} does not beat `{MEAN_MOTION_NAME}` (the training data's mean step, applied "
+              "at every step) on the same data in this column." if marked else "")
+    return ("## Table I: depth (scaled per sequence)\n\n" + depth
             + "\n\n## Table II: pose (groups of 150 frames, Umeyama Sim(3); rotation ||R - I||_F, "
-            "translation mm)\n\n" + table("pose", POSE_KEYS, set()) + "\n")
+            "translation mm)\n\n" + pose + legend + "\n")
+
+
+DIAGNOSTIC_COLUMNS = (("step mm", "true_step_mm"), ("step \u00b0", "true_step_deg"),
+                      ("(a, a) mm", "identity_pair_mm"), ("(a, a) \u00b0", "identity_pair_deg"),
+                      ("reversal mm", "reversal_mm"), ("reversal \u00b0", "reversal_deg"),
+                      ("corr rot x/y/z", ("corr_rot_x", "corr_rot_y", "corr_rot_z")),
+                      ("corr trans x/y/z", ("corr_trans_x", "corr_trans_y", "corr_trans_z")),
+                      ("slope trans", "stride_slope_trans"), ("slope rot", "stride_slope_rot"))
+
+
+def diagnostics_markdown(runs: dict[str, dict]) -> str:
+    """The pose diagnostics (train.diagnostics) as a table, one row per method and data set
+    holding `pose_diagnostics` (nested as evaluate writes it, or flat; values may be [mean,
+    std], of which the mean is shown); "-" where a value could not be computed."""
+    rows = [(m, s, flatten(r["sequences"][s]["pose_diagnostics"])) for m, r in runs.items()
+            for s in r["sequences"] if "pose_diagnostics" in r["sequences"][s]]
+    if not rows:
+        return ""
+    lines = ["## Pose diagnostics: does the network measure motion or remember it?", "",
+             "Pairs at the training stride unless said otherwise. `step`: the true motion of one "
+             "step; `(a, a)`: the motion predicted for a frame paired with itself (0 if it measures); "
+             "`reversal`: prediction for (b, a) against the inverse of that for (a, b) (0 if "
+             "consistent); `corr`: Pearson correlation of predicted and true rotation (axis-angle) "
+             "and translation per axis (1 if it measures; - where the prediction does not vary); "
+             "`slope`: predicted against true motion magnitude for pairs 1, 2 and 3 strides apart, "
+             "least squares with intercept (1 if it measures, 0 if it predicts one motion for all).",
+             "", "| method | data | " + " | ".join(c for c, _ in DIAGNOSTIC_COLUMNS) + " |",
+             "|---|---|" + "---|" * len(DIAGNOSTIC_COLUMNS)]
+    for m, s, d in sorted(rows, key=lambda row: row[1]):
+        cells = []
+        for _, key in DIAGNOSTIC_COLUMNS:
+            if isinstance(key, tuple):
+                cells.append("/".join(_cell(_value(d.get(k))[0], 2) for k in key))
+            else:
+                cells.append(_cell(_value(d.get(key))[0], 3))
+        lines.append(f"| {m} | {s} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def depth_figure(seq, cfg, pred: np.ndarray, ref: np.ndarray, s: float, png: Path, rows: int = 4) -> None:
