@@ -210,7 +210,9 @@ def cmd_eval(args) -> None:
 
 def cmd_ablate(args) -> None:
     from train.ablate import ablate
-    path = ablate(args.out, args.preset, seed=args.seed, progress=not args.quiet,
+    if args.seeds < 1:
+        raise EndosimError(f"--seeds must be at least 1, got {args.seeds}")
+    path = ablate(args.out, args.preset, seed=args.seed, seeds=args.seeds, progress=not args.quiet,
                   train_data=args.train, test_data=args.test)
     print(f"wrote {path}")
 
@@ -292,6 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--out", required=True)
     a.add_argument("--preset", default="small", choices=["paper", "small", "smoke"])
     a.add_argument("--seed", type=int, default=0)
+    a.add_argument("--seeds", type=int, default=1, help="train every method this many times, with "
+                   "seeds --seed, --seed+1, ...; tables give mean ± std, verdicts bootstrap over them")
     a.add_argument("--train", metavar="DIR", nargs="+", help="train on these sequence or dataset "
                    "folders instead of rendering the paper's subjects (needs --test)")
     a.add_argument("--test", metavar="DIR", nargs="+", help="test sets (each a sequence or dataset)")

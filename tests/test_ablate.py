@@ -1,41 +1,81 @@
-"""endosim ablate --preset smoke: renders, trains the three methods, evaluates, writes the
-tables; a second run reuses every finished step."""
+"""endosim ablate --preset smoke: renders, trains the three methods (twice, two seeds),
+evaluates, writes the tables, baselines, diagnostics and verdicts; a second run reuses every
+finished step."""
 
 from __future__ import annotations
 
+import json
+
+import pytest
+
 from endosim.cli import main
+from train.ablate import ablate
+
+VERDICT_ENDINGS = ("holds", "reversed", "not resolved")
 
 
-def test_smoke_ablation_writes_both_tables_and_reuses_finished_steps(tmp_path, capsys):
+def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_verdicts(tmp_path):
     out = tmp_path / "abl"
-    assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet"]) == 0
+    assert main(["ablate", "--out", str(out), "--preset", "smoke", "--seeds", "2", "--quiet"]) == 0
     text = (out / "ablation.md").read_text()
-    for table in ("Table I", "Table II"):
+    for table in ("Table I", "Table II", "## Pose diagnostics", "## Verdicts"):
         assert table in text
+    table1, rest = text.split("## Table II")
+    table2, rest = rest.split("## Pose diagnostics")
+    diagnostics, verdicts = rest.split("## Verdicts")
     rows = [line for line in text.splitlines() if line.startswith("| generalized |")]
-    assert len(rows) == 6                                   # subject_1, subject_2, train x 2 tables
-    assert "**" in text and "versions: endosim" in text
-    assert sum(line.startswith("| VO (OpenCV) |") for line in text.splitlines()) == 3   # Table II only
-    ckpts = {m: (out / "runs" / m / "last.pt").stat().st_mtime_ns for m in ("self", "direct", "generalized")}
-    assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet"]) == 0
-    assert {m: (out / "runs" / m / "last.pt").stat().st_mtime_ns for m in ckpts} == ckpts
-    assert "all cached" in (out / "ablation.md").read_text()
+    assert len(rows) == 9                                   # subject_1, subject_2, train x 3 tables
+    assert all("\u00b1" in line for line in table1.splitlines() if line.startswith("| direct |"))
+    assert "**" in text and "versions: endosim" in text and "seeds 0-1" in text
+    for baseline in ("VO (OpenCV)", "identity", "mean motion"):
+        assert sum(line.startswith(f"| {baseline} |") for line in table2.splitlines()) == 3
+        assert f"| {baseline} |" not in table1
+    assert "| self | subject_1 |" in diagnostics
+    lines = [line for line in verdicts.split("## Figures")[0].splitlines() if line.startswith("- ")]
+    assert len(lines) >= 4 and all(line.endswith(VERDICT_ENDINGS) for line in lines)
+    assert sum(line.endswith(VERDICT_ENDINGS) for line in lines) >= 4
+    # each seed is its own run, trained with its own seed
+    ckpts = {(m, k): out / "runs" / m / f"seed_{k}" / "last.pt" for m in ("self", "direct", "generalized")
+             for k in (0, 1)}
+    import torch
+    assert all(torch.load(p, weights_only=False)["seed"] == k for (m, k), p in ckpts.items())
+    saved = json.loads((out / "eval" / "direct" / "seed_1" / "subject_1" / "metrics.json").read_text())
+    entry = saved["sequences"]["subject_1"]
+    assert {"depth_groups", "pose_diagnostics"} <= set(entry) and "rot_errors" in entry["pose"]
+    stamps = {key: p.stat().st_mtime_ns for key, p in ckpts.items()}
+    assert main(["ablate", "--out", str(out), "--preset", "smoke", "--seeds", "2", "--quiet"]) == 0
+    assert {key: p.stat().st_mtime_ns for key, p in ckpts.items()} == stamps
+    again = (out / "ablation.md").read_text()
+    assert "all cached" in again
+    assert again.split("## Verdicts")[1].split("## Figures")[0] == verdicts.split("## Figures")[0]
+
+
+def test_seeds_must_be_positive_and_variants_known(tmp_path, capsys):
+    assert main(["ablate", "--out", str(tmp_path / "x"), "--preset", "smoke", "--seeds", "0", "--quiet"]) == 1
+    assert "--seeds must be at least 1, got 0" in capsys.readouterr().err
+    with pytest.raises(Exception, match="unknown variant 'nope'"):
+        ablate(tmp_path / "y", "smoke", variants=["nope"], progress=False)
 
 
 def test_any_train_and_test_sets(tmp_path, tiny_seq, flat_sequence):
     """--train/--test: one row per test set and one for the training data, the VO baseline in
-    Table II only; a second --train into the same --out is refused, not silently mixed."""
+    Table II only; a subset of the variants skips the claims it lacks; a second --train into
+    the same --out is refused, not silently mixed."""
     out = tmp_path / "s2s"
-    assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet",
-                 "--train", str(tiny_seq), "--test", str(tiny_seq), str(flat_sequence)]) == 0
+    ablate(out, "smoke", variants=["direct", "generalized"], progress=False,
+           train_data=[tiny_seq], test_data=[tiny_seq, flat_sequence])
     text = (out / "ablation.md").read_text()
     table1, table2 = text.split("## Table II")
     for label in (str(tiny_seq), str(flat_sequence), "train (1 sequence)"):
         assert f"| generalized | {label} |" in table1 and f"| generalized | {label} |" in table2
         assert f"| VO (OpenCV) | {label} |" in table2
+    assert "| self |" not in text
     assert "VO (OpenCV)" not in table1.split("Table I")[1].split("## Figures")[0]
     assert "tracked |" in table2
     vo_row = next(line for line in table2.splitlines() if line.startswith(f"| VO (OpenCV) | {flat_sequence} |"))
     assert float(vo_row.rstrip(" |").split("|")[-1]) == 1.0         # clean render: every step tracked
+    verdicts = text.split("## Verdicts")[1].split("## Figures")[0]
+    assert "direct is best on the training subjects in depth a1: skipped, no `self` row" in verdicts
+    assert sum(line.endswith(VERDICT_ENDINGS) for line in verdicts.splitlines()) == 3
     assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet",
                  "--train", str(flat_sequence), "--test", str(tiny_seq)]) == 1

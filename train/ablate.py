@@ -1,6 +1,9 @@
-"""The paper's ablation in one command: render the six subjects if missing, train every method,
-evaluate each on Subject 1, Subject 2 and the training subjects, write ablation.md; or the same
-on any data in the format (--train DIR --test DIR ...), e.g. sim-to-real.
+"""The paper's ablation in one command: render the six subjects if missing, train every variant
+(VARIANTS: a row label -> TrainConfig overrides) once per seed, evaluate each on Subject 1,
+Subject 2 and the training subjects, add the trivial and VO pose baselines, write ablation.md
+with Tables I and II (mean ± std over seeds of metrics pooled over each test set's pixels
+and frames), the pose diagnostics and the verdicts on the paper's claims; or the same on any
+data in the format (--train DIR --test DIR ...), e.g. sim-to-real.
 
 Every step is skipped when its output is complete, so re-running continues where a stop left
 off: the dataset renders only missing frames, a training run resumes from its last.pt, an
@@ -16,21 +19,27 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 import endosim
 from endosim import EndosimError
 from endosim import format as fmt
+from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME, evaluate_baselines
 from train.data import sequence_folders
-from train.evaluate import VO_NAME, evaluate, evaluate_vo, tables_markdown
-from train.losses import METHODS
+from train.evaluate import VO_NAME, diagnostics_markdown, evaluate, evaluate_vo, tables_markdown
+from train.pooling import pool
 from train.trainer import CHECKPOINT, make_config, train
+from train.verdicts import CLAIMS, verdict_lines
 
 TRAIN_SUBJECTS = (3, 4, 5, 6)        # the paper's split
 TEST_SUBJECTS = (1, 2)
 # Dataset per preset: frames per subject and render size (the trainer resizes to its own).
 DATASETS = {"paper": dict(frames=2000, size=(288, 256)), "small": dict(frames=300, size=(192, 128)),
             "smoke": dict(frames=12, size=(64, 64))}
+# The ablation's rows: label -> TrainConfig overrides (method plus anything else).
+VARIANTS = {"self": dict(method="self"), "direct": dict(method="direct"),
+            "generalized": dict(method="generalized")}
 
 
 def render_subjects(out: Path, preset: str, seed: int, progress: bool) -> Path:
@@ -68,17 +77,27 @@ def _slug(label: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", label).strip("_") or "data"
 
 
-def ablate(out: str | Path, preset: str = "small", seed: int = 0, methods=METHODS,
+def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None, seeds: int = 1,
            progress: bool = True, train_data: list[str | Path] | None = None,
            test_data: list[str | Path] | None = None) -> Path:
-    """Train every method, evaluate it on every test set and on its training data, add the VO
-    baseline to Table II, write out/ablation.md.
+    """Train every variant with seeds seed, seed+1, ..., seed+seeds-1 (each run in
+    out/runs/<variant>/seed_<k>), evaluate it on every test set and on its training data, add
+    the identity, mean-motion and VO baselines to Table II, write out/ablation.md.
 
+    variants: a subset of VARIANTS' labels, or a {label: overrides} dict (default: VARIANTS).
     Without train_data: the paper's protocol on rendered subjects (3-6 train, 1 and 2 test).
     With train_data (sequence or dataset folders, all trained on together) and test_data (one or
-    more; each is one test set, its sequences' metrics averaged): any data in the format,
-    simulated or real."""
+    more; each is one test set, its sequences pooled): any data in the format, simulated or real."""
     out = Path(out)
+    if seeds < 1:
+        raise EndosimError(f"--seeds must be at least 1, got {seeds}")
+    if variants is None:
+        variants = VARIANTS
+    elif not isinstance(variants, dict):
+        unknown = [v for v in variants if v not in VARIANTS]
+        if unknown:
+            raise EndosimError(f"unknown variant '{unknown[0]}' (one of {', '.join(VARIANTS)})")
+        variants = {v: VARIANTS[v] for v in variants}
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if train_data is None:
@@ -87,9 +106,9 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, methods=METHOD
         data = render_subjects(out, preset, seed, progress)
         train_dirs = [data / f"subject_{k}" for k in TRAIN_SUBJECTS]
         test_sets = {f"subject_{k}": [data / f"subject_{k}"] for k in TEST_SUBJECTS}
-        test_sets["train (3-6)"] = train_dirs
+        train_label = "train (3-6)"
         split = ("Train on subjects 3-6, test on subjects 1 and 2 (the paper's split); the "
-                 "`train (3-6)` row is the mean over the training subjects.")
+                 "`train (3-6)` row pools the training subjects' pixels and frames.")
     else:
         if not test_data:
             raise EndosimError("--train needs at least one --test data set")
@@ -97,28 +116,47 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, methods=METHOD
         names = " ".join(map(str, train_data))
         test_sets = {str(t): sequence_folders([t]) for t in test_data}
         count = f"{len(train_dirs)} sequence" + ("s" if len(train_dirs) > 1 else "")
-        test_sets[f"train ({count})"] = train_dirs
-        split = (f"Train on `{names}` ({count}); each test set's row is the "
-                 "mean over its sequences; the `train (...)` row is the training data itself.")
-    runs, timings = {}, {}
-    for method in methods:
-        cfg = make_config(method, [str(d) for d in train_dirs], preset, seed=seed)
-        run = out / "runs" / method
-        if not _trained(run, cfg):
-            t = time.perf_counter()
-            train(cfg, run, resume=(run / CHECKPOINT).is_file(), progress=progress)
-            timings[method] = time.perf_counter() - t
-        runs[method] = _evaluated(out / "eval" / method, test_sets,
-                                  lambda seqs, ev: evaluate(run / CHECKPOINT, seqs, ev))
-    runs[VO_NAME] = _evaluated(out / "eval" / "vo", test_sets, evaluate_vo)
-    text = _report(runs, preset, seed, timings, time.perf_counter() - t0, split, list(test_sets)[0])
+        train_label = f"train ({count})"
+        split = (f"Train on `{names}` ({count}); each test set's row pools its sequences' pixels "
+                 "and frames; the `train (...)` row is the training data itself.")
+    test_sets[train_label] = train_dirs
+    evals, timings, stride = {}, {}, None
+    for label, overrides in variants.items():
+        evals[label] = []
+        for k in range(seed, seed + seeds):
+            settings = dict(overrides)
+            cfg = make_config(settings.pop("method"), [str(d) for d in train_dirs], preset, seed=k, **settings)
+            stride = stride or cfg.stride
+            run = out / "runs" / _slug(label) / f"seed_{k}"
+            if not _trained(run, cfg):
+                t = time.perf_counter()
+                train(cfg, run, resume=(run / CHECKPOINT).is_file(), progress=progress)
+                timings[f"{label} seed {k}"] = time.perf_counter() - t
+            evals[label].append(_evaluated(out / "eval" / _slug(label) / f"seed_{k}", test_sets,
+                                           lambda seqs, ev, run=run: evaluate(run / CHECKPOINT, seqs, ev)))
+    for name in (IDENTITY_NAME, MEAN_MOTION_NAME):
+        evals[name] = [{}]
+    for label, seqs in test_sets.items():
+        folder = out / "eval" / "baselines" / _slug(label)
+        saved = {n: folder / n.replace(" ", "_") / "metrics.json" for n in (IDENTITY_NAME, MEAN_MOTION_NAME)}
+        if all(p.is_file() for p in saved.values()):
+            results = {n: json.loads(p.read_text()) for n, p in saved.items()}
+        else:
+            results = evaluate_baselines(train_dirs, seqs, folder, stride=stride or 1)
+        for n, r in results.items():
+            evals[n][0][label] = list(r["sequences"].values())
+    evals[VO_NAME] = [_evaluated(out / "eval" / "vo", test_sets, evaluate_vo)]
+    runs = {label: {"sequences": _rows(per_seed)} for label, per_seed in evals.items()}
+    learned = {label: evals[label] for label in variants}
+    text = _report(runs, learned, preset, seed, seeds, timings, time.perf_counter() - t0, split,
+                   list(test_sets)[0], train_label, variants)
     fmt.atomic_write_bytes(out / "ablation.md", text.encode())
     return out / "ablation.md"
 
 
-def _evaluated(folder: Path, test_sets: dict, evaluate_one) -> dict:
-    """{"sequences": {label: mean metrics}} over the test sets; each set is evaluated into
-    folder/<label>/ once, and read back from its metrics.json when re-run."""
+def _evaluated(folder: Path, test_sets: dict, evaluate_one) -> dict[str, list[dict]]:
+    """{test set label: [per-sequence entries]}; each set is evaluated into folder/<label>/
+    once, and read back from its metrics.json when re-run."""
     rows = {}
     for label, seqs in test_sets.items():
         ev = folder / _slug(label)
@@ -126,33 +164,58 @@ def _evaluated(folder: Path, test_sets: dict, evaluate_one) -> dict:
             result = json.loads((ev / "metrics.json").read_text())
         else:
             result = evaluate_one(seqs, ev)
-        rows[label] = _mean(list(result["sequences"].values()))
-    return {"sequences": rows}
+        rows[label] = list(result["sequences"].values())
+    return rows
 
 
-def _mean(entries: list[dict]) -> dict:
-    """The mean of each numeric metric over sequences, per kind (depth, pose) they all have."""
-    kinds = [k for k in ("depth", "pose") if all(k in e for e in entries)]
-    return {kind: {k: sum(e[kind][k] for e in entries) / len(entries)
-                   for k, v in entries[0][kind].items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
-            for kind in kinds}
+def _rows(per_seed: list[dict[str, list[dict]]]) -> dict[str, dict]:
+    """{test set: {kind: {metric: value}}}: each seed's metrics pooled over the set's sequences
+    (train.pooling), then over seeds a float (one seed) or [mean, std] (std with ddof 1)."""
+    out = {}
+    for label in per_seed[0]:
+        pooled = [pool(seed[label]) for seed in per_seed]
+        out[label] = {kind: {k: _spread([p[kind][k] for p in pooled]) for k in pooled[0][kind]
+                             if k != "frames"}
+                      for kind in pooled[0]}
+    return out
 
 
-def _report(runs: dict, preset: str, seed: int, timings: dict, seconds: float, split: str,
-            first_set: str) -> str:
+def _spread(values: list) -> float | list:
+    xs = np.array([np.nan if v is None else v for v in values], dtype=float)
+    if len(xs) == 1:
+        return float(xs[0])
+    ok = xs[np.isfinite(xs)]
+    return [float(ok.mean()) if ok.size else float("nan"),
+            float(ok.std(ddof=1)) if ok.size > 1 else float("nan")]
+
+
+def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timings: dict,
+            seconds: float, split: str, first_set: str, train_label: str, variants: dict) -> str:
     from importlib.metadata import version   # not `import mitsuba`: train never imports it
     versions = (f"endosim {endosim.__version__}, python {platform.python_version()}, torch "
                 f"{torch.__version__}, mitsuba {version('mitsuba')}, opencv {version('opencv-python-headless')}")
-    lines = [f"# Ablation: preset `{preset}`, seed {seed}", "", split,
-             f"Best value per column among the methods on the same data in bold. `{VO_NAME}` is the "
-             "classical monocular visual-odometry baseline (no depth); `tracked` is the fraction of "
-             "frame-to-frame steps it could estimate.", "", tables_markdown(runs), "## Figures", ""]
+    seed_text = f"seed {seed}" if seeds == 1 else f"seeds {seed}-{seed + seeds - 1}"
+    lines = [f"# Ablation: preset `{preset}`, {seed_text}", "", split,
+             f"Best value per column among the methods on the same data in bold"
+             + ("" if seeds == 1 else f"; learned rows are mean \u00b1 std (ddof 1) over {seeds} seeds, "
+                "each seed's metrics pooled over the set's pixels and frames") + ". "
+             f"`{VO_NAME}` is the classical monocular visual-odometry baseline (no depth); `tracked` "
+             f"is the fraction of frame-to-frame steps it could estimate. `{IDENTITY_NAME}` predicts no "
+             f"motion, `{MEAN_MOTION_NAME}` the training data's mean step at the training stride, at "
+             "every step (each group starting at its reference pose); they learn nothing from images.",
+             "", tables_markdown(runs), diagnostics_markdown({m: runs[m] for m in learned}),
+             "## Verdicts", "",
+             "Paired differences (> 0 supports the claim) with 95 % bootstrap intervals: seeds "
+             "resampled in pairs by seed index, 150-frame blocks resampled alike for both rows; "
+             f"`train` is the `{train_label}` row, `unseen` every other test set pooled; a1 is "
+             "pooled over pixels, rot_mean over frames.", ""]
+    lines += verdict_lines(learned, train_label, CLAIMS)
+    lines += ["", "## Figures", ""]
     first = _slug(first_set)
-    for m in runs:
-        if m == VO_NAME:
-            lines.append(f"- {m}: `eval/vo/{first}/trajectory_<sequence>.png`")
-        else:
-            lines.append(f"- {m}: `eval/{m}/{first}/` (depth grid, trajectory and point clouds per sequence)")
+    for m in variants:
+        lines.append(f"- {m}: `eval/{_slug(m)}/seed_{seed}/{first}/` (depth grid, trajectory and point "
+                     "clouds per sequence)")
+    lines.append(f"- {VO_NAME}: `eval/vo/{first}/trajectory_<sequence>.png`")
     lines += ["", "## How this was made", "", f"- command: `{' '.join(sys.argv)}`",
               f"- versions: {versions}",
               "- training time this run (s): "

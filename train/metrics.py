@@ -97,7 +97,7 @@ def pooled_rel_median(hist) -> float:
     if k > len(REL_EDGES) - 1:
         return float(REL_EDGES[-1])
     lo, hi = np.log(REL_EDGES[k - 1]), np.log(REL_EDGES[k])
-    frac = (n / 2 - (cum[k - 1] - hist[k])) / hist[k]
+    frac = (n / 2 - (cum[k] - hist[k])) / hist[k]           # share of the bin below the middle
     return float(np.exp(lo + frac * (hi - lo)))
 
 

@@ -1,0 +1,85 @@
+"""Pooling over sequences equals the metrics of all pixels and frames taken together, and the
+block counts and verdicts are built from them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from train.metrics import depth_groups, depth_metrics, pooled_rel_median, pose_ape
+from train.pooling import blocks, pool
+from train.verdicts import Claim, verdict, verdict_lines
+
+
+def depth_entry(rng, frames: int, noise: float, scale: float = 1.0) -> tuple[dict, np.ndarray, np.ndarray]:
+    ref = rng.uniform(20, 60, (frames, 8, 10))
+    ref[:, 0, :3] = 0                                      # some invalid pixels
+    pred = scale * ref * np.exp(rng.normal(0, noise, ref.shape))
+    return ({"depth": depth_metrics(pred, ref), "depth_groups": depth_groups(pred, ref, group=4)},
+            pred, ref)
+
+
+def test_pooled_depth_is_the_metric_of_all_pixels_together():
+    rng = np.random.default_rng(0)
+    (e1, p1, r1), (e2, p2, r2) = depth_entry(rng, 10, 0.2), depth_entry(rng, 6, 0.4, scale=2.0)
+    pooled = pool([e1, e2])["depth"]
+    # the scale is fitted per sequence, so pool the per-sequence scaled predictions
+    s1, s2 = e1["depth"]["scale"], e2["depth"]["scale"]
+    exact = depth_metrics(np.concatenate([p1 * s1, p2 * s2]), np.concatenate([r1, r2]))
+    for k in ("a1", "a2", "a3", "rel_mean", "rel_max"):
+        assert pooled[k] == pytest.approx(exact[k], rel=1e-4), k     # exact up to a rescale of ~1
+    assert pooled["rel_median"] == pytest.approx(exact["rel_median"], rel=0.01)
+    assert pooled["a1"] != pytest.approx((e1["depth"]["a1"] + e2["depth"]["a1"]) / 2, rel=1e-6)
+    assert pool([e1])["depth"]["rel_median"] == e1["depth"]["rel_median"]
+
+
+def test_histogram_median_is_within_its_stated_precision():
+    rel = np.random.default_rng(1).lognormal(-2.5, 1.0, 100_001)
+    hist = np.bincount(np.searchsorted(np.logspace(-5, 2, 351), rel, side="right"), minlength=352)
+    assert pooled_rel_median(hist) == pytest.approx(np.median(rel), rel=0.005)   # stated bound 4.7 %; interpolation does far better
+    assert np.isnan(pooled_rel_median(np.zeros(352)))
+
+
+def pose_entry(rng, n: int) -> dict:
+    from scipy.spatial.transform import Rotation
+    P = np.tile(np.eye(4), (n, 1, 1))
+    P[:, :3, 3] = np.cumsum(rng.normal(0, 1, (n, 3)), axis=0)
+    P[:, :3, :3] = Rotation.from_rotvec(np.cumsum(rng.normal(0, 0.05, (n, 3)), axis=0)).as_matrix()
+    Q = P.copy()
+    Q[:, :3, 3] += rng.normal(0, 0.3, (n, 3))
+    return {"pose": pose_ape(Q, P, group=10)}
+
+
+def test_pooled_pose_uses_every_frame_and_blocks_are_the_groups():
+    rng = np.random.default_rng(2)
+    e1, e2 = pose_entry(rng, 25), pose_entry(rng, 12)
+    pooled = pool([e1, e2])["pose"]
+    errs = np.concatenate([e1["pose"]["trans_errors"], e2["pose"]["trans_errors"]])
+    assert pooled["trans_median"] == pytest.approx(np.median(errs)) and pooled["frames"] == 37
+    num, den = blocks([e1, e2], "trans_mean")
+    assert den.tolist() == [10, 10, 5, 12] and num.sum() / den.sum() == pytest.approx(errs.mean())
+    with pytest.raises(Exception, match="no block counts for metric 'nope'"):
+        blocks([e1], "nope")
+
+
+def test_verdict_words():
+    assert verdict([(0.1, 0.2), (0.01, 0.3)]) == "holds"
+    assert verdict([(0.1, 0.2), (-0.3, -0.01)]) == "reversed"
+    assert verdict([(0.1, 0.2), (-0.1, 0.3)]) == "not resolved"
+
+
+def test_verdict_lines_on_a_known_difference():
+    rng = np.random.default_rng(3)
+
+    def seq(bias: float) -> dict:
+        return depth_entry(rng, 40, bias)[0]
+    # "good" has 10 % noise, "bad" 40 %: a1 differs a lot
+    evals = {"good": [{"test": [seq(0.1)], "train": [seq(0.1)]} for _ in range(2)],
+             "bad": [{"test": [seq(0.4)], "train": [seq(0.4)]} for _ in range(2)]}
+    claims = (Claim("good beats bad", "a1", (((1, "good", "unseen"), (-1, "bad", "unseen")),)),
+              Claim("bad beats good", "a1", (((1, "bad", "unseen"), (-1, "good", "unseen")),)),
+              Claim("other beats good", "a1", (((1, "other", "unseen"), (-1, "good", "unseen")),)))
+    lines = verdict_lines(evals, "train", claims)
+    assert lines[0].startswith("- good beats bad: a1(good, unseen) - a1(bad, unseen) = +")
+    assert lines[0].endswith("(2 seeds): holds") and lines[1].endswith("reversed")
+    assert lines[2] == "- other beats good: skipped, no `other` row in this run."

@@ -1,0 +1,101 @@
+"""Metrics of a multi-sequence test set pooled over its pixels and frames, as the paper pools,
+from the per-sequence entries evaluate() writes (not the mean of per-sequence metrics, which
+gets max and median wrong and weighs a short sequence like a long one).
+
+Depth: a1-a3 and rel_mean exact (from the per-group counts); rel_max exact (the max);
+rel_median exact for one sequence, else read from the summed log-spaced histogram of relative
+errors (train.metrics.REL_EDGES: within a factor 1.047, interpolated inside the bin).
+Pose: every statistic exact from the per-frame errors; `tracked` (VO) weighted by steps.
+Pose diagnostics: the mean over sequences of each value (nan-aware).
+Blocks for the bootstrap: the 150-frame groups of every sequence, in order.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from endosim import EndosimError
+from train.diagnostics import flatten
+from train.metrics import pooled_rel_median
+
+DEPTH_BLOCK_KEYS = ("a1", "a2", "a3")
+POSE_BLOCK_KEYS = ("rot_mean", "trans_mean")
+
+
+def pooled_depth(entries: list[dict]) -> dict:
+    """a1 a2 a3 rel_mean rel_max rel_median over every valid pixel of the entries."""
+    groups = [g for e in entries for g in e["depth_groups"]]
+    valid = sum(g["valid"] for g in groups)
+    if valid == 0:
+        raise EndosimError("no valid depth pixel to pool")
+    out = {f"a{k}": sum(g[f"a{k}"] for g in groups) / valid for k in (1, 2, 3)}
+    out["rel_mean"] = sum(g["rel_sum"] for g in groups) / valid
+    out["rel_max"] = max(g["rel_max"] for g in groups if g["rel_max"] is not None)
+    if len(entries) == 1:
+        out["rel_median"] = entries[0]["depth"]["rel_median"]
+    else:
+        out["rel_median"] = pooled_rel_median(np.sum([g["rel_hist"] for g in groups], axis=0))
+    return out
+
+
+def pooled_pose(entries: list[dict]) -> dict:
+    """rot_* and trans_* (mean, max, median) over every frame of the entries, plus frames and,
+    where every entry has one, tracked (weighted by steps)."""
+    poses = [e["pose"] for e in entries]
+    out = {}
+    for q in ("rot", "trans"):
+        err = np.concatenate([p[f"{q}_errors"] for p in poses])
+        out.update({f"{q}_mean": float(err.mean()), f"{q}_max": float(err.max()),
+                    f"{q}_median": float(np.median(err))})
+    out["frames"] = sum(p["frames"] for p in poses)
+    if all("tracked" in p for p in poses):
+        steps = [max(p["frames"] - 1, 0) for p in poses]
+        out["tracked"] = sum(p["tracked"] * s for p, s in zip(poses, steps)) / max(sum(steps), 1)
+    return out
+
+
+def pooled_diagnostics(entries: list[dict]) -> dict:
+    """Flat pose diagnostics (train.diagnostics.flatten), each the mean over the entries that
+    have a value (nan where none has)."""
+    flats = [flatten(e["pose_diagnostics"]) for e in entries]
+    keys = [k for k, v in flats[0].items() if isinstance(v, (int, float)) or v is None]
+    return {k: _nanmean([f.get(k) for f in flats]) for k in keys}
+
+
+def _nanmean(values) -> float:
+    xs = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    return sum(xs) / len(xs) if xs else float("nan")
+
+
+def pool(entries: list[dict]) -> dict:
+    """{"depth", "pose", "pose_diagnostics"}: each kind that every entry has, pooled."""
+    out = {}
+    if all("depth_groups" in e for e in entries):
+        out["depth"] = pooled_depth(entries)
+    if all("rot_errors" in e.get("pose", {}) for e in entries):
+        out["pose"] = pooled_pose(entries)
+    if all("pose_diagnostics" in e for e in entries):
+        out["pose_diagnostics"] = pooled_diagnostics(entries)
+    return out
+
+
+def blocks(entries: list[dict], metric: str) -> tuple[np.ndarray, np.ndarray]:
+    """(num, den) (B,) per 150-frame group of the entries, the metric pooled over any set of
+    groups being sum(num) / sum(den): a1-a3 (pixels within 1.25^k, valid pixels), rot_mean and
+    trans_mean (summed per-frame error, frames)."""
+    if metric in DEPTH_BLOCK_KEYS:
+        groups = [g for e in entries for g in e["depth_groups"]]
+        return (np.array([g[metric] for g in groups], dtype=float),
+                np.array([g["valid"] for g in groups], dtype=float))
+    if metric in POSE_BLOCK_KEYS:
+        num, den = [], []
+        for e in entries:
+            err = np.asarray(e["pose"][metric.replace("_mean", "_errors")])
+            edges = np.cumsum([0] + e["pose"]["group_sizes"])
+            num += [err[a:b].sum() for a, b in zip(edges[:-1], edges[1:])]
+            den += list(np.diff(edges))
+        return np.array(num, dtype=float), np.array(den, dtype=float)
+    raise EndosimError(f"no block counts for metric '{metric}' (one of "
+                       f"{', '.join(DEPTH_BLOCK_KEYS + POSE_BLOCK_KEYS)})")
