@@ -282,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--method", required=True, choices=["self", "direct", "generalized"])
     t.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")
     t.add_argument("--out", required=True, help="run folder")
-    t.add_argument("--preset", default="paper", choices=["paper", "small", "smoke"])
+    t.add_argument("--preset", default="paper", choices=["paper", "medium", "small", "smoke"])
     t.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
     t.add_argument("--epochs", type=int)
     t.add_argument("--steps-per-epoch", type=int, help="0 = the whole dataset")
@@ -312,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     a = sub.add_parser("ablate", help="the paper's ablation: render subjects, train every method, tables")
     a.add_argument("--out", required=True)
-    a.add_argument("--preset", default="small", choices=["paper", "small", "smoke"])
+    a.add_argument("--preset", default="small", choices=["paper", "medium", "small", "smoke"])
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--seeds", type=int, default=1, help="train every method this many times, with "
                    "seeds --seed, --seed+1, ...; tables give mean ± std, verdicts bootstrap over them")

@@ -25,6 +25,8 @@ def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_v
     diagnostics, verdicts = rest.split("## Verdicts")
     rows = [line for line in text.splitlines() if line.startswith("| generalized |")]
     assert len(rows) == 9                                   # subject_1, subject_2, train x 3 tables
+    for light_row in ("self+light", "generalized+light"):   # the smoke subjects are spotlit
+        assert f"| {light_row} | subject_1 |" in table1 and f"| {light_row} | subject_2 |" in table2
     assert all("\u00b1" in line for line in table1.splitlines() if line.startswith("| direct |"))
     assert "**" in text and "versions: endosim" in text and "seeds 0-1" in text
     for baseline in ("VO (OpenCV)", "identity", "mean motion"):
@@ -33,7 +35,8 @@ def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_v
     assert "| self | subject_1 |" in diagnostics
     lines = [line for line in verdicts.split("## Figures")[0].splitlines() if line.startswith("- ")]
     assert len(lines) >= 4 and all(line.endswith(VERDICT_ENDINGS) for line in lines)
-    assert sum(line.endswith(VERDICT_ENDINGS) for line in lines) >= 4
+    assert sum(line.endswith(VERDICT_ENDINGS) for line in lines) >= 8   # 4 paper claims, 4 light ones
+    assert any(line.startswith("- self+light beats self on unseen subjects in depth a1") for line in lines)
     # each seed is its own run, trained with its own seed
     ckpts = {(m, k): out / "runs" / m / f"seed_{k}" / "last.pt" for m in ("self", "direct", "generalized")
              for k in (0, 1)}
@@ -48,6 +51,21 @@ def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_v
     again = (out / "ablation.md").read_text()
     assert "all cached" in again
     assert again.split("## Verdicts")[1].split("## Figures")[0] == verdicts.split("## Figures")[0]
+    # evaluations kept without their checkpoints (e.g. committed results) need no retraining
+    import shutil
+    shutil.rmtree(out / "runs")
+    assert main(["ablate", "--out", str(out), "--preset", "smoke", "--seeds", "2", "--quiet"]) == 0
+    assert not (out / "runs" / "self" / "seed_0" / "last.pt").exists()
+    verdicts_of = lambda text: text.split("## Verdicts")[1].split("## Figures")[0]   # noqa: E731
+    assert verdicts_of((out / "ablation.md").read_text()) == verdicts_of(again)
+
+
+def test_light_rows_need_spotlit_training_data(tiny_seq, spot_sequence):
+    from train.ablate import VARIANTS, runnable_variants
+    kept, note = runnable_variants(VARIANTS, [tiny_seq])             # flat-lit
+    assert set(kept) == {"self", "direct", "generalized"} and "left out" in note
+    kept, note = runnable_variants(VARIANTS, [spot_sequence])
+    assert kept == VARIANTS and note == ""
 
 
 def test_seeds_must_be_positive_and_variants_known(tmp_path, capsys):

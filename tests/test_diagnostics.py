@@ -18,7 +18,7 @@ from train.diagnostics import flatten, pose_diagnostics, rotation_vector
 def poses():
     cfg = config.load("stomach")
     rng = np.random.default_rng(7)
-    _, P = make_trajectory(cfg.trajectory, make_stomach(cfg.anatomy, rng), 300, rng)
+    P = make_trajectory(cfg.trajectory, make_stomach(cfg.anatomy, rng), 300, rng).poses
     return P
 
 

@@ -35,11 +35,13 @@ from train.verdicts import CLAIMS, verdict_lines
 TRAIN_SUBJECTS = (3, 4, 5, 6)        # the paper's split
 TEST_SUBJECTS = (1, 2)
 # Dataset per preset: frames per subject and render size (the trainer resizes to its own).
-DATASETS = {"paper": dict(frames=2000, size=(288, 256)), "small": dict(frames=300, size=(192, 128)),
-            "smoke": dict(frames=12, size=(64, 64))}
+DATASETS = {"paper": dict(frames=2000, size=(288, 256)), "medium": dict(frames=600, size=(160, 128)),
+            "small": dict(frames=300, size=(192, 128)), "smoke": dict(frames=12, size=(64, 64))}
 # The ablation's rows: label -> TrainConfig overrides (method plus anything else).
 VARIANTS = {"self": dict(method="self"), "direct": dict(method="direct"),
-            "generalized": dict(method="generalized")}
+            "generalized": dict(method="generalized"),
+            "self+light": dict(method="self", light="known"),
+            "generalized+light": dict(method="generalized", light="known")}
 
 
 def render_subjects(out: Path, preset: str, seed: int, progress: bool) -> Path:
@@ -52,7 +54,7 @@ def render_subjects(out: Path, preset: str, seed: int, progress: bool) -> Path:
     if preset == "smoke":   # a coarse stomach: seconds
         scene = out / "smoke_scene.toml"
         scene.write_text("[anatomy]\nrings = 160\nsegments = 72\n[texture]\nwidth = 256\nheight = 128\n"
-                         "[light]\nmode = \"flat\"\n[render]\nspp = 2\n")
+                         "[render]\nspp = 2\n")
         cmd += ["--scene", str(scene)]
     if not progress:
         cmd.append("--quiet")
@@ -71,6 +73,31 @@ def _trained(run: Path, cfg) -> bool:
         raise EndosimError(f"{ckpt}: trained on {', '.join(data)}, not on {', '.join(cfg.data)}; "
                            "use another --out")
     return saved["epoch"] >= cfg.epochs
+
+
+def runnable_variants(variants: dict, train_dirs: list[Path]) -> tuple[dict, str]:
+    """(the variants that can train on this data, a note on those left out): the `known`
+    light-aware rows model a spotlight at the camera, so they need spotlit training data."""
+    if all(fmt.read_meta(d).get("light", {}).get("mode") == "spot" for d in train_dirs):
+        return variants, ""
+    kept = {k: v for k, v in variants.items() if v.get("light", "off") != "known"}
+    note = " The `+light` rows are left out: the training data is not lit by a spotlight."
+    return kept, note if len(kept) < len(variants) else ""
+
+
+def _evaluated_already(ev_root: Path, test_sets: dict, cfg) -> bool:
+    """Whether every test set of a run is evaluated already: then the run needs no checkpoint
+    (results kept without their large checkpoints resume without retraining). Refuses
+    evaluations of a run trained on other data, as _trained refuses its checkpoint."""
+    files = [ev_root / _slug(t) / "metrics.json" for t in test_sets]
+    if not all(f.is_file() for f in files):
+        return False
+    for f in files:
+        data = tuple(json.loads(f.read_text()).get("trained_on", ()))
+        if data != cfg.data:
+            raise EndosimError(f"{f}: evaluates a run trained on {', '.join(data) or 'unknown data'}, "
+                               f"not on {', '.join(cfg.data)}; use another --out")
+    return True
 
 
 def _slug(label: str) -> str:
@@ -93,11 +120,15 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
         raise EndosimError(f"--seeds must be at least 1, got {seeds}")
     if variants is None:
         variants = VARIANTS
+        explicit = False
     elif not isinstance(variants, dict):
         unknown = [v for v in variants if v not in VARIANTS]
         if unknown:
             raise EndosimError(f"unknown variant '{unknown[0]}' (one of {', '.join(VARIANTS)})")
         variants = {v: VARIANTS[v] for v in variants}
+        explicit = True
+    else:
+        explicit = True
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if train_data is None:
@@ -120,20 +151,25 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
         split = (f"Train on `{names}` ({count}); each test set's row pools its sequences' pixels "
                  "and frames; the `train (...)` row is the training data itself.")
     test_sets[train_label] = train_dirs
-    evals, timings, stride = {}, {}, None
-    for label, overrides in variants.items():
-        evals[label] = []
-        for k in range(seed, seed + seeds):
+    skipped = ""
+    if not explicit:
+        variants, skipped = runnable_variants(variants, train_dirs)
+    evals, timings, stride = {label: [] for label in variants}, {}, None
+    # seeds outermost: a run stopped part-way has every row for its first seeds
+    for k in range(seed, seed + seeds):
+        for label, overrides in variants.items():
             settings = dict(overrides)
             cfg = make_config(settings.pop("method"), [str(d) for d in train_dirs], preset, seed=k, **settings)
             stride = stride or cfg.stride
             run = out / "runs" / _slug(label) / f"seed_{k}"
-            if not _trained(run, cfg):
+            ev_root = out / "eval" / _slug(label) / f"seed_{k}"
+            if not _evaluated_already(ev_root, test_sets, cfg) and not _trained(run, cfg):
                 t = time.perf_counter()
                 train(cfg, run, resume=(run / CHECKPOINT).is_file(), progress=progress)
                 timings[f"{label} seed {k}"] = time.perf_counter() - t
-            evals[label].append(_evaluated(out / "eval" / _slug(label) / f"seed_{k}", test_sets,
-                                           lambda seqs, ev, run=run: evaluate(run / CHECKPOINT, seqs, ev)))
+            # figures for the first seed's test sets only (ablation.md links those)
+            evals[label].append(_evaluated(ev_root, test_sets, lambda seqs, ev, run=run, k=k: evaluate(
+                run / CHECKPOINT, seqs, ev, figures=k == seed and ev.name != _slug(train_label))))
     for name in (IDENTITY_NAME, MEAN_MOTION_NAME):
         evals[name] = [{}]
     for label, seqs in test_sets.items():
@@ -148,7 +184,7 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
     evals[VO_NAME] = [_evaluated(out / "eval" / "vo", test_sets, evaluate_vo)]
     runs = {label: {"sequences": _rows(per_seed)} for label, per_seed in evals.items()}
     learned = {label: evals[label] for label in variants}
-    text = _report(runs, learned, preset, seed, seeds, timings, time.perf_counter() - t0, split,
+    text = _report(runs, learned, preset, seed, seeds, timings, time.perf_counter() - t0, split + skipped,
                    list(test_sets)[0], train_label, variants)
     fmt.atomic_write_bytes(out / "ablation.md", text.encode())
     return out / "ablation.md"

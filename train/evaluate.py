@@ -110,11 +110,15 @@ def inference_rate(model, cfg, frames: int = 20) -> float:
 
 
 def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling: str = "sequence",
-             group: int = 150) -> dict:
+             group: int = 150, figures: bool = True) -> dict:
+    """Score ckpt on every sequence of data into out/ (metrics.json, metrics.md); with figures
+    also the depth grid, trajectory plot and point clouds per sequence (the slow part: an
+    ablation draws them for one seed only)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     model, cfg, depth_scale = load_checkpoint(ckpt)
-    results = {"checkpoint": str(ckpt), "method": cfg.method, "scaling": scaling, "sequences": {}}
+    results = {"checkpoint": str(ckpt), "method": cfg.method, "scaling": scaling,
+               "trained_on": list(cfg.data), "sequences": {}}
     for path in sequence_folders(data):
         name = path.name
         pred, ref = predict_depths(model, cfg, depth_scale, path)
@@ -132,6 +136,8 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
                  "pose_diagnostics": pose_diagnostics(network_predictor(model, cfg, depth_scale, seq),
                                                       seq.poses, stride=s)}
         results["sequences"][name] = entry
+        if not figures:
+            continue
         depth_figure(seq, cfg, pred, ref, entry["depth"]["scale"], out / f"depth_{name}.png")
         trajectory_figure(traj, seq.poses[::s], pose_group, out / f"trajectory_{name}.png", s)
         K = resize_intrinsics(seq.K, (seq.width, seq.height), (cfg.width, cfg.height))

@@ -70,6 +70,12 @@ PRESETS = {
     # with the loss) and still learn depth.
     "small": dict(width=96, height=64, epochs=5, lr=2e-4, lr_decay_epoch=4, batch_size=8,
                   steps_per_epoch=200, stride=2),
+    # Sized to discriminate the methods (benchmarks/flow_budget.py, dataset seed 0, 160 x 128,
+    # 600 frames): at stride 14 the median flow between a target and its sources is 10.9 px and
+    # a 10 % depth error moves pixels by a median 0.35 px (stride 2: 1.6 px, 0.05 px). 400 steps of
+    # 1.5-2.6 s: the five ablation rows x 3 seeds fit in about 4 hours of 2 CPU cores.
+    "medium": dict(width=160, height=128, epochs=4, lr=2e-4, lr_decay_epoch=3, batch_size=8,
+                   steps_per_epoch=100, stride=14),
     # Seconds, for tests.
     "smoke": dict(width=64, height=64, epochs=1, lr=1e-4, lr_decay_epoch=1, batch_size=2,
                   steps_per_epoch=4, scales=(0, 1), augment=False),

@@ -41,6 +41,15 @@ CLAIMS = (
           (((1, "direct", TRAIN), (-1, "generalized", TRAIN)), ((1, "direct", TRAIN), (-1, "self", TRAIN)))),
     Claim("generalized loses less depth a1 from training to unseen subjects", "a1",
           (((1, "direct", TRAIN), (-1, "direct", UNSEEN), (-1, "generalized", TRAIN), (1, "generalized", UNSEEN)),)),
+    # the paper's future work: does modelling the co-located light help on unseen subjects?
+    Claim("self+light beats self on unseen subjects in depth a1", "a1",
+          (((1, "self+light", UNSEEN), (-1, "self", UNSEEN)),)),
+    Claim("self+light beats self on unseen subjects in rotation APE (rot_mean, lower is better)",
+          "rot_mean", (((1, "self", UNSEEN), (-1, "self+light", UNSEEN)),)),
+    Claim("generalized+light beats generalized on unseen subjects in depth a1", "a1",
+          (((1, "generalized+light", UNSEEN), (-1, "generalized", UNSEEN)),)),
+    Claim("generalized+light beats generalized on unseen subjects in rotation APE (rot_mean, lower is better)",
+          "rot_mean", (((1, "generalized", UNSEEN), (-1, "generalized+light", UNSEEN)),)),
 )
 
 
