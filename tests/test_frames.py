@@ -105,3 +105,20 @@ def test_triplets_of_frames_have_zero_depth_and_identity_poses(tmp_path):
     item = TripletDataset([seq], size=(64, 64))[0]
     assert float(item["depth"].abs().max()) == 0.0
     np.testing.assert_array_equal(item["T_prev_t"].numpy(), np.eye(4))
+
+
+def test_eval_and_vo_refuse_sequences_without_references(tmp_path, capsys):
+    """Scoring against placeholder zeros and identities would be a silent wrong result."""
+    from train.trainer import make_config, train
+    src = tmp_path / "video"
+    write_frames(src)
+    seq = import_frames(src, tmp_path / "seq", K=(50, 50, 31.5, 31.5), progress=False)
+    train(make_config("self", [str(seq)], "smoke", steps_per_epoch=1), tmp_path / "run", device="cpu",
+          progress=False)
+    for argv, why in ((["eval", "--ckpt", str(tmp_path / "run" / "last.pt")], "eval scores against both"),
+                      (["vo"], "vo scores its trajectory against the reference poses")):
+        out = tmp_path / f"out_{argv[0]}"
+        assert cli.main(argv + ["--data", str(seq), "--out", str(out)]) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"{seq}: has no ground-truth" in err[0] and why in err[0]
+        assert not out.exists()

@@ -105,17 +105,24 @@ def median_depth(paths: list[Path], frames_per_sequence: int = 5) -> float:
 NEEDS_GROUND_TRUTH = ("direct", "generalized")
 
 
-def require_ground_truth(method: str, paths: list[str | Path]) -> None:
-    """Refuse, in one line naming the sequence, direct or generalized training on a sequence whose
-    meta.json declares no depth or no poses (endosim import frames)."""
-    if method not in NEEDS_GROUND_TRUTH:
-        return
+def require_references(paths: list[str | Path], needs: tuple[str, ...], purpose: str) -> None:
+    """Refuse, in one line naming the sequence, any sequence whose meta.json declares none of
+    the references in `needs` ("depth", "poses"; endosim import frames writes such sequences):
+    before any work starts, so nothing is scored against placeholder zeros or identities."""
     for p in sequence_folders(paths):
         seq = fmt.read_sequence(p)
-        missing = [what for what, has in (("depth", seq.has_depth), ("poses", seq.has_poses)) if not has]
+        has = {"depth": seq.has_depth, "poses": seq.has_poses}
+        missing = [what for what in needs if not has[what]]
         if missing:
             raise EndosimError(f"{p}: has no ground-truth {' or '.join(missing)} (meta.json declares none); "
-                               f"--method {method} needs both, --method self needs neither")
+                               f"{purpose}")
+
+
+def require_ground_truth(method: str, paths: list[str | Path]) -> None:
+    """Refuse direct or generalized training on a sequence without depth or poses."""
+    if method in NEEDS_GROUND_TRUTH:
+        require_references(paths, ("depth", "poses"),
+                           f"--method {method} needs both, --method self needs neither")
 
 
 def sequence_folders(paths: list[str | Path]) -> list[Path]:

@@ -21,7 +21,7 @@ import torch
 
 from endosim import format as fmt
 from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME
-from train.data import load_image, resize_intrinsics, sequence_folders
+from train.data import load_image, require_references, resize_intrinsics, sequence_folders
 from train.diagnostics import flatten, pose_diagnostics
 from train.geometry import pose_vec_to_mat
 from train.inference import load_checkpoint, predict_depths
@@ -115,8 +115,9 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
     also the depth grid, trajectory plot and point clouds per sequence (the slow part: an
     ablation draws them for one seed only)."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    require_references(data, ("depth", "poses"), "eval scores against both")
     model, cfg, depth_scale = load_checkpoint(ckpt)
+    out.mkdir(parents=True, exist_ok=True)
     results = {"checkpoint": str(ckpt), "method": cfg.method, "scaling": scaling,
                "trained_on": list(cfg.data), "sequences": {}}
     for path in sequence_folders(data):
@@ -160,6 +161,7 @@ def evaluate_vo(data: list[str | Path], out: str | Path, group: int = 150) -> di
     out/metrics.json, out/metrics.md and out/trajectory_<seq>.png."""
     from train.visual_odometry import run_vo
     out = Path(out)
+    require_references(data, ("poses",), "vo scores its trajectory against the reference poses")
     out.mkdir(parents=True, exist_ok=True)
     results = {"method": VO_NAME, "sequences": {}}
     for path in sequence_folders(data):
