@@ -202,6 +202,17 @@ def _remove_format_files(folder: Path) -> None:
         (folder / name).unlink(missing_ok=True)
 
 
+def begin_output(out: Path, fingerprint: dict, overwrite: bool) -> None:
+    """prepare_output, then the folder with its incomplete marker (holding the fingerprint):
+    from here until the last file, readers refuse the folder and a re-run resumes or refuses."""
+    prepare_output(out, fingerprint, overwrite)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fmt.write_incomplete_marker(out, fingerprint)
+    except OSError as e:
+        raise DatasetError(f"{out}: cannot write there ({e.strerror})") from None
+
+
 def prepare_output(out: Path, fingerprint: dict, overwrite: bool) -> None:
     """Make ``out`` ready for an importer that writes one sequence there, or a dataset of
     ``out/part_NN`` sequences. The one rule of every importer (adapters and ``reference``):
@@ -274,12 +285,7 @@ def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[in
     """
     if not (np.isfinite(fps) and fps > 0):
         raise EndosimError(f"--fps must be a positive number, got {fps}")
-    prepare_output(out, fingerprint, overwrite)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        fmt.write_incomplete_marker(out, fingerprint)
-    except OSError as e:
-        raise EndosimError(f"{out}: cannot write there ({e.strerror})") from None
+    begin_output(out, fingerprint, overwrite)
     shape = None
     bar = progress_bar(n, progress, desc, "frame")
     try:

@@ -22,7 +22,7 @@ import numpy as np
 from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.progress import progress_bar
-from real.adapters import DatasetError, prepare_output, read_rgb8, resize_frame, versions
+from real.adapters import DatasetError, begin_output, read_rgb8, resize_frame, versions
 from real.reference import natural_key
 
 FRAME_SUFFIXES = {".png", ".jpg", ".jpeg"}
@@ -76,12 +76,7 @@ def import_frames(src: str | Path, out: str | Path, *, K: tuple[float, float, fl
     K_out = lenses.resize_intrinsics(K_src, src_size, out_size)
     fingerprint = {"importer": "frames", "source": str(src.resolve()), "K": [float(x) for x in K],
                    "size": list(out_size), "fps": fps}
-    prepare_output(out, fingerprint, overwrite)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        fmt.write_incomplete_marker(out, fingerprint)
-    except OSError as e:
-        raise DatasetError(f"{out}: cannot write there ({e.strerror})") from None
+    begin_output(out, fingerprint, overwrite)
     bar = progress_bar(len(files), progress, f"import {src.name}", "frame")
     dummy = np.zeros((src_size[1], src_size[0]), np.float32)
     try:

@@ -9,7 +9,7 @@ tip, not all the same way:
   probability 0.5 + 0.45 min(1, distance / HOME_MM), as when surveying one region; one that
   would leave `span` turns back or stops at its end. It starts anywhere in `span`, in
   either direction. The planned arc length is smoothed by a Hann window sized from the speed,
-  so acceleration stays below ACCEL_MM (mm per frame^2) and the smoothed path, a weighted mean
+  so acceleration stays below ACCEL_MM (mm per frame^2 at 30 fps) and the smoothed path, a weighted mean
   of planned positions, never leaves `span`.
 - Sideways, it drifts slowly within the free part of the lumen (`offset`), shrunk wherever the
   exact distance to the mesh says it would come closer to the wall than `wall_margin_mm`.
@@ -97,6 +97,9 @@ class WallProximity:
 ACCEL_MM = 0.12
 ACCEL_DEG = 0.25
 NORMAL_TURN_DEG = 1.0        # peak rate of an ordinary (non-burst) turn, degrees per frame
+# The three limits above are per frame at this frame rate (108 mm/s^2, 225 deg/s^2, 30 deg/s);
+# another fps scales them so that the motion is the same in seconds.
+REFERENCE_FPS = 30.0
 HOME_MM = 30.0               # strokes head back to the start the more surely the farther away
 
 
@@ -112,7 +115,8 @@ def _stroke_arc(cfg: TrajectoryConfig, rng: np.random.Generator, frames: int, lo
     speed = float(np.exp(rng.uniform(*np.log(cfg.speed_mm_s)))) / cfg.fps      # mm per frame
     # a Hann window of 2w + 1 taps turns a velocity step dv into accelerations <= dv / (w + 1);
     # the largest step is a reversal at the fastest stroke (2 x 1.3 x speed)
-    w = max(int(np.ceil(2.6 * speed / ACCEL_MM)) - 1, round(0.25 * cfg.fps), 1)
+    accel = ACCEL_MM * (REFERENCE_FPS / cfg.fps) ** 2                       # mm per frame^2
+    w = max(int(np.ceil(2.6 * speed / accel)) - 1, round(0.25 * cfg.fps), 1)
     arc0 = float(rng.uniform(lo, hi))
     direction = 1.0 if rng.random() < 0.5 else -1.0
     start_direction = direction
@@ -167,8 +171,8 @@ def _glances(rng: np.random.Generator, frames: int, amplitude_deg: float, fps: f
         if fast:    # a burst swings across: from one side of the range to the other
             target = -np.sign(value or 1.0) * rng.uniform(0.5, 1.0)
         a = abs(target - value) * amplitude_deg
-        peak = burst_deg if fast else min(NORMAL_TURN_DEG, burst_deg)
-        d = max(np.pi * a / (2 * peak), np.pi * np.sqrt(a / (2 * ACCEL_DEG)), 2.0)
+        peak = burst_deg if fast else min(NORMAL_TURN_DEG * REFERENCE_FPS / fps, burst_deg)
+        d = max(np.pi * a / (2 * peak), np.pi * np.sqrt(a / (2 * ACCEL_DEG * (REFERENCE_FPS / fps) ** 2)), 2.0)
         d = int(np.ceil(d if fast else max(d, rng.uniform(1.0, 3.0) * fps)))
         tau = np.arange(1, d + 1) / d
         turn = value + (target - value) * 0.5 * (1.0 - np.cos(np.pi * tau))

@@ -567,7 +567,8 @@ def simcol_like(tmp_path_factory):
     base = tmp_path_factory.mktemp("simcol_like")
     cfg = small_config("stomach_flat", SIMCOL_W, SIMCOL_W, spp=1)
     cfg = config.replace(cfg, "camera", fov_deg=SIMCOL_FOV_DEG)
-    cfg = config.replace(cfg, "trajectory", fps=4.0)    # more motion between frames: more parallax
+    # more motion between frames, more parallax: 4 fps, a steady 20 mm/s without pauses
+    cfg = config.replace(cfg, "trajectory", fps=4.0, speed_mm_s=(20.0, 20.0), pause=0.0)
     rendered = fmt.read_sequence(generate_sequence(cfg, 2, base / "rendered", 10, progress=False).path)
     frames = write_simcol_layout(base / "SyntheticColon_I", rendered)
     return rendered, fmt.read_sequence(import_simcol3d(frames, base / "imported", progress=False))
@@ -590,8 +591,8 @@ def test_depth_consistency_prefers_the_fixed_cam_txt_reading(simcol_like):
     former = depth_consistency(seq, pairs, K=FORMER_K)
     loader = depth_consistency(seq, pairs, K=[[227.60416, 0, 227.60416], [0, 237.5, 237.5], [0, 0, 1]])
     assert exact < 0.01, exact
-    assert fixed < 0.3, fixed                                       # quantisation: 0.78 mm steps
-    # measured: fixed 0.20, former 0.41, loader 0.40 (the real SyntheticColon_I: 0.32, 0.51, 0.50)
+    assert fixed < 0.35, fixed                                      # quantisation: 0.78 mm steps
+    # measured: fixed 0.30, former 0.53, loader 0.50 (the real SyntheticColon_I: 0.32, 0.51, 0.50)
     assert former > 1.5 * fixed and loader > 1.5 * fixed, (fixed, former, loader)
 
 
