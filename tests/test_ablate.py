@@ -80,7 +80,7 @@ def test_any_train_and_test_sets(tmp_path, tiny_seq, flat_sequence):
     Table II only; a subset of the variants skips the claims it lacks; a second --train into
     the same --out is refused, not silently mixed."""
     out = tmp_path / "s2s"
-    ablate(out, "smoke", variants=["direct", "generalized"], progress=False,
+    ablate(out, "smoke", variants=["direct", "generalized"], seeds=2, progress=False,
            train_data=[tiny_seq], test_data=[tiny_seq, flat_sequence])
     text = (out / "ablation.md").read_text()
     table1, table2 = text.split("## Table II")
@@ -95,5 +95,6 @@ def test_any_train_and_test_sets(tmp_path, tiny_seq, flat_sequence):
     verdicts = text.split("## Verdicts")[1].split("## Figures")[0]
     assert "direct is best on the training subjects in depth a1: skipped, no `self` row" in verdicts
     assert sum(line.endswith(VERDICT_ENDINGS) for line in verdicts.splitlines()) == 3
+    assert "(2 seeds)" in verdicts and "\u00b1" in table1
     assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet",
                  "--train", str(flat_sequence), "--test", str(tiny_seq)]) == 1
