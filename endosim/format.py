@@ -18,6 +18,13 @@ with two optional keys, each either absent (the default: the data are there) or 
 - ``"poses": "none"``: there is no ``poses.txt``; timestamps are ``i / fps``, ``Sequence.poses``
   are identities (placeholders, never a measurement) and ``has_poses`` is False.
 
+Predicted sequences (``endosim predict``) may carry ``"depth_unit": "relative"`` instead of
+``"mm"``: the depth maps (and the poses' translations) are millimetres up to one unknown factor
+for the whole sequence, as a self-supervised network gives them; multiply by a factor found
+elsewhere (e.g. a Sim(3) alignment to a reference, ``endosim fuse``) to get millimetres.
+``Sequence.depth_unit`` holds the value. A reader older than this value refuses such a
+sequence (``depth_unit is 'relative', expected 'mm'``) rather than taking it for millimetres.
+
 Version 1 still: a reader older than these keys opens no such sequence silently wrong, it
 refuses it (``poses.txt: missing``, ``depth/: missing folder``). Code that needs ground truth
 (direct or generalized training, evaluation) must check ``has_depth`` / ``has_poses``.
@@ -64,6 +71,9 @@ REQUIRED_META_KEYS = (
     "depth_unit", "camera_axes", "pose",
 )
 FIXED_META_VALUES = {"depth_unit": "mm", "camera_axes": "opencv", "pose": "camera-to-world"}
+# depth_unit may also be "relative" (mm up to one unknown per-sequence factor; see the docstring).
+DEPTH_UNIT_MM, DEPTH_UNIT_RELATIVE = "mm", "relative"
+DEPTH_UNITS = (DEPTH_UNIT_MM, DEPTH_UNIT_RELATIVE)
 # Optional keys declaring missing ground truth (see the module docstring); "none" is the only value.
 NO_GROUND_TRUTH = "none"
 GROUND_TRUTH_KEYS = ("depth", "poses")
@@ -408,13 +418,17 @@ def read_poses(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_meta(
-    *, frames: int, width: int, height: int, K: Any, fps: float, light: dict, source: dict, **extra: Any
+    *, frames: int, width: int, height: int, K: Any, fps: float, light: dict, source: dict,
+    depth_unit: str = DEPTH_UNIT_MM, **extra: Any
 ) -> dict:
     """Build a version-1 ``meta.json`` dict; ``K`` is 3x3 in pixels, ``light``/``source`` are dicts.
 
+    ``depth_unit``: "mm" (default) or "relative" (predicted up to scale, see the module docstring).
     ``extra`` keys are added as they are (they may not override the fixed keys).
     """
-    fixed = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **FIXED_META_VALUES}
+    if depth_unit not in DEPTH_UNITS:
+        raise ValueError(f"make_meta: depth_unit must be one of {DEPTH_UNITS}, got {depth_unit!r}")
+    fixed = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **FIXED_META_VALUES, "depth_unit": depth_unit}
     clash = sorted(set(extra) & (set(fixed) | {"frames", "width", "height", "K", "fps", "light", "source"}))
     if clash:
         raise ValueError(f"make_meta: extra keys may not override {clash}")
@@ -491,6 +505,11 @@ def _check_meta(meta: dict, path: Path) -> None:
     if K[2].tolist() != [0.0, 0.0, 1.0] or K[1, 0] != 0 or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise FormatError(f"{path}: K must be [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0, got {K.tolist()}")
     for key, expected in FIXED_META_VALUES.items():
+        if key == "depth_unit":
+            if meta[key] not in DEPTH_UNITS:
+                raise FormatError(f"{path}: depth_unit is {meta[key]!r}, expected one of "
+                                  f"{', '.join(map(repr, DEPTH_UNITS))}")
+            continue
         if meta[key] != expected:
             raise FormatError(f"{path}: {key} is {meta[key]!r}, expected {expected!r}")
     for key in GROUND_TRUTH_KEYS:
@@ -630,6 +649,7 @@ class Sequence:
         self.fps = meta["fps"]
         self.has_depth = not declares_no_depth(meta)
         self.has_poses = not declares_no_poses(meta)
+        self.depth_unit = meta["depth_unit"]   # "mm", or "relative" (up to one factor)
 
     def __len__(self) -> int:
         return len(self.poses)

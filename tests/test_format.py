@@ -481,3 +481,18 @@ def test_declared_none_but_present_is_an_error(tmp_path):
     fmt.write_depth(seq_path, 0, np.zeros((12, 16), np.float32))
     with pytest.raises(fmt.FormatError, match=r"depth: present, but meta\.json declares"):
         fmt.validate(seq_path)
+
+
+def test_relative_depth_unit_is_read_and_other_units_refused(seq):
+    """"depth_unit": "relative" (predicted up to scale) is valid; the Sequence reports it."""
+    assert fmt.read_sequence(seq).depth_unit == "mm"
+    meta = fmt.read_meta(seq)
+    meta["depth_unit"] = "relative"
+    fmt.write_meta(seq, meta)
+    fmt.validate(seq, deep=False)
+    assert fmt.read_sequence(seq).depth_unit == "relative"
+    built = fmt.make_meta(frames=1, width=8, height=8, K=np.eye(3), fps=30.0, light={}, source={},
+                          depth_unit="relative")
+    assert built["depth_unit"] == "relative"
+    with pytest.raises(ValueError):
+        fmt.make_meta(frames=1, width=8, height=8, K=np.eye(3), fps=30.0, light={}, source={}, depth_unit="m")
