@@ -244,6 +244,16 @@ def cmd_vo(args) -> None:
     print(f"wrote {args.out}/metrics.json, metrics.md and trajectory figures")
 
 
+def cmd_predict(args) -> None:
+    from train.predict import predict
+    r = predict(args.ckpt, args.input, args.out, K=args.K, intrinsics=args.intrinsics, size=args.size,
+                device=args.device, batch=args.batch, every=args.every, fps=args.fps,
+                overwrite=args.overwrite, progress=not args.quiet)
+    unit = "mm" if r.depth_unit == "mm" else "relative (up to scale)"
+    print(f"wrote {r.out} (depth {unit}, sheet {r.preview.name}): {r.frames} frames of {r.read} read "
+          f"in {r.seconds:.1f} s, {r.frames / r.seconds:.1f} frames/s")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="endosim", description=(
         "Synthetic endoscope sequences of a procedural stomach with exact depth, pose and intrinsics."))
@@ -326,6 +336,27 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")
     o.add_argument("--out", required=True, help="folder for metrics.json, metrics.md and figures")
     o.set_defaults(func=cmd_vo)
+
+    pr = sub.add_parser("predict", help="run a checkpoint on a video, image folder or sequence", description=(
+        "Predict depth and poses with a trained checkpoint and write them as a sequence (format v1) "
+        "with a contact sheet OUT/preview.png. Depth is mm for direct/generalized checkpoints and "
+        "relative (depth_unit \"relative\") for self-supervised ones; see docs/reconstruction.md."))
+    pr.add_argument("--ckpt", required=True, help="RUN/last.pt")
+    pr.add_argument("--input", required=True, metavar="SRC", help="video file, image folder or sequence folder")
+    pr.add_argument("--out", required=True, help="output sequence folder")
+    pr.add_argument("--K", type=_intrinsics, metavar="FX,FY,CX,CY", help=(
+        "pinhole K of the input frames in OpenCV pixels (centre of pixel (u, v) at (u, v))"))
+    pr.add_argument("--intrinsics", metavar="FILE", help="COLMAP cameras.txt (one pinhole camera) or a "
+                    "sequence's meta.json, for the input's frame size")
+    pr.add_argument("--size", type=_size, metavar="WxH", help="network size (divisible by 32): centre-crop "
+                    "to its aspect, then resize; default the frames' own size")
+    pr.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1 ... (default cpu)")
+    pr.add_argument("--batch", type=int, default=8, help="frames per forward pass (default 8)")
+    pr.add_argument("--every", type=int, default=1, metavar="N", help="keep every N-th frame (default 1)")
+    pr.add_argument("--fps", type=float, help="frame rate of an image folder or video (default: the video's, or 30)")
+    pr.add_argument("--overwrite", action="store_true", help="replace an existing sequence in --out")
+    pr.add_argument("--quiet", action="store_true", help="no progress bar")
+    pr.set_defaults(func=cmd_predict)
 
     v = sub.add_parser("preview", help="contact sheet of frames beside colour-mapped depth")
     v.add_argument("path", help="sequence folder")

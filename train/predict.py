@@ -1,0 +1,412 @@
+"""Run a trained checkpoint on new frames and write what it sees as a sequence (format v1).
+
+``predict(ckpt, src, out)``: SRC is a video file (anything OpenCV decodes: mp4, avi, ...), a
+folder of images (png/jpg, natural name order, as ``endosim import frames`` lists them) or a
+sequence folder. OUT becomes a sequence folder holding, for every kept frame (every N-th):
+
+- ``rgb/``: the input frame as the network saw it: centre-cropped to the aspect of the network
+  size when that differs, area-resized (antialiased bilinear, the trainer's ``load_image``) to
+  it, rounded to 8 bits. K follows: the crop shifts the principal point, the resize uses
+  ``endosim.lens.resize_intrinsics`` (pixel centres kept);
+- ``depth/``: the depth network's output times the checkpoint's ``depth_scale``, in mm for a
+  model trained with ground truth (direct, generalized); a self-supervised model's depth (and
+  translation) is only known up to one factor, so meta.json then says ``"depth_unit":
+  "relative"`` (endosim/format.py);
+- ``poses.txt``: a pose for every kept frame, from the pose network at its training stride s:
+  it is chained over the nodes 0, s, 2s, ... (as ``train.evaluate.predict_trajectory``); frames
+  between two nodes get the rotation interpolated on the geodesic (slerp) and the camera centre
+  linearly; frames after the last node get the network's motion over (j - s, j) applied to the
+  interpolated pose of j - s. meta.json ``source.predicted_by.poses`` says so;
+- ``preview.png``: the contact sheet of ``endosim preview`` (frames beside colour-mapped depth).
+
+meta.json ``source.predicted_by`` records the checkpoint, its method and config, the input and
+which of its frames were kept. For a sequence input that has ground truth it also names it as
+``reference``, which ``endosim fuse`` uses for the Sim(3) alignment.
+
+Channels: the checkpoint's input (red, gray or rgb) is computed from the colour frames as in
+training. A grayscale source (every pixel of the first frame has R = G = B: a gray PNG, a mono
+sensor's video) carries no colour, so it can feed only a ``gray`` checkpoint; a red or rgb
+checkpoint would see channels unlike any it was trained on, and is refused.
+
+Every check (checkpoint, input readable, intrinsics, channels, size, enough frames) runs before
+anything is written; the output carries the format's incomplete marker until its last file is
+written, so an interruption never leaves a folder that looks complete.
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from endosim import EndosimError
+from endosim import format as fmt
+from endosim.lens import resize_intrinsics
+from endosim.progress import progress_bar
+from train.data import select_channels
+from train.geometry import pose_vec_to_mat
+from train.inference import load_checkpoint
+from train.networks import disp_to_depth, normalise_input
+from train.trainer import config_to_dict
+
+PREVIEW_FILE = "preview.png"
+VIDEO_FPS_DEFAULT = 30.0
+
+
+@dataclass
+class Source:
+    """An opened input: ``frames()`` yields (H, W, 3) uint8 RGB frames at ``size`` (W, H)."""
+    kind: str                        # "video", "images" or "sequence"
+    path: Path
+    size: tuple[int, int]
+    gray: bool                       # the first frame has R = G = B everywhere
+    fps: float
+    count: int | None                # frames, where known before decoding
+    frames: Callable[[], Iterator[np.ndarray]]
+    sequence: fmt.Sequence | None = None
+    timestamps: np.ndarray | None = None
+
+
+@dataclass
+class PredictReport:
+    out: Path
+    frames: int          # frames written
+    read: int            # frames decoded
+    seconds: float
+    depth_unit: str
+    preview: Path
+
+
+def _is_gray(rgb: np.ndarray) -> bool:
+    return bool((rgb[..., 0] == rgb[..., 1]).all() and (rgb[..., 1] == rgb[..., 2]).all())
+
+
+def _read_image(path: Path) -> np.ndarray:
+    """An 8-bit RGB, RGBA, L or LA image -> (H, W, 3) uint8 RGB (gray replicated)."""
+    from PIL import Image
+    try:
+        with Image.open(path) as im:
+            im.load()
+            if im.mode not in ("RGB", "RGBA", "L", "LA"):
+                raise EndosimError(f"{path}: expected an 8-bit RGB or grayscale image, got mode {im.mode!r}")
+            return np.asarray(im.convert("RGB"))
+    except EndosimError:
+        raise
+    except Exception as e:   # noqa: BLE001  (Pillow raises many kinds on damaged files)
+        raise EndosimError(f"{path}: unreadable image ({type(e).__name__}: {e})") from None
+
+
+def open_source(src: str | Path, fps: float | None = None) -> Source:
+    """Open SRC (video file, image folder or sequence folder) and read its first frame."""
+    src = Path(src)
+    if not src.exists():
+        raise EndosimError(f"{src}: does not exist")
+    if src.is_dir() and (fmt.is_sequence(src) or fmt.is_incomplete(src)):
+        seq = fmt.read_sequence(src)
+        first = seq.rgb(0)
+        return Source("sequence", src, (seq.width, seq.height), _is_gray(first), float(seq.fps), len(seq),
+                      lambda: (seq.rgb(i) for i in range(len(seq))), seq, seq.timestamps)
+    if src.is_dir():
+        from PIL import Image
+        from real.frames import list_frames
+        files = list_frames(src)
+        first = _read_image(files[0])
+        size = (first.shape[1], first.shape[0])
+        for p in files[1:]:          # sizes first: a mismatch is refused before any output exists
+            try:
+                with Image.open(p) as im:
+                    got = im.size
+            except Exception as e:   # noqa: BLE001
+                raise EndosimError(f"{p}: unreadable image ({type(e).__name__}: {e})") from None
+            if got != size:
+                raise EndosimError(f"{p}: size {got[0]}x{got[1]}, but {files[0].name} is {size[0]}x{size[1]}")
+        rate = float(fps or VIDEO_FPS_DEFAULT)
+        return Source("images", src, size, _is_gray(first), rate, len(files),
+                      lambda: (_read_image(p) for p in files))
+    import cv2
+    cap = cv2.VideoCapture(str(src))
+    ok, frame = cap.read() if cap.isOpened() else (False, None)
+    if not ok or frame is None:
+        cap.release()
+        raise EndosimError(f"{src}: unreadable video (OpenCV could not open or decode it)")
+    rate = float(fps or cap.get(cv2.CAP_PROP_FPS) or VIDEO_FPS_DEFAULT)
+    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or None
+    cap.release()
+    first = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+
+    def frames() -> Iterator[np.ndarray]:
+        cap = cv2.VideoCapture(str(src))
+        try:
+            while True:
+                ok, bgr = cap.read()
+                if not ok:
+                    return
+                yield cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        finally:
+            cap.release()
+    return Source("video", src, (first.shape[1], first.shape[0]), _is_gray(first), rate, count, frames)
+
+
+def read_intrinsics_file(path: str | Path, size: tuple[int, int]) -> np.ndarray:
+    """K (OpenCV pixels) from a COLMAP cameras.txt (one pinhole camera) or a sequence's
+    meta.json, for frames of ``size``; the file's image size must be ``size``."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / fmt.META_FILE
+    if path.suffix.lower() == ".json":
+        meta = fmt._read_json_object(path)
+        try:
+            K = np.asarray(meta["K"], dtype=np.float64)
+            file_size = (int(meta["width"]), int(meta["height"]))
+        except (KeyError, TypeError, ValueError):
+            raise EndosimError(f"{path}: needs K (3x3), width and height (a sequence's meta.json)") from None
+        if K.shape != (3, 3):
+            raise EndosimError(f"{path}: K must be 3x3, got {meta['K']!r}")
+    else:
+        from real.colmap import read_cameras
+        cameras = read_cameras(path)
+        if len(cameras) != 1:
+            raise EndosimError(f"{path}: holds {len(cameras)} cameras; predict needs exactly one")
+        cam = next(iter(cameras.values()))
+        if not cam.lens().is_pinhole:
+            raise EndosimError(f"{path}: camera model {cam.model} has lens distortion; undistort the frames "
+                               "first (endosim reference) or pass a PINHOLE camera")
+        K, file_size = cam.K(), cam.size
+    if tuple(file_size) != tuple(size):
+        raise EndosimError(f"{path}: intrinsics are for {file_size[0]}x{file_size[1]} images, "
+                           f"but the frames are {size[0]}x{size[1]}")
+    return K
+
+
+def resolve_intrinsics(source: Source, K: tuple | None, intrinsics: str | Path | None) -> np.ndarray:
+    if source.kind == "sequence":
+        if K is not None or intrinsics is not None:
+            raise EndosimError(f"{source.path}: a sequence brings its own K (meta.json); "
+                               "leave out --K and --intrinsics")
+        return source.sequence.K
+    if K is not None and intrinsics is not None:
+        raise EndosimError("pass --K or --intrinsics, not both")
+    if K is not None:
+        from real.frames import check_intrinsics
+        return check_intrinsics(K, source.size)
+    if intrinsics is not None:
+        return read_intrinsics_file(intrinsics, source.size)
+    raise EndosimError(f"{source.path}: {'a video' if source.kind == 'video' else 'an image folder'} "
+                       "has no intrinsics: pass --K fx,fy,cx,cy or --intrinsics cameras.txt|meta.json")
+
+
+def crop_for(src_size: tuple[int, int], size: tuple[int, int]) -> tuple[int, int, int, int]:
+    """(x0, y0, w, h): the centred crop of a src_size image with the aspect of size (the whole
+    image when the aspects agree to within a pixel)."""
+    sw, sh = src_size
+    W, H = size
+    if abs(sw * H - sh * W) < max(W, H):          # aspects equal to within about a pixel
+        return 0, 0, sw, sh
+    if sw * H > sh * W:                           # source wider: crop columns
+        w = int(round(sh * W / H))
+        return (sw - w) // 2, 0, w, sh
+    h = int(round(sw * H / W))
+    return 0, (sh - h) // 2, sw, h
+
+
+def _prepare(rgb: np.ndarray, crop: tuple[int, int, int, int], size: tuple[int, int]) -> torch.Tensor:
+    """(H, W, 3) uint8 -> (3, H', W') float32 in [0, 1]: cropped, resized as train.data.load_image."""
+    x0, y0, w, h = crop
+    img = torch.from_numpy(np.array(rgb[y0:y0 + h, x0:x0 + w])).permute(2, 0, 1).float() / 255.0
+    if (w, h) != tuple(size):
+        img = F.interpolate(img[None], size=(size[1], size[0]), mode="bilinear",
+                            align_corners=False, antialias=True)[0]
+    return img
+
+
+def interpolate_poses(nodes: dict[int, np.ndarray], frames: list[int]) -> dict[int, np.ndarray]:
+    """Poses of ``frames`` (each within the nodes' range) from poses at node frames: rotation by
+    slerp, camera centre linearly, between the two nodes around each frame."""
+    from scipy.spatial.transform import Rotation, Slerp
+    keys = np.array(sorted(nodes))
+    P = np.stack([nodes[k] for k in keys])
+    if len(keys) == 1:
+        return {j: P[0].copy() for j in frames}
+    slerp = Slerp(keys.astype(float), Rotation.from_matrix(P[:, :3, :3]))
+    out = {}
+    for j in frames:
+        T = np.eye(4)
+        T[:3, :3] = slerp([float(j)]).as_matrix()[0]
+        T[:3, 3] = [np.interp(j, keys, P[:, a, 3]) for a in range(3)]
+        out[j] = T
+    return out
+
+
+def _depth_unit(method: str) -> str:
+    return fmt.DEPTH_UNIT_RELATIVE if method == "self" else fmt.DEPTH_UNIT_MM
+
+
+def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | None = None,
+            intrinsics: str | Path | None = None, size: tuple[int, int] | None = None,
+            device: str = "cpu", batch: int = 8, every: int = 1, fps: float | None = None,
+            overwrite: bool = False, progress: bool = True) -> PredictReport:
+    """Predict depth and poses for the frames of ``src`` into the sequence folder ``out``."""
+    from real.adapters import prepare_output
+    t0 = time.perf_counter()
+    if batch < 1:
+        raise EndosimError(f"--batch must be at least 1, got {batch}")
+    if every < 1:
+        raise EndosimError(f"--every must be at least 1, got {every}")
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise EndosimError(f"--fps must be a positive number, got {fps}")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise EndosimError(f"--device {device}: CUDA is not available on this machine")
+    model, cfg, depth_scale = load_checkpoint(ckpt, device)
+    source = open_source(src, fps)
+    K_src = resolve_intrinsics(source, K, intrinsics)
+    if source.gray and cfg.channels != "gray":
+        raise EndosimError(f"{source.path}: the frames are grayscale (R = G = B) but {ckpt} was trained on "
+                           f"'{cfg.channels}' input; a grayscale source can feed only a gray checkpoint")
+    train_size = f"{cfg.width}x{cfg.height}"
+    if size is None:
+        size = source.size
+        if size[0] % 32 or size[1] % 32:
+            raise EndosimError(f"{source.path}: frames are {size[0]}x{size[1]}, not divisible by 32; pass "
+                               f"--size WxH (the checkpoint was trained at {train_size})")
+    elif size[0] % 32 or size[1] % 32:
+        raise EndosimError(f"--size {size[0]}x{size[1]} is not divisible by 32 (trained at {train_size})")
+    s = cfg.stride
+    if source.count is not None and source.count < s + 1:
+        raise EndosimError(f"{source.path}: {source.count} frames; the pose network (training stride {s}) "
+                           f"needs at least {s + 1}")
+    crop = crop_for(source.size, size)
+    K_crop = K_src.copy()
+    K_crop[0, 2] -= crop[0]
+    K_crop[1, 2] -= crop[1]
+    K_out = resize_intrinsics(K_crop, crop[2:], size)
+    out = Path(out)
+    fingerprint = {"predict": str(Path(ckpt).resolve()), "input": str(source.path.resolve()),
+                   "size": list(size), "every": every}
+    prepare_output(out, fingerprint, overwrite)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fmt.write_incomplete_marker(out, fingerprint)
+    except OSError as e:
+        raise EndosimError(f"{out}: cannot write there ({e.strerror})") from None
+
+    kept: list[int] = []
+    steps: list[np.ndarray] = []             # T_i_{i+s} of consecutive nodes, mm
+    depth_batch: list[tuple[torch.Tensor, np.ndarray]] = []
+    pose_batch: list[tuple[torch.Tensor, torch.Tensor]] = []
+    window: collections.deque = collections.deque(maxlen=2 * s)   # (index, network input)
+
+    def net_input(x: torch.Tensor) -> torch.Tensor:
+        return normalise_input(select_channels(x, cfg.channels)[None], cfg.channels).to(device)
+
+    @torch.no_grad()
+    def motion(pairs) -> list[np.ndarray]:
+        a = torch.cat([p[0] for p in pairs])
+        b = torch.cat([p[1] for p in pairs])
+        T = pose_vec_to_mat(*model.pose(a, b), invert=True).double().cpu().numpy()   # T_a_b
+        T[:, :3, 3] *= depth_scale
+        return list(T)
+
+    @torch.no_grad()
+    def flush_depth() -> None:
+        x = torch.cat([d[0] for d in depth_batch])
+        disp = model.depth(x)[0]
+        depth = disp_to_depth(disp, cfg.min_depth, cfg.max_depth)[1][:, 0].cpu().numpy() * depth_scale
+        for (_, rgb8), d in zip(depth_batch, depth):
+            k = len(kept_written)
+            fmt.write_rgb(out, k, rgb8)
+            fmt.write_depth(out, k, d.astype(np.float32))
+            kept_written.append(k)
+        depth_batch.clear()
+
+    def flush_pose() -> None:
+        steps.extend(motion(pose_batch))
+        pose_batch.clear()
+
+    kept_written: list[int] = []
+    bar = progress_bar(source.count or 0, progress, f"predict {source.path.name}", "frame")
+    n_read = 0
+    try:
+        for j, rgb in enumerate(source.frames()):
+            if rgb.shape[:2] != (source.size[1], source.size[0]):
+                raise EndosimError(f"{source.path}: frame {j} is {rgb.shape[1]}x{rgb.shape[0]}, "
+                                   f"frame 0 is {source.size[0]}x{source.size[1]}")
+            img = _prepare(rgb, crop, size)
+            x = net_input(img)
+            window.append((j, x))
+            if j % every == 0:
+                kept.append(j)
+                rgb8 = (img.permute(1, 2, 0).numpy() * 255.0).round().clip(0, 255).astype(np.uint8)
+                depth_batch.append((x, rgb8))
+                if len(depth_batch) == batch:
+                    flush_depth()
+            if j % s == 0 and j > 0:
+                previous = next(v for i, v in window if i == j - s)
+                pose_batch.append((previous, x))
+                if len(pose_batch) == batch:
+                    flush_pose()
+            n_read = j + 1
+            bar.update(1)
+        if depth_batch:
+            flush_depth()
+        if pose_batch:
+            flush_pose()
+        if n_read < s + 1:
+            raise EndosimError(f"{source.path}: {n_read} frames decoded; the pose network (training "
+                               f"stride {s}) needs at least {s + 1}")
+        # poses: chained nodes, interpolated between, network over (j - s, j) after the last node
+        nodes = {0: np.eye(4)}
+        for m, T in enumerate(steps):
+            nodes[(m + 1) * s] = nodes[m * s] @ T
+        last = max(nodes)
+        inside = interpolate_poses(nodes, [j for j in kept if j <= last])
+        tail = [j for j in kept if j > last]
+        if tail:
+            frames_at = dict(window)
+            anchors = interpolate_poses(nodes, [j - s for j in tail])
+            for j, T in zip(tail, motion([(frames_at[j - s], frames_at[j]) for j in tail])):
+                inside[j] = anchors[j - s] @ T
+        poses = np.stack([inside[j] for j in kept])
+        # orthonormalise (float64 products of float32 network rotations drift by ~1e-7)
+        U, _, Vt = np.linalg.svd(poses[:, :3, :3])
+        poses[:, :3, :3] = U @ Vt
+    finally:
+        bar.close()
+    times = (source.timestamps[kept] if source.timestamps is not None
+             else np.asarray(kept, dtype=np.float64) / source.fps)
+    fmt.write_poses(out, times, poses)
+    unit = _depth_unit(cfg.method)
+    pose_method = (f"pose network at its training stride {s}, chained over frames 0, {s}, {2 * s}, ... "
+                   "from the identity at frame 0" +
+                   ("" if s == 1 else "; frames between two chained frames: rotation slerp and camera "
+                    f"centre linear between them; frames after the last chained frame: the network's "
+                    f"motion over (j - {s}, j) applied to the interpolated pose of j - {s}"))
+    predicted_by = {
+        "checkpoint": str(Path(ckpt).resolve()), "method": cfg.method, "config": config_to_dict(cfg),
+        "depth_scale_mm": depth_scale, "input": str(source.path.resolve()), "input_kind": source.kind,
+        "source_frames": kept, "every": every, "source_size": list(source.size),
+        "crop": list(crop), "size": list(size), "device": device,
+        "rgb": "the input frames as the network saw them: centre crop (x0, y0, w, h) = crop, then "
+               "area-resized (antialiased bilinear) to size, 8-bit",
+        "depth": ("network depth x depth_scale_mm, mm" if unit == fmt.DEPTH_UNIT_MM else
+                  "network depth x depth_scale_mm: self-supervised, so mm only up to one unknown factor "
+                  "(depth_unit relative); translations share that factor"),
+        "poses": pose_method,
+    }
+    if source.sequence is not None and source.sequence.has_poses:
+        predicted_by["reference"] = str(source.path.resolve())
+    light = (source.sequence.meta.get("light") if source.sequence is not None else None) or {
+        "mode": "unknown", "description": "predicted from frames; light not recorded"}
+    meta = fmt.make_meta(frames=len(kept), width=size[0], height=size[1], K=K_out,
+                         fps=source.fps / every, light=light,
+                         source={"predicted_by": predicted_by}, depth_unit=unit)
+    fmt.write_meta(out, meta)
+    fmt.remove_incomplete_marker(out)
+    from endosim.preview import contact_sheet
+    sheet = contact_sheet(out, out / PREVIEW_FILE)
+    return PredictReport(out, len(kept), n_read, time.perf_counter() - t0, unit, sheet)
