@@ -205,3 +205,17 @@ def test_finished_output_is_not_overwritten_without_flag(ckpts, tiny_seq, tmp_pa
         predict(ckpts["gen"], tiny_seq, tmp_path / "p", progress=False)
     predict(ckpts["gen"], tiny_seq, tmp_path / "p", overwrite=True, progress=False)
     assert json.loads((tmp_path / "p" / "meta.json").read_text())["frames"] == 10
+
+
+def test_interpolated_rotation_is_on_the_geodesic():
+    from train.predict import interpolate_poses
+    from train.geometry import axis_angle_to_matrix
+    import torch
+    R = axis_angle_to_matrix(torch.tensor([[0.0, 0.0, 0.6]], dtype=torch.float64))[0].numpy()
+    Pb = np.eye(4)
+    Pb[:3, :3], Pb[:3, 3] = R, [4.0, 0.0, 0.0]
+    got = interpolate_poses({0: np.eye(4), 4: Pb}, [0, 1, 4])
+    half = axis_angle_to_matrix(torch.tensor([[0.0, 0.0, 0.15]], dtype=torch.float64))[0].numpy()
+    np.testing.assert_allclose(got[1][:3, :3], half, atol=1e-9)
+    np.testing.assert_allclose(got[1][:3, 3], [1.0, 0, 0])
+    np.testing.assert_array_equal(got[4], Pb)

@@ -226,19 +226,23 @@ def _prepare(rgb: np.ndarray, crop: tuple[int, int, int, int], size: tuple[int, 
 
 
 def interpolate_poses(nodes: dict[int, np.ndarray], frames: list[int]) -> dict[int, np.ndarray]:
-    """Poses of ``frames`` (each within the nodes' range) from poses at node frames: rotation by
-    slerp, camera centre linearly, between the two nodes around each frame."""
-    from scipy.spatial.transform import Rotation, Slerp
+    """Poses of ``frames`` (each within the nodes' range) from poses at node frames: between the
+    two nodes a < j < b, rotation R_a exp(f log(R_a^T R_b)) (slerp, f = (j - a) / (b - a)) and the
+    camera centre linearly; a frame on a node gets the node's pose."""
+    from train.geometry import axis_angle_to_matrix, matrix_to_axis_angle
     keys = np.array(sorted(nodes))
-    P = np.stack([nodes[k] for k in keys])
-    if len(keys) == 1:
-        return {j: P[0].copy() for j in frames}
-    slerp = Slerp(keys.astype(float), Rotation.from_matrix(P[:, :3, :3]))
     out = {}
     for j in frames:
+        if j in nodes:
+            out[j] = nodes[j].copy()
+            continue
+        b = int(np.searchsorted(keys, j))
+        Pa, Pb = nodes[int(keys[b - 1])], nodes[int(keys[b])]
+        f = (j - keys[b - 1]) / (keys[b] - keys[b - 1])
+        w = matrix_to_axis_angle(torch.from_numpy(Pa[:3, :3].T @ Pb[:3, :3])[None])
         T = np.eye(4)
-        T[:3, :3] = slerp([float(j)]).as_matrix()[0]
-        T[:3, 3] = [np.interp(j, keys, P[:, a, 3]) for a in range(3)]
+        T[:3, :3] = Pa[:3, :3] @ axis_angle_to_matrix(w * f)[0].numpy()
+        T[:3, 3] = (1 - f) * Pa[:3, 3] + f * Pb[:3, 3]
         out[j] = T
     return out
 
