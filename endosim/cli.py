@@ -254,6 +254,22 @@ def cmd_predict(args) -> None:
           f"in {r.seconds:.1f} s, {r.frames / r.seconds:.1f} frames/s")
 
 
+def cmd_fuse(args) -> None:
+    from train.fuse import fuse
+    r = fuse(args.data, args.out, voxel=args.voxel_mm, trunc=args.trunc_mm, reference=args.reference,
+             device=args.device)
+    line = (f"wrote {args.out}/mesh.ply ({r['vertices']} vertices, {r['triangles']} triangles) "
+            f"from {r['frames']} frames in {r['seconds']:.1f} s")
+    if r.get("alignment"):
+        line += f"; Sim(3)-aligned to the reference, scale {r['alignment']['scale']:.4f}"
+    if "score" in r:
+        s = r["score"]
+        f = "/".join(f"{s['fscore'][k]['f']:.3f}" for k in ("1mm", "2mm", "5mm"))
+        line += (f"; F-score at 1/2/5 mm {f}, accuracy median {s['accuracy_median_mm']:.2f} mm, "
+                 f"completeness median {s['completeness_median_mm']:.2f} mm (recon.json, recon.png)")
+    print(line)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="endosim", description=(
         "Synthetic endoscope sequences of a procedural stomach with exact depth, pose and intrinsics."))
@@ -357,6 +373,19 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--overwrite", action="store_true", help="replace an existing sequence in --out")
     pr.add_argument("--quiet", action="store_true", help="no progress bar")
     pr.set_defaults(func=cmd_predict)
+
+    fu = sub.add_parser("fuse", help="TSDF fusion of a sequence's depth and poses into a mesh, scored", description=(
+        "Fuse depth and poses into OUT/mesh.ply (projective TSDF, surface nets). With the simulator's "
+        "mesh.ply (or a predicted sequence's reference) also OUT/recon.json (accuracy, completeness, "
+        "F-score at 1, 2, 5 mm over the seen surface) and OUT/recon.png; see docs/reconstruction.md."))
+    fu.add_argument("--data", required=True, metavar="SEQ", help="sequence folder (rendered or predicted)")
+    fu.add_argument("--out", required=True, help="folder for mesh.ply, recon.json, recon.png")
+    fu.add_argument("--voxel-mm", type=float, default=1.0, help="voxel size in mm (default 1)")
+    fu.add_argument("--trunc-mm", type=float, help="truncation distance in mm (default 3 voxels)")
+    fu.add_argument("--reference", metavar="SEQ", help="sequence with the true poses (and mesh.ply) to "
+                    "align a predicted sequence to (default: its meta.json source.predicted_by.reference)")
+    fu.add_argument("--device", default="cpu", help="cpu, cuda, ... (default cpu)")
+    fu.set_defaults(func=cmd_fuse)
 
     v = sub.add_parser("preview", help="contact sheet of frames beside colour-mapped depth")
     v.add_argument("path", help="sequence folder")

@@ -1,0 +1,113 @@
+"""endosim fuse: TSDF fusion of depth and poses, scored against the simulator's mesh."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import trimesh
+
+from endosim import EndosimError
+from endosim import format as fmt
+from endosim.cli import main
+from train.fuse import fuse, surface_nets
+from train.predict import predict
+from train.trainer import make_config, train
+
+
+def test_oracle_depth_and_poses_reconstruct_the_seen_surface(tiny_seq, tmp_path, capsys):
+    """The gate: exact depth and poses give F-score >= 0.95 at 2 mm over the seen surface."""
+    assert main(["fuse", "--data", str(tiny_seq), "--out", str(tmp_path / "r")]) == 0
+    assert "F-score at 1/2/5 mm" in capsys.readouterr().out
+    rec = json.loads((tmp_path / "r" / "recon.json").read_text())
+    s = rec["score"]
+    assert s["fscore"]["2mm"]["f"] >= 0.95, s
+    assert s["accuracy_median_mm"] < 0.5 and s["completeness_median_mm"] < 0.5
+    assert 0 < s["seen_reference_points"] < s["reference_points"]     # only the seen part counts
+    mesh = trimesh.load(tmp_path / "r" / "mesh.ply", process=False)
+    assert len(mesh.faces) == rec["triangles"] > 1000
+    assert (tmp_path / "r" / "recon.png").stat().st_size > 5000
+
+
+def _copy(seq, dst, depth_factor=1.0, transform=None, meta_update=None):
+    """A copy of seq with depth times depth_factor and poses premultiplied by transform (4x4 Sim(3))."""
+    shutil.copytree(seq, dst)
+    s = fmt.read_sequence(dst)
+    for i in range(len(s)):
+        fmt.write_depth(dst, i, (s.depth(i) * depth_factor).astype(np.float32))
+    if transform is not None:
+        P = s.poses.copy()
+        scale = np.cbrt(np.linalg.det(transform[:3, :3]))
+        P[:, :3, :3] = (transform[:3, :3] / scale) @ P[:, :3, :3]
+        P[:, :3, 3] = P[:, :3, 3] @ transform[:3, :3].T + transform[:3, 3]
+        fmt.write_poses(dst, s.timestamps, P)
+    if meta_update:
+        meta = fmt.read_meta(dst)
+        meta.update(meta_update)
+        fmt.write_meta(dst, meta)
+    return dst
+
+
+def test_wrong_depth_scores_low(tiny_seq, tmp_path):
+    """The score can fail: depth 15% too far moves the surface by 3-5 mm."""
+    bad = _copy(tiny_seq, tmp_path / "bad", depth_factor=1.15)
+    rec = fuse(bad, tmp_path / "r")
+    assert rec["score"]["fscore"]["2mm"]["f"] < 0.5
+
+
+def test_predicted_sequence_is_sim3_aligned_before_fusing(tiny_seq, tmp_path):
+    """A 'prediction' that is the truth at half scale in a rotated, shifted world: the alignment
+    finds scale 2, and the fused mesh matches the reference again."""
+    from train.geometry import axis_angle_to_matrix
+    import torch
+    T = np.eye(4)
+    T[:3, :3] = 0.5 * axis_angle_to_matrix(torch.tensor([[0.3, -0.2, 0.5]], dtype=torch.float64))[0].numpy()
+    T[:3, 3] = [10.0, -4.0, 7.0]
+    by = {"reference": str(tiny_seq), "source_frames": list(range(10))}
+    pred = _copy(tiny_seq, tmp_path / "pred", 0.5, T,
+                 {"depth_unit": "relative", "source": {"predicted_by": by}})
+    (pred / "mesh.ply").unlink()
+    rec = fuse(pred, tmp_path / "r")
+    assert rec["alignment"]["scale"] == pytest.approx(2.0, rel=1e-6)
+    assert rec["alignment"]["rmse_mm"] < 1e-6
+    assert rec["score"]["fscore"]["2mm"]["f"] >= 0.95
+
+
+def test_predict_then_fuse_records_alignment(tiny_seq, tmp_path):
+    train(make_config("generalized", [str(tiny_seq)], "smoke"), tmp_path / "run", progress=False)
+    predict(tmp_path / "run" / "last.pt", tiny_seq, tmp_path / "pred", progress=False)
+    rec = fuse(tmp_path / "pred", tmp_path / "r", voxel=2.0)
+    assert rec["alignment"]["frames"] == 10 and rec["alignment"]["scale"] > 0
+    assert set(rec["score"]["fscore"]) == {"1mm", "2mm", "5mm"}
+    assert rec["reference_mesh"].endswith("mesh.ply")
+
+
+def test_relative_depth_without_reference_is_fused_but_not_scored(tiny_seq, tmp_path):
+    rel = _copy(tiny_seq, tmp_path / "rel", meta_update={"depth_unit": "relative"})
+    rec = fuse(rel, tmp_path / "r")
+    assert "score" not in rec and "up to scale" in rec["note"]
+    assert (tmp_path / "r" / "mesh.ply").exists()
+
+
+@pytest.mark.parametrize("kwargs,message", [
+    ({"voxel": 0.0}, "--voxel-mm"), ({"voxel": 0.01}, "choose a larger voxel"),
+    ({"voxel": 1.0, "trunc": 0.5}, "--trunc-mm"),
+])
+def test_bad_options_are_refused_before_writing(tiny_seq, tmp_path, kwargs, message):
+    with pytest.raises(EndosimError, match=message):
+        fuse(tiny_seq, tmp_path / "r", **kwargs)
+    assert not (tmp_path / "r").exists()
+
+
+def test_surface_nets_of_a_sphere_lie_on_it():
+    g = np.arange(-10, 11, dtype=float)
+    X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
+    f = (np.sqrt(X ** 2 + Y ** 2 + Z ** 2) - 6.3) / 3
+    v, faces = surface_nets(f.astype(np.float32), np.ones_like(f), np.array([-10.0, -10, -10]), 1.0)
+    r = np.linalg.norm(v, axis=1)
+    assert np.abs(r - 6.3).max() < 0.15
+    mesh = trimesh.Trimesh(v, faces)
+    assert mesh.is_watertight and mesh.volume > 0           # closed, normals outward
+    assert mesh.volume == pytest.approx(4 / 3 * np.pi * 6.3 ** 3, rel=0.05)

@@ -1,0 +1,325 @@
+"""TSDF fusion of a sequence's depth and poses into a mesh, scored against the true surface.
+
+``fuse(seq, out)`` writes ``out/mesh.ply`` (world frame, mm), and where a reference surface is
+known also ``out/recon.json`` and ``out/recon.png`` (the reconstruction coloured by its error).
+
+Fusion (docs/reconstruction.md): a dense voxel grid over the bounding box of every frame's
+back-projected depth, plus the truncation distance T. Each frame updates the voxels inside the
+bounding box of its points and its camera centre (every voxel it can see lies there): a voxel's
+centre is projected into the frame (nearest pixel), its projective signed distance is
+``sdf = depth(u, v) - z``; voxels with ``sdf >= -T`` get ``min(1, sdf / T)`` averaged in with
+weight 1 (voxels further behind the surface are left alone, so the back of a fold is not carved
+by its front). Written in torch, so ``device="cuda"`` runs on a GPU. The surface is the zero set
+of the averaged TSDF, meshed by naive surface nets (one vertex per grid cube crossed by the
+surface, at the mean of the crossings on its edges; one quad per crossed grid edge); this needs
+no marching-cubes table and no extra package.
+
+Scoring, when the surface is known (the simulator's ``mesh.ply`` in the sequence, or in the
+reference sequence of a predicted one): points are sampled uniformly on both surfaces. The
+reference is restricted to the part the frames saw: a reference point is *seen* when, in at
+least one of up to 100 evenly spaced frames (with the reference poses), it projects inside the
+image in front of the camera and its z is within max(1 mm, 2% of z) of the nearest reference
+point in that pixel (a z-buffer of the reference samples themselves: a depth test against the
+true surface, never against the depth being scored). Accuracy:
+distances from reconstruction points to the (whole) reference surface; completeness: from seen
+reference points to the reconstruction; both as mean and median (mm). F-score at 1, 2 and 5 mm:
+2 P R / (P + R) with P the fraction of reconstruction points within the threshold and R that of
+seen reference points.
+
+A predicted sequence (``endosim predict`` on a sequence with ground truth: meta.json
+``source.predicted_by.reference``, or ``reference=``) is first brought into the reference's
+frame: Sim(3) by Umeyama on the camera centres of the same source frames (train.metrics.umeyama),
+and its depth is multiplied by the same scale before fusing. recon.json records both.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from endosim import EndosimError
+from endosim import format as fmt
+
+THRESHOLDS_MM = (1.0, 2.0, 5.0)
+MAX_VOXELS = 200_000_000
+VISIBILITY_FRAMES = 100
+SAMPLE_SPACING_MM = 0.2          # about one sample per (0.2 mm)^2 of surface
+MAX_SAMPLES = 2_000_000
+
+
+def _backproject(depth: np.ndarray, K: np.ndarray, P: np.ndarray, step: int = 1) -> np.ndarray:
+    """World points (N, 3) of the valid pixels of one frame (every step-th pixel)."""
+    h, w = depth.shape
+    v, u = np.mgrid[0:h:step, 0:w:step]
+    z = depth[::step, ::step]
+    keep = z > 0
+    z, u, v = z[keep], u[keep], v[keep]
+    y = (v - K[1, 2]) / K[1, 1] * z
+    x = (u - K[0, 2] - K[0, 1] * y / np.maximum(z, 1e-12)) / K[0, 0] * z
+    Xc = np.stack([x, y, z], axis=1)
+    return Xc @ P[:3, :3].T + P[:3, 3]
+
+
+def integrate(depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray, voxel: float, trunc: float,
+              device: str = "cpu"):
+    """TSDF of the frames -> (tsdf (nx, ny, nz) float32, weight (nx, ny, nz), origin (3,) mm):
+    voxel (i, j, k) is centred at origin + voxel * (i, j, k)."""
+    points = [_backproject(d, K, P, 4) for d, P in zip(depths, poses)]
+    if not any(len(p) for p in points):
+        raise EndosimError("no valid depth in any frame: nothing to fuse")
+    allp = np.concatenate([p for p in points if len(p)])
+    lo, hi = allp.min(0) - trunc - voxel, allp.max(0) + trunc + voxel
+    dims = np.ceil((hi - lo) / voxel).astype(int) + 1
+    if np.prod(dims.astype(np.float64)) > MAX_VOXELS:
+        raise EndosimError(f"--voxel-mm {voxel:g}: the grid would be {dims[0]}x{dims[1]}x{dims[2]} voxels "
+                           f"over {np.round(hi - lo).astype(int).tolist()} mm; choose a larger voxel")
+    dev = torch.device(device)
+    tsdf = torch.ones(tuple(dims), dtype=torch.float32, device=dev)
+    weight = torch.zeros(tuple(dims), dtype=torch.float32, device=dev)
+    Kt = torch.as_tensor(K, dtype=torch.float64, device=dev)
+    for depth, P, pts in zip(depths, poses, points):
+        if not len(pts):
+            continue
+        box = np.concatenate([pts, P[None, :3, 3]])
+        a = np.clip(np.floor((box.min(0) - trunc - lo) / voxel).astype(int), 0, dims - 1)
+        b = np.clip(np.ceil((box.max(0) + trunc - lo) / voxel).astype(int) + 1, 1, dims)
+        axes = [torch.arange(a[i], b[i], device=dev, dtype=torch.float64) * voxel + lo[i] for i in range(3)]
+        X = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, 3)
+        R = torch.as_tensor(P[:3, :3], device=dev)
+        t = torch.as_tensor(P[:3, 3], device=dev)
+        Xc = (X - t) @ R                                  # R^T (X - t), row vectors
+        z = Xc[:, 2]
+        zs = z.clamp(min=1e-9)
+        u = torch.round(Kt[0, 0] * Xc[:, 0] / zs + Kt[0, 1] * Xc[:, 1] / zs + Kt[0, 2]).long()
+        v = torch.round(Kt[1, 1] * Xc[:, 1] / zs + Kt[1, 2]).long()
+        h, w = depth.shape
+        ok = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        D = torch.as_tensor(depth, device=dev, dtype=torch.float64)
+        d = torch.zeros_like(z)
+        d[ok] = D[v[ok], u[ok]]
+        sdf = d - z
+        ok &= (d > 0) & (sdf >= -trunc)
+        value = (sdf / trunc).clamp(max=1.0).float()
+        sl = tuple(slice(int(a[i]), int(b[i])) for i in range(3))
+        F, W = tsdf[sl].reshape(-1).clone(), weight[sl].reshape(-1).clone()
+        F[ok] = (F[ok] * W[ok] + value[ok]) / (W[ok] + 1)
+        W[ok] += 1
+        shape = tuple(int(b[i] - a[i]) for i in range(3))
+        tsdf[sl], weight[sl] = F.reshape(shape), W.reshape(shape)
+    return tsdf.cpu().numpy(), weight.cpu().numpy(), lo
+
+
+def surface_nets(tsdf: np.ndarray, weight: np.ndarray, origin: np.ndarray, voxel: float):
+    """Zero set of tsdf where weight > 0 -> (vertices (V, 3) mm, triangles (F, 3)), oriented
+    with normals towards positive tsdf (the cameras' side)."""
+    valid = weight > 0
+    dims = np.array(tsdf.shape)
+    cube_dims = dims - 1
+    contributions, points, edges = [], [], []
+    for a in range(3):
+        lo_sl = [slice(None)] * 3
+        hi_sl = [slice(None)] * 3
+        lo_sl[a], hi_sl[a] = slice(0, -1), slice(1, None)
+        F0, F1 = tsdf[tuple(lo_sl)], tsdf[tuple(hi_sl)]
+        cross = valid[tuple(lo_sl)] & valid[tuple(hi_sl)] & ((F0 < 0) != (F1 < 0))
+        idx = np.argwhere(cross)                         # (E, 3) lower end of each crossed edge
+        f0, f1 = F0[cross], F1[cross]
+        t = f0 / (f0 - f1)
+        p = idx.astype(np.float64)
+        p[:, a] += t
+        b, c = (a + 1) % 3, (a + 2) % 3
+        quad = []
+        for db, dc in ((-1, -1), (0, -1), (0, 0), (-1, 0)):
+            cube = idx.copy()
+            cube[:, b] += db
+            cube[:, c] += dc
+            quad.append(cube)
+        quad = np.stack(quad, axis=1)                    # (E, 4, 3)
+        inside = ((quad >= 0) & (quad < cube_dims)).all(axis=(1, 2))
+        for k in range(4):
+            cube = quad[:, k]
+            ok = ((cube >= 0) & (cube < cube_dims)).all(axis=1)
+            contributions.append(np.ravel_multi_index(cube[ok].T, cube_dims))
+            points.append(p[ok])
+        lin = np.stack([np.ravel_multi_index(quad[inside, k].T, cube_dims) if inside.any()
+                        else np.zeros(0, np.int64) for k in range(4)], axis=1)
+        flip = f0[inside] > 0
+        lin[flip] = lin[flip][:, ::-1]
+        edges.append(lin)
+    ids = np.concatenate(contributions) if contributions else np.zeros(0, np.int64)
+    if ids.size == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    cubes, inverse = np.unique(ids, return_inverse=True)
+    sums = np.zeros((len(cubes), 3))
+    np.add.at(sums, inverse, np.concatenate(points))
+    counts = np.bincount(inverse, minlength=len(cubes))
+    vertices = origin + voxel * (sums / counts[:, None])
+    quads = np.searchsorted(cubes, np.concatenate(edges))
+    faces = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    return vertices, faces
+
+
+def _sample(vertices: np.ndarray, faces: np.ndarray, seed: int) -> np.ndarray:
+    import trimesh
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    n = int(min(MAX_SAMPLES, max(1000, mesh.area / SAMPLE_SPACING_MM ** 2)))
+    return trimesh.sample.sample_surface(mesh, n, seed=seed)[0]
+
+
+def seen_points(points: np.ndarray, seq: fmt.Sequence, frames: list[int]) -> np.ndarray:
+    """(N,) bool: which of the reference surface's sample points some of ``frames`` of ``seq``
+    saw: in each frame the points themselves are splatted into a z-buffer (nearest z per pixel),
+    and a point inside the image, in front of the camera, is seen where its z is within
+    max(1 mm, 2% of z) of that pixel's nearest z (see the module docstring)."""
+    seen = np.zeros(len(points), bool)
+    picks = np.unique(np.linspace(0, len(frames) - 1, min(len(frames), VISIBILITY_FRAMES)).astype(int))
+    K = seq.K
+    for i in (frames[k] for k in picks):
+        P = seq.poses[i]
+        Xc = (points - P[:3, 3]) @ P[:3, :3]
+        z = Xc[:, 2]
+        zs = np.maximum(z, 1e-9)
+        u = np.round(K[0, 0] * Xc[:, 0] / zs + K[0, 1] * Xc[:, 1] / zs + K[0, 2]).astype(np.int64)
+        v = np.round(K[1, 1] * Xc[:, 1] / zs + K[1, 2]).astype(np.int64)
+        ok = np.flatnonzero((z > 0) & (u >= 0) & (u < seq.width) & (v >= 0) & (v < seq.height))
+        pixel = v[ok] * seq.width + u[ok]
+        zbuf = np.full(seq.width * seq.height, np.inf)
+        np.minimum.at(zbuf, pixel, z[ok])
+        near = z[ok] <= zbuf[pixel] + np.maximum(1.0, 0.02 * z[ok])
+        seen[ok[near]] = True
+    return seen
+
+
+def score(rec_v: np.ndarray, rec_f: np.ndarray, ref_mesh_path: Path, ref_seq: fmt.Sequence,
+          frames: list[int]) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Accuracy, completeness and F-scores (module docstring) -> (numbers, reconstruction sample
+    points, their distance to the reference)."""
+    import trimesh
+    from scipy.spatial import cKDTree
+    ref = trimesh.load(ref_mesh_path, process=False, force="mesh")
+    ref_pts = _sample(np.asarray(ref.vertices), np.asarray(ref.faces), seed=1)
+    seen = seen_points(ref_pts, ref_seq, frames)
+    if not seen.any():
+        raise EndosimError(f"{ref_mesh_path}: no point of the reference surface is seen by the frames")
+    if len(rec_f) == 0:
+        raise EndosimError("the fusion produced an empty mesh: nothing to score")
+    rec_pts = _sample(rec_v, rec_f, seed=2)
+    d_acc = cKDTree(ref_pts).query(rec_pts, workers=1)[0]
+    d_comp = cKDTree(rec_pts).query(ref_pts[seen], workers=1)[0]
+    out = {"accuracy_mean_mm": float(d_acc.mean()), "accuracy_median_mm": float(np.median(d_acc)),
+           "completeness_mean_mm": float(d_comp.mean()), "completeness_median_mm": float(np.median(d_comp)),
+           "reference_points": int(len(ref_pts)), "seen_reference_points": int(seen.sum()),
+           "reconstruction_points": int(len(rec_pts)), "fscore": {}}
+    for tau in THRESHOLDS_MM:
+        p, r = float((d_acc < tau).mean()), float((d_comp < tau).mean())
+        out["fscore"][f"{tau:g}mm"] = {"precision": p, "recall": r,
+                                       "f": 0.0 if p + r == 0 else 2 * p * r / (p + r)}
+    return out, rec_pts, d_acc
+
+
+def error_figure(points: np.ndarray, dist: np.ndarray, png: Path, title: str) -> None:
+    """The reconstruction's sample points in two views, coloured by distance to the reference."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rng = np.random.default_rng(0)
+    pick = rng.permutation(len(points))[:150_000]
+    p, d = points[pick], dist[pick]
+    order = np.argsort(d)            # large errors drawn last, on top
+    p, d = p[order], d[order]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.4))
+    for ax, (i, j), lab in zip(axes, ((0, 1), (0, 2)), ("x-y", "x-z")):
+        ax.set_facecolor("0.82")
+        sc = ax.scatter(p[:, i], p[:, j], c=d, s=0.3, cmap="magma", vmin=0, vmax=THRESHOLDS_MM[-1])
+        ax.set_title(f"{lab} (mm)", fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+    fig.colorbar(sc, ax=axes, fraction=0.03, label="distance to reference (mm)")
+    fig.suptitle(title, fontsize=9)
+    with fmt.atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)
+
+
+def align_to_reference(seq: fmt.Sequence, ref: fmt.Sequence, frames: list[int]) -> dict:
+    """Sim(3) taking the predicted camera centres onto the reference ones of the same frames."""
+    from train.metrics import DegenerateAlignment, umeyama
+    a, b = seq.poses[:, :3, 3], ref.poses[frames, :3, 3]
+    degenerate = False
+    try:
+        s, R, t = umeyama(a, b)
+    except DegenerateAlignment:
+        s, R, t = umeyama(a, b, degenerate="minimal")
+        degenerate = True
+    rmse = float(np.sqrt(np.mean(np.sum((s * a @ R.T + t - b) ** 2, axis=1))))
+    return {"scale": float(s), "rotation": R.tolist(), "translation_mm": t.tolist(), "rmse_mm": rmse,
+            "degenerate": degenerate, "frames": len(frames), "method": "Umeyama Sim(3) on camera centres "
+            "(train.metrics.umeyama); depth multiplied by the same scale before fusing"}
+
+
+def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | None = None,
+         reference: str | Path | None = None, device: str = "cpu") -> dict:
+    """Fuse the sequence ``data`` into ``out/mesh.ply``; score it when a surface is known."""
+    t0 = time.perf_counter()
+    if not (np.isfinite(voxel) and voxel > 0):
+        raise EndosimError(f"--voxel-mm must be a positive number, got {voxel}")
+    trunc = 3.0 * voxel if trunc is None else trunc
+    if not (np.isfinite(trunc) and trunc >= voxel):
+        raise EndosimError(f"--trunc-mm must be at least the voxel size {voxel:g}, got {trunc}")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise EndosimError(f"--device {device}: CUDA is not available on this machine")
+    data, out = Path(data), Path(out)
+    seq = fmt.read_sequence(data)
+    if not seq.has_depth or not seq.has_poses:
+        raise EndosimError(f"{data}: has no depth or no poses (meta.json declares none); fuse needs both")
+    by = seq.meta.get("source", {}).get("predicted_by") if isinstance(seq.meta.get("source"), dict) else None
+    reference = reference or (by or {}).get("reference")
+    frames = list(range(len(seq)))
+    ref_seq, alignment = seq, None
+    if reference is not None:
+        ref_seq = fmt.read_sequence(reference)
+        if by is not None:
+            frames = [int(i) for i in by["source_frames"]]
+        if len(frames) != len(seq) or max(frames) >= len(ref_seq):
+            raise EndosimError(f"{reference}: does not hold the {len(seq)} source frames of {data}")
+        if not ref_seq.has_poses:
+            raise EndosimError(f"{reference}: has no poses to align to")
+        if Path(reference).resolve() != data.resolve():
+            alignment = align_to_reference(seq, ref_seq, frames)
+    poses = seq.poses.copy()
+    scale = 1.0
+    if alignment is not None:
+        scale = alignment["scale"]
+        R, t = np.asarray(alignment["rotation"]), np.asarray(alignment["translation_mm"])
+        poses[:, :3, :3] = R @ poses[:, :3, :3]
+        poses[:, :3, 3] = scale * poses[:, :3, 3] @ R.T + t
+    depths = [seq.depth(i) * np.float32(scale) for i in range(len(seq))]
+    tsdf, weight, origin = integrate(depths, poses, seq.K, voxel, trunc, device)
+    vertices, faces = surface_nets(tsdf, weight, origin, voxel)
+    if len(faces) == 0:
+        raise EndosimError(f"{data}: the fusion found no surface (try a larger --trunc-mm)")
+    out.mkdir(parents=True, exist_ok=True)
+    fmt.write_mesh(out, vertices, faces)
+    result = {"sequence": str(data.resolve()), "frames": len(seq), "voxel_mm": voxel, "trunc_mm": trunc,
+              "grid": list(tsdf.shape), "origin_mm": origin.tolist(), "vertices": int(len(vertices)),
+              "triangles": int(len(faces)), "depth_unit": seq.depth_unit,
+              "fusion": "projective TSDF in torch, surface nets (train/fuse.py)", "alignment": alignment}
+    if alignment is None and seq.depth_unit == fmt.DEPTH_UNIT_RELATIVE:
+        result["note"] = "depth is relative and no reference was given: the mesh is up to scale"
+    mesh_ref = ref_seq.mesh_path
+    if ref_seq.has_mesh and (seq.depth_unit == fmt.DEPTH_UNIT_MM or alignment is not None):
+        numbers, pts, dist = score(vertices, faces, mesh_ref, ref_seq, frames)
+        result["reference_mesh"] = str(mesh_ref.resolve())
+        result["score"] = numbers
+        f2 = numbers["fscore"]["2mm"]["f"]
+        error_figure(pts, dist, out / "recon.png", f"{data.name}: F-score at 2 mm {f2:.3f}, accuracy "
+                     f"median {numbers['accuracy_median_mm']:.2f} mm, completeness median "
+                     f"{numbers['completeness_median_mm']:.2f} mm")
+    result["seconds"] = time.perf_counter() - t0
+    from train.evaluate import json_text
+    with fmt.atomic_path(out / "recon.json") as tmp:
+        tmp.write_text(json_text(result))
+    return result
