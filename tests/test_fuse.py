@@ -51,9 +51,11 @@ def _copy(seq, dst, depth_factor=1.0, transform=None, meta_update=None):
 
 
 def test_wrong_depth_scores_low(tiny_seq, tmp_path):
-    """The score can fail: depth 15% too far moves the surface by 3-5 mm."""
+    """The score can fail: depth 15% too far moves the surface by 3-5 mm (what was seen comes
+    from the reference, the true sequence)."""
     bad = _copy(tiny_seq, tmp_path / "bad", depth_factor=1.15)
-    rec = fuse(bad, tmp_path / "r")
+    rec = fuse(bad, tmp_path / "r", reference=tiny_seq)
+    assert rec["alignment"]["scale"] == pytest.approx(1.0)
     assert rec["score"]["fscore"]["2mm"]["f"] < 0.5
 
 

@@ -24,7 +24,8 @@ def test_sim_never_imports_torch():
 
 
 def test_train_never_imports_mitsuba_or_sim():
-    mods = top(loaded_after("import train.trainer, train.inference, train.metrics, train.evaluate, train.ablate"))
+    mods = top(loaded_after("import train.trainer, train.inference, train.metrics, train.evaluate, train.ablate, "
+                            "train.predict, train.fuse, real.frames, real.colmap, real.adapters"))
     assert "torch" in mods
     assert not {"mitsuba", "drjit", "sim"} & mods
 

@@ -17,10 +17,13 @@ no marching-cubes table and no extra package.
 Scoring, when the surface is known (the simulator's ``mesh.ply`` in the sequence, or in the
 reference sequence of a predicted one): points are sampled uniformly on both surfaces. The
 reference is restricted to the part the frames saw: a reference point is *seen* when, in at
-least one of up to 100 evenly spaced frames (with the reference poses), it projects inside the
-image in front of the camera and its z is within max(1 mm, 2% of z) of the nearest reference
-point in that pixel (a z-buffer of the reference samples themselves: a depth test against the
-true surface, never against the depth being scored). Accuracy:
+least one of up to 100 evenly spaced frames of the reference sequence (its poses and K), it
+projects inside the image in front of the camera and its z is within max(1 mm, 2% of z) of the
+reference depth at that pixel (the rendered depth is the ray-cast of the mesh). For a predicted
+sequence the reference is the sequence it was predicted from, so the depth being scored never
+decides what was seen. A splatted z-buffer of the samples was tried instead and let hidden points
+through its holes (recall 0.92 instead of 1.00 on a 200-frame oracle); a reference without depth
+maps is therefore not scored. Accuracy:
 distances from reconstruction points to the (whole) reference surface; completeness: from seen
 reference points to the reconstruction; both as mean and median (mm). F-score at 1, 2 and 5 mm:
 2 P R / (P + R) with P the fraction of reconstruction points within the threshold and R that of
@@ -171,10 +174,10 @@ def _sample(vertices: np.ndarray, faces: np.ndarray, seed: int) -> np.ndarray:
 
 
 def seen_points(points: np.ndarray, seq: fmt.Sequence, frames: list[int]) -> np.ndarray:
-    """(N,) bool: which of the reference surface's sample points some of ``frames`` of ``seq``
-    saw: in each frame the points themselves are splatted into a z-buffer (nearest z per pixel),
-    and a point inside the image, in front of the camera, is seen where its z is within
-    max(1 mm, 2% of z) of that pixel's nearest z (see the module docstring)."""
+    """(N,) bool: which of the reference surface's sample points some of ``frames`` of the
+    reference ``seq`` saw. A point inside the image and in front of the camera is seen where its z
+    is within max(1 mm, 2% of z) of the reference depth at its pixel (the renderer's depth is the
+    ray-cast of the mesh). The reference must have depth maps."""
     seen = np.zeros(len(points), bool)
     picks = np.unique(np.linspace(0, len(frames) - 1, min(len(frames), VISIBILITY_FRAMES)).astype(int))
     K = seq.K
@@ -186,11 +189,9 @@ def seen_points(points: np.ndarray, seq: fmt.Sequence, frames: list[int]) -> np.
         u = np.round(K[0, 0] * Xc[:, 0] / zs + K[0, 1] * Xc[:, 1] / zs + K[0, 2]).astype(np.int64)
         v = np.round(K[1, 1] * Xc[:, 1] / zs + K[1, 2]).astype(np.int64)
         ok = np.flatnonzero((z > 0) & (u >= 0) & (u < seq.width) & (v >= 0) & (v < seq.height))
-        pixel = v[ok] * seq.width + u[ok]
-        zbuf = np.full(seq.width * seq.height, np.inf)
-        np.minimum.at(zbuf, pixel, z[ok])
-        near = z[ok] <= zbuf[pixel] + np.maximum(1.0, 0.02 * z[ok])
-        seen[ok[near]] = True
+        zk = z[ok]
+        d = seq.depth(i)[v[ok], u[ok]]
+        seen[ok[(d > 0) & (np.abs(d - zk) <= np.maximum(1.0, 0.02 * zk))]] = True
     return seen
 
 
@@ -310,7 +311,9 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
     if alignment is None and seq.depth_unit == fmt.DEPTH_UNIT_RELATIVE:
         result["note"] = "depth is relative and no reference was given: the mesh is up to scale"
     mesh_ref = ref_seq.mesh_path
-    if ref_seq.has_mesh and (seq.depth_unit == fmt.DEPTH_UNIT_MM or alignment is not None):
+    if ref_seq.has_mesh and not ref_seq.has_depth:
+        result["note"] = f"{ref_seq.path}: has a mesh but no depth maps to tell what was seen: not scored"
+    elif ref_seq.has_mesh and (seq.depth_unit == fmt.DEPTH_UNIT_MM or alignment is not None):
         numbers, pts, dist = score(vertices, faces, mesh_ref, ref_seq, frames)
         result["reference_mesh"] = str(mesh_ref.resolve())
         result["score"] = numbers
