@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -166,11 +167,13 @@ def surface_nets(tsdf: np.ndarray, weight: np.ndarray, origin: np.ndarray, voxel
     return vertices, faces
 
 
-def _sample(vertices: np.ndarray, faces: np.ndarray, seed: int) -> np.ndarray:
+def _sample(vertices: np.ndarray, faces: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(points (N, 3), unit normals of their faces (N, 3)) sampled uniformly on the surface."""
     import trimesh
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     n = int(min(MAX_SAMPLES, max(1000, mesh.area / SAMPLE_SPACING_MM ** 2)))
-    return trimesh.sample.sample_surface(mesh, n, seed=seed)[0]
+    points, face = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    return points, mesh.face_normals[face]
 
 
 def seen_points(points: np.ndarray, seq: fmt.Sequence, frames: list[int]) -> np.ndarray:
@@ -195,20 +198,29 @@ def seen_points(points: np.ndarray, seq: fmt.Sequence, frames: list[int]) -> np.
     return seen
 
 
+@dataclass(frozen=True)
+class Samples:
+    """What error_figure draws: sample points (N, 3) with their face normals (N, 3)."""
+    reference: np.ndarray            # the seen part of the reference surface
+    reference_normals: np.ndarray
+    reconstruction: np.ndarray
+    reconstruction_normals: np.ndarray
+    distance: np.ndarray             # (N,) of each reconstruction point to the reference, mm
+
+
 def score(rec_v: np.ndarray, rec_f: np.ndarray, ref_mesh_path: Path, ref_seq: fmt.Sequence,
-          frames: list[int]) -> tuple[dict, np.ndarray, np.ndarray]:
-    """Accuracy, completeness and F-scores (module docstring) -> (numbers, reconstruction sample
-    points, their distance to the reference)."""
+          frames: list[int]) -> tuple[dict, Samples]:
+    """Accuracy, completeness and F-scores (module docstring) -> (numbers, the samples)."""
     import trimesh
     from scipy.spatial import cKDTree
     ref = trimesh.load(ref_mesh_path, process=False, force="mesh")
-    ref_pts = _sample(np.asarray(ref.vertices), np.asarray(ref.faces), seed=1)
+    ref_pts, ref_n = _sample(np.asarray(ref.vertices), np.asarray(ref.faces), seed=1)
     seen = seen_points(ref_pts, ref_seq, frames)
     if not seen.any():
         raise EndosimError(f"{ref_mesh_path}: no point of the reference surface is seen by the frames")
     if len(rec_f) == 0:
         raise EndosimError("the fusion produced an empty mesh: nothing to score")
-    rec_pts = _sample(rec_v, rec_f, seed=2)
+    rec_pts, rec_n = _sample(rec_v, rec_f, seed=2)
     d_acc = cKDTree(ref_pts).query(rec_pts, workers=1)[0]
     d_comp = cKDTree(rec_pts).query(ref_pts[seen], workers=1)[0]
     out = {"accuracy_mean_mm": float(d_acc.mean()), "accuracy_median_mm": float(np.median(d_acc)),
@@ -219,26 +231,43 @@ def score(rec_v: np.ndarray, rec_f: np.ndarray, ref_mesh_path: Path, ref_seq: fm
         p, r = float((d_acc < tau).mean()), float((d_comp < tau).mean())
         out["fscore"][f"{tau:g}mm"] = {"precision": p, "recall": r,
                                        "f": 0.0 if p + r == 0 else 2 * p * r / (p + r)}
-    return out, rec_pts, d_acc
+    return out, Samples(ref_pts[seen], ref_n[seen], rec_pts, rec_n, d_acc)
 
 
-def error_figure(points: np.ndarray, dist: np.ndarray, png: Path, title: str) -> None:
-    """The reconstruction's sample points in two views, coloured by distance to the reference."""
+def error_figure(samples: Samples, png: Path, title: str) -> None:
+    """The seen reference surface beside the reconstruction, seen along the reference's thinnest
+    principal axis: points drawn far to near, shaded by |normal . view| (a headlight); the
+    reconstruction coloured by its distance to the reference."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    ref = samples.reference
+    centre = ref.mean(axis=0)
+    _, _, axes_ = np.linalg.svd(ref[:: max(1, len(ref) // 20000)] - centre, full_matrices=False)
+    u, v, view = axes_                                       # principal axes; view: the thinnest
     rng = np.random.default_rng(0)
-    pick = rng.permutation(len(points))[:150_000]
-    p, d = points[pick], dist[pick]
-    order = np.argsort(d)            # large errors drawn last, on top
-    p, d = p[order], d[order]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.4))
-    for ax, (i, j), lab in zip(axes, ((0, 1), (0, 2)), ("x-y", "x-z")):
-        ax.set_facecolor("0.82")
-        sc = ax.scatter(p[:, i], p[:, j], c=d, s=0.3, cmap="magma", vmin=0, vmax=THRESHOLDS_MM[-1])
-        ax.set_title(f"{lab} (mm)", fontsize=9)
+    fig, panels = plt.subplots(1, 2, figsize=(10, 4.6))
+    colour = matplotlib.colors.LinearSegmentedColormap.from_list("error", ["#f4e6df", "#e0492b", "#5c0a0a"])
+    for ax, points, normals, dist, name in (
+            (panels[0], samples.reference, samples.reference_normals, None, "reference (the part the frames saw)"),
+            (panels[1], samples.reconstruction, samples.reconstruction_normals, samples.distance,
+             "fused, coloured by distance to the reference")):
+        pick = rng.permutation(len(points))[:150_000]
+        p, n = points[pick] - centre, normals[pick]
+        order = np.argsort(p @ view)[::-1] if np.median(p @ view) < 0 else np.argsort(p @ view)
+        shade = 0.25 + 0.75 * np.abs(n @ view)
+        if dist is None:
+            rgb = shade[:, None] * [0.85, 0.6, 0.55]
+        else:       # light for no error, dark red at the largest threshold (5 mm) and beyond
+            rgb = shade[:, None] * colour(np.clip(dist[pick] / THRESHOLDS_MM[-1], 0, 1))[:, :3]
+        ax.set_facecolor("0.15")
+        ax.scatter((p @ u)[order], (p @ v)[order], c=np.clip(rgb[order], 0, 1), s=1.0, linewidths=0)
+        ax.set_title(name, fontsize=9)
         ax.set_aspect("equal", adjustable="datalim")
-    fig.colorbar(sc, ax=axes, fraction=0.03, label="distance to reference (mm)")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    sm = plt.cm.ScalarMappable(cmap=colour, norm=plt.Normalize(0, THRESHOLDS_MM[-1]))
+    fig.colorbar(sm, ax=panels, fraction=0.03, label="distance to reference (mm)")
     fig.suptitle(title, fontsize=9)
     with fmt.atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=90, format="png")
@@ -314,11 +343,11 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
     if ref_seq.has_mesh and not ref_seq.has_depth:
         result["note"] = f"{ref_seq.path}: has a mesh but no depth maps to tell what was seen: not scored"
     elif ref_seq.has_mesh and (seq.depth_unit == fmt.DEPTH_UNIT_MM or alignment is not None):
-        numbers, pts, dist = score(vertices, faces, mesh_ref, ref_seq, frames)
+        numbers, samples = score(vertices, faces, mesh_ref, ref_seq, frames)
         result["reference_mesh"] = str(mesh_ref.resolve())
         result["score"] = numbers
         f2 = numbers["fscore"]["2mm"]["f"]
-        error_figure(pts, dist, out / "recon.png", f"{data.name}: F-score at 2 mm {f2:.3f}, accuracy "
+        error_figure(samples, out / "recon.png", f"{data.name}: F-score at 2 mm {f2:.3f}, accuracy "
                      f"median {numbers['accuracy_median_mm']:.2f} mm, completeness median "
                      f"{numbers['completeness_median_mm']:.2f} mm")
     result["seconds"] = time.perf_counter() - t0
