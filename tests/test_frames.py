@@ -122,3 +122,9 @@ def test_eval_and_vo_refuse_sequences_without_references(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and f"{seq}: has no ground-truth" in err[0] and why in err[0]
         assert not out.exists()
+    # predict needs no reference: it accepts the frames and writes depth and poses for them
+    assert cli.main(["predict", "--ckpt", str(tmp_path / "run" / "last.pt"), "--input", str(seq),
+                     "--out", str(tmp_path / "pred"), "--quiet"]) == 0, capsys.readouterr().err
+    pred = fmt.read_sequence(tmp_path / "pred")
+    assert pred.has_depth and pred.has_poses and len(pred) == 5
+    assert "reference" not in pred.meta["source"]["predicted_by"]
