@@ -256,7 +256,7 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
             device: str = "cpu", batch: int = 8, every: int = 1, fps: float | None = None,
             overwrite: bool = False, progress: bool = True) -> PredictReport:
     """Predict depth and poses for the frames of ``src`` into the sequence folder ``out``."""
-    from real.adapters import prepare_output
+    from real.adapters import begin_output
     t0 = time.perf_counter()
     if batch < 1:
         raise EndosimError(f"--batch must be at least 1, got {batch}")
@@ -292,12 +292,7 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
     out = Path(out)
     fingerprint = {"predict": str(Path(ckpt).resolve()), "input": str(source.path.resolve()),
                    "size": list(size), "every": every}
-    prepare_output(out, fingerprint, overwrite)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        fmt.write_incomplete_marker(out, fingerprint)
-    except OSError as e:
-        raise EndosimError(f"{out}: cannot write there ({e.strerror})") from None
+    begin_output(out, fingerprint, overwrite)
 
     kept: list[int] = []
     steps: list[np.ndarray] = []             # T_i_{i+s} of consecutive nodes, mm
