@@ -1,6 +1,6 @@
 """The endosim sequence format, version 1: write, read and validate.
 
-One sequence is a folder (see ``DESIGN.md``, "Sequence format, version 1")::
+One sequence is a folder (README.md, "What a sequence is")::
 
     <seq>/meta.json        format, version, frames, width, height, fps, K, units, light, source
     <seq>/rgb/NNNNNN.png   8-bit sRGB, (H, W, 3), RGB order

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-# Mitsuba's look_at frame is OpenCV's rotated 180 degrees about z (FACTS.md: a point to the
+# Mitsuba's look_at frame is OpenCV's rotated 180 degrees about z (measured here: a point to the
 # world's +x of the optical axis renders left of centre). Applying it on the right of a
 # camera-to-world pose converts the camera frame; it is its own inverse.
 OPENCV_TO_MITSUBA = np.diag([-1.0, -1.0, 1.0, 1.0])

@@ -3,7 +3,7 @@
 A scene is built once per sequence (mesh, albedo texture, camera, light); per frame only the
 camera and the co-located spotlight move (`params.update()`, kernels are reused). RGB comes from
 `mi.render`; depth comes from casting one ray per pixel centre ourselves, because Mitsuba's depth
-AOV is ray length at jittered sample positions (FACTS.md), and DESIGN.md wants z-depth at the
+AOV is ray length at jittered sample positions (measured here), and the format wants z-depth at the
 pixel centre.
 
 Lighting modes: "spot", a spotlight at the camera looking along the optical axis, shading the
