@@ -1,6 +1,6 @@
 """The endosim sequence format, version 1: write, read and validate.
 
-One sequence is a folder (README.md, "What a sequence is")::
+One sequence is a folder (docs/design.md, "Sequence format v1")::
 
     <seq>/meta.json        format, version, frames, width, height, fps, K, units, light, source
     <seq>/rgb/NNNNNN.png   8-bit sRGB, (H, W, 3), RGB order

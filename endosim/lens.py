@@ -4,7 +4,7 @@ One lens description, :class:`Lens`, is shared by the real-data importer (undist
 camera to a pinhole) and the simulator (render a pinhole, then distort it into a raw lens image):
 both must use the same formulas, so both call this module.
 
-Conventions (README.md, "What a sequence is"):
+Conventions (docs/design.md, "Conventions"):
 
 - Pixels: the centre of pixel (u, v) has coordinates (u, v) (OpenCV's convention; COLMAP's
   differs by 0.5, convert before calling, see ``real/colmap.py``). ``K`` is 3x3
@@ -137,7 +137,7 @@ class Lens:
 
 def resize_intrinsics(K: np.ndarray, old_size: tuple[int, int], new_size: tuple[int, int]) -> np.ndarray:
     """K for an image resized from (W, H) to (W', H'). Pixel centres sit at integers, so the
-    image edge is at -0.5 and a coordinate maps as u' = s (u + 0.5) - 0.5 (README.md: pixel (u, v) has its centre at (u, v)).
+    image edge is at -0.5 and a coordinate maps as u' = s (u + 0.5) - 0.5 (docs/design.md: pixel (u, v) has its centre at (u, v)).
     One function for the trainer's resizing and the dataset converters'."""
     sx, sy = new_size[0] / old_size[0], new_size[1] / old_size[1]
     K2 = np.array(K, dtype=np.float64)

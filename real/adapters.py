@@ -3,7 +3,7 @@
 An adapter reads a dataset's own files and WRITES A COPY in sequence format v1; the source is
 only read. Here: finding numbered frame files (a gap is an error, never skipped), reading 8-bit
 colour and 16-bit depth images with checks that name the file, the optional downscale (``--size``)
-with the pixel-centre rule (README.md: pixel (u, v) has its centre at (u, v)), the one rule for preparing an output folder
+with the pixel-centre rule (docs/design.md: pixel (u, v) has its centre at (u, v)), the one rule for preparing an output folder
 (:func:`prepare_output`, also used by ``real/reference.py``), and writing the output folder the
 way ``write_sequence`` does (incomplete marker first, removed last), with a progress bar.
 """

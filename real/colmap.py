@@ -10,13 +10,13 @@ The file format is COLMAP's "Output Format" page (https://colmap.github.io/forma
   the projection from world to the camera coordinate system of an image using a quaternion (QW,
   QX, QY, QZ) and a translation vector (TX, TY, TZ)", Hamilton convention, and the camera axes
   are x right, y down, z forward: OpenCV's, so only the direction of the transform differs from
-  DESIGN.md's camera-to-world poses;
+  our camera-to-world poses (docs/design.md, "Conventions");
 - lines starting with ``#`` are comments.
 
 Pixel centres: COLMAP "uses the convention that the upper left image corner has coordinate
 (0, 0) and the center of the upper left most pixel has coordinate (0.5, 0.5)" (COLMAP docs,
 "Database Format", section "Keypoints and Descriptors", https://colmap.github.io/database.html).
-DESIGN.md puts that centre at (0, 0), so ``cx_ours = cx_colmap - 0.5`` (and ``cy`` likewise);
+endosim puts that centre at (0, 0) (docs/design.md, "Conventions"), so ``cx_ours = cx_colmap - 0.5`` (and ``cy`` likewise);
 focal lengths and distortion act on normalised coordinates and do not change.
 
 Binary models (what COLMAP writes by default) follow the layout of COLMAP's writer
@@ -81,7 +81,7 @@ class Camera:
     params: tuple[float, ...]
 
     def K(self) -> np.ndarray:
-        """3x3 intrinsics in DESIGN.md's pixel convention (centre of pixel (u, v) at (u, v))."""
+        """3x3 intrinsics in endosim's pixel convention (centre of pixel (u, v) at (u, v))."""
         p = self.params
         one_focal = self.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL")
         fx, fy, cx, cy = (p[0], p[0], p[1], p[2]) if one_focal else p[:4]
@@ -123,7 +123,7 @@ class Image:
         return T
 
     def camera_to_world(self) -> np.ndarray:
-        """4x4 ``P_world_cam``, DESIGN.md's pose: the inverse of :meth:`world_to_camera`."""
+        """4x4 ``P_world_cam``, endosim's pose: the inverse of :meth:`world_to_camera`."""
         T = self.world_to_camera()
         P = np.eye(4)
         P[:3, :3] = T[:3, :3].T
@@ -138,7 +138,7 @@ class Model:
 
 
 def camera_from_K(camera_id: int, K: np.ndarray, width: int, height: int, lens: Lens = Lens()) -> Camera:
-    """A COLMAP camera (PINHOLE, OPENCV or OPENCV_FISHEYE) from DESIGN.md's K (0.5 px shift added)."""
+    """A COLMAP camera (PINHOLE, OPENCV or OPENCV_FISHEYE) from endosim's K (0.5 px shift added)."""
     K = np.asarray(K, dtype=np.float64)
     if K[0, 1] != 0:
         raise ColmapError("COLMAP camera models have no skew: K[0, 1] must be 0")
@@ -147,7 +147,7 @@ def camera_from_K(camera_id: int, K: np.ndarray, width: int, height: int, lens: 
 
 
 def image_from_pose(image_id: int, pose_world_cam: np.ndarray, camera_id: int, name: str) -> Image:
-    """A COLMAP image from DESIGN.md's camera-to-world pose (inverted to world-to-camera)."""
+    """A COLMAP image from endosim's camera-to-world pose (inverted to world-to-camera)."""
     P = np.asarray(pose_world_cam, dtype=np.float64)
     R = P[:3, :3].T
     t = -R @ P[:3, 3]

@@ -41,7 +41,7 @@ class ReferenceReport:
     parts: list[Path]          # the sequence folders written (one: out itself)
     frames: int                # frames written in all parts
     unregistered: list[str]    # image names in IMAGES_DIR that COLMAP did not register
-    K: np.ndarray              # the output pinhole (DESIGN.md's pixel convention)
+    K: np.ndarray              # the output pinhole (endosim's pixel convention, docs/design.md)
 
 
 def natural_key(name: str) -> tuple:

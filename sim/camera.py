@@ -1,6 +1,6 @@
 """Pinhole camera: intrinsics, pixel rays, OpenCV <-> Mitsuba axes, ray length -> z-depth.
 
-Conventions (DESIGN.md): OpenCV camera axes (x right, y down, z forward); the centre of pixel
+Conventions (docs/design.md, "Conventions"): OpenCV camera axes (x right, y down, z forward); the centre of pixel
 (u, v) has coordinates (u, v), so a centred camera has cx = (W - 1) / 2. This is the only module
 that knows Mitsuba's camera axes (x left, y up, z forward).
 """

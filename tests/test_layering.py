@@ -1,4 +1,4 @@
-"""DESIGN.md's import rule: sim never imports torch, train never imports mitsuba or sim, and
+"""The import rule (docs/design.md, "Layers and the import rule"): sim never imports torch, train never imports mitsuba or sim, and
 `import endosim` stays light."""
 
 from __future__ import annotations

@@ -90,7 +90,7 @@ def test_photometric_error_pure_l1_and_pure_ssim():
     torch.testing.assert_close(L.photometric_error(a, b, alpha=0.0), torch.full_like(a, 0.25))
     # alpha = 1: only (1 - SSIM) / 2, clamped to [0, 1]
     torch.testing.assert_close(L.photometric_error(a, b, alpha=1.0), (1 - L.ssim(a, b)) / 2)
-    # the default mixes the two, DESIGN's formula alpha/2 (1 - SSIM) + (1 - alpha) |a - b|
+    # the default mixes the two, the formula alpha/2 (1 - SSIM) + (1 - alpha) |a - b|
     expect = 0.85 / 2 * (1 - L.ssim(a, b)) + 0.15 * 0.25
     torch.testing.assert_close(L.photometric_error(a, b), expect)
 

@@ -1,6 +1,6 @@
 """A plain numpy warp, independent of the project's torch geometry, for ground-truth checks.
 
-Conventions of DESIGN.md: OpenCV axes, pixel centres at integer coordinates, z-depth, poses
+Conventions (docs/design.md): OpenCV axes, pixel centres at integer coordinates, z-depth, poses
 camera-to-world, T_s_t = inv(P_s) @ P_t maps target-frame points into the source frame.
 """
 

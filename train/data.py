@@ -5,7 +5,7 @@ Units: everything geometric leaves here in one normalised unit, `depth_scale` mi
 the network's depth range mean the same on every dataset. Multiply depths and translations by
 `depth_scale` to get millimetres back.
 
-Resizing keeps DESIGN.md's pixel-centre convention: pixel u' of the resized image covers old
+Resizing keeps the pixel-centre convention (docs/design.md): pixel u' of the resized image covers old
 coordinates around u = (u' + 0.5) / s - 0.5, so fx' = s fx and cx' = s (cx + 0.5) - 0.5.
 Images are area-averaged (antialiased bilinear); depth is interpolated bilinearly at the new
 pixel centres and is 0 wherever one of the four source pixels is invalid or the four differ by

@@ -1,6 +1,6 @@
 """Camera geometry in torch: back-projection, projection, image warping, pose vectors.
 
-Conventions (DESIGN.md): OpenCV camera axes (x right, y down, z forward); the centre of pixel
+Conventions (docs/design.md, "Conventions"): OpenCV camera axes (x right, y down, z forward); the centre of pixel
 (u, v) has coordinates (u, v), so a centred camera has cx = (W - 1) / 2; depth is z-depth;
 ``T_s_t`` maps target-frame points to the source frame, ``T_s_t = inv(P_s) @ P_t`` for
 camera-to-world poses. Rotation vectors are axis-angle in radians.
@@ -116,7 +116,7 @@ def warp(src: torch.Tensor, depth_tgt: torch.Tensor, T_s_t: torch.Tensor, K: tor
     u = u.clamp(-2.0, W + 1.0)
     v = v.clamp(-2.0, H + 1.0)
     # align_corners=True puts normalised -1 and +1 at the *centres* of the first and last pixels,
-    # i.e. at u = 0 and u = W - 1, which is DESIGN's "centre of pixel u has coordinate u".
+    # i.e. at u = 0 and u = W - 1, which is our "centre of pixel u has coordinate u".
     # (align_corners=False would put -1 at the left edge u = -0.5: a half-pixel shift.)
     # max(W - 1, 1) keeps a one-pixel-wide image finite (its only centre maps to -1).
     x_n = 2.0 * u / max(W - 1, 1) - 1.0

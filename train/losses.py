@@ -1,6 +1,7 @@
 """Loss primitives of the paper (Sections II-B and II-C), as plain torch functions.
 
-Equation references are to the paper in shared/paper/ (Widya et al.): pe (eq. 1), the minimum
+Equation references are to the paper (Widya et al., "Learning-Based Depth and Pose
+Estimation for Monocular Endoscope with Loss Generalization"): pe (eq. 1), the minimum
 reprojection L_p (eq. 3), the automask mu (eq. 4), the edge-aware smoothness L_s (eq. 5), the
 inverse-depth supervision L_dt (eqs. 7a-7c and 8) and the pose supervision L_pose (eq. 9).
 SSIM, the photometric error, the minimum reprojection, the automask and the mean-normalised
@@ -72,7 +73,7 @@ def ssim(x: torch.Tensor, y: torch.Tensor, c1: float = 0.01 ** 2, c2: float = 0.
 def photometric_error(a: torch.Tensor, b: torch.Tensor, alpha: float = 0.85) -> torch.Tensor:
     """Per-pixel photometric error pe(A, B) of eq. 1, channel-averaged.
 
-    DESIGN's formula ``alpha/2 * (1 - SSIM) + (1 - alpha) * |a - b|``, computed as
+    The formula ``alpha/2 * (1 - SSIM) + (1 - alpha) * |a - b|``, computed as
     ``alpha * clamp((1 - SSIM) / 2, 0, 1) + (1 - alpha) * |a - b|``: the same thing, with the
     SSIM term clamped to [0, 1] as monodepth2 does (round-off can push SSIM slightly past +-1).
 

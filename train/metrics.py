@@ -104,7 +104,7 @@ def pooled_rel_median(hist) -> float:
 # --------------------------------------------------------------------------------------------
 # Pose metrics of the paper (Sec. III-C): absolute pose error over groups of 150 frames.
 #
-# Poses are camera-to-world P_world_cam (N, 4, 4), translations in mm (DESIGN.md). Per group of
+# Poses are camera-to-world P_world_cam (N, 4, 4), translations in mm (docs/design.md). Per group of
 # consecutive frames the predicted camera positions are aligned to the reference ones by the
 # similarity of Umeyama (1991), "Least-squares estimation of transformation parameters between
 # two point patterns", IEEE TPAMI 13(4) (eqs. 34-43). With S = [[s R, t], [0, 1]] the aligned
@@ -235,7 +235,7 @@ def relative_from_absolute(P) -> np.ndarray:
     """Consecutive relative poses of a camera-to-world trajectory.
 
     P: (N, 4, 4) poses P_world_cam. Returns (N-1, 4, 4) T_i_{i+1} = inv(P_i) @ P_{i+1}, which
-    maps points in camera i+1 to camera i (DESIGN.md: T_s_t with source s = i, target t = i+1)."""
+    maps points in camera i+1 to camera i (docs/design.md: T_s_t with source s = i, target t = i+1)."""
     P = _check_poses(P, "P")
     return _inv_rigid(P[:-1]) @ P[1:]
 
