@@ -1,0 +1,81 @@
+"""Digests of tiny rendered sequences, to pin the generator's output byte for byte across
+refactors (tests/test_pinned_output.py; the pinned values are in tests/pinned/).
+
+Run as a script to (re)write the pins from the current code:
+    PYTHONPATH=$PWD python tests/pinned_output.py
+Only do that when an output change is intended, and say so in the commit message.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+PIN_FILE = Path(__file__).resolve().parent / "pinned" / "sequence_digests.json"
+# (scene, seed, frames): spot light, flat light, and randomisation with a lens (the depth-only
+# renderer, the sensor chain) -- together they go through every branch of the writer
+CASES = [("stomach", 7, 4), ("stomach_flat", 7, 4), ("stomach_random", 3, 4)]
+SIZE = (48, 40)
+# Files whose bytes come from numpy alone; the others also depend on the renderer build
+NUMPY_ONLY = ("poses.txt", "mesh.ply")
+
+
+def tiny_config(scene: str):
+    from endosim import config
+    cfg = config.load(scene)
+    cfg = config.replace(cfg, "anatomy", rings=160, segments=72)
+    cfg = config.replace(cfg, "texture", width=256, height=128)
+    cfg = config.replace(cfg, "camera", width=SIZE[0], height=SIZE[1])
+    return config.replace(cfg, "render", spp=2)
+
+
+def render_stack() -> dict:
+    """What the rendered bytes depend on besides the code: the Mitsuba build and variant."""
+    from sim import render
+    v = render.versions()
+    return {"mitsuba": v["mitsuba"], "drjit": v["drjit"], "variant": v["variant"]}
+
+
+def meta_digest(path: Path) -> str:
+    """sha256 of meta.json with source.versions (the machine's package versions) blanked;
+    the file must be in the writer's canonical form, so this still pins its bytes."""
+    raw = path.read_bytes()
+    meta = json.loads(raw)
+    canonical = json.dumps(meta, indent=2, sort_keys=True) + "\n"
+    if raw != canonical.encode("utf-8"):
+        return "meta.json is not canonical JSON (indent 2, sorted keys, trailing newline)"
+    meta["source"]["versions"] = "<blanked>"
+    return hashlib.sha256((json.dumps(meta, indent=2, sort_keys=True) + "\n").encode()).hexdigest()
+
+
+def digests(seq: Path) -> dict[str, str]:
+    """Relative file name -> sha256 of every file of a finished sequence."""
+    out = {}
+    for p in sorted(seq.rglob("*")):
+        if p.is_file():
+            name = str(p.relative_to(seq))
+            out[name] = meta_digest(p) if name == "meta.json" else hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def render_case(scene: str, seed: int, frames: int, out: Path) -> dict[str, str]:
+    from sim.generate import generate_sequence
+    generate_sequence(tiny_config(scene), seed, out, frames, progress=False)
+    return digests(out)
+
+
+def main() -> None:
+    import tempfile
+    pins = {"render_stack": render_stack(), "cases": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for scene, seed, frames in CASES:
+            pins["cases"][scene] = render_case(scene, seed, frames, Path(tmp) / scene)
+    PIN_FILE.parent.mkdir(exist_ok=True)
+    PIN_FILE.write_text(json.dumps(pins, indent=2, sort_keys=True) + "\n")
+    print(f"wrote {PIN_FILE}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
