@@ -38,7 +38,7 @@ def main() -> None:
     shifts = {s: [] for s in strides}
     for k in (3, 4, 5, 6):
         sub = build_subject(cfg, args.seed + k, args.frames)
-        caster = render.Renderer.depth_only(sub.stomach.vertices, sub.stomach.faces, K, w, h)
+        caster = render.Renderer.depth_only(sub.lumen.vertices, sub.lumen.faces, K, w, h)
         P = sub.poses
         top = max(strides)
         targets = np.unique(np.linspace(top, len(P) - 1 - top, args.targets).astype(int))

@@ -61,7 +61,7 @@ def main() -> None:
             bare += time.perf_counter() - t
 
     n = args.n
-    cam, st, albedo = cfg.camera, subject.stomach, subject.albedo
+    cam, st, albedo = cfg.camera, subject.lumen, subject.albedo
     print(f"scene {args.scene}, {n} frames, {cam.width}x{cam.height}, {cfg.render.spp} spp, "
           f"variant {render.variant()}, mesh {len(st.faces)} faces, texture {albedo.shape[1]}x{albedo.shape[0]}")
     print(f"endosim render (whole command): {whole:7.2f} s  {n / whole:6.2f} frames/s")

@@ -1,41 +1,28 @@
-"""Scene configuration: TOML presets -> frozen dataclasses.
+"""Scene configuration: the schema of a scene file and how presets combine.
 
-`scenes/stomach.toml` is the root preset and names every key; any other scene file is applied
-on top of it (or on top of the preset it names with `base = "..."`) and only says what it
-changes. Unknown keys are an error that lists the valid ones, so a typo never passes silently.
+A scene's `[anatomy] kind` ("stomach" when not given) chooses its anatomy: the schema of the
+[anatomy] table and the root preset (endosim/anatomy_kinds.py). A root preset (scenes/stomach.toml,
+scenes/colon.toml) names every key; any other scene file is applied on top of its kind's root
+preset (or on top of the preset it names with `base = "..."`) and only says what it changes.
+Unknown keys are an error that lists the valid ones, so a typo never passes silently. The
+generic TOML -> dataclass machinery is endosim/tomlconfig.py.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
 
-from endosim import EndosimError
+from endosim import tomlconfig
+from endosim.anatomy_kinds import DEFAULT_KIND, KINDS, ColonConfig, StomachConfig
+from endosim.tomlconfig import ConfigError
+
+__all__ = ["ConfigError", "StomachConfig", "ColonConfig", "SceneConfig", "load", "from_dict",
+           "to_dict", "replace", "check", "preset_names", "scene_path", "ROOT_PRESET", "SECTIONS"]
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
-ROOT_PRESET = "stomach"
-
-
-class ConfigError(EndosimError):
-    pass
-
-
-@dataclass(frozen=True)
-class AnatomyConfig:
-    centreline_mm: float
-    bend_deg: float
-    twist_mm: float
-    radius_profile: tuple[tuple[float, float], ...]
-    radius_jitter: float
-    rugae_count: int
-    rugae_height_mm: float
-    rugae_span: tuple[float, float]
-    noise_mm: float
-    rings: int
-    segments: int
+ROOT_PRESET = KINDS[DEFAULT_KIND].preset    # the default scene
 
 
 @dataclass(frozen=True)
@@ -116,7 +103,7 @@ class RandomizeConfig:
 @dataclass(frozen=True)
 class SceneConfig:
     name: str
-    anatomy: AnatomyConfig
+    anatomy: StomachConfig | ColonConfig    # the dataclass of its kind (endosim/anatomy_kinds.py)
     texture: TextureConfig
     trajectory: TrajectoryConfig
     camera: CameraConfig
@@ -125,8 +112,7 @@ class SceneConfig:
     randomize: RandomizeConfig
 
 
-_SECTION_TYPES = {
-    "anatomy": AnatomyConfig,
+_SECTION_TYPES = {   # the schema of every section but [anatomy], whose schema depends on its kind
     "texture": TextureConfig,
     "trajectory": TrajectoryConfig,
     "camera": CameraConfig,
@@ -134,6 +120,7 @@ _SECTION_TYPES = {
     "render": RenderConfig,
     "randomize": RandomizeConfig,
 }
+SECTIONS = ("anatomy", *_SECTION_TYPES)
 LIGHT_MODES = ("spot", "flat")
 
 
@@ -155,102 +142,46 @@ def scene_path(scene: str | Path) -> Path:
     return preset
 
 
-def _read_toml(path: Path) -> dict:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+def _kind_of(data: dict, source: str) -> str:
+    """The anatomy kind a (merged or single) scene table names, checked."""
+    anatomy = data.get("anatomy", {})
+    kind = anatomy.get("kind", DEFAULT_KIND) if isinstance(anatomy, dict) else DEFAULT_KIND
+    if kind not in KINDS:
+        raise ConfigError(f"{source}: unknown anatomy.kind {kind!r}; valid kinds: {', '.join(KINDS)}")
+    return kind
 
 
-def _merge(base: dict, over: dict) -> dict:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
-    return out
+def _default_base(path: Path, data: dict) -> Path | None:
+    """A file without `base` goes on top of its kind's root preset; a root preset is complete."""
+    root = scene_path(KINDS[_kind_of(data, str(path))].preset)
+    return None if path.resolve() == root.resolve() else root
 
 
-def _resolve(path: Path, seen: tuple[Path, ...] = ()) -> dict:
-    """The scene file merged on top of its base chain (default base: the root preset)."""
-    if path.resolve() in seen:
-        raise ConfigError(f"{path}: 'base' chain loops back to itself")
-    data = _read_toml(path)
-    base_name = data.pop("base", None)
-    root = scene_path(ROOT_PRESET).resolve()
-    if base_name is None and path.resolve() == root:
-        return data
-    if base_name is not None and not isinstance(base_name, str):
-        raise ConfigError(f"{path}: 'base' must be a preset name or a .toml path, got {base_name!r}")
-    if base_name and base_name.endswith(".toml") and not Path(base_name).is_absolute():
-        base_name = str(path.parent / base_name)      # relative to the file that names it
-    base = _resolve(scene_path(base_name or ROOT_PRESET), seen + (path.resolve(),))
-    return _merge(base, data)
-
-
-def _as_tuple(v: Any) -> Any:
-    return tuple(_as_tuple(x) for x in v) if isinstance(v, list) else v
-
-
-def _check_type(value: Any, annotation: str, where: str) -> None:
-    """TOML values against the dataclass annotations (strings, as `from __future__` keeps them):
-    int, float (an int is fine), str, and tuples of those."""
-    def fits(v, ann: str) -> bool:
-        ann = ann.strip()
-        if ann == "int":
-            return isinstance(v, int) and not isinstance(v, bool)
-        if ann == "float":
-            return isinstance(v, (int, float)) and not isinstance(v, bool)
-        if ann == "str":
-            return isinstance(v, str)
-        if ann.startswith("tuple["):
-            inner = ann[len("tuple["):-1]
-            if not isinstance(v, (list, tuple)):
-                return False
-            if inner.endswith(", ..."):
-                return all(fits(x, inner[:-len(", ...")]) for x in v)
-            parts = _split_top(inner)
-            return len(v) == len(parts) and all(fits(x, a) for x, a in zip(v, parts))
-        return True
-    if not fits(value, annotation):
-        raise ConfigError(f"{where} must be {annotation}, got {value!r}")
-
-
-def _split_top(text: str) -> list[str]:
-    """'float, tuple[int, int]' -> ['float', 'tuple[int, int]'] (commas at bracket depth 0)."""
-    parts, depth, start = [], 0, 0
-    for i, ch in enumerate(text):
-        depth += ch == "["
-        depth -= ch == "]"
-        if ch == "," and depth == 0:
-            parts.append(text[start:i])
-            start = i + 1
-    return parts + [text[start:]]
+def _combine(path: Path, base: dict, data: dict) -> dict:
+    own, below = data.get("anatomy", {}).get("kind"), _kind_of(base, str(path))
+    if own is not None and _kind_of(data, str(path)) != below:
+        raise ConfigError(f"{path}: anatomy.kind = '{own}' but its base is a {below} scene; "
+                          f"leave 'base' out to start from the {own} preset")
+    return tomlconfig.merge(base, data)
 
 
 def from_dict(data: dict, source: str = "<config>", name: str | None = None) -> SceneConfig:
     """Build a SceneConfig from nested dicts; unknown or missing keys are a ConfigError."""
     data = dict(data)
     name = data.pop("name", name or "custom")
-    unknown = set(data) - set(_SECTION_TYPES)
+    unknown = set(data) - set(SECTIONS)
     if unknown:
         raise ConfigError(f"{source}: unknown section(s) {sorted(unknown)}; "
-                          f"valid sections: {', '.join(_SECTION_TYPES)}")
-    sections = {}
+                          f"valid sections: {', '.join(SECTIONS)}")
+    anatomy = data.get("anatomy", {})
+    if not isinstance(anatomy, dict):
+        raise ConfigError(f"{source}: [anatomy] must be a table of keys, got {anatomy!r}")
+    kind = _kind_of(data, source)
+    sections = {"anatomy": tomlconfig.build(KINDS[kind].schema,
+                                            {k: v for k, v in anatomy.items() if k != "kind"},
+                                            source, "anatomy")}
     for sec, cls in _SECTION_TYPES.items():
-        given = data.get(sec, {})
-        if not isinstance(given, dict):
-            raise ConfigError(f"{source}: [{sec}] must be a table of keys, got {given!r}")
-        valid = [f.name for f in fields(cls)]
-        bad = sorted(set(given) - set(valid))
-        if bad:
-            raise ConfigError(f"{source}: unknown key(s) {', '.join(sec + '.' + k for k in bad)}; "
-                              f"valid keys in [{sec}]: {', '.join(valid)}")
-        missing = [k for k in valid if k not in given]
-        if missing:
-            raise ConfigError(f"{source}: missing key(s) in [{sec}]: {', '.join(missing)}")
-        for f in fields(cls):
-            _check_type(given[f.name], f.type, f"{source}: {sec}.{f.name}")
-        sections[sec] = cls(**{k: _as_tuple(given[k]) for k in valid})
+        sections[sec] = tomlconfig.build(cls, data.get(sec, {}), source, sec)
     cfg = SceneConfig(name=name, **sections)
     check(cfg, source)
     return cfg
@@ -259,34 +190,31 @@ def from_dict(data: dict, source: str = "<config>", name: str | None = None) -> 
 def load(scene: str | Path = ROOT_PRESET) -> SceneConfig:
     """Load a preset by name or a scene file by path, resolved on top of its base."""
     path = scene_path(scene)
-    return from_dict(_resolve(path), source=str(path), name=path.stem)
+    return from_dict(tomlconfig.resolve(path, scene_path, _default_base, _combine),
+                     source=str(path), name=path.stem)
 
 
 def to_dict(cfg: SceneConfig) -> dict:
-    """Plain JSON-able dict (tuples become lists), the inverse of from_dict."""
-    def plain(v):
-        return [plain(x) for x in v] if isinstance(v, (tuple, list)) else v
+    """Plain JSON-able dict (tuples become lists), the inverse of from_dict. The anatomy's
+    kind is written unless it is the default: a stomach's dict is the same as before kinds
+    existed, so the fingerprints (and meta.json) of sequences made then still match."""
     d = dataclasses.asdict(cfg)
-    return {k: ({kk: plain(vv) for kk, vv in v.items()} if isinstance(v, dict) else v)
-            for k, v in d.items()}
+    out = {k: ({kk: tomlconfig.plain(vv) for kk, vv in v.items()} if isinstance(v, dict) else v)
+           for k, v in d.items()}
+    if cfg.anatomy.kind != DEFAULT_KIND:
+        out["anatomy"] = {"kind": cfg.anatomy.kind, **out["anatomy"]}
+    return out
 
 
 def replace(cfg: SceneConfig, section: str, **changes) -> SceneConfig:
     """Return cfg with some keys of one section changed (validated like a loaded file: types
-    against the annotations, lists turned into tuples as from_dict does, then `check`)."""
+    against the annotations, lists turned into tuples as from_dict does, then `check`). The
+    anatomy's kind is the scene file's choice, not a key to replace."""
     source = "<command line>"
-    cls = _SECTION_TYPES.get(section)
-    if cls is None:
-        raise ConfigError(f"{source}: unknown section '{section}'; valid sections: {', '.join(_SECTION_TYPES)}")
-    types = {f.name: f.type for f in fields(cls)}
-    bad = sorted(set(changes) - set(types))
-    if bad:
-        raise ConfigError(f"{source}: unknown key(s) {', '.join(section + '.' + k for k in bad)}; "
-                          f"valid keys in [{section}]: {', '.join(types)}")
-    for key, value in changes.items():
-        _check_type(value, types[key], f"{source}: {section}.{key}")
-    changes = {key: _as_tuple(value) for key, value in changes.items()}
-    new = dataclasses.replace(cfg, **{section: dataclasses.replace(getattr(cfg, section), **changes)})
+    if section not in SECTIONS:
+        raise ConfigError(f"{source}: unknown section '{section}'; valid sections: {', '.join(SECTIONS)}")
+    new_section = tomlconfig.replace(getattr(cfg, section), changes, source, section)
+    new = dataclasses.replace(cfg, **{section: new_section})
     check(new, source)
     return new
 
@@ -302,9 +230,8 @@ def check(cfg: SceneConfig, source: str) -> None:
     need(r.spp >= 1, f"render.spp must be >= 1, got {r.spp}")
     need(lt.mode in LIGHT_MODES, f"light.mode must be one of {', '.join(LIGHT_MODES)}, got '{lt.mode}'")
     need(0 < lt.beam_width_deg <= lt.cutoff_deg < 90, "light needs 0 < beam_width_deg <= cutoff_deg < 90")
-    need(a.rings >= 16 and a.segments >= 16, "anatomy.rings and anatomy.segments must be >= 16")
-    need(len(a.radius_profile) >= 2 and all(len(p) == 2 and p[1] > 0 for p in a.radius_profile),
-         "anatomy.radius_profile must be >= 2 pairs [fraction, radius_mm > 0]")
+    for problem in a.problems():
+        need(False, problem)
     need(0 <= t.span[0] < t.span[1] <= 1, f"trajectory.span must be 0 <= a < b <= 1, got {list(t.span)}")
     need(t.fps > 0, f"trajectory.fps must be > 0, got {t.fps}")
     for key in ("speed_mm_s", "stroke_s", "glance_s"):

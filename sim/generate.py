@@ -1,9 +1,9 @@
 """generate_sequence(cfg, seed, out_dir, frames): anatomy -> trajectory -> render -> format.
 
-The stomach, texture and path are drawn from one numpy Generator seeded with `seed`, in a fixed
-order; domain randomisation draws from its own stream (sim/randomize.py), and every frame's
+The lumen (of the scene's anatomy kind), texture and path are drawn from one numpy Generator
+seeded with `seed`, in a fixed order; domain randomisation draws from its own stream (sim/randomize.py), and every frame's
 samplers and noise are seeded by (seed, stream, frame) (`frame_seed`, `subframe_seed`), so the
-same seed and config give the same stomach, path and images. Frames are written one by one, each
+same seed and config give the same lumen, path and images. Frames are written one by one, each
 atomically; the folder carries the format's incomplete marker (holding the config) until the
 last file is written, so an interrupted render resumes where it stopped and a reader never
 mistakes a partial sequence for a whole one.
@@ -23,7 +23,7 @@ import endosim
 from endosim import EndosimError, config, format as fmt
 from endosim.progress import progress_bar
 from sim import camera, randomize, sensor
-from sim.anatomy import Stomach, make_stomach
+from sim.lumen import Lumen, make_lumen
 from sim.texture import make_albedo
 from sim.trajectory import make_trajectory, motion_stats
 
@@ -125,8 +125,8 @@ def fingerprint_of_meta(meta: dict) -> dict:
 
 @dataclass(frozen=True)
 class Subject:
-    """Everything drawn from one seed: the stomach, its albedo, the endoscope path, K."""
-    stomach: Stomach
+    """Everything drawn from one seed: the lumen, its albedo, the endoscope path, K."""
+    lumen: Lumen
     albedo: np.ndarray
     timestamps: np.ndarray
     poses: np.ndarray
@@ -135,16 +135,17 @@ class Subject:
 
 
 def build_subject(cfg: config.SceneConfig, seed: int, frames: int) -> Subject:
-    """Stomach, texture and trajectory, drawn in this fixed order from one Generator."""
+    """Lumen (of the scene's anatomy kind), texture and trajectory, drawn in this fixed order
+    from one Generator."""
     rng = np.random.default_rng(seed)
-    stomach = make_stomach(cfg.anatomy, rng)
+    lumen = make_lumen(cfg.anatomy, rng)
     # texel size on the wall, so that texture features come out in millimetres
-    circumference = 2 * np.pi * float(np.median(stomach.wall_min))
-    length = float(stomach.arc[-1] - stomach.arc[0])
+    circumference = 2 * np.pi * float(np.median(lumen.wall_min))
+    length = float(lumen.arc[-1] - lumen.arc[0])
     albedo = make_albedo(cfg.texture, rng, (circumference / cfg.texture.height, length / cfg.texture.width))
-    path = make_trajectory(cfg.trajectory, stomach, frames, rng)
+    path = make_trajectory(cfg.trajectory, lumen, frames, rng)
     cam = cfg.camera
-    return Subject(stomach, albedo, path.timestamps, path.poses,
+    return Subject(lumen, albedo, path.timestamps, path.poses,
                    camera.intrinsics(cam.width, cam.height, cam.fov_deg), path.drawn)
 
 
@@ -153,7 +154,7 @@ def make_renderer(cfg: config.SceneConfig, subject: Subject, K: np.ndarray | Non
     """The subject's renderer, for its own K and the camera size unless K and size (W, H) say
     otherwise (the wide pinhole of a lens, sim/sensor.py)."""
     from sim import render
-    st, cam = subject.stomach, cfg.camera
+    st, cam = subject.lumen, cfg.camera
     w, h = size or (cam.width, cam.height)
     return render.Renderer(render.MeshData(st.vertices, st.faces, st.uv), subject.albedo,
                            subject.K if K is None else K, w, h, cfg.light, cfg.render)
@@ -225,7 +226,7 @@ def make_renderers(cfg_drawn: config.SceneConfig, subject: Subject, optics: sens
                            f"camera is {subject.K.tolist()}")
     cam = cfg_drawn.camera
     renderer = make_renderer(cfg_drawn, subject, optics.K_render, optics.size_render)
-    depth_renderer = render.Renderer.depth_only(subject.stomach.vertices, subject.stomach.faces,
+    depth_renderer = render.Renderer.depth_only(subject.lumen.vertices, subject.lumen.faces,
                                                 optics.K_out, cam.width, cam.height)
     return renderer, depth_renderer, optics.K_out
 
@@ -270,7 +271,7 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
     subject = build_subject(cfg_drawn, seed, frames)
     poses = subject.poses
     if not (out / fmt.MESH_FILE).exists():
-        fmt.write_mesh(out, subject.stomach.vertices, subject.stomach.faces, subject.stomach.uv)
+        fmt.write_mesh(out, subject.lumen.vertices, subject.lumen.faces, subject.lumen.uv)
     fmt.write_poses(out, subject.timestamps, poses)
 
     renderer, depth_renderer, K = make_renderers(cfg_drawn, subject, optics)

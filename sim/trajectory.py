@@ -2,13 +2,16 @@
 
 The path is drawn per sequence so that a dataset's clips move the way an endoscopist moves the
 tip, not all the same way:
-- Along the lumen, the tip makes strokes: it pushes (advances towards the antrum), pulls back,
-  or pauses and only looks around, each stroke lasting `stroke_s` seconds. The sequence's own
-  speed is drawn log-uniformly from `speed_mm_s` (a few mm/s to about 40 mm/s); each stroke
-  moves at 0.7-1.3 times it. A stroke heads back towards where the clip started with
+- Along the lumen, the tip makes strokes: it pushes (advances along +arc, towards the antrum
+  in the stomach), pulls back, or pauses and only looks around, each stroke lasting
+  `stroke_s` seconds. The sequence's own speed is drawn log-uniformly from `speed_mm_s` (a
+  few mm/s to about 40 mm/s); each stroke moves at 0.7-1.3 times it. A stroke heads back towards where the clip started with
   probability 0.5 + 0.45 min(1, distance / HOME_MM), as when surveying one region; one that
   would leave `span` turns back or stops at its end. It starts anywhere in `span`, in
-  either direction. The planned arc length is smoothed by a Hann window sized from the speed,
+  either direction. In a lumen with a withdrawal direction (the colon, `Lumen.withdrawal`) the
+  clip is a withdrawal as in colonoscopy instead: it starts anywhere in `span` moving in that
+  direction, WITHDRAW of the strokes pull back and the rest re-advance half as far, to look
+  again behind a fold. The planned arc length is smoothed by a Hann window sized from the speed,
   so acceleration stays below ACCEL_MM (mm per frame^2 at 30 fps) and the smoothed path, a weighted mean
   of planned positions, never leaves `span`.
 - Sideways, it drifts slowly within the free part of the lumen (`offset`), shrunk wherever the
@@ -34,7 +37,7 @@ from scipy.spatial import cKDTree
 from endosim import EndosimError
 from endosim.config import TrajectoryConfig
 from endosim.motion import steps
-from sim.anatomy import Stomach
+from sim.lumen import Lumen
 
 
 def smooth_signal(rng: np.random.Generator, t: np.ndarray, freq_hz: tuple[float, float],
@@ -101,6 +104,7 @@ NORMAL_TURN_DEG = 1.0        # peak rate of an ordinary (non-burst) turn, degree
 # another fps scales them so that the motion is the same in seconds.
 REFERENCE_FPS = 30.0
 HOME_MM = 30.0               # strokes head back to the start the more surely the farther away
+WITHDRAW = 0.75              # in a withdrawal, the fraction of moving strokes that pull back
 
 
 class Trajectory(NamedTuple):
@@ -110,8 +114,9 @@ class Trajectory(NamedTuple):
 
 
 def _stroke_arc(cfg: TrajectoryConfig, rng: np.random.Generator, frames: int, lo: float,
-                hi: float) -> tuple[np.ndarray, dict]:
-    """(arc length (frames,) mm, drawn values): strokes planned frame by frame, then smoothed."""
+                hi: float, withdrawal: float | None = None) -> tuple[np.ndarray, dict]:
+    """(arc length (frames,) mm, drawn values): strokes planned frame by frame, then smoothed.
+    withdrawal: None surveys around the start; +1 / -1 withdraws along that arc direction."""
     speed = float(np.exp(rng.uniform(*np.log(cfg.speed_mm_s)))) / cfg.fps      # mm per frame
     # a Hann window of 2w + 1 taps turns a velocity step dv into accelerations <= dv / (w + 1);
     # the largest step is a reversal at the fastest stroke (2 x 1.3 x speed)
@@ -119,6 +124,8 @@ def _stroke_arc(cfg: TrajectoryConfig, rng: np.random.Generator, frames: int, lo
     w = max(int(np.ceil(2.6 * speed / accel)) - 1, round(0.25 * cfg.fps), 1)
     arc0 = float(rng.uniform(lo, hi))
     direction = 1.0 if rng.random() < 0.5 else -1.0
+    if withdrawal is not None:
+        direction = float(withdrawal)
     start_direction = direction
     n = frames + 2 * w                      # planned from frame -w to frame frames - 1 + w
     velocity = np.zeros(n)
@@ -127,6 +134,16 @@ def _stroke_arc(cfg: TrajectoryConfig, rng: np.random.Generator, frames: int, lo
         length = max(1, round(rng.uniform(*cfg.stroke_s) * cfg.fps))
         if rng.random() < cfg.pause:
             v = 0.0
+        elif withdrawal is not None:
+            back = rng.random() < WITHDRAW
+            direction = float(withdrawal) if back else -float(withdrawal)
+            v = speed * rng.uniform(0.7, 1.3)
+            if not back:
+                length = max(1, length // 2)
+            room = hi - arc if direction > 0 else arc - lo
+            if v * length > room:           # at the end of the span: stop there
+                length = max(1, min(length, int(room / v)))
+                v = min(v, room / length)
         else:
             # survey around where the clip started: far from it, head back (balances advancing
             # and withdrawing, and the turn the bent lumen imposes on the view, within a clip)
@@ -183,7 +200,7 @@ def _glances(rng: np.random.Generator, frames: int, amplitude_deg: float, fps: f
     return amplitude_deg * out, int(bursts)
 
 
-def make_trajectory(cfg: TrajectoryConfig, stomach: Stomach, frames: int,
+def make_trajectory(cfg: TrajectoryConfig, lumen: Lumen, frames: int,
                     rng: np.random.Generator) -> Trajectory:
     """The endoscope path of one sequence: timestamps, camera-to-world poses, drawn values."""
     if frames < 1:
@@ -192,20 +209,20 @@ def make_trajectory(cfg: TrajectoryConfig, stomach: Stomach, frames: int,
     seeds = rng.integers(0, 2**63, size=6)
     r_arc, r_drift, r_yaw, r_pitch, r_roll, r_wobble = (np.random.default_rng(int(s)) for s in seeds)
     t = np.arange(frames) / cfg.fps
-    lo, hi = stomach.body
+    lo, hi = lumen.body
     a_lo, a_hi = lo + cfg.span[0] * (hi - lo), lo + cfg.span[1] * (hi - lo)
-    arc, drawn = _stroke_arc(cfg, r_arc, frames, a_lo, a_hi)
+    arc, drawn = _stroke_arc(cfg, r_arc, frames, a_lo, a_hi, lumen.withdrawal)
 
-    centre = _interp_rows(arc, stomach.arc, stomach.centres)
-    tangent = _interp_rows(arc, stomach.arc, stomach.tangent)
+    centre = _interp_rows(arc, lumen.arc, lumen.centres)
+    tangent = _interp_rows(arc, lumen.arc, lumen.tangent)
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    normal = _interp_rows(arc, stomach.arc, stomach.normal)
+    normal = _interp_rows(arc, lumen.arc, lumen.normal)
     normal -= (normal * tangent).sum(1, keepdims=True) * tangent
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     binormal = np.cross(tangent, normal)
 
     # Lateral drift inside the disc the margin leaves free, shrunk where the mesh says so.
-    free = np.interp(arc, stomach.arc, stomach.wall_min) - cfg.wall_margin_mm
+    free = np.interp(arc, lumen.arc, lumen.wall_min) - cfg.wall_margin_mm
     if np.any(free <= 0):
         i = int(np.argmax(free <= 0))
         raise EndosimError(f"the lumen at arc {arc[i]:.0f} mm is narrower than trajectory.wall_margin_mm "
@@ -213,7 +230,7 @@ def make_trajectory(cfg: TrajectoryConfig, stomach: Stomach, frames: int,
     u, v = smooth_signal(r_drift, t, (0.04, 0.15)), smooth_signal(r_drift, t, (0.04, 0.15))
     drift = cfg.offset * free[:, None] * (u[:, None] * normal + v[:, None] * binormal) / np.sqrt(2)
     position = centre + drift
-    wall = WallProximity(stomach.vertices, stomach.faces)
+    wall = WallProximity(lumen.vertices, lumen.faces)
     for _ in range(20):
         too_close = wall.distance(position, cfg.wall_margin_mm) < cfg.wall_margin_mm
         if not too_close.any():
@@ -225,8 +242,8 @@ def make_trajectory(cfg: TrajectoryConfig, stomach: Stomach, frames: int,
                            "reduce the margin, trajectory.offset or trajectory.span")
 
     # Orientation: start from the centreline frame (optical axis along the tangent, image x to
-    # the greater curvature), then yaw, pitch and roll away from it. 10 % of each view angle is
-    # a slow wobble, so the view is never exactly still.
+    # the lumen's normal: the stomach's greater curvature), then yaw, pitch and roll away from
+    # it. 10 % of each view angle is a slow wobble, so the view is never exactly still.
     def angle(r, amplitude, burst):
         glance, bursts = _glances(r, frames, 0.9 * amplitude, cfg.fps, cfg.glance_s, burst, cfg.burst_deg)
         return np.radians(glance + 0.1 * amplitude * smooth_signal(r_wobble, t, (0.05, 0.25))), bursts

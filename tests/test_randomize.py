@@ -99,7 +99,7 @@ def test_drawing_does_not_touch_the_subject():
     a = build_subject(plain, SEED, 4)
     b = build_subject(randomize.draw(rnd, SEED, 4)[0], SEED, 4)
     np.testing.assert_array_equal(a.poses, b.poses)
-    np.testing.assert_array_equal(a.stomach.vertices, b.stomach.vertices)
+    np.testing.assert_array_equal(a.lumen.vertices, b.lumen.vertices)
 
 
 @pytest.mark.parametrize("key, value, match", [

@@ -1,0 +1,107 @@
+"""The anatomy kinds a scene can choose with `[anatomy] kind`: for each, the schema of its
+[anatomy] table, its root preset (scenes/<preset>.toml, naming every key) and the function that
+builds its lumen (sim/, named as "module:function" so that this module never imports sim).
+
+Adding a kind: a schema class here, a row in KINDS, the generator module under sim/ and its
+root preset under scenes/ (docs/anatomy.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, ClassVar
+
+DEFAULT_KIND = "stomach"      # the kind of a scene whose [anatomy] table names none
+
+
+def _profile_ok(profile) -> bool:
+    return len(profile) >= 2 and all(len(p) == 2 and p[1] > 0 for p in profile)
+
+
+@dataclass(frozen=True)
+class StomachConfig:
+    kind: ClassVar[str] = "stomach"
+    centreline_mm: float
+    bend_deg: float
+    twist_mm: float
+    radius_profile: tuple[tuple[float, float], ...]
+    radius_jitter: float
+    rugae_count: int
+    rugae_height_mm: float
+    rugae_span: tuple[float, float]
+    noise_mm: float
+    rings: int
+    segments: int
+
+    def problems(self) -> list[str]:
+        """Value errors a wrong file would otherwise only reveal inside the generator."""
+        out = []
+        if not (self.rings >= 16 and self.segments >= 16):
+            out.append("anatomy.rings and anatomy.segments must be >= 16")
+        if not _profile_ok(self.radius_profile):
+            out.append("anatomy.radius_profile must be >= 2 pairs [fraction, radius_mm > 0]")
+        return out
+
+
+@dataclass(frozen=True)
+class ColonConfig:
+    kind: ClassVar[str] = "colon"
+    layout_mm: tuple[tuple[float, float, float], ...]
+    jitter_mm: float
+    flexure_mm: float
+    radius_profile: tuple[tuple[float, float], ...]
+    radius_jitter: float
+    haustra_span: tuple[float, float]
+    haustra_spacing_mm: tuple[float, float]
+    fold_height: tuple[float, float]
+    fold_width_mm: float
+    fold_arch_mm: float
+    haustra_bulge_mm: float
+    taenia_width_mm: float
+    taenia_depth_mm: float
+    noise_mm: float
+    rings: int
+    segments: int
+
+    def problems(self) -> list[str]:
+        out = []
+        if not (self.rings >= 16 and self.segments >= 24):
+            out.append("anatomy.rings must be >= 16 and anatomy.segments >= 24")
+        if len(self.layout_mm) < 2:
+            out.append("anatomy.layout_mm must have >= 2 points [x, y, z]")
+        if not _profile_ok(self.radius_profile):
+            out.append("anatomy.radius_profile must be >= 2 pairs [fraction, radius_mm > 0]")
+        if not 0 <= self.haustra_span[0] < self.haustra_span[1] <= 1:
+            out.append(f"anatomy.haustra_span must be 0 <= a < b <= 1, got {list(self.haustra_span)}")
+        lo, hi = self.haustra_spacing_mm
+        if not 0 < lo <= hi:
+            out.append(f"anatomy.haustra_spacing_mm must be [lo, hi] with 0 < lo <= hi, got [{lo}, {hi}]")
+        lo, hi = self.fold_height
+        if not 0 <= lo <= hi < 0.6:
+            out.append(f"anatomy.fold_height must be [lo, hi] with 0 <= lo <= hi < 0.6 "
+                       f"(fractions of the radius), got [{lo}, {hi}]")
+        for key in ("jitter_mm", "fold_arch_mm", "haustra_bulge_mm", "taenia_depth_mm", "noise_mm"):
+            if getattr(self, key) < 0:
+                out.append(f"anatomy.{key} must be >= 0, got {getattr(self, key)}")
+        for key in ("flexure_mm", "fold_width_mm", "taenia_width_mm"):
+            if getattr(self, key) <= 0:
+                out.append(f"anatomy.{key} must be > 0, got {getattr(self, key)}")
+        return out
+
+
+@dataclass(frozen=True)
+class AnatomyKind:
+    schema: type
+    preset: str           # root preset: scenes/<preset>.toml
+    generator: str        # "module:function", function(anatomy config, rng) -> sim.lumen.Lumen
+
+    def load_generator(self) -> Callable:
+        import importlib
+        module, name = self.generator.split(":")
+        return getattr(importlib.import_module(module), name)
+
+
+KINDS = {
+    "stomach": AnatomyKind(StomachConfig, "stomach", "sim.anatomy:make_stomach"),
+    "colon": AnatomyKind(ColonConfig, "colon", "sim.colon:make_colon"),
+}
