@@ -8,9 +8,11 @@ from endosim import config
 
 
 def small_config(scene: str = "stomach", width: int = 64, height: int = 56, spp: int = 2):
-    """The scene with a coarse mesh and texture and a tiny image: seconds to render."""
+    """The scene with a coarse mesh and texture and a tiny image: seconds to render. (A colon
+    keeps rings for its 1.1 m: at 160 it would have no haustral folds left to see.)"""
     cfg = config.load(scene)
-    cfg = config.replace(cfg, "anatomy", rings=160, segments=72)
+    long = cfg.anatomy.kind == "colon"
+    cfg = config.replace(cfg, "anatomy", rings=480 if long else 160, segments=72)
     cfg = config.replace(cfg, "texture", width=256, height=128)
     cfg = config.replace(cfg, "camera", width=width, height=height)
     return config.replace(cfg, "render", spp=spp)
@@ -22,6 +24,16 @@ def flat_sequence(tmp_path_factory):
     from sim.generate import generate_sequence
     out = tmp_path_factory.mktemp("flat") / "seq"
     generate_sequence(config.load("stomach_flat"), 3, out, 16, progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def colon_flat_sequence(tmp_path_factory):
+    """12 frames of colon_flat at 128 x 112, coarse mesh and texture (small_config). Seed 8
+    draws a brisk withdrawal (about 1 mm per frame), so that a pose error shows in the warp."""
+    from sim.generate import generate_sequence
+    out = tmp_path_factory.mktemp("colon_flat") / "seq"
+    generate_sequence(small_config("colon_flat", 128, 112, spp=2), 8, out, 12, progress=False)
     return out
 
 

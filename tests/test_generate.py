@@ -140,9 +140,10 @@ def test_same_seed_and_config_give_identical_files(reference, tmp_path):
         np.testing.assert_array_equal(a.depth(i), b.depth(i))
 
 
-def test_same_seed_and_config_give_identical_files_flat(tmp_path):
-    """Flat light: every file is byte for byte equal too."""
-    cfg = small_config("stomach_flat")
+@pytest.mark.parametrize("scene", ["stomach_flat", "colon"])
+def test_same_seed_and_config_give_identical_files_flat(tmp_path, scene):
+    """Flat light, and the colon: every file is byte for byte equal too."""
+    cfg = small_config(scene)
     render(tmp_path / "a", cfg=cfg)
     render(tmp_path / "b", cfg=cfg)
     assert_same_bytes(tmp_path / "a", tmp_path / "b")   # rgb/*.png and meta.json included

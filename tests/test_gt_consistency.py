@@ -1,6 +1,7 @@
 """The rendered ground truth agrees with itself: with flat (viewpoint-independent) lighting,
 warping frame t+1 into frame t with the stored depth of t and the stored poses reproduces
-frame t, and a 1 mm or 1 degree pose error makes it clearly worse."""
+frame t, and a 1 mm or 1 degree pose error makes it clearly worse. For every anatomy kind:
+the stomach (stomach_flat) and the colon (colon_flat, tiny)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,12 @@ import pytest
 
 from endosim import format as fmt
 from warp_numpy import rotation, translation, warp
+
+
+@pytest.fixture(params=["flat_sequence", "colon_flat_sequence"])
+def flat_sequence(request):
+    """Each kind's flat-lit sequence (conftest's session fixtures, rendered once)."""
+    return request.getfixturevalue(request.param)
 
 
 def warp_error(seq, t: int, s: int, perturb: np.ndarray | None = None) -> tuple[float, int]:

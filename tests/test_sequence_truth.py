@@ -4,16 +4,18 @@ keeps frames neither black nor clipped, and the optional wet layer changes the s
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
 from endosim import config, format as fmt
 from sim import render
 
 
-def test_mesh_ply_re_derives_the_stored_depth(flat_sequence):
+@pytest.mark.parametrize("sequence", ["flat_sequence", "colon_flat_sequence"])
+def test_mesh_ply_re_derives_the_stored_depth(request, sequence):
     """Anyone can ray-cast mesh.ply (world frame, mm) with the stored poses and K and get the
-    stored depth back."""
-    seq = fmt.read_sequence(flat_sequence)
+    stored depth back (through the pixel centres), for the stomach and the colon."""
+    seq = fmt.read_sequence(request.getfixturevalue(sequence))
     mesh = trimesh.load(seq.mesh_path, process=False)
     cfg = config.load("stomach_flat")
     r = render.Renderer(render.MeshData(mesh.vertices, mesh.faces, np.zeros((len(mesh.vertices), 2))),
@@ -22,8 +24,29 @@ def test_mesh_ply_re_derives_the_stored_depth(flat_sequence):
     again = r.depths(seq.poses)
     for i in range(len(seq)):
         stored = seq.depth(i)
-        assert (stored > 0).mean() > 0.999              # a closed stomach: every pixel sees wall
+        assert (stored > 0).mean() > 0.999              # a closed lumen: every pixel sees wall
         np.testing.assert_allclose(again[i], stored, rtol=1e-6)
+
+
+def test_colon_depth_is_the_first_hit_through_each_pixel_centre(colon_flat_sequence):
+    """Independent of Mitsuba: trimesh casts the rays through pixel centres (u, v) = (col, row)
+    into mesh.ply; the nearest hit's z in the camera frame is the stored depth, for a sample of
+    pixels of two frames. (The stomach's depth is pinned against analytic scenes in
+    test_render.py and against mesh.ply above.)"""
+    from sim import camera
+    seq = fmt.read_sequence(colon_flat_sequence)
+    mesh = trimesh.load(seq.mesh_path, process=False)
+    caster = trimesh.ray.ray_triangle.RayMeshIntersector(mesh)
+    rng = np.random.default_rng(0)
+    rays = camera.pixel_rays(seq.K, seq.width, seq.height)           # (H, W, 3), z = 1
+    for i in (0, len(seq) - 1):
+        rows, cols = rng.integers(0, seq.height, 64), rng.integers(0, seq.width, 64)
+        R, origin = seq.poses[i][:3, :3], seq.poses[i][:3, 3]
+        dirs = rays[rows, cols] @ R.T
+        hits, ray_index, _ = caster.intersects_location(np.tile(origin, (64, 1)), dirs, multiple_hits=True)
+        z = np.full(64, np.inf)
+        np.minimum.at(z, ray_index, (hits - origin) @ R[:, 2])     # nearest hit along each ray
+        np.testing.assert_allclose(seq.depth(i)[rows, cols], z, rtol=1e-4)
 
 
 def test_exposure_keeps_frames_neither_black_nor_clipped(spot_sequence):

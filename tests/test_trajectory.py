@@ -11,14 +11,19 @@ from endosim import EndosimError, config
 from sim.anatomy import make_stomach
 from endosim.motion import motion_statistics, rotation_vectors, steps
 from sim.generate import build_subject
+from sim.lumen import make_lumen
 from sim.trajectory import ACCEL_DEG, ACCEL_MM, WallProximity, _stroke_arc, make_trajectory, motion_stats
 
 
-@pytest.fixture(scope="module")
-def scene():
-    cfg = config.load("stomach")
+@pytest.fixture(scope="module", params=["stomach", "colon"])
+def scene(request):
+    """(cfg, lumen, timestamps, poses) of a 500-frame path in each anatomy kind's lumen (the
+    colon's mesh coarser than its preset's, 70 k triangles, so the brute-force checks stay fast)."""
+    cfg = config.load(request.param)
+    if request.param == "colon":
+        cfg = config.replace(cfg, "anatomy", rings=480, segments=72)
     rng = np.random.default_rng(4)
-    st = make_stomach(cfg.anatomy, rng)
+    st = make_lumen(cfg.anatomy, rng)
     t, poses, _ = make_trajectory(cfg.trajectory, st, 500, rng)
     return cfg, st, t, poses
 
