@@ -13,13 +13,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 from endosim import tomlconfig
-from endosim.anatomy_kinds import DEFAULT_KIND, KINDS, ColonConfig, StomachConfig
+from endosim.anatomy_kinds import DEFAULT_KIND, KINDS
 from endosim.tomlconfig import ConfigError
 
-__all__ = ["ConfigError", "StomachConfig", "ColonConfig", "SceneConfig", "load", "from_dict",
-           "to_dict", "replace", "check", "preset_names", "scene_path", "ROOT_PRESET", "SECTIONS"]
+__all__ = ["ConfigError", "SceneConfig", "load", "from_dict", "to_dict", "replace", "check",
+           "preset_names", "scene_path", "ROOT_PRESET", "SECTIONS"]
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 ROOT_PRESET = KINDS[DEFAULT_KIND].preset    # the default scene
@@ -103,7 +104,7 @@ class RandomizeConfig:
 @dataclass(frozen=True)
 class SceneConfig:
     name: str
-    anatomy: StomachConfig | ColonConfig    # the dataclass of its kind (endosim/anatomy_kinds.py)
+    anatomy: Any        # an instance of its kind's schema (endosim.anatomy_kinds.KINDS)
     texture: TextureConfig
     trajectory: TrajectoryConfig
     camera: CameraConfig
