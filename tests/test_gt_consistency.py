@@ -13,7 +13,7 @@ from warp_numpy import rotation, translation, warp
 
 
 @pytest.fixture(params=["flat_sequence", "colon_flat_sequence"])
-def flat_sequence(request):
+def flat_seq(request):
     """Each kind's flat-lit sequence (conftest's session fixtures, rendered once)."""
     return request.getfixturevalue(request.param)
 
@@ -36,8 +36,8 @@ PERTURBATIONS = {
 }
 
 
-def test_flat_warp_reproduces_the_next_frame(flat_sequence):
-    seq = fmt.read_sequence(flat_sequence)
+def test_flat_warp_reproduces_the_next_frame(flat_seq):
+    seq = fmt.read_sequence(flat_seq)
     h, w = seq.height, seq.width
     for t in range(len(seq) - 1):
         err, n = warp_error(seq, t, t + 1)
@@ -46,15 +46,15 @@ def test_flat_warp_reproduces_the_next_frame(flat_sequence):
 
 
 @pytest.mark.parametrize("name", sorted(PERTURBATIONS))
-def test_pose_error_makes_the_warp_worse(flat_sequence, name):
-    seq = fmt.read_sequence(flat_sequence)
+def test_pose_error_makes_the_warp_worse(flat_seq, name):
+    seq = fmt.read_sequence(flat_seq)
     exact, _ = warp_error(seq, 2, 3)
     wrong, _ = warp_error(seq, 2, 3, PERTURBATIONS[name])
     assert wrong > 1.5 * exact, f"{name}: {wrong:.4f} vs exact {exact:.4f}"
 
 
-def test_scaled_depth_makes_the_warp_worse(flat_sequence):
-    seq = fmt.read_sequence(flat_sequence)
+def test_scaled_depth_makes_the_warp_worse(flat_seq):
+    seq = fmt.read_sequence(flat_seq)
     T_s_t = np.linalg.inv(seq.poses[4]) @ seq.poses[3]
     target, src = seq.rgb(3) / 255.0, seq.rgb(4) / 255.0
     errors = {}
@@ -64,9 +64,9 @@ def test_scaled_depth_makes_the_warp_worse(flat_sequence):
     assert errors[1.0] < errors[0.9] and errors[1.0] < errors[1.1], errors
 
 
-def test_transposed_pose_convention_is_wrong(flat_sequence):
+def test_transposed_pose_convention_is_wrong(flat_seq):
     """Using inv(P_t) @ P_s (the other direction) instead of inv(P_s) @ P_t must fail."""
-    seq = fmt.read_sequence(flat_sequence)
+    seq = fmt.read_sequence(flat_seq)
     right, _ = warp_error(seq, 2, 3)
     T_wrong = np.linalg.inv(seq.poses[2]) @ seq.poses[3]
     target = seq.rgb(2) / 255.0
