@@ -246,10 +246,13 @@ def test_to_dict_is_plain_json():
     assert json.loads(json.dumps(d)) == d
 
 
-def test_to_dict_has_every_key_of_the_root_preset():
-    with open(config.SCENES_DIR / "stomach.toml", "rb") as f:
+@pytest.mark.parametrize("root", ["stomach", "colon"])
+def test_to_dict_has_every_key_of_the_root_preset(root):
+    """Each kind's root preset names every key (the colon's its kind too; the stomach, the
+    default kind, names none, and to_dict writes none for it)."""
+    with open(config.SCENES_DIR / f"{root}.toml", "rb") as f:
         raw = tomllib.load(f)
-    d = config.to_dict(config.load("stomach"))
+    d = config.to_dict(config.load(root))
     for sec, keys in raw.items():
         assert set(d[sec]) == set(keys), sec
 
