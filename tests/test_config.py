@@ -52,7 +52,7 @@ def test_stomach_flat_differs_only_in_light_mode():
 
 def test_preset_names_lists_shipped_presets():
     names = config.preset_names()
-    assert {"stomach", "stomach_flat", "stomach_random"} <= set(names)
+    assert {"stomach", "stomach_flat", "stomach_random", "colon", "colon_flat", "colon_random"} <= set(names)
     assert names == sorted(names)
 
 
@@ -228,7 +228,7 @@ def test_section_that_is_not_a_table_is_a_config_error(tmp_path):
 # from_dict / to_dict
 
 
-@pytest.mark.parametrize("scene", ["stomach", "stomach_flat", "stomach_random"])
+@pytest.mark.parametrize("scene", ["stomach", "stomach_flat", "stomach_random", "colon", "colon_random"])
 def test_to_dict_from_dict_round_trip(scene):
     cfg = config.load(scene)
     d = config.to_dict(cfg)
