@@ -134,25 +134,23 @@ def _stroke_arc(cfg: TrajectoryConfig, rng: np.random.Generator, frames: int, lo
         length = max(1, round(rng.uniform(*cfg.stroke_s) * cfg.fps))
         if rng.random() < cfg.pause:
             v = 0.0
-        elif withdrawal is not None:
-            back = rng.random() < WITHDRAW
-            direction = float(withdrawal) if back else -float(withdrawal)
-            v = speed * rng.uniform(0.7, 1.3)
-            if not back:
-                length = max(1, length // 2)
-            room = hi - arc if direction > 0 else arc - lo
-            if v * length > room:           # at the end of the span: stop there
-                length = max(1, min(length, int(room / v)))
-                v = min(v, room / length)
         else:
-            # survey around where the clip started: far from it, head back (balances advancing
-            # and withdrawing, and the turn the bent lumen imposes on the view, within a clip)
-            home = -np.sign(arc - arc0) or direction
-            toward = 0.5 + 0.45 * min(1.0, abs(arc - arc0) / HOME_MM)
-            direction = home if rng.random() < toward else -home
-            v = speed * rng.uniform(0.7, 1.3)
-            if direction == home and arc != arc0:    # a return stroke ends about at the start
-                length = max(1, min(length, round(abs(arc - arc0) / v * rng.uniform(0.8, 1.2))))
+            if withdrawal is not None:
+                # a withdrawal: mostly pull back; now and then push in again, half as far
+                back = rng.random() < WITHDRAW
+                direction = float(withdrawal) if back else -float(withdrawal)
+                v = speed * rng.uniform(0.7, 1.3)
+                if not back:
+                    length = max(1, length // 2)
+            else:
+                # survey around where the clip started: far from it, head back (balances
+                # advancing and withdrawing, and the turn the bent lumen imposes on the view)
+                home = -np.sign(arc - arc0) or direction
+                toward = 0.5 + 0.45 * min(1.0, abs(arc - arc0) / HOME_MM)
+                direction = home if rng.random() < toward else -home
+                v = speed * rng.uniform(0.7, 1.3)
+                if direction == home and arc != arc0:    # a return stroke ends about at the start
+                    length = max(1, min(length, round(abs(arc - arc0) / v * rng.uniform(0.8, 1.2))))
             room = hi - arc if direction > 0 else arc - lo
             if v * length > room:           # turn back, or stop at the end of the span
                 other = arc - lo if direction > 0 else hi - arc

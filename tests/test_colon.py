@@ -213,3 +213,16 @@ def test_kind_errors_are_clear(tmp_path, text, match):
 def test_kind_is_not_a_key_to_replace():
     with pytest.raises(config.ConfigError, match="anatomy.kind"):
         config.replace(config.load("colon"), "anatomy", kind="stomach")
+
+
+def test_a_withdrawal_stays_in_the_span_and_is_smooth():
+    from sim.trajectory import ACCEL_MM, _stroke_arc
+    cfg = config.load("colon").trajectory
+    net = []
+    for seed in range(30):
+        arc, drawn = _stroke_arc(cfg, np.random.default_rng(seed), 400, 100.0, 900.0, withdrawal=-1.0)
+        assert 100.0 - 1e-9 <= arc.min() and arc.max() <= 900.0 + 1e-9
+        assert np.abs(np.diff(arc, 2)).max() <= ACCEL_MM + 1e-9
+        assert drawn["start_direction"] == "withdraw"
+        net.append(arc[-1] - arc[0])
+    assert np.mean(np.array(net) < 0) > 0.8, net
