@@ -140,9 +140,9 @@ def test_same_seed_and_config_give_identical_files(reference, tmp_path):
         np.testing.assert_array_equal(a.depth(i), b.depth(i))
 
 
-@pytest.mark.parametrize("scene", ["stomach_flat", "colon"])
+@pytest.mark.parametrize("scene", ["stomach_flat", "colon", "colon_random"])
 def test_same_seed_and_config_give_identical_files_flat(tmp_path, scene):
-    """Flat light, and the colon: every file is byte for byte equal too."""
+    """Flat light, and the colon (randomised too): every file is byte for byte equal too."""
     cfg = small_config(scene)
     render(tmp_path / "a", cfg=cfg)
     render(tmp_path / "b", cfg=cfg)
