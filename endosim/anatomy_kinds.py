@@ -8,6 +8,7 @@ root preset under scenes/ (docs/anatomy.md).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable, ClassVar
 
@@ -69,6 +70,8 @@ class ColonConfig:
             out.append("anatomy.rings must be >= 16 and anatomy.segments >= 24")
         if len(self.layout_mm) < 2:
             out.append("anatomy.layout_mm must have >= 2 points [x, y, z]")
+        elif any(math.dist(a, b) == 0 for a, b in zip(self.layout_mm, self.layout_mm[1:])):
+            out.append("anatomy.layout_mm has two equal consecutive points")
         if not _profile_ok(self.radius_profile):
             out.append("anatomy.radius_profile must be >= 2 pairs [fraction, radius_mm > 0]")
         if not 0 <= self.haustra_span[0] < self.haustra_span[1] <= 1:

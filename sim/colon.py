@@ -19,8 +19,8 @@ loops touching) is drawn again from the same Generator, so every seed gives a va
 
 Arc length runs from the anal pole (0) to the caecum pole; the endoscope is withdrawn towards
 the anus (Lumen.withdrawal = -1) while it looks towards the caecum (+tangent), as in
-colonoscopy. The normal at the anal end points anterior (+z); x is the patient's left, y
-cranial. Everything is in millimetres.
+colonoscopy. The normal at the anal end points anterior (+z) (or to +x if the colon starts
+along z); x is the patient's left, y cranial. Everything is in millimetres.
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ def _smooth_path(points: np.ndarray, rho_min: float):
             break
         target = guide[min(at + ahead, len(guide) - 1)]
         d = target - p
-        d /= np.linalg.norm(d)
+        d /= max(np.linalg.norm(d), 1e-12)
         angle = np.arccos(np.clip(h @ d, -1.0, 1.0))
         if angle > 1e-12:                               # rotate h towards d in their plane
             turn = min(angle, max_turn)
@@ -217,7 +217,8 @@ def make_colon(cfg: ColonConfig, rng: np.random.Generator) -> Lumen:
     centres = _at(inside, arc, pts) + (np.minimum(s, 0.0) + np.maximum(s - L, 0.0))[:, None] * t_ring
     bend = _at(inside, arc, curv) * (s == inside)[:, None]         # the domes are straight
     radius = np.interp(inside, s_body, radius_body) * shrink
-    normal, binormal = rotation_minimising_frames(t_ring, np.array([0.0, 0.0, 1.0]))
+    up = np.array([0.0, 0.0, 1.0]) if abs(t_ring[0, 2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    normal, binormal = rotation_minimising_frames(t_ring, up)     # anterior, unless along it
 
     phi = np.linspace(0.0, 2 * np.pi, cfg.segments, endpoint=False)
     a, b = cfg.haustra_span

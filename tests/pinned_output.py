@@ -15,8 +15,9 @@ from pathlib import Path
 
 PIN_FILE = Path(__file__).resolve().parent / "pinned" / "sequence_digests.json"
 # (scene, seed, frames): spot light, flat light, and randomisation with a lens (the depth-only
-# renderer, the sensor chain) -- together they go through every branch of the writer
-CASES = [("stomach", 7, 4), ("stomach_flat", 7, 4), ("stomach_random", 3, 4)]
+# renderer, the sensor chain) -- together they go through every branch of the writer -- and
+# the colon, whose pins were added after the stomach's (made before anatomy kinds existed)
+CASES = [("stomach", 7, 4), ("stomach_flat", 7, 4), ("stomach_random", 3, 4), ("colon", 8, 4)]
 SIZE = (48, 40)
 # Files whose bytes come from numpy alone; the others also depend on the renderer build
 NUMPY_ONLY = ("poses.txt", "mesh.ply")
