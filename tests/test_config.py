@@ -52,7 +52,7 @@ def test_stomach_flat_differs_only_in_light_mode():
 
 def test_preset_names_lists_shipped_presets():
     names = config.preset_names()
-    assert {"stomach", "stomach_flat", "stomach_random"} <= set(names)
+    assert {"stomach", "stomach_flat", "stomach_random", "colon", "colon_flat", "colon_random"} <= set(names)
     assert names == sorted(names)
 
 
@@ -228,7 +228,7 @@ def test_section_that_is_not_a_table_is_a_config_error(tmp_path):
 # from_dict / to_dict
 
 
-@pytest.mark.parametrize("scene", ["stomach", "stomach_flat", "stomach_random"])
+@pytest.mark.parametrize("scene", ["stomach", "stomach_flat", "stomach_random", "colon", "colon_random"])
 def test_to_dict_from_dict_round_trip(scene):
     cfg = config.load(scene)
     d = config.to_dict(cfg)
@@ -246,10 +246,13 @@ def test_to_dict_is_plain_json():
     assert json.loads(json.dumps(d)) == d
 
 
-def test_to_dict_has_every_key_of_the_root_preset():
-    with open(config.SCENES_DIR / "stomach.toml", "rb") as f:
+@pytest.mark.parametrize("root", ["stomach", "colon"])
+def test_to_dict_has_every_key_of_the_root_preset(root):
+    """Each kind's root preset names every key (the colon's its kind too; the stomach, the
+    default kind, names none, and to_dict writes none for it)."""
+    with open(config.SCENES_DIR / f"{root}.toml", "rb") as f:
         raw = tomllib.load(f)
-    d = config.to_dict(config.load("stomach"))
+    d = config.to_dict(config.load(root))
     for sec, keys in raw.items():
         assert set(d[sec]) == set(keys), sec
 
