@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from endosim import EndosimError
+from endosim import EndosimError, checks
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -334,6 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", required=True, help="folder for metrics.json, metrics.md and figures")
     e.add_argument("--scaling", default="sequence", choices=["sequence", "median"],
                    help="depth scale: one least-squares factor per sequence (paper) or per-frame median")
+    e.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an existing, non-empty --out")
     e.set_defaults(func=cmd_eval)
 
     a = sub.add_parser("ablate", help="the paper's ablation: render subjects, train every method, tables")
@@ -351,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     o = sub.add_parser("vo", help="the classical visual-odometry baseline (OpenCV), scored as Table II")
     o.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")
     o.add_argument("--out", required=True, help="folder for metrics.json, metrics.md and figures")
+    o.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an existing, non-empty --out")
     o.set_defaults(func=cmd_vo)
 
     pr = sub.add_parser("predict", help="run a checkpoint on a video, image folder or sequence", description=(
@@ -385,12 +387,14 @@ def build_parser() -> argparse.ArgumentParser:
     fu.add_argument("--reference", metavar="SEQ", help="sequence with the true poses (and mesh.ply) to "
                     "align a predicted sequence to (default: its meta.json source.predicted_by.reference)")
     fu.add_argument("--device", default="cpu", help="cpu, cuda, ... (default cpu)")
+    fu.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an existing, non-empty --out")
     fu.set_defaults(func=cmd_fuse)
 
     v = sub.add_parser("preview", help="contact sheet of frames beside colour-mapped depth")
     v.add_argument("path", help="sequence folder")
     v.add_argument("-o", "--output", default="sheet.png", help="PNG to write (default sheet.png)")
     v.add_argument("--frames", type=int, default=6, help="frames on the sheet (default 6)")
+    v.add_argument("--overwrite", action="store_true", help="replace an existing -o file")
     v.set_defaults(func=cmd_preview)
 
     ref = sub.add_parser("reference", help="reference sequences from a COLMAP model and a mesh", description=(
@@ -412,6 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     x = sub.add_parser("export-colmap", help="write a sequence as a COLMAP text model")
     x.add_argument("path", help="sequence folder")
     x.add_argument("--out", required=True, help="folder for cameras.txt, images.txt, points3D.txt")
+    x.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an existing, non-empty --out")
     x.set_defaults(func=cmd_export_colmap)
 
     imp = sub.add_parser("import", help="convert a public endoscopy dataset into sequence format v1",
@@ -449,8 +454,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(checks.join_negative_values(sys.argv[1:] if argv is None else argv, parser))
     try:
+        checks.check_arguments(args)      # every value in its range, outputs claimed: before any work
         args.func(args)
     except EndosimError as e:
         print(f"endosim: error: {e}", file=sys.stderr)

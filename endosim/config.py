@@ -8,12 +8,13 @@ changes. Unknown keys are an error that lists the valid ones, so a typo never pa
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from endosim import EndosimError
+from endosim import EndosimError, resources
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 ROOT_PRESET = "stomach"
@@ -161,6 +162,8 @@ def _read_toml(path: Path) -> dict:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    except UnicodeDecodeError as e:      # TOML is UTF-8 by definition
+        raise ConfigError(f"{path}: not UTF-8 text (byte {e.start}), so not a TOML file") from None
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -296,8 +299,33 @@ def check(cfg: SceneConfig, source: str) -> None:
     def need(ok: bool, what: str):
         if not ok:
             raise ConfigError(f"{source}: {what}")
+    _check_finite(cfg, need)
+    _check_memory(cfg, source)     # before the bounds: a size too big for the machine gets the figure
     a, c, t, lt, r = cfg.anatomy, cfg.camera, cfg.trajectory, cfg.light, cfg.render
     need(c.width >= 8 and c.height >= 8, f"camera size must be at least 8 x 8, got {c.width} x {c.height}")
+    need(c.width <= MAX_IMAGE_SIDE and c.height <= MAX_IMAGE_SIDE,
+         f"camera size must be at most {MAX_IMAGE_SIDE} x {MAX_IMAGE_SIDE}, got {c.width} x {c.height}")
+    need(r.spp <= MAX_SPP, f"render.spp must be <= {MAX_SPP}, got {r.spp}")
+    need(c.width * c.height * r.spp < MAX_SAMPLES_PER_RENDER,
+         f"camera size x render.spp must be < 2^32 samples (Mitsuba counts one render's samples in "
+         f"32 bits), got {c.width} x {c.height} x {r.spp}")
+    need(0 < r.exposure_percentile <= 100,
+         f"render.exposure_percentile must be in (0, 100], got {r.exposure_percentile}")
+    need(r.exposure_level > 0, f"render.exposure_level must be > 0, got {r.exposure_level}")
+    need(r.specular >= 0, f"render.specular must be >= 0, got {r.specular}")
+    need(0 < r.roughness <= 1, f"render.roughness must be in (0, 1], got {r.roughness}")
+    need(lt.intensity > 0, f"light.intensity must be > 0, got {lt.intensity}")
+    tx = cfg.texture
+    need(all(0 < v <= 1 for v in tx.mucosa_rgb), f"texture.mucosa_rgb values must be in (0, 1], got {list(tx.mucosa_rgb)}")
+    need(tx.mottle >= 0 and tx.vessels >= 0, "texture.mottle and texture.vessels must be >= 0")
+    need(8 <= tx.width <= MAX_TEXTURE_SIDE and 8 <= tx.height <= MAX_TEXTURE_SIDE,
+         f"texture size must be in [8, {MAX_TEXTURE_SIDE}] per side, got {tx.width} x {tx.height}")
+    need(a.rings <= MAX_MESH_SIDE and a.segments <= MAX_MESH_SIDE,
+         f"anatomy.rings and anatomy.segments must be <= {MAX_MESH_SIDE}, got {a.rings} and {a.segments}")
+    need(a.centreline_mm > 0, f"anatomy.centreline_mm must be > 0, got {a.centreline_mm}")
+    need(a.radius_jitter >= 0 and a.noise_mm >= 0 and a.rugae_height_mm >= 0 and a.twist_mm >= 0,
+         "anatomy.radius_jitter, noise_mm, rugae_height_mm and twist_mm must be >= 0")
+    need(0 <= a.rugae_count <= 1000, f"anatomy.rugae_count must be in [0, 1000], got {a.rugae_count}")
     need(0 < c.fov_deg < 170, f"camera.fov_deg must be in (0, 170), got {c.fov_deg}")
     need(r.spp >= 1, f"render.spp must be >= 1, got {r.spp}")
     need(lt.mode in LIGHT_MODES, f"light.mode must be one of {', '.join(LIGHT_MODES)}, got '{lt.mode}'")
@@ -319,6 +347,45 @@ def check(cfg: SceneConfig, source: str) -> None:
     need(0 <= t.offset < 1, "trajectory.offset must be in [0, 1)")
     need(cfg.texture.feature_scale > 0, "texture.feature_scale must be > 0")
     _check_randomize(cfg, need)
+
+
+# Upper bounds no real scene comes near; they keep sizes and counts from overflowing int64 or
+# Mitsuba's 32-bit sample counter before the memory estimate is even made.
+MAX_IMAGE_SIDE = 16384
+MAX_TEXTURE_SIDE = 32768
+MAX_MESH_SIDE = 100_000
+MAX_SPP = 65536
+MAX_SAMPLES_PER_RENDER = 2 ** 32
+
+
+def _check_finite(cfg: SceneConfig, need) -> None:
+    """Every number of every section is finite (TOML allows inf and nan)."""
+    def numbers(v):
+        if isinstance(v, (tuple, list)):
+            for x in v:
+                yield from numbers(x)
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            yield v
+    for sec in _SECTION_TYPES:
+        for f in fields(_SECTION_TYPES[sec]):
+            bad = [x for x in numbers(getattr(getattr(cfg, sec), f.name)) if not math.isfinite(x)]
+            need(not bad, f"{sec}.{f.name} must be finite, got {bad[0]}" if bad else "")
+
+
+def memory_estimate(cfg: SceneConfig) -> int:
+    """Bytes a render of this scene holds at once, frames aside (endosim.resources says how)."""
+    c, a, tx = cfg.camera, cfg.anatomy, cfg.texture
+    pixels = c.width * c.height
+    return (pixels * resources.BYTES_PER_PIXEL + pixels * cfg.render.spp * resources.BYTES_PER_SAMPLE
+            + a.rings * a.segments * resources.BYTES_PER_VERTEX
+            + tx.width * tx.height * resources.BYTES_PER_TEXEL)
+
+
+def _check_memory(cfg: SceneConfig, source: str) -> None:
+    c, a, tx = cfg.camera, cfg.anatomy, cfg.texture
+    resources.require_memory(memory_estimate(cfg), (
+        f"{source}: the scene (camera {c.width} x {c.height} at spp {cfg.render.spp}, mesh "
+        f"{a.rings} x {a.segments}, texture {tx.width} x {tx.height})"))
 
 
 # [randomize] key -> the rule every end of its range must satisfy (keys not named: any value)

@@ -25,6 +25,14 @@ elsewhere (e.g. a Sim(3) alignment to a reference, ``endosim fuse``) to get mill
 ``Sequence.depth_unit`` holds the value. A reader older than this value refuses such a
 sequence (``depth_unit is 'relative', expected 'mm'``) rather than taking it for millimetres.
 
+Writers may declare the range their depth values lie in with the optional key
+``"depth_range_mm": [lo, hi]`` (0 <= lo < hi, finite; the renderer writes 0 and the diagonal of
+the stomach's bounding box, the farthest a surface can be from a camera inside it): every
+non-zero depth value must then satisfy lo <= value <= hi. Without the key (folders written
+before it, real data) a millimetre depth above :data:`DEFAULT_MAX_DEPTH_MM` is refused as no
+endoscope's view (a wrong unit, or garbage); relative depth has no default range. A reader
+older than the key ignores it, which is safe: the key only narrows what is valid.
+
 Version 1 still: a reader older than these keys opens no such sequence silently wrong, it
 refuses it (``poses.txt: missing``, ``depth/: missing folder``). Code that needs ground truth
 (direct or generalized training, evaluation) must check ``has_depth`` / ``has_poses``.
@@ -77,6 +85,11 @@ DEPTH_UNITS = (DEPTH_UNIT_MM, DEPTH_UNIT_RELATIVE)
 # Optional keys declaring missing ground truth (see the module docstring); "none" is the only value.
 NO_GROUND_TRUTH = "none"
 GROUND_TRUTH_KEYS = ("depth", "poses")
+
+# Optional key: the range non-zero depth values lie in, [lo, hi] mm (see the module docstring).
+DEPTH_RANGE_KEY = "depth_range_mm"
+# Without that key: 10 m is farther than any endoscope sees; more is a wrong unit or garbage.
+DEFAULT_MAX_DEPTH_MM = 10_000.0
 
 # A quaternion read from poses.txt must have unit norm to this tolerance. Our writer prints 17
 # significant digits (norm error ~1e-16); the slack admits files from tools printing ~6 digits.
@@ -512,6 +525,10 @@ def _check_meta(meta: dict, path: Path) -> None:
             continue
         if meta[key] != expected:
             raise FormatError(f"{path}: {key} is {meta[key]!r}, expected {expected!r}")
+    if DEPTH_RANGE_KEY in meta:
+        r = meta[DEPTH_RANGE_KEY]
+        if not (isinstance(r, list) and len(r) == 2 and all(_is_number(v) for v in r) and 0 <= r[0] < r[1]):
+            raise FormatError(f"{path}: {DEPTH_RANGE_KEY} must be [lo, hi] mm with 0 <= lo < hi, got {r!r}")
     for key in GROUND_TRUTH_KEYS:
         if key in meta and meta[key] != NO_GROUND_TRUTH:
             raise FormatError(f"{path}: {key} is {meta[key]!r}; the only value this key takes is "
@@ -740,6 +757,24 @@ def _check_frame_files(seq: Path, folder: str, suffix: str, n: int) -> None:
         raise FormatError(f"{d / extra[0]}: unexpected file (meta.json says frames = {n})")
 
 
+def plausible_depth_range(meta: dict) -> tuple[float, float] | None:
+    """(lo, hi) mm every non-zero depth must lie in: meta.json's depth_range_mm, else (0,
+    DEFAULT_MAX_DEPTH_MM) for millimetres, else None (relative depth, nothing declared)."""
+    if DEPTH_RANGE_KEY in meta:
+        lo, hi = meta[DEPTH_RANGE_KEY]
+        return float(lo), float(hi)
+    return (0.0, DEFAULT_MAX_DEPTH_MM) if meta.get("depth_unit") == DEPTH_UNIT_MM else None
+
+
+def _check_depth_range(path: Path, depth: np.ndarray, depth_range: tuple[float, float], meta: dict) -> None:
+    valid = depth[depth > 0]
+    lo, hi = depth_range
+    if valid.size and (valid.min() < lo or valid.max() > hi):
+        where = (f"meta.json {DEPTH_RANGE_KEY} [{lo:g}, {hi:g}]" if DEPTH_RANGE_KEY in meta
+                 else f"the plausible range for mm without {DEPTH_RANGE_KEY}, up to {hi:g}")
+        raise FormatError(f"{path}: depth {float(valid.min()):g} to {float(valid.max()):g} mm is outside {where}")
+
+
 def _validate_sequence(seq: Path, deep: bool) -> dict:
     s = _read_checked(seq)
     n = len(s)
@@ -757,13 +792,25 @@ def _validate_sequence(seq: Path, deep: bool) -> dict:
         raise FormatError(f"{seq / DEPTH_DIR}: present, but meta.json declares \"depth\": \"none\"")
 
     depth_stats: dict[str, Any] = {"depth_min_mm": None, "depth_max_mm": None, "depth_median_mm": None}
-    if deep and not s.has_depth:
+    if deep and s.has_mesh:
+        from endosim.ply import PlyError, read_ply
+        try:
+            read_ply(s.mesh_path)
+        except (PlyError, OSError) as e:
+            raise FormatError(f"{s.mesh_path}: not a readable mesh ({e})") from None
+    if deep:
+        lit = False
+        depth_range = plausible_depth_range(s.meta)
         for i in range(n):
-            s.rgb(i)
-    elif deep:
-        for i in range(n):
-            s.rgb(i)
-            s.depth(i)
+            lit = lit or bool(s.rgb(i).any())
+            if s.has_depth:
+                depth = s.depth(i)
+                if depth_range is not None:
+                    _check_depth_range(depth_path(seq, i), depth, depth_range, s.meta)
+        if not lit:
+            raise FormatError(f"{seq / RGB_DIR}: every frame is black (all pixels 0): nothing was lit "
+                              "or exposed; such a sequence is no data")
+    if deep and s.has_depth:
         # Statistics from a handful of evenly spaced frames: enough to spot a wrong unit.
         sampled = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(n, 5))})
         valid = np.concatenate([d[d > 0] for d in (s.depth(i) for i in sampled)])

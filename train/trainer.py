@@ -154,6 +154,9 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
         saved = config_from_dict(state["config"])
         if saved.method != cfg.method:
             raise EndosimError(f"{ckpt_path}: was trained with --method {saved.method}, not {cfg.method}")
+        if _resolved(cfg.data) != _resolved(saved.data):
+            raise EndosimError(f"{ckpt_path}: was trained on --data {' '.join(saved.data)}, not "
+                               f"{' '.join(cfg.data)}; resume with the same --data, or start a new --out")
         # resume exactly what was started; only the number of epochs may grow
         cfg = dataclasses.replace(saved, epochs=max(cfg.epochs, saved.epochs))
     elif ckpt_path.exists():
@@ -186,12 +189,14 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
 
+    created = not out.exists()
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         if state:
             _truncate_log(out / LOG, step)
     log = open(out / LOG, "a", buffering=1) if rank == 0 else None   # line-buffered: tail -f works
     last_terms: dict = {}
+    completed = False
     try:
         for epoch in range(start_epoch, cfg.epochs):
             batches = _epoch_batches(dataset, cfg, epoch, rank, world)
@@ -225,14 +230,29 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
                               "scheduler": scheduler.state_dict(), "config": config_to_dict(cfg),
                               "method": cfg.method, "seed": cfg.seed, "epoch": epoch + 1, "step": step,
                               "depth_scale": dataset.depth_scale, "torch": torch.__version__}, ckpt_path)
+        completed = True
     finally:
         if log:
             log.close()
+        if not completed and rank == 0 and not ckpt_path.exists():
+            _remove_failed_start(out, created)
         if world > 1:
             torch.distributed.destroy_process_group()
     if rank == 0:
         plot_log(out / LOG, out / "losses.png")
     return {"epochs": cfg.epochs, "steps": step, "terms": last_terms, "depth_scale": dataset.depth_scale}
+
+
+def _resolved(paths) -> list[str]:
+    return [str(Path(p).resolve()) for p in paths]
+
+
+def _remove_failed_start(out: Path, created: bool) -> None:
+    """A run that failed before its first checkpoint leaves nothing behind: a log without a
+    checkpoint is no run (and would make the next start refuse nothing, resume nothing)."""
+    (out / LOG).unlink(missing_ok=True)
+    if created and out.is_dir() and not any(out.iterdir()):
+        out.rmdir()
 
 
 def _truncate_log(path: Path, step: int) -> None:

@@ -1,0 +1,234 @@
+"""Every command-line value checked against its documented range before any work or file.
+
+`check_arguments(args)` runs once, in `endosim.cli.main`, after argparse and before the
+subcommand: a value out of range is an EndosimError naming the flag, the value and the range,
+so no command starts, imports mitsuba or torch, or writes a file with it. The scene's own values
+are checked where the scene is loaded (`endosim.config.check`); the job's memory for its frame
+count here (`endosim.resources`). The commands whose output is not a sequence also claim it
+here (`endosim.outputs`): an existing output is refused before work unless --overwrite.
+
+`join_negative_values(argv, parser)` lets `--size -64x48` reach its type check (argparse would
+otherwise take "-64x48" for an option and answer "expected one argument").
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+from pathlib import Path
+
+from endosim import EndosimError, outputs, resources
+
+# Seeds feed numpy's SeedSequence, which takes any integer >= 0; int64 is what we promise.
+MAX_SEED = 2 ** 63 - 1
+# 10 million frames: 93 hours at 30 fps, far beyond any real sequence.
+MAX_FRAMES = 10_000_000
+MAX_SUBJECTS = 100_000
+MAX_WORKERS = 256
+MAX_SHEET_FRAMES = 1000       # frames on one contact sheet (preview --frames)
+
+
+def _int_range(flag: str, value: int | None, lo: int, hi: int) -> None:
+    if value is not None and not lo <= value <= hi:
+        raise EndosimError(f"{flag} must be an integer in [{lo}, {hi}], got {value}")
+
+
+def _positive(flag: str, value: float | None, allow_zero: bool = False) -> None:
+    if value is None:
+        return
+    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        what = ">= 0" if allow_zero else "> 0"
+        raise EndosimError(f"{flag} must be a finite number {what}, got {value}")
+
+
+def _unit_interval(flag: str, value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and 0 <= value <= 1):
+        raise EndosimError(f"{flag} must be in [0, 1], got {value}")
+
+
+def _path(flag: str, value: str | None) -> None:
+    """An empty path would silently mean the current folder (or a default one)."""
+    if value is not None and not str(value).strip():
+        raise EndosimError(f"{flag} must not be empty")
+
+
+def _paths(flag: str, values: list[str] | None) -> None:
+    for v in values or []:
+        _path(flag, v)
+
+
+def _intrinsics(flag: str, K: tuple | None) -> None:
+    if K is None:
+        return
+    if not all(math.isfinite(v) for v in K) or K[0] <= 0 or K[1] <= 0:
+        raise EndosimError(f"{flag} needs finite fx, fy > 0 and finite cx, cy, got {','.join(map(str, K))}")
+
+
+def check_device(flag: str, name: str | None) -> None:
+    """auto, cpu, cuda or cuda:N, and a CUDA device only where torch sees one."""
+    if name is None or name in ("auto", "cpu"):
+        return
+    m = re.fullmatch(r"cuda(?::(\d+))?", name)
+    if not m:
+        raise EndosimError(f"{flag} must be auto, cpu, cuda or cuda:N, got '{name}'")
+    import torch   # only here: the check needs it, and only for a CUDA device
+    if not torch.cuda.is_available():
+        raise EndosimError(f"{flag} {name}: CUDA is not available on this machine "
+                           f"(torch {torch.__version__}); use --device cpu")
+    index, count = int(m.group(1) or 0), torch.cuda.device_count()
+    if index >= count:
+        raise EndosimError(f"{flag} {name}: this machine has {count} CUDA device(s), 0 to {count - 1}")
+
+
+def _frames_memory(frames: int, what: str) -> None:
+    resources.require_memory(frames * resources.BYTES_PER_FRAME, what)
+
+
+def _render(a) -> None:
+    _int_range("--n", a.n, 1, MAX_FRAMES)
+    _int_range("--seed", a.seed, 0, MAX_SEED)
+    _path("--out", a.out)
+    _path("--scene", a.scene)
+    _int_range("--spp", a.spp, 1, 2 ** 62)      # the scene check then bounds it by memory
+    _frames_memory(a.n, f"--n {a.n}")
+
+
+def _dataset(a) -> None:
+    _render(a)
+    _int_range("--subjects", a.subjects, 1, MAX_SUBJECTS)
+    _int_range("--workers", a.workers, 1, MAX_WORKERS)
+    if a.seed + a.subjects > MAX_SEED:
+        raise EndosimError(f"--seed {a.seed} + --subjects {a.subjects} exceeds the largest seed {MAX_SEED}")
+
+
+def _train(a) -> None:
+    _paths("--data", a.data)
+    _path("--out", a.out)
+    _int_range("--epochs", a.epochs, 1, 100_000)
+    _int_range("--steps-per-epoch", a.steps_per_epoch, 0, 10 ** 9)
+    _int_range("--batch-size", a.batch_size, 1, 65536)
+    _positive("--lr", a.lr)
+    _int_range("--stride", a.stride, 1, 10_000)
+    _int_range("--seed", a.seed, 0, MAX_SEED)
+    _path("--pretrained", a.pretrained)
+    check_device("--device", a.device)
+
+
+def _eval(a) -> None:
+    _path("--ckpt", a.ckpt)
+    _paths("--data", a.data)
+    _path("--out", a.out)
+    outputs.claim_folder(a.out, a.overwrite)
+
+
+def _ablate(a) -> None:
+    _path("--out", a.out)
+    _int_range("--seed", a.seed, 0, MAX_SEED)
+    _int_range("--seeds", a.seeds, 1, 1000)
+    if a.seed + a.seeds > MAX_SEED:
+        raise EndosimError(f"--seed {a.seed} + --seeds {a.seeds} exceeds the largest seed {MAX_SEED}")
+    _paths("--train", a.train)
+    _paths("--test", a.test)
+
+
+def _vo(a) -> None:
+    _paths("--data", a.data)
+    _path("--out", a.out)
+    outputs.claim_folder(a.out, a.overwrite)
+
+
+def _predict(a) -> None:
+    _path("--ckpt", a.ckpt)
+    _path("--input", a.input)
+    _path("--out", a.out)
+    _intrinsics("--K", a.K)
+    _int_range("--batch", a.batch, 1, 65536)
+    _int_range("--every", a.every, 1, 10 ** 9)
+    _positive("--fps", a.fps)
+    check_device("--device", a.device)
+
+
+def _fuse(a) -> None:
+    _path("--data", a.data)
+    _path("--out", a.out)
+    _positive("--voxel-mm", a.voxel_mm)
+    _positive("--trunc-mm", a.trunc_mm)
+    check_device("--device", a.device)
+    outputs.claim_folder(a.out, a.overwrite)
+
+
+def _preview(a) -> None:
+    _path("path", a.path)
+    _path("-o", a.output)
+    if Path(a.output).suffix.lower() != ".png":
+        raise EndosimError(f"-o {a.output}: the contact sheet is a PNG; give a name ending in .png")
+    _int_range("--frames", a.frames, 1, MAX_SHEET_FRAMES)
+    outputs.claim_file(a.output, a.overwrite)
+
+
+def _reference(a) -> None:
+    _path("--out", a.out)
+    _positive("--scale", a.scale)
+    _positive("--fps", a.fps)
+    _unit_interval("--balance", a.balance)
+
+
+def _export_colmap(a) -> None:
+    _path("path", a.path)
+    _path("--out", a.out)
+    outputs.claim_folder(a.out, a.overwrite)
+
+
+def _import(a) -> None:
+    _path("SRC", a.src)
+    _path("--out", a.out)
+    _positive("--fps", a.fps)
+    _intrinsics("--K", getattr(a, "K", None))
+    _intrinsics("--intrinsics", getattr(a, "intrinsics", None))
+    src, out = Path(a.src).resolve(), Path(a.out).resolve()
+    if out == src or src in out.parents:
+        raise EndosimError(f"--out {a.out} is inside the source {a.src}, which is only read; "
+                           "choose an --out outside it")
+
+
+_CHECKS = {"render": _render, "dataset": _dataset, "train": _train, "eval": _eval, "ablate": _ablate,
+           "vo": _vo, "predict": _predict, "fuse": _fuse, "preview": _preview, "reference": _reference,
+           "export-colmap": _export_colmap, "import": _import}
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Raise EndosimError at the first value of the parsed command line outside its range."""
+    check = _CHECKS.get(args.command)
+    if check:
+        check(args)
+
+
+def _value_options(parser: argparse.ArgumentParser) -> set[str]:
+    """Option strings (of the parser and every subparser) that take a value."""
+    found = set()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                found |= _value_options(sub)
+        elif action.option_strings and action.nargs != 0:
+            found.update(action.option_strings)
+    return found
+
+
+def join_negative_values(argv: list[str], parser: argparse.ArgumentParser) -> list[str]:
+    """['--size', '-64x48'] -> ['--size=-64x48'] for options that take a value, so a value that
+    starts with '-' and a digit reaches the option's own check instead of argparse's
+    "expected one argument"."""
+    options = _value_options(parser)
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok in options and i + 1 < len(argv) and re.match(r"-[\d.]", argv[i + 1]):
+            out.append(f"{tok}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
