@@ -161,10 +161,10 @@ def _fuse(a) -> None:
 def _preview(a) -> None:
     _path("path", a.path)
     _path("-o", a.output)
+    outputs.claim_file(a.output, a.overwrite)
     if Path(a.output).suffix.lower() != ".png":
         raise EndosimError(f"-o {a.output}: the contact sheet is a PNG; give a name ending in .png")
     _int_range("--frames", a.frames, 1, MAX_SHEET_FRAMES)
-    outputs.claim_file(a.output, a.overwrite)
 
 
 def _reference(a) -> None:

@@ -460,7 +460,7 @@ def main(argv: list[str] | None = None) -> int:
         checks.check_arguments(args)      # every value in its range, outputs claimed: before any work
         args.func(args)
     except EndosimError as e:
-        print(f"endosim: error: {e}", file=sys.stderr)
+        print(f"endosim: error: {' '.join(str(e).split())}", file=sys.stderr)   # always one line
         return 1
     except OSError as e:
         where = f"{e.filename}: " if e.filename else ""

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 import endosim
-from endosim import EndosimError, config, format as fmt
+from endosim import EndosimError, config, format as fmt, interrupts
 from endosim.progress import progress_bar
 from sim import camera, randomize, sensor
 from sim.anatomy import Stomach, make_stomach
@@ -249,7 +249,14 @@ def light_meta(cfg_drawn: config.SceneConfig, drawn: dict, frames: int, exposure
 
 def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, frames: int,
                       overwrite: bool = False, progress: bool = True) -> RenderReport:
-    """Render one sequence in format v1 into out_dir (resuming a partial one)."""
+    """Render one sequence in format v1 into out_dir (resuming a partial one). Ctrl-C raises
+    KeyboardInterrupt between frames, never inside mitsuba (endosim/interrupts.py)."""
+    with interrupts.deferred():
+        return _generate_sequence(cfg, seed, out_dir, frames, overwrite, progress)
+
+
+def _generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, frames: int,
+                       overwrite: bool, progress: bool) -> RenderReport:
     from sim import render   # mitsuba is imported here, not when the package is
     start = time.perf_counter()
     if frames < 1:
@@ -273,6 +280,7 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
         fmt.write_mesh(out, subject.stomach.vertices, subject.stomach.faces, subject.stomach.uv)
     fmt.write_poses(out, subject.timestamps, poses)
 
+    interrupts.boundary()
     renderer, depth_renderer, K = make_renderers(cfg_drawn, subject, optics)
     exposure = choose_exposure(renderer, poses, cfg_drawn, seed)
     chain = sensor.Sensor.from_drawn(drawn, exposure, optics)
@@ -297,6 +305,8 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
                 t0 = time.perf_counter()
                 images.append(render_frame(renderer, poses, i, seed, drawn))
                 render_seconds += time.perf_counter() - t0
+                interrupts.stage("frame")
+                interrupts.boundary()
             if pending:
                 bar.update(pending.result())      # re-raises a failed write here
             pending = writer.submit(write, chunk, images, depth_renderer.depths(poses[chunk]))
@@ -311,11 +321,18 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
         source["raw_camera"] = optics.to_dict()
     meta = fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
                          fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames, exposure),
-                         source=source)
+                         source=source, **{fmt.DEPTH_RANGE_KEY: depth_range(subject.stomach.vertices)})
     fmt.write_meta(out, meta)
     fmt.remove_incomplete_marker(out)
     return RenderReport(out, frames, len(todo), time.perf_counter() - start, render_seconds,
                         render.variant())
+
+
+def depth_range(vertices: np.ndarray) -> list[float]:
+    """meta.json's depth_range_mm: a camera inside the stomach sees no surface farther than the
+    diagonal of the mesh's bounding box (rounded up to whole mm)."""
+    diagonal = float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
+    return [0.0, float(np.ceil(diagonal))]
 
 
 def _versions(render) -> dict:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from endosim import interrupts
 from endosim.config import LightConfig, RenderConfig
 from sim import camera
 
@@ -76,6 +77,7 @@ def variant() -> str:
 
 
 def _set_variant(name: str) -> str:
+    interrupts.stage("mitsuba-import")
     import mitsuba as mi
     mi.set_variant(name)
     return name
@@ -242,6 +244,7 @@ class Renderer:
         """(H, W, 3) float32 linear radiance at the current pose; same seed, same image."""
         if not self.spp:
             raise RuntimeError("this Renderer was built with depth_only(): it has no camera or light")
+        interrupts.stage("mitsuba-render")
         img = self._mi.render(self.scene, seed=int(seed) & 0xFFFFFFFF, spp=spp or self.spp)
         return np.asarray(img, dtype=np.float32)
 
@@ -257,6 +260,7 @@ class Renderer:
         rays inside the kernel halves it again. A ray that meets
         a back face (the outside of the wall) has no valid surface either, so it is 0 too.
         """
+        interrupts.stage("depth-cast")
         poses = np.asarray(poses_world_cam, float)
         R, origin = poses[:, :3, :3], poses[:, :3, 3]
         n = len(self._unit_dirs)

@@ -187,7 +187,8 @@ def load_pretrained(encoder: ResNet18Encoder, path: str | Path, frames: int = 1)
     try:
         loaded = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # pickle, zip and weights_only errors all mean: not a weights file
-        raise EndosimError(f"{path}: cannot read it as a torch weights file ({e})") from e
+        first = next((line.strip() for line in str(e).splitlines() if line.strip()), type(e).__name__)
+        raise EndosimError(f"{path}: cannot read it as a torch weights file ({first})") from e
     if isinstance(loaded, Mapping) and "state_dict" in loaded:
         loaded = loaded["state_dict"]
     if not (isinstance(loaded, Mapping) and loaded

@@ -94,6 +94,10 @@ def make_config(method: str, data: list[str], preset: str = "paper", **overrides
         raise EndosimError(f"--light must be one of {', '.join(LIGHTS)}, got '{cfg.light}'")
     if cfg.width % 32 or cfg.height % 32:
         raise EndosimError(f"image size {cfg.width}x{cfg.height} must be divisible by 32")
+    # At 1/32 scale the decoders' reflection padding needs 2 pixels (and BatchNorm 2 values)
+    if cfg.width < 64 or cfg.height < 64:
+        raise EndosimError(f"image size {cfg.width}x{cfg.height} must be at least 64x64 (2 pixels at the "
+                           "networks' 1/32 scale)")
     return cfg
 
 

@@ -1,0 +1,258 @@
+"""Issue 14, case by case: every bad input is one line `endosim: error: ...` (or argparse's exit 2)
+naming the value, given before any work, and leaves nothing behind. Each row: the command (run
+in-process through endosim.cli.main), the exit code and the first words of the error line.
+{tmp} in a command or an expected line is the test's folder."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from endosim import cli, format as fmt
+
+H, W = 12, 16
+
+
+def write_seq(path: Path, depth_value: float = 50.0, rgb_value: int = 120, **meta_extra) -> Path:
+    """A valid 3-frame sequence (constant frames), written with the format's own writer."""
+    n = 3
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, 2, 3] = np.arange(n)
+    meta = fmt.make_meta(frames=n, width=W, height=H, K=[[10, 0, 8], [0, 10, 6], [0, 0, 1]], fps=30.0,
+                         light={}, source={}, **meta_extra)
+    fmt.write_sequence(path, rgbs=[np.full((H, W, 3), rgb_value, np.uint8)] * n,
+                       depths=[np.full((H, W), depth_value, np.float32)] * n,
+                       timestamps=np.arange(n) / 30.0, poses=poses, meta=meta)
+    return path
+
+
+def scene(tmp: Path, text: str) -> str:
+    path = tmp / "bad.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def render(tmp: Path, *extra: str) -> list[str]:
+    return ["render", "--n", "2", "--out", str(tmp / "out"), "--quiet", *extra]
+
+
+def train(tmp: Path, *extra: str) -> list[str]:
+    return ["train", "--method", "self", "--data", str(tmp / "seq"), "--out", str(tmp / "run"),
+            "--preset", "smoke", "--quiet", *extra]
+
+
+def setup_seq(tmp):
+    write_seq(tmp / "seq")
+
+
+def setup_garbage_mesh(tmp):
+    write_seq(tmp / "seq")
+    (tmp / "seq" / "mesh.ply").write_bytes(b"\x00garbage" * 50)
+
+
+def setup_truncated_mesh(tmp):
+    write_seq(tmp / "seq")
+    fmt.write_mesh(tmp / "seq", np.zeros((4, 3)), np.array([[0, 1, 2], [1, 2, 3]]))
+    data = (tmp / "seq" / "mesh.ply").read_bytes()
+    (tmp / "seq" / "mesh.ply").write_bytes(data[:-5])
+
+
+def setup_nonfinite_mesh(tmp):
+    write_seq(tmp / "seq")
+    fmt.write_mesh(tmp / "seq", np.array([[0, 0, 0], [1, 0, 0], [np.inf, 1, 0]]), np.array([[0, 1, 2]]))
+
+
+def setup_out_file(name):
+    def setup(tmp):
+        write_seq(tmp / "seq")
+        (tmp / "out").mkdir()
+        (tmp / "out" / name).write_text("made by someone else\n")
+    return setup
+
+
+def setup_resume_ckpt(tmp):
+    import torch
+    from train.trainer import config_to_dict, make_config
+    write_seq(tmp / "seq")
+    (tmp / "run").mkdir()
+    cfg = make_config("self", [str(tmp / "first")], "smoke")
+    torch.save({"config": config_to_dict(cfg)}, tmp / "run" / "last.pt")
+
+
+def setup_sheet(tmp):
+    write_seq(tmp / "seq")
+    (tmp / "sheet.png").write_bytes(b"an older sheet")
+
+
+def setup_src(tmp):
+    (tmp / "src").mkdir()
+
+
+N1 = {"n": "1000000000000"}
+
+# (id, setup or None, argv builder, exit code, first words of the error line)
+CASES = [
+    # -- part 1: tracebacks before
+    ("scene not utf-8", None, lambda t: render(t, "--scene", scene_bytes(t)), 1, "{tmp}/bad.toml: not UTF-8"),
+    ("size 100000x100000", None, lambda t: render(t, "--size", "100000x100000"), 1,
+     "<command line>: the scene (camera 100000 x 100000"),
+    ("camera keys 100000", None, lambda t: render(t, "--scene", scene(t, "[camera]\nwidth = 100000\nheight = 100000\n")),
+     1, "{tmp}/bad.toml: the scene (camera 100000 x 100000"),
+    ("texture 1e8", None, lambda t: render(t, "--scene", scene(t, "[texture]\nwidth = 100000000\nheight = 100000000\n")),
+     1, "{tmp}/bad.toml: the scene (camera 288 x 256 at spp 16, mesh 600 x 240, texture 100000000 x 100000000) needs about"),
+    ("rings 1e8", None, lambda t: render(t, "--scene", scene(t, "[anatomy]\nrings = 100000000\nsegments = 100000000\n")),
+     1, "{tmp}/bad.toml: the scene (camera 288 x 256 at spp 16, mesh 100000000 x 100000000"),
+    ("rings beyond int64", None, lambda t: render(t, "--scene", scene(t, "[anatomy]\nrings = 99999999999999999999\n")),
+     1, "{tmp}/bad.toml: the scene (camera 288 x 256 at spp 16, mesh 99999999999999999999 x 240"),
+    ("n 1e12", None, lambda t: ["render", "--n", "1000000000000", "--out", str(t / "out")], 1,
+     "--n must be an integer in [1, 10000000], got 1000000000000"),
+    ("n beyond int64", None, lambda t: ["render", "--n", str(2 ** 70), "--out", str(t / "out")], 1,
+     "--n must be an integer in [1, 10000000]"),
+    ("spp 1e11", None, lambda t: render(t, "--spp", "100000000000"), 1,
+     "<command line>: the scene (camera 288 x 256 at spp 100000000000"),
+    ("spp 0", None, lambda t: render(t, "--spp", "0"), 1, "--spp must be an integer in [1,"),
+    ("seed -1", None, lambda t: render(t, "--seed", "-1"), 1, "--seed must be an integer in [0, 9223372036854775807], got -1"),
+    ("exposure_percentile 150", None, lambda t: render(t, "--scene", scene(t, "[render]\nexposure_percentile = 150\n")),
+     1, "{tmp}/bad.toml: render.exposure_percentile must be in (0, 100], got 150"),
+    ("train lr nan", setup_seq, lambda t: train(t, "--lr", "nan"), 1, "--lr must be a finite number > 0, got nan"),
+    ("train lr -1", setup_seq, lambda t: train(t, "--lr", "-1"), 1, "--lr must be a finite number > 0, got -1.0"),
+    ("train lr -1e-3", setup_seq, lambda t: train(t, "--lr", "-1e-3"), 1, "--lr must be a finite number > 0"),
+    ("train batch 0", setup_seq, lambda t: train(t, "--batch-size", "0"), 1, "--batch-size must be an integer in [1,"),
+    ("train size 32x32", setup_seq, lambda t: train(t, "--size", "32x32"), 1,
+     "image size 32x32 must be at least 64x64"),
+    ("train device typo", setup_seq, lambda t: train(t, "--device", "gpu"), 1,
+     "--device must be auto, cpu, cuda or cuda:N, got 'gpu'"),
+    # -- part 3: silent wrong results before
+    ("exposure_level -1", None, lambda t: render(t, "--scene", scene(t, "[render]\nexposure_level = -1\n")),
+     1, "{tmp}/bad.toml: render.exposure_level must be > 0, got -1"),
+    ("mucosa_rgb out of [0, 1]", None,
+     lambda t: render(t, "--scene", scene(t, "[texture]\nmucosa_rgb = [2.0, -1.0, 0.5]\n")),
+     1, "{tmp}/bad.toml: texture.mucosa_rgb values must be in (0, 1]"),
+    ("specular -1", None, lambda t: render(t, "--scene", scene(t, "[render]\nspecular = -1\n")), 1,
+     "{tmp}/bad.toml: render.specular must be >= 0, got -1"),
+    ("train epochs 0", setup_seq, lambda t: train(t, "--epochs", "0"), 1, "--epochs must be an integer in [1,"),
+    ("train resume other data", setup_resume_ckpt, lambda t: train(t, "--resume"), 1,
+     "{tmp}/run/last.pt: was trained on --data {tmp}/first, not {tmp}/seq"),
+    ("info garbage mesh", setup_garbage_mesh, lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/mesh.ply: not a readable mesh (not a PLY file"),
+    ("info truncated mesh", setup_truncated_mesh, lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/mesh.ply: not a readable mesh (truncated"),
+    ("info non-finite mesh", setup_nonfinite_mesh, lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/mesh.ply: not a readable mesh (non-finite vertex coordinates)"),
+    ("info depth 1e30", lambda t: write_seq(t / "seq", depth_value=1e30), lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/depth/000000.npy: depth 1e+30 to 1e+30 mm is outside the plausible range for mm"),
+    ("info depth outside declared range", lambda t: write_seq(t / "seq", depth_value=500.0, depth_range_mm=[0, 300]),
+     lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/depth/000000.npy: depth 500 to 500 mm is outside meta.json depth_range_mm [0, 300]"),
+    ("info bad declared range", lambda t: write_seq(t / "seq", depth_range_mm=[5, 1]),
+     lambda t: ["info", str(t / "seq")], 1, "{tmp}/seq/meta.json: depth_range_mm must be [lo, hi] mm"),
+    ("info all-black frames", lambda t: write_seq(t / "seq", rgb_value=0), lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/rgb: every frame is black"),
+    # -- part 4: outputs overwritten before
+    ("export-colmap existing", setup_out_file("cameras.txt"),
+     lambda t: ["export-colmap", str(t / "seq"), "--out", str(t / "out")], 1,
+     "{tmp}/out: folder is not empty (holds cameras.txt); pass --overwrite"),
+    ("eval existing metrics", setup_out_file("metrics.json"),
+     lambda t: ["eval", "--ckpt", str(t / "x.pt"), "--data", str(t / "seq"), "--out", str(t / "out")], 1,
+     "{tmp}/out: folder is not empty (holds metrics.json); pass --overwrite"),
+    ("vo existing metrics", setup_out_file("metrics.json"),
+     lambda t: ["vo", "--data", str(t / "seq"), "--out", str(t / "out")], 1, "{tmp}/out: folder is not empty"),
+    ("fuse existing mesh", setup_out_file("mesh.ply"),
+     lambda t: ["fuse", "--data", str(t / "seq"), "--out", str(t / "out")], 1, "{tmp}/out: folder is not empty"),
+    ("preview existing sheet", setup_sheet, lambda t: ["preview", str(t / "seq"), "-o", str(t / "sheet.png")], 1,
+     "{tmp}/sheet.png: exists; pass --overwrite"),
+    # -- part 5: smaller
+    ("light intensity inf", None, lambda t: render(t, "--scene", scene(t, "[light]\nintensity = inf\n")), 1,
+     "{tmp}/bad.toml: light.intensity must be finite, got inf"),
+    ("preview -o a folder", setup_seq, lambda t: ["preview", str(t / "seq"), "-o", str(t)], 1,
+     "{tmp}: is a folder; -o names the file to write"),
+    ("preview -o jpg", setup_seq, lambda t: ["preview", str(t / "seq"), "-o", str(t / "s.jpg")], 1,
+     "-o {tmp}/s.jpg: the contact sheet is a PNG"),
+    ("size -64x48", None, lambda t: render(t, "--size", "-64x48"), 2,
+     "endosim render: error: argument --size: size must be at least 8x8, got '-64x48'"),
+    ("out empty", None, lambda t: ["render", "--n", "2", "--out", ""], 1, "--out must not be empty"),
+    ("import out inside source", setup_src,
+     lambda t: ["import", "frames", str(t / "src"), "--K", "10,10,8,6", "--out", str(t / "src" / "seq")], 1,
+     "--out {tmp}/src/seq is inside the source {tmp}/src"),
+    ("pretrained random file", lambda t: (setup_seq(t), (t / "w.pt").write_bytes(b"random" * 100)),
+     lambda t: train(t, "--pretrained", str(t / "w.pt")), 1, "{tmp}/w.pt: cannot read it as a torch weights file"),
+]
+
+
+def scene_bytes(tmp: Path) -> str:
+    path = tmp / "bad.toml"
+    path.write_bytes(b"[render]\nspp = 2 # \xff\xfe latin-1, not UTF-8\n")
+    return str(path)
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_is_one_line_before_any_work(case, tmp_path, capsys):
+    _, setup, argv, code, expected = case
+    if setup:
+        setup(tmp_path)
+    args = argv(tmp_path)          # may write the scene file
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    try:
+        rc = cli.main(args)
+    except SystemExit as e:          # argparse
+        rc = e.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == code, err
+    last = err[-1] if code == 2 else err[0]          # argparse prints its usage first
+    assert len(err) == 1 or code == 2, err
+    prefix = "" if code == 2 else "endosim: error: "
+    assert last.startswith(prefix + expected.format(tmp=tmp_path)), last
+    after = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    assert after == before, "a refused command wrote something"
+
+
+def test_train_device_cuda_without_cuda(tmp_path, capsys):
+    torch = pytest.importorskip("torch")
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    setup_seq(tmp_path)
+    assert cli.main(train(tmp_path, "--device", "cuda")) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [err[0]] and err[0].startswith("endosim: error: --device cuda: CUDA is not available")
+    assert not (tmp_path / "run").exists()
+
+
+def test_overwrite_lets_export_colmap_replace_its_files(tmp_path, capsys):
+    setup_out_file("cameras.txt")(tmp_path)
+    (tmp_path / "out" / "notes.txt").write_text("kept")
+    assert cli.main(["export-colmap", str(tmp_path / "seq"), "--out", str(tmp_path / "out"), "--overwrite"]) == 0
+    assert (tmp_path / "out" / "cameras.txt").read_text().startswith("#")
+    assert (tmp_path / "out" / "notes.txt").read_text() == "kept"      # not deleted, only not written
+
+
+def test_preview_writes_png_only_where_nothing_is(tmp_path, capsys):
+    setup_seq(tmp_path)
+    sheet = tmp_path / "sheet.png"
+    assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(sheet)]) == 0
+    assert sheet.read_bytes().startswith(b"\x89PNG")
+    assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(sheet)]) == 1
+    assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(sheet), "--overwrite"]) == 0
+
+
+def test_old_folder_without_depth_range_is_still_valid(tmp_path, capsys):
+    """A sequence written before depth_range_mm existed: valid, checked against the default."""
+    write_seq(tmp_path / "seq", depth_value=80.0)
+    assert fmt.DEPTH_RANGE_KEY not in json.loads((tmp_path / "seq" / "meta.json").read_text())
+    assert cli.main(["info", str(tmp_path / "seq")]) == 0
+    assert "depth 80.0-80.0 mm" in capsys.readouterr().out
+
+
+def test_failed_train_start_leaves_no_run_folder(tmp_path, capsys, monkeypatch):
+    """A train that fails before its first checkpoint leaves no folder holding only log.jsonl."""
+    from train import trainer
+
+    def boom(*a, **k):
+        raise trainer.NonFiniteLoss("non-finite loss at step 0 (test)")
+    setup_seq(tmp_path)
+    monkeypatch.setattr(trainer, "method_loss", boom)
+    assert cli.main(train(tmp_path, "--steps-per-epoch", "1", "--size", "64x64", "--batch-size", "1")) == 1
+    assert "non-finite loss" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
