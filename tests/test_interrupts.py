@@ -1,0 +1,85 @@
+"""Ctrl-C always ends a render with exit 130 and the resume hint, wherever it lands: SIGINT is
+sent at fixed points (ENDOSIM_TEST_SIGINT, endosim/interrupts.py), not after a delay, so the
+test does not depend on how fast the machine is."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from endosim import format as fmt, interrupts
+
+ROOT = Path(__file__).resolve().parent.parent
+RENDER = ["-m", "endosim.cli", "render", "--n", "10", "--size", "32x24", "--spp", "1", "--quiet"]
+HINT = "endosim: interrupted; run the same command again to resume"
+
+
+def sigint_main_thread():
+    """SIGINT to the main thread itself: other threads of pytest's process (torch's, say) may
+    not block it, and a process-wide signal could land on one of them."""
+    signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+
+
+def test_sigint_is_held_while_deferred_and_raised_at_the_boundary():
+    with interrupts.deferred():
+        sigint_main_thread()
+        x = sum(range(1000))                 # Python code runs on: the signal is only pending
+        assert x == 499500 and signal.SIGINT in signal.sigpending()
+        with pytest.raises(KeyboardInterrupt):
+            interrupts.boundary()
+        assert signal.SIGINT not in signal.sigpending()
+        interrupts.boundary()                # nothing pending: a no-op
+
+
+def test_sigint_pending_when_the_block_ends_is_raised_there():
+    with pytest.raises(KeyboardInterrupt):
+        with interrupts.deferred():
+            sigint_main_thread()
+    assert signal.SIGINT not in signal.sigpending()
+
+
+def test_stage_hook_fires_on_the_kth_pass_only(monkeypatch):
+    monkeypatch.setenv("ENDOSIM_TEST_SIGINT", "here:2")
+    monkeypatch.setattr(interrupts, "_counts", {})
+    sent = []
+    monkeypatch.setattr(interrupts.os, "kill", lambda pid, sig: sent.append((pid, sig)))
+    interrupts.stage("elsewhere")
+    interrupts.stage("here")
+    assert sent == []
+    interrupts.stage("here")
+    assert sent == [(os.getpid(), signal.SIGINT)]
+    interrupts.stage("here")
+    assert len(sent) == 1
+
+
+def _render(out: Path, stage: str | None) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("ENDOSIM_TEST_SIGINT", None)
+    if stage:
+        env["ENDOSIM_TEST_SIGINT"] = stage
+    return subprocess.run([sys.executable, *RENDER, "--out", str(out)], env=env, capture_output=True,
+                          text=True, timeout=300)
+
+
+# The points where a timed SIGINT went wrong in the issue: inside the mitsuba import and inside
+# a Mitsuba render call (the 10th: after the 8 exposure probes, in the frame loop). (The depth
+# ray cast, stage "depth-cast", behaves as the render call; each run costs a mitsuba start.)
+@pytest.mark.parametrize("stage", ["mitsuba-import", "mitsuba-render:10"])
+def test_interrupted_render_exits_130_and_resumes(stage, tmp_path):
+    out = tmp_path / "seq"
+    r = _render(out, stage)
+    assert r.returncode == 130, r.stderr
+    assert r.stderr.strip().splitlines() == [HINT], r.stderr      # no traceback, no Mitsuba message
+    assert fmt.is_incomplete(out)
+    with pytest.raises(fmt.FormatError, match="incomplete"):
+        fmt.validate(out)
+    if stage != "mitsuba-import":    # the frame-loop one also resumes: the folder becomes whole
+        r = _render(out, None)
+        assert r.returncode == 0, r.stderr
+        assert fmt.validate(out)["frames"] == 10
