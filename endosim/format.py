@@ -142,10 +142,13 @@ def atomic_path(path: str | os.PathLike, durable: bool = True) -> Iterator[Path]
             with open(written, "rb+") as f:
                 os.fsync(f.fileno())
         os.replace(written, path)
-    except BaseException:
+    except BaseException as e:
         for p in candidates:
             with contextlib.suppress(OSError):
                 p.unlink()
+        if isinstance(e, OSError) and not e.filename:
+            # a full disk shows up in the writer's f.write(), which names no file: name it
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
         raise
 
 

@@ -256,3 +256,16 @@ def test_failed_train_start_leaves_no_run_folder(tmp_path, capsys, monkeypatch):
     assert cli.main(train(tmp_path, "--steps-per-epoch", "1", "--size", "64x64", "--batch-size", "1")) == 1
     assert "non-finite loss" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_disk_full_names_the_file(tmp_path, capsys, monkeypatch):
+    """ENOSPC inside a writer (np.save's f.write names no file) is reported with the file's name."""
+    import errno
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    write_seq(tmp_path / "seq")
+    monkeypatch.setattr(fmt.Image.Image, "save", full)
+    assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(tmp_path / "sheet.png")]) == 1
+    assert capsys.readouterr().err.strip() == f"endosim: error: {tmp_path / 'sheet.png'}: No space left on device"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["seq"]       # no temporary file left
