@@ -64,7 +64,7 @@ def test_scene_loader_raises_only_endosim_errors(data):
         try:
             cfg = config.load(path)
         except EndosimError as e:
-            assert "\n" not in str(e).strip() or str(e).startswith(str(path)), e
+            assert str(e).startswith(str(path)), e          # every scene error names the file
             # refused: the render command refuses it too, before it makes any folder
             out = Path(tmp) / "out"
             args = PARSER.parse_args(["render", "--scene", str(path), "--n", "1", "--out", str(out), "--quiet"])
