@@ -58,12 +58,14 @@ def _check_frames(n: int) -> None:
 
 
 def cmd_render(args) -> None:
+    from endosim import config
     from sim.generate import generate_sequence
     _check_frames(args.n)
     cfg = _scene_config(args)
     out = Path(args.out or f"out/{cfg.name}_seed{args.seed}")
-    report = generate_sequence(cfg, args.seed, out, args.n, overwrite=args.overwrite,
-                               progress=not args.quiet)
+    with config.naming_scene(args.scene):
+        report = generate_sequence(cfg, args.seed, out, args.n, overwrite=args.overwrite,
+                                   progress=not args.quiet)
     print(_report_line(report))
 
 
@@ -76,13 +78,19 @@ def _report_line(r) -> str:
 
 
 def cmd_dataset(args) -> None:
-    from sim.dataset import generate_dataset
+    from endosim import config
     _check_frames(args.n)
     if args.subjects < 1:
         raise EndosimError(f"--subjects must be at least 1, got {args.subjects}")
     if args.workers < 1:
         raise EndosimError(f"--workers must be at least 1, got {args.workers}")
     cfg = _scene_config(args)
+    with config.naming_scene(args.scene):
+        _render_dataset(args, cfg)
+
+
+def _render_dataset(args, cfg) -> None:
+    from sim.dataset import generate_dataset
     for report in generate_dataset(cfg, Path(args.out), args.subjects, args.n, seed=args.seed,
                                    workers=args.workers, shard=args.shard,
                                    overwrite=args.overwrite, progress=not args.quiet):

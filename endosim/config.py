@@ -7,6 +7,7 @@ changes. Unknown keys are an error that lists the valid ones, so a typo never pa
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import tomllib
@@ -22,6 +23,20 @@ ROOT_PRESET = "stomach"
 
 class ConfigError(EndosimError):
     pass
+
+
+class SceneValueError(ConfigError):
+    """A scene value that only the renderer finds wrong (a lens that folds over, a margin the
+    lumen cannot keep); `naming_scene` puts the scene file in front of its message."""
+
+
+@contextlib.contextmanager
+def naming_scene(scene: str | Path):
+    """Re-raise a SceneValueError from the block with the scene file (or preset) named first."""
+    try:
+        yield
+    except SceneValueError as e:
+        raise SceneValueError(f"{scene_path(scene)}: {e}") from None
 
 
 @dataclass(frozen=True)

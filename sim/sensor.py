@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from endosim import EndosimError, lens as lenses
+from endosim import lens as lenses
+from endosim.config import SceneValueError
 
 
 @functools.lru_cache(maxsize=8)    # one size per sequence: computed once, not per frame
@@ -119,12 +120,12 @@ def make_optics(K_raw: np.ndarray, size: tuple[int, int], lens: lenses.Lens) -> 
     w, h = size
     rays = lenses.raw_pixel_rays(K_raw, lens, size)
     if not np.isfinite(rays).all():
-        raise EndosimError(f"lens {lens.to_dict()} folds over inside the {w} x {h} sensor (the "
+        raise SceneValueError(f"lens {lens.to_dict()} folds over inside the {w} x {h} sensor (the "
                            "distortion cannot be inverted at its rim): narrow randomize.lens_* or fov_deg")
     K_out = lenses.choose_pinhole(K_raw, lens, size, balance=0.0)
     maps = lenses.undistort_maps(K_raw, lens, K_out, size)
     if not lenses.sampled_inside(*maps, size).all():     # choose_pinhole promises it
-        raise EndosimError(f"lens {lens.to_dict()}: the output pinhole samples outside the raw image")
+        raise SceneValueError(f"lens {lens.to_dict()}: the output pinhole samples outside the raw image")
     # The render must resolve what the raw sensor samples: its pixel spacing (1 / f in
     # normalised coordinates) is at most the smallest spacing of neighbouring raw pixels' rays
     # anywhere on the sensor (f_raw at the centre; more where the lens's local radial or

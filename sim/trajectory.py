@@ -32,7 +32,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from endosim import EndosimError
-from endosim.config import TrajectoryConfig
+from endosim.config import SceneValueError, TrajectoryConfig
 from endosim.motion import steps
 from sim.anatomy import Stomach
 
@@ -208,7 +208,7 @@ def make_trajectory(cfg: TrajectoryConfig, stomach: Stomach, frames: int,
     free = np.interp(arc, stomach.arc, stomach.wall_min) - cfg.wall_margin_mm
     if np.any(free <= 0):
         i = int(np.argmax(free <= 0))
-        raise EndosimError(f"the lumen at arc {arc[i]:.0f} mm is narrower than trajectory.wall_margin_mm "
+        raise SceneValueError(f"the lumen at arc {arc[i]:.0f} mm is narrower than trajectory.wall_margin_mm "
                            f"= {cfg.wall_margin_mm} mm: reduce the margin or trajectory.span")
     u, v = smooth_signal(r_drift, t, (0.04, 0.15)), smooth_signal(r_drift, t, (0.04, 0.15))
     drift = cfg.offset * free[:, None] * (u[:, None] * normal + v[:, None] * binormal) / np.sqrt(2)
@@ -221,7 +221,7 @@ def make_trajectory(cfg: TrajectoryConfig, stomach: Stomach, frames: int,
         drift[too_close] *= 0.7
         position = centre + drift
     else:
-        raise EndosimError("could not keep the camera trajectory.wall_margin_mm from the wall: "
+        raise SceneValueError("could not keep the camera trajectory.wall_margin_mm from the wall: "
                            "reduce the margin, trajectory.offset or trajectory.span")
 
     # Orientation: start from the centreline frame (optical axis along the tangent, image x to

@@ -167,6 +167,8 @@ CASES = [
     # -- part 5: smaller
     ("light intensity inf", None, lambda t: render(t, "--scene", scene(t, "[light]\nintensity = inf\n")), 1,
      "{tmp}/bad.toml: light.intensity must be finite, got inf"),
+    ("lens folds over: names the scene", None, lambda t: render(t, "--size", "96x80", "--scene", scene(
+        t, "[camera]\nfov_deg = 115.0\n[randomize]\nlens_k1 = [-0.2, -0.2]\n")), 1, "{tmp}/bad.toml: lens {{"),
     ("preview -o a folder", setup_seq, lambda t: ["preview", str(t / "seq"), "-o", str(t)], 1,
      "{tmp}: is a folder; -o names the file to write"),
     ("preview -o jpg", setup_seq, lambda t: ["preview", str(t / "seq"), "-o", str(t / "s.jpg")], 1,
