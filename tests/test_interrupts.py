@@ -20,6 +20,19 @@ RENDER = ["-m", "endosim.cli", "render", "--n", "10", "--size", "32x24", "--spp"
 HINT = "endosim: interrupted; run the same command again to resume"
 
 
+@pytest.fixture(autouse=True)
+def sigint_raises():
+    """Python's own SIGINT handler, whatever this test process inherited: a job started in the
+    background of a non-interactive shell has SIGINT ignored, and then no signal would arrive."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+def _default_sigint_in_child():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)    # so that the child's Python installs its handler
+
+
 def sigint_main_thread():
     """SIGINT to the main thread itself: other threads of pytest's process (torch's, say) may
     not block it, and a process-wide signal could land on one of them."""
@@ -64,7 +77,7 @@ def _render(out: Path, stage: str | None) -> subprocess.CompletedProcess:
     if stage:
         env["ENDOSIM_TEST_SIGINT"] = stage
     return subprocess.run([sys.executable, *RENDER, "--out", str(out)], env=env, capture_output=True,
-                          text=True, timeout=300)
+                          text=True, timeout=300, preexec_fn=_default_sigint_in_child)
 
 
 # The points where a timed SIGINT went wrong in the issue: inside the mitsuba import and inside
