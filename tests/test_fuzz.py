@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st   # noqa: 
 
 from endosim import EndosimError, checks, cli, config, format as fmt   # noqa: E402
 
-FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
+FUZZ = settings(max_examples=150, deadline=None, derandomize=True, database=None,   # no .hypothesis/ folder
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 PARSER = cli.build_parser()
