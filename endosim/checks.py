@@ -112,6 +112,10 @@ def _train(a) -> None:
     _int_range("--stride", a.stride, 1, 10_000)
     _int_range("--seed", a.seed, 0, MAX_SEED)
     _path("--pretrained", a.pretrained)
+    if a.size:
+        batch = a.batch_size or 1
+        resources.require_memory(batch * a.size[0] * a.size[1] * resources.BYTES_PER_TRAIN_PIXEL,
+                                 f"training at --size {a.size[0]}x{a.size[1]} with batch {batch}")
     check_device("--device", a.device)
 
 

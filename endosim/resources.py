@@ -23,6 +23,10 @@ BYTES_PER_SAMPLE = 32
 BYTES_PER_VERTEX = 600
 # Bytes per texel of the albedo while it is synthesised (float32 RGB and ~10 float64 fields).
 BYTES_PER_TEXEL = 120
+# Bytes per training-image pixel and batch item: the depth and pose networks' activations and
+# their gradients for a target and two source frames (Monodepth2-like networks take ~7 kB; this
+# errs low, so only a size that surely cannot fit is refused).
+BYTES_PER_TRAIN_PIXEL = 4096
 # Bytes per frame of the trajectory (poses, timestamps and the planner's per-frame arrays).
 BYTES_PER_FRAME = 4096
 

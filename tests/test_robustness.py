@@ -121,6 +121,8 @@ CASES = [
     ("train lr -1", setup_seq, lambda t: train(t, "--lr", "-1"), 1, "--lr must be a finite number > 0, got -1.0"),
     ("train lr -1e-3", setup_seq, lambda t: train(t, "--lr", "-1e-3"), 1, "--lr must be a finite number > 0"),
     ("train batch 0", setup_seq, lambda t: train(t, "--batch-size", "0"), 1, "--batch-size must be an integer in [1,"),
+    ("train size too big for memory", setup_seq, lambda t: train(t, "--size", "65536x65536"), 1,
+     "training at --size 65536x65536 with batch 1 needs about 16384.0 GiB of memory; this machine has"),
     ("train size 32x32", setup_seq, lambda t: train(t, "--size", "32x32"), 1,
      "image size 32x32 must be at least 64x64"),
     ("train device typo", setup_seq, lambda t: train(t, "--device", "gpu"), 1,
