@@ -41,6 +41,12 @@ class StomachConfig:
             out.append("anatomy.rings and anatomy.segments must be >= 16")
         if not _profile_ok(self.radius_profile):
             out.append("anatomy.radius_profile must be >= 2 pairs [fraction, radius_mm > 0]")
+        if not self.centreline_mm > 0:
+            out.append(f"anatomy.centreline_mm must be > 0, got {self.centreline_mm}")
+        if min(self.radius_jitter, self.noise_mm, self.rugae_height_mm, self.twist_mm) < 0:
+            out.append("anatomy.radius_jitter, noise_mm, rugae_height_mm and twist_mm must be >= 0")
+        if not 0 <= self.rugae_count <= 1000:
+            out.append(f"anatomy.rugae_count must be in [0, 1000], got {self.rugae_count}")
         return out
 
 

@@ -27,6 +27,8 @@ def read_toml(path: Path) -> dict:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    except UnicodeDecodeError as e:      # TOML is UTF-8 by definition
+        raise ConfigError(f"{path}: not UTF-8 text (byte {e.start}), so not a TOML file") from None
 
 
 def merge(base: dict, over: dict) -> dict:
