@@ -163,7 +163,7 @@ def _kind_of(data: dict, source: str) -> str:
     """The anatomy kind a (merged or single) scene table names, checked."""
     anatomy = data.get("anatomy", {})
     kind = anatomy.get("kind", DEFAULT_KIND) if isinstance(anatomy, dict) else DEFAULT_KIND
-    if kind not in KINDS:
+    if not isinstance(kind, str) or kind not in KINDS:
         raise ConfigError(f"{source}: unknown anatomy.kind {kind!r}; valid kinds: {', '.join(KINDS)}")
     return kind
 
@@ -175,7 +175,8 @@ def _default_base(path: Path, data: dict) -> Path | None:
 
 
 def _combine(path: Path, base: dict, data: dict) -> dict:
-    own, below = data.get("anatomy", {}).get("kind"), _kind_of(base, str(path))
+    anatomy = data.get("anatomy")
+    own, below = anatomy.get("kind") if isinstance(anatomy, dict) else None, _kind_of(base, str(path))
     if own is not None and _kind_of(data, str(path)) != below:
         raise ConfigError(f"{path}: anatomy.kind = '{own}' but its base is a {below} scene; "
                           f"leave 'base' out to start from the {own} preset")

@@ -228,3 +228,9 @@ def test_a_withdrawal_stays_in_the_span_and_is_smooth():
         assert drawn["start_direction"] == "withdraw"
         net.append(arc[-1] - arc[0])
     assert np.mean(np.array(net) < 0) > 0.8, net
+
+
+@pytest.mark.parametrize("kind", ['"liver"', "[]", "3"])
+def test_an_unknown_or_non_string_kind_is_one_config_error(tmp_path, kind):
+    with pytest.raises(config.ConfigError, match="unknown anatomy.kind"):
+        config.load(write(tmp_path / "k.toml", f"[anatomy]\nkind = {kind}\n"))
