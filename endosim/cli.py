@@ -216,11 +216,18 @@ def cmd_train(args) -> None:
 
 def cmd_eval(args) -> None:
     from train.evaluate import evaluate
-    results = evaluate(args.ckpt, args.data, args.out, scaling=args.scaling)
+    from train.protocols import TABLE_KEYS, resolve
+    protocol = resolve(args.protocol, args.scaling)        # a conflict is an error before any work
+    results = evaluate(args.ckpt, args.data, args.out, protocol=protocol)
+    depth_keys, pose_keys = TABLE_KEYS[protocol]
     for name, r in results["sequences"].items():
         d, p = r["depth"], r["pose"]
-        print(f"{name}: a1 {d['a1']:.3f}, rel {d['rel_mean']:.3f}; rot {p['rot_mean']:.4f}, "
-              f"trans {p['trans_mean']:.2f} mm")
+        if protocol == "paper":
+            print(f"{name}: a1 {d['a1']:.3f}, rel {d['rel_mean']:.3f}; rot {p['rot_mean']:.4f}, "
+                  f"trans {p['trans_mean']:.2f} mm; rpe rot {p['rpe_rot_mean']:.3f} deg")
+        else:
+            print(f"{name} ({protocol}): " + ", ".join(f"{k} {d[k]:.4g}" for k in depth_keys) + "; "
+                  + ", ".join(f"{k} {p[k]:.4g}" for k in pose_keys))
     print(f"wrote {args.out}/metrics.json, metrics.md and figures; "
           f"inference {results['inference_fps']:.1f} frames/s (depth + pose)")
 
@@ -332,8 +339,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--ckpt", required=True, help="RUN/last.pt")
     e.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")
     e.add_argument("--out", required=True, help="folder for metrics.json, metrics.md and figures")
-    e.add_argument("--scaling", default="sequence", choices=["sequence", "median"],
-                   help="depth scale: one least-squares factor per sequence (paper) or per-frame median")
+    e.add_argument("--protocol", choices=["paper", "monodepth2", "scale-shift", "simcol3d"], help=(
+        "how depth and pose are aligned and scored (docs/protocols.md): paper (default: one scale per "
+        "sequence, APE over 150-frame groups), monodepth2 (per-frame median scaling, 150 mm cap, 5-frame "
+        "ATE), scale-shift (per-frame scale and shift of inverse depth, as MiDaS), simcol3d (the "
+        "SimCol3D challenge's metrics: median ATE and RTE)"))
+    e.add_argument("--scaling", choices=["sequence", "median"], help=(
+        "former name of --protocol: sequence = paper, median = monodepth2"))
     e.set_defaults(func=cmd_eval)
 
     a = sub.add_parser("ablate", help="the paper's ablation: render subjects, train every method, tables")

@@ -108,3 +108,54 @@ def test_cli_eval(run, tiny_seq, tmp_path, capsys):
     assert f"{tiny_seq.name}: a1 " in out and "frames/s (depth + pose)" in out
     assert main(["eval", "--ckpt", str(tmp_path / "none.pt"), "--data", str(tiny_seq),
                  "--out", str(tmp_path / "f")]) == 1
+
+
+def test_paper_protocol_gives_the_papers_numbers(run, tiny_seq, tmp_path):
+    """The default protocol (paper; --scaling sequence is resolved onto it, test_protocols.py)
+    scores with the paper's functions, pinned by hand in test_metrics.py: one least-squares depth
+    scale per sequence and Sim(3) APE per group, its keys and values unchanged."""
+    from endosim import format as fmt
+    from train.inference import predict_depths
+    from train.metrics import depth_groups, depth_metrics, pose_ape
+    r = evaluate(run, [tiny_seq], tmp_path / "a", group=5, figures=False)
+    model, cfg, scale = load_checkpoint(run)
+    pred, ref = predict_depths(model, cfg, scale, tiny_seq)
+    traj = predict_trajectory(model, cfg, scale, tiny_seq)
+    expected_pose = pose_ape(traj, fmt.read_sequence(tiny_seq).poses, group=5)
+    e = r["sequences"][tiny_seq.name]
+    assert r["protocol"] == "paper" and r["scaling"] == "sequence"
+    assert e["depth"] == depth_metrics(pred, ref, "sequence")
+    assert e["depth_groups"] == depth_groups(pred, ref, "sequence", 5)
+    assert {k: e["pose"][k] for k in expected_pose} == expected_pose
+    assert e["pose"]["rpe_rot_mean"] >= 0                       # the added key, beside the paper's
+    md = (tmp_path / "a" / "metrics.md").read_text()
+    assert "## Table I: depth (scaled per sequence)" in md and "| a1 | a2 | a3 | rel_mean |" in md
+
+
+@pytest.mark.parametrize("protocol", ["monodepth2", "scale-shift", "simcol3d"])
+def test_tables_take_the_protocols_columns(protocol):
+    from train.protocols import TABLE_KEYS, TITLES
+    depth_keys, pose_keys = TABLE_KEYS[protocol]
+    runs = {"m": {"sequences": {"s": {"depth": {k: 0.5 for k in depth_keys},
+                                      "pose": {k: 0.25 for k in pose_keys}}}}}
+    md = tables_markdown(runs, protocol)
+    assert f"## Table I: {TITLES[protocol][0]}" in md and f"## Table II: {TITLES[protocol][1]}" in md
+    assert "| method | data | " + " | ".join(depth_keys) + " |" in md
+    assert "| m | s | " + " | ".join(["0.5000"] * len(depth_keys)) + " |" in md
+    assert "| m | s | " + " | ".join(["0.2500"] * len(pose_keys)) + " |" in md
+
+
+def test_cli_eval_protocol_and_alias(run, tiny_seq, tmp_path, capsys):
+    from endosim.cli import main
+    assert main(["eval", "--ckpt", str(run), "--data", str(tiny_seq), "--out", str(tmp_path / "m"),
+                 "--scaling", "median"]) == 0
+    assert f"{tiny_seq.name} (monodepth2): abs_rel " in capsys.readouterr().out
+    saved = json.loads((tmp_path / "m" / "metrics.json").read_text())
+    assert saved["protocol"] == "monodepth2" and "evaluate_depth.py" in saved["protocol_source"]
+    pose = saved["sequences"][tiny_seq.name]["pose"]
+    assert pose["snippets"] == 9 and pose["ate5_mean"] >= 0      # 10 poses: snippets at frames 0-8
+    assert "| abs_rel | sq_rel |" in (tmp_path / "m" / "metrics.md").read_text()
+    assert main(["eval", "--ckpt", str(run), "--data", str(tiny_seq), "--out", str(tmp_path / "n"),
+                 "--scaling", "median", "--protocol", "simcol3d"]) == 1
+    assert "--scaling median means --protocol monodepth2" in capsys.readouterr().err
+    assert not (tmp_path / "n").exists()                        # refused before any work

@@ -25,11 +25,11 @@ from train.data import load_image, require_references, resize_intrinsics, sequen
 from train.diagnostics import flatten, pose_diagnostics
 from train.geometry import pose_vec_to_mat
 from train.inference import load_checkpoint, predict_depths
-from train.metrics import depth_groups, depth_metrics, pose_ape
+from train.metrics import depth_groups, depth_metrics, pose_ape, relative_rotation_error
 from train.networks import normalise_input
+from train.protocols import CITES, HIGHER_IS_BETTER, TABLE_KEYS, TITLES, resolve, score_depth, score_pose
 
-DEPTH_KEYS = ("a1", "a2", "a3", "rel_mean", "rel_max", "rel_median")
-POSE_KEYS = ("rot_mean", "rot_max", "rot_median", "trans_mean", "trans_max", "trans_median")
+DEPTH_KEYS, POSE_KEYS = TABLE_KEYS["paper"]
 VO_NAME = "VO (OpenCV)"
 # Rows that learn nothing from images; every other row of Table II is checked against mean motion.
 NOT_LEARNED = (VO_NAME, IDENTITY_NAME, MEAN_MOTION_NAME)
@@ -109,16 +109,21 @@ def inference_rate(model, cfg, frames: int = 20) -> float:
     return frames / (time.perf_counter() - t0)
 
 
-def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling: str = "sequence",
-             group: int = 150, figures: bool = True) -> dict:
+def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling: str | None = None,
+             group: int = 150, figures: bool = True, protocol: str | None = None) -> dict:
     """Score ckpt on every sequence of data into out/ (metrics.json, metrics.md); with figures
     also the depth grid, trajectory plot and point clouds per sequence (the slow part: an
-    ablation draws them for one seed only)."""
+    ablation draws them for one seed only). protocol: one of train.protocols.PROTOCOLS
+    (default `paper`); scaling, its former name, is an alias (`sequence` -> paper, `median` ->
+    monodepth2). Only `paper` writes depth_groups (what pooling and the bootstrap read)."""
+    protocol = resolve(protocol, scaling)
     out = Path(out)
     require_references(data, ("depth", "poses"), "eval scores against both")
     model, cfg, depth_scale = load_checkpoint(ckpt)
     out.mkdir(parents=True, exist_ok=True)
-    results = {"checkpoint": str(ckpt), "method": cfg.method, "scaling": scaling,
+    results = {"checkpoint": str(ckpt), "method": cfg.method, "protocol": protocol,
+               "protocol_source": CITES[protocol],
+               "scaling": {"paper": "sequence", "monodepth2": "median"}.get(protocol, protocol),
                "trained_on": list(cfg.data), "sequences": {}}
     for path in sequence_folders(data):
         name = path.name
@@ -131,27 +136,32 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
         s = cfg.stride
         traj = predict_trajectory(model, cfg, depth_scale, path, stride=s)
         pose_group = max(3, group // s)
-        pose = {**pose_ape(traj, seq.poses[::s], group=pose_group), "stride": s}
-        entry = {"frames": len(seq), "depth": depth_metrics(pred, ref, scaling),
-                 "depth_groups": depth_groups(pred, ref, scaling, group), "pose": pose,
-                 "pose_diagnostics": pose_diagnostics(network_predictor(model, cfg, depth_scale, seq),
-                                                      seq.poses, stride=s)}
+        pose = {**score_pose(protocol, traj, seq.poses[::s], pose_group), "stride": s}
+        entry = {"frames": len(seq), "depth": score_depth(protocol, pred, ref)}
+        if protocol == "paper":
+            entry["depth_groups"] = depth_groups(pred, ref, "sequence", group)
+        entry["pose"] = pose
+        entry["pose_diagnostics"] = pose_diagnostics(network_predictor(model, cfg, depth_scale, seq),
+                                                     seq.poses, stride=s)
         results["sequences"][name] = entry
         if not figures:
             continue
-        depth_figure(seq, cfg, pred, ref, entry["depth"]["scale"], out / f"depth_{name}.png")
+        # The figures show the prediction times one factor per sequence: the paper's (a per-frame
+        # or shifted alignment has no single factor to draw with).
+        seq_scale = entry["depth"]["scale"] if protocol == "paper" else depth_metrics(pred, ref)["scale"]
+        depth_figure(seq, cfg, pred, ref, seq_scale, out / f"depth_{name}.png")
         trajectory_figure(traj, seq.poses[::s], pose_group, out / f"trajectory_{name}.png", s)
         K = resize_intrinsics(seq.K, (seq.width, seq.height), (cfg.width, cfg.height))
         i = len(seq) // 2
         img = load_image(seq, i, "rgb", (cfg.width, cfg.height)).permute(1, 2, 0).numpy()
-        s = entry["depth"]["scale"]
-        write_point_cloud(out / f"cloud_{name}_pred.ply", pred[i] * s, K, img)
+        write_point_cloud(out / f"cloud_{name}_pred.ply", pred[i] * seq_scale, K, img)
         write_point_cloud(out / f"cloud_{name}_ref.ply", ref[i], K, img)
     results["inference_fps"] = inference_rate(model, cfg)
     with fmt.atomic_path(out / "metrics.json") as tmp:
         tmp.write_text(json_text(results))
     with fmt.atomic_path(out / "metrics.md") as tmp:
-        tmp.write_text(tables_markdown({cfg.method: results}) + "\n" + diagnostics_markdown({cfg.method: results}))
+        tmp.write_text(tables_markdown({cfg.method: results}, protocol) + "\n"
+                       + diagnostics_markdown({cfg.method: results}))
     return results
 
 
@@ -167,7 +177,7 @@ def evaluate_vo(data: list[str | Path], out: str | Path, group: int = 150) -> di
     for path in sequence_folders(data):
         seq = fmt.read_sequence(path)
         vo = run_vo((seq.rgb(i) for i in range(len(seq))), seq.K)
-        pose = pose_ape(vo.poses, seq.poses, group=group)
+        pose = {**pose_ape(vo.poses, seq.poses, group=group), **relative_rotation_error(vo.poses, seq.poses)}
         pose["tracked"] = vo.tracked
         results["sequences"][path.name] = {"frames": len(seq), "pose": pose}
         trajectory_figure(vo.poses, seq.poses, group, out / f"trajectory_{path.name}.png")
@@ -192,14 +202,14 @@ def _cell(v, digits: int = 4) -> str:
     return f"{mean:.{digits}f}" + ("" if std is None or not math.isfinite(std) else f" \u00b1 {std:.{digits}f}")
 
 
-def tables_markdown(runs: dict[str, dict]) -> str:
+def tables_markdown(runs: dict[str, dict], protocol: str = "paper") -> str:
     """Tables I (depth) and II (pose) in the paper's layout: one row per method and data set;
     with several methods, the best value per column among the methods on the same data is in
     bold (highest accuracy, lowest error). A run without depth (the VO baseline) has no row in
     Table I; Table II gets a `tracked` column when a run reports one. A value may be a float or
     [mean, std] over seeds (written "mean \u00b1 std", ranked by the mean). Where a `mean motion`
     row exists, a learned row's trans_mean or rot_mean that does not beat it on the same data
-    gets a \u2020."""
+    gets a \u2020. protocol (train.protocols) picks the columns and titles; all runs must share it."""
     marked = []
 
     def table(kind: str, keys: tuple[str, ...], higher_is_better: set[str]) -> str:
@@ -228,13 +238,14 @@ def tables_markdown(runs: dict[str, dict]) -> str:
                 cells.append(text)
             lines.append(f"| {m} | {s} | " + " | ".join(cells) + " |")
         return "\n".join(lines)
-    depth = table("depth", DEPTH_KEYS, {"a1", "a2", "a3"})
-    pose = table("pose", POSE_KEYS, set())
+    depth_keys, pose_keys = TABLE_KEYS[protocol]
+    depth = table("depth", depth_keys, HIGHER_IS_BETTER)
+    pose = table("pose", pose_keys, set())
+    depth_title, pose_title = TITLES[protocol]
     legend = (f"\n\n{DAGGER} does not beat `{MEAN_MOTION_NAME}` (the training data's mean step, applied "
               "at every step) on the same data in this column." if marked else "")
-    return ("## Table I: depth (scaled per sequence)\n\n" + depth
-            + "\n\n## Table II: pose (groups of 150 frames, Umeyama Sim(3); rotation ||R - I||_F, "
-            "translation mm)\n\n" + pose + legend + "\n")
+    return (f"## Table I: {depth_title}\n\n" + depth + f"\n\n## Table II: {pose_title}\n\n"
+            + pose + legend + "\n")
 
 
 DIAGNOSTIC_COLUMNS = (("step mm", "true_step_mm"), ("step \u00b0", "true_step_deg"),

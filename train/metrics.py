@@ -311,3 +311,32 @@ def pose_ape(pred, ref, group: int = 150, min_group: int = 3) -> dict:
             "frames": n, "groups": len(groups), "group_sizes": [len(g) for g in groups],
             "short_group": short, "degenerate_groups": int(degenerate), "scales": scales,
             "rot_errors": rot_err.tolist(), "trans_errors": trans_err.tolist()}
+
+
+def rotation_angle(R) -> np.ndarray:
+    """Angle (radians, in [0, pi]) of rotation matrices (..., 3, 3): arctan2 of the skew part's
+    norm and trace - 1 (both twice sin and cos), accurate near 0 where arccos of the trace is not."""
+    R = np.asarray(R, dtype=np.float64)
+    s = np.linalg.norm(np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
+                                 R[..., 1, 0] - R[..., 0, 1]], axis=-1), axis=-1)
+    return np.arctan2(s, np.trace(R, axis1=-2, axis2=-1) - 1.0)
+
+
+def relative_rotation_error(pred, ref) -> dict:
+    """Rotation part of the relative pose error (Sturm et al. 2012, RPE at delta = 1) in degrees:
+    per consecutive pair, the angle of inv(Q) @ P with Q = inv(ref_k) ref_{k+1} and
+    P = inv(pred_k) pred_{k+1}. Frame-to-frame motion needs no alignment (neither world frame nor
+    scale changes a relative rotation), so unlike the Sim(3)-aligned rotation APE it judges the
+    network, not how well one similarity fits a back-and-forth clip.
+
+    pred, ref: (N, 4, 4) camera-to-world poses of the same frames, N >= 2. Returns rpe_rot_mean,
+    rpe_rot_median, rpe_rot_max (degrees) and rpe_steps (N - 1)."""
+    pred = _check_poses(pred, "pred")
+    ref = _check_poses(ref, "ref")
+    if pred.shape != ref.shape or len(ref) < 2:
+        raise ValueError(f"pred {pred.shape} and ref {ref.shape} must be the same (N >= 2, 4, 4)")
+    R_q = np.swapaxes(ref[:-1, :3, :3], 1, 2) @ ref[1:, :3, :3]
+    R_p = np.swapaxes(pred[:-1, :3, :3], 1, 2) @ pred[1:, :3, :3]
+    err = np.degrees(rotation_angle(np.swapaxes(R_q, 1, 2) @ R_p))
+    return {"rpe_rot_mean": float(err.mean()), "rpe_rot_median": float(np.median(err)),
+            "rpe_rot_max": float(err.max()), "rpe_steps": int(len(err))}
