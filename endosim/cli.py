@@ -132,6 +132,19 @@ def cmd_preview(args) -> None:
     print(f"wrote {path}")
 
 
+def cmd_check(args) -> None:
+    from real.check import CHECKS, check_sequence, load_checkable, refuse_existing, report_text, write_report
+    out = Path(args.out) if args.out else Path(f"check_{Path(args.path).resolve().name}")
+    load_checkable(args.path)                  # both refusals come before any work
+    refuse_existing(out, args.overwrite)
+    result = check_sequence(args.path)
+    print(report_text(result))
+    files = write_report(result, out, overwrite=args.overwrite)
+    print("wrote " + ", ".join(str(f) for f in files))
+    if args.strict and any(result[k]["verdict"].status != "consistent" for k in CHECKS):
+        raise EndosimError("not every check is consistent (--strict)")
+
+
 def cmd_reference(args) -> None:
     from real.reference import import_reference
     report = import_reference(args.colmap, args.mesh, args.images, args.out, scale=args.scale,
@@ -404,6 +417,19 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("-o", "--output", default="sheet.png", help="PNG to write (default sheet.png)")
     v.add_argument("--frames", type=int, default=6, help="frames on the sheet (default 6)")
     v.set_defaults(func=cmd_preview)
+
+    ck = sub.add_parser("check", help="ground-truth self-consistency of a sequence: warp, depth, RGB/depth alignment",
+                        description=(
+        "Check that a sequence's depth, poses, K and images agree (docs/check.md): the photometric warp "
+        "error at the true depth and pose for gaps 1, 2, 4 against +-1 px, +-1 deg, +-1 mm perturbations; "
+        "depth consistency between frames and the reading of K and poses it prefers (transposed or "
+        "inverse poses, half-pixel centre, swapped fx/fy, focal +-5 %%); the offset between depth and "
+        "image edges. One verdict per check: consistent, suspect (...) or inconsistent (...)."))
+    ck.add_argument("path", metavar="SEQ", help="sequence folder with depth (mm) and poses")
+    ck.add_argument("--out", help="folder for check.json, check.txt, check.png (default ./check_<SEQ name>)")
+    ck.add_argument("--overwrite", action="store_true", help="replace an earlier report in --out")
+    ck.add_argument("--strict", action="store_true", help="exit 1 unless every check is consistent")
+    ck.set_defaults(func=cmd_check)
 
     ref = sub.add_parser("reference", help="reference sequences from a COLMAP model and a mesh", description=(
         "Undistort the images COLMAP registered to a pinhole, render their z-depth from the mesh, "

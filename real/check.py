@@ -1,0 +1,482 @@
+"""`endosim check SEQ`: does a sequence's ground truth agree with itself?
+
+Three checks, each with a verdict ``consistent``, ``suspect (...)`` or ``inconsistent (...)``
+and the numbers behind it. Any sequence with metric depth and poses can be checked: rendered,
+imported or reconstructed. Conventions as everywhere (endosim.format): OpenCV camera axes,
+the centre of pixel (u, v) at (u, v), poses camera-to-world in mm, z-depth in mm, 0 = none.
+
+1. Photometric (``photometric``): frame t + g is warped into frame t through frame t's depth,
+   the poses and K, for gaps g = 1, 2, 4, and the mean absolute colour difference (intensities
+   in [0, 1], over pixels seen in both frames and not hidden, as the training losses see them)
+   is compared with the same warp under perturbations of +-1 px (the sampling position), +-1
+   degree (about each camera axis) and +-1 mm (along each axis). Exact ground truth is a strict
+   minimum: every perturbation raises the error.
+2. Depth consistency (``depth``): the median disagreement between frames' depth maps through
+   the poses and K (real.consistency, the check that decided the SimCol3D cam.txt reading), with
+   the stored reading and with the usual misreadings: transposed rotations, inverted poses
+   (world-to-camera stored), the principal point half a pixel off, fx and fy swapped, and the
+   focal length 5 % off. A misreading that agrees clearly better than the stored one names what
+   is wrong with it.
+3. RGB/depth alignment (``alignment``): the edges of the depth map against the edges of the
+   image (gradient of log grey level): the shift of the depth map, in px, that maximises their
+   correlation. Aligned data peak at (0, 0). The depth's edges are those of the shading it
+   predicts under a light at the camera (|n . l| / r^2, as an endoscope lights the wall); the raw
+   gradient of log depth peaks 1-2 px off on spotlit renders because the light's fall-off is
+   smooth and broad. A sequence endosim rendered flat-lit has no shading, and there the
+   gradient of log depth is used (its image edges are texture that follows the geometry).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from endosim import EndosimError
+from endosim import format as fmt
+from real.consistency import pair_disagreement
+
+GAPS = (1, 2, 4)
+MAX_PAIRS = 6                      # pairs per gap, evenly spread over the sequence
+OCCLUSION_TOL = 0.02               # relative z agreement for a pixel to count as seen in both
+# Photometric: a perturbation that lowers the error by more than this share is a finding; one
+# within it (a tie) makes the check suspect.
+PHOTO_MARGIN = 0.02
+# Depth: a misreading is preferred when it lowers the median disagreement by this factor; within
+# (PREFER, 1) it is suspect. A disagreement above DEPTH_REL_SUSPECT of the median depth without a
+# preferred misreading is suspect too (something no listed reading explains).
+PREFER = 0.8
+TIE = 0.95           # closer than this is a tie (a half-pixel shift is invisible under small motion)
+DEPTH_REL_SUSPECT = 0.01
+FOCAL_OFF = 0.05
+# Alignment: the search window (px) and the offsets (px, length) that are suspect / inconsistent.
+ALIGN_RADIUS = 3
+# Exact renders peak within 0.1 px (spotlit 96 x 80 to 192 x 160, flat-lit 64 x 64) and a
+# planted 2 px shift is found to 0.1 px.
+ALIGN_SUSPECT_PX = 0.5
+ALIGN_INCONSISTENT_PX = 1.0
+
+
+@dataclass
+class Verdict:
+    """One check's outcome: status is consistent, suspect or inconsistent; why says which
+    numbers decided it (empty when consistent)."""
+    status: str
+    why: str = ""
+
+    def text(self) -> str:
+        return self.status if not self.why else f"{self.status} ({self.why})"
+
+
+# ---- shared geometry ------------------------------------------------------------------------
+
+def _rays(K: np.ndarray, h: int, w: int) -> np.ndarray:
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+
+
+def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """img (H, W, C) at continuous (u, v) (callers keep them inside [0, W-1] x [0, H-1])."""
+    h, w = img.shape[:2]
+    u0 = np.clip(np.floor(u).astype(np.int64), 0, w - 2)
+    v0 = np.clip(np.floor(v).astype(np.int64), 0, h - 2)
+    fu, fv = (u - u0)[..., None], (v - v0)[..., None]
+    top = img[v0, u0] * (1 - fu) + img[v0, u0 + 1] * fu
+    bottom = img[v0 + 1, u0] * (1 - fu) + img[v0 + 1, u0 + 1] * fu
+    return top * (1 - fv) + bottom * fv
+
+
+def warp_error(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0)) -> tuple[float, int]:
+    """Mean |rgb_t - rgb_s warped into t| (intensities / 255) over the pixels of t that land
+    inside s, in front of it and not hidden there (z within OCCLUSION_TOL of s's depth), and how
+    many they are. shift (du, dv) moves every sampling position (the +-1 px perturbation)."""
+    h, w = depth_t.shape
+    X = _rays(K, h, w) * depth_t[..., None]
+    X = X @ T_s_t[:3, :3].T + T_s_t[:3, 3]
+    z = X[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        us = K[0, 0] * X[..., 0] / z + K[0, 2] + shift[0]
+        vs = K[1, 1] * X[..., 1] / z + K[1, 2] + shift[1]
+    ok = (depth_t > 0) & (z > 1e-6) & (us >= 0) & (us <= w - 1) & (vs >= 0) & (vs <= h - 1)
+    us, vs = np.where(ok, us, 0.0), np.where(ok, vs, 0.0)
+    seen = _bilinear(depth_s[..., None].astype(np.float64), us, vs)[..., 0]
+    ok &= np.abs(seen - z) < OCCLUSION_TOL * np.maximum(z, 1e-6)
+    if not ok.any():
+        return float("nan"), 0
+    warped = _bilinear(rgb_s.astype(np.float64), us, vs)
+    return float(np.abs(warped - rgb_t.astype(np.float64))[ok].mean() / 255.0), int(ok.sum())
+
+
+def _rotation(axis: int, degrees: float) -> np.ndarray:
+    T = np.eye(4)
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    i, j = [k for k in range(3) if k != axis]
+    T[i, i], T[i, j], T[j, i], T[j, j] = c, -s, s, c
+    return T
+
+
+def _translation(axis: int, mm: float) -> np.ndarray:
+    T = np.eye(4)
+    T[axis, 3] = mm
+    return T
+
+
+def perturbations() -> dict[str, tuple[np.ndarray, tuple[float, float]]]:
+    """name -> (4x4 applied in the source camera, pixel shift): +-1 px in u and v, +-1 degree
+    about x, y, z, +-1 mm along x, y, z."""
+    out = {}
+    for sign in (1, -1):
+        for k, ax in enumerate("uv"):
+            out[f"{sign:+d} px {ax}"] = (np.eye(4), (float(sign), 0.0) if k == 0 else (0.0, float(sign)))
+    for sign in (1, -1):
+        for k, ax in enumerate("xyz"):
+            out[f"{sign:+d} deg {ax}"] = (_rotation(k, sign * 1.0), (0.0, 0.0))
+    for sign in (1, -1):
+        for k, ax in enumerate("xyz"):
+            out[f"{sign:+d} mm {ax}"] = (_translation(k, sign * 1.0), (0.0, 0.0))
+    return out
+
+
+def frame_pairs(n: int, gap: int, max_pairs: int = MAX_PAIRS) -> list[tuple[int, int]]:
+    """Up to max_pairs pairs (t, t + gap), t spread evenly over the sequence."""
+    if n <= gap:
+        return []
+    starts = np.unique(np.linspace(0, n - 1 - gap, min(max_pairs, n - gap)).round().astype(int))
+    return [(int(t), int(t) + gap) for t in starts]
+
+
+# ---- 1. photometric -------------------------------------------------------------------------
+
+def photometric_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
+    """Per gap: the warp error at the true depth and pose, under each perturbation, and the
+    verdict (see the module docstring)."""
+    cases = perturbations()
+    per_gap = {}
+    findings, ties = [], []
+    for g in gaps:
+        pairs = frame_pairs(len(seq), g, max_pairs)
+        if not pairs:
+            continue
+        errs = {name: [] for name in ("true", *cases)}
+        for t, s in pairs:
+            rgb_t, rgb_s, d_t, d_s = seq.rgb(t), seq.rgb(s), seq.depth(t), seq.depth(s)
+            T = fmt_inv(seq.poses[s]) @ seq.poses[t]
+            errs["true"].append(warp_error(rgb_t, rgb_s, d_t, d_s, T, seq.K)[0])
+            for name, (D, shift) in cases.items():
+                errs[name].append(warp_error(rgb_t, rgb_s, d_t, d_s, D @ T, seq.K, shift)[0])
+        mean = {k: float(np.nanmean(v)) if np.isfinite(v).any() else float("nan") for k, v in errs.items()}
+        best = min(cases, key=lambda k: mean[k] if np.isfinite(mean[k]) else np.inf)
+        per_gap[g] = {"pairs": pairs, "true": mean["true"],
+                      "perturbed": {k: mean[k] for k in cases}, "best_perturbation": best}
+        ratio = mean["true"] / mean[best]
+        if ratio > 1 + PHOTO_MARGIN:
+            findings.append(f"{best} lowers the warp error by {100 * (1 - 1 / ratio):.0f} % at gap {g}")
+        elif ratio > 1 - PHOTO_MARGIN:
+            ties.append(f"{best} gives about the same warp error at gap {g} ({mean[best]:.4f} vs {mean['true']:.4f})")
+    if not per_gap:
+        raise EndosimError(f"{seq.path}: {len(seq)} frames give no pair {min(gaps)} apart; nothing to warp")
+    if findings:
+        verdict = Verdict("inconsistent", "; ".join(findings))
+    elif ties:
+        verdict = Verdict("suspect", "; ".join(ties))
+    else:
+        margin = min(d["perturbed"][d["best_perturbation"]] / d["true"] for d in per_gap.values())
+        verdict = Verdict("consistent", f"every perturbation raises the error, the least by "
+                                        f"{100 * (margin - 1):.0f} %")
+    return {"gaps": per_gap, "verdict": verdict}
+
+
+def fmt_inv(P: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4."""
+    out = np.eye(4)
+    out[:3, :3] = P[:3, :3].T
+    out[:3, 3] = -P[:3, :3].T @ P[:3, 3]
+    return out
+
+
+# ---- 2. depth consistency -------------------------------------------------------------------
+
+def readings(K: np.ndarray) -> dict[str, tuple[np.ndarray, str]]:
+    """The alternatives to the stored reading: name -> (K, pose rule). Pose rules: "stored",
+    "transposed" (each rotation transposed, translation kept), "inverse" (each pose inverted).
+    A reading equal to the stored one (fx and fy swapped when fx = fy) is left out."""
+    def with_(**kw):
+        k = K.copy()
+        for key, val in kw.items():
+            k[{"fx": (0, 0), "fy": (1, 1), "cx": (0, 2), "cy": (1, 2)}[key]] = val
+        return k
+    out = {"transposed pose": (K, "transposed"), "inverse pose": (K, "inverse"),
+           "centre +0.5 px": (with_(cx=K[0, 2] + 0.5, cy=K[1, 2] + 0.5), "stored"),
+           "centre -0.5 px": (with_(cx=K[0, 2] - 0.5, cy=K[1, 2] - 0.5), "stored")}
+    if K[0, 0] != K[1, 1]:
+        out["fx, fy swapped"] = (with_(fx=K[1, 1], fy=K[0, 0]), "stored")
+    for f in (1 - FOCAL_OFF, 1 + FOCAL_OFF):
+        out[f"focal x {f:.2f}"] = (with_(fx=K[0, 0] * f, fy=K[1, 1] * f), "stored")
+    return out
+
+
+def _posed(P: np.ndarray, rule: str) -> np.ndarray:
+    if rule == "transposed":
+        Q = P.copy()
+        Q[:3, :3] = P[:3, :3].T
+        return Q
+    if rule == "inverse":
+        return fmt_inv(P)
+    return P
+
+
+def disagreement(seq, pairs, K: np.ndarray, rule: str = "stored", depths=None) -> tuple[float, float]:
+    """(median |z disagreement| mm, the same / median depth) over the pairs, both ways round."""
+    depths = depths if depths is not None else {}
+    errs, zs = [], []
+    for a, b in pairs:
+        for i, j in ((a, b), (b, a)):
+            da, db = depths.setdefault(i, seq.depth(i)), depths.setdefault(j, seq.depth(j))
+            errs.append(pair_disagreement(da, db, _posed(seq.poses[i], rule), _posed(seq.poses[j], rule), K))
+            zs.append(da[da > 0])
+    e = np.concatenate(errs) if errs else np.zeros(0)
+    if e.size < 100:
+        return float("nan"), float("nan")
+    med = float(np.median(e))
+    return med, med / float(np.median(np.concatenate(zs)))
+
+
+def depth_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
+    pairs = [p for g in gaps for p in frame_pairs(len(seq), g, max_pairs)]
+    cache: dict = {}
+    stored, rel = disagreement(seq, pairs, seq.K, depths=cache)
+    if not np.isfinite(stored):
+        raise EndosimError(f"{seq.path}: the frame pairs {pairs} see too little common surface to compare depth")
+    alts = {name: disagreement(seq, pairs, K, rule, cache)[0] for name, (K, rule) in readings(seq.K).items()}
+    finite = {k: v for k, v in alts.items() if np.isfinite(v)}
+    best = min(finite, key=finite.get) if finite else None
+    if best is not None and finite[best] < PREFER * stored:
+        verdict = Verdict("inconsistent", f"prefers {best}: {finite[best]:.3f} mm against {stored:.3f} mm stored")
+    elif best is not None and finite[best] < TIE * stored:
+        verdict = Verdict("suspect", f"{best} agrees about as well: {finite[best]:.3f} mm against {stored:.3f} mm")
+    elif rel > DEPTH_REL_SUSPECT:
+        verdict = Verdict("suspect", f"median disagreement {stored:.3f} mm, {100 * rel:.1f} % of the depth, "
+                                     "which no listed misreading explains")
+    else:
+        verdict = Verdict("consistent", f"median disagreement {stored:.3f} mm ({100 * rel:.2f} % of the depth); "
+                                        f"the best misreading, {best}, gives {finite[best]:.3f} mm" if best else
+                          f"median disagreement {stored:.3f} mm")
+    return {"pairs": pairs, "stored_mm": stored, "stored_rel": rel, "readings_mm": alts, "preferred": best,
+            "verdict": verdict}
+
+
+# ---- 3. RGB / depth alignment ---------------------------------------------------------------
+
+def headlight_shading(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """log of the shading a light at the camera gives a diffuse surface of this depth map:
+    |n . l| / r^2 per pixel (n the surface normal from the back-projected depth, l the direction
+    to the camera, r the distance). Its edges are where the depth's geometry shows in an image
+    lit from the endoscope: folds, rims, the falling off into the lumen."""
+    h, w = depth.shape
+    X = _rays(K, h, w) * depth[..., None]
+    dX_v, dX_u = np.gradient(X, axis=(0, 1))
+    n = np.cross(dX_u, dX_v)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-12
+    r = np.linalg.norm(X, axis=-1)
+    cos = np.abs(np.sum(n * X, axis=-1)) / np.maximum(r, 1e-9)
+    return np.log(np.clip(cos, 1e-3, None) / np.maximum(r, 1e-9) ** 2)
+
+
+def edge_vectors(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, signal: str) -> tuple[np.ndarray, np.ndarray]:
+    """(image edges, depth edges), each (2, H, W): the gradients (x, y) of log grey level and of
+    the depth's signal, `shading` (headlight_shading) or `log depth` (for flat-lit sequences,
+    whose images hold no shading); both free of any scale of brightness or depth. The depth's is
+    0 within 2 px of a pixel without depth, so the border of the seen surface is no edge."""
+    grey = rgb.astype(np.float64).mean(axis=2) / 255.0 + 1e-3        # +1e-3: black stays finite
+    valid = depth > 0
+    filled = np.where(valid, depth, 1.0)
+    z = headlight_shading(filled, K) if signal == "shading" else np.log(filled)
+    gy_i, gx_i = np.gradient(np.log(grey))
+    gy_d, gx_d = np.gradient(z)
+    near = ndimage.binary_erosion(valid, iterations=2, border_value=1)
+    return np.stack([gx_i, gy_i]), np.stack([np.where(near, gx_d, 0.0), np.where(near, gy_d, 0.0)])
+
+
+def edge_signal(seq) -> str:
+    """`log depth` for a sequence endosim rendered flat-lit (meta.json light mode "flat": the
+    wall shows its albedo only), else `shading` (a light at the endoscope, as real ones have)."""
+    light = seq.meta.get("light") or {}
+    return "log depth" if isinstance(light, dict) and light.get("mode") == "flat" else "shading"
+
+
+def alignment_scores(seq, frames, radius: int = ALIGN_RADIUS, signal: str = "shading") -> np.ndarray:
+    """(2r+1, 2r+1) agreement of image edges with the depth edges moved by (dx, dy) (columns
+    dx, rows dy, both -r..r): per frame |sum of dot products| / (norms), the normalised
+    correlation of the two gradient fields, averaged over frames. Its sign is dropped because
+    it depends on the lighting (a spotlight darkens with depth, a lit fold brightens)."""
+    scores = np.zeros((2 * radius + 1, 2 * radius + 1))
+    r = radius
+    for i in frames:
+        e_i, e_d = edge_vectors(seq.rgb(i), seq.depth(i), seq.K, signal)
+        h, w = e_i.shape[1:]
+        a = e_i[:, r:h - r, r:w - r]
+        for dy in range(-r, r + 1):
+            for dx in range(-r, r + 1):
+                # depth moved by (dx, dy): depth pixel (u - dx, v - dy) is compared at (u, v)
+                b = e_d[:, r - dy:h - r - dy, r - dx:w - r - dx]
+                den = np.sqrt(np.sum(a * a) * np.sum(b * b))
+                scores[dy + r, dx + r] += abs(float(np.sum(a * b))) / den if den > 0 else 0.0
+    return scores / max(len(frames), 1)
+
+
+def _refine(c_minus: float, c0: float, c_plus: float) -> float:
+    """Sub-pixel peak of a parabola through three equally spaced values (0 if flat)."""
+    den = c_minus - 2 * c0 + c_plus
+    return 0.0 if den >= 0 else float(np.clip(0.5 * (c_minus - c_plus) / den, -0.5, 0.5))
+
+
+def alignment_check(seq, frames: int = 6, radius: int = ALIGN_RADIUS) -> dict:
+    picks = np.unique(np.linspace(0, len(seq) - 1, min(frames, len(seq))).round().astype(int)).tolist()
+    signal = edge_signal(seq)
+    scores = alignment_scores(seq, picks, radius, signal)
+    iy, ix = np.unravel_index(int(np.argmax(scores)), scores.shape)
+    dx, dy = float(ix - radius), float(iy - radius)
+    if 0 < ix < 2 * radius:
+        dx += _refine(scores[iy, ix - 1], scores[iy, ix], scores[iy, ix + 1])
+    if 0 < iy < 2 * radius:
+        dy += _refine(scores[iy - 1, ix], scores[iy, ix], scores[iy + 1, ix])
+    dx, dy = 0.0 - dx, 0.0 - dy      # the best move of the depth undoes its offset from the image
+    peak, at_zero = float(scores[iy, ix]), float(scores[radius, radius])
+    offset = float(np.hypot(dx, dy))
+    numbers = (f"edge correlation ({signal}) {peak:.3f} at ({dx:+.1f}, {dy:+.1f}) px, "
+               f"{at_zero:.3f} at (0, 0)")
+    if offset >= ALIGN_INCONSISTENT_PX:
+        verdict = Verdict("inconsistent", f"depth is offset from the image by ({dx:+.1f}, {dy:+.1f}) px: {numbers}")
+    elif offset >= ALIGN_SUSPECT_PX:
+        verdict = Verdict("suspect", f"depth may be offset by ({dx:+.1f}, {dy:+.1f}) px: {numbers}")
+    elif peak <= 0:
+        verdict = Verdict("suspect", f"depth and image edges do not agree at any offset: {numbers}")
+    else:
+        verdict = Verdict("consistent", numbers)
+    return {"frames": picks, "signal": signal, "offset_px": [dx, dy], "peak": peak, "at_zero": at_zero,
+            "scores": scores.tolist(), "radius": radius, "verdict": verdict}
+
+
+# ---- the whole check ------------------------------------------------------------------------
+
+def load_checkable(path) -> fmt.Sequence:
+    """The sequence, or a one-line error when it has nothing to check against."""
+    seq = fmt.read_sequence(path)
+    if not (seq.has_depth and seq.has_poses):
+        raise EndosimError(f"{seq.path}: has no ground-truth depth or poses (meta.json); nothing to check")
+    if seq.depth_unit != "mm":
+        raise EndosimError(f"{seq.path}: depth is '{seq.depth_unit}', not mm; the checks perturb by mm and "
+                           "compare depths between frames, which needs metric depth")
+    if len(seq) < 2:
+        raise EndosimError(f"{seq.path}: has {len(seq)} frame; the checks need at least 2")
+    return seq
+
+
+def check_sequence(path, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
+    """All three checks of one sequence: {"sequence", "photometric", "depth", "alignment"}, each
+    check with its numbers and a Verdict."""
+    seq = load_checkable(path)
+    return {"sequence": str(seq.path), "frames": len(seq), "size": [seq.width, seq.height],
+            "photometric": photometric_check(seq, gaps, max_pairs), "depth": depth_check(seq, gaps, max_pairs),
+            "alignment": alignment_check(seq)}
+
+
+CHECKS = ("photometric", "depth", "alignment")
+
+
+def report_text(result: dict) -> str:
+    """The report: one verdict line per check, then the numbers."""
+    lines = [f"{result['sequence']}: {result['frames']} frames {result['size'][0]}x{result['size'][1]}"]
+    for name in CHECKS:
+        lines.append(f"  {name:12s} {result[name]['verdict'].text()}")
+    photo = result["photometric"]["gaps"]
+    lines.append("  warp error (mean |I_t - warped I_t+g|, intensities 0-1):")
+    for g, d in photo.items():
+        lines.append(f"    gap {g}: true {d['true']:.4f}; least perturbed {d['perturbed'][d['best_perturbation']]:.4f} "
+                     f"({d['best_perturbation']})")
+    dep = result["depth"]
+    lines.append(f"  depth disagreement (median mm): stored {dep['stored_mm']:.3f}; "
+                 + ", ".join(f"{k} {v:.3f}" for k, v in dep["readings_mm"].items()))
+    return "\n".join(lines)
+
+
+def _jsonable(result: dict) -> dict:
+    def clean(x):
+        if isinstance(x, Verdict):
+            return {"status": x.status, "why": x.why, "text": x.text()}
+        if isinstance(x, dict):
+            return {str(k): clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        if isinstance(x, float) and not np.isfinite(x):
+            return None
+        return x
+    return clean(result)
+
+
+def figure(result: dict, png: Path) -> None:
+    """Three panels: warp error per gap (true against each perturbation), depth disagreement per
+    reading, and the edge correlation over depth offsets."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    ax = axes[0]
+    photo = result["photometric"]["gaps"]
+    names = list(next(iter(photo.values()))["perturbed"])
+    for k, (g, d) in enumerate(photo.items()):
+        ax.plot(range(len(names)), [d["perturbed"][n] for n in names], "o-", ms=3, label=f"gap {g} perturbed")
+        ax.axhline(d["true"], color=f"C{k}", ls="--", lw=1)
+    ax.set_xticks(range(len(names)), names, rotation=90, fontsize=7)
+    ax.set_ylabel("warp error (dashed: true)")
+    ax.set_title("photometric: " + result["photometric"]["verdict"].status, fontsize=9)
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    dep = result["depth"]
+    labels = ["stored", *dep["readings_mm"]]
+    values = [dep["stored_mm"], *dep["readings_mm"].values()]
+    ax.barh(range(len(labels)), [v if np.isfinite(v) else 0 for v in values],
+            color=["k"] + ["C1"] * (len(labels) - 1))
+    ax.set_yticks(range(len(labels)), labels, fontsize=7)
+    ax.set_xlabel("median depth disagreement (mm)")
+    ax.set_title("depth: " + dep["verdict"].status, fontsize=9)
+    ax = axes[2]
+    al = result["alignment"]
+    r = al["radius"]
+    im = ax.imshow(np.array(al["scores"]), extent=(-r - 0.5, r + 0.5, r + 0.5, -r - 0.5), cmap="viridis")
+    ax.plot(-al["offset_px"][0], -al["offset_px"][1], "r+", ms=12)
+    ax.set_xlabel("depth moved by x (px)")
+    ax.set_ylabel("depth moved by y (px)")
+    ax.set_title("alignment: " + al["verdict"].status, fontsize=9)
+    fig.colorbar(im, ax=ax, fraction=0.045)
+    fig.tight_layout()
+    with fmt.atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=80, format="png")
+    plt.close(fig)
+
+
+REPORT_FILES = ("check.json", "check.txt", "check.png")
+
+
+def refuse_existing(out: Path, overwrite: bool) -> None:
+    """A one-line error when out is no folder, or holds a report and overwrite is not given."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise EndosimError(f"{out}: exists and is not a folder")
+    present = [out / f for f in REPORT_FILES if (out / f).exists()]
+    if present and not overwrite:
+        raise EndosimError(f"{present[0]}: exists; pass --overwrite to replace it")
+
+
+def write_report(result: dict, out: Path, overwrite: bool = False) -> list[Path]:
+    """out/check.json, check.txt and check.png; existing ones are replaced only with overwrite."""
+    import json
+    out = Path(out)
+    refuse_existing(out, overwrite)
+    out.mkdir(parents=True, exist_ok=True)
+    fmt.atomic_write_bytes(out / "check.json", json.dumps(_jsonable(result), indent=2).encode())
+    fmt.atomic_write_bytes(out / "check.txt", (report_text(result) + "\n").encode())
+    figure(result, out / "check.png")
+    return [out / f for f in REPORT_FILES]

@@ -1,0 +1,149 @@
+"""endosim check: exact renders are consistent on every check; planted faults fire the check
+that matches them (a 2 px depth shift, transposed poses, a focal length 5 % off)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from endosim import EndosimError
+from endosim import format as fmt
+from real.check import (check_sequence, depth_check, frame_pairs, perturbations, readings, warp_error)
+
+
+def planted(src_path, out, depth=None, poses=None, K=None):
+    """A copy of a sequence with one fault: depth maps, poses or K changed."""
+    src = fmt.read_sequence(src_path)
+    meta = dict(src.meta)
+    meta["K"] = (src.K if K is None else K(src.K.copy())).tolist()
+    P = src.poses.copy() if poses is None else poses(src.poses.copy())
+    fmt.write_sequence(out, rgbs=(src.rgb(i) for i in range(len(src))),
+                       depths=((d if depth is None else depth(d)) for d in (src.depth(i) for i in range(len(src)))),
+                       timestamps=src.timestamps, poses=P, meta=meta)
+    return out
+
+
+def transposed(P):
+    P[:, :3, :3] = np.swapaxes(P[:, :3, :3], 1, 2)
+    return P
+
+
+def focal(f):
+    def scaled(K):
+        K[0, 0] *= f
+        K[1, 1] *= f
+        return K
+    return scaled
+
+
+def shifted_2px(d):
+    """The depth map moved 2 px to the right (the first 2 columns: no depth)."""
+    out = np.zeros_like(d)
+    out[:, 2:] = d[:, :-2]
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny_spot(tmp_path_factory):
+    """6 spotlit frames at 64 x 64: the shading edges of the alignment check (tiny_seq is flat-lit)."""
+    from conftest import small_config
+    from sim.generate import generate_sequence
+    out = tmp_path_factory.mktemp("spot") / "seq"
+    generate_sequence(small_config("stomach", 64, 64, spp=2), 2, out, 6, progress=False)
+    return out
+
+
+def statuses(result):
+    return {k: result[k]["verdict"].status for k in ("photometric", "depth", "alignment")}
+
+
+@pytest.mark.parametrize("which", ["tiny_seq", "tiny_spot"])
+def test_rendered_sequences_are_consistent(which, request):
+    result = check_sequence(request.getfixturevalue(which))
+    assert statuses(result) == {"photometric": "consistent", "depth": "consistent", "alignment": "consistent"}, \
+        {k: result[k]["verdict"].text() for k in ("photometric", "depth", "alignment")}
+    al = result["alignment"]
+    assert al["signal"] == ("log depth" if which == "tiny_seq" else "shading")
+    assert np.hypot(*al["offset_px"]) < 0.3
+    for d in result["photometric"]["gaps"].values():               # a strict minimum at the truth
+        assert all(v > d["true"] for v in d["perturbed"].values())
+
+
+@pytest.mark.parametrize("which", ["tiny_seq", "tiny_spot"])
+def test_a_2px_depth_shift_fires_the_alignment_check(which, request, tmp_path):
+    result = check_sequence(planted(request.getfixturevalue(which), tmp_path / "s", depth=shifted_2px))
+    al = result["alignment"]
+    assert al["verdict"].status == "inconsistent" and "offset from the image" in al["verdict"].why
+    assert al["offset_px"] == pytest.approx([2.0, 0.0], abs=0.3)
+
+
+def test_transposed_poses_fire_the_depth_check(tiny_seq, tmp_path):
+    result = check_sequence(planted(tiny_seq, tmp_path / "t", poses=transposed))
+    dep = result["depth"]
+    assert dep["verdict"].status == "inconsistent" and dep["preferred"] == "transposed pose"
+    assert dep["readings_mm"]["transposed pose"] < 0.2 * dep["stored_mm"]
+
+
+@pytest.mark.parametrize("f, fix", [(1.05, "focal x 0.95"), (0.95, "focal x 1.05")])
+def test_a_focal_length_5_percent_off_fires_the_depth_check(tiny_seq, tmp_path, f, fix):
+    seq = fmt.read_sequence(planted(tiny_seq, tmp_path / "f", K=focal(f)))
+    dep = depth_check(seq)
+    assert dep["verdict"].status == "inconsistent" and dep["preferred"] == fix, dep["verdict"].text()
+
+
+def test_the_warp_and_its_perturbations(tiny_seq):
+    """At the truth the warp of a frame onto itself is exact; the perturbation set is +-1 of each."""
+    seq = fmt.read_sequence(tiny_seq)
+    err, n = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), seq.K)
+    assert err == pytest.approx(0.0, abs=1e-12) and n > 0.9 * 64 * 64
+    shifted, _ = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), seq.K, (1.0, 0.0))
+    assert shifted > 0.001
+    names = list(perturbations())
+    assert len(names) == 16 and "+1 px u" in names and "-1 deg z" in names and "-1 mm y" in names
+    T = perturbations()["+1 mm x"][0]
+    np.testing.assert_allclose(T[:3, 3], [1, 0, 0])
+    R = perturbations()["+1 deg y"][0][:3, :3]
+    assert np.degrees(np.arccos((np.trace(R) - 1) / 2)) == pytest.approx(1.0)
+    assert frame_pairs(10, 4, 6) == [(0, 4), (1, 5), (2, 6), (3, 7), (4, 8), (5, 9)]
+    assert frame_pairs(3, 4) == []
+
+
+def test_readings_leave_out_what_equals_the_stored_one():
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 31.5], [0, 0, 1]])
+    assert "fx, fy swapped" not in readings(K)                      # fx = fy: the same K
+    K[1, 1] = 90.0
+    swapped = readings(K)["fx, fy swapped"][0]
+    assert swapped[0, 0] == 90.0 and swapped[1, 1] == 100.0
+    assert readings(K)["centre -0.5 px"][0][0, 2] == 31.0
+
+
+def test_cli_check_writes_a_report_and_refuses_to_overwrite(tiny_seq, tmp_path, capsys):
+    from endosim.cli import main
+    out = tmp_path / "rep"
+    assert main(["check", str(tiny_seq), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "photometric  consistent" in text and "alignment    consistent" in text
+    saved = json.loads((out / "check.json").read_text())
+    assert saved["depth"]["verdict"]["status"] == "consistent"
+    assert (out / "check.png").stat().st_size > 5000 and (out / "check.txt").read_text().startswith(str(tiny_seq))
+    before = (out / "check.json").read_bytes()
+    assert main(["check", str(tiny_seq), "--out", str(out)]) == 1
+    assert "pass --overwrite" in capsys.readouterr().err and (out / "check.json").read_bytes() == before
+
+
+def test_cli_check_strict_and_bad_input(tiny_seq, tmp_path, capsys):
+    from endosim.cli import main
+    bad = planted(tiny_seq, tmp_path / "t", poses=transposed)
+    assert main(["check", str(bad), "--out", str(tmp_path / "r"), "--strict"]) == 1
+    assert "not every check is consistent" in capsys.readouterr().err
+    # no depth: refused before anything is written
+    src = fmt.read_sequence(tiny_seq)
+    meta = {**src.meta, "depth": "none"}
+    fmt.write_meta(tmp_path / "t", meta)
+    assert main(["check", str(tmp_path / "t"), "--out", str(tmp_path / "none")]) == 1
+    assert "nothing to check" in capsys.readouterr().err and not (tmp_path / "none").exists()
+    fmt.write_meta(tmp_path / "t", {**src.meta, "depth_unit": "relative"})
+    with pytest.raises(EndosimError, match="is 'relative', not mm"):
+        check_sequence(tmp_path / "t")
