@@ -9,8 +9,8 @@ the centre of pixel (u, v) at (u, v), poses camera-to-world in mm, z-depth in mm
    the poses and K, for gaps g = 1, 2, 4, and the mean absolute colour difference (intensities
    in [0, 1], over pixels seen in both frames and not hidden, as the training losses see them)
    is compared with the same warp under perturbations of +-1 px (the sampling position), +-1
-   degree (about each camera axis) and +-1 mm (along each axis). Exact ground truth is a strict
-   minimum: every perturbation raises the error.
+   degree (about each camera axis) and +-1 mm (along each axis), over the same pixels. Exact
+   ground truth is a strict minimum: every perturbation raises the error.
 2. Depth consistency (``depth``): the median disagreement between frames' depth maps through
    the poses and K (real.consistency, the check that decided the SimCol3D cam.txt reading), with
    the stored reading and with the usual misreadings: transposed rotations, inverted poses
@@ -88,10 +88,14 @@ def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return top * (1 - fv) + bottom * fv
 
 
-def warp_error(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0)) -> tuple[float, int]:
-    """Mean |rgb_t - rgb_s warped into t| (intensities / 255) over the pixels of t that land
-    inside s, in front of it and not hidden there (z within OCCLUSION_TOL of s's depth), and how
-    many they are. shift (du, dv) moves every sampling position (the +-1 px perturbation)."""
+def warp_error(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0),
+               pixels: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+    """Mean |rgb_t - rgb_s warped into t| (intensities / 255) and the (H, W) mask of pixels it
+    is taken over: those of t that land inside s, in front of it and, unless `pixels` is given,
+    not hidden there (z within OCCLUSION_TOL of s's depth). With `pixels` (the mask of the
+    unperturbed warp) that set replaces the hiding test, so that a perturbed pose is scored on
+    the same pixels rather than on those it happens to keep. shift (du, dv) moves every
+    sampling position (the +-1 px perturbation)."""
     h, w = depth_t.shape
     X = _rays(K, h, w) * depth_t[..., None]
     X = X @ T_s_t[:3, :3].T + T_s_t[:3, 3]
@@ -101,12 +105,15 @@ def warp_error(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0)) -> tu
         vs = K[1, 1] * X[..., 1] / z + K[1, 2] + shift[1]
     ok = (depth_t > 0) & (z > 1e-6) & (us >= 0) & (us <= w - 1) & (vs >= 0) & (vs <= h - 1)
     us, vs = np.where(ok, us, 0.0), np.where(ok, vs, 0.0)
-    seen = _bilinear(depth_s[..., None].astype(np.float64), us, vs)[..., 0]
-    ok &= np.abs(seen - z) < OCCLUSION_TOL * np.maximum(z, 1e-6)
+    if pixels is None:
+        seen = _bilinear(depth_s[..., None].astype(np.float64), us, vs)[..., 0]
+        ok &= np.abs(seen - z) < OCCLUSION_TOL * np.maximum(z, 1e-6)
+    else:
+        ok &= pixels
     if not ok.any():
-        return float("nan"), 0
+        return float("nan"), ok
     warped = _bilinear(rgb_s.astype(np.float64), us, vs)
-    return float(np.abs(warped - rgb_t.astype(np.float64))[ok].mean() / 255.0), int(ok.sum())
+    return float(np.abs(warped - rgb_t.astype(np.float64))[ok].mean() / 255.0), ok
 
 
 def _rotation(axis: int, degrees: float) -> np.ndarray:
@@ -162,10 +169,11 @@ def photometric_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
         errs = {name: [] for name in ("true", *cases)}
         for t, s in pairs:
             rgb_t, rgb_s, d_t, d_s = seq.rgb(t), seq.rgb(s), seq.depth(t), seq.depth(s)
-            T = fmt_inv(seq.poses[s]) @ seq.poses[t]
-            errs["true"].append(warp_error(rgb_t, rgb_s, d_t, d_s, T, seq.K)[0])
+            T = rigid_inverse(seq.poses[s]) @ seq.poses[t]
+            err, seen = warp_error(rgb_t, rgb_s, d_t, d_s, T, seq.K)
+            errs["true"].append(err)
             for name, (D, shift) in cases.items():
-                errs[name].append(warp_error(rgb_t, rgb_s, d_t, d_s, D @ T, seq.K, shift)[0])
+                errs[name].append(warp_error(rgb_t, rgb_s, d_t, d_s, D @ T, seq.K, shift, pixels=seen)[0])
         mean = {k: float(np.nanmean(v)) if np.isfinite(v).any() else float("nan") for k, v in errs.items()}
         best = min(cases, key=lambda k: mean[k] if np.isfinite(mean[k]) else np.inf)
         per_gap[g] = {"pairs": pairs, "true": mean["true"],
@@ -188,7 +196,7 @@ def photometric_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
     return {"gaps": per_gap, "verdict": verdict}
 
 
-def fmt_inv(P: np.ndarray) -> np.ndarray:
+def rigid_inverse(P: np.ndarray) -> np.ndarray:
     """Inverse of a rigid 4x4."""
     out = np.eye(4)
     out[:3, :3] = P[:3, :3].T
@@ -223,17 +231,22 @@ def _posed(P: np.ndarray, rule: str) -> np.ndarray:
         Q[:3, :3] = P[:3, :3].T
         return Q
     if rule == "inverse":
-        return fmt_inv(P)
+        return rigid_inverse(P)
     return P
 
 
 def disagreement(seq, pairs, K: np.ndarray, rule: str = "stored", depths=None) -> tuple[float, float]:
     """(median |z disagreement| mm, the same / median depth) over the pairs, both ways round."""
     depths = depths if depths is not None else {}
+
+    def depth(k):
+        if k not in depths:                    # each map read once for all readings
+            depths[k] = seq.depth(k)
+        return depths[k]
     errs, zs = [], []
     for a, b in pairs:
         for i, j in ((a, b), (b, a)):
-            da, db = depths.setdefault(i, seq.depth(i)), depths.setdefault(j, seq.depth(j))
+            da, db = depth(i), depth(j)
             errs.append(pair_disagreement(da, db, _posed(seq.poses[i], rule), _posed(seq.poses[j], rule), K))
             zs.append(da[da > 0])
     e = np.concatenate(errs) if errs else np.zeros(0)

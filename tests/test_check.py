@@ -96,10 +96,11 @@ def test_a_focal_length_5_percent_off_fires_the_depth_check(tiny_seq, tmp_path, 
 def test_the_warp_and_its_perturbations(tiny_seq):
     """At the truth the warp of a frame onto itself is exact; the perturbation set is +-1 of each."""
     seq = fmt.read_sequence(tiny_seq)
-    err, n = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), seq.K)
-    assert err == pytest.approx(0.0, abs=1e-12) and n > 0.9 * 64 * 64
-    shifted, _ = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), seq.K, (1.0, 0.0))
-    assert shifted > 0.001
+    err, seen = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), seq.K)
+    assert err == pytest.approx(0.0, abs=1e-12) and seen.sum() > 0.9 * 64 * 64
+    shifted, used = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), seq.K, (1.0, 0.0),
+                               pixels=seen)
+    assert shifted > 0.001 and not (used & ~seen).any()            # scored on the truth's pixels only
     names = list(perturbations())
     assert len(names) == 16 and "+1 px u" in names and "-1 deg z" in names and "-1 mm y" in names
     T = perturbations()["+1 mm x"][0]
