@@ -72,6 +72,8 @@ def test_relative_rotation_error_by_hand():
     # a constant rotation of the prediction's world (what Sim(3) alignment is for) costs nothing
     moved = similarity(pred, 2.0, rz(40.0), [5, 0, 0])
     assert relative_rotation_error(moved, ref)["rpe_rot_mean"] == pytest.approx(1.5)
+    one = relative_rotation_error(pred[:1], ref[:1])              # a single frame has no step
+    assert one["rpe_steps"] == 0 and math.isnan(one["rpe_rot_mean"])
 
 
 # ---- monodepth2 ---------------------------------------------------------------------------
