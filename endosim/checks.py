@@ -196,9 +196,15 @@ def _import(a) -> None:
                            "choose an --out outside it")
 
 
+def _check(a) -> None:
+    _path("SEQ", a.path)
+    if a.out is not None:
+        _path("--out", a.out)
+
+
 _CHECKS = {"render": _render, "dataset": _dataset, "train": _train, "eval": _eval, "ablate": _ablate,
            "vo": _vo, "predict": _predict, "fuse": _fuse, "preview": _preview, "reference": _reference,
-           "export-colmap": _export_colmap, "import": _import}
+           "export-colmap": _export_colmap, "import": _import, "check": _check}
 
 
 def check_arguments(args: argparse.Namespace) -> None:

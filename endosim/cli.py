@@ -140,6 +140,19 @@ def cmd_preview(args) -> None:
     print(f"wrote {path}")
 
 
+def cmd_check(args) -> None:
+    from real.check import CHECKS, check_sequence, load_checkable, refuse_existing, report_text, write_report
+    out = Path(args.out) if args.out else Path(f"check_{Path(args.path).resolve().name}")
+    load_checkable(args.path)                  # both refusals come before any work
+    refuse_existing(out, args.overwrite)
+    result = check_sequence(args.path)
+    print(report_text(result))
+    files = write_report(result, out, overwrite=args.overwrite)
+    print("wrote " + ", ".join(str(f) for f in files))
+    if args.strict and any(result[k]["verdict"].status != "consistent" for k in CHECKS):
+        raise EndosimError("not every check is consistent (--strict)")
+
+
 def cmd_reference(args) -> None:
     from real.reference import import_reference
     report = import_reference(args.colmap, args.mesh, args.images, args.out, scale=args.scale,
@@ -224,11 +237,18 @@ def cmd_train(args) -> None:
 
 def cmd_eval(args) -> None:
     from train.evaluate import evaluate
-    results = evaluate(args.ckpt, args.data, args.out, scaling=args.scaling)
+    from train.protocols import TABLE_KEYS, resolve
+    protocol = resolve(args.protocol, args.scaling)        # a conflict is an error before any work
+    results = evaluate(args.ckpt, args.data, args.out, protocol=protocol)
+    depth_keys, pose_keys = TABLE_KEYS[protocol]
     for name, r in results["sequences"].items():
         d, p = r["depth"], r["pose"]
-        print(f"{name}: a1 {d['a1']:.3f}, rel {d['rel_mean']:.3f}; rot {p['rot_mean']:.4f}, "
-              f"trans {p['trans_mean']:.2f} mm")
+        if protocol == "paper":
+            print(f"{name}: a1 {d['a1']:.3f}, rel {d['rel_mean']:.3f}; rot {p['rot_mean']:.4f}, "
+                  f"trans {p['trans_mean']:.2f} mm; rpe rot {p['rpe_rot_mean']:.3f} deg")
+        else:
+            print(f"{name} ({protocol}): " + ", ".join(f"{k} {d[k]:.4g}" for k in depth_keys) + "; "
+                  + ", ".join(f"{k} {p[k]:.4g}" for k in pose_keys))
     print(f"wrote {args.out}/metrics.json, metrics.md and figures; "
           f"inference {results['inference_fps']:.1f} frames/s (depth + pose)")
 
@@ -340,8 +360,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--ckpt", required=True, help="RUN/last.pt")
     e.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")
     e.add_argument("--out", required=True, help="folder for metrics.json, metrics.md and figures")
-    e.add_argument("--scaling", default="sequence", choices=["sequence", "median"],
-                   help="depth scale: one least-squares factor per sequence (paper) or per-frame median")
+    e.add_argument("--protocol", choices=["paper", "monodepth2", "scale-shift", "simcol3d"], help=(
+        "how depth and pose are aligned and scored (docs/protocols.md): paper (default: one scale per "
+        "sequence, APE over 150-frame groups), monodepth2 (per-frame median scaling, 150 mm cap, 5-frame "
+        "ATE), scale-shift (per-frame scale and shift of inverse depth, as MiDaS), simcol3d (the "
+        "SimCol3D challenge's metrics: median ATE and RTE)"))
+    e.add_argument("--scaling", choices=["sequence", "median"], help=(
+        "former name of --protocol: sequence = paper, median = monodepth2"))
     e.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an existing, non-empty --out")
     e.set_defaults(func=cmd_eval)
 
@@ -404,6 +429,19 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--frames", type=int, default=6, help="frames on the sheet (default 6)")
     v.add_argument("--overwrite", action="store_true", help="replace an existing -o file")
     v.set_defaults(func=cmd_preview)
+
+    ck = sub.add_parser("check", help="ground-truth self-consistency of a sequence: warp, depth, RGB/depth alignment",
+                        description=(
+        "Check that a sequence's depth, poses, K and images agree (docs/check.md): the photometric warp "
+        "error at the true depth and pose for gaps 1, 2, 4 against +-1 px, +-1 deg, +-1 mm perturbations; "
+        "depth consistency between frames and the reading of K and poses it prefers (transposed or "
+        "inverse poses, half-pixel centre, swapped fx/fy, focal +-5 %%); the offset between depth and "
+        "image edges. One verdict per check: consistent, suspect (...) or inconsistent (...)."))
+    ck.add_argument("path", metavar="SEQ", help="sequence folder with depth (mm) and poses")
+    ck.add_argument("--out", help="folder for check.json, check.txt, check.png (default ./check_<SEQ name>)")
+    ck.add_argument("--overwrite", action="store_true", help="replace an earlier report in --out")
+    ck.add_argument("--strict", action="store_true", help="exit 1 unless every check is consistent")
+    ck.set_defaults(func=cmd_check)
 
     ref = sub.add_parser("reference", help="reference sequences from a COLMAP model and a mesh", description=(
         "Undistort the images COLMAP registered to a pinhole, render their z-depth from the mesh, "
