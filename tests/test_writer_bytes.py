@@ -1,0 +1,136 @@
+"""Every writer of sequences (render, write_sequence, the importers, reference) gives the same
+bytes as before the SequenceWriter refactor: the digests below were computed with the code
+before it. meta.json is compared after removing what depends on the machine or the folder
+(source.versions, the test's temporary paths); every other file byte for byte.
+
+The render digests pin this machine's Mitsuba build (scalar/LLVM on CPU); a different Mitsuba
+or drjit version may legitimately change them (constraints.txt pins both)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import small_config
+from endosim import format as fmt
+
+
+def _canonical_meta(path: Path, root: Path) -> bytes:
+    meta = json.loads(path.read_text())
+    meta.get("source", {}).pop("versions", None)
+    text = json.dumps(meta, indent=2, sort_keys=True).replace(str(root.resolve()), "<tmp>")
+    return text.replace(str(root), "<tmp>").encode()
+
+
+def digest(folder: Path, root: Path) -> dict[str, str]:
+    """{relative file name: sha256 prefix} of every file under folder (hidden ones included)."""
+    out = {}
+    for p in sorted(folder.rglob("*")):
+        if not p.is_file():
+            continue
+        data = _canonical_meta(p, root) if p.name == fmt.META_FILE else p.read_bytes()
+        out[str(p.relative_to(folder))] = hashlib.sha256(data).hexdigest()[:16]
+    return out
+
+
+def combined(d: dict[str, str]) -> str:
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def make_write_sequence(root: Path) -> Path:
+    rng = np.random.default_rng(3)
+    n, h, w = 3, 12, 16
+    rgbs = [rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for _ in range(n)]
+    depths = [rng.uniform(1, 90, (h, w)).astype(np.float32) for _ in range(n)]
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, :3, 3] = rng.normal(size=(n, 3))
+    K = [[20.0, 0.0, 7.5], [0.0, 20.0, 5.5], [0.0, 0.0, 1.0]]
+    meta = fmt.make_meta(frames=n, width=w, height=h, K=K, fps=30.0, light={"mode": "flat"},
+                         source={"generator": "test"})
+    return fmt.write_sequence(root / "ws", rgbs=rgbs, depths=depths, timestamps=np.arange(n) / 30.0,
+                              poses=poses, meta=meta)
+
+
+def make_render(root: Path, scene: str) -> Path:
+    from sim.generate import generate_sequence
+    out = root / scene
+    generate_sequence(small_config(scene, 32, 24, 2), 7, out, 3, progress=False)
+    return out
+
+
+def make_frames(root: Path) -> Path:
+    from test_frames import write_frames
+    from real.frames import import_frames
+    write_frames(root / "video")
+    return import_frames(root / "video", root / "fr", K=(50, 50, 31.5, 31.5), size=None, fps=25.0,
+                         overwrite=False, progress=False)
+
+
+def make_c3vd(root: Path) -> Path:
+    from test_adapters import small_calibration, write_c3vd
+    from real.c3vd import import_c3vd
+    cal = small_calibration()
+    write_c3vd(root / "c3vd", cal=cal)
+    return import_c3vd(root / "c3vd", root / "c3", calibration=cal, fps=30.0, progress=False)
+
+
+def make_simcol3d(root: Path) -> Path:
+    from test_adapters import write_simcol
+    from real.simcol3d import import_simcol3d
+    frames, *_ = write_simcol(root / "simcol")
+    return import_simcol3d(frames, root / "sc", scene=None, size=None, fps=30.0, cam_pixels="corner",
+                           overwrite=False, progress=False)
+
+
+def make_reference(root: Path) -> Path:
+    from real import colmap
+    from real.reference import import_reference
+    seq = make_render(root, "stomach_flat")
+    # drop frame 1 from the model: two parts, so the part folders are pinned too
+    model = colmap.read_model(colmap.export_sequence(seq, root / "exported"))
+    sparse = colmap.write_model(root / "sparse", list(model.cameras.values()),
+                                [im for im in model.images if im.name != "000001.png"])
+    return import_reference(sparse, seq / fmt.MESH_FILE, seq / fmt.RGB_DIR, root / "ref").out
+
+
+MAKERS = {
+    "write_sequence": make_write_sequence,
+    "render_stomach": lambda root: make_render(root, "stomach"),
+    "render_stomach_random": lambda root: make_render(root, "stomach_random"),
+    "frames": make_frames,
+    "c3vd": make_c3vd,
+    "simcol3d": make_simcol3d,
+    "reference": make_reference,
+}
+
+# computed with the code before the SequenceWriter (commit 86ef9d0) by running this file
+PINNED: dict[str, str] = {
+    'c3vd': 'a73e0f512f94a1eb',   # 8 files
+    'frames': 'd2590b53f5931896',   # 6 files
+    'reference': '01c4d9a75efc658d',   # 10 files (two parts)
+    'render_stomach': '73a74561c795d3ab',   # 9 files
+    'render_stomach_random': 'b079fdd6355d172a',   # 9 files
+    'simcol3d': 'd5a3e919ecae3ec0',   # 8 files
+    'write_sequence': '4f81554d4f4771a6',   # 8 files
+}
+
+
+@pytest.mark.parametrize("name", sorted(MAKERS))
+def test_output_is_byte_identical_to_before_the_refactor(name, tmp_path):
+    d = digest(MAKERS[name](tmp_path), tmp_path)
+    assert d and not any(Path(k).name.startswith(".") for k in d), d   # no marker, lock or litter
+    assert combined(d) == PINNED[name], d
+
+
+if __name__ == "__main__":   # prints the digests to pin (run with the code whose output is pinned)
+    import sys
+    import tempfile
+    sys.path.insert(0, str(Path(__file__).parent))
+    for name, make in sorted(MAKERS.items()):
+        with tempfile.TemporaryDirectory() as t:
+            d = digest(make(Path(t)), Path(t))
+            print(f"    {name!r}: {combined(d)!r},   # {len(d)} files")
