@@ -29,10 +29,10 @@ Version 1 still: a reader older than these keys opens no such sequence silently 
 refuses it (``poses.txt: missing``, ``depth/: missing folder``). Code that needs ground truth
 (direct or generalized training, evaluation) must check ``has_depth`` / ``has_poses``.
 
-Every file is written through :func:`atomic_path`, so an interrupted writer never leaves a
-half-written file under its final name. A renderer drops :data:`INCOMPLETE_MARKER` into the
-sequence folder when it starts and removes it when the last file is written; readers refuse a
-sequence that still carries it.
+Every file is written through ``endosim.atomic.atomic_path``, so an interrupted writer never
+leaves a half-written file under its final name. A writer (``endosim.writer.SequenceWriter``)
+drops :data:`INCOMPLETE_MARKER` into the sequence folder when it starts and removes it when the
+last file is written; readers refuse a sequence that still carries it.
 
 Only numpy, Pillow and the standard library are used here: both ``sim`` and ``train`` import
 this module.
@@ -53,6 +53,8 @@ import numpy as np
 from PIL import Image
 
 from endosim import EndosimError
+from endosim.atomic import atomic_path, atomic_write_bytes, json_default
+from endosim.rotations import quat_to_rotation, rotation_to_quat
 
 FORMAT_NAME = "endosim-sequence"
 FORMAT_VERSION = 1
@@ -63,6 +65,10 @@ POSES_FILE = "poses.txt"
 MESH_FILE = "mesh.ply"
 RGB_DIR = "rgb"
 DEPTH_DIR = "depth"
+# Every name the format owns inside a sequence folder: replacing a sequence deletes these and
+# nothing else (a user's notes next to them survive).
+FORMAT_DIRS = (RGB_DIR, DEPTH_DIR)
+FORMAT_FILES = (META_FILE, POSES_FILE, MESH_FILE, INCOMPLETE_MARKER)
 
 # Keys read_sequence and validate insist on; "light" and "source" are written by make_meta but
 # not required, so adapters for real data (no known light, no generator) can still comply.
@@ -97,68 +103,12 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {' '.join(str(exc).split())}"
 
 
-# --------------------------------------------------------------------------------------------
-# Atomic writes
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | os.PathLike, durable: bool = True) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; move it onto ``path`` only if the block succeeds.
-
-    The temporary name is ``.<name>.tmp-<pid><suffix>``: hidden, unique per process, and ending
-    in the target's suffix so that writers which look at the extension (Pillow picks the
-    encoder from it, ``np.save`` appends ``.npy`` when it is missing) behave as for the target.
-    If the writer still appended ``.npy`` (a target without that suffix) the appended file is
-    the one moved. On any exception the temporary file is removed and the old ``path``, if any,
-    is left untouched. The parent folder is created if needed.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}{path.suffix}")
-    candidates = [tmp] if tmp.suffix == ".npy" else [tmp, tmp.with_name(tmp.name + ".npy")]
-    try:
-        yield tmp
-        written = next((p for p in candidates if p.exists()), None)
-        if written is None:
-            raise FormatError(f"{path}: the writer produced no file at {tmp}")
-        # fsync before the rename, so that after a power loss the final name holds either the
-        # old content or the complete new one, never an empty file. Frame files skip it
-        # (durable=False): a killed process still never leaves a partial file under the final
-        # name, and the fsync would cost ~5% of render time.
-        if durable:
-            with open(written, "rb+") as f:
-                os.fsync(f.fileno())
-        os.replace(written, path)
-    except BaseException:
-        for p in candidates:
-            with contextlib.suppress(OSError):
-                p.unlink()
-        raise
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`)."""
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
-
-
 def _atomic_write_json(path: Path, obj: Any) -> None:
     try:
-        text = json.dumps(obj, indent=2, sort_keys=True, default=_json_default, allow_nan=False)
+        text = json.dumps(obj, indent=2, sort_keys=True, default=json_default, allow_nan=False)
     except (TypeError, ValueError) as e:
         raise FormatError(f"{path}: cannot be written as JSON ({_one_line(e)})") from e
     atomic_write_bytes(path, (text + "\n").encode("utf-8"))
-
-
-def _json_default(obj: Any) -> Any:
-    """Let numpy arrays/scalars and paths into JSON (configs and K often carry them)."""
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, os.PathLike):
-        return os.fspath(obj)
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
 # --------------------------------------------------------------------------------------------
@@ -259,77 +209,6 @@ def _load_depth(path: Path, height: int, width: int) -> np.ndarray:
         raise FormatError(f"{path}: expected shape {(height, width)}, got {depth.shape}")
     _check_depth_values(path, depth)
     return depth
-
-
-# --------------------------------------------------------------------------------------------
-# Rotations <-> quaternions (Hamilton convention, (qx, qy, qz, qw) order as in TUM files)
-
-
-def rotation_to_quat(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices (3, 3) or (N, 3, 3) -> unit quaternions (4,) or (N, 4), ``qx qy qz qw``.
-
-    Shepperd's method: of the four algebraically equivalent formulas take, per matrix, the one
-    whose square root has the largest argument, so no branch divides by a small number (the
-    naive ``qw = sqrt(1 + trace) / 2`` loses all precision near 180 degrees). The result is
-    normalised and has ``qw >= 0`` (q and -q are the same rotation; one sign is canonical).
-    """
-    R = np.asarray(R, dtype=np.float64)
-    if R.shape[-2:] != (3, 3):
-        raise ValueError(f"expected (..., 3, 3) rotation matrices, got shape {R.shape}")
-    single = R.ndim == 2
-    R = R.reshape(-1, 3, 3)
-    r00, r01, r02 = R[:, 0, 0], R[:, 0, 1], R[:, 0, 2]
-    r10, r11, r12 = R[:, 1, 0], R[:, 1, 1], R[:, 1, 2]
-    r20, r21, r22 = R[:, 2, 0], R[:, 2, 1], R[:, 2, 2]
-    # 4 * q_k^2 - 1 for k = w, x, y, z; the largest picks the branch.
-    choice = np.argmax(np.stack([r00 + r11 + r22, r00, r11, r22], axis=1), axis=1)
-    q = np.empty((R.shape[0], 4))
-    for branch in range(4):
-        m = choice == branch
-        if not m.any():
-            continue
-        a00, a01, a02, a10, a11, a12, a20, a21, a22 = (
-            x[m] for x in (r00, r01, r02, r10, r11, r12, r20, r21, r22)
-        )
-        if branch == 0:  # w largest
-            s = 2.0 * np.sqrt(np.maximum(1.0 + a00 + a11 + a22, 0.0))  # s = 4 qw
-            q[m] = np.stack([(a21 - a12) / s, (a02 - a20) / s, (a10 - a01) / s, s / 4], axis=1)
-        elif branch == 1:  # x largest
-            s = 2.0 * np.sqrt(np.maximum(1.0 + a00 - a11 - a22, 0.0))  # s = 4 qx
-            q[m] = np.stack([s / 4, (a01 + a10) / s, (a02 + a20) / s, (a21 - a12) / s], axis=1)
-        elif branch == 2:  # y largest
-            s = 2.0 * np.sqrt(np.maximum(1.0 - a00 + a11 - a22, 0.0))  # s = 4 qy
-            q[m] = np.stack([(a01 + a10) / s, s / 4, (a12 + a21) / s, (a02 - a20) / s], axis=1)
-        else:  # z largest
-            s = 2.0 * np.sqrt(np.maximum(1.0 - a00 - a11 + a22, 0.0))  # s = 4 qz
-            q[m] = np.stack([(a02 + a20) / s, (a12 + a21) / s, s / 4, (a10 - a01) / s], axis=1)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[q[:, 3] < 0] *= -1.0
-    return q[0] if single else q
-
-
-def quat_to_rotation(q: np.ndarray) -> np.ndarray:
-    """Quaternions (4,) or (N, 4), ``qx qy qz qw`` (normalised here) -> rotations (3, 3) or (N, 3, 3)."""
-    q = np.asarray(q, dtype=np.float64)
-    if q.shape[-1] != 4:
-        raise ValueError(f"expected (..., 4) quaternions, got shape {q.shape}")
-    single = q.ndim == 1
-    q = q.reshape(-1, 4)
-    norm = np.linalg.norm(q, axis=1, keepdims=True)
-    if not (np.isfinite(norm).all() and (norm > 0).all()):
-        raise ValueError("quaternions must be finite and non-zero")
-    x, y, z, w = (q / norm).T
-    R = np.empty((q.shape[0], 3, 3))
-    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    R[:, 0, 1] = 2 * (x * y - z * w)
-    R[:, 0, 2] = 2 * (x * z + y * w)
-    R[:, 1, 0] = 2 * (x * y + z * w)
-    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    R[:, 1, 2] = 2 * (y * z - x * w)
-    R[:, 2, 0] = 2 * (x * z - y * w)
-    R[:, 2, 1] = 2 * (y * z + x * w)
-    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return R[0] if single else R
 
 
 # --------------------------------------------------------------------------------------------
@@ -606,25 +485,27 @@ def write_sequence(
     timestamps: np.ndarray,
     poses: np.ndarray,
     meta: dict,
+    overwrite: bool = False,
 ) -> Path:
     """Write a whole sequence: frames (H, W, 3) uint8 and (H, W) float32 mm, poses (N, 4, 4).
 
-    The folder carries :data:`INCOMPLETE_MARKER` (holding ``meta``) until everything is written,
-    so a crash midway leaves a sequence that readers refuse rather than a short one.
+    Through ``endosim.writer.SequenceWriter``: the folder carries :data:`INCOMPLETE_MARKER`
+    (holding ``meta``) until everything is written, so a crash midway leaves a sequence that
+    readers refuse rather than a short one; a folder holding another sequence is replaced
+    only with ``overwrite``.
     """
+    from endosim.writer import SequenceWriter   # writer.py is built on this module
     seq = Path(seq)
     n = int(meta["frames"])
-    write_incomplete_marker(seq, meta)
-    count = 0
-    for i, (rgb, depth) in enumerate(zip(rgbs, depths, strict=True)):
-        write_rgb(seq, i, rgb)
-        write_depth(seq, i, depth)
-        count += 1
-    if count != n:
-        raise FormatError(f"{seq / META_FILE}: frames is {n} but {count} frames were given")
-    write_poses(seq, timestamps, poses)
-    write_meta(seq, meta)
-    remove_incomplete_marker(seq)
+    with SequenceWriter(seq, meta, overwrite=overwrite) as w:
+        count = 0
+        for i, (rgb, depth) in enumerate(zip(rgbs, depths, strict=True)):
+            w.write_frame(i, rgb, depth)
+            count += 1
+        if count != n:
+            raise FormatError(f"{seq / META_FILE}: frames is {n} but {count} frames were given")
+        w.write_poses(timestamps, poses)
+        w.finish(meta)
     return seq
 
 

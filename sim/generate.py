@@ -3,15 +3,14 @@
 The stomach, texture and path are drawn from one numpy Generator seeded with `seed`, in a fixed
 order; domain randomisation draws from its own stream (sim/randomize.py), and every frame's
 samplers and noise are seeded by (seed, stream, frame) (`frame_seed`, `subframe_seed`), so the
-same seed and config give the same stomach, path and images. Frames are written one by one, each
-atomically; the folder carries the format's incomplete marker (holding the config) until the
-last file is written, so an interrupted render resumes where it stopped and a reader never
-mistakes a partial sequence for a whole one.
+same seed and config give the same stomach, path and images. The folder is written through
+endosim.writer.SequenceWriter: locked against a second writer, marked incomplete (the marker
+holds the fingerprint) until the last file is written, each file atomic; so an interrupted
+render resumes where it stopped and a reader never mistakes a partial sequence for a whole one.
 """
 
 from __future__ import annotations
 
-import shutil
 from concurrent.futures import ThreadPoolExecutor
 import time
 from dataclasses import dataclass
@@ -22,6 +21,7 @@ import numpy as np
 import endosim
 from endosim import EndosimError, config, format as fmt
 from endosim.progress import progress_bar
+from endosim.writer import SequenceWriter
 from sim import camera, randomize, sensor
 from sim.anatomy import Stomach, make_stomach
 from sim.texture import make_albedo
@@ -75,49 +75,8 @@ def fingerprint(cfg: config.SceneConfig, seed: int, frames: int, drawn: dict | N
             "format_version": fmt.FORMAT_VERSION, "randomization": drawn}
 
 
-def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
-    keys = sorted(set(a) | set(b))
-    out = []
-    for k in keys:
-        va, vb = a.get(k), b.get(k)
-        if isinstance(va, dict) and isinstance(vb, dict):
-            out += _differences(va, vb, f"{prefix}{k}.")
-        elif va != vb:
-            out.append(f"{prefix}{k}")
-    return out
-
-
-def _prepare_folder(out: Path, wanted: dict, overwrite: bool) -> bool:
-    """Check what is already in `out`. Returns True if the sequence is complete already."""
-    if out.exists() and not out.is_dir():
-        raise EndosimError(f"{out}: exists and is not a folder")
-    if not out.exists() or not any(out.iterdir()):
-        return False
-    marker = out / fmt.INCOMPLETE_MARKER
-    if not (marker.exists() or fmt.is_sequence(out)):
-        raise EndosimError(f"{out}: folder is not empty and holds no endosim sequence; "
-                           "choose another --out")
-    try:
-        existing = (fmt.read_incomplete_marker(out) if marker.exists()
-                    else fingerprint_of_meta(fmt.read_meta(out)))
-    except fmt.FormatError:
-        if not overwrite:
-            raise
-        existing = None                                    # damaged: --overwrite replaces it
-    if existing == wanted:
-        return not marker.exists()
-    if not overwrite:
-        diff = ", ".join(_differences(existing, wanted)) or "unknown fields"
-        raise EndosimError(f"{out}: holds a sequence made with a different config ({diff}); "
-                           "pass --overwrite to replace it, or choose another --out")
-    for name in (fmt.RGB_DIR, fmt.DEPTH_DIR):
-        shutil.rmtree(out / name, ignore_errors=True)
-    for name in (fmt.META_FILE, fmt.POSES_FILE, fmt.MESH_FILE, fmt.INCOMPLETE_MARKER):
-        (out / name).unlink(missing_ok=True)
-    return False
-
-
 def fingerprint_of_meta(meta: dict) -> dict:
+    """The fingerprint a finished render's meta.json records (so a re-run knows it is done)."""
     src = meta.get("source", {})
     return {"config": src.get("config"), "seed": src.get("seed"), "frames": meta.get("frames"),
             "format_version": meta.get("version"), "randomization": src.get("randomization")}
@@ -253,43 +212,49 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
     from sim import render   # mitsuba is imported here, not when the package is
     start = time.perf_counter()
     if frames < 1:
-        raise EndosimError(f"--n must be at least 1, got {frames}")
+        raise EndosimError(f"frames must be at least 1, got {frames}")
     out = Path(out_dir)
     cfg_drawn, drawn = randomize.draw(cfg, seed, frames)   # cfg itself when nothing is randomised
-    cam = cfg_drawn.camera
     optics = make_optics(cfg_drawn, drawn)   # before the folder is touched: a bad lens is refused here
     wanted = fingerprint(cfg, seed, frames, drawn)
-    if _prepare_folder(out, wanted, overwrite):
-        return RenderReport(out, frames, 0, time.perf_counter() - start, 0.0, render.variant())
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        fmt.write_incomplete_marker(out, wanted)
-    except OSError as e:
-        raise EndosimError(f"{out}: cannot write there ({e.strerror})") from None
+    with SequenceWriter(out, wanted, overwrite=overwrite, resume=True,
+                        meta_fingerprint=fingerprint_of_meta) as writer:
+        if writer.complete:
+            return RenderReport(out, frames, 0, time.perf_counter() - start, 0.0, render.variant())
+        rendered, render_seconds = _render_frames(writer, cfg, cfg_drawn, drawn, optics, seed, frames,
+                                                  progress)
+    return RenderReport(out, frames, rendered, time.perf_counter() - start, render_seconds,
+                        render.variant())
 
+
+def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: config.SceneConfig,
+                   drawn: dict, optics: sensor.Optics | None, seed: int, frames: int,
+                   progress: bool) -> tuple[int, float]:
+    """Subject, mesh, poses, the frames not yet written, meta.json: (frames rendered, seconds
+    inside mi.render)."""
+    from sim import render
+    out, cam = writer.out, cfg_drawn.camera
     subject = build_subject(cfg_drawn, seed, frames)
     poses = subject.poses
-    if not (out / fmt.MESH_FILE).exists():
-        fmt.write_mesh(out, subject.stomach.vertices, subject.stomach.faces, subject.stomach.uv)
-    fmt.write_poses(out, subject.timestamps, poses)
+    if not writer.has_mesh:
+        writer.write_mesh(subject.stomach.vertices, subject.stomach.faces, subject.stomach.uv)
+    writer.write_poses(subject.timestamps, poses)
 
     renderer, depth_renderer, K = make_renderers(cfg_drawn, subject, optics)
     exposure = choose_exposure(renderer, poses, cfg_drawn, seed)
     chain = sensor.Sensor.from_drawn(drawn, exposure, optics)
-    todo = [i for i in range(frames)
-            if not (fmt.rgb_path(out, i).exists() and fmt.depth_path(out, i).exists())]
+    todo = [i for i in range(frames) if not writer.has_frame(i)]
     render_seconds = 0.0
     bar = progress_bar(len(todo), progress, f"render {out.name}", "frame")
 
     def write(chunk, images, depths):
         for i, linear, depth in zip(chunk, images, depths):   # stops at the first failure
-            fmt.write_depth(out, i, depth)
-            fmt.write_rgb(out, i, srgb_encode(chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM))))
+            writer.write_frame(i, srgb_encode(chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM))), depth)
         return len(chunk)
 
     # Frames go in chunks: the RGB images of a chunk, then their depth in one ray cast; a second
     # thread writes the chunk's files while the next chunk renders.
-    with ThreadPoolExecutor(1) as writer:
+    with ThreadPoolExecutor(1) as pool:
         pending = None
         for chunk in np.array_split(todo, max(1, -(-len(todo) // CHUNK))):
             images = []
@@ -299,23 +264,20 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
                 render_seconds += time.perf_counter() - t0
             if pending:
                 bar.update(pending.result())      # re-raises a failed write here
-            pending = writer.submit(write, chunk, images, depth_renderer.depths(poses[chunk]))
+            pending = pool.submit(write, chunk, images, depth_renderer.depths(poses[chunk]))
         if pending:
             bar.update(pending.result())
     bar.close()
 
     source = {"generator": f"endosim {endosim.__version__}", "seed": int(seed),
-              "config": wanted["config"], "versions": _versions(render),
+              "config": writer.fingerprint["config"], "versions": _versions(render),
               "motion": {"drawn": subject.motion, **motion_stats(poses)}, "randomization": drawn}
     if optics is not None:
         source["raw_camera"] = optics.to_dict()
-    meta = fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
-                         fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames, exposure),
-                         source=source)
-    fmt.write_meta(out, meta)
-    fmt.remove_incomplete_marker(out)
-    return RenderReport(out, frames, len(todo), time.perf_counter() - start, render_seconds,
-                        render.variant())
+    writer.finish(fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
+                                fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames, exposure),
+                                source=source))
+    return len(todo), render_seconds
 
 
 def _versions(render) -> dict:

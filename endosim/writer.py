@@ -1,0 +1,294 @@
+"""SequenceWriter: the one way an output folder of sequences is written.
+
+The renderer (sim/generate.py), the importers (real/), reference and predict all write through
+it, in this order:
+
+1. **lock** ``<out>/.endosim.lock`` with an exclusive ``fcntl.flock``; the file holds the
+   writer's PID. The OS drops the lock when the process dies, so a killed writer leaves no
+   stale lock, and a second writer of the same folder is refused naming the first one's PID.
+2. **prepare** ``out`` by what it holds (itself and its ``part_NN`` folders), comparing the
+   *fingerprint* (what must match for an existing folder to be this output) with the one in
+   the incomplete marker, or with a finished sequence's (``meta_fingerprint`` of its meta.json):
+
+   - missing or empty: ready;
+   - holding files but no sequence: refused, never touched (not even with ``overwrite``);
+   - finished with the same fingerprint: :attr:`SequenceWriter.complete`, nothing to do;
+   - interrupted with the same fingerprint: resumed (``resume=True``: frames already written
+     are kept) or redone from the start;
+   - anything else: refused naming the keys that differ; with ``overwrite`` replaced, deleting
+     only the names the format owns (``format.FORMAT_DIRS``, ``format.FORMAT_FILES``).
+
+   Temporary files a killed writer left (``endosim.atomic.is_temp_name``) are deleted.
+3. **mark** every sequence folder with the incomplete marker (holding the fingerprint) before
+   any frame is written: until it is removed, readers refuse the folder and a re-run resumes.
+4. **frames, poses, mesh**, each file atomically (the format's writers).
+5. **finish(meta)**: meta.json, then the marker is removed. Closing releases the lock.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import re
+import shutil
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from endosim import EndosimError
+from endosim import format as fmt
+from endosim.atomic import is_temp_name, json_default
+
+LOCK_FILE = ".endosim.lock"
+# Sub-sequences of one output (a reference import split at unregistered images): OUT/part_NN.
+PART_PATTERN = re.compile(r"part_\d+")
+
+
+class FolderLock:
+    """An exclusive OS lock on ``<folder>/LOCK_FILE`` (``fcntl.flock``), refused at once when
+    another process holds it. The lock file is deleted on release; one a killed process left
+    behind holds no lock and is simply taken over."""
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        self.path = self.folder / LOCK_FILE
+        self._fd: int | None = None
+
+    def acquire(self) -> FolderLock:
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = _recorded_pid(fd)
+                os.close(fd)
+                raise EndosimError(f"{self.folder}: another process ({holder}) is writing this folder; "
+                                   "wait for it to finish, or stop it (a re-run then resumes)") from None
+            except BaseException:
+                os.close(fd)
+                raise
+            # The holder before us deletes the file on release, maybe between our open and our
+            # flock: then we hold a file no one else finds, and a third writer could lock a new
+            # one. Only a lock on the file that is at the path counts.
+            try:
+                current = os.path.samestat(os.fstat(fd), os.stat(self.path))
+            except FileNotFoundError:
+                current = False
+            if current:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()   # while still holding it (see acquire)
+        os.close(self._fd)
+        self._fd = None
+
+    def __enter__(self) -> FolderLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def _recorded_pid(fd: int) -> str:
+    os.lseek(fd, 0, os.SEEK_SET)
+    text = os.read(fd, 32).decode("ascii", "replace").strip()
+    return f"pid {text}" if text.isdigit() else "its pid not yet recorded"
+
+
+class SequenceFolder:
+    """One sequence folder being written (marked incomplete by :meth:`SequenceWriter.begin`)."""
+
+    def __init__(self, path: Path, fingerprint: dict):
+        self.path = path
+        self.fingerprint = fingerprint
+
+    def has_frame(self, i: int, depth: bool = True) -> bool:
+        """Frame ``i``'s files are there (from a run this one resumes)."""
+        return fmt.rgb_path(self.path, i).exists() and (not depth or fmt.depth_path(self.path, i).exists())
+
+    def write_frame(self, i: int, rgb: np.ndarray, depth: np.ndarray | None = None) -> None:
+        """Frame ``i``: depth (H, W) float32 mm first (None: a sequence without depth), then rgb."""
+        if depth is not None:
+            fmt.write_depth(self.path, i, depth)
+        fmt.write_rgb(self.path, i, rgb)
+
+    def write_poses(self, timestamps: np.ndarray, poses: np.ndarray) -> None:
+        fmt.write_poses(self.path, timestamps, poses)
+
+    def write_mesh(self, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None = None) -> None:
+        fmt.write_mesh(self.path, vertices, faces, uv)
+
+    @property
+    def has_mesh(self) -> bool:
+        return (self.path / fmt.MESH_FILE).exists()
+
+    def finish(self, meta: dict) -> Path:
+        """The last step: meta.json, then the incomplete marker goes."""
+        fmt.write_meta(self.path, meta)
+        fmt.remove_incomplete_marker(self.path)
+        return self.path
+
+
+class SequenceWriter(SequenceFolder):
+    """Writes the output folder ``out``: one sequence (``parts`` 1), or a dataset of ``parts``
+    sequences ``out/part_01`` ... (:attr:`parts`). See the module docstring for the protocol.
+
+    fingerprint: JSON-able; what a re-run must match to resume (kept in the marker).
+    overwrite: replace an output made otherwise. resume: keep the frames of an interrupted run
+    of the same fingerprint (else they are redone). meta_fingerprint: the fingerprint of a
+    finished sequence from its meta.json (None: a finished output is never "the same", so a
+    re-run needs ``overwrite``).
+
+    Use as a context manager (``with SequenceWriter(...) as w``), or :meth:`begin` and
+    :meth:`close`. The writer methods of one sequence (``write_frame``, ``finish`` ...) act on
+    ``out`` itself; with several parts use those of :attr:`parts`.
+    """
+
+    def __init__(self, out: str | os.PathLike, fingerprint: Any, *, overwrite: bool = False,
+                 resume: bool = False, meta_fingerprint: Callable[[dict], Any] | None = None,
+                 parts: int = 1):
+        if parts < 1:
+            raise ValueError(f"parts must be at least 1, got {parts}")
+        out = Path(out)
+        try:   # as the marker will hold it (tuples become lists ...), so the comparison is fair
+            fingerprint = json.loads(json.dumps(fingerprint, default=json_default))
+        except (TypeError, ValueError) as e:
+            raise fmt.FormatError(f"{out / fmt.INCOMPLETE_MARKER}: cannot be written as JSON ({e})") from e
+        super().__init__(out, fingerprint)
+        self.out = self.path
+        self.overwrite = overwrite
+        self.resume = resume
+        self.meta_fingerprint = meta_fingerprint
+        self.complete = False
+        self.parts = [self] if parts == 1 else [
+            SequenceFolder(self.out / f"part_{k:0{max(2, len(str(parts)))}d}", self.fingerprint)
+            for k in range(1, parts + 1)]
+        self._lock = FolderLock(self.out)
+
+    def __enter__(self) -> SequenceWriter:
+        return self.begin()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def begin(self) -> SequenceWriter:
+        """Lock, prepare and mark the output; afterwards :attr:`complete` says if there is nothing to do."""
+        _refuse_foreign(self.out)   # before anything is created there
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            self._lock.acquire()
+        except OSError as e:
+            raise EndosimError(f"{self.out}: cannot write there ({e.strerror})") from None
+        try:
+            self.complete = self._prepare()
+            if not self.complete:
+                for part in self.parts:   # all marked before any is written: a crash leaves markers
+                    part.path.mkdir(exist_ok=True)
+                    fmt.write_incomplete_marker(part.path, self.fingerprint)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        """Release the lock (the marker stays if the output was not finished)."""
+        self._lock.release()
+
+    def _prepare(self) -> bool:
+        """Make ``out`` ready (the rules of the module docstring); True if it is complete already."""
+        _refuse_foreign(self.out)   # again, now under the lock
+        ours = our_folders(self.out)
+        for folder in [self.out] + [p for p in ours if p != self.out]:
+            _remove_temp_files(folder)
+        if not ours:
+            return False
+        interrupted = [p for p in ours if fmt.is_incomplete(p)]
+        try:
+            if interrupted:
+                existing = [fmt.read_incomplete_marker(p) for p in interrupted]
+            elif self.meta_fingerprint is not None:
+                existing = [self.meta_fingerprint(fmt.read_meta(p)) for p in ours]
+            else:
+                existing = None        # finished, and nothing says by what
+        except fmt.FormatError:
+            if not self.overwrite:
+                raise
+            existing = None            # damaged: overwrite replaces it
+        same = existing is not None and all(e == self.fingerprint for e in existing)
+        if same and not interrupted:
+            return True
+        if not (same or self.overwrite):
+            if existing is None:
+                raise EndosimError(f"{self.out}: already holds a finished sequence; pass --overwrite to "
+                                   "replace it (only the format's own files are deleted), or choose another --out")
+            other = next(e for e in existing if e != self.fingerprint)
+            diff = ", ".join(differences(other, self.fingerprint)) or "unknown fields"
+            what = "an interrupted sequence" if interrupted else "a sequence"
+            raise EndosimError(f"{self.out}: holds {what} made with a different config ({diff}); "
+                               "pass --overwrite to replace it, or choose another --out")
+        if not (same and self.resume):
+            for folder in ours:
+                remove_format_files(folder)
+                if folder != self.out and not any(folder.iterdir()):
+                    folder.rmdir()
+        return False
+
+
+def differences(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two nested dicts (``config.render.spp``)."""
+    if not (isinstance(a, dict) and isinstance(b, dict)):
+        return [] if a == b else [prefix.rstrip(".") or "fingerprint"]
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += differences(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            out.append(f"{prefix}{k}")
+    return out
+
+
+def our_folders(out: Path) -> list[Path]:
+    """``out`` and its ``part_NN`` folders that hold a sequence, finished or interrupted."""
+    if not out.is_dir():
+        return []
+    candidates = [out] + sorted(p for p in out.iterdir() if p.is_dir() and PART_PATTERN.fullmatch(p.name))
+    return [p for p in candidates if fmt.is_sequence(p) or fmt.is_incomplete(p)]
+
+
+def _refuse_foreign(out: Path) -> None:
+    """Refuse a file, or a folder with something in it but no sequence (a lock file and
+    temporary files a killed writer left are not "something")."""
+    if out.exists() and not out.is_dir():
+        raise EndosimError(f"{out}: exists and is not a folder")
+    if out.is_dir() and not our_folders(out) and any(
+            p.name != LOCK_FILE and not is_temp_name(p.name) for p in out.iterdir()):
+        raise EndosimError(f"{out}: folder is not empty and holds no endosim sequence; choose another --out")
+
+
+def remove_format_files(folder: Path) -> None:
+    """Delete the names the sequence format owns in ``folder``; anything else survives."""
+    for name in fmt.FORMAT_DIRS:
+        shutil.rmtree(folder / name, ignore_errors=True)
+    for name in fmt.FORMAT_FILES:
+        (folder / name).unlink(missing_ok=True)
+
+
+def _remove_temp_files(folder: Path) -> None:
+    """Temporary files of a killed writer (only ever called under the lock: none is live)."""
+    for d in (folder, *(folder / name for name in fmt.FORMAT_DIRS)):
+        if d.is_dir():
+            for p in d.iterdir():
+                if is_temp_name(p.name) and p.is_file():
+                    p.unlink(missing_ok=True)
