@@ -3,16 +3,13 @@
 An adapter reads a dataset's own files and WRITES A COPY in sequence format v1; the source is
 only read. Here: finding numbered frame files (a gap is an error, never skipped), reading 8-bit
 colour and 16-bit depth images with checks that name the file, the optional downscale (``--size``)
-with the pixel-centre rule (README.md: pixel (u, v) has its centre at (u, v)), the one rule for preparing an output folder
-(:func:`prepare_output`, also used by ``real/reference.py``), and writing the output folder the
-way ``write_sequence`` does (incomplete marker first, removed last), with a progress bar.
+with the pixel-centre rule (README.md: pixel (u, v) has its centre at (u, v)), and writing the
+converted frames through ``endosim.writer.SequenceWriter`` with a progress bar.
 """
 
 from __future__ import annotations
 
-import json
 import re
-import shutil
 import sys
 from pathlib import Path
 from typing import Callable
@@ -23,6 +20,7 @@ from PIL import Image
 from endosim import EndosimError, __version__
 from endosim import format as fmt
 from endosim.progress import progress_bar
+from endosim.writer import SequenceWriter
 
 
 class DatasetError(EndosimError):
@@ -179,82 +177,6 @@ def resize_frame(rgb: np.ndarray, depth: np.ndarray, size: tuple[int, int]) -> t
     return np.ascontiguousarray(rgb2), np.ascontiguousarray(depth[rows[:, None], cols[None, :]])
 
 
-# --------------------------------------------------------------------------------------------
-# The output folder
-
-
-# Output folders of an importer: OUT itself (one sequence) or OUT/part_NN (a dataset of parts,
-# real/reference.py). Only these are ever cleaned.
-PART_PATTERN = re.compile(r"part_\d+")
-
-
-def _our_folders(out: Path) -> list[Path]:
-    """``out`` and its ``part_NN`` subfolders that hold a sequence or an interrupted one."""
-    candidates = [out] + sorted(p for p in out.iterdir() if p.is_dir() and PART_PATTERN.fullmatch(p.name))
-    return [p for p in candidates if fmt.is_sequence(p) or fmt.is_incomplete(p)]
-
-
-def _remove_format_files(folder: Path) -> None:
-    """Delete the names the sequence format owns in ``folder``; anything else survives."""
-    for name in (fmt.RGB_DIR, fmt.DEPTH_DIR):
-        shutil.rmtree(folder / name, ignore_errors=True)
-    for name in (fmt.META_FILE, fmt.POSES_FILE, fmt.MESH_FILE, fmt.INCOMPLETE_MARKER):
-        (folder / name).unlink(missing_ok=True)
-
-
-def begin_output(out: Path, fingerprint: dict, overwrite: bool) -> None:
-    """prepare_output, then the folder with its incomplete marker (holding the fingerprint):
-    from here until the last file, readers refuse the folder and a re-run resumes or refuses."""
-    prepare_output(out, fingerprint, overwrite)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        fmt.write_incomplete_marker(out, fingerprint)
-    except OSError as e:
-        raise DatasetError(f"{out}: cannot write there ({e.strerror})") from None
-
-
-def prepare_output(out: Path, fingerprint: dict, overwrite: bool) -> None:
-    """Make ``out`` ready for an importer that writes one sequence there, or a dataset of
-    ``out/part_NN`` sequences. The one rule of every importer (adapters and ``reference``):
-
-    - missing or empty: ready;
-    - holding no sequence (neither ``out`` nor a ``part_NN`` folder is one, finished or
-      interrupted): refused, never touched;
-    - interrupted (an incomplete marker left by a crash) by the same command, i.e. every marker
-      holds ``fingerprint``: re-running redoes it, without ``overwrite``;
-    - finished, or interrupted by another command: replaced only with ``overwrite``.
-
-    Preparing deletes only the format's own files (rgb/, depth/, meta.json, poses.txt,
-    mesh.ply, the marker) of ``out`` and of its part folders, and part folders left empty:
-    anything else a user keeps there survives.
-    """
-    if out.exists() and not out.is_dir():
-        raise EndosimError(f"{out}: exists and is not a folder")
-    if not out.exists() or not any(out.iterdir()):
-        return
-    ours = _our_folders(out)
-    if not ours:
-        raise EndosimError(f"{out}: folder is not empty and holds no endosim sequence; choose another --out")
-    interrupted = [p for p in ours if fmt.is_incomplete(p)]
-    wanted = json.loads(json.dumps(fingerprint, default=str))   # as the marker holds it
-    same = bool(interrupted)
-    for p in interrupted:
-        try:
-            same = same and fmt.read_incomplete_marker(p) == wanted
-        except fmt.FormatError:
-            same = False
-    if not (same or overwrite):
-        if interrupted:
-            raise EndosimError(f"{out}: holds an interrupted import of another command; pass --overwrite "
-                               "to replace it, or choose another --out")
-        raise EndosimError(f"{out}: already holds a finished sequence; pass --overwrite to replace it "
-                           "(only the format's own files are deleted), or choose another --out")
-    for p in ours:
-        _remove_format_files(p)
-        if p != out and not any(p.iterdir()):
-            p.rmdir()
-
-
 def orthonormalize(R: np.ndarray) -> tuple[np.ndarray, float]:
     """Nearest rotations (N, 3, 3) by SVD, and the largest entry change it made.
 
@@ -278,28 +200,24 @@ def versions() -> dict:
 def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[int], tuple[np.ndarray, np.ndarray]],
                     K: np.ndarray, poses: np.ndarray, fps: float, light: dict, source: dict,
                     overwrite: bool, progress: bool, desc: str) -> Path:
-    """Write frames ``frame(i) -> (rgb uint8 (H, W, 3), depth float32 mm (H, W))``, poses and meta.
-
-    The folder carries the incomplete marker (holding ``fingerprint``) until the last file is
-    written, so a crash or a bad source file midway leaves a folder that readers refuse.
-    """
+    """Write frames ``frame(i) -> (rgb uint8 (H, W, 3), depth float32 mm (H, W))``, poses and meta
+    through ``endosim.writer.SequenceWriter``: a crash or a bad source file midway leaves a
+    folder that readers refuse, and re-running the same import redoes it."""
     if not (np.isfinite(fps) and fps > 0):
-        raise EndosimError(f"--fps must be a positive number, got {fps}")
-    begin_output(out, fingerprint, overwrite)
-    shape = None
-    bar = progress_bar(n, progress, desc, "frame")
-    try:
-        for i in range(n):
-            rgb, depth = frame(i)
-            if shape is None:
-                shape = depth.shape
-            fmt.write_rgb(out, i, rgb)
-            fmt.write_depth(out, i, depth)
-            bar.update(1)
-    finally:
-        bar.close()
-    fmt.write_poses(out, np.arange(n) / fps, poses)
-    meta = fmt.make_meta(frames=n, width=shape[1], height=shape[0], K=K, fps=fps, light=light, source=source)
-    fmt.write_meta(out, meta)
-    fmt.remove_incomplete_marker(out)
+        raise EndosimError(f"fps must be a positive number, got {fps}")
+    with SequenceWriter(out, fingerprint, overwrite=overwrite) as w:
+        shape = None
+        bar = progress_bar(n, progress, desc, "frame")
+        try:
+            for i in range(n):
+                rgb, depth = frame(i)
+                if shape is None:
+                    shape = depth.shape
+                w.write_frame(i, rgb, depth)
+                bar.update(1)
+        finally:
+            bar.close()
+        w.write_poses(np.arange(n) / fps, poses)
+        w.finish(fmt.make_meta(frames=n, width=shape[1], height=shape[0], K=K, fps=fps, light=light,
+                               source=source))
     return out

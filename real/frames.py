@@ -22,7 +22,8 @@ import numpy as np
 from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.progress import progress_bar
-from real.adapters import DatasetError, begin_output, read_rgb8, resize_frame, versions
+from endosim.writer import SequenceWriter
+from real.adapters import DatasetError, read_rgb8, resize_frame, versions
 from real.reference import natural_key
 
 FRAME_SUFFIXES = {".png", ".jpg", ".jpeg"}
@@ -59,7 +60,7 @@ def import_frames(src: str | Path, out: str | Path, *, K: tuple[float, float, fl
     src, out = Path(src), Path(out)
     files = list_frames(src)
     if not (np.isfinite(fps) and fps > 0):
-        raise DatasetError(f"--fps must be a positive number, got {fps}")
+        raise DatasetError(f"fps must be a positive number, got {fps}")
     first = read_rgb8(files[0])
     src_size = (first.shape[1], first.shape[0])
     K_src = check_intrinsics(K, src_size)
@@ -76,17 +77,23 @@ def import_frames(src: str | Path, out: str | Path, *, K: tuple[float, float, fl
     K_out = lenses.resize_intrinsics(K_src, src_size, out_size)
     fingerprint = {"importer": "frames", "source": str(src.resolve()), "K": [float(x) for x in K],
                    "size": list(out_size), "fps": fps}
-    begin_output(out, fingerprint, overwrite)
-    bar = progress_bar(len(files), progress, f"import {src.name}", "frame")
-    dummy = np.zeros((src_size[1], src_size[0]), np.float32)
-    try:
-        for i, p in enumerate(files):
-            rgb = read_rgb8(p)
-            rgb, _ = resize_frame(rgb, dummy, out_size)
-            fmt.write_rgb(out, i, rgb)
-            bar.update(1)
-    finally:
-        bar.close()
+    with SequenceWriter(out, fingerprint, overwrite=overwrite) as w:
+        bar = progress_bar(len(files), progress, f"import {src.name}", "frame")
+        dummy = np.zeros((src_size[1], src_size[0]), np.float32)
+        try:
+            for i, p in enumerate(files):
+                rgb = read_rgb8(p)
+                rgb, _ = resize_frame(rgb, dummy, out_size)
+                w.write_frame(i, rgb)
+                bar.update(1)
+        finally:
+            bar.close()
+        w.finish(_meta(src, files, K, K_out, src_size, out_size, fps))
+    return out
+
+
+def _meta(src: Path, files: list[Path], K: tuple, K_out: np.ndarray, src_size: tuple[int, int],
+          out_size: tuple[int, int], fps: float) -> dict:
     conversions = ["colour: decoded in RGB order (alpha dropped), written as 8-bit PNG",
                    "no depth and no poses: meta.json declares \"depth\": \"none\", \"poses\": \"none\"; "
                    "timestamps are i / fps"]
@@ -101,9 +108,6 @@ def import_frames(src: str | Path, out: str | Path, *, K: tuple[float, float, fl
                              "convention": "opencv (pixel centre of (u, v) at (u, v))",
                              "given": [float(x) for x in K], "at_size": list(src_size)},
               "fps_origin": "given" if fps != 30.0 else "assumed (default 30)", "versions": versions()}
-    meta = fmt.make_meta(frames=len(files), width=out_size[0], height=out_size[1], K=K_out, fps=fps,
+    return fmt.make_meta(frames=len(files), width=out_size[0], height=out_size[1], K=K_out, fps=fps,
                          light={"mode": "unknown", "description": "real endoscope images; light not recorded"},
                          source=source, depth=fmt.NO_GROUND_TRUTH, poses=fmt.NO_GROUND_TRUTH)
-    fmt.write_meta(out, meta)
-    fmt.remove_incomplete_marker(out)
-    return out

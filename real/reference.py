@@ -3,8 +3,8 @@
 ``import_reference`` reads a COLMAP text model (``real/colmap.py``), orders the registered images
 by name, undistorts every image to one pinhole (``endosim/lens.py``), renders the z-depth of that
 pinhole through each pixel centre from the mesh (``sim.render.Renderer.depth_only``; no
-resampling of depth), and writes the frames through ``endosim.format`` (incomplete marker first,
-so a crash leaves a folder readers refuse; re-running the same command redoes it).
+resampling of depth), and writes the frames through ``endosim.writer.SequenceWriter`` (incomplete
+marker first, so a crash leaves a folder readers refuse; re-running the same command redoes it).
 
 Images of IMAGES_DIR that COLMAP did not register break the sequence where they lie: without
 breaks OUT is one sequence, with breaks OUT is a dataset folder OUT/part_01, OUT/part_02, ...
@@ -24,14 +24,14 @@ import endosim
 from endosim import EndosimError
 from endosim import format as fmt
 from endosim import lens as lenses
+from endosim.writer import SequenceFolder, SequenceWriter
 from real import colmap
-from real.adapters import prepare_output
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 DEPTH_BATCH = 8   # poses per ray cast (one drjit kernel for several frames)
 
 
-class ReferenceError(EndosimError):
+class ReferenceInputError(EndosimError):
     """Input to the reference importer that cannot be used; the message names the file."""
 
 
@@ -52,7 +52,7 @@ def natural_key(name: str) -> tuple:
 def list_images(images_dir: Path) -> list[str]:
     """Image files under images_dir (recursively), as COLMAP names them: relative, '/'-separated."""
     if not images_dir.is_dir():
-        raise ReferenceError(f"{images_dir}: not a folder (--images must be COLMAP's image folder)")
+        raise ReferenceInputError(f"{images_dir}: not a folder (--images must be COLMAP's image folder)")
     return sorted((p.relative_to(images_dir).as_posix() for p in images_dir.rglob("*")
                    if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") and p.is_file()),
                   key=natural_key)
@@ -74,16 +74,16 @@ def load_mesh(path: Path, scale: float) -> tuple[np.ndarray, np.ndarray]:
     """(V, 3) vertices times scale (mm) and (F, 3) triangles of a PLY/OBJ mesh."""
     import trimesh
     if not path.is_file():
-        raise ReferenceError(f"{path}: mesh file not found")
+        raise ReferenceInputError(f"{path}: mesh file not found")
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
         vertices, faces = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
     except Exception as e:   # noqa: BLE001  trimesh raises many kinds on bad files
-        raise ReferenceError(f"{path}: mesh does not load ({type(e).__name__}: {' '.join(str(e).split())})") from e
+        raise ReferenceInputError(f"{path}: mesh does not load ({type(e).__name__}: {' '.join(str(e).split())})") from e
     if faces.ndim != 2 or faces.shape[1:] != (3,) or len(faces) == 0:
-        raise ReferenceError(f"{path}: mesh has no triangles (a point cloud cannot give depth)")
+        raise ReferenceInputError(f"{path}: mesh has no triangles (a point cloud cannot give depth)")
     if not np.isfinite(vertices).all():
-        raise ReferenceError(f"{path}: mesh has non-finite vertex coordinates")
+        raise ReferenceInputError(f"{path}: mesh has non-finite vertex coordinates")
     return vertices * scale, faces
 
 
@@ -93,9 +93,9 @@ def read_rgb(path: Path, size: tuple[int, int]) -> np.ndarray:
     # COLMAP reads the pixels as stored, so the EXIF orientation is ignored here too.
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if bgr is None:
-        raise ReferenceError(f"{path}: not a readable image")
+        raise ReferenceInputError(f"{path}: not a readable image")
     if (bgr.shape[1], bgr.shape[0]) != tuple(size):
-        raise ReferenceError(f"{path}: image is {bgr.shape[1]}x{bgr.shape[0]}, "
+        raise ReferenceInputError(f"{path}: image is {bgr.shape[1]}x{bgr.shape[0]}, "
                              f"but its COLMAP camera is {size[0]}x{size[1]}")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
@@ -119,7 +119,7 @@ def _one_camera(model: colmap.Model, names: set[str], sparse_dir: Path) -> colma
     used = {model.cameras[im.camera_id] for im in model.images if im.name in names}
     distinct = {(c.model, c.width, c.height, c.params) for c in used}
     if len(distinct) != 1:
-        raise ReferenceError(f"{colmap.model_files(sparse_dir)[0]}: the images use {len(distinct)} different "
+        raise ReferenceInputError(f"{colmap.model_files(sparse_dir)[0]}: the images use {len(distinct)} different "
                              "cameras; a sequence has one K (reconstruct with one shared camera)")
     return min(used, key=lambda c: c.camera_id)
 
@@ -135,14 +135,14 @@ class _Registered:
 
 def _registered(model: colmap.Model, sparse_dir: Path, images_dir: Path) -> _Registered:
     if not model.images:
-        raise ReferenceError(f"{colmap.model_files(sparse_dir)[1]}: no registered images")
+        raise ReferenceInputError(f"{colmap.model_files(sparse_dir)[1]}: no registered images")
     all_names = list_images(images_dir)
     present = set(all_names)
     for im in model.images:
         if im.name not in present:
             where = (f"{sparse_dir / colmap.IMAGES_FILE}:{im.line}" if im.line
                      else f"{colmap.model_files(sparse_dir)[1]} (image {im.image_id})")
-            raise ReferenceError(f"{where}: image {im.name!r} is not in {images_dir}")
+            raise ReferenceInputError(f"{where}: image {im.name!r} is not in {images_dir}")
     by_name = {im.name: im for im in model.images}
     return _Registered(all_names, by_name, [n for n in all_names if n not in by_name],
                        split_at_gaps(all_names, set(by_name)))
@@ -168,7 +168,7 @@ def _pixels(camera: colmap.Camera, balance: float | None) -> _Pixels:
     try:
         K_out, rule = output_pinhole(camera, balance)
     except lenses.LensError as e:
-        raise ReferenceError(f"camera {camera.camera_id} ({camera.model}): {e}") from None
+        raise ReferenceInputError(f"camera {camera.camera_id} ({camera.model}): {e}") from None
     if lens.is_pinhole and np.array_equal(K_out, K_raw):
         return _Pixels(K_out, rule, None, np.ones((size[1], size[0]), bool))
     maps = lenses.undistort_maps(K_raw, lens, K_out, size)
@@ -176,36 +176,28 @@ def _pixels(camera: colmap.Camera, balance: float | None) -> _Pixels:
     return _Pixels(K_out, rule, maps, lenses.sampled_inside(*maps, size))
 
 
-def _part_folders(out: Path, n: int) -> list[Path]:
-    if n == 1:
-        return [out]
-    digits = max(2, len(str(n)))
-    return [out / f"part_{k:0{digits}d}" for k in range(1, n + 1)]
-
-
-def _write_part(folder: Path, names: list[str], meta: dict, poses: np.ndarray, timestamps: np.ndarray,
+def _write_part(part: SequenceFolder, names: list[str], meta: dict, poses: np.ndarray, timestamps: np.ndarray,
                 renderer, pixels: _Pixels, images_dir: Path, size: tuple[int, int],
                 vertices: np.ndarray, faces: np.ndarray) -> None:
-    """Frames, poses, mesh and meta of one part; its incomplete marker is removed last."""
+    """Frames, poses, mesh and meta of one part (its incomplete marker goes last)."""
     for start in range(0, len(names), DEPTH_BATCH):
         chunk = names[start:start + DEPTH_BATCH]
         depths = renderer.depths(poses[start:start + len(chunk)])
         for i, name, depth in zip(range(start, start + len(chunk)), chunk, depths):
-            fmt.write_rgb(folder, i, pixels.rgb(read_rgb(images_dir / name, size)))
-            fmt.write_depth(folder, i, np.where(pixels.seen, depth, 0).astype(np.float32))
-    fmt.write_poses(folder, timestamps, poses)
-    fmt.write_mesh(folder, vertices, faces)
-    fmt.write_meta(folder, meta)
-    fmt.remove_incomplete_marker(folder)
+            part.write_frame(i, pixels.rgb(read_rgb(images_dir / name, size)),
+                             np.where(pixels.seen, depth, 0).astype(np.float32))
+    part.write_poses(timestamps, poses)
+    part.write_mesh(vertices, faces)
+    part.finish(meta)
 
 
 def _check_options(scale: float, fps: float, balance: float | None) -> None:
     if not (np.isfinite(scale) and scale > 0):
-        raise ReferenceError(f"--scale must be a positive number of mm per unit, got {scale}")
+        raise ReferenceInputError(f"--scale must be a positive number of mm per unit, got {scale}")
     if not (np.isfinite(fps) and fps > 0):
-        raise ReferenceError(f"--fps must be positive, got {fps}")
+        raise ReferenceInputError(f"--fps must be positive, got {fps}")
     if balance is not None and not 0.0 <= balance <= 1.0:
-        raise ReferenceError(f"--balance must be in [0, 1], got {balance}")
+        raise ReferenceInputError(f"--balance must be in [0, 1], got {balance}")
 
 
 def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: str | Path,
@@ -220,7 +212,7 @@ def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: 
     winding is arbitrary). Pixels of the undistorted image that see no raw pixel (outside the
     raw image, or beyond the radius where the lens folds back) are black and have depth 0.
 
-    OUT is prepared by ``real.adapters.prepare_output``: a finished OUT is replaced only with
+    OUT is prepared by ``endosim.writer.SequenceWriter``: a finished OUT is replaced only with
     ``overwrite`` (deleting only the format's own files), an interrupted run of the same
     command is redone without it.
     """
@@ -238,10 +230,6 @@ def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: 
     fingerprint = {"importer": "reference", "colmap": str(sparse_dir.resolve()),
                    "mesh": str(mesh_path.resolve()), "images": str(images_dir.resolve()),
                    "scale": float(scale), "fps": float(fps), "balance": balance}
-    prepare_output(out, fingerprint, overwrite)
-    folders = _part_folders(out, len(reg.parts))
-    for folder in folders:   # every part is marked before any is written: a crash leaves a marker
-        fmt.write_incomplete_marker(folder, fingerprint)
     common = {"generator": f"endosim {endosim.__version__} reference",
               "colmap": {"sparse_dir": str(sparse_dir.resolve()), "camera_id": camera.camera_id,
                          "model_files": colmap.model_files(sparse_dir)[0].suffix[1:],
@@ -254,12 +242,14 @@ def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: 
                        "no surface or no raw pixel"}
     light = {"mode": "unknown", "description": "real endoscope light; not modelled"}
     position = {n: k for k, n in enumerate(reg.all_names)}
-    for k, (names, folder) in enumerate(zip(reg.parts, folders), start=1):
-        source = {**common, "part": k, "parts": len(reg.parts), "images": names}
-        poses = np.stack([reg.by_name[n].camera_to_world() for n in names])
-        poses[:, :3, 3] *= scale
-        timestamps = np.array([position[n] / fps for n in names])
-        meta = fmt.make_meta(frames=len(names), width=size[0], height=size[1], K=pixels.K_out, fps=fps,
-                             light=light, source=source)
-        _write_part(folder, names, meta, poses, timestamps, renderer, pixels, images_dir, size, vertices, faces)
-    return ReferenceReport(out, folders, sum(map(len, reg.parts)), reg.unregistered, pixels.K_out)
+    with SequenceWriter(out, fingerprint, overwrite=overwrite, parts=len(reg.parts)) as writer:
+        for k, (names, part) in enumerate(zip(reg.parts, writer.parts), start=1):
+            source = {**common, "part": k, "parts": len(reg.parts), "images": names}
+            poses = np.stack([reg.by_name[n].camera_to_world() for n in names])
+            poses[:, :3, 3] *= scale
+            timestamps = np.array([position[n] / fps for n in names])
+            meta = fmt.make_meta(frames=len(names), width=size[0], height=size[1], K=pixels.K_out, fps=fps,
+                                 light=light, source=source)
+            _write_part(part, names, meta, poses, timestamps, renderer, pixels, images_dir, size, vertices, faces)
+    return ReferenceReport(out, [p.path for p in writer.parts], sum(map(len, reg.parts)), reg.unregistered,
+                           pixels.K_out)

@@ -368,7 +368,7 @@ def test_a_crash_in_the_second_part_is_redone_by_the_same_command(flat_sequence,
         import_reference(*args)
     assert fmt.is_sequence(out / "part_01") and fmt.is_incomplete(out / "part_02")
     monkeypatch.setattr(fmt, "write_depth", real_write)
-    with pytest.raises(EndosimError, match="interrupted import of another command"):
+    with pytest.raises(EndosimError, match=r"interrupted sequence made with a different config \(fps\)"):
         import_reference(*args, fps=10)
     import_reference(*args)
     assert fmt.validate(out)["frames"] == 4

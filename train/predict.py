@@ -49,6 +49,7 @@ from endosim import EndosimError
 from endosim import format as fmt
 from endosim.lens import resize_intrinsics
 from endosim.progress import progress_bar
+from endosim.writer import SequenceWriter
 from train.data import select_channels
 from train.geometry import pose_vec_to_mat
 from train.inference import load_checkpoint
@@ -256,7 +257,6 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
             device: str = "cpu", batch: int = 8, every: int = 1, fps: float | None = None,
             overwrite: bool = False, progress: bool = True) -> PredictReport:
     """Predict depth and poses for the frames of ``src`` into the sequence folder ``out``."""
-    from real.adapters import begin_output
     t0 = time.perf_counter()
     if batch < 1:
         raise EndosimError(f"--batch must be at least 1, got {batch}")
@@ -292,120 +292,118 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
     out = Path(out)
     fingerprint = {"predict": str(Path(ckpt).resolve()), "input": str(source.path.resolve()),
                    "size": list(size), "every": every}
-    begin_output(out, fingerprint, overwrite)
+    with SequenceWriter(out, fingerprint, overwrite=overwrite) as writer:
 
-    kept: list[int] = []
-    steps: list[np.ndarray] = []             # T_i_{i+s} of consecutive nodes, mm
-    depth_batch: list[tuple[torch.Tensor, np.ndarray]] = []
-    pose_batch: list[tuple[torch.Tensor, torch.Tensor]] = []
-    window: collections.deque = collections.deque(maxlen=2 * s)   # (index, network input)
+        kept: list[int] = []
+        steps: list[np.ndarray] = []             # T_i_{i+s} of consecutive nodes, mm
+        depth_batch: list[tuple[torch.Tensor, np.ndarray]] = []
+        pose_batch: list[tuple[torch.Tensor, torch.Tensor]] = []
+        window: collections.deque = collections.deque(maxlen=2 * s)   # (index, network input)
 
-    def net_input(x: torch.Tensor) -> torch.Tensor:
-        return normalise_input(select_channels(x, cfg.channels)[None], cfg.channels).to(device)
+        def net_input(x: torch.Tensor) -> torch.Tensor:
+            return normalise_input(select_channels(x, cfg.channels)[None], cfg.channels).to(device)
 
-    @torch.no_grad()
-    def motion(pairs) -> list[np.ndarray]:
-        a = torch.cat([p[0] for p in pairs])
-        b = torch.cat([p[1] for p in pairs])
-        T = pose_vec_to_mat(*model.pose(a, b), invert=True).double().cpu().numpy()   # T_a_b
-        T[:, :3, 3] *= depth_scale
-        return list(T)
+        @torch.no_grad()
+        def motion(pairs) -> list[np.ndarray]:
+            a = torch.cat([p[0] for p in pairs])
+            b = torch.cat([p[1] for p in pairs])
+            T = pose_vec_to_mat(*model.pose(a, b), invert=True).double().cpu().numpy()   # T_a_b
+            T[:, :3, 3] *= depth_scale
+            return list(T)
 
-    @torch.no_grad()
-    def flush_depth() -> None:
-        x = torch.cat([d[0] for d in depth_batch])
-        disp = model.depth(x)[0]
-        depth = disp_to_depth(disp, cfg.min_depth, cfg.max_depth)[1][:, 0].cpu().numpy() * depth_scale
-        for (_, rgb8), d in zip(depth_batch, depth):
-            k = len(kept_written)
-            fmt.write_rgb(out, k, rgb8)
-            fmt.write_depth(out, k, d.astype(np.float32))
-            kept_written.append(k)
-        depth_batch.clear()
+        @torch.no_grad()
+        def flush_depth() -> None:
+            x = torch.cat([d[0] for d in depth_batch])
+            disp = model.depth(x)[0]
+            depth = disp_to_depth(disp, cfg.min_depth, cfg.max_depth)[1][:, 0].cpu().numpy() * depth_scale
+            for (_, rgb8), d in zip(depth_batch, depth):
+                k = len(kept_written)
+                writer.write_frame(k, rgb8, d.astype(np.float32))
+                kept_written.append(k)
+            depth_batch.clear()
 
-    def flush_pose() -> None:
-        steps.extend(motion(pose_batch))
-        pose_batch.clear()
+        def flush_pose() -> None:
+            steps.extend(motion(pose_batch))
+            pose_batch.clear()
 
-    kept_written: list[int] = []
-    bar = progress_bar(source.count or 0, progress, f"predict {source.path.name}", "frame")
-    n_read = 0
-    try:
-        for j, rgb in enumerate(source.frames()):
-            if rgb.shape[:2] != (source.size[1], source.size[0]):
-                raise EndosimError(f"{source.path}: frame {j} is {rgb.shape[1]}x{rgb.shape[0]}, "
-                                   f"frame 0 is {source.size[0]}x{source.size[1]}")
-            img = _prepare(rgb, crop, size)
-            x = net_input(img)
-            window.append((j, x))
-            if j % every == 0:
-                kept.append(j)
-                rgb8 = (img.permute(1, 2, 0).numpy() * 255.0).round().clip(0, 255).astype(np.uint8)
-                depth_batch.append((x, rgb8))
-                if len(depth_batch) == batch:
-                    flush_depth()
-            if j % s == 0 and j > 0:
-                previous = next(v for i, v in window if i == j - s)
-                pose_batch.append((previous, x))
-                if len(pose_batch) == batch:
-                    flush_pose()
-            n_read = j + 1
-            bar.update(1)
-        if depth_batch:
-            flush_depth()
-        if pose_batch:
-            flush_pose()
-        if n_read < s + 1:
-            raise EndosimError(f"{source.path}: {n_read} frames decoded; the pose network (training "
-                               f"stride {s}) needs at least {s + 1}")
-        # poses: chained nodes, interpolated between, network over (j - s, j) after the last node
-        nodes = {0: np.eye(4)}
-        for m, T in enumerate(steps):
-            nodes[(m + 1) * s] = nodes[m * s] @ T
-        last = max(nodes)
-        inside = interpolate_poses(nodes, [j for j in kept if j <= last])
-        tail = [j for j in kept if j > last]
-        if tail:
-            frames_at = dict(window)
-            anchors = interpolate_poses(nodes, [j - s for j in tail])
-            for j, T in zip(tail, motion([(frames_at[j - s], frames_at[j]) for j in tail])):
-                inside[j] = anchors[j - s] @ T
-        poses = np.stack([inside[j] for j in kept])
-        # orthonormalise (float64 products of float32 network rotations drift by ~1e-7)
-        U, _, Vt = np.linalg.svd(poses[:, :3, :3])
-        poses[:, :3, :3] = U @ Vt
-    finally:
-        bar.close()
-    times = (source.timestamps[kept] if source.timestamps is not None
-             else np.asarray(kept, dtype=np.float64) / source.fps)
-    fmt.write_poses(out, times, poses)
-    unit = _depth_unit(cfg.method)
-    pose_method = (f"pose network at its training stride {s}, chained over frames 0, {s}, {2 * s}, ... "
-                   "from the identity at frame 0" +
-                   ("" if s == 1 else "; frames between two chained frames: rotation slerp and camera "
-                    f"centre linear between them; frames after the last chained frame: the network's "
-                    f"motion over (j - {s}, j) applied to the interpolated pose of j - {s}"))
-    predicted_by = {
-        "checkpoint": str(Path(ckpt).resolve()), "method": cfg.method, "config": config_to_dict(cfg),
-        "depth_scale_mm": depth_scale, "input": str(source.path.resolve()), "input_kind": source.kind,
-        "source_frames": kept, "every": every, "source_size": list(source.size),
-        "crop": list(crop), "size": list(size), "device": device,
-        "rgb": "the input frames as the network saw them: centre crop (x0, y0, w, h) = crop, then "
-               "area-resized (antialiased bilinear) to size, 8-bit",
-        "depth": ("network depth x depth_scale_mm, mm" if unit == fmt.DEPTH_UNIT_MM else
-                  "network depth x depth_scale_mm: self-supervised, so mm only up to one unknown factor "
-                  "(depth_unit relative); translations share that factor"),
-        "poses": pose_method,
-    }
-    if source.sequence is not None and source.sequence.has_poses:
-        predicted_by["reference"] = str(source.path.resolve())
-    light = (source.sequence.meta.get("light") if source.sequence is not None else None) or {
-        "mode": "unknown", "description": "predicted from frames; light not recorded"}
-    meta = fmt.make_meta(frames=len(kept), width=size[0], height=size[1], K=K_out,
-                         fps=source.fps / every, light=light,
-                         source={"predicted_by": predicted_by}, depth_unit=unit)
-    fmt.write_meta(out, meta)
-    fmt.remove_incomplete_marker(out)
+        kept_written: list[int] = []
+        bar = progress_bar(source.count or 0, progress, f"predict {source.path.name}", "frame")
+        n_read = 0
+        try:
+            for j, rgb in enumerate(source.frames()):
+                if rgb.shape[:2] != (source.size[1], source.size[0]):
+                    raise EndosimError(f"{source.path}: frame {j} is {rgb.shape[1]}x{rgb.shape[0]}, "
+                                       f"frame 0 is {source.size[0]}x{source.size[1]}")
+                img = _prepare(rgb, crop, size)
+                x = net_input(img)
+                window.append((j, x))
+                if j % every == 0:
+                    kept.append(j)
+                    rgb8 = (img.permute(1, 2, 0).numpy() * 255.0).round().clip(0, 255).astype(np.uint8)
+                    depth_batch.append((x, rgb8))
+                    if len(depth_batch) == batch:
+                        flush_depth()
+                if j % s == 0 and j > 0:
+                    previous = next(v for i, v in window if i == j - s)
+                    pose_batch.append((previous, x))
+                    if len(pose_batch) == batch:
+                        flush_pose()
+                n_read = j + 1
+                bar.update(1)
+            if depth_batch:
+                flush_depth()
+            if pose_batch:
+                flush_pose()
+            if n_read < s + 1:
+                raise EndosimError(f"{source.path}: {n_read} frames decoded; the pose network (training "
+                                   f"stride {s}) needs at least {s + 1}")
+            # poses: chained nodes, interpolated between, network over (j - s, j) after the last node
+            nodes = {0: np.eye(4)}
+            for m, T in enumerate(steps):
+                nodes[(m + 1) * s] = nodes[m * s] @ T
+            last = max(nodes)
+            inside = interpolate_poses(nodes, [j for j in kept if j <= last])
+            tail = [j for j in kept if j > last]
+            if tail:
+                frames_at = dict(window)
+                anchors = interpolate_poses(nodes, [j - s for j in tail])
+                for j, T in zip(tail, motion([(frames_at[j - s], frames_at[j]) for j in tail])):
+                    inside[j] = anchors[j - s] @ T
+            poses = np.stack([inside[j] for j in kept])
+            # orthonormalise (float64 products of float32 network rotations drift by ~1e-7)
+            U, _, Vt = np.linalg.svd(poses[:, :3, :3])
+            poses[:, :3, :3] = U @ Vt
+        finally:
+            bar.close()
+        times = (source.timestamps[kept] if source.timestamps is not None
+                 else np.asarray(kept, dtype=np.float64) / source.fps)
+        writer.write_poses(times, poses)
+        unit = _depth_unit(cfg.method)
+        pose_method = (f"pose network at its training stride {s}, chained over frames 0, {s}, {2 * s}, ... "
+                       "from the identity at frame 0" +
+                       ("" if s == 1 else "; frames between two chained frames: rotation slerp and camera "
+                        f"centre linear between them; frames after the last chained frame: the network's "
+                        f"motion over (j - {s}, j) applied to the interpolated pose of j - {s}"))
+        predicted_by = {
+            "checkpoint": str(Path(ckpt).resolve()), "method": cfg.method, "config": config_to_dict(cfg),
+            "depth_scale_mm": depth_scale, "input": str(source.path.resolve()), "input_kind": source.kind,
+            "source_frames": kept, "every": every, "source_size": list(source.size),
+            "crop": list(crop), "size": list(size), "device": device,
+            "rgb": "the input frames as the network saw them: centre crop (x0, y0, w, h) = crop, then "
+                   "area-resized (antialiased bilinear) to size, 8-bit",
+            "depth": ("network depth x depth_scale_mm, mm" if unit == fmt.DEPTH_UNIT_MM else
+                      "network depth x depth_scale_mm: self-supervised, so mm only up to one unknown factor "
+                      "(depth_unit relative); translations share that factor"),
+            "poses": pose_method,
+        }
+        if source.sequence is not None and source.sequence.has_poses:
+            predicted_by["reference"] = str(source.path.resolve())
+        light = (source.sequence.meta.get("light") if source.sequence is not None else None) or {
+            "mode": "unknown", "description": "predicted from frames; light not recorded"}
+        meta = fmt.make_meta(frames=len(kept), width=size[0], height=size[1], K=K_out,
+                             fps=source.fps / every, light=light,
+                             source={"predicted_by": predicted_by}, depth_unit=unit)
+        writer.finish(meta)
     from endosim.preview import contact_sheet
     sheet = contact_sheet(out, out / PREVIEW_FILE)
     return PredictReport(out, len(kept), n_read, time.perf_counter() - t0, unit, sheet)
