@@ -9,7 +9,11 @@ import sys
 import time
 from pathlib import Path
 
-from endosim import EndosimError
+from dataclasses import dataclass
+from typing import Callable
+
+from endosim import EndosimError, ParameterError
+from train.methods import METHODS   # torch-free: the names only
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -132,21 +136,6 @@ def cmd_preview(args) -> None:
     print(f"wrote {path}")
 
 
-def cmd_reference(args) -> None:
-    from real.reference import import_reference
-    report = import_reference(args.colmap, args.mesh, args.images, args.out, scale=args.scale,
-                              fps=args.fps, balance=args.balance, overwrite=args.overwrite)
-    if report.unregistered:
-        shown = ", ".join(report.unregistered[:10]) + (" ..." if len(report.unregistered) > 10 else "")
-        print(f"endosim: {len(report.unregistered)} images in {args.images} not registered by COLMAP: "
-              f"{shown} (recorded in meta.json)", file=sys.stderr)
-    K = report.K
-    where = (f"{report.out}" if len(report.parts) == 1 else
-             f"{report.out} as {len(report.parts)} parts (split at unregistered images)")
-    print(f"wrote {report.frames} frames to {where}; pinhole fx={K[0, 0]:.3f} fy={K[1, 1]:.3f} "
-          f"cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}")
-
-
 def cmd_export_colmap(args) -> None:
     from real.colmap import export_sequence
     out = export_sequence(args.path, args.out)
@@ -163,24 +152,131 @@ def _intrinsics(text: str) -> tuple[float, float, float, float]:
     return values
 
 
-def cmd_import(args) -> None:
+def _converted(args, out: Path) -> str:
     from endosim import format as fmt
-    if args.dataset == "frames":
-        from real.frames import import_frames
-        out = import_frames(args.src, args.out, K=args.K, size=args.size, fps=args.fps,
-                            overwrite=args.overwrite, progress=not args.quiet)
-    elif args.dataset == "c3vd":
-        from real.c3vd import import_c3vd
-        out = import_c3vd(args.src, args.out, intrinsics=args.intrinsics, size=args.size, fps=args.fps,
-                          overwrite=args.overwrite, progress=not args.quiet)
-    else:
-        from real.simcol3d import import_simcol3d
-        out = import_simcol3d(args.src, args.out, scene=args.scene, size=args.size, fps=args.fps,
-                              cam_pixels=args.cam_pixels, overwrite=args.overwrite, progress=not args.quiet)
     s = fmt.validate(out, deep=False)
     K = s["K"]
-    print(f"wrote {s['frames']} frames {s['width']}x{s['height']} to {out} (a converted copy of {args.src}); "
-          f"fx={K[0][0]:.3f} fy={K[1][1]:.3f} cx={K[0][2]:.2f} cy={K[1][2]:.2f}")
+    return (f"wrote {s['frames']} frames {s['width']}x{s['height']} to {out} (a converted copy of {args.src}); "
+            f"fx={K[0][0]:.3f} fy={K[1][1]:.3f} cx={K[0][2]:.2f} cy={K[1][2]:.2f}")
+
+
+def _import_c3vd(args) -> str:
+    from real.c3vd import import_c3vd
+    return _converted(args, import_c3vd(args.src, args.out, intrinsics=args.intrinsics, size=args.size,
+                                        fps=args.fps, overwrite=args.overwrite, progress=not args.quiet))
+
+
+def _import_simcol3d(args) -> str:
+    from real.simcol3d import import_simcol3d
+    return _converted(args, import_simcol3d(args.src, args.out, scene=args.scene, size=args.size, fps=args.fps,
+                                            cam_pixels=args.cam_pixels, overwrite=args.overwrite,
+                                            progress=not args.quiet))
+
+
+def _import_frames(args) -> str:
+    from real.frames import import_frames
+    return _converted(args, import_frames(args.src, args.out, K=args.K, size=args.size, fps=args.fps,
+                                          overwrite=args.overwrite, progress=not args.quiet))
+
+
+def _import_colmap(args) -> str:
+    from real.reference import import_reference
+    report = import_reference(args.colmap, args.mesh, args.images, args.out, scale=args.scale,
+                              fps=args.fps, balance=args.balance, overwrite=args.overwrite)
+    if report.unregistered:
+        shown = ", ".join(report.unregistered[:10]) + (" ..." if len(report.unregistered) > 10 else "")
+        print(f"endosim: {len(report.unregistered)} images in {args.images} not registered by COLMAP: "
+              f"{shown} (recorded in meta.json)", file=sys.stderr)
+    K = report.K
+    where = (f"{report.out}" if len(report.parts) == 1 else
+             f"{report.out} as {len(report.parts)} parts (split at unregistered images)")
+    return (f"wrote {report.frames} frames to {where}; pinhole fx={K[0, 0]:.3f} fy={K[1, 1]:.3f} "
+            f"cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}")
+
+
+def _converted_args(q: argparse.ArgumentParser) -> None:
+    """What every dataset-folder importer takes."""
+    q.add_argument("src", metavar="SRC", help="the dataset folder (only read)")
+    q.add_argument("--out", required=True, help="output sequence folder")
+    q.add_argument("--size", type=_size, metavar="WxH", help="downscale (K follows, depth nearest)")
+    q.add_argument("--fps", type=float, default=30.0, help="frame rate for timestamps (default 30: "
+                   "the dataset's files carry none)")
+    q.add_argument("--overwrite", action="store_true", help="replace an existing sequence in --out")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _c3vd_args(q: argparse.ArgumentParser) -> None:
+    q.add_argument("--intrinsics", type=_intrinsics, metavar="FX,FY,CX,CY", help=(
+        "pinhole K of the source frames in OpenCV pixels (centre of pixel (u, v) at (u, v)): frames are "
+        "copied without undistortion"))
+    _converted_args(q)
+
+
+def _simcol3d_args(q: argparse.ArgumentParser) -> None:
+    q.add_argument("--scene", help="e.g. S1, when SRC is an anatomy folder holding several Frames_* folders")
+    q.add_argument("--cam-pixels", choices=["corner", "centre"], default="corner", help=(
+        "origin of cam.txt's cx, cy: 'corner' (default: the top-left image corner, as cx = W/2 of Unity's "
+        "centred camera says; shifted by -0.5 to OpenCV) or 'centre' (already OpenCV pixels)"))
+    _converted_args(q)
+
+
+def _frames_args(q: argparse.ArgumentParser) -> None:
+    q.add_argument("--K", required=True, type=_intrinsics, metavar="FX,FY,CX,CY", help=(
+        "pinhole K of the images in OpenCV pixels (centre of pixel (u, v) at (u, v)); frames are copied "
+        "without undistortion"))
+    _converted_args(q)
+
+
+def _colmap_args(q: argparse.ArgumentParser) -> None:
+    q.add_argument("--colmap", required=True, metavar="SPARSE_DIR", help="COLMAP model folder: text (cameras.txt, images.txt) or binary (cameras.bin, images.bin)")
+    q.add_argument("--mesh", required=True, metavar="MESH", help="surface mesh (.ply or .obj), reconstruction units")
+    q.add_argument("--images", required=True, metavar="IMAGES_DIR", help="COLMAP's image folder")
+    q.add_argument("--out", required=True, help="output sequence (or dataset of parts)")
+    q.add_argument("--scale", type=float, default=1.0, help="mm per reconstruction unit (default 1)")
+    q.add_argument("--fps", type=float, default=30.0, help="frame rate for timestamps (default 30)")
+    q.add_argument("--balance", type=float, metavar="B", help=(
+        "output pinhole: centred, focal length from 0 (no empty border) to 1 (every raw pixel kept); "
+        "default: the camera's own K, or 0 for OPENCV_FISHEYE"))
+    q.add_argument("--overwrite", action="store_true", help="replace an existing output")
+
+
+@dataclass(frozen=True)
+class Importer:
+    """One `endosim import` adapter: its help, its flags, and the call (which imports the adapter's
+    module, so parsing stays light) returning the line to print."""
+    help: str
+    description: str
+    arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], str]
+
+
+# `endosim import NAME`. A new adapter: its module under real/ and one entry here.
+IMPORTERS = {
+    "c3vd": Importer(
+        "one registered C3VD video folder (NNNN_color.png, NNNN_depth.tiff, pose.txt)",
+        "Default: undistort C3VD's omnidirectional camera to a pinhole (f = a0). "
+        "--intrinsics copies the frames unresampled with the K you give.", _c3vd_args, _import_c3vd),
+    "simcol3d": Importer(
+        "one SimCol3D trajectory (a Frames_<scene> folder, or its anatomy folder)",
+        "Convert one SimCol3D trajectory into sequence format v1 (a converted copy; the source is only read).",
+        _simcol3d_args, _import_simcol3d),
+    "frames": Importer(
+        "a folder of real images (png/jpg, in name order) without depth or poses",
+        "Copy the images of SRC (natural name order) into a sequence that declares no depth and no "
+        "poses (meta.json \"depth\": \"none\", \"poses\": \"none\"): for self-supervised training, "
+        "info and preview.", _frames_args, _import_frames),
+    "colmap": Importer(
+        "reference sequences from a COLMAP model and a mesh",
+        "Undistort the images COLMAP registered to a pinhole, render their z-depth from the mesh, "
+        "and write sequence format v1 (poses camera-to-world, mm). Unregistered images are "
+        "reported and split the output into OUT/part_01, OUT/part_02, ...", _colmap_args, _import_colmap),
+}
+# Old verbs kept working: `endosim reference ...` is `endosim import colmap ...`.
+ALIASES = {"reference": "colmap"}
+
+
+def cmd_import(args) -> None:
+    print(IMPORTERS[args.dataset].run(args))
 
 
 def _weights(pairs: list[str] | None):
@@ -270,6 +366,18 @@ def cmd_fuse(args) -> None:
     print(line)
 
 
+# A library parameter whose flag has another name (the library says "frames", render's flag is --n).
+FLAG_OF = {"frames": "n", "voxel": "voxel_mm", "trunc": "trunc_mm"}
+
+
+def _flag(args: argparse.Namespace, parameter: str) -> str:
+    """The flag of this command that set ``parameter`` (the parameter's name if none did)."""
+    for dest in (parameter, FLAG_OF.get(parameter)):
+        if dest and dest in vars(args):
+            return "--" + dest.replace("_", "-")
+    return parameter
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="endosim", description=(
         "Synthetic endoscope sequences of a procedural stomach with exact depth, pose and intrinsics."))
@@ -305,7 +413,7 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train depth and pose networks with one of the paper's losses",
                        description="Train the depth and pose networks with the self-supervised, "
                        "direct or generalized loss. A checkpoint per epoch (RUN/last.pt); --resume continues.")
-    t.add_argument("--method", required=True, choices=["self", "direct", "generalized"])
+    t.add_argument("--method", required=True, choices=METHODS)
     t.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")
     t.add_argument("--out", required=True, help="run folder")
     t.add_argument("--preset", default="paper", choices=["paper", "medium", "small", "smoke"])
@@ -393,21 +501,11 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--frames", type=int, default=6, help="frames on the sheet (default 6)")
     v.set_defaults(func=cmd_preview)
 
-    ref = sub.add_parser("reference", help="reference sequences from a COLMAP model and a mesh", description=(
-        "Undistort the images COLMAP registered to a pinhole, render their z-depth from the mesh, "
-        "and write sequence format v1 (poses camera-to-world, mm). Unregistered images are "
-        "reported and split the output into OUT/part_01, OUT/part_02, ..."))
-    ref.add_argument("--colmap", required=True, metavar="SPARSE_DIR", help="COLMAP model folder: text (cameras.txt, images.txt) or binary (cameras.bin, images.bin)")
-    ref.add_argument("--mesh", required=True, metavar="MESH", help="surface mesh (.ply or .obj), reconstruction units")
-    ref.add_argument("--images", required=True, metavar="IMAGES_DIR", help="COLMAP's image folder")
-    ref.add_argument("--out", required=True, help="output sequence (or dataset of parts)")
-    ref.add_argument("--scale", type=float, default=1.0, help="mm per reconstruction unit (default 1)")
-    ref.add_argument("--fps", type=float, default=30.0, help="frame rate for timestamps (default 30)")
-    ref.add_argument("--balance", type=float, metavar="B", help=(
-        "output pinhole: centred, focal length from 0 (no empty border) to 1 (every raw pixel kept); "
-        "default: the camera's own K, or 0 for OPENCV_FISHEYE"))
-    ref.add_argument("--overwrite", action="store_true", help="replace an existing output")
-    ref.set_defaults(func=cmd_reference)
+    for alias, name in ALIASES.items():
+        q = sub.add_parser(alias, help=f"the same as `import {name}`: {IMPORTERS[name].help}",
+                           description=IMPORTERS[name].description)
+        IMPORTERS[name].arguments(q)
+        q.set_defaults(func=cmd_import, dataset=name)
 
     x = sub.add_parser("export-colmap", help="write a sequence as a COLMAP text model")
     x.add_argument("path", help="sequence folder")
@@ -418,32 +516,9 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Read a public dataset in its own layout and write a converted COPY "
                          "in sequence format v1 (mm, OpenCV axes, camera-to-world); the source is only read.")
     isub = imp.add_subparsers(dest="dataset", required=True, metavar="DATASET")
-    c3 = isub.add_parser("c3vd", help="one registered C3VD video folder (NNNN_color.png, NNNN_depth.tiff, pose.txt)",
-                         description="Default: undistort C3VD's omnidirectional camera to a pinhole (f = a0). "
-                         "--intrinsics copies the frames unresampled with the K you give.")
-    c3.add_argument("--intrinsics", type=_intrinsics, metavar="FX,FY,CX,CY", help=(
-        "pinhole K of the source frames in OpenCV pixels (centre of pixel (u, v) at (u, v)): frames are "
-        "copied without undistortion"))
-    sc = isub.add_parser("simcol3d", help="one SimCol3D trajectory (a Frames_<scene> folder, or its anatomy folder)")
-    sc.add_argument("--scene", help="e.g. S1, when SRC is an anatomy folder holding several Frames_* folders")
-    sc.add_argument("--cam-pixels", choices=["corner", "centre"], default="corner", help=(
-        "origin of cam.txt's cx, cy: 'corner' (default: the top-left image corner, as cx = W/2 of Unity's "
-        "centred camera says; shifted by -0.5 to OpenCV) or 'centre' (already OpenCV pixels)"))
-    fr = isub.add_parser("frames", help="a folder of real images (png/jpg, in name order) without depth or poses",
-                         description="Copy the images of SRC (natural name order) into a sequence that "
-                         "declares no depth and no poses (meta.json \"depth\": \"none\", \"poses\": \"none\"): "
-                         "for self-supervised training, info and preview.")
-    fr.add_argument("--K", required=True, type=_intrinsics, metavar="FX,FY,CX,CY", help=(
-        "pinhole K of the images in OpenCV pixels (centre of pixel (u, v) at (u, v)); frames are copied "
-        "without undistortion"))
-    for q in (c3, sc, fr):
-        q.add_argument("src", metavar="SRC", help="the dataset folder (only read)")
-        q.add_argument("--out", required=True, help="output sequence folder")
-        q.add_argument("--size", type=_size, metavar="WxH", help="downscale (K follows, depth nearest)")
-        q.add_argument("--fps", type=float, default=30.0, help="frame rate for timestamps (default 30: "
-                       "the dataset's files carry none)")
-        q.add_argument("--overwrite", action="store_true", help="replace an existing sequence in --out")
-        q.add_argument("--quiet", action="store_true", help="no progress bar")
+    for name, importer in IMPORTERS.items():
+        q = isub.add_parser(name, help=importer.help, description=importer.description)
+        importer.arguments(q)
         q.set_defaults(func=cmd_import)
     return p
 
@@ -452,6 +527,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         args.func(args)
+    except ParameterError as e:
+        print(f"endosim: error: {e.naming(_flag(args, e.parameter))}", file=sys.stderr)
+        return 1
     except EndosimError as e:
         print(f"endosim: error: {e}", file=sys.stderr)
         return 1

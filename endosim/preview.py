@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from endosim import EndosimError, format as fmt
+from endosim import EndosimError, ParameterError, format as fmt
 
 
 def colour_depth(depth: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -23,7 +23,7 @@ def contact_sheet(seq_path: str | Path, output: str | Path, frames: int = 6) -> 
     """Write a PNG with `frames` evenly spaced frames, each row: RGB | depth, labelled. A sequence
     without depth maps (meta.json "depth": "none") gets a blank depth panel marked "no depth"."""
     if frames < 1:
-        raise EndosimError(f"--frames must be at least 1, got {frames}")
+        raise ParameterError("frames", f"must be at least 1, got {frames}")
     seq = fmt.read_sequence(seq_path)
     picks = np.unique(np.linspace(0, len(seq) - 1, min(frames, len(seq))).astype(int))
     depths = [seq.depth(i) for i in picks]

@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 from PIL import Image
 
-from endosim import EndosimError, __version__
+from endosim import EndosimError, ParameterError, __version__
 from endosim import format as fmt
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
@@ -204,7 +204,7 @@ def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[in
     through ``endosim.writer.SequenceWriter``: a crash or a bad source file midway leaves a
     folder that readers refuse, and re-running the same import redoes it."""
     if not (np.isfinite(fps) and fps > 0):
-        raise EndosimError(f"fps must be a positive number, got {fps}")
+        raise ParameterError("fps", f"must be a positive number, got {fps}")
     with SequenceWriter(out, fingerprint, overwrite=overwrite) as w:
         shape = None
         bar = progress_bar(n, progress, desc, "frame")

@@ -73,6 +73,7 @@ from pathlib import Path
 
 import numpy as np
 
+from endosim import ParameterError
 from endosim import lens as lenses
 from real.adapters import (DatasetError, orthonormalize, paired_frames, read_number_rows,
                            read_rgb8, read_u16, resize_frame, versions, write_converted)
@@ -232,7 +233,7 @@ class _Plan:
 def _user_plan(intrinsics, first_frame: Path, size: tuple[int, int] | None) -> _Plan:
     fx, fy, cx, cy = (float(x) for x in intrinsics)
     if not (fx > 0 and fy > 0):
-        raise DatasetError(f"--intrinsics: fx and fy must be positive, got {intrinsics}")
+        raise ParameterError("intrinsics", f": fx and fy must be positive, got {intrinsics}")
     first = read_rgb8(first_frame)
     src_size = (first.shape[1], first.shape[0])
     out_size = size or src_size

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from endosim import ParameterError
 from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.progress import progress_bar
@@ -44,9 +45,9 @@ def check_intrinsics(K: tuple[float, float, float, float], size: tuple[int, int]
     fx, fy, cx, cy = (float(x) for x in K)
     w, h = size
     if not (np.isfinite([fx, fy, cx, cy]).all() and fx > 0 and fy > 0):
-        raise DatasetError(f"--K: fx and fy must be positive numbers, got {fx:g},{fy:g},{cx:g},{cy:g}")
+        raise ParameterError("K", f": fx and fy must be positive numbers, got {fx:g},{fy:g},{cx:g},{cy:g}")
     if not (-0.5 <= cx <= w - 0.5 and -0.5 <= cy <= h - 0.5):
-        raise DatasetError(f"--K: principal point ({cx:g}, {cy:g}) is outside the {w}x{h} images "
+        raise ParameterError("K", f": principal point ({cx:g}, {cy:g}) is outside the {w}x{h} images "
                            "(OpenCV pixels: centre of pixel (u, v) at (u, v))")
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
@@ -60,7 +61,7 @@ def import_frames(src: str | Path, out: str | Path, *, K: tuple[float, float, fl
     src, out = Path(src), Path(out)
     files = list_frames(src)
     if not (np.isfinite(fps) and fps > 0):
-        raise DatasetError(f"fps must be a positive number, got {fps}")
+        raise ParameterError("fps", f"must be a positive number, got {fps}")
     first = read_rgb8(files[0])
     src_size = (first.shape[1], first.shape[0])
     K_src = check_intrinsics(K, src_size)

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 import endosim
-from endosim import EndosimError
+from endosim import EndosimError, ParameterError
 from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.writer import SequenceFolder, SequenceWriter
@@ -52,7 +52,7 @@ def natural_key(name: str) -> tuple:
 def list_images(images_dir: Path) -> list[str]:
     """Image files under images_dir (recursively), as COLMAP names them: relative, '/'-separated."""
     if not images_dir.is_dir():
-        raise ReferenceInputError(f"{images_dir}: not a folder (--images must be COLMAP's image folder)")
+        raise ReferenceInputError(f"{images_dir}: not a folder (images must be COLMAP's image folder)")
     return sorted((p.relative_to(images_dir).as_posix() for p in images_dir.rglob("*")
                    if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") and p.is_file()),
                   key=natural_key)
@@ -193,11 +193,11 @@ def _write_part(part: SequenceFolder, names: list[str], meta: dict, poses: np.nd
 
 def _check_options(scale: float, fps: float, balance: float | None) -> None:
     if not (np.isfinite(scale) and scale > 0):
-        raise ReferenceInputError(f"--scale must be a positive number of mm per unit, got {scale}")
+        raise ParameterError("scale", f"must be a positive number of mm per unit, got {scale}")
     if not (np.isfinite(fps) and fps > 0):
-        raise ReferenceInputError(f"--fps must be positive, got {fps}")
+        raise ParameterError("fps", f"must be positive, got {fps}")
     if balance is not None and not 0.0 <= balance <= 1.0:
-        raise ReferenceInputError(f"--balance must be in [0, 1], got {balance}")
+        raise ParameterError("balance", f"must be in [0, 1], got {balance}")
 
 
 def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: str | Path,

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 import endosim
-from endosim import EndosimError, config, format as fmt
+from endosim import EndosimError, ParameterError, config, format as fmt
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
 from sim import camera, randomize, sensor
@@ -212,7 +212,7 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
     from sim import render   # mitsuba is imported here, not when the package is
     start = time.perf_counter()
     if frames < 1:
-        raise EndosimError(f"frames must be at least 1, got {frames}")
+        raise ParameterError("frames", f"must be at least 1, got {frames}")
     out = Path(out_dir)
     cfg_drawn, drawn = randomize.draw(cfg, seed, frames)   # cfg itself when nothing is randomised
     optics = make_optics(cfg_drawn, drawn)   # before the folder is touched: a bad lens is refused here

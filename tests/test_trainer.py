@@ -112,7 +112,7 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tiny_seq, tmp_
 def test_bad_settings_are_clear_errors(tiny_seq):
     with pytest.raises(EndosimError, match="divisible by 32"):
         make_config("self", [str(tiny_seq)], "smoke", width=70)
-    with pytest.raises(EndosimError, match="--method"):
+    with pytest.raises(EndosimError, match="method must be one of self, direct, generalized"):
         make_config("supervised", [str(tiny_seq)], "smoke")
 
 

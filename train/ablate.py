@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 import endosim
-from endosim import EndosimError
+from endosim import EndosimError, ParameterError
 from endosim import format as fmt
 from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME, evaluate_baselines
 from train.data import sequence_folders
@@ -117,7 +117,7 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
     more; each is one test set, its sequences pooled): any data in the format, simulated or real."""
     out = Path(out)
     if seeds < 1:
-        raise EndosimError(f"--seeds must be at least 1, got {seeds}")
+        raise ParameterError("seeds", f"must be at least 1, got {seeds}")
     if variants is None:
         variants = VARIANTS
         explicit = False

@@ -31,6 +31,7 @@ from endosim import EndosimError
 from endosim import format as fmt
 from endosim.lens import resize_intrinsics
 from train.lighting import SpotLight
+from train.methods import BY_NAME
 
 CHANNELS = ("red", "gray", "rgb")
 
@@ -101,8 +102,8 @@ def median_depth(paths: list[Path], frames_per_sequence: int = 5) -> float:
     return float(np.median(values))
 
 
-# Methods whose loss uses the reference depth and poses (train.losses); "self" needs neither.
-NEEDS_GROUND_TRUTH = ("direct", "generalized")
+# Methods whose loss uses the reference depth and poses (train.methods says which).
+NEEDS_GROUND_TRUTH = tuple(m.name for m in BY_NAME.values() if m.needs_ground_truth)
 
 
 def require_references(paths: list[str | Path], needs: tuple[str, ...], purpose: str) -> None:
@@ -119,10 +120,11 @@ def require_references(paths: list[str | Path], needs: tuple[str, ...], purpose:
 
 
 def require_ground_truth(method: str, paths: list[str | Path]) -> None:
-    """Refuse direct or generalized training on a sequence without depth or poses."""
+    """Refuse training a method that needs ground truth on a sequence without depth or poses."""
     if method in NEEDS_GROUND_TRUTH:
+        free = [m.name for m in BY_NAME.values() if not m.needs_ground_truth]
         require_references(paths, ("depth", "poses"),
-                           f"--method {method} needs both, --method self needs neither")
+                           f"method {method} needs both, method {' or '.join(free)} needs neither")
 
 
 def sequence_folders(paths: list[str | Path]) -> list[Path]:

@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from endosim import EndosimError
+from endosim import EndosimError, ParameterError
 from endosim import format as fmt
 
 THRESHOLDS_MM = (1.0, 2.0, 5.0)
@@ -79,7 +79,7 @@ def integrate(depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray, voxel:
     lo, hi = allp.min(0) - trunc - voxel, allp.max(0) + trunc + voxel
     dims = np.ceil((hi - lo) / voxel).astype(int) + 1
     if np.prod(dims.astype(np.float64)) > MAX_VOXELS:
-        raise EndosimError(f"--voxel-mm {voxel:g}: the grid would be {dims[0]}x{dims[1]}x{dims[2]} voxels "
+        raise ParameterError("voxel", f"{voxel:g}: the grid would be {dims[0]}x{dims[1]}x{dims[2]} voxels "
                            f"over {np.round(hi - lo).astype(int).tolist()} mm; choose a larger voxel")
     dev = torch.device(device)
     tsdf = torch.ones(tuple(dims), dtype=torch.float32, device=dev)
@@ -295,12 +295,12 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
     """Fuse the sequence ``data`` into ``out/mesh.ply``; score it when a surface is known."""
     t0 = time.perf_counter()
     if not (np.isfinite(voxel) and voxel > 0):
-        raise EndosimError(f"--voxel-mm must be a positive number, got {voxel}")
+        raise ParameterError("voxel", f"must be a positive number, got {voxel}")
     trunc = 3.0 * voxel if trunc is None else trunc
     if not (np.isfinite(trunc) and trunc >= voxel):
-        raise EndosimError(f"--trunc-mm must be at least the voxel size {voxel:g}, got {trunc}")
+        raise ParameterError("trunc", f"must be at least the voxel size {voxel:g}, got {trunc}")
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise EndosimError(f"--device {device}: CUDA is not available on this machine")
+        raise ParameterError("device", f"{device}: CUDA is not available on this machine")
     data, out = Path(data), Path(out)
     seq = fmt.read_sequence(data)
     if not seq.has_depth or not seq.has_poses:

@@ -17,12 +17,13 @@ import torch.nn.functional as F
 
 from train.geometry import mat_to_pose_vec, warp
 from train.lighting import Compensation, compensate
+from train.methods import METHODS
 from train.networks import disp_to_depth
 
 __all__ = [
     "masked_mean", "ssim", "photometric_error", "min_reprojection", "automask",
     "smoothness", "inverse_depth_loss", "pose_loss", "pose_loss_parts",
-    "METHODS", "LossWeights", "PhotometricTerm", "photometric_term", "method_loss",
+    "METHODS", "LOSSES", "LossWeights", "PhotometricTerm", "photometric_term", "method_loss",
 ]
 
 
@@ -233,7 +234,6 @@ def pose_loss_parts(pred_axis_angle: torch.Tensor, pred_translation: torch.Tenso
 # The three methods (Sections II-B, II-C, II-D). Sources are t-1 ("prev") and t+1 ("next"); a
 # transform T_s_t maps target-frame points into source s (the paper's T_{t -> t'}).
 
-METHODS = ("self", "direct", "generalized")
 SOURCES = ("prev", "next")
 
 
@@ -285,11 +285,94 @@ def photometric_term(target: torch.Tensor, sources: list[torch.Tensor], depth: t
     return PhotometricTerm(error, automask(error, identity_min) * any_valid)
 
 
+@dataclass(frozen=True)
+class LossInputs:
+    """What a method's loss reads: the batch, the networks' outputs and their depth per scale.
+
+    scaled: (scale, scaled disparity, depth) per scale, every disparity upsampled to the input
+    size (multi-scale as monodepth2); identity_min: the photometric error of not warping at
+    all, which the automask compares against."""
+    target: torch.Tensor
+    K: torch.Tensor
+    sources: list[torch.Tensor]
+    pred_T: list[torch.Tensor]
+    ref_T: list[torch.Tensor]
+    ref_depth: torch.Tensor
+    identity_min: torch.Tensor
+    disps: dict[int, torch.Tensor]
+    scaled: list[tuple[int, torch.Tensor, torch.Tensor]]
+    min_depth: float
+    max_depth: float
+    alpha: float
+    light: Compensation | None
+
+    def photometric(self, depth: torch.Tensor, transforms: list[torch.Tensor]) -> torch.Tensor:
+        return photometric_term(self.target, self.sources, depth, transforms, self.K, self.identity_min,
+                                self.alpha, self.light).loss()
+
+    def over_scales(self, term) -> torch.Tensor:
+        """mean over scales of term(scale, scaled disparity, depth)."""
+        total = 0
+        for s, scaled_disp, depth in self.scaled:
+            total = total + term(s, scaled_disp, depth) / len(self.scaled)
+        return total
+
+    def smoothness(self) -> torch.Tensor:
+        """L_s of every scale at that scale's image, weighted 1 / 2^s, averaged over scales."""
+        def at(s, *_):
+            small = F.interpolate(self.target, size=self.disps[s].shape[-2:], mode="area") if s else self.target
+            return smoothness(disp_to_depth(self.disps[s], self.min_depth, self.max_depth)[0], small) / 2 ** s
+        return self.over_scales(at)
+
+
+Terms = dict[str, torch.Tensor]
+
+
+def self_loss(x: LossInputs, w: LossWeights) -> tuple[torch.Tensor, Terms]:
+    """L_un = mean(mu L_p) + lambda L_s (eq. 6)."""
+    terms = {"photometric": x.over_scales(lambda s, d, depth: x.photometric(depth, x.pred_T)),
+             "smoothness": x.smoothness()}
+    return terms["photometric"] + w.smoothness * terms["smoothness"], terms
+
+
+def direct_loss(x: LossInputs, w: LossWeights) -> tuple[torch.Tensor, Terms]:
+    """L_su = psi mean(mu L_p) + gamma L_dt + sum_s L_pose^{t->s} (eq. 10); logs L_pose's parts
+    too (pose_trans + pose_rot = pose)."""
+    valid = x.ref_depth > 0
+    ref_disp = torch.where(valid, 1.0 / x.ref_depth.clamp(min=1e-6), torch.zeros_like(x.ref_depth))
+    terms = {"photometric": x.over_scales(lambda s, d, depth: x.photometric(depth, x.pred_T)),
+             "depth": x.over_scales(lambda s, scaled_disp, d: inverse_depth_loss(scaled_disp, ref_disp, valid))}
+    pose, pose_trans, pose_rot = 0, 0, 0
+    for pred, ref in zip(x.pred_T, x.ref_T):
+        (r_hat, x_hat), (r, t) = mat_to_pose_vec(pred), mat_to_pose_vec(ref)
+        trans, rot = pose_loss_parts(r_hat, x_hat, r, t, w.zeta, w.theta)
+        pose, pose_trans, pose_rot = pose + (trans + rot), pose_trans + trans, pose_rot + rot
+    terms.update(pose=pose, pose_trans=pose_trans, pose_rot=pose_rot)
+    return w.psi * terms["photometric"] + w.gamma * terms["depth"] + terms["pose"], terms
+
+
+def generalized_loss(x: LossInputs, w: LossWeights) -> tuple[torch.Tensor, Terms]:
+    """L_gen = mean(mu_dp L_d->p) + mean(mu_rp L_r->p) + L_un (eq. 13). L_d->p warps with the
+    predicted depth and the reference pose, so its gradient reaches only the depth network;
+    L_r->p warps with the reference depth and the predicted pose, so only the pose network."""
+    terms = {"photometric": x.over_scales(lambda s, d, depth: x.photometric(depth, x.pred_T)),
+             "smoothness": x.smoothness(),
+             "depth_to_photo": x.over_scales(lambda s, d, depth: x.photometric(depth, x.ref_T)),
+             "ref_to_photo": x.photometric(x.ref_depth, x.pred_T)}   # no predicted depth: counted once
+    total = (terms["depth_to_photo"] + terms["ref_to_photo"] + terms["photometric"]
+             + w.smoothness * terms["smoothness"])
+    return total, terms
+
+
+# Method name -> its loss; the names (and what each method needs) are train.methods.METHODS.
+LOSSES = {"self": self_loss, "direct": direct_loss, "generalized": generalized_loss}
+
+
 def method_loss(method: str, batch: dict, disps: dict[int, torch.Tensor],
                 poses: dict[str, torch.Tensor], min_depth: float, max_depth: float,
                 weights: LossWeights = LossWeights(), light: Compensation | None = None
                 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """Total loss of one method and its terms (floats, for logging).
+    """Total loss of one method (LOSSES[method]) and its terms (floats, for logging).
 
     batch: the TripletDataset dict (target, prev, next, K, depth, T_prev_t, T_next_t).
     disps: {scale: (B, 1, H/2^s, W/2^s) sigmoid disparity} from the depth network.
@@ -298,69 +381,28 @@ def method_loss(method: str, batch: dict, disps: dict[int, torch.Tensor],
     Multi-scale as monodepth2: every scale's disparity is upsampled to the input size and the
     photometric and depth terms are averaged over scales; the smoothness of scale s uses the
     image at that scale, weighted 1 / 2^s. Terms that do not use the predicted depth (L_r->p,
-    L_pose) are counted once.
-      self:        L_un  = mean(mu L_p) + lambda L_s                                   (eq. 6)
-      direct:      L_su  = psi mean(mu L_p) + gamma L_dt + sum_s L_pose^{t->s}         (eq. 10)
-      generalized: L_gen = mean(mu_dp L_d->p) + mean(mu_rp L_r->p) + L_un              (eq. 13)
-    L_d->p warps with the predicted depth and the reference pose, so its gradient reaches only
-    the depth network; L_r->p warps with the reference depth and the predicted pose, so only the
-    pose network. Invalid reference depth (0) and out-of-view pixels never contribute.
+    L_pose) are counted once. Invalid reference depth (0) and out-of-view pixels never
+    contribute.
 
     light: None (the paper) or a Compensation: every photometric term (L_p, L_d->p, L_r->p)
     then relights its warped sources (photometric_term). The images must be the un-augmented
     frames (TripletDataset's prev/target/next), as the light model needs the camera's values.
-    The direct method logs L_pose's parts too (pose_trans + pose_rot = pose).
     """
-    if method not in METHODS:
+    if method not in LOSSES:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got '{method}'")
-    w = weights
-    target, K = batch["target"], batch["K"]
+    target = batch["target"]
     sources = [batch[s] for s in SOURCES]
-    pred_T = [poses[s] for s in SOURCES]
-    ref_T = [batch[f"T_{s}_t"] for s in SOURCES]
-    ref_depth = batch["depth"]
     H, W = target.shape[-2:]
     with torch.no_grad():   # not warping at all: what the automask compares against
-        identity_min = torch.stack([photometric_error(target, s, w.alpha) for s in sources]).min(0).values
-
-    terms: dict[str, torch.Tensor] = {}
-
-    def add(name: str, value: torch.Tensor) -> None:
-        terms[name] = terms.get(name, 0) + value
-
-    scales = sorted(disps)
-    for s in scales:
+        identity_min = torch.stack([photometric_error(target, s, weights.alpha) for s in sources]).min(0).values
+    scaled = []
+    for s in sorted(disps):
         disp = F.interpolate(disps[s], size=(H, W), mode="bilinear", align_corners=False)
-        scaled_disp, depth = disp_to_depth(disp, min_depth, max_depth)
-        photo = photometric_term(target, sources, depth, pred_T, K, identity_min, w.alpha, light)
-        add("photometric", photo.loss() / len(scales))
-        if method in ("self", "generalized"):
-            small = F.interpolate(target, size=disps[s].shape[-2:], mode="area") if s else target
-            add("smoothness", smoothness(disp_to_depth(disps[s], min_depth, max_depth)[0], small)
-                / 2 ** s / len(scales))
-        if method == "generalized":
-            d_to_p = photometric_term(target, sources, depth, ref_T, K, identity_min, w.alpha, light)
-            add("depth_to_photo", d_to_p.loss() / len(scales))
-        if method == "direct":
-            valid = ref_depth > 0
-            ref_disp = torch.where(valid, 1.0 / ref_depth.clamp(min=1e-6), torch.zeros_like(ref_depth))
-            add("depth", inverse_depth_loss(scaled_disp, ref_disp, valid) / len(scales))
-
-    if method == "self":
-        total = terms["photometric"] + w.smoothness * terms["smoothness"]
-    elif method == "direct":
-        for pred, ref in zip(pred_T, ref_T):
-            (r_hat, x_hat), (r, x) = mat_to_pose_vec(pred), mat_to_pose_vec(ref)
-            trans, rot = pose_loss_parts(r_hat, x_hat, r, x, w.zeta, w.theta)
-            add("pose", trans + rot)
-            add("pose_trans", trans)
-            add("pose_rot", rot)
-        total = w.psi * terms["photometric"] + w.gamma * terms["depth"] + terms["pose"]
-    else:
-        r_to_p = photometric_term(target, sources, ref_depth, pred_T, K, identity_min, w.alpha, light)
-        terms["ref_to_photo"] = r_to_p.loss()
-        total = (terms["depth_to_photo"] + terms["ref_to_photo"] + terms["photometric"]
-                 + w.smoothness * terms["smoothness"])
+        scaled.append((s, *disp_to_depth(disp, min_depth, max_depth)))
+    inputs = LossInputs(target, batch["K"], sources, [poses[s] for s in SOURCES],
+                        [batch[f"T_{s}_t"] for s in SOURCES], batch["depth"], identity_min, disps, scaled,
+                        min_depth, max_depth, weights.alpha, light)
+    total, terms = LOSSES[method](inputs, weights)
     logged = {k: float(v.detach()) for k, v in terms.items()}
     logged["total"] = float(total.detach())
     return total, logged

@@ -45,7 +45,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from endosim import EndosimError
+from endosim import EndosimError, ParameterError
 from endosim import format as fmt
 from endosim.lens import resize_intrinsics
 from endosim.progress import progress_bar
@@ -53,6 +53,7 @@ from endosim.writer import SequenceWriter
 from train.data import select_channels
 from train.geometry import pose_vec_to_mat
 from train.inference import load_checkpoint
+from train.methods import BY_NAME as METHODS_BY_NAME
 from train.networks import disp_to_depth, normalise_input
 from train.trainer import config_to_dict
 
@@ -249,7 +250,7 @@ def interpolate_poses(nodes: dict[int, np.ndarray], frames: list[int]) -> dict[i
 
 
 def _depth_unit(method: str) -> str:
-    return fmt.DEPTH_UNIT_RELATIVE if method == "self" else fmt.DEPTH_UNIT_MM
+    return fmt.DEPTH_UNIT_MM if METHODS_BY_NAME[method].metric_depth else fmt.DEPTH_UNIT_RELATIVE
 
 
 def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | None = None,
@@ -259,13 +260,13 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
     """Predict depth and poses for the frames of ``src`` into the sequence folder ``out``."""
     t0 = time.perf_counter()
     if batch < 1:
-        raise EndosimError(f"--batch must be at least 1, got {batch}")
+        raise ParameterError("batch", f"must be at least 1, got {batch}")
     if every < 1:
-        raise EndosimError(f"--every must be at least 1, got {every}")
+        raise ParameterError("every", f"must be at least 1, got {every}")
     if fps is not None and not (np.isfinite(fps) and fps > 0):
-        raise EndosimError(f"--fps must be a positive number, got {fps}")
+        raise ParameterError("fps", f"must be a positive number, got {fps}")
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise EndosimError(f"--device {device}: CUDA is not available on this machine")
+        raise ParameterError("device", f"{device}: CUDA is not available on this machine")
     model, cfg, depth_scale = load_checkpoint(ckpt, device)
     source = open_source(src, fps)
     K_src = resolve_intrinsics(source, K, intrinsics)
@@ -279,7 +280,7 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
             raise EndosimError(f"{source.path}: frames are {size[0]}x{size[1]}, not divisible by 32; pass "
                                f"--size WxH (the checkpoint was trained at {train_size})")
     elif size[0] % 32 or size[1] % 32:
-        raise EndosimError(f"--size {size[0]}x{size[1]} is not divisible by 32 (trained at {train_size})")
+        raise ParameterError("size", f"{size[0]}x{size[1]} is not divisible by 32 (trained at {train_size})")
     s = cfg.stride
     if source.count is not None and source.count < s + 1:
         raise EndosimError(f"{source.path}: {source.count} frames; the pose network (training stride {s}) "

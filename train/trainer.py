@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from endosim import EndosimError
+from endosim import EndosimError, ParameterError
 from endosim import format as fmt
 from endosim.progress import progress_bar
 from train.data import TripletDataset, require_ground_truth
@@ -85,13 +85,13 @@ PRESETS = {
 def make_config(method: str, data: list[str], preset: str = "paper", **overrides) -> TrainConfig:
     """A TrainConfig from a preset plus explicit overrides (None values are ignored)."""
     if method not in METHODS:
-        raise EndosimError(f"--method must be one of {', '.join(METHODS)}, got '{method}'")
+        raise ParameterError("method", f"must be one of {', '.join(METHODS)}, got '{method}'")
     if preset not in PRESETS:
-        raise EndosimError(f"--preset must be one of {', '.join(PRESETS)}, got '{preset}'")
+        raise ParameterError("preset", f"must be one of {', '.join(PRESETS)}, got '{preset}'")
     values = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
     cfg = TrainConfig(method=method, data=tuple(map(str, data)), **values)
     if cfg.light not in LIGHTS:
-        raise EndosimError(f"--light must be one of {', '.join(LIGHTS)}, got '{cfg.light}'")
+        raise ParameterError("light", f"must be one of {', '.join(LIGHTS)}, got '{cfg.light}'")
     if cfg.width % 32 or cfg.height % 32:
         raise EndosimError(f"image size {cfg.width}x{cfg.height} must be divisible by 32")
     return cfg

@@ -1,0 +1,30 @@
+"""The training methods by name, and what each needs and gives, without importing torch.
+
+The CLI takes ``--method``'s choices from :data:`METHODS` (so ``endosim --help`` stays fast);
+the loss of each method is ``train.losses.LOSSES[name]``, a test checks both tables name the
+same methods. A new method: an entry here and its loss function in ``train/losses.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    needs_ground_truth: bool   # the loss reads the reference depth and poses
+    metric_depth: bool         # its depth comes out in mm (else up to one unknown factor)
+    summary: str
+
+
+_TABLE = (
+    Method("self", needs_ground_truth=False, metric_depth=False,
+           summary="self-supervised: photometric + smoothness (paper eq. 6)"),
+    Method("direct", needs_ground_truth=True, metric_depth=True,
+           summary="supervised by depth and pose, plus photometric (eq. 10)"),
+    Method("generalized", needs_ground_truth=True, metric_depth=True,
+           summary="photometric with reference depth and with reference poses, plus self (eq. 13)"),
+)
+BY_NAME = {m.name: m for m in _TABLE}
+METHODS = tuple(BY_NAME)
