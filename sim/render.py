@@ -115,80 +115,18 @@ def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)).astype(np.float32)
 
 
-class Renderer:
-    """One scene, many viewpoints. Poses are OpenCV camera-to-world 4x4 matrices in mm."""
+class MeshScene:
+    """What both renderers share: a Mitsuba scene of one mesh, moved to OpenCV camera-to-world
+    poses (4x4, mm), and exact z-depth through the pixel centres of K (`depth`, `depths`).
+    Subclasses build the scene (`_finish`) after this constructor."""
 
-    def __init__(self, mesh: MeshData, albedo: np.ndarray, K: np.ndarray, width: int, height: int,
-                 light: LightConfig, render: RenderConfig):
-        mi = self._start(K, width, height, spp=render.spp, two_sided=False)
-        fov_x = np.degrees(2 * np.arctan(0.5 * width / self.K[0, 0]))
-        if not np.isclose(self.K[0, 0], self.K[1, 1]) or not np.allclose(
-                self.K[:2, 2], [(width - 1) / 2, (height - 1) / 2]):
-            raise ValueError("Renderer needs a centred pinhole with square pixels (see sim.camera)")
-
-        texture = {"type": "bitmap", "data": mi.TensorXf(np.ascontiguousarray(albedo, dtype=np.float32)),
-                   "raw": True, "filter_type": "bilinear", "wrap_mode": "repeat"}
-        if light.mode == "flat":
-            surface = {"bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
-                       "emitter": {"type": "area", "radiance": texture}}
-            integrator = {"type": "path", "max_depth": 1}   # only directly seen emission
-        else:
-            diffuse = {"type": "diffuse", "reflectance": texture}
-            if render.specular > 0:
-                bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": render.roughness,
-                        "diffuse_reflectance": texture,
-                        "specular_reflectance": {"type": "rgb", "value": render.specular}}
-            else:
-                bsdf = diffuse
-            surface = {"bsdf": bsdf}
-            # A delta light can only be reached by emitter sampling: BSDF samples would be wasted.
-            integrator = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
-
-        mesh_obj = self._make_mesh(mesh.vertices, mesh.faces, surface, uv=mesh.uv)
-        identity = mi.ScalarTransform4f()
-        scene = {
-            "type": "scene",
-            "integrator": integrator,
-            "camera": {
-                "type": "perspective", "fov": float(fov_x), "fov_axis": "x",
-                "near_clip": 0.05, "far_clip": 1e5, "to_world": identity,
-                "film": {"type": "hdrfilm", "width": width, "height": height,
-                         "pixel_format": "rgb", "rfilter": {"type": "box"}},
-                "sampler": {"type": "independent", "sample_count": render.spp},
-            },
-            "wall": mesh_obj,
-        }
-        if light.mode == "spot":
-            scene["spot"] = {"type": "spot", "intensity": {"type": "rgb", "value": light.intensity},
-                             "cutoff_angle": light.cutoff_deg, "beam_width": light.beam_width_deg,
-                             "to_world": identity}
-        self._finish(scene)
-
-    @classmethod
-    def depth_only(cls, vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int,
-                   *, two_sided: bool = False) -> "Renderer":
-        """A renderer that only casts z-depth (`depth`, `depths`; no `rgb`) from a bare mesh
-        (vertices (V, 3) world mm, faces (F, 3)) through the pixel centres of any pinhole K
-        (fx != fy, off-centre cx, cy): the rays come from `camera.pixel_rays(K, ...)`, no
-        Mitsuba sensor is involved, so the centred square-pixel rule of `__init__` is not needed.
-
-        `two_sided`: count hits on back faces too. A reconstructed mesh's winding is arbitrary,
-        while the generator's closed stomach faces the lumen (a back-face hit means "outside").
-        """
-        self = cls.__new__(cls)   # __init__ builds a camera, light and texture this one lacks
-        self._start(K, width, height, spp=0, two_sided=two_sided)
-        self._finish({"type": "scene", "wall": self._make_mesh(vertices, faces, {})})
-        return self
-
-    def _start(self, K: np.ndarray, width: int, height: int, *, spp: int, two_sided: bool):
-        """The setup both constructors share before the scene is built; returns mitsuba."""
+    def __init__(self, K: np.ndarray, width: int, height: int, *, two_sided: bool):
         variant()
         import mitsuba as mi
         self._mi = mi
         self.K, self.width, self.height = np.asarray(K, float), int(width), int(height)
-        self.spp = spp                     # 0: depth only (rgb() refuses)
         self._two_sided = bool(two_sided)
-        return mi
+
 
     def _finish(self, scene: dict) -> None:
         """Load the scene and prepare what per-frame calls reuse (movable keys, pixel rays)."""
@@ -237,13 +175,6 @@ class Renderer:
         for key in self._movable:
             self.params[key] = to_world
         self.params.update()
-
-    def rgb(self, seed: int, spp: int | None = None) -> np.ndarray:
-        """(H, W, 3) float32 linear radiance at the current pose; same seed, same image."""
-        if not self.spp:
-            raise RuntimeError("this Renderer was built with depth_only(): it has no camera or light")
-        img = self._mi.render(self.scene, seed=int(seed) & 0xFFFFFFFF, spp=spp or self.spp)
-        return np.asarray(img, dtype=np.float32)
 
     def depth(self, pose_world_cam: np.ndarray) -> np.ndarray:
         """(H, W) float32 z-depth (mm) of the surface through each pixel centre, 0 = no surface."""
@@ -322,3 +253,82 @@ class Renderer:
         si = self.scene.ray_intersect(self._mi.Ray3f(o, d))
         front = self._two_sided or float(np.dot(np.asarray(si.n), d)) < 0
         return float(si.t) if si.is_valid() and front else 0.0
+
+
+class DepthRenderer(MeshScene):
+    """Only casts z-depth (`depth`, `depths`; no `rgb`) from a bare mesh (vertices (V, 3) world
+    mm, faces (F, 3)) through the pixel centres of any pinhole K (fx != fy, off-centre cx, cy):
+    the rays come from `camera.pixel_rays(K, ...)`, no Mitsuba sensor is involved, so the centred
+    square-pixel rule of `Renderer` is not needed.
+
+    `two_sided`: count hits on back faces too. A reconstructed mesh's winding is arbitrary,
+    while the generator's closed stomach faces the lumen (a back-face hit means "outside").
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int,
+                 *, two_sided: bool = False):
+        super().__init__(K, width, height, two_sided=two_sided)
+        self._finish({"type": "scene", "wall": self._make_mesh(vertices, faces, {})})
+
+
+class Renderer(MeshScene):
+    """One shaded scene, many viewpoints: `rgb` and `depth` of each pose."""
+
+    def __init__(self, mesh: MeshData, albedo: np.ndarray, K: np.ndarray, width: int, height: int,
+                 light: LightConfig, render: RenderConfig):
+        super().__init__(K, width, height, two_sided=False)
+        self.spp = render.spp
+        mi = self._mi
+        fov_x = np.degrees(2 * np.arctan(0.5 * width / self.K[0, 0]))
+        if not np.isclose(self.K[0, 0], self.K[1, 1]) or not np.allclose(
+                self.K[:2, 2], [(width - 1) / 2, (height - 1) / 2]):
+            raise ValueError("Renderer needs a centred pinhole with square pixels (see sim.camera)")
+
+        texture = {"type": "bitmap", "data": mi.TensorXf(np.ascontiguousarray(albedo, dtype=np.float32)),
+                   "raw": True, "filter_type": "bilinear", "wrap_mode": "repeat"}
+        if light.mode == "flat":
+            surface = {"bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
+                       "emitter": {"type": "area", "radiance": texture}}
+            integrator = {"type": "path", "max_depth": 1}   # only directly seen emission
+        else:
+            diffuse = {"type": "diffuse", "reflectance": texture}
+            if render.specular > 0:
+                bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": render.roughness,
+                        "diffuse_reflectance": texture,
+                        "specular_reflectance": {"type": "rgb", "value": render.specular}}
+            else:
+                bsdf = diffuse
+            surface = {"bsdf": bsdf}
+            # A delta light can only be reached by emitter sampling: BSDF samples would be wasted.
+            integrator = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
+
+        mesh_obj = self._make_mesh(mesh.vertices, mesh.faces, surface, uv=mesh.uv)
+        identity = mi.ScalarTransform4f()
+        scene = {
+            "type": "scene",
+            "integrator": integrator,
+            "camera": {
+                "type": "perspective", "fov": float(fov_x), "fov_axis": "x",
+                "near_clip": 0.05, "far_clip": 1e5, "to_world": identity,
+                "film": {"type": "hdrfilm", "width": width, "height": height,
+                         "pixel_format": "rgb", "rfilter": {"type": "box"}},
+                "sampler": {"type": "independent", "sample_count": render.spp},
+            },
+            "wall": mesh_obj,
+        }
+        if light.mode == "spot":
+            scene["spot"] = {"type": "spot", "intensity": {"type": "rgb", "value": light.intensity},
+                             "cutoff_angle": light.cutoff_deg, "beam_width": light.beam_width_deg,
+                             "to_world": identity}
+        self._finish(scene)
+
+    @staticmethod
+    def depth_only(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int,
+                   *, two_sided: bool = False) -> DepthRenderer:
+        """The depth-only renderer of a bare mesh (see DepthRenderer)."""
+        return DepthRenderer(vertices, faces, K, width, height, two_sided=two_sided)
+
+    def rgb(self, seed: int, spp: int | None = None) -> np.ndarray:
+        """(H, W, 3) float32 linear radiance at the current pose; same seed, same image."""
+        img = self._mi.render(self.scene, seed=int(seed) & 0xFFFFFFFF, spp=spp or self.spp)
+        return np.asarray(img, dtype=np.float32)

@@ -69,8 +69,7 @@ def test_back_faces_are_zero_unless_two_sided():
 def test_depth_only_has_no_rgb_and_the_full_renderer_still_refuses_such_a_K():
     P = a_pose()
     r = render.Renderer.depth_only(*plane(P, [0, 0, 1], 20.0), K, W, H)
-    with pytest.raises(RuntimeError, match="depth_only"):
-        r.rgb(seed=0)
+    assert isinstance(r, render.DepthRenderer) and not hasattr(r, "rgb")   # no camera, no light
     from endosim import config
     cfg = config.load("stomach")
     v, f = plane(P, [0, 0, 1], 20.0)

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from train.evaluate import evaluate, predict_trajectory, tables_markdown
+from PIL import Image
+
+from train.evaluate import evaluate, inference_rate, predict_trajectory, tables_markdown
 from train.inference import load_checkpoint
 from train.trainer import make_config, train
 
@@ -42,14 +44,39 @@ def test_evaluate_writes_metrics_tables_and_figures(run, tiny_seq, tmp_path):
         assert diag[key] is None or diag[key] >= 0, key
     assert set(diag["corr"]) == {"rot_x", "rot_y", "rot_z", "trans_x", "trans_y", "trans_z"}
     assert set(diag["stride_slope"]) == {"trans", "rot"} and diag["pairs"] == 9
-    assert results["inference_fps"] > 0
+    assert saved["inference_fps"] == pytest.approx(results["inference_fps"]) and np.isfinite(saved["inference_fps"])
     md = (tmp_path / "ev" / "metrics.md").read_text()
     assert "Table I" in md and "Table II" in md and "**" not in md      # one method: nothing to rank
     assert "## Pose diagnostics" in md and "| generalized | " + name + " |" in md
-    for f in (f"depth_{name}.png", f"trajectory_{name}.png"):
-        assert (tmp_path / "ev" / f).stat().st_size > 2000
+    # figures at the size their figsize x dpi 80 gives (depth: 4 rows of 4 panels), with content
+    for f, size in ((f"depth_{name}.png", (800, 640)), (f"trajectory_{name}.png", (640, 288))):
+        with Image.open(tmp_path / "ev" / f) as im:
+            assert im.size == size, f
+            colours = im.convert("RGB").getcolors(maxcolors=1 << 20)
+        assert len(colours) > 200, f        # colour maps and curves, not a blank canvas
     cloud = trimesh.load(tmp_path / "ev" / f"cloud_{name}_ref.ply")
     assert len(cloud.vertices) > 0.9 * 64 * 64 and cloud.vertices[:, 2].min() > 0
+
+
+def test_inference_rate_is_frames_over_the_timed_seconds(monkeypatch):
+    """frames / seconds of depth + pose calls, the warm-up excluded: on a fake clock a depth
+    call takes 30 ms (the first, warm-up, one 1 s more) and a pose call 20 ms, so 20 frames/s."""
+    import types
+    import train.evaluate
+    clock, calls = [100.0], []
+
+    class Model:
+        def depth(self, x):
+            clock[0] += 0.03 + (1.0 if not calls else 0.0)
+            calls.append("depth")
+
+        def pose(self, a, b):
+            clock[0] += 0.02
+            calls.append("pose")
+
+    monkeypatch.setattr(train.evaluate, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
+    assert inference_rate(Model(), make_config("self", ["unused"], "smoke"), frames=7) == pytest.approx(20.0)
+    assert calls.count("depth") == calls.count("pose") == 8      # 7 timed frames + the warm-up
 
 
 def test_predicted_trajectory_starts_at_identity_and_is_rigid(run, tiny_seq):

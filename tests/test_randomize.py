@@ -330,11 +330,22 @@ def test_too_strong_a_lens_is_refused():
 
 
 def test_every_corner_of_stomach_randoms_lens_ranges_is_usable():
+    """At each of the 32 corners of the fov x k1 x k2 x p1 x p2 ranges the optics keep their
+    promises: the output pinhole samples only inside the raw image, every raw pixel's bilinear
+    taps lie inside the wide render, and (barrel lenses: the raw image sees wider than its own
+    pinhole) the output focal length is a little shorter than the raw one, never longer."""
     import itertools
     rz, cam = random_cfg().randomize, config.load().camera
-    for fov, *k in itertools.product(rz.fov_deg, rz.lens_k1, rz.lens_k2, rz.lens_p1, rz.lens_p2):
-        sensor.make_optics(camera.intrinsics(cam.width, cam.height, fov), (cam.width, cam.height),
-                           Lens("OPENCV", tuple(k)))
+    size = (cam.width, cam.height)
+    corners = list(itertools.product(rz.fov_deg, rz.lens_k1, rz.lens_k2, rz.lens_p1, rz.lens_p2))
+    assert len(corners) == 2 ** 5
+    for fov, *k in corners:
+        K_raw = camera.intrinsics(*size, fov)
+        o = sensor.make_optics(K_raw, size, Lens("OPENCV", tuple(k)))
+        assert lenses.sampled_inside(*o.undistort_maps, o.size_raw).all()
+        assert lenses.sampled_inside(*o.distort_maps, o.size_render).all()
+        assert o.size_render[0] > size[0] and o.size_render[1] > size[1]
+        assert 0.85 < o.K_out[0, 0] / K_raw[0, 0] < 1.0, (fov, k)
 
 
 def test_stomach_randoms_lens_is_barrel_at_the_raw_corners():
