@@ -47,7 +47,7 @@ import math
 import operator
 import os
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterable
 
 import numpy as np
 from PIL import Image

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from endosim import EndosimError, ParameterError, format as fmt
+from endosim import ParameterError, format as fmt
+from endosim.atomic import atomic_path
 
 
 def colour_depth(depth: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -46,6 +47,6 @@ def contact_sheet(seq_path: str | Path, output: str | Path, frames: int = 6) -> 
     out.paste(sheet, (0, 0))
     out.paste(legend, (0, sheet.height))
     output = Path(output)
-    with fmt.atomic_path(output) as tmp:
+    with atomic_path(output) as tmp:
         out.save(tmp, format="PNG")
     return output

@@ -50,7 +50,8 @@ from pathlib import Path
 import numpy as np
 
 from endosim import EndosimError
-from endosim.format import atomic_write_bytes, quat_to_rotation, rotation_to_quat
+from endosim.atomic import atomic_write_bytes
+from endosim.rotations import quat_to_rotation, rotation_to_quat
 from endosim.lens import Lens
 from real.adapters import read_text
 

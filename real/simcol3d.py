@@ -70,8 +70,8 @@ from pathlib import Path
 
 import numpy as np
 
-from endosim import format as fmt
 from endosim import lens as lenses
+from endosim.rotations import quat_to_rotation
 from real.adapters import (DatasetError, paired_frames, read_number_rows, read_rgb8, read_text, read_u16,
                            resize_frame, versions, write_converted)
 
@@ -89,7 +89,7 @@ SATURATION_NOTE = ("depth: the top code v = 65535 (200.8 mm) is kept as a valid 
 def unity_to_opencv(positions_cm: np.ndarray, quats_xyzw: np.ndarray) -> np.ndarray:
     """Unity camera positions (N, 3) cm and rotations (N, 4) x y z w -> (N, 4, 4) OpenCV camera-to-world, mm."""
     P = np.tile(np.eye(4), (len(positions_cm), 1, 1))
-    P[:, :3, :3] = fmt.quat_to_rotation(quats_xyzw)   # Hamilton, x y z w: scipy's from_quat order
+    P[:, :3, :3] = quat_to_rotation(quats_xyzw)   # Hamilton, x y z w: scipy's from_quat order
     P[:, :3, 3] = positions_cm * CM_TO_MM
     return FLIP @ P @ FLIP
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from endosim import EndosimError
+from endosim import atomic, rotations
 from endosim import format as fmt
 from endosim.format import FormatError
 
@@ -70,16 +71,16 @@ def test_format_error_is_endosim_error():
 
 
 def test_quat_identity():
-    np.testing.assert_array_equal(fmt.rotation_to_quat(np.eye(3)), [0, 0, 0, 1])
-    np.testing.assert_array_equal(fmt.quat_to_rotation([0, 0, 0, 1]), np.eye(3))
+    np.testing.assert_array_equal(rotations.rotation_to_quat(np.eye(3)), [0, 0, 0, 1])
+    np.testing.assert_array_equal(rotations.quat_to_rotation([0, 0, 0, 1]), np.eye(3))
 
 
 def test_quat_hand_computed_z90():
     # Hamilton: q = (0, 0, sin 45, cos 45) turns x onto y.
     s = math.sqrt(0.5)
-    R = fmt.quat_to_rotation([0, 0, s, s])
+    R = rotations.quat_to_rotation([0, 0, s, s])
     np.testing.assert_allclose(R, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-15)
-    np.testing.assert_allclose(fmt.rotation_to_quat(R), [0, 0, s, s], atol=1e-15)
+    np.testing.assert_allclose(rotations.rotation_to_quat(R), [0, 0, s, s], atol=1e-15)
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-12, 0.3, 2.0, math.pi - 1e-6, math.pi - 1e-12, math.pi])
@@ -87,7 +88,7 @@ def test_quat_round_trip(angle):
     rng = np.random.default_rng(1)
     axes = np.concatenate([np.eye(3), rng.normal(size=(20, 3))])
     Rs = np.stack([axis_angle(a, angle) for a in axes])
-    q = fmt.rotation_to_quat(Rs)
+    q = rotations.rotation_to_quat(Rs)
     assert q.shape == (len(axes), 4)
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-15)
     assert (q[:, 3] >= 0).all()
@@ -96,17 +97,17 @@ def test_quat_round_trip(angle):
     expected = np.concatenate([unit * math.sin(angle / 2), np.full((len(axes), 1), math.cos(angle / 2))], 1)
     err = np.minimum(np.abs(q - expected).max(1), np.abs(q + expected).max(1))
     assert err.max() < 1e-12
-    np.testing.assert_allclose(fmt.quat_to_rotation(q), Rs, atol=1e-12)
+    np.testing.assert_allclose(rotations.quat_to_rotation(q), Rs, atol=1e-12)
 
 
 def test_quat_random_rotations_single_and_batch_agree():
     rng = np.random.default_rng(2)
     Rs = random_poses(rng, 200)[:, :3, :3]
-    q = fmt.rotation_to_quat(Rs)
-    np.testing.assert_allclose(fmt.quat_to_rotation(q), Rs, atol=1e-13)
-    np.testing.assert_array_equal(fmt.rotation_to_quat(Rs[7]), q[7])
+    q = rotations.rotation_to_quat(Rs)
+    np.testing.assert_allclose(rotations.quat_to_rotation(q), Rs, atol=1e-13)
+    np.testing.assert_array_equal(rotations.rotation_to_quat(Rs[7]), q[7])
     # quat_to_rotation normalises its input
-    np.testing.assert_allclose(fmt.quat_to_rotation(3.0 * q[:5]), Rs[:5], atol=1e-13)
+    np.testing.assert_allclose(rotations.quat_to_rotation(3.0 * q[:5]), Rs[:5], atol=1e-13)
 
 
 # --- poses.txt ----------------------------------------------------------------------------
@@ -207,7 +208,7 @@ def test_writers_reject_wrong_arrays(tmp_path):
 
 def test_atomic_write_leaves_no_temp(tmp_path):
     target = tmp_path / "sub" / "a.bin"
-    fmt.atomic_write_bytes(target, b"hello")
+    atomic.atomic_write_bytes(target, b"hello")
     assert target.read_bytes() == b"hello"
     assert [p.name for p in target.parent.iterdir()] == ["a.bin"]
 
@@ -216,7 +217,7 @@ def test_atomic_failed_writer_keeps_old_file(tmp_path):
     target = tmp_path / "a.npy"
     target.write_bytes(b"old")
     with pytest.raises(RuntimeError):
-        with fmt.atomic_path(target) as tmp:
+        with atomic.atomic_path(target) as tmp:
             assert tmp.parent == tmp_path and tmp.suffix == ".npy" and tmp.name.startswith(".")
             assert str(os.getpid()) in tmp.name
             tmp.write_bytes(b"half")
@@ -228,7 +229,7 @@ def test_atomic_failed_writer_keeps_old_file(tmp_path):
 def test_atomic_np_save_without_npy_suffix(tmp_path):
     # np.save appends ".npy" to a name that lacks it; atomic_path must still move that file.
     target = tmp_path / "array"
-    with fmt.atomic_path(target) as tmp:
+    with atomic.atomic_path(target) as tmp:
         np.save(tmp, np.arange(3))
     np.testing.assert_array_equal(np.load(target), np.arange(3))
     assert [p.name for p in tmp_path.iterdir()] == ["array"]

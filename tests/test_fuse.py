@@ -94,8 +94,8 @@ def test_relative_depth_without_reference_is_fused_but_not_scored(tiny_seq, tmp_
 
 
 @pytest.mark.parametrize("kwargs,message", [
-    ({"voxel": 0.0}, "--voxel-mm"), ({"voxel": 0.01}, "choose a larger voxel"),
-    ({"voxel": 1.0, "trunc": 0.5}, "--trunc-mm"),
+    ({"voxel": 0.0}, "^voxel must be a positive number, got 0.0$"), ({"voxel": 0.01}, "choose a larger voxel"),
+    ({"voxel": 1.0, "trunc": 0.5}, "^trunc must be at least the voxel size 1, got 0.5$"),
 ])
 def test_bad_options_are_refused_before_writing(tiny_seq, tmp_path, kwargs, message):
     with pytest.raises(EndosimError, match=message):

@@ -118,7 +118,7 @@ def test_bad_settings_are_clear_errors(tiny_seq):
 
 def test_light_settings(tiny_seq, tmp_path, capsys):
     assert make_config("self", [str(tiny_seq)], "smoke").light == "off"
-    with pytest.raises(EndosimError, match="--light"):
+    with pytest.raises(EndosimError, match="light must be one of off, known, learned, got .on."):
         make_config("self", [str(tiny_seq)], "smoke", light="on")
     with pytest.raises(EndosimError, match="flat-lit"):
         train(make_config("self", [str(tiny_seq)], "smoke", light="known"), tmp_path / "r", progress=False)

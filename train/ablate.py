@@ -25,6 +25,7 @@ import torch
 import endosim
 from endosim import EndosimError, ParameterError
 from endosim import format as fmt
+from endosim.atomic import atomic_write_bytes
 from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME, evaluate_baselines
 from train.data import sequence_folders
 from train.evaluate import VO_NAME, diagnostics_markdown, evaluate, evaluate_vo, tables_markdown
@@ -186,7 +187,7 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
     learned = {label: evals[label] for label in variants}
     text = _report(runs, learned, preset, seed, seeds, timings, time.perf_counter() - t0, split + skipped,
                    list(test_sets)[0], train_label, variants)
-    fmt.atomic_write_bytes(out / "ablation.md", text.encode())
+    atomic_write_bytes(out / "ablation.md", text.encode())
     return out / "ablation.md"
 
 

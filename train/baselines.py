@@ -24,6 +24,7 @@ import numpy as np
 
 from endosim import EndosimError
 from endosim import format as fmt
+from endosim.atomic import atomic_path
 from train.data import sequence_folders
 from train.metrics import pose_ape, split_groups
 
@@ -83,6 +84,6 @@ def evaluate_baselines(train_data: list[str | Path], data: list[str | Path], out
     for name, r in results.items():
         folder = out / name.replace(" ", "_")
         folder.mkdir(parents=True, exist_ok=True)
-        with fmt.atomic_path(folder / "metrics.json") as tmp:
+        with atomic_path(folder / "metrics.json") as tmp:
             tmp.write_text(json.dumps(r, indent=2))
     return results

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from endosim import format as fmt
+from endosim.atomic import atomic_path, atomic_write_bytes
 from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME
 from train.data import load_image, require_references, resize_intrinsics, sequence_folders
 from train.diagnostics import flatten, pose_diagnostics
@@ -148,9 +149,9 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
         write_point_cloud(out / f"cloud_{name}_pred.ply", pred[i] * s, K, img)
         write_point_cloud(out / f"cloud_{name}_ref.ply", ref[i], K, img)
     results["inference_fps"] = inference_rate(model, cfg)
-    with fmt.atomic_path(out / "metrics.json") as tmp:
+    with atomic_path(out / "metrics.json") as tmp:
         tmp.write_text(json_text(results))
-    with fmt.atomic_path(out / "metrics.md") as tmp:
+    with atomic_path(out / "metrics.md") as tmp:
         tmp.write_text(tables_markdown({cfg.method: results}) + "\n" + diagnostics_markdown({cfg.method: results}))
     return results
 
@@ -171,9 +172,9 @@ def evaluate_vo(data: list[str | Path], out: str | Path, group: int = 150) -> di
         pose["tracked"] = vo.tracked
         results["sequences"][path.name] = {"frames": len(seq), "pose": pose}
         trajectory_figure(vo.poses, seq.poses, group, out / f"trajectory_{path.name}.png")
-    with fmt.atomic_path(out / "metrics.json") as tmp:
+    with atomic_path(out / "metrics.json") as tmp:
         tmp.write_text(json_text(results))
-    with fmt.atomic_path(out / "metrics.md") as tmp:
+    with atomic_path(out / "metrics.md") as tmp:
         tmp.write_text(tables_markdown({VO_NAME: results}))
     return results
 
@@ -297,7 +298,7 @@ def depth_figure(seq, cfg, pred: np.ndarray, ref: np.ndarray, s: float, png: Pat
             if kw:
                 fig.colorbar(im, ax=ax, fraction=0.04)
     fig.tight_layout()
-    with fmt.atomic_path(png) as tmp:
+    with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=80, format="png")
     plt.close(fig)
 
@@ -322,7 +323,7 @@ def trajectory_figure(pred: np.ndarray, ref: np.ndarray, group: int, png: Path, 
         ax.set_aspect("equal", adjustable="datalim")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    with fmt.atomic_path(png) as tmp:
+    with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=80, format="png")
     plt.close(fig)
 
@@ -340,4 +341,4 @@ def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, rgb: np.ndar
               "property float y", "property float z", "property uchar red", "property uchar green",
               "property uchar blue", "end_header"]
     body = "\n".join(f"{a:.3f} {b:.3f} {c:.3f} {r} {g} {bl}" for a, b, c, (r, g, bl) in zip(x, y, z, colours))
-    fmt.atomic_write_bytes(path, ("\n".join(header) + "\n" + body + "\n").encode())
+    atomic_write_bytes(path, ("\n".join(header) + "\n" + body + "\n").encode())

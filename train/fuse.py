@@ -47,6 +47,7 @@ import torch
 
 from endosim import EndosimError, ParameterError
 from endosim import format as fmt
+from endosim.atomic import atomic_path
 
 THRESHOLDS_MM = (1.0, 2.0, 5.0)
 MAX_VOXELS = 200_000_000
@@ -269,7 +270,7 @@ def error_figure(samples: Samples, png: Path, title: str) -> None:
     sm = plt.cm.ScalarMappable(cmap=colour, norm=plt.Normalize(0, THRESHOLDS_MM[-1]))
     fig.colorbar(sm, ax=panels, fraction=0.03, label="distance to reference (mm)")
     fig.suptitle(title, fontsize=9)
-    with fmt.atomic_path(png) as tmp:
+    with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=90, format="png")
     plt.close(fig)
 
@@ -352,6 +353,6 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
                      f"{numbers['completeness_median_mm']:.2f} mm")
     result["seconds"] = time.perf_counter() - t0
     from train.evaluate import json_text
-    with fmt.atomic_path(out / "recon.json") as tmp:
+    with atomic_path(out / "recon.json") as tmp:
         tmp.write_text(json_text(result))
     return result

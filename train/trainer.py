@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from endosim import EndosimError, ParameterError
-from endosim import format as fmt
+from endosim.atomic import atomic_path, atomic_write_bytes
 from endosim.progress import progress_bar
 from train.data import TripletDataset, require_ground_truth
 from train.lighting import Compensation, SpotLight
@@ -132,7 +132,7 @@ def _device(name: str) -> torch.device:
 
 
 def _save_atomic(obj, path: Path) -> None:
-    with fmt.atomic_path(path) as tmp:
+    with atomic_path(path) as tmp:
         torch.save(obj, tmp)
 
 
@@ -239,7 +239,7 @@ def _truncate_log(path: Path, step: int) -> None:
     """Drop log rows past the checkpoint's step (written by a run that died mid-epoch)."""
     if path.exists():
         keep = [line for line in open(path) if line.strip() and json.loads(line)["step"] <= step]
-        fmt.atomic_write_bytes(path, "".join(keep).encode())
+        atomic_write_bytes(path, "".join(keep).encode())
 
 
 def _epoch_batches(dataset, cfg: TrainConfig, epoch: int, rank: int, world: int) -> list[list[int]]:
@@ -286,6 +286,6 @@ def plot_log(log_path: Path, png: Path) -> None:
         ax.set_xlabel("step", fontsize=8)
         ax.tick_params(labelsize=7)
     fig.tight_layout()
-    with fmt.atomic_path(png) as tmp:
+    with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=90, format="png")
     plt.close(fig)
