@@ -185,6 +185,8 @@ def _export_colmap(a) -> None:
 
 
 def _import(a) -> None:
+    if a.dataset == "colmap":          # `import colmap` is the former `reference` verb
+        return _reference(a)
     _path("SRC", a.src)
     _path("--out", a.out)
     _positive("--fps", a.fps)

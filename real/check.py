@@ -465,7 +465,7 @@ def figure(result: dict, png: Path) -> None:
     ax.set_title("alignment: " + al["verdict"].status, fontsize=9)
     fig.colorbar(im, ax=ax, fraction=0.045)
     fig.tight_layout()
-    with fmt.atomic_path(png) as tmp:
+    with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=80, format="png")
     plt.close(fig)
 
@@ -489,7 +489,7 @@ def write_report(result: dict, out: Path, overwrite: bool = False) -> list[Path]
     out = Path(out)
     refuse_existing(out, overwrite)
     out.mkdir(parents=True, exist_ok=True)
-    fmt.atomic_write_bytes(out / "check.json", json.dumps(_jsonable(result), indent=2).encode())
-    fmt.atomic_write_bytes(out / "check.txt", (report_text(result) + "\n").encode())
+    atomic_write_bytes(out / "check.json", json.dumps(_jsonable(result), indent=2).encode())
+    atomic_write_bytes(out / "check.txt", (report_text(result) + "\n").encode())
     figure(result, out / "check.png")
     return [out / f for f in REPORT_FILES]

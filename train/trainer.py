@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from endosim import EndosimError
-from endosim import format as fmt
+from endosim import EndosimError, ParameterError
+from endosim.atomic import atomic_path, atomic_write_bytes
 from endosim.progress import progress_bar
 from train.data import TripletDataset, require_ground_truth
 from train.lighting import Compensation, SpotLight
@@ -85,13 +85,13 @@ PRESETS = {
 def make_config(method: str, data: list[str], preset: str = "paper", **overrides) -> TrainConfig:
     """A TrainConfig from a preset plus explicit overrides (None values are ignored)."""
     if method not in METHODS:
-        raise EndosimError(f"--method must be one of {', '.join(METHODS)}, got '{method}'")
+        raise ParameterError("method", f"must be one of {', '.join(METHODS)}, got '{method}'")
     if preset not in PRESETS:
-        raise EndosimError(f"--preset must be one of {', '.join(PRESETS)}, got '{preset}'")
+        raise ParameterError("preset", f"must be one of {', '.join(PRESETS)}, got '{preset}'")
     values = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
     cfg = TrainConfig(method=method, data=tuple(map(str, data)), **values)
     if cfg.light not in LIGHTS:
-        raise EndosimError(f"--light must be one of {', '.join(LIGHTS)}, got '{cfg.light}'")
+        raise ParameterError("light", f"must be one of {', '.join(LIGHTS)}, got '{cfg.light}'")
     if cfg.width % 32 or cfg.height % 32:
         raise EndosimError(f"image size {cfg.width}x{cfg.height} must be divisible by 32")
     # At 1/32 scale the decoders' reflection padding needs 2 pixels (and BatchNorm 2 values)
@@ -136,7 +136,7 @@ def _device(name: str) -> torch.device:
 
 
 def _save_atomic(obj, path: Path) -> None:
-    with fmt.atomic_path(path) as tmp:
+    with atomic_path(path) as tmp:
         torch.save(obj, tmp)
 
 
@@ -263,7 +263,7 @@ def _truncate_log(path: Path, step: int) -> None:
     """Drop log rows past the checkpoint's step (written by a run that died mid-epoch)."""
     if path.exists():
         keep = [line for line in open(path) if line.strip() and json.loads(line)["step"] <= step]
-        fmt.atomic_write_bytes(path, "".join(keep).encode())
+        atomic_write_bytes(path, "".join(keep).encode())
 
 
 def _epoch_batches(dataset, cfg: TrainConfig, epoch: int, rank: int, world: int) -> list[list[int]]:
@@ -310,6 +310,6 @@ def plot_log(log_path: Path, png: Path) -> None:
         ax.set_xlabel("step", fontsize=8)
         ax.tick_params(labelsize=7)
     fig.tight_layout()
-    with fmt.atomic_path(png) as tmp:
+    with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=90, format="png")
     plt.close(fig)
