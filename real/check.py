@@ -36,6 +36,7 @@ from scipy import ndimage
 
 from endosim import EndosimError
 from endosim import format as fmt
+from endosim.atomic import atomic_path, atomic_write_bytes
 from real.consistency import pair_disagreement
 
 GAPS = (1, 2, 4)
