@@ -162,6 +162,18 @@ def nearest_indices(n_src: int, n_dst: int) -> np.ndarray:
     return np.minimum(idx, n_src - 1)
 
 
+def output_size(size: tuple[int, int] | None, src_size: tuple[int, int], source) -> tuple[int, int]:
+    """The converted frames' (W, H): ``--size`` when given, else the source's. Importers only
+    downscale (an enlarged copy would invent detail the camera never saw), so a size larger than
+    the source in either side is refused before anything is written."""
+    if size is None:
+        return tuple(src_size)
+    if size[0] > src_size[0] or size[1] > src_size[1]:
+        raise DatasetError(f"{source}: --size {size[0]}x{size[1]} is larger than the source frames "
+                           f"({src_size[0]}x{src_size[1]}); import only downscales")
+    return tuple(size)
+
+
 def resize_frame(rgb: np.ndarray, depth: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Resize a frame to ``size`` (W, H): colour by area averaging, depth by nearest pixel centre."""
     import cv2

@@ -76,7 +76,7 @@ import numpy as np
 from endosim import ParameterError
 from endosim import lens as lenses
 from real.adapters import (DatasetError, orthonormalize, paired_frames, read_number_rows,
-                           read_rgb8, read_u16, resize_frame, versions, write_converted)
+                           output_size, read_rgb8, read_u16, resize_frame, versions, write_converted)
 from sim import camera
 
 POSE_FILE = "pose.txt"
@@ -236,7 +236,7 @@ def _user_plan(intrinsics, first_frame: Path, size: tuple[int, int] | None) -> _
         raise ParameterError("intrinsics", f": fx and fy must be positive, got {intrinsics}")
     first = read_rgb8(first_frame)
     src_size = (first.shape[1], first.shape[0])
-    out_size = size or src_size
+    out_size = output_size(size, src_size, first_frame)
     K_src = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     K = lenses.resize_intrinsics(K_src, src_size, out_size)
     intr = {"origin": "user", "model": "pinhole", "convention": "opencv (pixel centre of (u, v) at (u, v))",
@@ -250,7 +250,7 @@ def _user_plan(intrinsics, first_frame: Path, size: tuple[int, int] | None) -> _
 
 def _undistort_plan(cal: OmniCalibration, focal: float | None, size: tuple[int, int] | None) -> _Plan:
     src_size = (cal.width, cal.height)
-    out_size = size or src_size
+    out_size = output_size(size, src_size, "C3VD calibration")
     f = float(focal) if focal is not None else cal.a0
     if not f > 0:
         raise DatasetError(f"focal must be positive, got {focal}")

@@ -24,7 +24,7 @@ from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
-from real.adapters import DatasetError, read_rgb8, resize_frame, versions
+from real.adapters import DatasetError, output_size, read_rgb8, resize_frame, versions
 from real.reference import natural_key
 
 FRAME_SUFFIXES = {".png", ".jpg", ".jpeg"}
@@ -74,7 +74,7 @@ def import_frames(src: str | Path, out: str | Path, *, K: tuple[float, float, fl
             raise DatasetError(f"{p}: unreadable image ({type(e).__name__}: {e})") from e
         if got != src_size:
             raise DatasetError(f"{p}: size {got[0]}x{got[1]}, but {files[0].name} is {src_size[0]}x{src_size[1]}")
-    out_size = size or src_size
+    out_size = output_size(size, src_size, files[0])
     K_out = lenses.resize_intrinsics(K_src, src_size, out_size)
     fingerprint = {"importer": "frames", "source": str(src.resolve()), "K": [float(x) for x in K],
                    "size": list(out_size), "fps": fps}

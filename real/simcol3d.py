@@ -73,7 +73,7 @@ import numpy as np
 from endosim import lens as lenses
 from endosim.rotations import quat_to_rotation
 from real.adapters import (DatasetError, paired_frames, read_number_rows, read_rgb8, read_text, read_u16,
-                           resize_frame, versions, write_converted)
+                           output_size, resize_frame, versions, write_converted)
 
 CAM_FILE = "cam.txt"
 CM_TO_MM = 10.0
@@ -223,7 +223,7 @@ def import_simcol3d(src: str | Path, out: str | Path, *, scene: str | None = Non
     first = read_rgb8(colors[0])
     src_size = (first.shape[1], first.shape[0])
     K_src, layout = read_cam(cam, cam_pixels, src_size)
-    out_size = size or src_size
+    out_size = output_size(size, src_size, colors[0])
     K = lenses.resize_intrinsics(K_src, src_size, out_size)
 
     def frame(i: int) -> tuple[np.ndarray, np.ndarray]:

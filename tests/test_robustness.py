@@ -91,6 +91,13 @@ def setup_src(tmp):
     (tmp / "src").mkdir()
 
 
+def setup_frames(tmp):
+    from PIL import Image
+    (tmp / "src").mkdir()
+    for i in range(3):
+        Image.fromarray(np.full((12, 16, 3), 60 * i, np.uint8)).save(tmp / "src" / f"{i:03d}.png")
+
+
 N1 = {"n": "1000000000000"}
 
 # (id, setup or None, argv builder, exit code, first words of the error line)
@@ -181,6 +188,10 @@ CASES = [
     ("import out inside source", setup_src,
      lambda t: ["import", "frames", str(t / "src"), "--K", "10,10,8,6", "--out", str(t / "src" / "seq")], 1,
      "--out {tmp}/src/seq is inside the source {tmp}/src"),
+    ("import --size upscales", setup_frames,
+     lambda t: ["import", "frames", str(t / "src"), "--K", "10,10,7.5,5.5", "--size", "32x24", "--out",
+                str(t / "seq")], 1,
+     "{tmp}/src/000.png: --size 32x24 is larger than the source frames (16x12); import only downscales"),
     ("pretrained random file", lambda t: (setup_seq(t), (t / "w.pt").write_bytes(b"random" * 100)),
      lambda t: train(t, "--pretrained", str(t / "w.pt")), 1, "{tmp}/w.pt: cannot read it as a torch weights file"),
 ]
