@@ -70,7 +70,7 @@ def test_light_rows_need_spotlit_training_data(tiny_seq, spot_sequence):
 
 def test_seeds_must_be_positive_and_variants_known(tmp_path, capsys):
     assert main(["ablate", "--out", str(tmp_path / "x"), "--preset", "smoke", "--seeds", "0", "--quiet"]) == 1
-    assert "--seeds must be at least 1, got 0" in capsys.readouterr().err
+    assert "--seeds must be an integer in [1, 1000], got 0" in capsys.readouterr().err
     with pytest.raises(Exception, match="unknown variant 'nope'"):
         ablate(tmp_path / "y", "smoke", variants=["nope"], progress=False)
 
