@@ -1,7 +1,8 @@
 """Every writer of sequences (render, write_sequence, the importers, reference) gives the same
 bytes as before the SequenceWriter refactor: the digests below were computed with the code
 before it. meta.json is compared after removing what depends on the machine or the folder
-(source.versions, the test's temporary paths); every other file byte for byte.
+(source.versions, the test's temporary paths) and the depth_range_mm key added after the pins
+were made; every other file byte for byte.
 
 The render digests pin this machine's Mitsuba build (scalar/LLVM on CPU); a different Mitsuba
 or drjit version may legitimately change them (constraints.txt pins both)."""
@@ -22,6 +23,7 @@ from endosim import format as fmt
 def _canonical_meta(path: Path, root: Path) -> bytes:
     meta = json.loads(path.read_text())
     meta.get("source", {}).pop("versions", None)
+    meta.pop(fmt.DEPTH_RANGE_KEY, None)     # added after these pins, on purpose (declared depth range)
     text = json.dumps(meta, indent=2, sort_keys=True).replace(str(root.resolve()), "<tmp>")
     return text.replace(str(root), "<tmp>").encode()
 
