@@ -56,15 +56,9 @@ def _scene_config(args):
     return cfg
 
 
-def _check_frames(n: int) -> None:
-    if n < 1:
-        raise EndosimError(f"--n must be at least 1, got {n}")
-
-
 def cmd_render(args) -> None:
     from endosim import config
     from sim.generate import generate_sequence
-    _check_frames(args.n)
     cfg = _scene_config(args)
     out = Path(args.out or f"out/{cfg.name}_seed{args.seed}")
     with config.naming_scene(args.scene):
@@ -83,11 +77,6 @@ def _report_line(r) -> str:
 
 def cmd_dataset(args) -> None:
     from endosim import config
-    _check_frames(args.n)
-    if args.subjects < 1:
-        raise EndosimError(f"--subjects must be at least 1, got {args.subjects}")
-    if args.workers < 1:
-        raise EndosimError(f"--workers must be at least 1, got {args.workers}")
     cfg = _scene_config(args)
     with config.naming_scene(args.scene):
         _render_dataset(args, cfg)
@@ -351,8 +340,6 @@ def cmd_eval(args) -> None:
 
 def cmd_ablate(args) -> None:
     from train.ablate import ablate
-    if args.seeds < 1:
-        raise EndosimError(f"--seeds must be at least 1, got {args.seeds}")
     path = ablate(args.out, args.preset, seed=args.seed, seeds=args.seeds, progress=not args.quiet,
                   train_data=args.train, test_data=args.test)
     print(f"wrote {path}")
