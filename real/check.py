@@ -37,6 +37,7 @@ from scipy import ndimage
 from endosim import EndosimError
 from endosim import format as fmt
 from endosim.atomic import atomic_path, atomic_write_bytes
+from endosim.outputs import claim_file
 from real.consistency import pair_disagreement
 
 GAPS = (1, 2, 4)
@@ -479,9 +480,8 @@ def refuse_existing(out: Path, overwrite: bool) -> None:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise EndosimError(f"{out}: exists and is not a folder")
-    present = [out / f for f in REPORT_FILES if (out / f).exists()]
-    if present and not overwrite:
-        raise EndosimError(f"{present[0]}: exists; pass --overwrite to replace it")
+    for name in REPORT_FILES:          # the rule every command's outputs follow (endosim.outputs)
+        claim_file(out / name, overwrite, flag="--out")
 
 
 def write_report(result: dict, out: Path, overwrite: bool = False) -> list[Path]:
