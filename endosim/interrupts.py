@@ -40,19 +40,39 @@ def deferred() -> Iterator[None]:
         yield
         return
     old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    # A process-directed SIGINT may still reach a thread that started before the block; Python
+    # then runs its handler in the main thread at the next bytecode, possibly inside Mitsuba's
+    # Python wrappers. While deferred, the handler only notes the interrupt for `boundary`.
+    old_handler = signal.signal(signal.SIGINT, _note)
     try:
         yield
     finally:
+        signal.signal(signal.SIGINT, old_handler)
         signal.pthread_sigmask(signal.SIG_SETMASK, old)   # a pending SIGINT is delivered here
+        if _noted.is_set():
+            _noted.clear()
+            raise KeyboardInterrupt
+
+
+_noted = threading.Event()
+
+
+def _note(signum, frame) -> None:
+    _noted.set()
 
 
 def boundary() -> None:
     """A point where an interrupt may act: raise KeyboardInterrupt if a SIGINT is pending."""
-    if _main_thread() and signal.SIGINT in signal.sigpending():
-        # Unblocking delivers the pending signal; pthread_sigmask runs Python's handlers
-        # before it returns, so the KeyboardInterrupt is raised from this call.
+    if not _main_thread():
+        return
+    if signal.SIGINT in signal.sigpending():
+        # Unblocking delivers the pending signal; pthread_sigmask runs Python's handler
+        # (`_note` while deferred) before it returns.
         old = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
+    if _noted.is_set():
+        _noted.clear()
+        raise KeyboardInterrupt
 
 
 def stage(name: str) -> None:
