@@ -24,7 +24,18 @@ Models (names and parameter order as COLMAP's camera models, which are OpenCV's 
 - ``OPENCV_FISHEYE`` ``(k1, k2, k3, k4)``: with ``r = sqrt(x^2 + y^2)``, ``theta = atan(r)``,
   ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``,
   ``(x_d, y_d) = (theta_d / r) (x, y)`` (OpenCV's ``cv2.fisheye`` model). Only rays in front of
-  the camera (theta < 90 degrees) have normalised coordinates; wider ones are NaN here.
+  the camera (theta < 90 degrees) have normalised coordinates; wider ones are NaN here, but
+  :func:`unproject_pixels` / :func:`project_rays` follow the same formula on the unit sphere up to
+  the lens's fold angle (at most 180 degrees), so a 170-degree fisheye works through those.
+- ``OMNIDIRECTIONAL`` ``(a2, a3, a4, s11, s12, s21)``: Scaramuzza's polynomial model
+  (Scaramuzza, Martinelli, Siegwart, "A toolbox for easily calibrating omnidirectional
+  cameras", IROS 2006; OCamCalib), with ``a1 = 0`` as the toolbox fixes it and ``a0 = K[0, 0]``
+  (K holds ``[[a0, 0, cx], [0, a0, cy]]``, the model's pinhole on its axis). A pixel
+  ``(u, v)`` gives ``(u'', v'') = S^-1 (u - cx, v - cy)`` with the stretch matrix
+  ``S = [[s11, s12], [s21, 1]]`` and the ray ``(u'', v'', a0 + a2 rho^2 + a3 rho^3 + a4 rho^4)``,
+  ``rho = |(u'', v'')|``, in OpenCV axes (z forward, so a0 > 0, as C3VD's calibration; an
+  OCamCalib file written with z backwards negates every a). It has no normalised coordinates:
+  only :func:`unproject_pixels` and :func:`project_rays` take it (the other functions refuse).
 
 Where a lens is one-to-one. The radial polynomials turn back at a finite radius for many
 calibrations (``k1 < 0`` alone: ``r_d = r (1 + k1 r^2)`` peaks at ``r = 1 / sqrt(-3 k1)``): beyond
@@ -59,7 +70,10 @@ PARAM_NAMES: dict[str, tuple[str, ...]] = {
     "PINHOLE": (),
     "OPENCV": ("k1", "k2", "p1", "p2"),
     "OPENCV_FISHEYE": ("k1", "k2", "k3", "k4"),
+    "OMNIDIRECTIONAL": ("a2", "a3", "a4", "s11", "s12", "s21"),
 }
+# Models described by a ray on the unit sphere rather than by normalised (x/z, y/z) coordinates.
+RAY_ONLY_MODELS = ("OMNIDIRECTIONAL",)
 
 _NEWTON_STEPS = 30
 # A Newton result is accepted when re-distorting it lands this close to the target
@@ -149,6 +163,7 @@ def resize_intrinsics(K: np.ndarray, old_size: tuple[int, int], new_size: tuple[
 def distort_points(xy: np.ndarray, lens: Lens) -> np.ndarray:
     """Undistorted normalised coordinates (..., 2) -> distorted normalised coordinates (..., 2)."""
     xy = np.asarray(xy, dtype=np.float64)
+    _refuse_ray_only(lens, "distort_points")
     if lens.is_pinhole:
         return xy.copy()
     x, y = xy[..., 0], xy[..., 1]
@@ -175,6 +190,7 @@ def undistort_points(xy_d: np.ndarray, lens: Lens) -> np.ndarray:
     this point, not the one the calibration describes: NaN).
     """
     xy_d = np.asarray(xy_d, dtype=np.float64)
+    _refuse_ray_only(lens, "undistort_points")
     if lens.is_pinhole:
         return xy_d.copy()
     if lens.model == "OPENCV":
@@ -198,15 +214,14 @@ def monotonic_radius(lens: Lens) -> float:
     positive zero of ``d theta_d / d theta = 1 + 3 k1 theta^2 + ... + 9 k4 theta^8``, or of 90
     degrees (a pinhole has no ray beyond), whichever comes first.
     """
+    _refuse_ray_only(lens, "monotonic_radius")
     if lens.is_pinhole:
         return float("inf")
     if lens.model == "OPENCV":
         k1, k2 = lens.params[:2]
         t = _first_positive_root([5 * k2, 3 * k1, 1.0])          # t = r^2
         return float(np.sqrt(t))
-    k1, k2, k3, k4 = lens.params
-    t = _first_positive_root([9 * k4, 7 * k3, 5 * k2, 3 * k1, 1.0])   # t = theta^2
-    theta = np.sqrt(t)
+    theta = fold_angle(lens)
     return float(np.tan(theta)) if theta < np.pi / 2 else float("inf")
 
 
@@ -271,10 +286,11 @@ def _fisheye_theta_d(theta: np.ndarray, params) -> np.ndarray:
     return theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
 
 
-def _undistort_fisheye(xy_d: np.ndarray, params) -> np.ndarray:
+def _fisheye_theta(r_d: np.ndarray, params) -> np.ndarray:
+    """The angle theta off the axis whose theta_d is r_d (Newton from theta = r_d); not yet
+    checked against the fold angle (callers do)."""
     k1, k2, k3, k4 = params
-    r_d = np.hypot(xy_d[..., 0], xy_d[..., 1])
-    theta = r_d.copy()
+    theta = np.array(r_d, dtype=np.float64)
     with np.errstate(all="ignore"):
         for _ in range(_NEWTON_STEPS):
             t2 = theta * theta
@@ -283,9 +299,181 @@ def _undistort_fisheye(xy_d: np.ndarray, params) -> np.ndarray:
             theta = theta - step
             if not _moving(step, theta):
                 break
+    return theta
+
+
+def _undistort_fisheye(xy_d: np.ndarray, params) -> np.ndarray:
+    r_d = np.hypot(xy_d[..., 0], xy_d[..., 1])
+    theta = _fisheye_theta(r_d, params)
+    with np.errstate(all="ignore"):
         theta = np.where((theta >= 0) & (theta < np.pi / 2), theta, np.nan)
         scale = np.where(r_d > 0, np.tan(theta) / np.where(r_d > 0, r_d, 1.0), 1.0)
     return xy_d * scale[..., None]
+
+
+def _refuse_ray_only(lens: Lens, what: str) -> None:
+    if lens.model in RAY_ONLY_MODELS:
+        raise LensError(f"{what}: lens model {lens.model} has no normalised (x/z, y/z) coordinates; "
+                        "use endosim.lens.unproject_pixels / project_rays")
+
+
+# --------------------------------------------------------------------------------------------
+# Rays on the unit sphere (every model, any angle up to the lens's fold)
+
+
+def fold_angle(lens: Lens, K: np.ndarray | None = None) -> float:
+    """The angle off the optical axis (radians) up to which the lens is one-to-one: rays at
+    smaller angles have exactly one pixel, wider ones none (NaN in :func:`project_rays`).
+
+    PINHOLE / OPENCV: 90 degrees (OPENCV folds earlier at :func:`monotonic_radius`, which
+    :func:`project_rays` checks on the normalised radius). OPENCV_FISHEYE: the first positive zero
+    of ``d theta_d / d theta = 1 + 3 k1 theta^2 + ... + 9 k4 theta^8``, at most 180 degrees.
+    OMNIDIRECTIONAL (needs K for a0): the angle at :func:`omni_fold_radius`.
+    """
+    if lens.model == "OPENCV_FISHEYE":
+        k1, k2, k3, k4 = lens.params
+        theta = float(np.sqrt(_first_positive_root([9 * k4, 7 * k3, 5 * k2, 3 * k1, 1.0])))   # of theta^2
+        return min(theta, np.pi)
+    if lens.model == "OMNIDIRECTIONAL":
+        if K is None:
+            raise LensError("fold_angle: the omnidirectional model needs K (its a0 is K[0, 0])")
+        a0 = _omni_a0(K)
+        return float(_omni_angle(np.array(_omni_rho_max(lens, a0)), lens, a0))
+    return np.pi / 2
+
+
+def unproject_pixels(uv: np.ndarray, K: np.ndarray, lens: Lens) -> np.ndarray:
+    """Pixel coordinates (..., 2) -> unit camera-frame ray directions (..., 3), OpenCV axes;
+    NaN where no ray of the lens's one-to-one domain lands (beyond its fold). Rays may point
+    more than 90 degrees off the axis (z < 0) for a wide fisheye."""
+    uv = np.asarray(uv, dtype=np.float64)
+    if lens.model == "OMNIDIRECTIONAL":
+        return _omni_unproject(uv, K, lens)
+    if lens.model != "OPENCV_FISHEYE":
+        xy = undistort_points(_from_pixels(uv, K), lens)
+        d = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1)
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+    xy_d = _from_pixels(uv, K)
+    r_d = np.hypot(xy_d[..., 0], xy_d[..., 1])
+    theta = _fisheye_theta(r_d, lens.params)
+    with np.errstate(invalid="ignore"):
+        ok = (theta >= 0) & (theta < fold_angle(lens))
+        ok &= np.abs(_fisheye_theta_d(theta, lens.params) - r_d) <= _NEWTON_TOL * np.maximum(1.0, r_d)
+    return _unit_ray(xy_d, r_d, np.where(ok, theta, np.nan))
+
+
+def _unit_ray(xy: np.ndarray, r: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Unit rays at angle theta off the axis, in the azimuth of xy (|xy| = r; on the axis: +z)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(r > 0, np.sin(theta) / np.where(r > 0, r, 1.0), 0.0)
+    s = np.where(np.isnan(theta), np.nan, s)
+    return np.stack([xy[..., 0] * s, xy[..., 1] * s, np.cos(theta)], axis=-1)
+
+
+def project_rays(X: np.ndarray, K: np.ndarray, lens: Lens) -> np.ndarray:
+    """Camera-frame points or directions (..., 3), any direction -> pixel coordinates (..., 2);
+    NaN where the lens has no pixel for it (beyond :func:`fold_angle`; for a pinhole, z <= 0)."""
+    X = np.asarray(X, dtype=np.float64)
+    if lens.model == "OMNIDIRECTIONAL":
+        return _omni_project(X, K, lens)
+    r = np.hypot(X[..., 0], X[..., 1])
+    theta = np.arctan2(r, X[..., 2])
+    if lens.model != "OPENCV_FISHEYE":
+        with np.errstate(invalid="ignore", divide="ignore"):
+            xy = X[..., :2] / X[..., 2:3]
+            ok = (X[..., 2] > 0) & in_domain(np.where((X[..., 2] > 0)[..., None], xy, 0.0), lens)
+        return np.where(ok[..., None], _to_pixels(distort_points(np.where(ok[..., None], xy, 0.0), lens), K), np.nan)
+    theta_d = _fisheye_theta_d(theta, lens.params)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(r > 0, theta_d / np.where(r > 0, r, 1.0), 0.0)
+    xy_d = X[..., :2] * scale[..., None]
+    uv = _to_pixels(xy_d, K)
+    uv[~(theta < fold_angle(lens))] = np.nan
+    return uv
+
+
+def pixel_ray_grid(K: np.ndarray, lens: Lens, size: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) unit camera-frame rays through every pixel centre of a (W, H) image; NaN
+    where the lens has none."""
+    return unproject_pixels(_pixel_grid(size), K, lens)
+
+
+def _omni_a0(K: np.ndarray) -> float:
+    K = np.asarray(K, dtype=np.float64)
+    if K[0, 0] != K[1, 1] or K[0, 1] != 0 or not K[0, 0] > 0:
+        raise LensError(f"the omnidirectional model takes K = [[a0, 0, cx], [0, a0, cy], [0, 0, 1]] "
+                        f"(a0 > 0; the stretch is the lens's s11 s12 s21), got {K.tolist()}")
+    return float(K[0, 0])
+
+
+def _omni_poly(rho: np.ndarray, lens: Lens, a0: float) -> np.ndarray:
+    a2, a3, a4 = lens.params[:3]
+    return a0 + rho * rho * (a2 + rho * (a3 + rho * a4))
+
+
+def _omni_angle(rho: np.ndarray, lens: Lens, a0: float) -> np.ndarray:
+    return np.arctan2(rho, _omni_poly(rho, lens, a0))
+
+
+def _omni_stretch(lens: Lens) -> np.ndarray:
+    s11, s12, s21 = lens.params[3:]
+    S = np.array([[s11, s12], [s21, 1.0]])
+    if not abs(np.linalg.det(S)) > 1e-12:
+        raise LensError(f"omnidirectional stretch [[s11, s12], [s21, 1]] = {S.tolist()} is singular")
+    return S
+
+
+def omni_fold_radius(lens: Lens, a0: float) -> float:
+    """The radius rho (pixels, after the stretch) where the omnidirectional ray's angle off the
+    axis stops growing: the first positive zero of ``d/drho (rho / f(rho))``, i.e. of
+    ``f - rho f' = a0 - a2 rho^2 - 2 a3 rho^3 - 3 a4 rho^4``; inf if it never stops."""
+    a2, a3, a4 = lens.params[:3]
+    return _first_positive_root([-3 * a4, -2 * a3, -a2, 0.0, a0])
+
+
+def _omni_rho_max(lens: Lens, a0: float) -> float:
+    """The fold radius, or where a model that never folds is within ~1e-6 rad of its last angle."""
+    rho = omni_fold_radius(lens, a0)
+    return rho if np.isfinite(rho) else 1e6 * a0
+
+
+def _omni_unproject(uv: np.ndarray, K: np.ndarray, lens: Lens) -> np.ndarray:
+    a0 = _omni_a0(K)
+    K = np.asarray(K, dtype=np.float64)
+    p = (uv - K[:2, 2]) @ np.linalg.inv(_omni_stretch(lens)).T
+    rho = np.hypot(p[..., 0], p[..., 1])
+    d = np.concatenate([p, _omni_poly(rho, lens, a0)[..., None]], axis=-1)
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    d[~(rho < omni_fold_radius(lens, a0))] = np.nan
+    return d
+
+
+def _omni_project(X: np.ndarray, K: np.ndarray, lens: Lens) -> np.ndarray:
+    """rho solves rho z - f(rho) r = 0 (the model's ray through rho is parallel to X): start
+    from the inverse of the tabulated, increasing angle(rho), then polish with Newton steps."""
+    a0 = _omni_a0(K)
+    K = np.asarray(K, dtype=np.float64)
+    a2, a3, a4 = lens.params[:3]
+    rho_max = _omni_rho_max(lens, a0)
+    # geometric spacing: a model that never folds is tabulated over many decades of rho
+    rho_t = np.concatenate([[0.0], np.geomspace(min(1e-6 * a0, rho_max / 2), rho_max, 8192)])
+    angle_t = _omni_angle(rho_t, lens, a0)
+    r = np.hypot(X[..., 0], X[..., 1])
+    z = X[..., 2]
+    theta = np.arctan2(r, z)
+    rho = np.interp(theta, angle_t, rho_t)
+    with np.errstate(all="ignore"):
+        for _ in range(_NEWTON_STEPS):
+            h = rho * z - _omni_poly(rho, lens, a0) * r
+            dh = z - rho * (2 * a2 + rho * (3 * a3 + rho * 4 * a4)) * r
+            step = h / dh
+            rho = rho - step
+            if not _moving(step, rho):
+                break
+        scale = np.where(r > 0, rho / np.where(r > 0, r, 1.0), 0.0)
+    uv = (X[..., :2] * scale[..., None]) @ _omni_stretch(lens).T + K[:2, 2]
+    uv[~((theta < angle_t[-1]) & (rho >= 0) & (rho < rho_max))] = np.nan
+    return uv
 
 
 def project_points(X_cam: np.ndarray, K: np.ndarray, lens: Lens) -> np.ndarray:

@@ -105,49 +105,17 @@ class OmniCalibration:
         """The renderer's stretch matrix: glm::mat2(c, d, e, 1) has columns (c, d) and (e, 1)."""
         return np.array([[self.c, self.e], [self.d, 1.0]])
 
-    def _z(self, rho: np.ndarray) -> np.ndarray:
-        return self.a0 + self.a2 * rho**2 + self.a3 * rho**3 + self.a4 * rho**4
+    def camera(self) -> tuple[np.ndarray, "lenses.Lens"]:
+        """(K, lens) of endosim.lens's OMNIDIRECTIONAL model: K = [[a0, 0, cx], [0, a0, cy]] and
+        the renderer's stretch [[c, e], [d, 1]] as the lens's [[s11, s12], [s21, 1]]."""
+        K = np.array([[self.a0, 0.0, self.cx], [0.0, self.a0, self.cy], [0.0, 0.0, 1.0]])
+        return K, lenses.Lens("OMNIDIRECTIONAL", (self.a2, self.a3, self.a4, self.c, self.e, self.d))
 
     def project(self, X: np.ndarray) -> np.ndarray:
-        """Camera-frame points (N, 3), OpenCV axes -> pixels (N, 2); NaN where no pixel sees them.
-
-        The model's ray of radius rho has slope z/r = f(rho)/rho; for a point that slope is
-        m = Z / sqrt(X^2 + Y^2), so rho solves f(rho) = m rho (Render.cu's forwardProjectVertex
-        solves this quartic). Here: invert the tabulated, decreasing f(rho)/rho over the radii
-        the image covers, then polish with Newton steps on f(rho) - m rho.
-        """
-        X = np.asarray(X, dtype=np.float64)
-        x, y, z = X[:, 0], X[:, 1], X[:, 2]
-        r = np.hypot(x, y)
-        A = self.stretch()
-        Ainv = np.linalg.inv(A)
-        corners = np.array([[-0.5, -0.5], [self.width - 0.5, -0.5], [-0.5, self.height - 0.5],
-                            [self.width - 0.5, self.height - 0.5]]) - [self.cx, self.cy]
-        rho_max = 1.01 * np.linalg.norm(corners @ Ainv.T, axis=1).max()
-        rho_t = np.linspace(0.0, rho_max, 8193)[1:]
-        g = self._z(rho_t) / rho_t
-        # keep the decreasing stretch: past it the model folds back and is not invertible
-        rising = np.flatnonzero(np.diff(g) >= 0)
-        if rising.size:
-            rho_t, g = rho_t[: rising[0] + 1], g[: rising[0] + 1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            m = z / r
-        rho = np.interp(m, g[::-1], rho_t[::-1])
-        near_axis = m > g[0]
-        rho[near_axis] = self.a0 / m[near_axis]       # f(rho) ~ a0 there
-        for _ in range(3):
-            h = self._z(rho) - m * rho
-            dh = 2 * self.a2 * rho + 3 * self.a3 * rho**2 + 4 * self.a4 * rho**3 - m
-            rho = rho - h / dh
-        outside = (m < g[-1]) | ~np.isfinite(rho)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            raw = np.stack([x / r * rho, y / r * rho], axis=1)
-        on_axis = r == 0
-        raw[on_axis] = 0.0
-        uv = raw @ A.T + [self.cx, self.cy]
-        bad = (outside & ~on_axis) | (z <= 0) & on_axis
-        uv[bad] = np.nan
-        return uv
+        """Camera-frame points (N, 3), OpenCV axes -> pixels (N, 2); NaN where the model has no
+        pixel for them (beyond its fold; Render.cu's forwardProjectVertex solves the same
+        quartic f(rho) = m rho). The model lives in endosim.lens (project_rays)."""
+        return lenses.project_rays(X, *self.camera())
 
 
 # The CF-HQ190L calibration published with C3VD (DurrLab/C3VD, python/exampleDataLoader.py).
