@@ -54,9 +54,18 @@ class TrajectoryConfig:
 
 @dataclass(frozen=True)
 class CameraConfig:
+    """The camera: its size, field of view and model (docs/optics.md). ``fov_deg`` spans the
+    image width (``fov_axis = "x"``) or its diagonal (``"diagonal"``), edge to edge.
+    ``model``: "pinhole"; "opencv_fisheye" (``lens_params`` = k1 k2 k3 k4, COLMAP's
+    OPENCV_FISHEYE); "omnidirectional" (``lens_params`` = c2 c3 c4, Scaramuzza's polynomial
+    ``f(rho) = a0 (1 + c2 (rho/a0)^2 + c3 (rho/a0)^3 + c4 (rho/a0)^4)``, so the shape does not
+    depend on the image size; a0 follows from the field of view)."""
     width: int
     height: int
     fov_deg: float
+    model: str = "pinhole"
+    fov_axis: str = "x"
+    lens_params: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -123,6 +132,12 @@ _SECTION_TYPES = {   # the schema of every section but [anatomy], whose schema d
 }
 SECTIONS = ("anatomy", *_SECTION_TYPES)
 LIGHT_MODES = ("spot", "flat")
+# Camera models and how many lens_params each takes.
+CAMERA_MODELS = {"pinhole": 0, "opencv_fisheye": 4, "omnidirectional": 3}
+FOV_AXES = ("x", "diagonal")
+# [camera] keys a scene (or a dict written before camera models existed) may leave out; to_dict
+# leaves them out at these values, so a pinhole's dict (fingerprint, meta.json) is unchanged.
+CAMERA_DEFAULTS = {"model": "pinhole", "fov_axis": "x", "lens_params": []}
 
 
 def preset_names() -> list[str]:
@@ -182,7 +197,10 @@ def from_dict(data: dict, source: str = "<config>", name: str | None = None) -> 
                                             {k: v for k, v in anatomy.items() if k != "kind"},
                                             source, "anatomy")}
     for sec, cls in _SECTION_TYPES.items():
-        sections[sec] = tomlconfig.build(cls, data.get(sec, {}), source, sec)
+        given = data.get(sec, {})
+        if sec == "camera" and isinstance(given, dict):
+            given = {**CAMERA_DEFAULTS, **given}
+        sections[sec] = tomlconfig.build(cls, given, source, sec)
     cfg = SceneConfig(name=name, **sections)
     check(cfg, source)
     return cfg
@@ -204,6 +222,10 @@ def to_dict(cfg: SceneConfig) -> dict:
            for k, v in d.items()}
     if cfg.anatomy.kind != DEFAULT_KIND:
         out["anatomy"] = {"kind": cfg.anatomy.kind, **out["anatomy"]}
+    if cfg.camera.model == "pinhole":
+        for key, default in CAMERA_DEFAULTS.items():
+            if out["camera"].get(key) == default:
+                del out["camera"][key]
     return out
 
 
@@ -227,7 +249,14 @@ def check(cfg: SceneConfig, source: str) -> None:
             raise ConfigError(f"{source}: {what}")
     a, c, t, lt, r = cfg.anatomy, cfg.camera, cfg.trajectory, cfg.light, cfg.render
     need(c.width >= 8 and c.height >= 8, f"camera size must be at least 8 x 8, got {c.width} x {c.height}")
-    need(0 < c.fov_deg < 170, f"camera.fov_deg must be in (0, 170), got {c.fov_deg}")
+    need(c.model in CAMERA_MODELS, f"camera.model must be one of {', '.join(CAMERA_MODELS)}, got {c.model!r}")
+    need(c.fov_axis in FOV_AXES, f"camera.fov_axis must be one of {', '.join(FOV_AXES)}, got {c.fov_axis!r}")
+    need(len(c.lens_params) == CAMERA_MODELS[c.model],
+         f"camera.lens_params: model {c.model} takes {CAMERA_MODELS[c.model]} values, got {list(c.lens_params)}")
+    if c.model == "pinhole":
+        need(0 < c.fov_deg < 170, f"camera.fov_deg must be in (0, 170) for a pinhole, got {c.fov_deg}")
+    else:
+        need(0 < c.fov_deg <= 170, f"camera.fov_deg must be in (0, 170], got {c.fov_deg}")
     need(r.spp >= 1, f"render.spp must be >= 1, got {r.spp}")
     need(lt.mode in LIGHT_MODES, f"light.mode must be one of {', '.join(LIGHT_MODES)}, got '{lt.mode}'")
     need(0 < lt.beam_width_deg <= lt.cutoff_deg < 90, "light needs 0 < beam_width_deg <= cutoff_deg < 90")

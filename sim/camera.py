@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from endosim.lens import Lens, LensError, fold_angle, project_rays
+
 # Mitsuba's look_at frame is OpenCV's rotated 180 degrees about z (measured here: a point to the
 # world's +x of the optical axis renders left of centre). Applying it on the right of a
 # camera-to-world pose converts the camera frame; it is its own inverse.
@@ -25,6 +27,39 @@ def intrinsics(width: int, height: int, fov_x_deg: float) -> np.ndarray:
     return np.array([[f, 0.0, (width - 1) / 2.0],
                      [0.0, f, (height - 1) / 2.0],
                      [0.0, 0.0, 1.0]])
+
+
+def model_camera(width: int, height: int, fov_deg: float, model: str = "pinhole", fov_axis: str = "x",
+                 lens_params: tuple[float, ...] = ()) -> tuple[np.ndarray, Lens]:
+    """(K, lens) of a centred camera of any model (endosim.config.CameraConfig) whose field of
+    view spans fov_deg across the image width (fov_axis "x") or its diagonal, edge to edge.
+
+    The focal length (a0 for the omnidirectional model) is where the ray at fov_deg / 2 lands
+    on the half-extent: the model is projected with focal length 1, then scaled. A pinhole with
+    fov_axis "x" is exactly :func:`intrinsics`.
+    """
+    half = 0.5 * (width if fov_axis == "x" else float(np.hypot(width, height)))
+    if model == "pinhole":
+        lens, unit = Lens(), Lens()
+    elif model == "opencv_fisheye":
+        lens = unit = Lens("OPENCV_FISHEYE", tuple(lens_params))
+    elif model == "omnidirectional":
+        unit = Lens("OMNIDIRECTIONAL", (*lens_params, 1.0, 0.0, 0.0))
+    else:
+        raise LensError(f"unknown camera model {model!r} (known: pinhole, opencv_fisheye, omnidirectional)")
+    if model == "pinhole" and fov_axis == "x":
+        return intrinsics(width, height, fov_deg), lens
+    t = 0.5 * np.radians(fov_deg)
+    s = float(project_rays(np.array([np.sin(t), 0.0, np.cos(t)]), np.eye(3), unit)[0])
+    if not s > 0:
+        raise LensError(f"camera model {model} {list(lens_params)}: the ray at fov_deg / 2 = {np.degrees(t):g} "
+                        f"degrees is beyond the lens's fold ({np.degrees(fold_angle(unit, np.eye(3))):.4g} "
+                        "degrees): narrow fov_deg or change lens_params")
+    f = half / s
+    if model == "omnidirectional":
+        c2, c3, c4 = lens_params                     # f(rho) = a0 (1 + c2 (rho/a0)^2 + ...)
+        lens = Lens("OMNIDIRECTIONAL", (c2 / f, c3 / f**2, c4 / f**3, 1.0, 0.0, 0.0))
+    return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]]), lens
 
 
 def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:

@@ -9,6 +9,16 @@ pixel centre.
 Lighting modes: "spot", a spotlight at the camera looking along the optical axis, shading the
 diffuse (optionally wet) mucosa; "flat", the wall emits its own albedo and nothing else lights
 it, so a surface point looks the same from every viewpoint.
+
+Camera models (docs/optics.md). A pinhole renders through Mitsuba's perspective sensor and
+``mi.render`` (the pinned path, byte for byte). Any other lens (``lens=``, endosim.lens) has no
+Mitsuba sensor: every pixel's rays come from the lens's exact back-projection, and RGB and
+depth go through one ray-and-shading path here, :meth:`Renderer._trace` (rays built in the kernel
+from the pose) and :meth:`Renderer._shade` (the radiance at the first hit). ``_shade`` is the
+direct integrator without its shadow ray: the spot sits at the pinhole, so every visible point
+is lit, and the light's sample and the BSDF's eval are Mitsuba's own. Depth from that path is
+range along the pixel's ray (``depth_kind`` "range"), since rays beyond 90 degrees off the axis
+have no positive z.
 """
 
 from __future__ import annotations
@@ -22,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from endosim import EndosimError
+from endosim import lens as lenses
 from endosim.config import LightConfig, RenderConfig
 from sim import camera
 
@@ -119,11 +131,11 @@ class Renderer:
     """One scene, many viewpoints. Poses are OpenCV camera-to-world 4x4 matrices in mm."""
 
     def __init__(self, mesh: MeshData, albedo: np.ndarray, K: np.ndarray, width: int, height: int,
-                 light: LightConfig, render: RenderConfig):
-        mi = self._start(K, width, height, spp=render.spp, two_sided=False)
+                 light: LightConfig, render: RenderConfig, lens: "lenses.Lens | None" = None):
+        mi = self._start(K, width, height, spp=render.spp, two_sided=False, lens=lens)
         fov_x = np.degrees(2 * np.arctan(0.5 * width / self.K[0, 0]))
-        if not np.isclose(self.K[0, 0], self.K[1, 1]) or not np.allclose(
-                self.K[:2, 2], [(width - 1) / 2, (height - 1) / 2]):
+        if self._sensor and (not np.isclose(self.K[0, 0], self.K[1, 1]) or not np.allclose(
+                self.K[:2, 2], [(width - 1) / 2, (height - 1) / 2])):
             raise ValueError("Renderer needs a centred pinhole with square pixels (see sim.camera)")
 
         texture = {"type": "bitmap", "data": mi.TensorXf(np.ascontiguousarray(albedo, dtype=np.float32)),
@@ -146,18 +158,20 @@ class Renderer:
 
         mesh_obj = self._make_mesh(mesh.vertices, mesh.faces, surface, uv=mesh.uv)
         identity = mi.ScalarTransform4f()
+        self._flat = light.mode == "flat"
         scene = {
             "type": "scene",
             "integrator": integrator,
-            "camera": {
+            "wall": mesh_obj,
+        }
+        if self._sensor:
+            scene["camera"] = {
                 "type": "perspective", "fov": float(fov_x), "fov_axis": "x",
                 "near_clip": 0.05, "far_clip": 1e5, "to_world": identity,
                 "film": {"type": "hdrfilm", "width": width, "height": height,
                          "pixel_format": "rgb", "rfilter": {"type": "box"}},
                 "sampler": {"type": "independent", "sample_count": render.spp},
-            },
-            "wall": mesh_obj,
-        }
+            }
         if light.mode == "spot":
             scene["spot"] = {"type": "spot", "intensity": {"type": "rgb", "value": light.intensity},
                              "cutoff_angle": light.cutoff_deg, "beam_width": light.beam_width_deg,
@@ -166,7 +180,7 @@ class Renderer:
 
     @classmethod
     def depth_only(cls, vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int,
-                   *, two_sided: bool = False) -> "Renderer":
+                   *, two_sided: bool = False, lens: "lenses.Lens | None" = None) -> "Renderer":
         """A renderer that only casts z-depth (`depth`, `depths`; no `rgb`) from a bare mesh
         (vertices (V, 3) world mm, faces (F, 3)) through the pixel centres of any pinhole K
         (fx != fy, off-centre cx, cy): the rays come from `camera.pixel_rays(K, ...)`, no
@@ -176,11 +190,12 @@ class Renderer:
         while the generator's closed stomach faces the lumen (a back-face hit means "outside").
         """
         self = cls.__new__(cls)   # __init__ builds a camera, light and texture this one lacks
-        self._start(K, width, height, spp=0, two_sided=two_sided)
+        self._start(K, width, height, spp=0, two_sided=two_sided, lens=lens)
         self._finish({"type": "scene", "wall": self._make_mesh(vertices, faces, {})})
         return self
 
-    def _start(self, K: np.ndarray, width: int, height: int, *, spp: int, two_sided: bool):
+    def _start(self, K: np.ndarray, width: int, height: int, *, spp: int, two_sided: bool,
+               lens: "lenses.Lens | None" = None):
         """The setup both constructors share before the scene is built; returns mitsuba."""
         variant()
         import mitsuba as mi
@@ -188,6 +203,15 @@ class Renderer:
         self.K, self.width, self.height = np.asarray(K, float), int(width), int(height)
         self.spp = spp                     # 0: depth only (rgb() refuses)
         self._two_sided = bool(two_sided)
+        self.lens = lens if lens is not None else lenses.Lens()
+        # A pinhole keeps Mitsuba's sensor (and z-depth); any other lens casts its own rays.
+        self._sensor = self.lens.is_pinhole
+        self.depth_kind = "z" if self._sensor else "range"
+        if not self._sensor and mi.variant().startswith("scalar"):
+            raise EndosimError(f"camera model {self.lens.model} renders along its own rays, which needs a "
+                               f"vectorised Mitsuba variant (llvm_ad_rgb or cuda_ad_rgb), not {mi.variant()}; "
+                               f"for llvm run (as root): {FAST_LLVM_HINT}")
+        self._pose = np.eye(4)
         return mi
 
     def _finish(self, scene: dict) -> None:
@@ -200,14 +224,32 @@ class Renderer:
     def _set_pixel_rays(self) -> None:
         mi = self._mi
         width, height = self.width, self.height
-        # Pixel-centre rays in the camera frame: unit directions and the z of each unit vector.
-        self._pixel_rays = camera.pixel_rays(self.K, width, height).reshape(-1, 3)
-        norm = np.linalg.norm(self._pixel_rays, axis=1, keepdims=True)
-        self._unit_dirs = self._pixel_rays / norm
-        self._z_per_length = 1.0 / norm[:, 0]
+        if self._sensor:
+            # Pixel-centre rays in the camera frame: unit directions and the z of each unit vector.
+            self._pixel_rays = camera.pixel_rays(self.K, width, height).reshape(-1, 3)
+            norm = np.linalg.norm(self._pixel_rays, axis=1, keepdims=True)
+            self._unit_dirs = self._pixel_rays / norm
+            self._z_per_length = 1.0 / norm[:, 0]
+        else:
+            # The lens's own unit rays; depth is range along them. A pixel without a ray (beyond
+            # the lens's fold) casts along the axis and is set to 0 afterwards.
+            self._unit_dirs, self._has_ray = self._lens_rays(lenses._pixel_grid((width, height)).reshape(-1, 2))
+            self._z_per_length = np.where(self._has_ray, 1.0, 0.0)
         if not mi.variant().startswith("scalar"):   # the same directions, kept on the drjit side
-            self._dirs_dr = mi.Vector3f(*[mi.Float(np.ascontiguousarray(self._unit_dirs[:, k], np.float32))
-                                          for k in range(3)])
+            self._dirs_dr = self._to_dr(self._unit_dirs)
+        self._sample_dirs = None               # the RGB path's sub-pixel rays, made on first use
+
+    def _to_dr(self, dirs: np.ndarray):
+        mi = self._mi
+        return mi.Vector3f(*[mi.Float(np.ascontiguousarray(dirs[:, k], np.float32)) for k in range(3)])
+
+    def _lens_rays(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) unit camera-frame rays of the lens at pixel coordinates uv (N, 2), and (N,)
+        whether the lens has a ray there (where not, the ray is +z)."""
+        d = lenses.unproject_pixels(uv, self.K, self.lens)
+        ok = np.isfinite(d).all(axis=1)
+        d[~ok] = [0.0, 0.0, 1.0]
+        return d, ok
 
     def _make_mesh(self, vertices: np.ndarray, faces: np.ndarray, surface: dict, uv: np.ndarray | None = None):
         """A Mitsuba mesh; with ``uv`` also texture coordinates and smooth normals for shading
@@ -233,7 +275,8 @@ class Renderer:
 
     def set_pose(self, pose_world_cam: np.ndarray) -> None:
         """Move the camera (and the spotlight with it) to an OpenCV camera-to-world pose."""
-        to_world = self._mi.ScalarTransform4f(camera.opencv_to_mitsuba(np.asarray(pose_world_cam, float)))
+        self._pose = np.asarray(pose_world_cam, float).copy()
+        to_world = self._mi.ScalarTransform4f(camera.opencv_to_mitsuba(self._pose))
         for key in self._movable:
             self.params[key] = to_world
         self.params.update()
@@ -242,11 +285,74 @@ class Renderer:
         """(H, W, 3) float32 linear radiance at the current pose; same seed, same image."""
         if not self.spp:
             raise RuntimeError("this Renderer was built with depth_only(): it has no camera or light")
+        if not self._sensor:
+            return self._rgb_along_rays(spp or self.spp)
         img = self._mi.render(self.scene, seed=int(seed) & 0xFFFFFFFF, spp=spp or self.spp)
         return np.asarray(img, dtype=np.float32)
 
+    def _rgb_along_rays(self, spp: int) -> np.ndarray:
+        """(H, W, 3) the box-filtered radiance of ``spp`` rays per pixel through the lens, at
+        sub-pixel positions stratified on a sqrt(spp) grid with a fixed jitter. The light is a
+        delta and there is no shadow ray, so nothing else is random: the image does not depend
+        on the seed, and the sample positions are fixed per renderer."""
+        n = self.width * self.height
+        dirs, has_ray = self._sub_pixel_rays(spp)
+        radiance = self._shade(*self._trace(self._pose[None], dirs, n * spp, self._mi.RayFlags.All))
+        radiance = radiance.reshape(spp, n, 3)
+        img = np.where(has_ray.reshape(spp, n, 1), radiance, 0.0).mean(axis=0)
+        return img.reshape(self.height, self.width, 3).astype(np.float32)
+
+    def _sub_pixel_rays(self, spp: int):
+        if self._sample_dirs is None or self._sample_dirs[0] != spp:
+            side = int(np.ceil(np.sqrt(spp)))
+            cells = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:spp]
+            rng = np.random.default_rng(0)
+            jitter = (cells[:, None, :] + rng.random((spp, self.width * self.height, 2))) / side - 0.5
+            uv = lenses._pixel_grid((self.width, self.height)).reshape(1, -1, 2) + jitter
+            dirs, ok = self._lens_rays(uv.reshape(-1, 2))
+            self._sample_dirs = (spp, self._to_dr(dirs), ok)
+        return self._sample_dirs[1], self._sample_dirs[2]
+
+    def _trace(self, poses: np.ndarray, dirs_dr, n_rays: int, flags=None):
+        """(ray, si) of the camera-frame unit rays ``dirs_dr`` (N of them per pose) from each of the
+        poses (K, 4, 4), turned to the world inside one drjit kernel from the 12 numbers of each pose
+        (no per-ray arrays cross from numpy): the one place world rays are made."""
+        mi = self._mi
+        import drjit as dr
+        n = n_rays
+        idx = dr.arange(mi.UInt32, len(poses) * n)
+        frame, pixel = idx // n, idx % n
+        rows = mi.Float(np.ascontiguousarray(poses[:, :3, :4], np.float32).ravel())   # K x 12
+        m = [dr.gather(mi.Float, rows, frame * 12 + j) for j in range(12)]
+        d = dr.gather(mi.Vector3f, dirs_dr, pixel)
+        ray = mi.Ray3f(mi.Point3f(m[3], m[7], m[11]),
+                       mi.Vector3f(m[0] * d.x + m[1] * d.y + m[2] * d.z,
+                                   m[4] * d.x + m[5] * d.y + m[6] * d.z,
+                                   m[8] * d.x + m[9] * d.y + m[10] * d.z))
+        si = self.scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal if flags is None else flags,
+                                      coherent=True)
+        return ray, si
+
+    def _shade(self, ray, si) -> np.ndarray:
+        """(N, 3) radiance towards the camera at the first hit of each traced ray (0 for a miss
+        or a back face): the wall's own emission (flat), or the spot's direct light through the
+        surface's BSDF (spot) without a shadow ray, as the light is at the ray's origin."""
+        mi = self._mi
+        import drjit as dr
+        hit = self._counts(si, ray)
+        if self._flat:
+            value = si.emitter(self.scene, hit).eval(si, hit)
+        else:
+            spot = self.scene.emitters()[0]
+            ds, light = spot.sample_direction(si, mi.Point2f(0.5, 0.5), hit)
+            bsdf = si.bsdf(ray)
+            value = bsdf.eval(mi.BSDFContext(), si, si.to_local(ds.d), hit) * light
+        value = dr.select(hit, value, 0.0)
+        return np.stack([np.asarray(value[k], dtype=np.float64) for k in range(3)], axis=1)
+
     def depth(self, pose_world_cam: np.ndarray) -> np.ndarray:
-        """(H, W) float32 z-depth (mm) of the surface through each pixel centre, 0 = no surface."""
+        """(H, W) float32 depth (mm) of the surface through each pixel centre, 0 = no surface:
+        z-depth for a pinhole, range along the pixel's ray for any other lens (``depth_kind``)."""
         return self.depths(np.asarray(pose_world_cam, float)[None])[0]
 
     def depths(self, poses_world_cam: np.ndarray) -> np.ndarray:
@@ -271,31 +377,28 @@ class Renderer:
         # a true miss stays 0, and the z error is 1e-3 px times the depth slope.
         # Two nudges in perpendicular directions, since one could run along the edge.
         for du, dv in ((1e-3, -0.6e-3), (0.6e-3, 1e-3)):
-            k, i = np.nonzero(z == 0)
+            k, i = np.nonzero((z == 0) & (self._z_per_length > 0))
             if not len(i):
                 break
-            nudged = self._pixel_rays[i] + [du / self.K[0, 0], dv / self.K[1, 1], 0.0]
-            length = np.linalg.norm(nudged, axis=1)
-            dirs = (R[k] @ (nudged / length[:, None])[:, :, None])[:, :, 0]
-            z[k, i] = self._cast(origin[k], dirs) / length
+            unit, per_length = self._nudged_rays(i, du, dv)
+            dirs = (R[k] @ unit[:, :, None])[:, :, 0]
+            z[k, i] = self._cast(origin[k], dirs) * per_length
         return z.astype(np.float32).reshape(len(poses), self.height, self.width)
 
+    def _nudged_rays(self, i: np.ndarray, du: float, dv: float) -> tuple[np.ndarray, np.ndarray]:
+        """Unit rays of pixels i (flat indices) moved by (du, dv) px, and depth per unit length."""
+        if self._sensor:
+            nudged = self._pixel_rays[i] + [du / self.K[0, 0], dv / self.K[1, 1], 0.0]
+            length = np.linalg.norm(nudged, axis=1)
+            return nudged / length[:, None], 1.0 / length
+        uv = np.stack([i % self.width + du, i // self.width + dv], axis=1).astype(np.float64)
+        dirs, ok = self._lens_rays(uv)
+        return dirs, ok.astype(np.float64)
+
     def _cast_frames(self, poses: np.ndarray) -> np.ndarray:
-        """(K * N,) like _cast for every pixel ray of K poses, the rays built inside one drjit
-        kernel from the 12 numbers of each pose (no per-ray arrays cross from numpy)."""
-        mi = self._mi
+        """(K * N,) like _cast for every pixel ray of K poses (rays made by _trace)."""
         import drjit as dr
-        n = len(self._unit_dirs)
-        idx = dr.arange(mi.UInt32, len(poses) * n)
-        frame, pixel = idx // n, idx % n
-        rows = mi.Float(np.ascontiguousarray(poses[:, :3, :4], np.float32).ravel())   # K x 12
-        m = [dr.gather(mi.Float, rows, frame * 12 + j) for j in range(12)]
-        d = dr.gather(mi.Vector3f, self._dirs_dr, pixel)
-        ray = mi.Ray3f(mi.Point3f(m[3], m[7], m[11]),
-                       mi.Vector3f(m[0] * d.x + m[1] * d.y + m[2] * d.z,
-                                   m[4] * d.x + m[5] * d.y + m[6] * d.z,
-                                   m[8] * d.x + m[9] * d.y + m[10] * d.z))
-        si = self.scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=True)
+        ray, si = self._trace(poses, self._dirs_dr, len(self._unit_dirs))
         return np.asarray(dr.select(self._counts(si, ray), si.t, 0.0), dtype=np.float64)
 
     def _counts(self, si, ray):
