@@ -4,7 +4,7 @@ One sequence is a folder (docs/design.md, "Sequence format v1")::
 
     <seq>/meta.json        format, version, frames, width, height, fps, K, units, light, source
     <seq>/rgb/NNNNNN.png   8-bit sRGB, (H, W, 3), RGB order
-    <seq>/depth/NNNNNN.npy float32 (H, W), z-depth in mm, 0 = no surface
+    <seq>/depth/NNNNNN.npy float32 (H, W), z-depth in mm (or range: "depth_kind"), 0 = no surface
     <seq>/poses.txt        TUM "timestamp tx ty tz qx qy qz qw", camera-to-world, mm, seconds
     <seq>/mesh.ply         optional surface, world frame, mm
 
@@ -24,6 +24,19 @@ for the whole sequence, as a self-supervised network gives them; multiply by a f
 elsewhere (e.g. a Sim(3) alignment to a reference, ``endosim fuse``) to get millimetres.
 ``Sequence.depth_unit`` holds the value. A reader older than this value refuses such a
 sequence (``depth_unit is 'relative', expected 'mm'``) rather than taking it for millimetres.
+
+Wide-angle cameras (docs/optics.md) add two optional keys, still version 1:
+
+- ``"camera"``: the lens model, as ``{"model": "OPENCV_FISHEYE", "k1": ..., "k4": ...,
+  "unprojection": "<the formula in words>", ...}`` (``endosim.lens.camera_meta``); ``K`` is then the
+  model's focal lengths and centre (for ``OMNIDIRECTIONAL``, ``[[a0, 0, cx], [0, a0, cy]]``).
+  Absent: the pinhole ``K`` describes the camera, as before.
+- ``"depth_kind"``: ``"z"`` (the default when absent: z-depth along the optical axis) or
+  ``"range"``: each depth value is the distance along its pixel's ray from the camera centre
+  (a fisheye's rays beyond 90 degrees have no positive z). ``Sequence.depth_kind`` holds it.
+  Code that needs z-depth of a pinhole must call :func:`require_pinhole_z` and so refuse a
+  range sequence with one clear line (or convert it through the camera model) rather than
+  read range as z.
 
 Version 1 still: a reader older than these keys opens no such sequence silently wrong, it
 refuses it (``poses.txt: missing``, ``depth/: missing folder``). Code that needs ground truth
@@ -74,6 +87,9 @@ FIXED_META_VALUES = {"depth_unit": "mm", "camera_axes": "opencv", "pose": "camer
 # depth_unit may also be "relative" (mm up to one unknown per-sequence factor; see the docstring).
 DEPTH_UNIT_MM, DEPTH_UNIT_RELATIVE = "mm", "relative"
 DEPTH_UNITS = (DEPTH_UNIT_MM, DEPTH_UNIT_RELATIVE)
+# Optional "depth_kind" (see the module docstring): z-depth, the default, or range along the ray.
+DEPTH_KIND_Z, DEPTH_KIND_RANGE = "z", "range"
+DEPTH_KINDS = (DEPTH_KIND_Z, DEPTH_KIND_RANGE)
 # Optional keys declaring missing ground truth (see the module docstring); "none" is the only value.
 NO_GROUND_TRUTH = "none"
 GROUND_TRUTH_KEYS = ("depth", "poses")
@@ -512,10 +528,25 @@ def _check_meta(meta: dict, path: Path) -> None:
             continue
         if meta[key] != expected:
             raise FormatError(f"{path}: {key} is {meta[key]!r}, expected {expected!r}")
+    if meta.get("depth_kind", DEPTH_KIND_Z) not in DEPTH_KINDS:
+        raise FormatError(f"{path}: depth_kind is {meta['depth_kind']!r}, expected one of "
+                          f"{', '.join(map(repr, DEPTH_KINDS))}")
+    if "camera" in meta and not (isinstance(meta["camera"], dict) and isinstance(meta["camera"].get("model"), str)):
+        raise FormatError(f"{path}: camera must be an object with a \"model\", got {meta['camera']!r}")
     for key in GROUND_TRUTH_KEYS:
         if key in meta and meta[key] != NO_GROUND_TRUTH:
             raise FormatError(f"{path}: {key} is {meta[key]!r}; the only value this key takes is "
                               f"{NO_GROUND_TRUTH!r} (leave it out when the sequence has {key})")
+
+
+def require_pinhole_z(seq: "Sequence", what: str) -> None:
+    """Refuse, in one line, a sequence whose depth is range or whose camera is not the pinhole of
+    K, for code (``what``) that reads depth as z-depth of that pinhole."""
+    camera = seq.meta.get("camera")
+    model = camera.get("model") if isinstance(camera, dict) else "PINHOLE"
+    if seq.depth_kind != DEPTH_KIND_Z or model not in ("PINHOLE", None):
+        raise FormatError(f"{seq.path}: {what} needs z-depth of a pinhole camera, but this sequence has "
+                          f"depth_kind {seq.depth_kind!r} and camera model {model} (docs/optics.md)")
 
 
 def declares_no_depth(meta: dict) -> bool:
@@ -650,6 +681,7 @@ class Sequence:
         self.has_depth = not declares_no_depth(meta)
         self.has_poses = not declares_no_poses(meta)
         self.depth_unit = meta["depth_unit"]   # "mm", or "relative" (up to one factor)
+        self.depth_kind = meta.get("depth_kind", DEPTH_KIND_Z)   # "z", or "range" along the ray
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -668,7 +700,8 @@ class Sequence:
         return _load_rgb(rgb_path(self.path, self._index(i)), self.height, self.width)
 
     def depth(self, i: int) -> np.ndarray:
-        """Frame ``i`` -> (H, W) float32 z-depth in mm, 0 = no surface (all 0 without depth maps)."""
+        """Frame ``i`` -> (H, W) float32 depth in mm, 0 = no surface (all 0 without depth maps):
+        z-depth, or range along the pixel's ray where ``depth_kind`` is "range"."""
         if not self.has_depth:
             self._index(i)
             return np.zeros((self.height, self.width), np.float32)

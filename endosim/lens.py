@@ -392,6 +392,34 @@ def project_rays(X: np.ndarray, K: np.ndarray, lens: Lens) -> np.ndarray:
     return uv
 
 
+UNPROJECTION = {
+    "PINHOLE": "ray = (x, y, 1) with x = (u - cx - s y) / fx, y = (v - cy) / fy",
+    "OPENCV": "x_d, y_d from K as for PINHOLE; (x, y) undistorts them (OpenCV's projectPoints model, "
+              "inverted by Newton); ray = (x, y, 1)",
+    "OPENCV_FISHEYE": "x_d, y_d from K as for PINHOLE, r_d = |(x_d, y_d)|; theta solves "
+                      "theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8) = r_d; "
+                      "ray = (sin(theta) x_d / r_d, sin(theta) y_d / r_d, cos(theta)) (unit; z < 0 beyond 90 degrees)",
+    "OMNIDIRECTIONAL": "(u'', v'') = [[s11, s12], [s21, 1]]^-1 (u - cx, v - cy), rho = |(u'', v'')|; "
+                       "ray = (u'', v'', a0 + a2 rho^2 + a3 rho^3 + a4 rho^4), a0 = K[0][0] (Scaramuzza, OCamCalib)",
+}
+
+
+def camera_meta(lens: Lens, K: np.ndarray) -> dict:
+    """meta.json's "camera": the model, its parameters, its one-to-one angle and its
+    unprojection in words (pixel (u, v) -> camera-frame ray; K is meta.json's). Read back with
+    :func:`lens_from_camera_meta`."""
+    angle = fold_angle(lens, K) if lens.model in ("OPENCV_FISHEYE", "OMNIDIRECTIONAL") else np.pi / 2
+    return {**lens.to_dict(), "fold_deg": float(np.degrees(angle)), "unprojection": UNPROJECTION[lens.model],
+            "pixel_convention": "opencv (pixel centre of (u, v) at (u, v))"}
+
+
+def lens_from_camera_meta(camera: dict | None) -> Lens:
+    """The Lens of meta.json's "camera" (absent: the pinhole of K)."""
+    if camera is None:
+        return Lens()
+    return Lens.from_dict({k: v for k, v in camera.items() if k in ("model",) + PARAM_NAMES.get(camera.get("model"), ())})
+
+
 def pixel_ray_grid(K: np.ndarray, lens: Lens, size: tuple[int, int]) -> np.ndarray:
     """(H, W, 3) unit camera-frame rays through every pixel centre of a (W, H) image; NaN
     where the lens has none."""

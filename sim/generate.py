@@ -21,6 +21,7 @@ import numpy as np
 
 import endosim
 from endosim import EndosimError, config, format as fmt
+from endosim.lens import Lens, camera_meta
 from endosim.progress import progress_bar
 from sim import camera, randomize, sensor
 from sim.lumen import Lumen, make_lumen
@@ -132,6 +133,7 @@ class Subject:
     poses: np.ndarray
     K: np.ndarray
     motion: dict             # the path's drawn values (speed, start, ...), for meta.json
+    lens: Lens = Lens()      # the camera model with K (a pinhole unless [camera] model says)
 
 
 def build_subject(cfg: config.SceneConfig, seed: int, frames: int) -> Subject:
@@ -145,8 +147,8 @@ def build_subject(cfg: config.SceneConfig, seed: int, frames: int) -> Subject:
     albedo = make_albedo(cfg.texture, rng, (circumference / cfg.texture.height, length / cfg.texture.width))
     path = make_trajectory(cfg.trajectory, lumen, frames, rng)
     cam = cfg.camera
-    return Subject(lumen, albedo, path.timestamps, path.poses,
-                   camera.intrinsics(cam.width, cam.height, cam.fov_deg), path.drawn)
+    K, lens = camera.model_camera(cam.width, cam.height, cam.fov_deg, cam.model, cam.fov_axis, cam.lens_params)
+    return Subject(lumen, albedo, path.timestamps, path.poses, K, path.drawn, lens)
 
 
 def make_renderer(cfg: config.SceneConfig, subject: Subject, K: np.ndarray | None = None,
@@ -157,7 +159,8 @@ def make_renderer(cfg: config.SceneConfig, subject: Subject, K: np.ndarray | Non
     st, cam = subject.lumen, cfg.camera
     w, h = size or (cam.width, cam.height)
     return render.Renderer(render.MeshData(st.vertices, st.faces, st.uv), subject.albedo,
-                           subject.K if K is None else K, w, h, cfg.light, cfg.render)
+                           subject.K if K is None else K, w, h, cfg.light, cfg.render,
+                           lens=subject.lens if K is None else None)
 
 
 def blur_samples(spp: int, drawn: dict, frames: int) -> tuple[int, int]:
@@ -206,8 +209,10 @@ def make_optics(cfg_drawn: config.SceneConfig, drawn: dict) -> sensor.Optics | N
     inside the sensor is an EndosimError here."""
     if "lens" not in drawn:
         return None
-    from endosim.lens import Lens
     cam = cfg_drawn.camera
+    if cam.model != "pinhole":
+        raise EndosimError(f"randomize.lens_* distorts a pinhole render into a raw sensor; camera.model "
+                           f"{cam.model!r} renders its own lens: leave the lens_* ranges empty")
     return sensor.make_optics(camera.intrinsics(cam.width, cam.height, cam.fov_deg),
                               (cam.width, cam.height), Lens.from_dict(drawn["lens"]))
 
@@ -310,9 +315,11 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
               "motion": {"drawn": subject.motion, **motion_stats(poses)}, "randomization": drawn}
     if optics is not None:
         source["raw_camera"] = optics.to_dict()
+    wide = {} if subject.lens.is_pinhole else {"camera": camera_meta(subject.lens, K),
+                                               "depth_kind": depth_renderer.depth_kind}
     meta = fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
                          fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames, exposure),
-                         source=source)
+                         source=source, **wide)
     fmt.write_meta(out, meta)
     fmt.remove_incomplete_marker(out)
     return RenderReport(out, frames, len(todo), time.perf_counter() - start, render_seconds,
