@@ -61,3 +61,23 @@ def translation(vec) -> np.ndarray:
     T = np.eye(4)
     T[:3, 3] = vec
     return T
+
+
+def warp_rays(src: np.ndarray, range_t: np.ndarray, T_s_t: np.ndarray, rays: np.ndarray, project,
+              range_s: np.ndarray | None = None, occlusion_tol: float = 0.02):
+    """:func:`warp` for any camera model, with depth as range along each pixel's ray:
+    rays (H, W, 3) unit camera-frame directions of the pixel centres, project(X (..., 3)) ->
+    pixel coordinates (..., 2), NaN where the camera has no pixel. The same model on both frames."""
+    h, w = range_t.shape
+    X_s = (rays * range_t[..., None]) @ T_s_t[:3, :3].T + T_s_t[:3, 3]
+    uv = project(X_s)
+    us, vs = uv[..., 0], uv[..., 1]
+    with np.errstate(invalid="ignore"):
+        valid = (range_t > 0) & np.isfinite(uv).all(-1) & (us >= 0) & (us <= w - 1) & (vs >= 0) & (vs <= h - 1)
+    us, vs = np.where(valid, us, 0), np.where(valid, vs, 0)
+    warped = bilinear(src.astype(np.float64), us, vs)
+    if range_s is not None:
+        seen = bilinear(range_s[..., None].astype(np.float64), us, vs)[..., 0]
+        dist = np.linalg.norm(X_s, axis=-1)
+        valid &= np.abs(seen - dist) < occlusion_tol * np.maximum(dist, 1e-6)
+    return warped, valid
