@@ -420,6 +420,44 @@ def lens_from_camera_meta(camera: dict | None) -> Lens:
     return Lens.from_dict({k: v for k, v in camera.items() if k in ("model",) + PARAM_NAMES.get(camera.get("model"), ())})
 
 
+def radial_camera(K: np.ndarray, lens: Lens, size_src: tuple[int, int], size_out: tuple[int, int] | None = None,
+                  samples: int = 2048) -> dict:
+    """A radially symmetric lens (OPENCV_FISHEYE, OMNIDIRECTIONAL) as tables for a differentiable
+    projection elsewhere (train.geometry.LensCamera), at an image resized from size_src to
+    size_out (pixel centres at integers, u' = s (u + 0.5) - 0.5):
+
+    - ``rays`` (H', W', 3): the unit ray of every output pixel centre (back-projected exactly at
+      its position in the source image);
+    - ``theta_max``: the fold angle; ``radial`` (samples,): the lens's radius R(theta) at
+      ``theta = theta_max * k / (samples - 1)`` in the model's own units;
+    - ``affine`` (2, 3): output pixel = affine @ (R(theta) (cos phi, sin phi), 1), phi the ray's
+      azimuth: K's focal lengths and centre (fisheye) or the stretch and centre (omni), resized.
+    """
+    if lens.model not in ("OPENCV_FISHEYE", "OMNIDIRECTIONAL"):
+        raise LensError(f"radial_camera takes OPENCV_FISHEYE or OMNIDIRECTIONAL, not {lens.model}")
+    K = np.asarray(K, dtype=np.float64)
+    size_out = size_out or size_src
+    sx, sy = size_out[0] / size_src[0], size_out[1] / size_src[1]
+    uv_out = _pixel_grid(size_out)
+    uv_src = np.stack([(uv_out[..., 0] + 0.5) / sx - 0.5, (uv_out[..., 1] + 0.5) / sy - 0.5], axis=-1)
+    rays = unproject_pixels(uv_src, K, lens)
+    theta_max = fold_angle(lens, K) * (1 - 1e-9)
+    theta = np.linspace(0.0, theta_max, samples)
+    dirs = np.stack([np.sin(theta), np.zeros_like(theta), np.cos(theta)], axis=1)
+    if lens.model == "OPENCV_FISHEYE":
+        radial = project_rays(dirs, np.eye(3), lens)[:, 0]                  # theta_d
+        affine = K[:2].copy()
+    else:
+        a0 = _omni_a0(K)
+        plain = Lens("OMNIDIRECTIONAL", (*lens.params[:3], 1.0, 0.0, 0.0))
+        radial = project_rays(dirs, np.array([[a0, 0, 0], [0, a0, 0], [0, 0, 1.0]]), plain)[:, 0]   # rho
+        affine = np.concatenate([_omni_stretch(lens), K[:2, 2:]], axis=1)
+    affine[0] *= sx
+    affine[1] *= sy
+    affine[:, 2] += [0.5 * sx - 0.5, 0.5 * sy - 0.5]
+    return {"rays": rays, "theta_max": float(theta_max), "radial": radial, "affine": affine}
+
+
 def pixel_ray_grid(K: np.ndarray, lens: Lens, size: tuple[int, int]) -> np.ndarray:
     """(H, W, 3) unit camera-frame rays through every pixel centre of a (W, H) image; NaN
     where the lens has none."""

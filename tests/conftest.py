@@ -63,3 +63,22 @@ def light_sequences(tmp_path_factory):
     root = tmp_path_factory.mktemp("light")
     return (render_light_scene(root / "spot", "spot", frames=13),
             render_light_scene(root / "flat", "flat", frames=13))
+
+
+FISHEYE_CAMERA = {"model": "opencv_fisheye", "fov_deg": 160.0, "fov_axis": "x",
+                  "lens_params": [0.02, -0.004, 0.0, 0.0]}
+
+
+@pytest.fixture(scope="session")
+def fisheye_flat_sequence(tmp_path_factory):
+    """16 frames of stomach_flat at 144 x 128 through a fisheye of 160 degrees across the width
+    (the corners look behind the image plane); range depth. Its centre resolves ~2.4x fewer
+    pixels per degree than flat_sequence's pinhole, so the texture's features are 2.4x larger
+    (the loss-at-GT bounds are the pinhole's), and the mesh is halved in each direction."""
+    from sim.generate import generate_sequence
+    cfg = config.replace(config.load("stomach_flat"), "camera", width=144, height=128, **FISHEYE_CAMERA)
+    cfg = config.replace(cfg, "texture", feature_scale=2.4, width=1024, height=512)
+    cfg = config.replace(cfg, "anatomy", rings=300, segments=120)
+    out = tmp_path_factory.mktemp("fisheye_flat") / "seq"
+    generate_sequence(cfg, 3, out, 16, progress=False)
+    return out

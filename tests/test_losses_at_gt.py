@@ -8,20 +8,33 @@ import pytest
 import torch
 
 from train.data import TripletDataset
-from train.geometry import mat_to_pose_vec, pose_vec_to_mat
+from train.geometry import camera_of, mat_to_pose_vec, pose_vec_to_mat
 from train.losses import (inverse_depth_loss, method_loss, photometric_error,
                           photometric_term, pose_loss)
 from train.networks import DepthPoseModel
 
 
-@pytest.fixture(scope="module")
-def gt(flat_sequence):
-    """A batch of 4 triplets (t-4, t, t+4) at the rendered size, with what the terms need.
+@pytest.fixture(scope="module", params=["flat_sequence", "fisheye_flat_sequence"])
+def gt(request):
+    """A batch of 4 triplets (t-4, t, t+4) at the rendered size, with what the terms need: of the
+    pinhole stomach_flat, and (2 triplets, for test time) of the same scene through a 160-degree
+    fisheye (range depth, train.geometry.LensCamera).
 
     Sources 4 frames apart (~1.3 mm): between consecutive frames (~0.3 mm) a 10% depth error
     moves pixels by ~0.1 px, below the rendering noise, so depth would be barely observable."""
-    ds = TripletDataset([flat_sequence], channels="red", stride=4)
-    batch = torch.utils.data.default_collate([ds[i] for i in (0, 2, 4, 6)])
+    items = (0, 2, 4, 6) if request.param == "flat_sequence" else (1, 5)
+    return make_gt(request.getfixturevalue(request.param), items)
+
+
+@pytest.fixture(scope="module")
+def pinhole_gt(flat_sequence):
+    """gt of the pinhole only, for the sweeps (their fisheye case is the raises-tests above)."""
+    return make_gt(flat_sequence, (0, 2, 4, 6))
+
+
+def make_gt(path, items):
+    ds = TripletDataset([path], channels="red", stride=4)
+    batch = torch.utils.data.default_collate([ds[i] for i in items])
     sources = [batch["prev"], batch["next"]]
     identity_min = torch.stack([photometric_error(batch["target"], s) for s in sources]).min(0).values
     return ds, batch, sources, identity_min
@@ -35,7 +48,7 @@ def term(gt, depth_factor: float = 1.0, perturb=None):
     if perturb is not None:
         transforms = [perturb @ T for T in transforms]
     return photometric_term(batch["target"], sources, batch["depth"] * depth_factor, transforms,
-                            batch["K"], identity_min)
+                            camera_of(batch), identity_min)
 
 
 def rigid(ds, mm=(0, 0, 0), deg_axis=(0, 1, 0), deg=0.0):
@@ -71,13 +84,15 @@ def test_perturbed_pose_raises_the_photometric_terms(gt, mm, deg_axis, deg):
     assert wrong.loss() > exact.loss()
 
 
-def test_the_ground_truth_is_the_minimum_of_a_depth_sweep(gt):
+def test_the_ground_truth_is_the_minimum_of_a_depth_sweep(pinhole_gt):
+    gt = pinhole_gt
     factors = [0.8, 0.9, 0.95, 1.0, 1.05, 1.1, 1.25]
     losses = [float(term(gt, depth_factor=f).loss()) for f in factors]
     assert int(np.argmin(losses)) == factors.index(1.0), losses
 
 
-def test_the_ground_truth_is_the_minimum_of_a_pose_sweep(gt):
+def test_the_ground_truth_is_the_minimum_of_a_pose_sweep(pinhole_gt):
+    gt = pinhole_gt
     ds = gt[0]
     shifts = [-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0]
     for axis in ((1, 0, 0), (0, 1, 0), (0, 0, 1)):

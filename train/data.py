@@ -29,6 +29,7 @@ import torch.nn.functional as F
 
 from endosim import EndosimError
 from endosim import format as fmt
+from endosim import lens as lenses
 from endosim.lens import resize_intrinsics
 from train.lighting import SpotLight
 
@@ -134,6 +135,33 @@ def sequence_folders(paths: list[str | Path]) -> list[Path]:
     return out
 
 
+def lens_tables(paths: list[Path], sequences: list, size: tuple[int, int]) -> list[dict] | None:
+    """Per sequence, the wide-angle lens of its meta.json "camera" as the tensors of
+    train.geometry.LensCamera (keys geometry.LENS_KEYS) at the training size; None when every
+    sequence is a pinhole. Pinhole and lens sequences cannot share batches: refused."""
+    lenses_ = [lenses.lens_from_camera_meta(seq.meta.get("camera")) for seq in sequences]
+    wide = [not lens.is_pinhole for lens in lenses_]
+    if not any(wide):
+        return None
+    if not all(wide):
+        raise EndosimError(f"{paths[wide.index(False)]} is a pinhole sequence and {paths[wide.index(True)]} is not: "
+                           "train on sequences of one kind of camera (docs/optics.md)")
+    out = []
+    for p, seq, lens in zip(paths, sequences, lenses_):
+        if seq.has_depth and seq.depth_kind != fmt.DEPTH_KIND_RANGE:
+            raise EndosimError(f"{p}: camera model {lens.model} needs depth_kind 'range', got {seq.depth_kind!r}")
+        try:
+            cam = lenses.radial_camera(seq.K, lens, (seq.width, seq.height), size)
+        except lenses.LensError as e:
+            raise EndosimError(f"{p}: {e}") from None
+        rays = np.nan_to_num(cam["rays"], nan=0.0)      # a pixel without a ray: depth 0 there anyway
+        out.append({"lens_rays": torch.from_numpy(rays).permute(2, 0, 1).float(),
+                    "lens_radial": torch.from_numpy(cam["radial"]).float(),
+                    "lens_theta_max": torch.tensor(cam["theta_max"], dtype=torch.float32),
+                    "lens_affine": torch.from_numpy(cam["affine"]).float()})
+    return out
+
+
 class TripletDataset(torch.utils.data.Dataset):
     """Every (t-k, t, t+k) of the given sequences (k = stride, default 1) as a dict of tensors:
 
@@ -167,6 +195,7 @@ class TripletDataset(torch.utils.data.Dataset):
             raise EndosimError(f"no triplets: every sequence needs at least {2 * stride + 1} frames "
                                f"({', '.join(map(str, self.paths))})")
         self._epoch = 0
+        self.lenses = lens_tables(self.paths, self.sequences, self.size)
         self.lights = None
         if light:
             self.lights = []
@@ -205,6 +234,8 @@ class TripletDataset(torch.utils.data.Dataset):
             T = np.linalg.inv(P[s]) @ P[t]            # T_s_t: target points -> source frame
             T[:3, 3] /= self.depth_scale
             return torch.from_numpy(T).float()
+        if self.lenses is not None:
+            item.update(self.lenses[k])
         return {**item,
                 "K": torch.from_numpy(K).float(), "depth": depth / self.depth_scale,
                 "T_prev_t": relative(t - self.stride), "T_next_t": relative(t + self.stride),

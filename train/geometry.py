@@ -1,18 +1,22 @@
 """Camera geometry in torch: back-projection, projection, image warping, pose vectors.
 
 Conventions (docs/design.md, "Conventions"): OpenCV camera axes (x right, y down, z forward); the centre of pixel
-(u, v) has coordinates (u, v), so a centred camera has cx = (W - 1) / 2; depth is z-depth;
+(u, v) has coordinates (u, v), so a centred camera has cx = (W - 1) / 2; depth is z-depth for
+a pinhole ``K``, and range along the pixel's ray for a :class:`LensCamera` (a wide-angle lens,
+docs/optics.md), which every function here takes in place of ``K``;
 ``T_s_t`` maps target-frame points to the source frame, ``T_s_t = inv(P_s) @ P_t`` for
 camera-to-world poses. Rotation vectors are axis-angle in radians.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 
 __all__ = [
-    "pixel_grid", "backproject", "transform_points", "project", "warp",
+    "LensCamera", "camera_of", "pixel_grid", "backproject", "transform_points", "project", "warp",
     "axis_angle_to_matrix", "matrix_to_axis_angle", "pose_vec_to_mat", "mat_to_pose_vec",
 ]
 
@@ -25,6 +29,57 @@ _SMALL_ANGLE_SQ = 1e-6
 # maps onto column 0) does not drop the border pixels; sampling that far outside mixes in at
 # most 0.1 % of the zero padding.
 _BORDER_TOL = 1e-3
+
+
+@dataclass
+class LensCamera:
+    """A radially symmetric wide-angle lens (OPENCV_FISHEYE, OMNIDIRECTIONAL) in torch, batched,
+    made from endosim.lens.radial_camera's tables (train.data puts them in each item):
+
+    rays (B, 3, H, W) unit rays of the pixel centres (exact back-projection: depth is range);
+    radial (B, N) the lens radius R(theta) at N angles evenly from 0 to theta_max (B,);
+    affine (B, 2, 3) pixel = affine @ (R(theta) (cos phi, sin phi), 1).
+    Projection interpolates R linearly (N = 2048 samples: ~1e-5 px) and is differentiable.
+    """
+    rays: torch.Tensor
+    radial: torch.Tensor
+    theta_max: torch.Tensor
+    affine: torch.Tensor
+
+    def project(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 3, H, W) points -> (uv (B, 2, H, W), signed range (B, 1, H, W): negative where
+        the lens has no pixel for the point, beyond theta_max)."""
+        B, _, H, W = X.shape
+        x, y, z = X[:, 0], X[:, 1], X[:, 2]
+        r_xy = torch.sqrt((x * x + y * y).clamp(min=1e-20))
+        theta = torch.atan2(r_xy, z)                                   # (B, H, W)
+        n = self.radial.shape[-1]
+        pos = (theta / self.theta_max.reshape(B, 1, 1) * (n - 1)).clamp(0, n - 1 - 1e-6)
+        i0 = pos.floor().long()
+        frac = pos - i0
+        table = self.radial.reshape(B, n)
+        r0 = torch.gather(table, 1, i0.reshape(B, -1)).reshape(B, H, W)
+        r1 = torch.gather(table, 1, (i0 + 1).reshape(B, -1)).reshape(B, H, W)
+        radius = r0 + (r1 - r0) * frac
+        p = torch.stack([radius * x / r_xy, radius * y / r_xy, torch.ones_like(radius)], 1)   # (B, 3, H, W)
+        uv = (self.affine @ p.reshape(B, 3, H * W)).reshape(B, 2, H, W)
+        dist = X.norm(dim=1, keepdim=True)
+        seen = (theta < self.theta_max.reshape(B, 1, 1))[:, None]
+        return uv, torch.where(seen, dist, -dist)
+
+    def to(self, device) -> "LensCamera":
+        return LensCamera(*(t.to(device) for t in (self.rays, self.radial, self.theta_max, self.affine)))
+
+
+LENS_KEYS = ("lens_rays", "lens_radial", "lens_theta_max", "lens_affine")
+
+
+def camera_of(batch: dict):
+    """The camera of a TripletDataset batch: its K (B, 3, 3), or a LensCamera when the batch
+    carries a wide-angle lens (keys lens_rays, lens_radial, lens_theta_max, lens_affine)."""
+    if "lens_rays" in batch:
+        return LensCamera(*(batch[k] for k in LENS_KEYS))
+    return batch["K"]
 
 
 def pixel_grid(H: int, W: int, dtype: torch.dtype = torch.float32,
@@ -47,6 +102,8 @@ def backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     Returns:
         (B, 3, H, W) points in the camera frame.
     """
+    if isinstance(K, LensCamera):
+        return K.rays * depth                           # range along each unit ray
     B, _, H, W = depth.shape
     pix = pixel_grid(H, W, depth.dtype, depth.device).reshape(1, 3, H * W)
     rays = torch.linalg.inv(K) @ pix                       # (B, 3, HW), z component 1
@@ -78,8 +135,11 @@ def project(X: torch.Tensor, K: torch.Tensor, eps: float = 1e-6
             give finite (meaningless) pixel coordinates; callers mask them with ``z > eps``.
     Returns:
         uv: (B, 2, H, W) pixel coordinates (u column, v row).
-        z: (B, 1, H, W) depth of each point along the optical axis (unclamped).
+        z: (B, 1, H, W) depth of each point along the optical axis (unclamped). For a
+            LensCamera: the point's range, negative where the lens has no pixel for it.
     """
+    if isinstance(K, LensCamera):
+        return K.project(X)
     B, _, H, W = X.shape
     p = (K @ X.reshape(B, 3, H * W)).reshape(B, 3, H, W)
     z = X[:, 2:3]

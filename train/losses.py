@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from train.geometry import mat_to_pose_vec, warp
+from train.geometry import camera_of, mat_to_pose_vec, warp
 from train.lighting import Compensation, compensate
 from train.networks import disp_to_depth
 
@@ -315,7 +315,7 @@ def method_loss(method: str, batch: dict, disps: dict[int, torch.Tensor],
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got '{method}'")
     w = weights
-    target, K = batch["target"], batch["K"]
+    target, K = batch["target"], camera_of(batch)     # K, or a LensCamera for a wide-angle lens
     sources = [batch[s] for s in SOURCES]
     pred_T = [poses[s] for s in SOURCES]
     ref_T = [batch[f"T_{s}_t"] for s in SOURCES]
