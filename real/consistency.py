@@ -68,6 +68,7 @@ def depth_consistency(seq, pairs: Iterable[tuple[int, int]], K: np.ndarray | Non
         seq = fmt.read_sequence(seq)
     if not (seq.has_depth and seq.has_poses):
         raise EndosimError(f"{seq.path}: has no ground-truth depth or poses (meta.json); nothing to check")
+    fmt.require_pinhole_z(seq, "the depth consistency check")
     K = seq.K if K is None else np.asarray(K, dtype=np.float64)
     errors = [pair_disagreement(seq.depth(a), seq.depth(b), seq.poses[a], seq.poses[b], K)
               for a, b in pairs]

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from endosim import format as fmt
+from endosim import lens as lenses
 from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME
 from train.data import load_image, require_references, resize_intrinsics, sequence_folders
 from train.diagnostics import flatten, pose_diagnostics
@@ -142,11 +143,14 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
         depth_figure(seq, cfg, pred, ref, entry["depth"]["scale"], out / f"depth_{name}.png")
         trajectory_figure(traj, seq.poses[::s], pose_group, out / f"trajectory_{name}.png", s)
         K = resize_intrinsics(seq.K, (seq.width, seq.height), (cfg.width, cfg.height))
+        lens = lenses.lens_from_camera_meta(seq.meta.get("camera"))
+        rays = None if lens.is_pinhole else lenses.radial_camera(
+            seq.K, lens, (seq.width, seq.height), (cfg.width, cfg.height))["rays"]
         i = len(seq) // 2
         img = load_image(seq, i, "rgb", (cfg.width, cfg.height)).permute(1, 2, 0).numpy()
         s = entry["depth"]["scale"]
-        write_point_cloud(out / f"cloud_{name}_pred.ply", pred[i] * s, K, img)
-        write_point_cloud(out / f"cloud_{name}_ref.ply", ref[i], K, img)
+        write_point_cloud(out / f"cloud_{name}_pred.ply", pred[i] * s, K, img, rays)
+        write_point_cloud(out / f"cloud_{name}_ref.ply", ref[i], K, img, rays)
     results["inference_fps"] = inference_rate(model, cfg)
     with fmt.atomic_path(out / "metrics.json") as tmp:
         tmp.write_text(json_text(results))
@@ -166,6 +170,7 @@ def evaluate_vo(data: list[str | Path], out: str | Path, group: int = 150) -> di
     results = {"method": VO_NAME, "sequences": {}}
     for path in sequence_folders(data):
         seq = fmt.read_sequence(path)
+        fmt.require_pinhole_z(seq, "vo (OpenCV's pinhole essential-matrix tracking)")
         vo = run_vo((seq.rgb(i) for i in range(len(seq))), seq.K)
         pose = pose_ape(vo.poses, seq.poses, group=group)
         pose["tracked"] = vo.tracked
@@ -327,14 +332,21 @@ def trajectory_figure(pred: np.ndarray, ref: np.ndarray, group: int, png: Path, 
     plt.close(fig)
 
 
-def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, rgb: np.ndarray) -> None:
-    """Fig. 5 style: one frame back-projected (camera frame, mm) as an ASCII PLY with colours."""
+def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, rgb: np.ndarray,
+                      rays: np.ndarray | None = None) -> None:
+    """Fig. 5 style: one frame back-projected (camera frame, mm) as an ASCII PLY with colours:
+    z-depth through the pinhole K, or, with ``rays`` (H, W, 3) unit rays of a wide-angle lens,
+    range along them (endosim.lens.radial_camera)."""
     h, w = depth.shape
     u, v = np.meshgrid(np.arange(w), np.arange(h))
     keep = depth > 0
-    z = depth[keep]
-    x = (u[keep] - K[0, 2]) / K[0, 0] * z
-    y = (v[keep] - K[1, 2]) / K[1, 1] * z
+    if rays is not None:
+        keep &= np.isfinite(rays).all(axis=-1)
+        x, y, z = (rays[keep] * depth[keep][:, None]).T
+    else:
+        z = depth[keep]
+        x = (u[keep] - K[0, 2]) / K[0, 0] * z
+        y = (v[keep] - K[1, 2]) / K[1, 1] * z
     colours = (np.clip(rgb[keep], 0, 1) * 255).astype(np.uint8)
     header = ["ply", "format ascii 1.0", f"element vertex {len(z)}", "property float x",
               "property float y", "property float z", "property uchar red", "property uchar green",

@@ -303,6 +303,7 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
         raise EndosimError(f"--device {device}: CUDA is not available on this machine")
     data, out = Path(data), Path(out)
     seq = fmt.read_sequence(data)
+    fmt.require_pinhole_z(seq, "fuse")
     if not seq.has_depth or not seq.has_poses:
         raise EndosimError(f"{data}: has no depth or no poses (meta.json declares none); fuse needs both")
     by = seq.meta.get("source", {}).get("predicted_by") if isinstance(seq.meta.get("source"), dict) else None
@@ -311,6 +312,7 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
     ref_seq, alignment = seq, None
     if reference is not None:
         ref_seq = fmt.read_sequence(reference)
+        fmt.require_pinhole_z(ref_seq, "fuse")
         if by is not None:
             frames = [int(i) for i in by["source_frames"]]
         if len(frames) != len(seq) or max(frames) >= len(ref_seq):

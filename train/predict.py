@@ -109,6 +109,7 @@ def open_source(src: str | Path, fps: float | None = None) -> Source:
         raise EndosimError(f"{src}: does not exist")
     if src.is_dir() and (fmt.is_sequence(src) or fmt.is_incomplete(src)):
         seq = fmt.read_sequence(src)
+        fmt.require_pinhole_z(seq, "predict (it writes z-depth for the pinhole K)")
         first = seq.rgb(0)
         return Source("sequence", src, (seq.width, seq.height), _is_gray(first), float(seq.fps), len(seq),
                       lambda: (seq.rgb(i) for i in range(len(seq))), seq, seq.timestamps)

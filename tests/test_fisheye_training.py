@@ -1,0 +1,80 @@
+"""Training on distorted frames: train.geometry.LensCamera projects through the lens (against
+endosim.lens, itself checked against cv2.fisheye and the OCamCalib equations), and all three
+methods train on a tiny 160-degree fisheye sequence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import FISHEYE_CAMERA, small_config
+from endosim import EndosimError, lens as L
+from sim import camera
+from test_trainer import loss_on_all_triplets
+from train import trainer
+from train.geometry import LensCamera, backproject, project
+from train.trainer import make_config, train
+
+
+def lens_camera(K, lens, size_src, size_out):
+    cam = L.radial_camera(K, lens, size_src, size_out)
+    t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float64)[None]   # noqa: E731
+    return LensCamera(t(cam["rays"]).permute(0, 3, 1, 2), t(cam["radial"]), t(cam["theta_max"]), t(cam["affine"]))
+
+
+@pytest.mark.parametrize("model, params", [("opencv_fisheye", FISHEYE_CAMERA["lens_params"]),
+                                           ("omnidirectional", (-0.2, 0.01, -0.002))])
+def test_lens_camera_projects_through_the_lens(model, params):
+    K, lens = camera.model_camera(64, 48, 160.0, model, "x", params)
+    cam = lens_camera(K, lens, (64, 48), (32, 24))           # resized, as the trainer does
+    depth = torch.full((1, 1, 24, 32), 20.0, dtype=torch.float64)
+    X = backproject(depth, cam)
+    uv, seen = project(X, cam)
+    v, u = np.mgrid[0:24, 0:32]
+    np.testing.assert_allclose(uv[0, 0].numpy(), u, atol=2e-4)   # a pixel's point lands on it
+    np.testing.assert_allclose(uv[0, 1].numpy(), v, atol=2e-4)
+    assert (seen > 0).all()
+    assert (X[0, 2] < 0).any() == (model == "opencv_fisheye")   # the fisheye's corners look behind
+    # moved points: the same pixels as endosim.lens at the source size, resized by u' = (u + .5) / 2 - .5
+    T = torch.eye(4, dtype=torch.float64)
+    T[:3, 3] = torch.tensor([1.5, -2.0, 3.0])
+    Xs = X[0].reshape(3, -1).T + T[:3, 3]
+    ref = (L.project_rays(Xs.numpy(), K, lens) + 0.5) / 2 - 0.5
+    ours, _ = project(Xs.T.reshape(1, 3, 24, 32), cam)
+    ok = np.isfinite(ref).all(1)
+    np.testing.assert_allclose(ours[0].reshape(2, -1).T.numpy()[ok], ref[ok], atol=2e-4)
+    # beyond the lens's fold: flagged, never a pixel
+    behind = torch.tensor([[[[0.0]], [[0.0]], [[-1.0]]]], dtype=torch.float64)
+    folding = camera.model_camera(64, 48, 120.0, "opencv_fisheye", "x", (-0.2, 0.0, 0.0, 0.0))
+    _, flag = project(behind, lens_camera(*folding, (64, 48), (64, 48)))
+    assert flag.item() < 0
+
+
+@pytest.fixture(scope="module")
+def tiny_fisheye(tmp_path_factory):
+    """10 flat-lit frames at 64 x 64 through the 160-degree fisheye. Seed 1 moves ~0.9 mm per
+    frame: at 2.5 degrees per pixel a slower path barely moves the image, and the automask
+    then keeps almost no pixel to learn from."""
+    from endosim import config
+    from sim.generate import generate_sequence
+    cfg = config.replace(small_config("stomach_flat", 64, 64, spp=2), "camera", **FISHEYE_CAMERA)
+    out = tmp_path_factory.mktemp("tiny_fisheye") / "seq"
+    generate_sequence(cfg, 1, out, 10, progress=False)
+    return out
+
+
+@pytest.mark.parametrize("method", ["self", "direct", "generalized"])
+def test_every_method_trains_on_a_fisheye_sequence(tiny_fisheye, tmp_path, method):
+    cfg = make_config(method, [str(tiny_fisheye)], "smoke", epochs=6, steps_per_epoch=4, lr=3e-4)
+    summary = train(cfg, tmp_path / "run", progress=False)
+    assert summary["steps"] == 24
+    before = loss_on_all_triplets(cfg)
+    after = loss_on_all_triplets(cfg, torch.load(tmp_path / "run" / trainer.CHECKPOINT, weights_only=False)["model"])
+    assert after < 0.9 * before, (before, after)
+
+
+def test_pinhole_and_fisheye_sequences_do_not_mix(tiny_fisheye, tiny_seq):
+    from train.data import TripletDataset
+    with pytest.raises(EndosimError, match="one kind of camera"):
+        TripletDataset([tiny_seq, tiny_fisheye])
