@@ -237,7 +237,7 @@ class Renderer:
             self._z_per_length = np.where(self._has_ray, 1.0, 0.0)
         if not mi.variant().startswith("scalar"):   # the same directions, kept on the drjit side
             self._dirs_dr = self._to_dr(self._unit_dirs)
-        self._sample_dirs = None               # the RGB path's sub-pixel rays, made on first use
+        self._sample_dirs = {}                 # spp -> the RGB path's sub-pixel rays, made on first use
 
     def _to_dr(self, dirs: np.ndarray):
         mi = self._mi
@@ -303,15 +303,15 @@ class Renderer:
         return img.reshape(self.height, self.width, 3).astype(np.float32)
 
     def _sub_pixel_rays(self, spp: int):
-        if self._sample_dirs is None or self._sample_dirs[0] != spp:
+        if spp not in self._sample_dirs:
             side = int(np.ceil(np.sqrt(spp)))
             cells = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:spp]
             rng = np.random.default_rng(0)
             jitter = (cells[:, None, :] + rng.random((spp, self.width * self.height, 2))) / side - 0.5
             uv = lenses._pixel_grid((self.width, self.height)).reshape(1, -1, 2) + jitter
             dirs, ok = self._lens_rays(uv.reshape(-1, 2))
-            self._sample_dirs = (spp, self._to_dr(dirs), ok)
-        return self._sample_dirs[1], self._sample_dirs[2]
+            self._sample_dirs[spp] = (self._to_dr(dirs), ok)
+        return self._sample_dirs[spp]
 
     def _trace(self, poses: np.ndarray, dirs_dr, n_rays: int, flags=None):
         """(ray, si) of the camera-frame unit rays ``dirs_dr`` (N of them per pose) from each of the
