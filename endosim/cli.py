@@ -172,7 +172,7 @@ def cmd_import(args) -> None:
     elif args.dataset == "c3vd":
         from real.c3vd import import_c3vd
         out = import_c3vd(args.src, args.out, intrinsics=args.intrinsics, size=args.size, fps=args.fps,
-                          overwrite=args.overwrite, progress=not args.quiet)
+                          overwrite=args.overwrite, progress=not args.quiet, keep_lens=args.keep_lens)
     else:
         from real.simcol3d import import_simcol3d
         out = import_simcol3d(args.src, args.out, scene=args.scene, size=args.size, fps=args.fps,
@@ -424,6 +424,9 @@ def build_parser() -> argparse.ArgumentParser:
     c3.add_argument("--intrinsics", type=_intrinsics, metavar="FX,FY,CX,CY", help=(
         "pinhole K of the source frames in OpenCV pixels (centre of pixel (u, v) at (u, v)): frames are "
         "copied without undistortion"))
+    c3.add_argument("--keep-lens", action="store_true", help=(
+        "keep the frames as recorded, the omnidirectional model in meta.json, depth as range along each "
+        "pixel's ray (docs/optics.md)"))
     sc = isub.add_parser("simcol3d", help="one SimCol3D trajectory (a Frames_<scene> folder, or its anatomy folder)")
     sc.add_argument("--scene", help="e.g. S1, when SRC is an anatomy folder holding several Frames_* folders")
     sc.add_argument("--cam-pixels", choices=["corner", "centre"], default="corner", help=(

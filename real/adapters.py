@@ -277,8 +277,9 @@ def versions() -> dict:
 
 def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[int], tuple[np.ndarray, np.ndarray]],
                     K: np.ndarray, poses: np.ndarray, fps: float, light: dict, source: dict,
-                    overwrite: bool, progress: bool, desc: str) -> Path:
-    """Write frames ``frame(i) -> (rgb uint8 (H, W, 3), depth float32 mm (H, W))``, poses and meta.
+                    overwrite: bool, progress: bool, desc: str, extra_meta: dict | None = None) -> Path:
+    """Write frames ``frame(i) -> (rgb uint8 (H, W, 3), depth float32 mm (H, W))``, poses and meta
+    (with ``extra_meta``'s keys, e.g. a kept lens's "camera" and "depth_kind").
 
     The folder carries the incomplete marker (holding ``fingerprint``) until the last file is
     written, so a crash or a bad source file midway leaves a folder that readers refuse.
@@ -299,7 +300,8 @@ def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[in
     finally:
         bar.close()
     fmt.write_poses(out, np.arange(n) / fps, poses)
-    meta = fmt.make_meta(frames=n, width=shape[1], height=shape[0], K=K, fps=fps, light=light, source=source)
+    meta = fmt.make_meta(frames=n, width=shape[1], height=shape[0], K=K, fps=fps, light=light, source=source,
+                         **(extra_meta or {}))
     fmt.write_meta(out, meta)
     fmt.remove_incomplete_marker(out)
     return out

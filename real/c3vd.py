@@ -186,8 +186,12 @@ class _Plan:
     maps: tuple | None            # (map_x, map_y) at the source size, or None
     intrinsics: dict              # meta.json's "intrinsics"
     conversion: str               # what was done to the pixels, for meta.json
+    range_per_z: np.ndarray | None = None   # kept lens: z-depth -> range along each pixel's ray
+    extra_meta: dict | None = None          # kept lens: meta.json's "camera" and "depth_kind"
 
     def convert(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.range_per_z is not None:
+            return rgb, (depth * self.range_per_z).astype(np.float32)
         if self.maps is not None:
             # Undistort at the source resolution, where bilinear sampling of colour does not
             # alias, then let resize_frame area-average down to out_size.
@@ -236,27 +240,46 @@ def _undistort_plan(cal: OmniCalibration, focal: float | None, size: tuple[int, 
     return _Plan(src_size, out_size, K, omni_to_pinhole_maps(cal, K_full, src_size), intr, conversion)
 
 
+def _keep_lens_plan(cal: OmniCalibration) -> _Plan:
+    """Frames kept as the scope saw them, with the omnidirectional model in meta.json's "camera";
+    depth becomes range along each pixel's ray (z / ray_z, the format's rule for lens cameras)."""
+    K, lens = cal.camera()
+    rays = lenses.pixel_ray_grid(K, lens, (cal.width, cal.height))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per_z = np.where(rays[..., 2] > 0, 1.0 / rays[..., 2], 0.0)   # no forward ray: depth 0
+    intr = {"origin": "C3VD calibration (Scaramuzza omnidirectional model), kept", "calibration": asdict(cal),
+            "stretch_matrix": cal.stretch().tolist()}
+    conversion = ("frames kept as recorded (--keep-lens): the omnidirectional model is meta.json's camera; "
+                  "depth converted from z to range along each pixel's ray (z / ray_z)")
+    extra = {"camera": lenses.camera_meta(lens, K), "depth_kind": "range"}
+    return _Plan((cal.width, cal.height), (cal.width, cal.height), K, None, intr, conversion, per_z, extra)
+
+
 def import_c3vd(src: str | Path, out: str | Path, *, intrinsics: tuple[float, float, float, float] | None = None,
                 calibration: OmniCalibration = C3VD_CALIBRATION, size: tuple[int, int] | None = None,
                 fps: float = 30.0, focal: float | None = None, overwrite: bool = False,
-                progress: bool = True) -> Path:
+                progress: bool = True, keep_lens: bool = False) -> Path:
     """Convert one registered C3VD video folder ``src`` into the sequence ``out``; returns ``out``.
 
     ``intrinsics`` (fx, fy, cx, cy; OpenCV pixels of the source frames): copy frames as they are
     with that K. Otherwise undistort through ``calibration`` into a pinhole camera of focal length
     ``focal`` px (default a0) at the source resolution. ``size`` (W, H) then resizes the output
     (colour area-averaged, depth nearest; K follows the pixel-centre rule). ``fps`` is not in the
-    dataset's files: 30 is assumed.
+    dataset's files: 30 is assumed. ``keep_lens``: keep the frames as recorded, the
+    omnidirectional model in meta.json ("camera"), depth as range (docs/optics.md); it takes
+    none of intrinsics, focal and size.
     """
     src, out = Path(src), Path(out)
+    if keep_lens and (intrinsics is not None or focal is not None or size is not None):
+        raise DatasetError("--keep-lens keeps the frames as recorded: leave out --intrinsics, --focal and --size")
     if not src.is_dir():
         raise DatasetError(f"{src}: no such folder")
     n, colors, depths = paired_frames(src, "{}_color.png", "{}_depth.tiff")
     poses = read_c3vd_poses(src / POSE_FILE)
     if len(poses) != n:
         raise DatasetError(f"{src / POSE_FILE}: has {len(poses)} poses but the folder has {n} frames")
-    plan = (_user_plan(intrinsics, colors[0], size) if intrinsics is not None
-            else _undistort_plan(calibration, focal, size))
+    plan = (_keep_lens_plan(calibration) if keep_lens else _user_plan(intrinsics, colors[0], size)
+            if intrinsics is not None else _undistort_plan(calibration, focal, size))
 
     def frame(i: int) -> tuple[np.ndarray, np.ndarray]:
         rgb = read_rgb8(colors[i])
@@ -268,7 +291,7 @@ def import_c3vd(src: str | Path, out: str | Path, *, intrinsics: tuple[float, fl
 
     fingerprint = {"importer": "c3vd", "source": str(src.resolve()),
                    "intrinsics": list(intrinsics) if intrinsics is not None else None,
-                   "size": list(plan.out_size), "fps": fps, "focal": focal}
+                   "size": list(plan.out_size), "fps": fps, "focal": focal, **({"keep_lens": True} if keep_lens else {})}
     source = {"dataset": "C3VD (Bobrow et al., Medical Image Analysis 2023; https://durrlab.github.io/C3VD/)",
               "adapter": "real.c3vd.import_c3vd", "source_folder": str(src.resolve()),
               "sequence": src.name, "conversions": BASE_CONVERSIONS + [plan.conversion],
@@ -279,4 +302,4 @@ def import_c3vd(src: str | Path, out: str | Path, *, intrinsics: tuple[float, fl
                             "phantom; intensity and exposure not recorded"}
     return write_converted(out, fingerprint=fingerprint, n=n, frame=frame, K=plan.K, poses=poses, fps=fps,
                            light=light, source=source, overwrite=overwrite, progress=progress,
-                           desc=f"import {src.name}")
+                           desc=f"import {src.name}", extra_meta=plan.extra_meta)

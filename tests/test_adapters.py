@@ -628,3 +628,26 @@ def test_c3vd_centre_is_the_loaders_0_based_value():
     values_file_cx, values_file_cy = 679.544839263292, 543.975887548343   # cfhq190l_omnidirectional_params
     assert C3VD_CALIBRATION.cx == pytest.approx(values_file_cx - 1, abs=1e-9)
     assert C3VD_CALIBRATION.cy == pytest.approx(values_file_cy - 1, abs=1e-9)
+
+
+def test_c3vd_keep_lens(tmp_path):
+    """--keep-lens: the frames as recorded, the omnidirectional model in meta.json, and depth as
+    range along each pixel's ray of that model (the test's own reading, omni_rays)."""
+    from endosim import lens as L
+    src, out = tmp_path / "cecum_t1_a", tmp_path / "seq"
+    cal = small_calibration()
+    poses, z, code = write_c3vd(src, cal=cal)
+    import_c3vd(src, out, calibration=cal, progress=False, keep_lens=True)
+    seq = fmt.read_sequence(out)
+    assert seq.depth_kind == "range" and seq.meta["camera"]["model"] == "OMNIDIRECTIONAL"
+    np.testing.assert_array_equal(seq.rgb(0), np.asarray(Image.open(src / "0000_color.png").convert("RGB")))
+    rays = omni_rays(cal)
+    unit = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+    ok = (code > 0) & (code < 65535)
+    want = (code.astype(np.float64) * (100.0 / 65535)).astype(np.float32) / unit[..., 2]
+    np.testing.assert_allclose(seq.depth(0)[ok], want[ok], rtol=1e-5)
+    assert (seq.depth(0)[~ok] == 0).all()
+    lens = L.lens_from_camera_meta(seq.meta["camera"])
+    np.testing.assert_allclose(L.pixel_ray_grid(seq.K, lens, (seq.width, seq.height)), unit, atol=1e-12)
+    with pytest.raises(EndosimError, match="keep-lens"):
+        import_c3vd(src, tmp_path / "other", calibration=cal, size=(45, 36), keep_lens=True, progress=False)
