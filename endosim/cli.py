@@ -135,7 +135,8 @@ def cmd_preview(args) -> None:
 def cmd_reference(args) -> None:
     from real.reference import import_reference
     report = import_reference(args.colmap, args.mesh, args.images, args.out, scale=args.scale,
-                              fps=args.fps, balance=args.balance, overwrite=args.overwrite)
+                              fps=args.fps, balance=args.balance, overwrite=args.overwrite,
+                              keep_lens=args.keep_lens)
     if report.unregistered:
         shown = ", ".join(report.unregistered[:10]) + (" ..." if len(report.unregistered) > 10 else "")
         print(f"endosim: {len(report.unregistered)} images in {args.images} not registered by COLMAP: "
@@ -406,6 +407,9 @@ def build_parser() -> argparse.ArgumentParser:
     ref.add_argument("--balance", type=float, metavar="B", help=(
         "output pinhole: centred, focal length from 0 (no empty border) to 1 (every raw pixel kept); "
         "default: the camera's own K, or 0 for OPENCV_FISHEYE"))
+    ref.add_argument("--keep-lens", action="store_true", help=(
+        "keep an OPENCV_FISHEYE camera's images as they are: the lens in meta.json, depth as range along "
+        "each pixel's ray (docs/optics.md)"))
     ref.add_argument("--overwrite", action="store_true", help="replace an existing output")
     ref.set_defaults(func=cmd_reference)
 

@@ -210,7 +210,8 @@ def _check_options(scale: float, fps: float, balance: float | None) -> None:
 
 def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: str | Path,
                      out: str | Path, *, scale: float = 1.0, fps: float = 30.0,
-                     balance: float | None = None, overwrite: bool = False) -> ReferenceReport:
+                     balance: float | None = None, overwrite: bool = False,
+                     keep_lens: bool = False) -> ReferenceReport:
     """Write reference sequences (format v1) from a COLMAP text model and a mesh.
 
     scale: mm per reconstruction unit (applied to the poses' translations and to the mesh).
@@ -223,6 +224,9 @@ def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: 
     OUT is prepared by ``real.adapters.prepare_output``: a finished OUT is replaced only with
     ``overwrite`` (deleting only the format's own files), an interrupted run of the same
     command is redone without it.
+
+    keep_lens: an OPENCV_FISHEYE camera's images are copied as they are, the lens is meta.json's
+    "camera" and depth is range along each raw pixel's ray (docs/optics.md); no balance.
     """
     from sim.render import Renderer   # mitsuba is imported here, not with the package
     sparse_dir, mesh_path, images_dir, out = map(Path, (sparse_dir, mesh_path, images_dir, out))
@@ -230,14 +234,25 @@ def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: 
     model = colmap.read_model(sparse_dir)
     reg = _registered(model, sparse_dir, images_dir)
     camera = _one_camera(model, set(reg.by_name), sparse_dir)
-    pixels = _pixels(camera, balance)
     size = camera.size
+    extra, kept = {}, None
+    if keep_lens:
+        kept = camera.lens()
+        if kept.model != "OPENCV_FISHEYE" or balance is not None:
+            raise ReferenceError(f"--keep-lens keeps an OPENCV_FISHEYE camera as it is (no --balance); camera "
+                                 f"{camera.camera_id} is {camera.model}")
+        has_ray = np.isfinite(lenses.pixel_ray_grid(camera.K(), kept, size)).all(axis=-1)
+        pixels = _Pixels(camera.K(), "kept as recorded (--keep-lens)", None, has_ray)
+        extra = {"camera": lenses.camera_meta(kept, camera.K()), "depth_kind": "range"}
+    else:
+        pixels = _pixels(camera, balance)
     vertices, faces = load_mesh(mesh_path, scale)
-    renderer = Renderer.depth_only(vertices, faces, pixels.K_out, size[0], size[1], two_sided=True)
+    renderer = Renderer.depth_only(vertices, faces, pixels.K_out, size[0], size[1], two_sided=True, lens=kept)
 
     fingerprint = {"importer": "reference", "colmap": str(sparse_dir.resolve()),
                    "mesh": str(mesh_path.resolve()), "images": str(images_dir.resolve()),
-                   "scale": float(scale), "fps": float(fps), "balance": balance}
+                   "scale": float(scale), "fps": float(fps), "balance": balance,
+                   **({"keep_lens": True} if keep_lens else {})}
     prepare_output(out, fingerprint, overwrite)
     folders = _part_folders(out, len(reg.parts))
     for folder in folders:   # every part is marked before any is written: a crash leaves a marker
@@ -260,6 +275,6 @@ def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: 
         poses[:, :3, 3] *= scale
         timestamps = np.array([position[n] / fps for n in names])
         meta = fmt.make_meta(frames=len(names), width=size[0], height=size[1], K=pixels.K_out, fps=fps,
-                             light=light, source=source)
+                             light=light, source=source, **extra)
         _write_part(folder, names, meta, poses, timestamps, renderer, pixels, images_dir, size, vertices, faces)
     return ReferenceReport(out, folders, sum(map(len, reg.parts)), reg.unregistered, pixels.K_out)

@@ -128,7 +128,10 @@ def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 class Renderer:
-    """One scene, many viewpoints. Poses are OpenCV camera-to-world 4x4 matrices in mm."""
+    """One scene, many viewpoints. Poses are OpenCV camera-to-world 4x4 matrices in mm.
+
+    ``lens`` (endosim.lens.Lens, default the pinhole of K): any other lens renders RGB and depth
+    along its own pixel rays (the module docstring), and ``depth_kind`` is then "range"."""
 
     def __init__(self, mesh: MeshData, albedo: np.ndarray, K: np.ndarray, width: int, height: int,
                  light: LightConfig, render: RenderConfig, lens: "lenses.Lens | None" = None):
@@ -356,7 +359,7 @@ class Renderer:
         return self.depths(np.asarray(pose_world_cam, float)[None])[0]
 
     def depths(self, poses_world_cam: np.ndarray) -> np.ndarray:
-        """(K, H, W) z-depth of K poses (K, 4, 4) in one ray cast.
+        """(K, H, W) depth of K poses (K, 4, 4) in one ray cast (z-depth, or range: ``depth_kind``).
 
         Casting several frames at once, after their RGB images, is ~2x faster per frame than
         alternating render and depth kernels (they evict each other's caches); building the

@@ -572,3 +572,39 @@ def test_text_and_binary_models_give_identical_sequences(flat_sequence, exported
     assert (ca.pop("model_files"), cb.pop("model_files")) == ("txt", "bin")
     ca.pop("sparse_dir"), cb.pop("sparse_dir")
     assert ca == cb
+
+
+def test_opencv_fisheye_camera_kept_with_keep_lens(flat_sequence, exported, tmp_path, capsys):
+    """--keep-lens: the fisheye images are copied untouched, the lens is meta.json's camera, and
+    the depth is range along each raw pixel's ray: the point it gives lies where the original
+    pinhole sequence's depth puts it."""
+    a = fmt.read_sequence(flat_sequence)
+    size = (a.width, a.height)
+    K_raw = a.K.copy()
+    K_raw[0, 0] = K_raw[1, 1] = 1.5 * a.K[0, 0]
+    images = tmp_path / "images"
+    images.mkdir()
+    model = colmap.read_model(exported)
+    raws = []
+    for im in model.images[:2]:
+        raws.append(L.distort_image(a.rgb(int(im.name[:6])), a.K, FISHEYE, K_raw, size))
+        PILImage.fromarray(raws[-1]).save(images / im.name)
+    sparse = colmap.write_model(tmp_path / "sparse", [colmap.camera_from_K(1, K_raw, *size, FISHEYE)],
+                                model.images[:2])
+    out = tmp_path / "ref"
+    assert cli.main(["reference", "--colmap", str(sparse), "--mesh", str(flat_sequence / "mesh.ply"),
+                     "--images", str(images), "--out", str(out), "--keep-lens"]) == 0, capsys.readouterr().err
+    b = fmt.read_sequence(out)
+    assert b.depth_kind == "range" and L.lens_from_camera_meta(b.meta["camera"]) == FISHEYE
+    np.testing.assert_allclose(b.K, K_raw, rtol=1e-12)
+    rays = L.pixel_ray_grid(K_raw, FISHEYE, size)
+    for i in range(2):
+        np.testing.assert_array_equal(b.rgb(i), raws[i])
+        X = rays * b.depth(i)[..., None]                         # camera-frame points, mm
+        uv = np.round(L.project_points(X, a.K, L.Lens())).astype(int)
+        inside = (b.depth(i) > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < size[0]) & (uv[..., 1] >= 0) & (uv[..., 1] < size[1])
+        assert inside.mean() > 0.5
+        z_pinhole = a.depth(i)[uv[..., 1][inside], uv[..., 0][inside]]
+        assert np.median(np.abs(X[..., 2][inside] / z_pinhole - 1)) < 0.01
+    with pytest.raises(EndosimError, match="keep-lens"):
+        import_reference(sparse, flat_sequence / "mesh.ply", images, tmp_path / "x", balance=0.5, keep_lens=True)
