@@ -264,6 +264,7 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
     cfg_drawn, drawn = randomize.draw(cfg, seed, frames)   # cfg itself when nothing is randomised
     cam = cfg_drawn.camera
     optics = make_optics(cfg_drawn, drawn)   # before the folder is touched: a bad lens is refused here
+    camera.model_camera(cam.width, cam.height, cam.fov_deg, cam.model, cam.fov_axis, cam.lens_params)   # ditto
     wanted = fingerprint(cfg, seed, frames, drawn)
     if _prepare_folder(out, wanted, overwrite):
         return RenderReport(out, frames, 0, time.perf_counter() - start, 0.0, render.variant())

@@ -315,3 +315,24 @@ def test_requires_python_allows_tomllib():
     m = re.fullmatch(r">=\s*3\.(\d+)", spec.strip())
     assert m, spec
     assert int(m.group(1)) >= 11
+
+
+def test_camera_model_keys():
+    """[camera] model / fov_axis / lens_params: checked; left out of a pinhole's dict (so its
+    meta.json and fingerprint are unchanged), written for any other model."""
+    cfg = config.load("stomach_fisheye")
+    assert cfg.camera.model == "opencv_fisheye" and config.to_dict(cfg)["camera"]["lens_params"] == [0.02, -0.004, 0.0, 0.0]
+    assert "model" not in config.to_dict(config.load("stomach"))["camera"]
+    assert config.from_dict(config.to_dict(cfg)) == cfg
+    with pytest.raises(ConfigError, match="camera.model must be one of"):
+        config.replace(cfg, "camera", model="fisheye")
+    with pytest.raises(ConfigError, match="takes 3 values"):
+        config.replace(cfg, "camera", model="omnidirectional")
+    with pytest.raises(ConfigError, match=r"fov_deg must be in \(0, 170\]"):
+        config.replace(cfg, "camera", fov_deg=175.0)
+    with pytest.raises(ConfigError, match="for a pinhole"):
+        config.replace(config.load("stomach"), "camera", fov_deg=170.0)
+    from sim import camera
+    from endosim.lens import LensError
+    with pytest.raises(LensError, match="beyond the lens's fold"):
+        camera.model_camera(64, 48, 170.0, "opencv_fisheye", "x", (-0.2, 0.0, 0.0, 0.0))

@@ -66,9 +66,9 @@ def tiny_fisheye(tmp_path_factory):
 
 @pytest.mark.parametrize("method", ["self", "direct", "generalized"])
 def test_every_method_trains_on_a_fisheye_sequence(tiny_fisheye, tmp_path, method):
-    cfg = make_config(method, [str(tiny_fisheye)], "smoke", epochs=6, steps_per_epoch=4, lr=3e-4)
+    cfg = make_config(method, [str(tiny_fisheye)], "smoke", epochs=3, steps_per_epoch=4, lr=3e-4)
     summary = train(cfg, tmp_path / "run", progress=False)
-    assert summary["steps"] == 24
+    assert summary["steps"] == 12
     before = loss_on_all_triplets(cfg)
     after = loss_on_all_triplets(cfg, torch.load(tmp_path / "run" / trainer.CHECKPOINT, weights_only=False)["model"])
     assert after < 0.9 * before, (before, after)

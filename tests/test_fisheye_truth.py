@@ -134,3 +134,13 @@ def test_the_fisheye_preset_renders(tmp_path):
     assert np.degrees(np.arccos(corner_edge[2])) == pytest.approx(80.0, abs=1e-6)
     assert seq.depth_kind == "range" and (seq.depth(0) > 0).all() and np.isfinite(rays).all()
     assert seq.rgb(1).mean() > 20                      # lit, not black
+
+
+def test_a_field_of_view_beyond_the_fold_is_refused_before_any_file(tmp_path):
+    from endosim import EndosimError
+    from sim.generate import generate_sequence
+    cfg = config.replace(small_config("stomach_flat", 32, 24), "camera", model="opencv_fisheye", fov_deg=170.0,
+                         lens_params=[-0.2, 0.0, 0.0, 0.0])       # folds at 74 degrees
+    with pytest.raises(EndosimError, match="beyond the lens's fold"):
+        generate_sequence(cfg, 1, tmp_path / "s", 2, progress=False)
+    assert not (tmp_path / "s").exists()
