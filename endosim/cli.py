@@ -173,7 +173,8 @@ def _converted(args, out: Path) -> str:
 def _import_c3vd(args) -> str:
     from real.c3vd import import_c3vd
     return _converted(args, import_c3vd(args.src, args.out, intrinsics=args.intrinsics, size=args.size,
-                                        fps=args.fps, overwrite=args.overwrite, progress=not args.quiet))
+                                        fps=args.fps, overwrite=args.overwrite, progress=not args.quiet,
+                                        keep_lens=args.keep_lens))
 
 
 def _import_simcol3d(args) -> str:
@@ -192,7 +193,8 @@ def _import_frames(args) -> str:
 def _import_colmap(args) -> str:
     from real.reference import import_reference
     report = import_reference(args.colmap, args.mesh, args.images, args.out, scale=args.scale,
-                              fps=args.fps, balance=args.balance, overwrite=args.overwrite)
+                              fps=args.fps, balance=args.balance, overwrite=args.overwrite,
+                              keep_lens=args.keep_lens)
     if report.unregistered:
         shown = ", ".join(report.unregistered[:10]) + (" ..." if len(report.unregistered) > 10 else "")
         print(f"endosim: {len(report.unregistered)} images in {args.images} not registered by COLMAP: "
@@ -219,6 +221,9 @@ def _c3vd_args(q: argparse.ArgumentParser) -> None:
     q.add_argument("--intrinsics", type=_intrinsics, metavar="FX,FY,CX,CY", help=(
         "pinhole K of the source frames in OpenCV pixels (centre of pixel (u, v) at (u, v)): frames are "
         "copied without undistortion"))
+    q.add_argument("--keep-lens", action="store_true", help=(
+        "keep the frames as recorded, the omnidirectional model in meta.json, depth as range along each "
+        "pixel's ray (docs/optics.md)"))
     _converted_args(q)
 
 
@@ -247,6 +252,9 @@ def _colmap_args(q: argparse.ArgumentParser) -> None:
     q.add_argument("--balance", type=float, metavar="B", help=(
         "output pinhole: centred, focal length from 0 (no empty border) to 1 (every raw pixel kept); "
         "default: the camera's own K, or 0 for OPENCV_FISHEYE"))
+    q.add_argument("--keep-lens", action="store_true", help=(
+        "keep an OPENCV_FISHEYE camera's images as they are: the lens in meta.json, depth as range along "
+        "each pixel's ray (docs/optics.md)"))
     q.add_argument("--overwrite", action="store_true", help="replace an existing output")
 
 

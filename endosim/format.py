@@ -1,10 +1,10 @@
-"""The endosim sequence format, version 1: write, read and validate.
+"""The endosim sequence format, version 1 (and 2 for wide-angle lenses): write, read and validate.
 
 One sequence is a folder (docs/design.md, "Sequence format v1")::
 
     <seq>/meta.json        format, version, frames, width, height, fps, K, units, light, source
     <seq>/rgb/NNNNNN.png   8-bit sRGB, (H, W, 3), RGB order
-    <seq>/depth/NNNNNN.npy float32 (H, W), z-depth in mm, 0 = no surface
+    <seq>/depth/NNNNNN.npy float32 (H, W), z-depth in mm (or range: "depth_kind"), 0 = no surface
     <seq>/poses.txt        TUM "timestamp tx ty tz qx qy qz qw", camera-to-world, mm, seconds
     <seq>/mesh.ply         optional surface, world frame, mm
 
@@ -32,6 +32,23 @@ non-zero depth value must then satisfy lo <= value <= hi. Without the key (folde
 before it, real data) a millimetre depth above :data:`DEFAULT_MAX_DEPTH_MM` is refused as no
 endoscope's view (a wrong unit, or garbage); relative depth has no default range. A reader
 older than the key ignores it, which is safe: the key only narrows what is valid.
+
+Wide-angle cameras (docs/optics.md) add two optional keys. A sequence that carries either one
+is written as **version 2**, so that a reader older than these keys (which knows version 1
+only) refuses it instead of taking range for z-depth and the lens for the pinhole of ``K``;
+every other sequence stays version 1, byte for byte. This reader opens both, and refuses a
+version-1 meta.json that declares either key (:func:`required_version`):
+
+- ``"camera"``: the lens model, as ``{"model": "OPENCV_FISHEYE", "k1": ..., "k4": ...,
+  "unprojection": "<the formula in words>", ...}`` (``endosim.lens.camera_meta``); ``K`` is then the
+  model's focal lengths and centre (for ``OMNIDIRECTIONAL``, ``[[a0, 0, cx], [0, a0, cy]]``).
+  Absent: the pinhole ``K`` describes the camera, as before.
+- ``"depth_kind"``: ``"z"`` (the default when absent: z-depth along the optical axis) or
+  ``"range"``: each depth value is the distance along its pixel's ray from the camera centre
+  (a fisheye's rays beyond 90 degrees have no positive z). ``Sequence.depth_kind`` holds it.
+  Code that needs z-depth of a pinhole must call :func:`require_pinhole_z` and so refuse a
+  range sequence with one clear line (or convert it through the camera model) rather than
+  read range as z.
 
 Version 1 still: a reader older than these keys opens no such sequence silently wrong, it
 refuses it (``poses.txt: missing``, ``depth/: missing folder``). Code that needs ground truth
@@ -65,7 +82,9 @@ from endosim.atomic import atomic_path, atomic_write_bytes, json_default
 from endosim.rotations import quat_to_rotation, rotation_to_quat
 
 FORMAT_NAME = "endosim-sequence"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 1            # what every pinhole, z-depth sequence is written as
+LENS_FORMAT_VERSION = 2       # a sequence with a "camera" model or range depth (module docstring)
+READ_VERSIONS = (FORMAT_VERSION, LENS_FORMAT_VERSION)
 INCOMPLETE_MARKER = ".incomplete.json"
 
 META_FILE = "meta.json"
@@ -88,6 +107,9 @@ FIXED_META_VALUES = {"depth_unit": "mm", "camera_axes": "opencv", "pose": "camer
 # depth_unit may also be "relative" (mm up to one unknown per-sequence factor; see the docstring).
 DEPTH_UNIT_MM, DEPTH_UNIT_RELATIVE = "mm", "relative"
 DEPTH_UNITS = (DEPTH_UNIT_MM, DEPTH_UNIT_RELATIVE)
+# Optional "depth_kind" (see the module docstring): z-depth, the default, or range along the ray.
+DEPTH_KIND_Z, DEPTH_KIND_RANGE = "z", "range"
+DEPTH_KINDS = (DEPTH_KIND_Z, DEPTH_KIND_RANGE)
 # Optional keys declaring missing ground truth (see the module docstring); "none" is the only value.
 NO_GROUND_TRUTH = "none"
 GROUND_TRUTH_KEYS = ("depth", "poses")
@@ -309,18 +331,26 @@ def read_poses(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
 # Metadata
 
 
+def required_version(meta: dict) -> int:
+    """The format version a meta.json with these keys must have: 2 when it declares a "camera"
+    model or ``depth_kind`` "range" (which a version-1 reader would misread), else 1."""
+    wide = "camera" in meta or meta.get("depth_kind", DEPTH_KIND_Z) != DEPTH_KIND_Z
+    return LENS_FORMAT_VERSION if wide else FORMAT_VERSION
+
+
 def make_meta(
     *, frames: int, width: int, height: int, K: Any, fps: float, light: dict, source: dict,
     depth_unit: str = DEPTH_UNIT_MM, **extra: Any
 ) -> dict:
-    """Build a version-1 ``meta.json`` dict; ``K`` is 3x3 in pixels, ``light``/``source`` are dicts.
+    """Build a ``meta.json`` dict (version 1, or 2 with a lens: :func:`required_version`); ``K`` is 3x3 in pixels, ``light``/``source`` are dicts.
 
     ``depth_unit``: "mm" (default) or "relative" (predicted up to scale, see the module docstring).
     ``extra`` keys are added as they are (they may not override the fixed keys).
     """
     if depth_unit not in DEPTH_UNITS:
         raise ValueError(f"make_meta: depth_unit must be one of {DEPTH_UNITS}, got {depth_unit!r}")
-    fixed = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **FIXED_META_VALUES, "depth_unit": depth_unit}
+    fixed = {"format": FORMAT_NAME, "version": required_version(extra), **FIXED_META_VALUES,
+             "depth_unit": depth_unit}
     clash = sorted(set(extra) & (set(fixed) | {"frames", "width", "height", "K", "fps", "light", "source"}))
     if clash:
         raise ValueError(f"make_meta: extra keys may not override {clash}")
@@ -379,10 +409,13 @@ def _check_meta(meta: dict, path: Path) -> None:
         raise FormatError(f"{path}: missing keys {missing}")
     if meta["format"] != FORMAT_NAME:
         raise FormatError(f"{path}: format is {meta['format']!r}, expected {FORMAT_NAME!r}")
-    if meta["version"] != FORMAT_VERSION or not _is_int(meta["version"]):
-        raise FormatError(
-            f"{path}: unsupported format version {meta['version']!r} (this endosim reads version {FORMAT_VERSION})"
-        )
+    if not _is_int(meta["version"]) or meta["version"] not in READ_VERSIONS:
+        raise FormatError(f"{path}: unsupported format version {meta['version']!r} (this endosim reads "
+                          f"versions {', '.join(map(str, READ_VERSIONS))})")
+    if meta["version"] < required_version(meta):
+        raise FormatError(f"{path}: version {meta['version']} cannot declare a \"camera\" model or range depth "
+                          f"(older readers would read them as a pinhole's z-depth); expected version "
+                          f"{required_version(meta)}")
     for key in ("frames", "width", "height"):
         if not _is_int(meta[key]) or meta[key] <= 0:
             raise FormatError(f"{path}: {key} must be a positive integer, got {meta[key]!r}")
@@ -408,10 +441,25 @@ def _check_meta(meta: dict, path: Path) -> None:
         r = meta[DEPTH_RANGE_KEY]
         if not (isinstance(r, list) and len(r) == 2 and all(_is_number(v) for v in r) and 0 <= r[0] < r[1]):
             raise FormatError(f"{path}: {DEPTH_RANGE_KEY} must be [lo, hi] mm with 0 <= lo < hi, got {r!r}")
+    if meta.get("depth_kind", DEPTH_KIND_Z) not in DEPTH_KINDS:
+        raise FormatError(f"{path}: depth_kind is {meta['depth_kind']!r}, expected one of "
+                          f"{', '.join(map(repr, DEPTH_KINDS))}")
+    if "camera" in meta and not (isinstance(meta["camera"], dict) and isinstance(meta["camera"].get("model"), str)):
+        raise FormatError(f"{path}: camera must be an object with a \"model\", got {meta['camera']!r}")
     for key in GROUND_TRUTH_KEYS:
         if key in meta and meta[key] != NO_GROUND_TRUTH:
             raise FormatError(f"{path}: {key} is {meta[key]!r}; the only value this key takes is "
                               f"{NO_GROUND_TRUTH!r} (leave it out when the sequence has {key})")
+
+
+def require_pinhole_z(seq: "Sequence", what: str) -> None:
+    """Refuse, in one line, a sequence whose depth is range or whose camera is not the pinhole of
+    K, for code (``what``) that reads depth as z-depth of that pinhole."""
+    camera = seq.meta.get("camera")
+    model = camera.get("model") if isinstance(camera, dict) else "PINHOLE"
+    if seq.depth_kind != DEPTH_KIND_Z or model not in ("PINHOLE", None):
+        raise FormatError(f"{seq.path}: {what} needs z-depth of a pinhole camera, but this sequence has "
+                          f"depth_kind {seq.depth_kind!r} and camera model {model} (docs/optics.md)")
 
 
 def declares_no_depth(meta: dict) -> bool:
@@ -548,6 +596,7 @@ class Sequence:
         self.has_depth = not declares_no_depth(meta)
         self.has_poses = not declares_no_poses(meta)
         self.depth_unit = meta["depth_unit"]   # "mm", or "relative" (up to one factor)
+        self.depth_kind = meta.get("depth_kind", DEPTH_KIND_Z)   # "z", or "range" along the ray
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -566,7 +615,8 @@ class Sequence:
         return _load_rgb(rgb_path(self.path, self._index(i)), self.height, self.width)
 
     def depth(self, i: int) -> np.ndarray:
-        """Frame ``i`` -> (H, W) float32 z-depth in mm, 0 = no surface (all 0 without depth maps)."""
+        """Frame ``i`` -> (H, W) float32 depth in mm, 0 = no surface (all 0 without depth maps):
+        z-depth, or range along the pixel's ray where ``depth_kind`` is "range"."""
         if not self.has_depth:
             self._index(i)
             return np.zeros((self.height, self.width), np.float32)

@@ -211,10 +211,11 @@ def versions() -> dict:
 
 def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[int], tuple[np.ndarray, np.ndarray]],
                     K: np.ndarray, poses: np.ndarray, fps: float, light: dict, source: dict,
-                    overwrite: bool, progress: bool, desc: str) -> Path:
+                    overwrite: bool, progress: bool, desc: str, extra_meta: dict | None = None) -> Path:
     """Write frames ``frame(i) -> (rgb uint8 (H, W, 3), depth float32 mm (H, W))``, poses and meta
-    through ``endosim.writer.SequenceWriter``: a crash or a bad source file midway leaves a
-    folder that readers refuse, and re-running the same import redoes it."""
+    (with ``extra_meta``'s keys, e.g. a kept lens's "camera" and "depth_kind") through
+    ``endosim.writer.SequenceWriter``: a crash or a bad source file midway leaves a folder that
+    readers refuse, and re-running the same import redoes it."""
     if not (np.isfinite(fps) and fps > 0):
         raise ParameterError("fps", f"must be a positive number, got {fps}")
     with SequenceWriter(out, fingerprint, overwrite=overwrite) as w:
@@ -231,5 +232,5 @@ def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[in
             bar.close()
         w.write_poses(np.arange(n) / fps, poses)
         w.finish(fmt.make_meta(frames=n, width=shape[1], height=shape[0], K=K, fps=fps, light=light,
-                               source=source))
+                               source=source, **(extra_meta or {})))
     return out

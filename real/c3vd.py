@@ -106,49 +106,17 @@ class OmniCalibration:
         """The renderer's stretch matrix: glm::mat2(c, d, e, 1) has columns (c, d) and (e, 1)."""
         return np.array([[self.c, self.e], [self.d, 1.0]])
 
-    def _z(self, rho: np.ndarray) -> np.ndarray:
-        return self.a0 + self.a2 * rho**2 + self.a3 * rho**3 + self.a4 * rho**4
+    def camera(self) -> tuple[np.ndarray, "lenses.Lens"]:
+        """(K, lens) of endosim.lens's OMNIDIRECTIONAL model: K = [[a0, 0, cx], [0, a0, cy]] and
+        the renderer's stretch [[c, e], [d, 1]] as the lens's [[s11, s12], [s21, 1]]."""
+        K = np.array([[self.a0, 0.0, self.cx], [0.0, self.a0, self.cy], [0.0, 0.0, 1.0]])
+        return K, lenses.Lens("OMNIDIRECTIONAL", (self.a2, self.a3, self.a4, self.c, self.e, self.d))
 
     def project(self, X: np.ndarray) -> np.ndarray:
-        """Camera-frame points (N, 3), OpenCV axes -> pixels (N, 2); NaN where no pixel sees them.
-
-        The model's ray of radius rho has slope z/r = f(rho)/rho; for a point that slope is
-        m = Z / sqrt(X^2 + Y^2), so rho solves f(rho) = m rho (Render.cu's forwardProjectVertex
-        solves this quartic). Here: invert the tabulated, decreasing f(rho)/rho over the radii
-        the image covers, then polish with Newton steps on f(rho) - m rho.
-        """
-        X = np.asarray(X, dtype=np.float64)
-        x, y, z = X[:, 0], X[:, 1], X[:, 2]
-        r = np.hypot(x, y)
-        A = self.stretch()
-        Ainv = np.linalg.inv(A)
-        corners = np.array([[-0.5, -0.5], [self.width - 0.5, -0.5], [-0.5, self.height - 0.5],
-                            [self.width - 0.5, self.height - 0.5]]) - [self.cx, self.cy]
-        rho_max = 1.01 * np.linalg.norm(corners @ Ainv.T, axis=1).max()
-        rho_t = np.linspace(0.0, rho_max, 8193)[1:]
-        g = self._z(rho_t) / rho_t
-        # keep the decreasing stretch: past it the model folds back and is not invertible
-        rising = np.flatnonzero(np.diff(g) >= 0)
-        if rising.size:
-            rho_t, g = rho_t[: rising[0] + 1], g[: rising[0] + 1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            m = z / r
-        rho = np.interp(m, g[::-1], rho_t[::-1])
-        near_axis = m > g[0]
-        rho[near_axis] = self.a0 / m[near_axis]       # f(rho) ~ a0 there
-        for _ in range(3):
-            h = self._z(rho) - m * rho
-            dh = 2 * self.a2 * rho + 3 * self.a3 * rho**2 + 4 * self.a4 * rho**3 - m
-            rho = rho - h / dh
-        outside = (m < g[-1]) | ~np.isfinite(rho)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            raw = np.stack([x / r * rho, y / r * rho], axis=1)
-        on_axis = r == 0
-        raw[on_axis] = 0.0
-        uv = raw @ A.T + [self.cx, self.cy]
-        bad = (outside & ~on_axis) | (z <= 0) & on_axis
-        uv[bad] = np.nan
-        return uv
+        """Camera-frame points (N, 3), OpenCV axes -> pixels (N, 2); NaN where the model has no
+        pixel for them (beyond its fold; Render.cu's forwardProjectVertex solves the same
+        quartic f(rho) = m rho). The model lives in endosim.lens (project_rays)."""
+        return lenses.project_rays(X, *self.camera())
 
 
 # The CF-HQ190L calibration published with C3VD (DurrLab/C3VD, python/exampleDataLoader.py).
@@ -219,8 +187,12 @@ class _Plan:
     maps: tuple | None            # (map_x, map_y) at the source size, or None
     intrinsics: dict              # meta.json's "intrinsics"
     conversion: str               # what was done to the pixels, for meta.json
+    range_per_z: np.ndarray | None = None   # kept lens: z-depth -> range along each pixel's ray
+    extra_meta: dict | None = None          # kept lens: meta.json's "camera" and "depth_kind"
 
     def convert(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.range_per_z is not None:
+            return rgb, (depth * self.range_per_z).astype(np.float32)
         if self.maps is not None:
             # Undistort at the source resolution, where bilinear sampling of colour does not
             # alias, then let resize_frame area-average down to out_size.
@@ -269,27 +241,46 @@ def _undistort_plan(cal: OmniCalibration, focal: float | None, size: tuple[int, 
     return _Plan(src_size, out_size, K, omni_to_pinhole_maps(cal, K_full, src_size), intr, conversion)
 
 
+def _keep_lens_plan(cal: OmniCalibration) -> _Plan:
+    """Frames kept as the scope saw them, with the omnidirectional model in meta.json's "camera";
+    depth becomes range along each pixel's ray (z / ray_z, the format's rule for lens cameras)."""
+    K, lens = cal.camera()
+    rays = lenses.pixel_ray_grid(K, lens, (cal.width, cal.height))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per_z = np.where(rays[..., 2] > 0, 1.0 / rays[..., 2], 0.0)   # no forward ray: depth 0
+    intr = {"origin": "C3VD calibration (Scaramuzza omnidirectional model), kept", "calibration": asdict(cal),
+            "stretch_matrix": cal.stretch().tolist()}
+    conversion = ("frames kept as recorded (--keep-lens): the omnidirectional model is meta.json's camera; "
+                  "depth converted from z to range along each pixel's ray (z / ray_z)")
+    extra = {"camera": lenses.camera_meta(lens, K), "depth_kind": "range"}
+    return _Plan((cal.width, cal.height), (cal.width, cal.height), K, None, intr, conversion, per_z, extra)
+
+
 def import_c3vd(src: str | Path, out: str | Path, *, intrinsics: tuple[float, float, float, float] | None = None,
                 calibration: OmniCalibration = C3VD_CALIBRATION, size: tuple[int, int] | None = None,
                 fps: float = 30.0, focal: float | None = None, overwrite: bool = False,
-                progress: bool = True) -> Path:
+                progress: bool = True, keep_lens: bool = False) -> Path:
     """Convert one registered C3VD video folder ``src`` into the sequence ``out``; returns ``out``.
 
     ``intrinsics`` (fx, fy, cx, cy; OpenCV pixels of the source frames): copy frames as they are
     with that K. Otherwise undistort through ``calibration`` into a pinhole camera of focal length
     ``focal`` px (default a0) at the source resolution. ``size`` (W, H) then resizes the output
     (colour area-averaged, depth nearest; K follows the pixel-centre rule). ``fps`` is not in the
-    dataset's files: 30 is assumed.
+    dataset's files: 30 is assumed. ``keep_lens``: keep the frames as recorded, the
+    omnidirectional model in meta.json ("camera"), depth as range (docs/optics.md); it takes
+    none of intrinsics, focal and size.
     """
     src, out = Path(src), Path(out)
+    if keep_lens and (intrinsics is not None or focal is not None or size is not None):
+        raise DatasetError("--keep-lens keeps the frames as recorded: leave out --intrinsics, --focal and --size")
     if not src.is_dir():
         raise DatasetError(f"{src}: no such folder")
     n, colors, depths = paired_frames(src, "{}_color.png", "{}_depth.tiff")
     poses = read_c3vd_poses(src / POSE_FILE)
     if len(poses) != n:
         raise DatasetError(f"{src / POSE_FILE}: has {len(poses)} poses but the folder has {n} frames")
-    plan = (_user_plan(intrinsics, colors[0], size) if intrinsics is not None
-            else _undistort_plan(calibration, focal, size))
+    plan = (_keep_lens_plan(calibration) if keep_lens else _user_plan(intrinsics, colors[0], size)
+            if intrinsics is not None else _undistort_plan(calibration, focal, size))
 
     def frame(i: int) -> tuple[np.ndarray, np.ndarray]:
         rgb = read_rgb8(colors[i])
@@ -301,7 +292,7 @@ def import_c3vd(src: str | Path, out: str | Path, *, intrinsics: tuple[float, fl
 
     fingerprint = {"importer": "c3vd", "source": str(src.resolve()),
                    "intrinsics": list(intrinsics) if intrinsics is not None else None,
-                   "size": list(plan.out_size), "fps": fps, "focal": focal}
+                   "size": list(plan.out_size), "fps": fps, "focal": focal, **({"keep_lens": True} if keep_lens else {})}
     source = {"dataset": "C3VD (Bobrow et al., Medical Image Analysis 2023; https://durrlab.github.io/C3VD/)",
               "adapter": "real.c3vd.import_c3vd", "source_folder": str(src.resolve()),
               "sequence": src.name, "conversions": BASE_CONVERSIONS + [plan.conversion],
@@ -312,4 +303,4 @@ def import_c3vd(src: str | Path, out: str | Path, *, intrinsics: tuple[float, fl
                             "phantom; intensity and exposure not recorded"}
     return write_converted(out, fingerprint=fingerprint, n=n, frame=frame, K=plan.K, poses=poses, fps=fps,
                            light=light, source=source, overwrite=overwrite, progress=progress,
-                           desc=f"import {src.name}")
+                           desc=f"import {src.name}", extra_meta=plan.extra_meta)

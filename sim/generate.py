@@ -20,6 +20,7 @@ import numpy as np
 
 import endosim
 from endosim import EndosimError, ParameterError, config, format as fmt, interrupts
+from endosim.lens import Lens, camera_meta
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
 from sim import camera, randomize, sensor
@@ -72,7 +73,8 @@ def fingerprint(cfg: config.SceneConfig, seed: int, frames: int, drawn: dict | N
     if drawn is None:
         drawn = randomize.draw(cfg, seed, frames)[1]
     return {"config": config.to_dict(cfg), "seed": int(seed), "frames": int(frames),
-            "format_version": fmt.FORMAT_VERSION, "randomization": drawn}
+            "format_version": fmt.FORMAT_VERSION if cfg.camera.model == "pinhole" else fmt.LENS_FORMAT_VERSION,
+            "randomization": drawn}
 
 
 def fingerprint_of_meta(meta: dict) -> dict:
@@ -91,6 +93,7 @@ class Subject:
     poses: np.ndarray
     K: np.ndarray
     motion: dict             # the path's drawn values (speed, start, ...), for meta.json
+    lens: Lens = Lens()      # the camera model with K (a pinhole unless [camera] model says)
 
 
 def build_subject(cfg: config.SceneConfig, seed: int, frames: int) -> Subject:
@@ -104,8 +107,8 @@ def build_subject(cfg: config.SceneConfig, seed: int, frames: int) -> Subject:
     albedo = make_albedo(cfg.texture, rng, (circumference / cfg.texture.height, length / cfg.texture.width))
     path = make_trajectory(cfg.trajectory, lumen, frames, rng)
     cam = cfg.camera
-    return Subject(lumen, albedo, path.timestamps, path.poses,
-                   camera.intrinsics(cam.width, cam.height, cam.fov_deg), path.drawn)
+    K, lens = camera.model_camera(cam.width, cam.height, cam.fov_deg, cam.model, cam.fov_axis, cam.lens_params)
+    return Subject(lumen, albedo, path.timestamps, path.poses, K, path.drawn, lens)
 
 
 def make_renderer(cfg: config.SceneConfig, subject: Subject, K: np.ndarray | None = None,
@@ -116,7 +119,8 @@ def make_renderer(cfg: config.SceneConfig, subject: Subject, K: np.ndarray | Non
     st, cam = subject.lumen, cfg.camera
     w, h = size or (cam.width, cam.height)
     return render.Renderer(render.MeshData(st.vertices, st.faces, st.uv), subject.albedo,
-                           subject.K if K is None else K, w, h, cfg.light, cfg.render)
+                           subject.K if K is None else K, w, h, cfg.light, cfg.render,
+                           lens=subject.lens if K is None else None)
 
 
 def blur_samples(spp: int, drawn: dict, frames: int) -> tuple[int, int]:
@@ -165,8 +169,10 @@ def make_optics(cfg_drawn: config.SceneConfig, drawn: dict) -> sensor.Optics | N
     inside the sensor is an EndosimError here."""
     if "lens" not in drawn:
         return None
-    from endosim.lens import Lens
     cam = cfg_drawn.camera
+    if cam.model != "pinhole":
+        raise EndosimError(f"randomize.lens_* distorts a pinhole render into a raw sensor; camera.model "
+                           f"{cam.model!r} renders its own lens: leave the lens_* ranges empty")
     return sensor.make_optics(camera.intrinsics(cam.width, cam.height, cam.fov_deg),
                               (cam.width, cam.height), Lens.from_dict(drawn["lens"]))
 
@@ -224,6 +230,8 @@ def _generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, 
     out = Path(out_dir)
     cfg_drawn, drawn = randomize.draw(cfg, seed, frames)   # cfg itself when nothing is randomised
     optics = make_optics(cfg_drawn, drawn)   # before the folder is touched: a bad lens is refused here
+    cam = cfg_drawn.camera
+    camera.model_camera(cam.width, cam.height, cam.fov_deg, cam.model, cam.fov_axis, cam.lens_params)   # ditto
     wanted = fingerprint(cfg, seed, frames, drawn)
     with SequenceWriter(out, wanted, overwrite=overwrite, resume=True,
                         meta_fingerprint=fingerprint_of_meta) as writer:
@@ -285,9 +293,12 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
               "motion": {"drawn": subject.motion, **motion_stats(poses)}, "randomization": drawn}
     if optics is not None:
         source["raw_camera"] = optics.to_dict()
+    wide = {} if subject.lens.is_pinhole else {"camera": camera_meta(subject.lens, K),
+                                               "depth_kind": depth_renderer.depth_kind}
     writer.finish(fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
                                 fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames, exposure),
-                                source=source, **{fmt.DEPTH_RANGE_KEY: depth_range(subject.lumen.vertices)}))
+                                source=source, **{fmt.DEPTH_RANGE_KEY: depth_range(subject.lumen.vertices)},
+                                **wide))
     return len(todo), render_seconds
 
 

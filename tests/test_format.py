@@ -367,10 +367,10 @@ def test_validate_bad_quaternion(seq):
 
 def test_validate_bad_meta_version(seq):
     meta = fmt.read_meta(seq)
-    meta["version"] = 2
+    meta["version"] = 3
     fmt.write_meta(seq, meta)
     msg = assert_error_names(seq, str(seq / "meta.json"))
-    assert "version 2" in msg
+    assert "version 3" in msg
 
 
 @pytest.mark.parametrize("key,value", [
@@ -497,3 +497,19 @@ def test_relative_depth_unit_is_read_and_other_units_refused(seq):
     assert built["depth_unit"] == "relative"
     with pytest.raises(ValueError):
         fmt.make_meta(frames=1, width=8, height=8, K=np.eye(3), fps=30.0, light={}, source={}, depth_unit="m")
+
+
+def test_lens_keys_make_version_2_and_version_1_cannot_declare_them(seq):
+    """A camera model or range depth is version 2, so an older (version-1) reader refuses it
+    instead of reading range as a pinhole's z-depth; a pinhole sequence stays version 1."""
+    meta = fmt.read_meta(seq)
+    assert meta["version"] == 1 == fmt.required_version(meta)
+    base = {k: meta[k] for k in ("frames", "width", "height", "K", "fps", "light", "source")}
+    assert fmt.make_meta(**base, depth_kind="range")["version"] == 2
+    assert fmt.make_meta(**base, camera={"model": "OPENCV_FISHEYE"})["version"] == 2
+    assert fmt.make_meta(**base, depth_kind="z")["version"] == 1
+    fmt.write_meta(seq, {**meta, "depth_kind": "range"})          # still version 1: refused
+    msg = assert_error_names(seq, str(seq / "meta.json"))
+    assert "version 1 cannot declare" in msg and "expected version 2" in msg
+    fmt.write_meta(seq, {**meta, "depth_kind": "range", "version": 2})
+    assert fmt.read_sequence(seq).depth_kind == "range"

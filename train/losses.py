@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from train.geometry import mat_to_pose_vec, warp
+from train.geometry import camera_of, mat_to_pose_vec, warp
 from train.lighting import Compensation, compensate
 from train.methods import METHODS
 from train.networks import disp_to_depth
@@ -400,7 +400,7 @@ def method_loss(method: str, batch: dict, disps: dict[int, torch.Tensor],
     for s in sorted(disps):
         disp = F.interpolate(disps[s], size=(H, W), mode="bilinear", align_corners=False)
         scaled.append((s, *disp_to_depth(disp, min_depth, max_depth)))
-    inputs = LossInputs(target, batch["K"], sources, [poses[s] for s in SOURCES],
+    inputs = LossInputs(target, camera_of(batch), sources, [poses[s] for s in SOURCES],
                         [batch[f"T_{s}_t"] for s in SOURCES], batch["depth"], identity_min, disps, scaled,
                         min_depth, max_depth, weights.alpha, light)
     total, terms = LOSSES[method](inputs, weights)
