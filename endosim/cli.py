@@ -183,6 +183,25 @@ def _import_simcol3d(args) -> str:
                                             progress=not args.quiet))
 
 
+def _import_scared(args) -> str:
+    from real.scared import import_scared
+    return _converted(args, import_scared(args.src, args.out, size=args.size, fps=args.fps,
+                                          overwrite=args.overwrite, progress=not args.quiet))
+
+
+def _import_hamlyn(args) -> str:
+    from real.hamlyn import import_hamlyn
+    return _converted(args, import_hamlyn(args.src, args.out, size=args.size, fps=args.fps,
+                                          overwrite=args.overwrite, progress=not args.quiet))
+
+
+def _import_endoslam(args) -> str:
+    from real.endoslam import import_endoslam
+    return _converted(args, import_endoslam(args.src, args.out, depth_far=args.depth_far, unit_mm=args.unit_mm,
+                                            poses=args.poses, cam=args.cam, size=args.size, fps=args.fps,
+                                            overwrite=args.overwrite, progress=not args.quiet))
+
+
 def _import_frames(args) -> str:
     from real.frames import import_frames
     return _converted(args, import_frames(args.src, args.out, K=args.K, size=args.size, fps=args.fps,
@@ -230,6 +249,17 @@ def _simcol3d_args(q: argparse.ArgumentParser) -> None:
     _converted_args(q)
 
 
+def _endoslam_args(q: argparse.ArgumentParser) -> None:
+    q.add_argument("--depth-far", type=float, metavar="UNITS", help=(
+        "Unity units that a depth value of 1 stands for (the camera's range); without it the depth is "
+        "relative and the poses are left out"))
+    q.add_argument("--unit-mm", type=float, metavar="MM", help=(
+        "mm per Unity unit (with --depth-far: a metric sequence; without: relative, one unknown factor)"))
+    q.add_argument("--poses", metavar="CSV", help="the *position_rotation.csv, when not in SRC or SRC/Poses")
+    q.add_argument("--cam", metavar="CAM_TXT", help="cam.txt (K row by row), when not SRC/../Calibration/cam.txt")
+    _converted_args(q)
+
+
 def _frames_args(q: argparse.ArgumentParser) -> None:
     q.add_argument("--K", required=True, type=_intrinsics, metavar="FX,FY,CX,CY", help=(
         "pinhole K of the images in OpenCV pixels (centre of pixel (u, v) at (u, v)); frames are copied "
@@ -270,6 +300,22 @@ IMPORTERS = {
         "one SimCol3D trajectory (a Frames_<scene> folder, or its anatomy folder)",
         "Convert one SimCol3D trajectory into sequence format v1 (a converted copy; the source is only read).",
         _simcol3d_args, _import_simcol3d),
+    "scared": Importer(
+        "one SCARED keyframe folder (dataset_N/keyframe_M: endoscope_calibration.yaml, point_cloud.obj, data/)",
+        "Convert one SCARED keyframe's video: left frames undistorted to the pinhole M1, poses from "
+        "frame_data (camera-to-world, world = the keyframe's left camera, mm), depth from the keyframe's "
+        "point cloud moved by those poses. Datasets 4 and 5 are flagged (known bad calibration).",
+        _converted_args, _import_scared),
+    "hamlyn": Importer(
+        "one rectified Hamlyn folder (rectifiedNN: image01/, depth01/, intrinsics.txt; Recasens et al.)",
+        "Convert one sequence of the rectified Hamlyn split of Endo-Depth-and-Motion (Recasens et al., "
+        "RA-L 2021): left frames, stereo depth in mm (saturation 300 mm dropped), no poses.",
+        _converted_args, _import_hamlyn),
+    "endoslam": Importer(
+        "one EndoSLAM UnityCam organ folder (Frames/, Pixelwise Depths/, *position_rotation.csv)",
+        "Convert one EndoSLAM Unity sequence. Its depth is relative (0..1) unless --depth-far is given, "
+        "metric with --unit-mm too; quaternion poses from VR-Caps' RecordMotion.cs file.",
+        _endoslam_args, _import_endoslam),
     "frames": Importer(
         "a folder of real images (png/jpg, in name order) without depth or poses",
         "Copy the images of SRC (natural name order) into a sequence that declares no depth and no "

@@ -210,11 +210,12 @@ def versions() -> dict:
 
 
 def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[int], tuple[np.ndarray, np.ndarray]],
-                    K: np.ndarray, poses: np.ndarray, fps: float, light: dict, source: dict,
-                    overwrite: bool, progress: bool, desc: str) -> Path:
+                    K: np.ndarray, poses: np.ndarray | None, fps: float, light: dict, source: dict,
+                    overwrite: bool, progress: bool, desc: str, depth_unit: str = fmt.DEPTH_UNIT_MM) -> Path:
     """Write frames ``frame(i) -> (rgb uint8 (H, W, 3), depth float32 mm (H, W))``, poses and meta
     through ``endosim.writer.SequenceWriter``: a crash or a bad source file midway leaves a
-    folder that readers refuse, and re-running the same import redoes it."""
+    folder that readers refuse, and re-running the same import redoes it. ``poses`` None: the
+    dataset has none (meta.json ``"poses": "none"``); ``depth_unit``: see endosim.format."""
     if not (np.isfinite(fps) and fps > 0):
         raise ParameterError("fps", f"must be a positive number, got {fps}")
     with SequenceWriter(out, fingerprint, overwrite=overwrite) as w:
@@ -229,7 +230,9 @@ def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[in
                 bar.update(1)
         finally:
             bar.close()
-        w.write_poses(np.arange(n) / fps, poses)
+        if poses is not None:
+            w.write_poses(np.arange(n) / fps, poses)
+        no_poses = {} if poses is not None else {"poses": fmt.NO_GROUND_TRUTH}
         w.finish(fmt.make_meta(frames=n, width=shape[1], height=shape[0], K=K, fps=fps, light=light,
-                               source=source))
+                               source=source, depth_unit=depth_unit, **no_poses))
     return out
