@@ -85,7 +85,22 @@ def _frames_memory(frames: int, what: str) -> None:
     resources.require_memory(frames * resources.BYTES_PER_FRAME, what)
 
 
+def parse_channels(text: str | None) -> tuple[str, ...]:
+    """``--channels normals,flow`` -> the channels in format order; EndosimError naming a bad
+    value. An empty (default) value asks for none."""
+    from endosim.format import CHANNELS   # light: numpy and Pillow
+    names = [c.strip() for c in (text or "").split(",")]
+    if not any(names):
+        return ()
+    for name in names:
+        if name not in CHANNELS:
+            what = "an empty name" if not name else f"unknown channel '{name}'"
+            raise EndosimError(f"--channels {text}: {what}; choose from {', '.join(CHANNELS)} (comma-separated)")
+    return tuple(c for c in CHANNELS if c in names)
+
+
 def _render(a) -> None:
+    parse_channels(a.channels)
     _int_range("--n", a.n, 1, MAX_FRAMES)
     _int_range("--seed", a.seed, 0, MAX_SEED)
     _path("--out", a.out)

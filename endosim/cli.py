@@ -44,6 +44,9 @@ def _scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing sequence made with a different config")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--channels", metavar="LIST", default="",
+                   help="optional ground truth to write too, comma-separated: normals, flow, occlusion "
+                        "(docs/channels.md)")
 
 
 def _scene_config(args):
@@ -63,7 +66,7 @@ def cmd_render(args) -> None:
     out = Path(args.out or f"out/{cfg.name}_seed{args.seed}")
     with config.naming_scene(args.scene):
         report = generate_sequence(cfg, args.seed, out, args.n, overwrite=args.overwrite,
-                                   progress=not args.quiet)
+                                   progress=not args.quiet, channels=checks.parse_channels(args.channels))
     print(_report_line(report))
 
 
@@ -86,7 +89,8 @@ def _render_dataset(args, cfg) -> None:
     from sim.dataset import generate_dataset
     for report in generate_dataset(cfg, Path(args.out), args.subjects, args.n, seed=args.seed,
                                    workers=args.workers, shard=args.shard,
-                                   overwrite=args.overwrite, progress=not args.quiet):
+                                   overwrite=args.overwrite, progress=not args.quiet,
+                                   channels=checks.parse_channels(args.channels)):
         print(_report_line(report), flush=True)
 
 

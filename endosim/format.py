@@ -7,6 +7,7 @@ One sequence is a folder (docs/design.md, "Sequence format v1")::
     <seq>/depth/NNNNNN.npy float32 (H, W), z-depth in mm (or range: "depth_kind"), 0 = no surface
     <seq>/poses.txt        TUM "timestamp tx ty tz qx qy qz qw", camera-to-world, mm, seconds
     <seq>/mesh.ply         optional surface, world frame, mm
+    <seq>/normals/ flow/ occlusion/   optional channels (below)
 
 A dataset is a folder whose subfolders are sequences.
 
@@ -50,6 +51,21 @@ version-1 meta.json that declares either key (:func:`required_version`):
   range sequence with one clear line (or convert it through the camera model) rather than
   read range as z.
 
+Optional ground-truth channels (``endosim render --channels``, docs/channels.md), listed in
+meta.json as ``"channels": [...]`` (a subset of :data:`CHANNELS`, in that order; absent: none):
+
+- ``normals/NNNNNN.npy``: float32 (H, W, 3), one per frame, the unit normal of the mesh's face
+  hit through each pixel centre, OpenCV camera frame, facing the camera; 0 where depth is 0;
+- ``flow/NNNNNN.npy``: float32 (H, W, 2), frames 0 .. N-2, forward optical flow to frame i + 1 in
+  pixels (u, then v); the last frame has no next frame and so no file;
+- ``occlusion/NNNNNN.png``: 8-bit greyscale, frames 0 .. N-2, that flow's codes ``OCC_*``
+  (0 valid, 1 no surface, 2 out of view, 3 occluded; ``endosim.channels``).
+
+``Sequence.normals(i)``, ``flow(i)``, ``occlusion(i)`` read them; :func:`validate` checks their
+names (and, deep, shapes, values and agreement with depth), and refuses a channel folder the
+list does not name. They leave the version alone: a reader older than the key ignores the
+extra folders, which is safe, since they are optional and change nothing else.
+
 Version 1 still: a reader older than these keys opens no such sequence silently wrong, it
 refuses it (``poses.txt: missing``, ``depth/: missing folder``). Code that needs ground truth
 (direct or generalized training, evaluation) must check ``has_depth`` / ``has_poses``.
@@ -92,9 +108,18 @@ POSES_FILE = "poses.txt"
 MESH_FILE = "mesh.ply"
 RGB_DIR = "rgb"
 DEPTH_DIR = "depth"
+# Optional ground-truth channels (module docstring, "Channels"): the folder of each is its name.
+NORMALS, FLOW, OCCLUSION = "normals", "flow", "occlusion"
+CHANNELS = (NORMALS, FLOW, OCCLUSION)        # the order meta.json lists them in
+CHANNELS_KEY = "channels"
+CHANNEL_SUFFIX = {NORMALS: ".npy", FLOW: ".npy", OCCLUSION: ".png"}
+# occlusion/NNNNNN.png codes: why the flow of a pixel is (not) a correspondence
+OCC_VALID, OCC_NO_SURFACE, OCC_OUT_OF_VIEW, OCC_OCCLUDED = 0, 1, 2, 3
+# |n| of a stored normal is 1 to this (float32 of a float64 unit vector: ~1e-7)
+NORMAL_NORM_TOL = 1e-4
 # Every name the format owns inside a sequence folder: replacing a sequence deletes these and
 # nothing else (a user's notes next to them survive).
-FORMAT_DIRS = (RGB_DIR, DEPTH_DIR)
+FORMAT_DIRS = (RGB_DIR, DEPTH_DIR, *CHANNELS)
 FORMAT_FILES = (META_FILE, POSES_FILE, MESH_FILE, INCOMPLETE_MARKER)
 
 # Keys read_sequence and validate insist on; "light" and "source" are written by make_meta but
@@ -192,6 +217,95 @@ def write_depth(seq: str | os.PathLike, i: int, depth: np.ndarray) -> Path:
     return path
 
 
+def channel_path(seq: str | os.PathLike, name: str, i: int) -> Path:
+    """``<seq>/<name>/NNNNNN.npy`` (normals, flow) or ``.png`` (occlusion)."""
+    return Path(seq) / name / f"{frame_name(i)}{CHANNEL_SUFFIX[name]}"
+
+
+def channel_frames(name: str, frames: int) -> int:
+    """How many files channel ``name`` has in a sequence of ``frames``: normals one per frame;
+    flow and occlusion one fewer (they look at the next frame, which the last one lacks)."""
+    return frames if name == NORMALS else max(frames - 1, 0)
+
+
+def write_normals(seq: str | os.PathLike, i: int, normals: np.ndarray) -> Path:
+    """Frame ``i``'s camera-frame unit normals, (H, W, 3) float32, 0 where there is no surface."""
+    path = channel_path(seq, NORMALS, i)
+    _check_channel_array(path, NORMALS, normals)
+    with atomic_path(path, durable=False) as tmp:
+        np.save(tmp, normals, allow_pickle=False)
+    return path
+
+
+def write_flow(seq: str | os.PathLike, i: int, flow: np.ndarray) -> Path:
+    """Frame ``i``'s forward flow to frame i + 1, (H, W, 2) float32 pixels (u, then v)."""
+    path = channel_path(seq, FLOW, i)
+    _check_channel_array(path, FLOW, flow)
+    with atomic_path(path, durable=False) as tmp:
+        np.save(tmp, flow, allow_pickle=False)
+    return path
+
+
+def write_occlusion(seq: str | os.PathLike, i: int, codes: np.ndarray) -> Path:
+    """Frame ``i``'s flow validity codes (OCC_*), (H, W) uint8, as an 8-bit greyscale PNG."""
+    path = channel_path(seq, OCCLUSION, i)
+    _check_channel_array(path, OCCLUSION, codes)
+    with atomic_path(path, durable=False) as tmp:
+        Image.fromarray(np.ascontiguousarray(codes), mode="L").save(tmp, format="PNG", compress_level=1)
+    return path
+
+
+def _check_channel_array(path: Path, name: str, a: Any, shape: tuple[int, int] | None = None) -> None:
+    """FormatError naming ``path`` unless ``a`` is channel ``name`` of an image of ``shape`` (H, W)."""
+    dtype, tail = {NORMALS: (np.float32, (3,)), FLOW: (np.float32, (2,)), OCCLUSION: (np.uint8, ())}[name]
+    if not isinstance(a, np.ndarray) or a.dtype != dtype or a.ndim != 2 + len(tail) or a.shape[2:] != tail:
+        want = f"(H, W{', ' if tail else ''}{', '.join(map(str, tail))}) {np.dtype(dtype).name}"
+        raise FormatError(f"{path}: {name} must be an {want} array, got {_describe(a)}")
+    if shape is not None and a.shape[:2] != tuple(shape):
+        raise FormatError(f"{path}: expected shape {tuple(shape) + tail}, got {a.shape}")
+    if name == OCCLUSION:
+        if a.size and a.max() > OCC_OCCLUDED:
+            raise FormatError(f"{path}: occlusion codes are 0 to {OCC_OCCLUDED}, got {int(a.max())}")
+        return
+    if not np.isfinite(a).all():
+        raise FormatError(f"{path}: {name} has {int((~np.isfinite(a)).sum())} non-finite values")
+    if name == NORMALS:
+        norm = np.linalg.norm(a.astype(np.float64), axis=-1)
+        bad = (norm != 0) & (np.abs(norm - 1) > NORMAL_NORM_TOL)
+        if bad.any():
+            raise FormatError(f"{path}: {int(bad.sum())} normals are neither unit length nor 0 (no surface)")
+
+
+def _load_channel(path: Path, name: str, height: int, width: int) -> np.ndarray:
+    """Read and check one channel file; FormatError names the file."""
+    if name == OCCLUSION:
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            raise FormatError(f"{path}: missing frame file") from None
+        except OSError as e:
+            raise FormatError(f"{path}: unreadable ({_one_line(e)})") from e
+        if not data.endswith(_PNG_IEND):
+            raise FormatError(f"{path}: truncated or not a PNG (no IEND chunk at the end)")
+        try:
+            with Image.open(io.BytesIO(data)) as im:
+                im.load()
+                mode, a = im.mode, np.asarray(im)
+        except Exception as e:  # Pillow raises many kinds on bad data
+            raise FormatError(f"{path}: truncated or unreadable ({_one_line(e)})") from e
+        if mode != "L":
+            raise FormatError(f"{path}: expected an 8-bit greyscale PNG, got mode {mode!r}")
+    else:
+        try:
+            a = np.load(path, allow_pickle=False)
+        except FileNotFoundError:
+            raise FormatError(f"{path}: missing frame file") from None
+        except Exception as e:  # truncation shows up as ValueError or EOFError
+            raise FormatError(f"{path}: truncated or unreadable ({_one_line(e)})") from e
+    _check_channel_array(path, name, a, (height, width))
+    return a
+
+
 def _describe(a: Any) -> str:
     if isinstance(a, np.ndarray):
         return f"shape {a.shape} dtype {a.dtype}"
@@ -228,6 +342,12 @@ def _load_rgb(path: Path, height: int, width: int) -> np.ndarray:
     if rgb.shape != (height, width, 3):
         raise FormatError(f"{path}: expected shape {(height, width, 3)}, got {rgb.shape}")
     return rgb
+
+
+def read_depth(seq: str | os.PathLike, i: int, height: int, width: int) -> np.ndarray:
+    """Frame ``i``'s depth file, checked, from a folder that may still be being written (the
+    channel pass of a render reads back the depth it wrote; ``Sequence.depth`` otherwise)."""
+    return _load_depth(depth_path(seq, i), height, width)
 
 
 def _load_depth(path: Path, height: int, width: int) -> np.ndarray:
@@ -446,6 +566,16 @@ def _check_meta(meta: dict, path: Path) -> None:
                           f"{', '.join(map(repr, DEPTH_KINDS))}")
     if "camera" in meta and not (isinstance(meta["camera"], dict) and isinstance(meta["camera"].get("model"), str)):
         raise FormatError(f"{path}: camera must be an object with a \"model\", got {meta['camera']!r}")
+    if CHANNELS_KEY in meta:
+        listed = meta[CHANNELS_KEY]
+        if not (isinstance(listed, list) and all(isinstance(c, str) for c in listed)):
+            raise FormatError(f"{path}: {CHANNELS_KEY} must be a list of channel names, got {listed!r}")
+        unknown = [c for c in listed if c not in CHANNELS]
+        if unknown:
+            raise FormatError(f"{path}: unknown channel {unknown[0]!r} in {CHANNELS_KEY} (this endosim "
+                              f"knows {', '.join(CHANNELS)})")
+        if len(set(listed)) != len(listed):
+            raise FormatError(f"{path}: {CHANNELS_KEY} lists a channel twice: {listed!r}")
     for key in GROUND_TRUTH_KEYS:
         if key in meta and meta[key] != NO_GROUND_TRUTH:
             raise FormatError(f"{path}: {key} is {meta[key]!r}; the only value this key takes is "
@@ -460,6 +590,12 @@ def require_pinhole_z(seq: "Sequence", what: str) -> None:
     if seq.depth_kind != DEPTH_KIND_Z or model not in ("PINHOLE", None):
         raise FormatError(f"{seq.path}: {what} needs z-depth of a pinhole camera, but this sequence has "
                           f"depth_kind {seq.depth_kind!r} and camera model {model} (docs/optics.md)")
+
+
+def declared_channels(meta: dict) -> tuple[str, ...]:
+    """The optional channels meta.json lists (``"channels"``), in :data:`CHANNELS` order; () without the key."""
+    listed = meta.get(CHANNELS_KEY, [])
+    return tuple(c for c in CHANNELS if c in listed)
 
 
 def declares_no_depth(meta: dict) -> bool:
@@ -597,6 +733,7 @@ class Sequence:
         self.has_poses = not declares_no_poses(meta)
         self.depth_unit = meta["depth_unit"]   # "mm", or "relative" (up to one factor)
         self.depth_kind = meta.get("depth_kind", DEPTH_KIND_Z)   # "z", or "range" along the ray
+        self.channels = declared_channels(meta)   # optional ground truth: normals, flow, occlusion
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -621,6 +758,36 @@ class Sequence:
             self._index(i)
             return np.zeros((self.height, self.width), np.float32)
         return _load_depth(depth_path(self.path, self._index(i)), self.height, self.width)
+
+    def has_channel(self, name: str) -> bool:
+        """meta.json lists the optional channel ``name`` (normals, flow, occlusion)."""
+        return name in self.channels
+
+    def _channel(self, name: str, i: int) -> np.ndarray:
+        i = self._index(i)
+        if not self.has_channel(name):
+            raise FormatError(f"{self.path / META_FILE}: lists no {name!r} channel "
+                              f"(render with --channels {name})")
+        if i >= channel_frames(name, len(self)):
+            raise IndexError(f"frame {i} of {self.path} is the last one: it has no next frame, so no {name}")
+        return _load_channel(channel_path(self.path, name, i), name, self.height, self.width)
+
+    def normals(self, i: int) -> np.ndarray:
+        """Frame ``i`` -> (H, W, 3) float32 unit normals of the mesh's face through each pixel
+        centre, camera frame (OpenCV axes), facing the camera; 0 where there is no surface."""
+        return self._channel(NORMALS, i)
+
+    def flow(self, i: int) -> np.ndarray:
+        """Frame ``i`` (not the last) -> (H, W, 2) float32 forward flow to frame i + 1 in pixels,
+        u then v: the surface point at pixel (u, v) of frame i is at (u, v) + flow in frame i + 1
+        (0 where it has no projection there); :meth:`occlusion` says where that is a correspondence."""
+        return self._channel(FLOW, i)
+
+    def occlusion(self, i: int) -> np.ndarray:
+        """Frame ``i`` (not the last) -> (H, W) uint8 codes of its flow: OCC_VALID (0), OCC_NO_SURFACE
+        (1), OCC_OUT_OF_VIEW (2: outside frame i + 1, behind its camera or beyond its lens's fold),
+        OCC_OCCLUDED (3: hidden in frame i + 1 by nearer surface). Valid flow: ``occlusion(i) == 0``."""
+        return self._channel(OCCLUSION, i)
 
     @property
     def mesh_path(self) -> Path:
@@ -706,6 +873,22 @@ def _check_depth_range(path: Path, depth: np.ndarray, depth_range: tuple[float, 
         raise FormatError(f"{path}: depth {float(valid.min()):g} to {float(valid.max()):g} mm is outside {where}")
 
 
+def _check_channels(s: Sequence, i: int) -> None:
+    """Frame i's channel files open, and agree with its depth on where there is a surface."""
+    surface = s.depth(i) > 0 if s.has_depth else None
+    for name in s.channels:
+        if i >= channel_frames(name, len(s)):
+            continue
+        a = s._channel(name, i)
+        if surface is None:
+            continue
+        hit = np.any(a != 0, axis=-1) if name == NORMALS else (a != OCC_NO_SURFACE if name == OCCLUSION else None)
+        if hit is not None and (hit != surface).any():
+            what = "normals are 0" if name == NORMALS else f"code {OCC_NO_SURFACE} (no surface) is"
+            raise FormatError(f"{channel_path(s.path, name, i)}: {what} at {int((hit != surface).sum())} "
+                              "pixels other than where depth is 0")
+
+
 def _validate_sequence(seq: Path, deep: bool) -> dict:
     s = _read_checked(seq)
     n = len(s)
@@ -721,6 +904,14 @@ def _validate_sequence(seq: Path, deep: bool) -> dict:
         _check_frame_files(seq, DEPTH_DIR, ".npy", n)
     elif (seq / DEPTH_DIR).exists():
         raise FormatError(f"{seq / DEPTH_DIR}: present, but meta.json declares \"depth\": \"none\"")
+
+    for name in CHANNELS:
+        count = channel_frames(name, n)
+        if s.has_channel(name) and (count or (seq / name).exists()):
+            _check_frame_files(seq, name, CHANNEL_SUFFIX[name], count)
+        elif not s.has_channel(name) and (seq / name).exists():
+            raise FormatError(f"{seq / name}: present, but meta.json's {CHANNELS_KEY} does not list "
+                              f"{name!r} (left by another render?)")
 
     depth_stats: dict[str, Any] = {"depth_min_mm": None, "depth_max_mm": None, "depth_median_mm": None}
     if deep and s.has_mesh:
@@ -738,6 +929,7 @@ def _validate_sequence(seq: Path, deep: bool) -> dict:
                 depth = s.depth(i)
                 if depth_range is not None:
                     _check_depth_range(depth_path(seq, i), depth, depth_range, s.meta)
+            _check_channels(s, i)
         if not lit:
             raise FormatError(f"{seq / RGB_DIR}: every frame is black (all pixels 0): nothing was lit "
                               "or exposed; such a sequence is no data")
@@ -768,6 +960,7 @@ def _validate_sequence(seq: Path, deep: bool) -> dict:
         "has_depth": s.has_depth,
         "has_poses": s.has_poses,
         "has_mesh": s.has_mesh,
+        "channels": list(s.channels),
         "deep": deep,
     }
 

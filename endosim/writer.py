@@ -21,7 +21,9 @@ it, in this order:
    Temporary files a killed writer left (``endosim.atomic.is_temp_name``) are deleted.
 3. **mark** every sequence folder with the incomplete marker (holding the fingerprint) before
    any frame is written: until it is removed, readers refuse the folder and a re-run resumes.
-4. **frames, poses, mesh**, each file atomically (the format's writers).
+4. **frames, poses, mesh**, each file atomically (the format's writers); with optional channels
+   the normals go with their frame (``write_frame``), flow and occlusion after all frames
+   (``write_motion``: they need the next frame's depth).
 5. **finish(meta)**: meta.json, then the marker is removed. Closing releases the lock.
 """
 
@@ -113,15 +115,31 @@ class SequenceFolder:
         self.path = path
         self.fingerprint = fingerprint
 
-    def has_frame(self, i: int, depth: bool = True) -> bool:
+    def has_frame(self, i: int, depth: bool = True, normals: bool = False) -> bool:
         """Frame ``i``'s files are there (from a run this one resumes)."""
-        return fmt.rgb_path(self.path, i).exists() and (not depth or fmt.depth_path(self.path, i).exists())
+        return (fmt.rgb_path(self.path, i).exists() and (not depth or fmt.depth_path(self.path, i).exists())
+                and (not normals or fmt.channel_path(self.path, fmt.NORMALS, i).exists()))
 
-    def write_frame(self, i: int, rgb: np.ndarray, depth: np.ndarray | None = None) -> None:
-        """Frame ``i``: depth (H, W) float32 mm first (None: a sequence without depth), then rgb."""
+    def write_frame(self, i: int, rgb: np.ndarray, depth: np.ndarray | None = None,
+                    normals: np.ndarray | None = None) -> None:
+        """Frame ``i``: depth (H, W) float32 mm first (None: a sequence without depth), its
+        normals (H, W, 3) float32 if given, then rgb (so rgb's presence means the frame is whole)."""
         if depth is not None:
             fmt.write_depth(self.path, i, depth)
+        if normals is not None:
+            fmt.write_normals(self.path, i, normals)
         fmt.write_rgb(self.path, i, rgb)
+
+    def has_motion(self, i: int, channels: tuple[str, ...]) -> bool:
+        """Frame ``i``'s files of the motion channels (flow, occlusion) among ``channels`` are there."""
+        return all(fmt.channel_path(self.path, c, i).exists() for c in channels if c in (fmt.FLOW, fmt.OCCLUSION))
+
+    def write_motion(self, i: int, flow: np.ndarray | None, occlusion: np.ndarray | None) -> None:
+        """Frame ``i``'s flow to frame i + 1 and its occlusion codes (each None: not wanted)."""
+        if flow is not None:
+            fmt.write_flow(self.path, i, flow)
+        if occlusion is not None:
+            fmt.write_occlusion(self.path, i, occlusion)
 
     def write_poses(self, timestamps: np.ndarray, poses: np.ndarray) -> None:
         fmt.write_poses(self.path, timestamps, poses)

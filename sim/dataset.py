@@ -24,26 +24,29 @@ def subject_plan(subjects: int, seed: int, shard: tuple[int, int] | None) -> lis
 
 
 def _render_one(cfg: SceneConfig, seed: int, out: Path, frames: int, overwrite: bool,
-                progress: bool, threads: int | None) -> RenderReport:
+                progress: bool, threads: int | None, channels: tuple[str, ...] = ()) -> RenderReport:
     if threads:
         import drjit as dr
         dr.set_thread_count(threads)   # share the cores between worker processes
-    return generate_sequence(cfg, seed, out, frames, overwrite=overwrite, progress=progress)
+    return generate_sequence(cfg, seed, out, frames, overwrite=overwrite, progress=progress, channels=channels)
 
 
 def generate_dataset(cfg: SceneConfig, out: Path, subjects: int, frames: int, seed: int = 0,
                      workers: int = 1, shard: tuple[int, int] | None = None,
-                     overwrite: bool = False, progress: bool = True) -> Iterator[RenderReport]:
-    """Render the subjects of this shard; yields one report per subject as it finishes."""
+                     overwrite: bool = False, progress: bool = True,
+                     channels: tuple[str, ...] = ()) -> Iterator[RenderReport]:
+    """Render the subjects of this shard; yields one report per subject as it finishes
+    (``channels``: the optional ground truth of generate_sequence)."""
     plan = subject_plan(subjects, seed, shard)
     if workers <= 1:
         for name, s in plan:
-            yield generate_sequence(cfg, s, out / name, frames, overwrite=overwrite, progress=progress)
+            yield generate_sequence(cfg, s, out / name, frames, overwrite=overwrite, progress=progress,
+                                    channels=channels)
         return
     threads = max(1, (os.cpu_count() or 1) // workers)
     # spawn, not fork: drjit's thread pool does not survive a fork
     with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        jobs = [pool.submit(_render_one, cfg, s, out / name, frames, overwrite, False, threads)
+        jobs = [pool.submit(_render_one, cfg, s, out / name, frames, overwrite, False, threads, channels)
                 for name, s in plan]
         for job in as_completed(jobs):
             yield job.result()

@@ -20,6 +20,7 @@ import numpy as np
 
 import endosim
 from endosim import EndosimError, ParameterError, config, format as fmt, interrupts
+from endosim.channels import write_motion_channels
 from endosim.lens import Lens, camera_meta
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
@@ -66,22 +67,30 @@ def subframe_seed(seed: int, i: int, k: int) -> int:
     return int(np.random.SeedSequence([seed, SUBFRAME_STREAM, i, k]).generate_state(1)[0])
 
 
-def fingerprint(cfg: config.SceneConfig, seed: int, frames: int, drawn: dict | None = None) -> dict:
+def fingerprint(cfg: config.SceneConfig, seed: int, frames: int, drawn: dict | None = None,
+                channels: tuple[str, ...] = ()) -> dict:
     """What must match for an existing folder to be this sequence (or a resumable part of it).
     The randomised values are in it too (`drawn`, from randomize.draw), so a change in how they
-    are drawn is caught, not only a change of their ranges."""
+    are drawn is caught, not only a change of their ranges; so are the optional `channels`
+    (only when there are some: a render without them keeps its fingerprint)."""
     if drawn is None:
         drawn = randomize.draw(cfg, seed, frames)[1]
-    return {"config": config.to_dict(cfg), "seed": int(seed), "frames": int(frames),
-            "format_version": fmt.FORMAT_VERSION if cfg.camera.model == "pinhole" else fmt.LENS_FORMAT_VERSION,
-            "randomization": drawn}
+    fp = {"config": config.to_dict(cfg), "seed": int(seed), "frames": int(frames),
+          "format_version": fmt.FORMAT_VERSION if cfg.camera.model == "pinhole" else fmt.LENS_FORMAT_VERSION,
+          "randomization": drawn}
+    if channels:
+        fp["channels"] = list(channels)
+    return fp
 
 
 def fingerprint_of_meta(meta: dict) -> dict:
     """The fingerprint a finished render's meta.json records (so a re-run knows it is done)."""
     src = meta.get("source", {})
-    return {"config": src.get("config"), "seed": src.get("seed"), "frames": meta.get("frames"),
-            "format_version": meta.get("version"), "randomization": src.get("randomization")}
+    fp = {"config": src.get("config"), "seed": src.get("seed"), "frames": meta.get("frames"),
+          "format_version": meta.get("version"), "randomization": src.get("randomization")}
+    if fmt.CHANNELS_KEY in meta:
+        fp["channels"] = meta[fmt.CHANNELS_KEY]
+    return fp
 
 
 @dataclass(frozen=True)
@@ -214,15 +223,17 @@ def light_meta(cfg_drawn: config.SceneConfig, drawn: dict, frames: int, exposure
 
 
 def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, frames: int,
-                      overwrite: bool = False, progress: bool = True) -> RenderReport:
+                      overwrite: bool = False, progress: bool = True,
+                      channels: tuple[str, ...] = ()) -> RenderReport:
     """Render one sequence in format v1 into out_dir (resuming a partial one). Ctrl-C raises
-    KeyboardInterrupt between frames, never inside mitsuba (endosim/interrupts.py)."""
+    KeyboardInterrupt between frames, never inside mitsuba (endosim/interrupts.py).
+    ``channels``: optional ground truth to write too (format.CHANNELS: normals, flow, occlusion)."""
     with interrupts.deferred():
-        return _generate_sequence(cfg, seed, out_dir, frames, overwrite, progress)
+        return _generate_sequence(cfg, seed, out_dir, frames, overwrite, progress, channels)
 
 
 def _generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, frames: int,
-                       overwrite: bool, progress: bool) -> RenderReport:
+                       overwrite: bool, progress: bool, channels: tuple[str, ...] = ()) -> RenderReport:
     from sim import render   # mitsuba is imported here, not when the package is
     start = time.perf_counter()
     if frames < 1:
@@ -232,20 +243,24 @@ def _generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, 
     optics = make_optics(cfg_drawn, drawn)   # before the folder is touched: a bad lens is refused here
     cam = cfg_drawn.camera
     camera.model_camera(cam.width, cam.height, cam.fov_deg, cam.model, cam.fov_axis, cam.lens_params)   # ditto
-    wanted = fingerprint(cfg, seed, frames, drawn)
+    unknown = sorted(set(channels) - set(fmt.CHANNELS))
+    if unknown:
+        raise ParameterError("channels", f"unknown channel {unknown[0]!r} (choose from {', '.join(fmt.CHANNELS)})")
+    channels = tuple(c for c in fmt.CHANNELS if c in channels)   # one order, so one fingerprint
+    wanted = fingerprint(cfg, seed, frames, drawn, channels)
     with SequenceWriter(out, wanted, overwrite=overwrite, resume=True,
                         meta_fingerprint=fingerprint_of_meta) as writer:
         if writer.complete:
             return RenderReport(out, frames, 0, time.perf_counter() - start, 0.0, render.variant())
         rendered, render_seconds = _render_frames(writer, cfg, cfg_drawn, drawn, optics, seed, frames,
-                                                  progress)
+                                                  progress, channels)
     return RenderReport(out, frames, rendered, time.perf_counter() - start, render_seconds,
                         render.variant())
 
 
 def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: config.SceneConfig,
                    drawn: dict, optics: sensor.Optics | None, seed: int, frames: int,
-                   progress: bool) -> tuple[int, float]:
+                   progress: bool, channels: tuple[str, ...] = ()) -> tuple[int, float]:
     """Subject, mesh, poses, the frames not yet written, meta.json: (frames rendered, seconds
     inside mi.render)."""
     from sim import render
@@ -260,13 +275,16 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
     renderer, depth_renderer, K = make_renderers(cfg_drawn, subject, optics)
     exposure = choose_exposure(renderer, poses, cfg_drawn, seed)
     chain = sensor.Sensor.from_drawn(drawn, exposure, optics)
-    todo = [i for i in range(frames) if not writer.has_frame(i)]
+    normals = fmt.NORMALS in channels
+    todo = [i for i in range(frames) if not writer.has_frame(i, normals=normals)]
     render_seconds = 0.0
     bar = progress_bar(len(todo), progress, f"render {out.name}", "frame")
 
-    def write(chunk, images, depths):
-        for i, linear, depth in zip(chunk, images, depths):   # stops at the first failure
-            writer.write_frame(i, srgb_encode(chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM))), depth)
+    def write(chunk, images, cast):
+        depths, faces = cast if normals else (cast, [None] * len(chunk))
+        for i, linear, depth, face in zip(chunk, images, depths, faces):   # stops at the first failure
+            writer.write_frame(i, srgb_encode(chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM))), depth,
+                               face)
         return len(chunk)
 
     # Frames go in chunks: the RGB images of a chunk, then their depth in one ray cast; a second
@@ -283,7 +301,7 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
                 interrupts.boundary()
             if pending:
                 bar.update(pending.result())      # re-raises a failed write here
-            pending = pool.submit(write, chunk, images, depth_renderer.depths(poses[chunk]))
+            pending = pool.submit(write, chunk, images, depth_renderer.depths(poses[chunk], normals=normals))
         if pending:
             bar.update(pending.result())
     bar.close()
@@ -295,6 +313,10 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
         source["raw_camera"] = optics.to_dict()
     wide = {} if subject.lens.is_pinhole else {"camera": camera_meta(subject.lens, K),
                                                "depth_kind": depth_renderer.depth_kind}
+    if channels:   # flow and occlusion need the next frame's depth: after every frame is on disk
+        write_motion_channels(writer, channels, poses, K, subject.lens,
+                              depth_renderer.depth_kind, cam.width, cam.height, interrupts.boundary)
+        wide[fmt.CHANNELS_KEY] = list(channels)
     writer.finish(fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
                                 fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames, exposure),
                                 source=source, **{fmt.DEPTH_RANGE_KEY: depth_range(subject.lumen.vertices)},

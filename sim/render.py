@@ -225,24 +225,30 @@ class MeshScene:
         z-depth for a pinhole, range along the pixel's ray for any other lens (``depth_kind``)."""
         return self.depths(np.asarray(pose_world_cam, float)[None])[0]
 
-    def depths(self, poses_world_cam: np.ndarray) -> np.ndarray:
+    def depths(self, poses_world_cam: np.ndarray, normals: bool = False):
         """(K, H, W) depth of K poses (K, 4, 4) in one ray cast (z-depth, or range: ``depth_kind``).
 
         Casting several frames at once, after their RGB images, is ~2x faster per frame than
         alternating render and depth kernels (they evict each other's caches); building the
         rays inside the kernel halves it again. A ray that meets
         a back face (the outside of the wall) has no valid surface either, so it is 0 too.
+
+        ``normals``: also return, from the same hits, the (K, H, W, 3) float32 unit normal of the
+        triangle hit through each pixel centre (the geometric face normal: the surface the depth
+        measures), in the OpenCV camera frame, facing the camera; 0 where depth is 0.
         """
         interrupts.stage("depth-cast")
         poses = np.asarray(poses_world_cam, float)
         R, origin = poses[:, :3, :3], poses[:, :3, 3]
         n = len(self._unit_dirs)
         if self._mi.variant().startswith("scalar"):
-            t = self._cast(np.repeat(origin, n, axis=0),
-                           (self._unit_dirs @ R.transpose(0, 2, 1)).reshape(-1, 3))
+            hits = self._cast(np.repeat(origin, n, axis=0),
+                              (self._unit_dirs @ R.transpose(0, 2, 1)).reshape(-1, 3), normals)
         else:
-            t = self._cast_frames(poses)
+            hits = self._cast_frames(poses, normals)
+        t, face = hits if normals else (hits, None)
         z = t.reshape(len(poses), n) * self._z_per_length
+        face = None if face is None else face.reshape(len(poses), n, 3)
         # A pixel centre exactly on an edge shared by two triangles can slip between them in
         # float32 (Embree is not watertight). Re-cast those (and any other miss) 1e-3 px away:
         # a true miss stays 0, and the z error is 1e-3 px times the depth slope.
@@ -253,8 +259,17 @@ class MeshScene:
                 break
             unit, per_length = self._nudged_rays(i, du, dv)
             dirs = (R[k] @ unit[:, :, None])[:, :, 0]
-            z[k, i] = self._cast(origin[k], dirs) * per_length
-        return z.astype(np.float32).reshape(len(poses), self.height, self.width)
+            hits = self._cast(origin[k], dirs, normals)
+            if normals:
+                hits, face[k, i] = hits
+            z[k, i] = hits * per_length
+        z = z.astype(np.float32).reshape(len(poses), self.height, self.width)
+        if not normals:
+            return z
+        face = np.einsum("kni,kij->knj", face, R)          # world to camera: R^T n
+        face /= np.maximum(np.linalg.norm(face, axis=-1, keepdims=True), 1e-30)
+        face = np.where(z.reshape(len(poses), n, 1) > 0, face, 0.0)
+        return z, face.astype(np.float32).reshape(len(poses), self.height, self.width, 3)
 
     def _nudged_rays(self, i: np.ndarray, du: float, dv: float) -> tuple[np.ndarray, np.ndarray]:
         """Unit rays of pixels i (flat indices) moved by (du, dv) px, and depth per unit length."""
@@ -266,11 +281,24 @@ class MeshScene:
         dirs, ok = self._lens_rays(uv)
         return dirs, ok.astype(np.float64)
 
-    def _cast_frames(self, poses: np.ndarray) -> np.ndarray:
+    def _cast_frames(self, poses: np.ndarray, normals: bool = False):
         """(K * N,) like _cast for every pixel ray of K poses (rays made by _trace)."""
         import drjit as dr
         ray, si = self._trace(poses, self._dirs_dr, len(self._unit_dirs))
+        if normals:
+            return self._hits_and_normals(si, ray)
         return np.asarray(dr.select(self._counts(si, ray), si.t, 0.0), dtype=np.float64)
+
+    def _hits_and_normals(self, si, ray) -> tuple[np.ndarray, np.ndarray]:
+        """(M,) distances as _cast, and (M, 3) world face normals turned against the ray (a
+        two-sided scene counts back faces too), 0 for a miss; evaluated in one kernel."""
+        import drjit as dr
+        hit = self._counts(si, ray)
+        t = dr.select(hit, si.t, 0.0)
+        n = dr.select(hit, dr.select(dr.dot(si.n, ray.d) < 0, si.n, -si.n), 0.0)
+        dr.eval(t, n)
+        return (np.asarray(t, dtype=np.float64),
+                np.stack([np.asarray(n[k], dtype=np.float64) for k in range(3)], axis=1))
 
     def _trace(self, poses: np.ndarray, dirs_dr, n_rays: int, flags=None):
         """(ray, si) of the camera-frame unit rays ``dirs_dr`` (N of them per pose) from each of the
@@ -297,11 +325,16 @@ class MeshScene:
         import drjit as dr
         return si.is_valid() if self._two_sided else si.is_valid() & (dr.dot(si.n, ray.d) < 0)
 
-    def _cast(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-        """(M,) distance along unit world rays to the first front-facing hit; 0 = miss or back face."""
+    def _cast(self, origins: np.ndarray, dirs: np.ndarray, normals: bool = False):
+        """(M,) distance along unit world rays to the first front-facing hit; 0 = miss or back face
+        (with ``normals`` also the (M, 3) world face normals, as _hits_and_normals)."""
         mi = self._mi
         if mi.variant().startswith("scalar"):
-            return np.array([self._hit_scalar(o, d) for o, d in zip(origins, dirs)])
+            hits = [self._hit_scalar(o, d, normals) for o, d in zip(origins, dirs)]
+            if normals:
+                return (np.array([h[0] for h in hits], dtype=np.float64),
+                        np.array([h[1] for h in hits], dtype=np.float64).reshape(-1, 3))
+            return np.array(hits)
         import drjit as dr
 
         def column(a, k):
@@ -309,13 +342,19 @@ class MeshScene:
         ray = mi.Ray3f(mi.Point3f(*[column(origins, k) for k in range(3)]),
                        mi.Vector3f(*[column(dirs, k) for k in range(3)]))
         si = self.scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=True)
+        if normals:
+            return self._hits_and_normals(si, ray)
         # one kernel: validity, facing and distance evaluated together
         return np.asarray(dr.select(self._counts(si, ray), si.t, 0.0), dtype=np.float64)
 
-    def _hit_scalar(self, o, d) -> float:
+    def _hit_scalar(self, o, d, normals: bool = False):
         si = self.scene.ray_intersect(self._mi.Ray3f(o, d))
-        front = self._two_sided or float(np.dot(np.asarray(si.n), d)) < 0
-        return float(si.t) if si.is_valid() and front else 0.0
+        n = np.asarray(si.n, dtype=np.float64)
+        ok = si.is_valid() and (self._two_sided or float(np.dot(n, d)) < 0)
+        t = float(si.t) if ok else 0.0
+        if not normals:
+            return t
+        return t, (n if float(np.dot(n, d)) < 0 else -n) if ok else np.zeros(3)
 
 
 class DepthRenderer(MeshScene):
