@@ -108,7 +108,8 @@ def cmd_info(args) -> None:
         print("  " + _sequence_line(Path(summary["path"]).name, summary))
         K = summary["K"]
         print(f"  K: fx={K[0][0]:.3f} fy={K[1][1]:.3f} cx={K[0][2]:.2f} cy={K[1][2]:.2f}; "
-              f"mesh.ply: {'yes' if summary['has_mesh'] else 'no'}")
+              f"mesh.ply: {'yes' if summary['has_mesh'] else 'no'}"
+              + (f"; channels: {', '.join(summary['channels'])}" if summary.get("channels") else ""))
         folders = [Path(args.path)]
     # how the camera moves, pooled over every sequence with poses (endosim/motion.py says how)
     posed = [f for f in folders if not fmt.declares_no_poses(fmt.read_meta(f))]

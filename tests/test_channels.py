@@ -405,3 +405,64 @@ def test_channels_parse_into_format_order():
     from endosim.checks import parse_channels
     assert parse_channels("occlusion, normals") == ("normals", "occlusion")
     assert parse_channels("") == ()
+
+
+SCALAR_CAST = """
+import sys, numpy as np, trimesh
+from sim import camera, render
+sphere = trimesh.creation.icosphere(subdivisions=2, radius=20.0)
+K = camera.intrinsics(16, 12, 70)
+pose = np.eye(4)
+pose[:3, 3] = [3.0, -2.0, -60.0]     # outside, looking at the sphere along +z
+out = {}
+for two_sided, P in ((False, pose), (True, np.eye(4))):   # and from inside: back faces count
+    r = render.Renderer.depth_only(sphere.vertices, sphere.faces, K, 16, 12, two_sided=two_sided)
+    out[f"depth{int(two_sided)}"], out[f"normals{int(two_sided)}"] = (a[0] for a in r.depths(P[None], normals=True))
+out["variant"] = np.array(render.variant())
+np.savez(sys.argv[1], **out)
+"""
+
+
+def test_normals_of_the_scalar_variant_are_the_vectorised_ones(tmp_path):
+    """scalar_rgb casts ray by ray in Python (no drjit kernel); its normals and depth must be
+    those of the vectorised variant, outside a sphere (front faces) and inside it (two-sided)."""
+    import os
+    import subprocess
+    import sys
+    results = {}
+    for variant in ("scalar_rgb", None):
+        env = {k: v for k, v in os.environ.items() if k != "ENDOSIM_VARIANT"}
+        if variant:
+            env["ENDOSIM_VARIANT"] = variant
+        path = tmp_path / f"{variant}.npz"
+        out = subprocess.run([sys.executable, "-c", SCALAR_CAST, str(path)], capture_output=True, text=True,
+                             env=env, timeout=300)
+        assert out.returncode == 0, out.stderr
+        results[variant] = np.load(path)
+    scalar, vectorised = results["scalar_rgb"], results[None]
+    assert str(scalar["variant"]) == "scalar_rgb" and str(vectorised["variant"]) != "scalar_rgb"
+    for k in ("0", "1"):
+        hit = vectorised["depth" + k] > 0
+        assert hit.mean() > (0.2 if k == "0" else 0.99)
+        np.testing.assert_allclose(scalar["depth" + k], vectorised["depth" + k], rtol=1e-5)
+        np.testing.assert_allclose(scalar["normals" + k], vectorised["normals" + k], atol=1e-5)
+        assert (vectorised["normals" + k][~hit] == 0).all()
+        assert (vectorised["normals" + k][hit][:, 2] < 0).all()    # they face the camera (on +z)
+
+
+def test_a_randomised_render_and_a_dataset_carry_their_channels(tmp_path, capsys):
+    """stomach_random casts depth with a second, bare mesh (its lens): normals come from that
+    one; and `endosim dataset --channels` writes them for every subject."""
+    out = tmp_path / "random"
+    render(out, small_config("stomach_random", 48, 40, spp=2), frames=3)
+    assert fmt.validate(out)["channels"] == list(ALL)
+    code = cli.main(["dataset", "--subjects", "2", "--n", "2", "--size", "48x40", "--spp", "1", "--quiet",
+                     "--scene", "stomach_flat", "--out", str(tmp_path / "D"), "--channels", "flow"])
+    assert code == 0, capsys.readouterr().err
+    for k in (1, 2):
+        summary = fmt.validate(tmp_path / "D" / f"subject_{k}")
+        assert summary["channels"] == ["flow"]
+        assert sorted(p.name for p in (tmp_path / "D" / f"subject_{k}" / "flow").iterdir()) == ["000000.npy"]
+    capsys.readouterr()
+    assert cli.main(["info", str(tmp_path / "D" / "subject_1")]) == 0
+    assert "; channels: flow" in capsys.readouterr().out
