@@ -245,7 +245,7 @@ def _generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, 
     camera.model_camera(cam.width, cam.height, cam.fov_deg, cam.model, cam.fov_axis, cam.lens_params)   # ditto
     unknown = sorted(set(channels) - set(fmt.CHANNELS))
     if unknown:
-        raise ParameterError("channels", f"unknown channel {unknown[0]!r} (choose from {', '.join(fmt.CHANNELS)})")
+        raise ParameterError("channels", f": unknown channel {unknown[0]!r} (choose from {', '.join(fmt.CHANNELS)})")
     channels = tuple(c for c in fmt.CHANNELS if c in channels)   # one order, so one fingerprint
     wanted = fingerprint(cfg, seed, frames, drawn, channels)
     with SequenceWriter(out, wanted, overwrite=overwrite, resume=True,
