@@ -139,7 +139,7 @@ def cmd_preview(args) -> None:
 
 
 def cmd_check(args) -> None:
-    from real.check import CHECKS, check_sequence, load_checkable, refuse_existing, report_text, write_report
+    from real.check import check_sequence, failed_checks, load_checkable, refuse_existing, report_text, write_report
     out = Path(args.out) if args.out else Path(f"check_{Path(args.path).resolve().name}")
     load_checkable(args.path)                  # both refusals come before any work
     refuse_existing(out, args.overwrite)
@@ -147,8 +147,8 @@ def cmd_check(args) -> None:
     print(report_text(result))
     files = write_report(result, out, overwrite=args.overwrite)
     print("wrote " + ", ".join(str(f) for f in files))
-    if args.strict and any(result[k]["verdict"].status != "consistent" for k in CHECKS):
-        raise EndosimError("not every check is consistent (--strict)")
+    if args.strict and failed_checks(result):
+        raise EndosimError(f"not every check is consistent (--strict): {', '.join(failed_checks(result))}")
 
 
 def cmd_export_colmap(args) -> None:

@@ -63,8 +63,9 @@ ALIGN_INCONSISTENT_PX = 1.0
 
 @dataclass
 class Verdict:
-    """One check's outcome: status is consistent, suspect or inconsistent; why says which
-    numbers decided it (empty when consistent)."""
+    """One check's outcome: status is consistent, suspect or inconsistent (or "not checked",
+    when the ground truth does not allow it); why says which numbers decided it (empty when
+    consistent)."""
     status: str
     why: str = ""
 
@@ -376,29 +377,55 @@ def alignment_check(seq, frames: int = 6, radius: int = ALIGN_RADIUS) -> dict:
 
 # ---- the whole check ------------------------------------------------------------------------
 
-def load_checkable(path) -> fmt.Sequence:
-    """The sequence, or a one-line error when it has nothing to check against."""
-    seq = fmt.read_sequence(path)
-    if not (seq.has_depth and seq.has_poses):
-        raise EndosimError(f"{seq.path}: has no ground-truth depth or poses (meta.json); nothing to check")
-    if seq.depth_unit != "mm":
-        raise EndosimError(f"{seq.path}: depth is '{seq.depth_unit}', not mm; the checks perturb by mm and "
-                           "compare depths between frames, which needs metric depth")
+CHECKS = ("photometric", "depth", "alignment")
+NOT_CHECKED = "not checked"
+
+
+def unmet_needs(seq: fmt.Sequence) -> dict[str, str]:
+    """{check: why it cannot run} for the checks this sequence's ground truth does not allow.
+    The warp and the depth consistency perturb and compare in mm between posed frames; the
+    RGB/depth alignment compares gradients of log depth (or of headlight shading), which no
+    depth scale changes, so it also runs on relative depth and on sequences without poses
+    (e.g. Hamlyn's stereo depth)."""
+    between_frames = []
+    if not seq.has_poses:
+        between_frames.append("no poses (meta.json \"poses\": \"none\")")
+    if seq.depth_unit != fmt.DEPTH_UNIT_MM:
+        between_frames.append(f"depth is '{seq.depth_unit}', not mm")
     if len(seq) < 2:
-        raise EndosimError(f"{seq.path}: has {len(seq)} frame; the checks need at least 2")
+        between_frames.append(f"{len(seq)} frame, at least 2 needed")
+    why = "; ".join(between_frames)
+    return {"photometric": why, "depth": why} if why else {}
+
+
+def load_checkable(path) -> fmt.Sequence:
+    """The sequence, or a one-line error when it has nothing to check against (no depth) or
+    a camera the checks cannot read (they cast the pinhole rays of K through z-depth)."""
+    seq = fmt.read_sequence(path)
+    if not seq.has_depth:
+        raise EndosimError(f"{seq.path}: has no ground-truth depth (meta.json \"depth\": \"none\"); "
+                           "nothing to check")
+    fmt.require_pinhole_z(seq, "check")
     return seq
 
 
 def check_sequence(path, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
-    """All three checks of one sequence: {"sequence", "photometric", "depth", "alignment"}, each
-    check with its numbers and a Verdict."""
+    """Every check the sequence's ground truth allows: {"sequence", "photometric", "depth",
+    "alignment"}, each check with its numbers and a Verdict; a check that cannot run
+    (:func:`unmet_needs`) is only {"verdict": Verdict("not checked", why)}."""
     seq = load_checkable(path)
-    return {"sequence": str(seq.path), "frames": len(seq), "size": [seq.width, seq.height],
-            "photometric": photometric_check(seq, gaps, max_pairs), "depth": depth_check(seq, gaps, max_pairs),
-            "alignment": alignment_check(seq)}
+    unmet = unmet_needs(seq)
+    run = {"photometric": lambda: photometric_check(seq, gaps, max_pairs),
+           "depth": lambda: depth_check(seq, gaps, max_pairs), "alignment": lambda: alignment_check(seq)}
+    result = {"sequence": str(seq.path), "frames": len(seq), "size": [seq.width, seq.height]}
+    for name in CHECKS:
+        result[name] = {"verdict": Verdict(NOT_CHECKED, unmet[name])} if name in unmet else run[name]()
+    return result
 
 
-CHECKS = ("photometric", "depth", "alignment")
+def failed_checks(result: dict) -> list[str]:
+    """The checks that ran and are not consistent (what --strict refuses)."""
+    return [k for k in CHECKS if result[k]["verdict"].status not in ("consistent", NOT_CHECKED)]
 
 
 def report_text(result: dict) -> str:
@@ -406,14 +433,15 @@ def report_text(result: dict) -> str:
     lines = [f"{result['sequence']}: {result['frames']} frames {result['size'][0]}x{result['size'][1]}"]
     for name in CHECKS:
         lines.append(f"  {name:12s} {result[name]['verdict'].text()}")
-    photo = result["photometric"]["gaps"]
-    lines.append("  warp error (mean |I_t - warped I_t+g|, intensities 0-1):")
-    for g, d in photo.items():
-        lines.append(f"    gap {g}: true {d['true']:.4f}; least perturbed {d['perturbed'][d['best_perturbation']]:.4f} "
-                     f"({d['best_perturbation']})")
+    if "gaps" in result["photometric"]:
+        lines.append("  warp error (mean |I_t - warped I_t+g|, intensities 0-1):")
+        for g, d in result["photometric"]["gaps"].items():
+            lines.append(f"    gap {g}: true {d['true']:.4f}; least perturbed "
+                         f"{d['perturbed'][d['best_perturbation']]:.4f} ({d['best_perturbation']})")
     dep = result["depth"]
-    lines.append(f"  depth disagreement (median mm): stored {dep['stored_mm']:.3f}; "
-                 + ", ".join(f"{k} {v:.3f}" for k, v in dep["readings_mm"].items()))
+    if "stored_mm" in dep:
+        lines.append(f"  depth disagreement (median mm): stored {dep['stored_mm']:.3f}; "
+                     + ", ".join(f"{k} {v:.3f}" for k, v in dep["readings_mm"].items()))
     return "\n".join(lines)
 
 
@@ -438,18 +466,35 @@ def figure(result: dict, png: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    ax = axes[0]
-    photo = result["photometric"]["gaps"]
+    for ax, name in zip(axes, CHECKS):
+        if result[name]["verdict"].status == NOT_CHECKED:
+            ax.text(0.5, 0.5, f"{name}: {result[name]['verdict'].text()}", ha="center", va="center",
+                    wrap=True, fontsize=9, transform=ax.transAxes)
+            ax.set_axis_off()
+    if result["photometric"]["verdict"].status != NOT_CHECKED:
+        _photometric_panel(axes[0], result["photometric"])
+    if result["depth"]["verdict"].status != NOT_CHECKED:
+        _depth_panel(axes[1], result["depth"])
+    _alignment_panel(axes[2], result["alignment"])
+    fig.tight_layout()
+    with atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=80, format="png")
+    plt.close(fig)
+
+
+def _photometric_panel(ax, check: dict) -> None:
+    photo = check["gaps"]
     names = list(next(iter(photo.values()))["perturbed"])
     for k, (g, d) in enumerate(photo.items()):
         ax.plot(range(len(names)), [d["perturbed"][n] for n in names], "o-", ms=3, label=f"gap {g} perturbed")
         ax.axhline(d["true"], color=f"C{k}", ls="--", lw=1)
     ax.set_xticks(range(len(names)), names, rotation=90, fontsize=7)
     ax.set_ylabel("warp error (dashed: true)")
-    ax.set_title("photometric: " + result["photometric"]["verdict"].status, fontsize=9)
+    ax.set_title("photometric: " + check["verdict"].status, fontsize=9)
     ax.legend(fontsize=7)
-    ax = axes[1]
-    dep = result["depth"]
+
+
+def _depth_panel(ax, dep: dict) -> None:
     labels = ["stored", *dep["readings_mm"]]
     values = [dep["stored_mm"], *dep["readings_mm"].values()]
     ax.barh(range(len(labels)), [v if np.isfinite(v) else 0 for v in values],
@@ -457,19 +502,16 @@ def figure(result: dict, png: Path) -> None:
     ax.set_yticks(range(len(labels)), labels, fontsize=7)
     ax.set_xlabel("median depth disagreement (mm)")
     ax.set_title("depth: " + dep["verdict"].status, fontsize=9)
-    ax = axes[2]
-    al = result["alignment"]
+
+
+def _alignment_panel(ax, al: dict) -> None:
     r = al["radius"]
     im = ax.imshow(np.array(al["scores"]), extent=(-r - 0.5, r + 0.5, r + 0.5, -r - 0.5), cmap="viridis")
     ax.plot(-al["offset_px"][0], -al["offset_px"][1], "r+", ms=12)
     ax.set_xlabel("depth moved by x (px)")
     ax.set_ylabel("depth moved by y (px)")
     ax.set_title("alignment: " + al["verdict"].status, fontsize=9)
-    fig.colorbar(im, ax=ax, fraction=0.045)
-    fig.tight_layout()
-    with atomic_path(png) as tmp:
-        fig.savefig(tmp, dpi=80, format="png")
-    plt.close(fig)
+    ax.figure.colorbar(im, ax=ax, fraction=0.045)
 
 
 REPORT_FILES = ("check.json", "check.txt", "check.png")

@@ -38,7 +38,8 @@ Scale. Two numbers the files do not hold decide what the output is:
   positions in Unity units would break.
 - ``unit_mm``: millimetres per Unity unit. With ``depth_far`` alone the sequence is relative
   (depth and translations both in Unity units: one unknown factor); with both it is metric
-  (``"depth_unit": "mm"``) and ``endosim check`` can test it.
+  (``"depth_unit": "mm"``) and every ``endosim check`` can test it (a relative import gets
+  its RGB/depth alignment only).
 
 That the AOV depth is z-depth growing linearly to its maximum is not documented; on a metric
 import ``endosim check``'s depth consistency tells (a non-linear code bends the back-projected

@@ -27,8 +27,8 @@ measurement) and becomes 0, as C3VD's clamped code does. The depth is a stereo n
 estimate, not a measurement: meta.json says so (``source.depth_origin``).
 
 Poses. The split has none: meta.json declares ``"poses": "none"`` (endosim/format.py), so
-``endosim check`` and direct training refuse it and self-supervised training and depth
-evaluation use it.
+``endosim check`` runs only its RGB/depth alignment, direct training refuses it, and
+self-supervised training and depth evaluation use it.
 
 Frames. Numbered by their stem; the numbers must run without a gap (a gap is an error, never
 skipped) but may start anywhere (frame 0 of the output is the smallest). ``--fps`` is assumed

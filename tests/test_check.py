@@ -145,6 +145,20 @@ def test_cli_check_strict_and_bad_input(tiny_seq, tmp_path, capsys):
     fmt.write_meta(tmp_path / "t", meta)
     assert main(["check", str(tmp_path / "t"), "--out", str(tmp_path / "none")]) == 1
     assert "nothing to check" in capsys.readouterr().err and not (tmp_path / "none").exists()
+    # relative depth: the checks in mm between frames are not run, the alignment (free of any
+    # depth scale) still is, and still fires on a 2 px shift
     fmt.write_meta(tmp_path / "t", {**src.meta, "depth_unit": "relative"})
-    with pytest.raises(EndosimError, match="is 'relative', not mm"):
-        check_sequence(tmp_path / "t")
+    result = check_sequence(tmp_path / "t")
+    for name in ("photometric", "depth"):
+        assert result[name]["verdict"].status == "not checked" and "'relative', not mm" in result[name]["verdict"].why
+    assert result["alignment"]["verdict"].status == "consistent"     # depth itself is untouched
+    assert main(["check", str(tmp_path / "t"), "--out", str(tmp_path / "rel"), "--strict"]) == 0
+    assert (tmp_path / "rel" / "check.png").is_file()
+    assert "not checked" in (tmp_path / "rel" / "check.txt").read_text()
+    shifted = planted(tiny_seq, tmp_path / "s", depth=lambda d: shifted_2px(d) * 0.01)
+    fmt.write_meta(shifted, {**src.meta, "depth_unit": "relative"})
+    assert check_sequence(shifted)["alignment"]["verdict"].status == "inconsistent"
+    # range depth (a wide-angle lens): the checks cast the pinhole rays of K, so it is refused
+    fmt.write_meta(shifted, {**src.meta, "depth_kind": "range", "version": 2})
+    assert main(["check", str(shifted), "--out", str(tmp_path / "range")]) == 1
+    assert "needs z-depth of a pinhole" in capsys.readouterr().err and not (tmp_path / "range").exists()

@@ -242,10 +242,12 @@ def test_hamlyn_conversion_and_check(tmp_path, capsys):
     assert (d[0, :4] == 0).all() and (d[1, :4] == 0).all()                # saturation and 0 -> no depth
     np.testing.assert_array_equal(d[2:], np.rint(z[2:]).astype(np.float32))  # uint16 = mm
     assert seq.meta["source"]["first_frame_number"] == 5
-    # endosim check on it: no poses, so nothing to check, in one line
-    assert main(["check", str(out)]) == 1
-    err = capsys.readouterr().err
-    assert "has no ground-truth depth or poses" in err and err.count("\n") == 1
+    # endosim check on it: no poses, so only the RGB/depth alignment runs, and agrees
+    result = check_sequence(out)
+    assert result["alignment"]["verdict"].status == "consistent", result["alignment"]["verdict"].text()
+    assert [result[k]["verdict"].status for k in ("photometric", "depth")] == ["not checked"] * 2
+    assert "no poses" in result["depth"]["verdict"].why
+    assert main(["check", str(out), "--out", str(tmp_path / "chk"), "--strict"]) == 0
 
 
 def test_hamlyn_bad_input(tmp_path, capsys):
@@ -320,14 +322,15 @@ def test_endoslam_without_a_scale_is_relative(tmp_path, capsys):
     assert seq.depth_unit == "relative" and not seq.has_poses             # depth 0..1, poses left out
     _, z = render(camera_poses(3)[1], K)
     np.testing.assert_allclose(seq.depth(1), np.rint(z / UNIT_MM / DEPTH_FAR * 255) / 255, atol=1e-6)
-    assert main(["check", str(tmp_path / "rel")]) == 1                    # check refuses: not metric
-    assert "has no ground-truth depth or poses" in capsys.readouterr().err
+    result = check_sequence(tmp_path / "rel")           # relative, no poses: the alignment only
+    assert result["alignment"]["verdict"].status == "consistent", result["alignment"]["verdict"].text()
+    assert result["photometric"]["verdict"].status == "not checked"
     # depth_far alone: depth and translations in Unity units, one unknown factor, poses kept
     seq = fmt.read_sequence(import_endoslam(src, tmp_path / "units", depth_far=DEPTH_FAR, progress=False))
     assert seq.depth_unit == "relative" and seq.has_poses
     np.testing.assert_allclose(seq.poses[:, :3, 3], camera_poses(3)[:, :3, 3] / UNIT_MM, atol=1e-7)
-    assert main(["check", str(tmp_path / "units")]) == 1
-    assert "not mm" in capsys.readouterr().err
+    result = check_sequence(tmp_path / "units")
+    assert "not mm" in result["depth"]["verdict"].why and result["alignment"]["verdict"].status == "consistent"
 
 
 def test_endoslam_bad_input(tmp_path, capsys):
