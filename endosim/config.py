@@ -94,11 +94,15 @@ class LightConfig:
 
 @dataclass(frozen=True)
 class RenderConfig:
+    """``sampler``: Mitsuba's pixel sampler (SAMPLERS); with the delta spotlight only the
+    sub-pixel positions are random, so a stratified one converges much faster
+    (docs/benchmarks.md)."""
     spp: int
     specular: float
     roughness: float
     exposure_percentile: float
     exposure_level: float
+    sampler: str = "independent"
 
 
 @dataclass(frozen=True)
@@ -154,6 +158,52 @@ FOV_AXES = ("x", "diagonal")
 # [camera] keys a scene (or a dict written before camera models existed) may leave out; to_dict
 # leaves them out at these values, so a pinhole's dict (fingerprint, meta.json) is unchanged.
 CAMERA_DEFAULTS = {"model": "pinhole", "fov_axis": "x", "lens_params": []}
+# Likewise [render] sampler: every sequence made before the key existed used "independent".
+RENDER_DEFAULTS = {"sampler": "independent"}
+
+
+def _is_power_of_four(n: int) -> bool:
+    return n >= 4 and n & (n - 1) == 0 and (n.bit_length() - 1) % 2 == 0
+
+
+def _is_prime(n: int) -> bool:
+    return n >= 2 and all(n % k for k in range(2, math.isqrt(n) + 1))
+
+
+def _multijitter_count(n: int) -> int:
+    # Mitsuba 3's MultijitterSampler.set_sample_count: a floor(sqrt(n)) x ceil(n / that) grid
+    x = max(1, math.isqrt(n))
+    return x * -(-n // x)
+
+
+# Mitsuba 3 samplers and the sample counts each takes as given (it rounds any other count up,
+# with only a log warning): a scene must name one it takes, so meta.json's spp is what was taken.
+SAMPLERS = {
+    "independent": (lambda n: n >= 1, "any count"),
+    "stratified": (lambda n: math.isqrt(n) ** 2 == n, "a square (1, 4, 9, 16, ...)"),
+    "multijitter": (lambda n: _multijitter_count(n) == n, "a multiple of floor(sqrt(spp)) (1, 2, 3, 4, 6, 8, 9, 12, 16, ...)"),
+    "ldsampler": (lambda n: _is_power_of_four(n), "a power of four (4, 16, 64, ...)"),
+    "orthogonal": (lambda n: _is_prime(math.isqrt(n)) and math.isqrt(n) ** 2 == n,
+                   "the square of a prime (4, 9, 25, 49, ...)"),
+}
+
+
+def sampler_takes(sampler: str, spp: int) -> bool:
+    """Whether Mitsuba's ``sampler`` renders exactly ``spp`` samples per pixel."""
+    return SAMPLERS[sampler][0](int(spp))
+
+
+def _count_below(sampler: str, spp: int) -> str:
+    below = [n for n in range(int(spp) - 1, 0, -1) if sampler_takes(sampler, n)][:1]
+    return f"; the nearest below is {below[0]}" if below else ""
+
+
+def sampler_count(sampler: str, spp: int) -> int:
+    """The smallest count >= spp that ``sampler`` takes (what it would round spp up to)."""
+    n = max(1, int(spp))
+    while not sampler_takes(sampler, n):
+        n += 1
+    return n
 
 
 def preset_names() -> list[str]:
@@ -217,6 +267,8 @@ def from_dict(data: dict, source: str = "<config>", name: str | None = None) -> 
         given = data.get(sec, {})
         if sec == "camera" and isinstance(given, dict):
             given = {**CAMERA_DEFAULTS, **given}
+        if sec == "render" and isinstance(given, dict):
+            given = {**RENDER_DEFAULTS, **given}
         sections[sec] = tomlconfig.build(cls, given, source, sec)
     cfg = SceneConfig(name=name, **sections)
     check(cfg, source)
@@ -243,6 +295,9 @@ def to_dict(cfg: SceneConfig) -> dict:
         for key, default in CAMERA_DEFAULTS.items():
             if out["camera"].get(key) == default:
                 del out["camera"][key]
+    for key, default in RENDER_DEFAULTS.items():
+        if out["render"].get(key) == default:
+            del out["render"][key]
     return out
 
 
@@ -296,6 +351,11 @@ def check(cfg: SceneConfig, source: str) -> None:
     else:
         need(0 < c.fov_deg <= 170, f"camera.fov_deg must be in (0, 170], got {c.fov_deg}")
     need(r.spp >= 1, f"render.spp must be >= 1, got {r.spp}")
+    need(r.sampler in SAMPLERS, f"render.sampler must be one of {', '.join(SAMPLERS)}, got {r.sampler!r}")
+    need(sampler_takes(r.sampler, r.spp),
+         f"render.spp {r.spp}: sampler {r.sampler} takes {SAMPLERS[r.sampler][1]} samples per pixel "
+         f"(it would take {sampler_count(r.sampler, r.spp)}{_count_below(r.sampler, r.spp)}); give one of "
+         f"those or another sampler")
     need(lt.mode in LIGHT_MODES, f"light.mode must be one of {', '.join(LIGHT_MODES)}, got '{lt.mode}'")
     need(0 < lt.beam_width_deg <= lt.cutoff_deg < 90, "light needs 0 < beam_width_deg <= cutoff_deg < 90")
     for problem in a.problems():

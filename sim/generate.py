@@ -123,19 +123,20 @@ def make_renderer(cfg: config.SceneConfig, subject: Subject, K: np.ndarray | Non
                            lens=subject.lens if K is None else None)
 
 
-def blur_samples(spp: int, drawn: dict, frames: int) -> tuple[int, int]:
+def blur_samples(spp: int, drawn: dict, frames: int, sampler: str = "independent") -> tuple[int, int]:
     """(sub-frames, spp of each) that render_frame takes per frame: (1, spp) without motion
-    blur, else the spp split among the sub-frames (so a frame costs about one render)."""
+    blur, else the spp split among the sub-frames (so a frame costs about one render), rounded
+    up to a count the sampler takes (config.sampler_count)."""
     if not drawn.get("motion_blur", 0.0) or frames < 2:
         return 1, spp
     subframes = drawn["blur_subframes"]
-    return subframes, max(1, round(spp / subframes))
+    return subframes, config.sampler_count(sampler, max(1, round(spp / subframes)))
 
 
 def render_frame(renderer, poses: np.ndarray, i: int, seed: int, drawn: dict) -> np.ndarray:
     """Linear RGB of frame i. With motion blur: the mean of sub-frame renders along the path
     around the frame's pose (sensor.subframe_poses), the spp split among them (blur_samples)."""
-    subframes, spp = blur_samples(renderer.spp, drawn, len(poses))
+    subframes, spp = blur_samples(renderer.spp, drawn, len(poses), renderer.sampler)
     if subframes == 1:
         renderer.set_pose(poses[i])
         return renderer.rgb(seed=frame_seed(seed, i, FRAME_STREAM))
@@ -200,7 +201,7 @@ def light_meta(cfg_drawn: config.SceneConfig, drawn: dict, frames: int, exposure
     """meta.json's "light": the (drawn) light, the exposure, and the samples per pixel actually
     taken (with motion blur: blur_subframes renders of spp_per_subframe each)."""
     lt = cfg_drawn.light
-    subframes, spp = blur_samples(cfg_drawn.render.spp, drawn, frames)
+    subframes, spp = blur_samples(cfg_drawn.render.spp, drawn, frames, cfg_drawn.render.sampler)
     light = {"mode": lt.mode, "exposure": exposure, "spp": subframes * spp}
     if subframes > 1:
         light.update(blur_subframes=subframes, spp_per_subframe=spp)

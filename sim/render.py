@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import functools
 import glob
+import math
 import os
 import re
 import sys
@@ -32,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from endosim import EndosimError, interrupts
+from endosim import EndosimError, config, interrupts
 from endosim import lens as lenses
 from endosim.config import LightConfig, RenderConfig
 from sim import camera
@@ -341,7 +342,7 @@ class Renderer(MeshScene):
     def __init__(self, mesh: MeshData, albedo: np.ndarray, K: np.ndarray, width: int, height: int,
                  light: LightConfig, render: RenderConfig, lens: "lenses.Lens | None" = None):
         super().__init__(K, width, height, two_sided=False, lens=lens)
-        self.spp = render.spp
+        self.spp, self.sampler = render.spp, render.sampler
         mi = self._mi
         fov_x = np.degrees(2 * np.arctan(0.5 * width / self.K[0, 0]))
         if self._sensor and not np.isclose(self.K[0, 0], self.K[1, 1]) or not np.allclose(
@@ -376,7 +377,7 @@ class Renderer(MeshScene):
                 "near_clip": 0.05, "far_clip": 1e5, "to_world": identity,
                 "film": {"type": "hdrfilm", "width": width, "height": height,
                          "pixel_format": "rgb", "rfilter": {"type": "box"}},
-                "sampler": {"type": "independent", "sample_count": render.spp},
+                "sampler": {"type": render.sampler, "sample_count": render.spp},
             }
         if light.mode == "spot":
             scene["spot"] = {"type": "spot", "intensity": {"type": "rgb", "value": light.intensity},
@@ -395,14 +396,18 @@ class Renderer(MeshScene):
         interrupts.stage("mitsuba-render")
         if not self._sensor:
             return self._rgb_along_rays(spp or self.spp)
-        img = self._mi.render(self.scene, seed=int(seed) & 0xFFFFFFFF, spp=spp or self.spp)
+        # a count the sampler takes as given (Mitsuba would round it up with a warning)
+        spp = config.sampler_count(self.sampler, spp or self.spp)
+        img = self._mi.render(self.scene, seed=int(seed) & 0xFFFFFFFF, spp=spp)
         return np.asarray(img, dtype=np.float32)
 
     def _rgb_along_rays(self, spp: int) -> np.ndarray:
         """(H, W, 3) the box-filtered radiance of ``spp`` rays per pixel through the lens, at
-        sub-pixel positions stratified on a sqrt(spp) grid with a fixed jitter. The light is a
-        delta and there is no shadow ray, so nothing else is random: the image does not depend
-        on the seed, and the sample positions are fixed per renderer."""
+        sub-pixel positions stratified on an nx x ny grid (nx = floor(sqrt(spp)), ny = ceil(spp
+        / nx): the grid of Mitsuba's multijitter sampler, so every count it takes fills the
+        pixel evenly) with a fixed jitter, whatever [render] sampler says. The light is a delta
+        and there is no shadow ray, so nothing else is random: the image does not depend on the
+        seed, and the sample positions are fixed per renderer."""
         n = self.width * self.height
         dirs, has_ray = self._sub_pixel_rays(spp)
         radiance = self._shade(*self._trace(self._pose[None], dirs, n * spp, self._mi.RayFlags.All))
@@ -412,10 +417,11 @@ class Renderer(MeshScene):
 
     def _sub_pixel_rays(self, spp: int):
         if spp not in self._sample_dirs:
-            side = int(np.ceil(np.sqrt(spp)))
-            cells = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:spp]
+            nx = max(1, math.isqrt(spp))
+            grid = np.array([nx, -(-spp // nx)])
+            cells = np.stack(np.meshgrid(np.arange(grid[0]), np.arange(grid[1])), -1).reshape(-1, 2)[:spp]
             rng = np.random.default_rng(0)
-            jitter = (cells[:, None, :] + rng.random((spp, self.width * self.height, 2))) / side - 0.5
+            jitter = (cells[:, None, :] + rng.random((spp, self.width * self.height, 2))) / grid - 0.5
             uv = lenses._pixel_grid((self.width, self.height)).reshape(1, -1, 2) + jitter
             dirs, ok = self._lens_rays(uv.reshape(-1, 2))
             self._sample_dirs[spp] = (self._to_dr(dirs), ok)

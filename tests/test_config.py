@@ -31,7 +31,7 @@ def test_load_default_is_stomach():
     # a few values straight from scenes/stomach.toml
     assert (cfg.camera.width, cfg.camera.height) == (288, 256)
     assert cfg.light.mode == "spot"
-    assert cfg.render.spp == 16
+    assert (cfg.render.sampler, cfg.render.spp) == ("multijitter", 4)
     # lists in the TOML become tuples (hashable, frozen all the way down)
     assert isinstance(cfg.anatomy.radius_profile, tuple)
     assert all(isinstance(p, tuple) for p in cfg.anatomy.radius_profile)
@@ -62,11 +62,12 @@ def test_every_shipped_preset_loads(scene):
 
 
 def test_stomach_random_only_turns_randomisation_on():
-    """stomach_random is stomach plus ranges: every other section is the same, and in
-    stomach.toml every range is off ([])."""
+    """stomach_random is stomach plus ranges and more samples (motion blur splits them among
+    its sub-frames): every other section is the same, and in stomach.toml every range is off ([])."""
     plain, rnd = config.load("stomach"), config.load("stomach_random")
-    for sec in ("anatomy", "texture", "trajectory", "camera", "light", "render"):
+    for sec in ("anatomy", "texture", "trajectory", "camera", "light"):
         assert getattr(plain, sec) == getattr(rnd, sec), sec
+    assert rnd.render == dataclasses.replace(plain.render, spp=16)
     ranges = [f.name for f in dataclasses.fields(config.RandomizeConfig)
               if isinstance(getattr(plain.randomize, f.name), tuple)]
     assert len(ranges) == 17
@@ -280,7 +281,7 @@ def test_replace_changes_one_section():
     cfg = config.load()
     new = config.replace(cfg, "render", spp=3)
     assert new.render.spp == 3
-    assert cfg.render.spp == 16          # the original is untouched
+    assert cfg.render.spp == 4           # the original is untouched
     assert new.camera == cfg.camera and new.anatomy == cfg.anatomy
 
 
@@ -336,3 +337,38 @@ def test_camera_model_keys():
     from endosim.lens import LensError
     with pytest.raises(LensError, match="beyond the lens's fold"):
         camera.model_camera(64, 48, 170.0, "opencv_fisheye", "x", (-0.2, 0.0, 0.0, 0.0))
+
+
+# --------------------------------------------------------------------------------------------
+# [render] sampler
+
+
+def test_sampler_counts_are_the_ones_mitsuba_takes():
+    """sampler_takes must agree with Mitsuba's own rounding, or meta.json's spp would lie."""
+    from sim import render
+    render.variant()
+    import mitsuba as mi
+    for sampler in config.SAMPLERS:
+        for spp in range(1, 40):
+            taken = mi.load_dict({"type": sampler, "sample_count": spp}).sample_count()
+            assert config.sampler_takes(sampler, spp) == (taken == spp), (sampler, spp, taken)
+            assert config.sampler_count(sampler, spp) == taken, (sampler, spp)
+
+
+def test_sampler_is_checked_with_its_spp(tmp_path):
+    with pytest.raises(config.ConfigError, match=r"render.sampler must be one of independent, .*got 'sobol'"):
+        config.load(write(tmp_path / "a.toml", '[render]\nsampler = "sobol"\n'))
+    with pytest.raises(config.ConfigError, match=r"a.toml: render.spp 5: sampler multijitter takes .* "
+                                                 r"\(it would take 6; the nearest below is 4\)"):
+        config.load(write(tmp_path / "a.toml", "[render]\nspp = 5\n"))
+    assert config.load(write(tmp_path / "b.toml", '[render]\nspp = 5\nsampler = "independent"\n')).render.spp == 5
+
+
+def test_sampler_missing_from_an_old_dict_is_independent():
+    """A config dict from before the key (an older sequence's meta.json) was rendered with
+    "independent"; to_dict leaves that value out, so its fingerprint round-trips unchanged."""
+    cfg = config.load()
+    old = config.to_dict(config.replace(cfg, "render", sampler="independent"))
+    assert "sampler" not in old["render"]
+    assert config.from_dict(old).render.sampler == "independent"
+    assert config.to_dict(cfg)["render"]["sampler"] == "multijitter"

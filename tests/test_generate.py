@@ -411,3 +411,12 @@ def test_shards_cover_every_subject_once(n, subjects):
     together = [entry for shard in shards for entry in shard]
     assert sorted(together) == sorted(subject_plan(subjects, 0, None))
     assert len(together) == len(set(together)) == subjects
+
+
+def test_blur_samples_split_the_spp_into_counts_the_sampler_takes():
+    from sim.generate import blur_samples
+    blur = {"motion_blur": 0.5, "blur_subframes": 3}
+    assert blur_samples(16, {}, 10, "multijitter") == (1, 16)          # no blur: the scene's spp
+    assert blur_samples(16, blur, 10, "independent") == (3, 5)
+    assert blur_samples(16, blur, 10, "multijitter") == (3, 6)         # 5 is not a multijitter count
+    assert blur_samples(16, blur, 1, "multijitter") == (1, 16)         # one frame cannot blur

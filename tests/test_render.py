@@ -206,3 +206,24 @@ def test_smooth_normals_of_a_sphere_point_outwards_and_share_seams():
     # vertices at the same position get the same normal
     _, first, group = np.unique(np.round(sphere.vertices, 9), axis=0, return_index=True, return_inverse=True)
     np.testing.assert_array_equal(n, n[first][group.ravel()])
+
+
+@pytest.mark.parametrize("sampler, cls, spp, override, taken", [
+    ("multijitter", "MultijitterSampler", 4, None, 4),
+    ("ldsampler", "LowDiscrepancySampler", 4, 1, 4),
+    ("independent", "IndependentSampler", 3, 5, 5)])
+def test_sensor_takes_the_configured_sampler(sampler, cls, spp, override, taken, monkeypatch):
+    """[render] sampler reaches Mitsuba's sensor, and an spp given to rgb() is rounded to a count
+    the sampler takes before mi.render sees it (e.g. the exposure probes' 1 spp)."""
+    cfg = config.load("stomach")
+    r = render.Renderer(render.MeshData(np.zeros((3, 3)), np.array([[0, 1, 2]]), np.zeros((3, 2))),
+                        np.full((4, 4, 3), 0.5, np.float32), camera.intrinsics(16, 12, FOV), 16, 12,
+                        cfg.light, config.replace(cfg, "render", sampler=sampler, spp=spp).render)
+    sampler_obj = r.scene.sensors()[0].sampler()
+    assert sampler_obj.sample_count() == spp
+    assert str(sampler_obj).split("[")[0].strip() == cls
+    seen = []
+    real = r._mi.render
+    monkeypatch.setattr(r._mi, "render", lambda scene, seed, spp: seen.append(spp) or real(scene, seed=seed, spp=spp))
+    r.rgb(seed=0, spp=override)
+    assert seen == [taken]

@@ -109,13 +109,15 @@ MAKERS = {
     "reference": make_reference,
 }
 
-# computed with the code before the SequenceWriter (commit 86ef9d0) by running this file
+# computed with the code before the SequenceWriter (commit 86ef9d0) by running this file; the
+# three rendered ones re-pinned when the scenes' sampler became multijitter (their images and
+# meta.json's config.render.sampler changed; with sampler "independent" they give the old pins)
 PINNED: dict[str, str] = {
     'c3vd': 'a73e0f512f94a1eb',   # 8 files
     'frames': 'd2590b53f5931896',   # 6 files
-    'reference': '01c4d9a75efc658d',   # 10 files (two parts)
-    'render_stomach': '73a74561c795d3ab',   # 9 files
-    'render_stomach_random': 'b079fdd6355d172a',   # 9 files
+    'reference': '7eb83efed8ce4e56',   # 10 files (two parts)
+    'render_stomach': 'b08e3f4f6eed2c08',   # 9 files
+    'render_stomach_random': '11710f7fc8776718',   # 9 files
     'simcol3d': 'd5a3e919ecae3ec0',   # 8 files
     'write_sequence': '4f81554d4f4771a6',   # 8 files
 }
