@@ -312,7 +312,7 @@ def depth_range(vertices: np.ndarray) -> list[float]:
 
 def _versions(render) -> dict:
     import platform
-    import trimesh
+    from importlib.metadata import version     # not `import trimesh`: ~0.4 s for its version string
     return {"endosim": endosim.__version__, "python": platform.python_version(),
-            "numpy": np.__version__, "trimesh": trimesh.__version__, **render.versions()}
+            "numpy": np.__version__, "trimesh": version("trimesh"), **render.versions()}
 

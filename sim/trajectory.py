@@ -31,7 +31,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-import trimesh
 from scipy.spatial import cKDTree
 
 from endosim import EndosimError
@@ -90,9 +89,16 @@ class WallProximity:
             near = self.tree.query_ball_point(points[i], d_v[i] + self.reach)
             faces = np.unique(np.concatenate([self._face_of[self._start[v]:self._start[v + 1]] for v in near]))
             tri = self.vertices[self.faces[faces]]
-            closest = trimesh.triangles.closest_point(tri, np.broadcast_to(points[i], (len(faces), 3)))
+            closest = _closest_point(tri, np.broadcast_to(points[i], (len(faces), 3)))
             out[i] = np.linalg.norm(closest - points[i], axis=1).min()
         return out
+
+
+def _closest_point(triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    # trimesh is imported here, when a point comes near the wall: importing it costs ~0.4 s of
+    # every render's start-up, and most paths never come that close
+    import trimesh.triangles
+    return trimesh.triangles.closest_point(triangles, points)
 
 
 # Smoothness guarantees (tests pin them): translation acceleration and angular acceleration of

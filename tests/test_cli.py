@@ -362,6 +362,28 @@ def test_dataset_shard_renders_only_its_subjects(tmp_path, tiny, capsys):
     assert len(stdout.strip().splitlines()) == 1
 
 
+def _file_bytes(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_dataset_shards_together_equal_one_run_byte_for_byte(tmp_path, tiny, capsys):
+    """The array-job recipe (docs/scenes.md): N jobs of the same command with --shard 0/N ...
+    N-1/N into one folder give the files of a single run (here one with two worker processes,
+    which must not change a byte either), meta.json included."""
+    shards, single = tmp_path / "shards", tmp_path / "single"
+    for i in range(3):
+        code, _, err = run(capsys, "dataset", "--subjects", 4, "--shard", f"{i}/3", "--out", shards,
+                           "--scene", tiny, *DATASET_ARGS)
+        assert code == 0, err
+    code, _, err = run(capsys, "dataset", "--subjects", 4, "--workers", 2, "--out", single,
+                       "--scene", tiny, *DATASET_ARGS)
+    assert code == 0, err
+    got, want = _file_bytes(shards), _file_bytes(single)
+    assert sorted({Path(k).parts[0] for k in want}) == [f"subject_{k}" for k in range(1, 5)]
+    assert sorted(got) == sorted(want)
+    assert [k for k in want if got[k] != want[k]] == []
+
+
 def test_dataset_seed_offsets_subjects(tmp_path, tiny, capsys):
     d = tmp_path / "D"
     code, _, err = run(capsys, "dataset", "--subjects", 1, "--seed", 10, "--out", d,
