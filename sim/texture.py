@@ -7,6 +7,8 @@ millimetres and converted with the texel size of the surface it is mapped onto.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from endosim.config import TextureConfig
@@ -15,7 +17,12 @@ from endosim.config import TextureConfig
 def smooth_noise(rng: np.random.Generator, shape: tuple[int, int],
                  size_px: tuple[float, float]) -> np.ndarray:
     """Periodic Gaussian random field, zero mean, unit std; features about size_px (rows, cols)."""
-    white = rng.standard_normal(shape, dtype=np.float32)   # float32: half the FFT time
+    return _smooth(rng.standard_normal(shape, dtype=np.float32), size_px)   # float32: half the FFT time
+
+
+def _smooth(white: np.ndarray, size_px: tuple[float, float]) -> np.ndarray:
+    """smooth_noise of a drawn white-noise field."""
+    shape = white.shape
     fy = (np.fft.fftfreq(shape[0]) * size_px[0]).astype(np.float32)[:, None]
     fx = (np.fft.rfftfreq(shape[1]) * size_px[1]).astype(np.float32)[None, :]
     field = np.fft.irfft2(np.fft.rfft2(white) * np.exp(-2.0 * (fx ** 2 + fy ** 2)), s=shape)
@@ -31,23 +38,29 @@ def make_albedo(cfg: TextureConfig, rng: np.random.Generator,
     round and of the sizes below in millimetres (times cfg.feature_scale).
     """
     shape = (cfg.height, cfg.width)
-
-    def noise(mm: float) -> np.ndarray:   # feature_scale 1.0 leaves every size (and bit) as is
-        mm = mm * cfg.feature_scale
-        return smooth_noise(rng, shape, (mm / texel_mm[0], mm / texel_mm[1]))
+    # Feature sizes (mm) of the six fields, in the order their white noise is drawn from rng:
+    # blotches, pits, vessels (below). The noise is drawn first, in that order, and the fields
+    # are filtered in two threads (numpy's FFT releases the GIL): the same bits, ~half the time.
+    sizes = (14.0, 5.0, 0.9, 0.4, 12.0, 4.0)
+    whites = [rng.standard_normal(shape, dtype=np.float32) for _ in sizes]
+    # feature_scale 1.0 leaves every size (and bit) as is
+    px = [(mm * cfg.feature_scale / texel_mm[0], mm * cfg.feature_scale / texel_mm[1]) for mm in sizes]
+    with ThreadPoolExecutor(2) as pool:
+        blotch_14, blotch_5, pits_09, pits_04, vessels_12, vessels_4 = pool.map(_smooth, whites, px)
+    del whites
 
     base = np.asarray(cfg.mucosa_rgb, dtype=np.float32)
     # Mottling: blotches of 5-15 mm, redder where darker (more blood under thinner mucosa).
-    blotch = 0.65 * noise(14.0) + 0.35 * noise(5.0)
+    blotch = 0.65 * blotch_14 + 0.35 * blotch_5
     tint = 1.0 + cfg.mottle * blotch[..., None] * np.array([0.6, 1.2, 1.1], np.float32)
     # Gastric pits / areae gastricae: sub-millimetre granularity, the texture photometric
     # losses lock onto at close range.
-    grain = 1.0 + 0.08 * noise(0.9)[..., None] + 0.05 * noise(0.4)[..., None]
+    grain = 1.0 + 0.08 * pits_09[..., None] + 0.05 * pits_04[..., None]
     # Vessels: thin lines along the zero crossings of smooth fields, two calibres. They absorb
     # green and blue more than red, so they read as dark red-purple.
     vessel = np.zeros(shape, np.float32)
-    for size_mm, width, weight in ((12.0, 0.05, 1.0), (4.0, 0.06, 0.6)):
-        vessel = np.maximum(vessel, weight * np.exp(-(noise(size_mm) / width) ** 2))
+    for field, width, weight in ((vessels_12, 0.05, 1.0), (vessels_4, 0.06, 0.6)):
+        vessel = np.maximum(vessel, weight * np.exp(-(field / width) ** 2))
     absorb = 1.0 - cfg.vessels * vessel[..., None] * np.array([0.45, 0.85, 0.75], np.float32)
     albedo = base * tint * grain * absorb
     return np.clip(albedo, 0.02, 0.95).astype(np.float32)
