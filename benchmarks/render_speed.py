@@ -8,8 +8,8 @@
 2. Speed: runs `endosim render --n N` (the scene's own sampler and spp unless --spp/--sampler
    say) in a fresh process, timed from start to exit, start-up included; then builds the same
    scene in this process and times `mi.render` alone (RGB only, through `Renderer.rgb` as the
-   command calls it: same integrator, sampler and spp, frozen for the spot light as there; no
-   depth pass, no tone-mapping, no files) over the same N poses. Prints both, the frame
+   command calls it: same integrator, sampler and spp; no depth pass, no tone-mapping, no
+   files) over the same N poses. Prints both, the frame
    rates and their ratio (aim: at most 1.25), --repeat times back to back.
 
     .venv/bin/python benchmarks/render_speed.py [--n 500] [--scene stomach] [--spp N]

@@ -343,11 +343,7 @@ class Renderer(MeshScene):
                  light: LightConfig, render: RenderConfig, lens: "lenses.Lens | None" = None):
         super().__init__(K, width, height, two_sided=False, lens=lens)
         self.spp, self.sampler = render.spp, render.sampler
-        # Spot light only: recording the flat scene (its wall an area emitter) fails in drjit 1.5
-        # ("the frozen function included a virtual function call ..."); scalar has no kernels.
         mi = self._mi
-        self._freezable = light.mode == "spot" and not mi.variant().startswith("scalar")
-        self._frozen = {}                      # spp -> frozen mi.render (see rgb)
         fov_x = np.degrees(2 * np.arctan(0.5 * width / self.K[0, 0]))
         if self._sensor and not np.isclose(self.K[0, 0], self.K[1, 1]) or not np.allclose(
                 self.K[:2, 2], [(width - 1) / 2, (height - 1) / 2]):
@@ -402,23 +398,8 @@ class Renderer(MeshScene):
             return self._rgb_along_rays(spp or self.spp)
         # a count the sampler takes as given (Mitsuba would round it up with a warning)
         spp = config.sampler_count(self.sampler, spp or self.spp)
-        seed = int(seed) & 0xFFFFFFFF
-        if self._freezable:
-            img = self._frozen_render(spp)(self.scene, self._mi.UInt32(seed))
-        else:
-            img = self._mi.render(self.scene, seed=seed, spp=spp)
+        img = self._mi.render(self.scene, seed=int(seed) & 0xFFFFFFFF, spp=spp)
         return np.asarray(img, dtype=np.float32)
-
-    def _frozen_render(self, spp: int):
-        """``mi.render`` at ``spp`` as a drjit frozen function: recorded on the first call, then
-        its kernels are replayed for the moved camera and a new seed without tracing Mitsuba's
-        integrator in Python again (~4 ms of ~22 a frame at 288 x 256, 4 spp); the same images
-        bit for bit (tests/test_render.py)."""
-        if spp not in self._frozen:
-            import drjit as dr
-            mi = self._mi
-            self._frozen[spp] = dr.freeze(lambda scene, seed: mi.render(scene, seed=seed, spp=spp))
-        return self._frozen[spp]
 
     def _rgb_along_rays(self, spp: int) -> np.ndarray:
         """(H, W, 3) the box-filtered radiance of ``spp`` rays per pixel through the lens, at

@@ -227,20 +227,3 @@ def test_sensor_takes_the_configured_sampler(sampler, cls, spp, override, taken,
     monkeypatch.setattr(r._mi, "render", lambda scene, seed, spp: seen.append(spp) or real(scene, seed=seed, spp=spp))
     r.rgb(seed=0, spp=override)
     assert seen == [taken]
-
-
-@pytest.mark.parametrize("mode", ["spot", "flat"])
-def test_rgb_gives_mitsubas_images_bit_for_bit(mode):
-    """rgb() replays a drjit frozen mi.render for the spot light (the flat scene renders plainly):
-    after the camera moves and with new seeds it must give exactly what a plain mi.render gives,
-    and an spp override gets its own recording."""
-    mesh = trimesh.creation.icosphere(subdivisions=3, radius=40.0)
-    mesh.faces = mesh.faces[:, ::-1]
-    r, _ = renderer_for(mesh, mode=mode, spp=4)
-    for k, spp in enumerate((None, None, 1, None, 1)):
-        P = a_pose()
-        P[:3, 3] = [k * 3.0, -k * 2.0, 5.0 - k]
-        r.set_pose(P)
-        plain = np.asarray(r._mi.render(r.scene, seed=10 + k, spp=spp or 4), dtype=np.float32)
-        np.testing.assert_array_equal(r.rgb(seed=10 + k, spp=spp), plain)
-    assert sorted(r._frozen) == ([1, 4] if mode == "spot" else [])
