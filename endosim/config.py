@@ -75,13 +75,16 @@ class CameraConfig:
     ``model``: "pinhole"; "opencv_fisheye" (``lens_params`` = k1 k2 k3 k4, COLMAP's
     OPENCV_FISHEYE); "omnidirectional" (``lens_params`` = c2 c3 c4, Scaramuzza's polynomial
     ``f(rho) = a0 (1 + c2 (rho/a0)^2 + c3 (rho/a0)^3 + c4 (rho/a0)^4)``, so the shape does not
-    depend on the image size; a0 follows from the field of view)."""
+    depend on the image size; a0 follows from the field of view). ``mask``: the scope's lens
+    mask, "none", "round" or "octagon" (endosim.format.mask_meta): outside it the frames are
+    black and the depth 0."""
     width: int
     height: int
     fov_deg: float
     model: str = "pinhole"
     fov_axis: str = "x"
     lens_params: tuple[float, ...] = ()
+    mask: str = "none"
 
 
 @dataclass(frozen=True)
@@ -99,6 +102,8 @@ class RenderConfig:
     roughness: float
     exposure_percentile: float
     exposure_level: float
+    tone_knee: float
+    tone_gamma: float
 
 
 @dataclass(frozen=True)
@@ -153,7 +158,8 @@ CAMERA_MODELS = {"pinhole": 0, "opencv_fisheye": 4, "omnidirectional": 3}
 FOV_AXES = ("x", "diagonal")
 # [camera] keys a scene (or a dict written before camera models existed) may leave out; to_dict
 # leaves them out at these values, so a pinhole's dict (fingerprint, meta.json) is unchanged.
-CAMERA_DEFAULTS = {"model": "pinhole", "fov_axis": "x", "lens_params": []}
+CAMERA_DEFAULTS = {"model": "pinhole", "fov_axis": "x", "lens_params": [], "mask": "none"}
+MASKS = ("none", "round", "octagon")
 
 
 def preset_names() -> list[str]:
@@ -243,6 +249,8 @@ def to_dict(cfg: SceneConfig) -> dict:
         for key, default in CAMERA_DEFAULTS.items():
             if out["camera"].get(key) == default:
                 del out["camera"][key]
+    if out["camera"].get("mask") == CAMERA_DEFAULTS["mask"]:   # no mask: as before the key existed
+        del out["camera"]["mask"]
     return out
 
 
@@ -277,6 +285,9 @@ def check(cfg: SceneConfig, source: str) -> None:
     need(0 < r.exposure_percentile <= 100,
          f"render.exposure_percentile must be in (0, 100], got {r.exposure_percentile}")
     need(r.exposure_level > 0, f"render.exposure_level must be > 0, got {r.exposure_level}")
+    need(0 < r.tone_knee <= 1, f"render.tone_knee must be in (0, 1] (1: no shoulder), got {r.tone_knee}")
+    need(0 < r.tone_gamma <= 4, f"render.tone_gamma must be in (0, 4] (1: no contrast curve), got {r.tone_gamma}")
+    need(c.mask in MASKS, f"camera.mask must be one of {', '.join(MASKS)}, got {c.mask!r}")
     need(r.specular >= 0, f"render.specular must be >= 0, got {r.specular}")
     need(0 < r.roughness <= 1, f"render.roughness must be in (0, 1], got {r.roughness}")
     need(lt.intensity > 0, f"light.intensity must be > 0, got {lt.intensity}")

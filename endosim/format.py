@@ -66,6 +66,38 @@ names (and, deep, shapes, values and agreement with depth), and refuses a channe
 list does not name. They leave the version alone: a reader older than the key ignores the
 extra folders, which is safe, since they are optional and change nothing else.
 
+Three optional keys describe how the camera made the images (docs/scenes.md, "Camera
+response" and "Lens mask"). They leave the version alone: a reader older than them still reads
+every file right (depth 0 already means "no depth", and the images are the images); only its
+linear-light code is approximate, as it would be on real data (a per-pair gain absorbs the
+exposure change, as for a real scope's auto-exposure).
+
+- ``"exposures"``: a list of ``frames`` positive numbers, frame i's exposure: the factor
+  between the scene's linear radiance and the sensor's signal (before noise, auto-gain and
+  the tone curve). The renderer's auto-exposure sets it per frame (so it is a function of the
+  frame alone, whatever the number of frames); linear-light code comparing two frames must
+  divide it out (``train.lighting.compensate``'s ``exposure_ratio``). :func:`frame_exposures`
+  reads it (None without the key: unknown). Folders written before it carried one exposure
+  per sequence in ``light.exposure``.
+- ``"tone"``: the tone curve between the exposed linear signal x and the value the sRGB
+  encoding gets, ``{"curve": "shoulder", "gamma": g, "knee": k, "encoding": "sRGB"}`` with
+  g > 0, 0 < k <= 1: ``u = max(x, 0)^g``, then ``y = u`` for u <= k and
+  ``y = k + (1 - k) (1 - exp(-(u - k) / (1 - k)))`` above (slope 1 at the knee, approaching 1,
+  so a bright wall rolls off instead of clipping). Its inverse, for linear-light code:
+  ``u = k - (1 - k) ln(1 - (y - k) / (1 - k))`` for k <= y < 1 (else u = y), ``x = u^(1/g)``
+  (y = 1, an 8-bit 255, is clipped: its x is unknown). Absent: ``y = min(x, 1)``, a hard clip
+  (knee 1, gamma 1: :func:`tone_params`). The curve acts after the exposure, sensor noise and auto-gain
+  (``light.exposure``, ``source.randomization.gain``), before the sRGB encoding; decode an 8-bit
+  value as ``x = tone^-1(srgb^-1(v / 255))`` (``train.lighting.camera_to_linear``).
+- ``"mask"``: the endoscope's lens mask, ``{"shape": "round" | "octagon", "centre": [cx, cy],
+  "radius": r}`` in pixels (pixel centres at integer coordinates). A pixel (u, v) is inside a
+  round mask when ``(u - cx)^2 + (v - cy)^2 <= r^2``, inside an octagonal one (regular, sides
+  axis-aligned and diagonal, apothem r) when ``|u - cx| <= r``, ``|v - cy| <= r`` and
+  ``|u - cx| + |v - cy| <= sqrt(2) r``. Outside it every frame is black (0, 0, 0) and its
+  depth (and normals) 0; :func:`image_mask` gives the (H, W) bool map, ``Sequence.image_mask``
+  holds it (None without the key). Readers must leave the pixels outside out of every
+  photometric comparison (their depth 0 already leaves them out of depth metrics).
+
 Version 1 still: a reader older than these keys opens no such sequence silently wrong, it
 refuses it (``poses.txt: missing``, ``depth/: missing folder``). Code that needs ground truth
 (direct or generalized training, evaluation) must check ``has_depth`` / ``has_poses``.
@@ -121,6 +153,12 @@ NORMAL_NORM_TOL = 1e-4
 # nothing else (a user's notes next to them survive).
 FORMAT_DIRS = (RGB_DIR, DEPTH_DIR, *CHANNELS)
 FORMAT_FILES = (META_FILE, POSES_FILE, MESH_FILE, INCOMPLETE_MARKER)
+
+# Optional camera response and lens mask (module docstring).
+EXPOSURES_KEY = "exposures"
+TONE_KEY, TONE_SHOULDER, TONE_ENCODING = "tone", "shoulder", "sRGB"
+MASK_KEY = "mask"
+MASK_SHAPES = ("round", "octagon")
 
 # Keys read_sequence and validate insist on; "light" and "source" are written by make_meta but
 # not required, so adapters for real data (no known light, no generator) can still comply.
@@ -576,10 +614,75 @@ def _check_meta(meta: dict, path: Path) -> None:
                               f"knows {', '.join(CHANNELS)})")
         if len(set(listed)) != len(listed):
             raise FormatError(f"{path}: {CHANNELS_KEY} lists a channel twice: {listed!r}")
+    _check_response(meta, path)
     for key in GROUND_TRUTH_KEYS:
         if key in meta and meta[key] != NO_GROUND_TRUTH:
             raise FormatError(f"{path}: {key} is {meta[key]!r}; the only value this key takes is "
                               f"{NO_GROUND_TRUTH!r} (leave it out when the sequence has {key})")
+
+
+def frame_exposures(meta: dict) -> np.ndarray | None:
+    """(frames,) float64 per-frame exposures of meta.json's "exposures"; None without the key."""
+    e = meta.get(EXPOSURES_KEY)
+    return None if e is None else np.asarray(e, dtype=np.float64)
+
+
+def tone_meta(knee: float, gamma: float) -> dict:
+    """meta.json's "tone": gamma, then a shoulder at ``knee`` (module docstring)."""
+    return {"curve": TONE_SHOULDER, "gamma": float(gamma), "knee": float(knee), "encoding": TONE_ENCODING}
+
+
+def tone_params(meta: dict) -> tuple[float, float]:
+    """(knee, gamma) of meta.json's tone curve; (1.0, 1.0) (a hard clip at 1) without one."""
+    tone = meta.get(TONE_KEY)
+    return (1.0, 1.0) if tone is None else (float(tone["knee"]), float(tone["gamma"]))
+
+
+def mask_meta(shape: str, width: int, height: int) -> dict | None:
+    """meta.json's "mask" of a lens mask ``shape`` ("none", "round", "octagon") on a width x
+    height image: centred, radius (apothem) half the shorter side; None for "none"."""
+    if shape == "none":
+        return None
+    if shape not in MASK_SHAPES:
+        raise ValueError(f"mask shape must be none or one of {', '.join(MASK_SHAPES)}, got {shape!r}")
+    return {"shape": shape, "centre": [(width - 1) / 2, (height - 1) / 2], "radius": min(width, height) / 2}
+
+
+def image_mask(meta: dict) -> np.ndarray | None:
+    """(H, W) bool, True inside meta.json's lens mask (module docstring); None without one."""
+    m = meta.get(MASK_KEY)
+    if m is None:
+        return None
+    du = np.abs(np.arange(int(meta["width"])) - float(m["centre"][0]))[None, :]
+    dv = np.abs(np.arange(int(meta["height"])) - float(m["centre"][1]))[:, None]
+    r = float(m["radius"])
+    if m["shape"] == "round":
+        return du * du + dv * dv <= r * r
+    return (du <= r) & (dv <= r) & (du + dv <= math.sqrt(2) * r)
+
+
+def _check_response(meta: dict, path: Path) -> None:
+    """The optional "exposures", "tone" and "mask" keys (module docstring)."""
+    if EXPOSURES_KEY in meta:
+        e = meta[EXPOSURES_KEY]
+        if not (isinstance(e, list) and len(e) == meta["frames"] and all(_is_number(v) and v > 0 for v in e)):
+            raise FormatError(f"{path}: {EXPOSURES_KEY} must be a list of {meta['frames']} positive numbers "
+                              f"(one per frame), got {str(e)[:80]}")
+    if TONE_KEY in meta:
+        t = meta[TONE_KEY]
+        if not (isinstance(t, dict) and t.get("curve") == TONE_SHOULDER and t.get("encoding") == TONE_ENCODING
+                and _is_number(t.get("knee")) and 0 < t["knee"] <= 1 and _is_number(t.get("gamma"))
+                and t["gamma"] > 0):
+            raise FormatError(f"{path}: {TONE_KEY} must be {{\"curve\": \"{TONE_SHOULDER}\", \"gamma\": g, "
+                              f"\"knee\": k, \"encoding\": \"{TONE_ENCODING}\"}} with g > 0, 0 < k <= 1, got {t!r}")
+    if MASK_KEY in meta:
+        m = meta[MASK_KEY]
+        ok = (isinstance(m, dict) and m.get("shape") in MASK_SHAPES and isinstance(m.get("centre"), list)
+              and len(m["centre"]) == 2 and all(_is_number(v) for v in m["centre"])
+              and _is_number(m.get("radius")) and m["radius"] > 0)
+        if not ok:
+            raise FormatError(f"{path}: {MASK_KEY} must be {{\"shape\": {' or '.join(map(repr, MASK_SHAPES))}, "
+                              f"\"centre\": [cx, cy], \"radius\": r > 0}}, got {m!r}")
 
 
 def require_pinhole_z(seq: "Sequence", what: str) -> None:
@@ -715,7 +818,8 @@ class Sequence:
 
     Attributes: ``path`` (Path), ``meta`` (dict), ``K`` (3, 3) float64 pixels, ``poses``
     (N, 4, 4) float64 camera-to-world mm, ``timestamps`` (N,) seconds, ``width``, ``height``,
-    ``fps``; ``mesh_path`` is where the optional mesh lives, ``has_mesh`` whether it is there;
+    ``fps``; ``image_mask`` (H, W) bool inside the lens mask, or None; ``mesh_path`` is where
+    the optional mesh lives, ``has_mesh`` whether it is there;
     ``has_depth`` / ``has_poses``: False when meta.json declares none (then depth(i) is all zeros
     and poses are identity placeholders).
     """
@@ -734,6 +838,7 @@ class Sequence:
         self.depth_unit = meta["depth_unit"]   # "mm", or "relative" (up to one factor)
         self.depth_kind = meta.get("depth_kind", DEPTH_KIND_Z)   # "z", or "range" along the ray
         self.channels = declared_channels(meta)   # optional ground truth: normals, flow, occlusion
+        self.image_mask = image_mask(meta)        # (H, W) bool inside the lens mask, or None
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -889,6 +994,17 @@ def _check_channels(s: Sequence, i: int) -> None:
                               "pixels other than where depth is 0")
 
 
+def _check_masked(s: Sequence, i: int) -> None:
+    """Frame i is black, and its depth 0, outside the lens mask (when there is one)."""
+    if s.image_mask is None:
+        return
+    outside = ~s.image_mask
+    if s.rgb(i)[outside].any():
+        raise FormatError(f"{rgb_path(s.path, i)}: pixels outside the lens mask (meta.json {MASK_KEY}) are not black")
+    if s.has_depth and s.depth(i)[outside].any():
+        raise FormatError(f"{depth_path(s.path, i)}: depth outside the lens mask (meta.json {MASK_KEY}) is not 0")
+
+
 def _validate_sequence(seq: Path, deep: bool) -> dict:
     s = _read_checked(seq)
     n = len(s)
@@ -930,6 +1046,7 @@ def _validate_sequence(seq: Path, deep: bool) -> dict:
                 if depth_range is not None:
                     _check_depth_range(depth_path(seq, i), depth, depth_range, s.meta)
             _check_channels(s, i)
+            _check_masked(s, i)
         if not lit:
             raise FormatError(f"{seq / RGB_DIR}: every frame is black (all pixels 0): nothing was lit "
                               "or exposed; such a sequence is no data")

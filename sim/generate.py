@@ -12,6 +12,7 @@ render resumes where it stopped and a reader never mistakes a partial sequence f
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +32,8 @@ from sim.trajectory import make_trajectory, motion_stats
 
 
 CHUNK = 8   # frames rendered before their depth pass and writes (see Renderer.depths)
-# Seed streams: SeedSequence([seed, stream, frame]) (frame_seed), [seed, SUBFRAME_STREAM, frame,
+# Seed streams: SeedSequence([seed, stream, frame]) (frame_seed; PROBE_STREAM: the exposure's
+# metering renders), [seed, SUBFRAME_STREAM, frame,
 # k] (subframe_seed); randomize.py draws its per-sequence values from [seed, RANDOMIZE_STREAM].
 # A new stream takes the next free number.
 FRAME_STREAM, PROBE_STREAM, NOISE_STREAM, SUBFRAME_STREAM = 0, 1, 3, 4
@@ -156,21 +158,67 @@ def render_frame(renderer, poses: np.ndarray, i: int, seed: int, drawn: dict) ->
     return total / np.float32(subframes)
 
 
-def choose_exposure(renderer, poses: np.ndarray, cfg: config.SceneConfig, seed: int) -> float:
-    """One exposure for the whole sequence: the chosen percentile of the brightest channel over
-    a few probe frames maps to exposure_level, so frames are neither black nor clipped. (Not
-    luminance: the mucosa is red, and a luminance-based exposure clips the red channel.) Flat
-    lighting shows the albedo itself (always < 1), so it keeps exposure 1."""
+CENTRE_FRACTION = 0.5     # the metered centre: a disc of this x half the shorter side
+
+
+def centre_region(width: int, height: int) -> np.ndarray:
+    """(H, W) bool: the disc of radius CENTRE_FRACTION x half the shorter side at the image
+    centre, where a scope's auto-exposure meters."""
+    du = np.arange(width) - (width - 1) / 2
+    dv = np.arange(height) - (height - 1) / 2
+    r = CENTRE_FRACTION * min(width, height) / 2
+    return du[None, :] ** 2 + dv[:, None] ** 2 <= r * r
+
+
+def luminance(linear: np.ndarray) -> np.ndarray:
+    """Rec. 709 / sRGB relative luminance of linear RGB (..., 3)."""
+    return linear @ np.array([0.2126, 0.7152, 0.0722], dtype=linear.dtype)
+
+
+CLIP_PERCENTILE = 99.5    # the red-clip guard: at most (100 - this) % of the pixels reach 255
+
+
+def clip_headroom(knee: float, gamma: float) -> float:
+    """The largest linear signal whose tone-mapped value still encodes below 255 (as 254): the
+    inverse of sensor.tone_curve at sRGB 254 / 255 (IEC 61966-2-1's decoding). 254/255
+    decoded is 0.991; a shoulder at 0.6 raises it to about 2.4 (before the gamma)."""
+    y = ((254 / 255 + 0.055) / 1.055) ** 2.4
+    if knee < 1 and y > knee:
+        y = knee - (1 - knee) * np.log(1 - (y - knee) / (1 - knee))
+    return float(y ** (1 / gamma))
+
+
+def meter_exposure(renderer, poses: np.ndarray, i: int, cfg: config.SceneConfig, seed: int) -> float:
+    """Frame i's exposure, as a scope's auto-exposure sets it, from a 1-spp metering render at
+    the frame's own pose (its own seed stream, PROBE_STREAM):
+
+    - keyed on the centre: the exposure_percentile of the linear luminance over the centre disc
+      (centre_region) maps to exposure_level;
+    - guarded against clipping: lowered, where needed, until the CLIP_PERCENTILE of the
+      brightest channel (the mucosa's red) stays below 255 through the tone curve
+      (clip_headroom); luminance alone would clip the red channel of a near wall off-centre,
+      which the shoulder only softens.
+
+    A function of frame i alone: a frame does not change with how many frames are rendered
+    after it, and a resumed render meters the frames it did not render again to the same
+    values. (A real ISP converges over a few frames; metering each frame on itself is the limit
+    of a fast one.) Flat lighting shows the albedo itself (always < 1): exposure 1."""
     if cfg.light.mode == "flat":
         return 1.0
-    probes = np.unique(np.linspace(0, len(poses) - 1, min(8, len(poses))).astype(int))
-    brightest = []
-    for i in probes:
-        renderer.set_pose(poses[i])
-        img = renderer.rgb(seed=frame_seed(seed, int(i), PROBE_STREAM), spp=1)   # only AA differs
-        brightest.append(img.max(axis=2).ravel())
-    level = np.percentile(np.concatenate(brightest), cfg.render.exposure_percentile)
-    return float(cfg.render.exposure_level / max(level, 1e-12))
+    renderer.set_pose(poses[i])
+    img = renderer.rgb(seed=frame_seed(seed, i, PROBE_STREAM), spp=1)   # only AA differs
+    centre = np.percentile(luminance(img[centre_region(img.shape[1], img.shape[0])]),
+                           cfg.render.exposure_percentile)
+    brightest = np.percentile(img.max(axis=2), CLIP_PERCENTILE)
+    keyed = cfg.render.exposure_level / max(float(centre), 1e-6)
+    limit = clip_headroom(*tone_params(cfg)) / max(float(brightest), 1e-6)
+    return float(min(keyed, limit))
+
+
+def tone_params(cfg: config.SceneConfig) -> tuple[float, float]:
+    """(knee, gamma) of the sequence's tone curve: the scene's, or (1, 1) (none) under flat
+    light, whose frames are the albedo itself."""
+    return (1.0, 1.0) if cfg.light.mode == "flat" else (cfg.render.tone_knee, cfg.render.tone_gamma)
 
 
 def make_optics(cfg_drawn: config.SceneConfig, drawn: dict) -> sensor.Optics | None:
@@ -205,12 +253,13 @@ def make_renderers(cfg_drawn: config.SceneConfig, subject: Subject, optics: sens
     return renderer, depth_renderer, optics.K_out
 
 
-def light_meta(cfg_drawn: config.SceneConfig, drawn: dict, frames: int, exposure: float) -> dict:
-    """meta.json's "light": the (drawn) light, the exposure, and the samples per pixel actually
-    taken (with motion blur: blur_subframes renders of spp_per_subframe each)."""
+def light_meta(cfg_drawn: config.SceneConfig, drawn: dict, frames: int) -> dict:
+    """meta.json's "light": the (drawn) light and the samples per pixel actually taken (with
+    motion blur: blur_subframes renders of spp_per_subframe each). The exposure is per frame,
+    in meta.json's "exposures"."""
     lt = cfg_drawn.light
     subframes, spp = blur_samples(cfg_drawn.render.spp, drawn, frames)
-    light = {"mode": lt.mode, "exposure": exposure, "spp": subframes * spp}
+    light = {"mode": lt.mode, "spp": subframes * spp}
     if subframes > 1:
         light.update(blur_subframes=subframes, spp_per_subframe=spp)
     if lt.mode == "spot":
@@ -273,18 +322,27 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
 
     interrupts.boundary()
     renderer, depth_renderer, K = make_renderers(cfg_drawn, subject, optics)
-    exposure = choose_exposure(renderer, poses, cfg_drawn, seed)
-    chain = sensor.Sensor.from_drawn(drawn, exposure, optics)
+    tone = tone_params(cfg_drawn)
+    chain = sensor.Sensor.from_drawn(drawn, 1.0, optics, tone)   # exposure: per frame, below
+    mask = fmt.mask_meta(cam.mask, cam.width, cam.height)
+    outside = None if mask is None else ~fmt.image_mask({"width": cam.width, "height": cam.height, fmt.MASK_KEY: mask})
     normals = fmt.NORMALS in channels
     todo = [i for i in range(frames) if not writer.has_frame(i, normals=normals)]
+    # frames already on disk (a resumed render): metered again, for meta.json's exposures
+    exposures = {i: meter_exposure(renderer, poses, i, cfg_drawn, seed) for i in range(frames) if i not in todo}
     render_seconds = 0.0
     bar = progress_bar(len(todo), progress, f"render {out.name}", "frame")
 
     def write(chunk, images, cast):
         depths, faces = cast if normals else (cast, [None] * len(chunk))
         for i, linear, depth, face in zip(chunk, images, depths, faces):   # stops at the first failure
-            writer.write_frame(i, srgb_encode(chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM))), depth,
-                               face)
+            frame_chain = dataclasses.replace(chain, exposure=exposures[i])
+            rgb = srgb_encode(frame_chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM)))
+            if outside is not None:      # the lens mask: black, no depth (format.py, "mask")
+                rgb[outside], depth[outside] = 0, 0.0
+                if face is not None:
+                    face[outside] = 0.0
+            writer.write_frame(i, rgb, depth, face)
         return len(chunk)
 
     # Frames go in chunks: the RGB images of a chunk, then their depth in one ray cast; a second
@@ -295,6 +353,7 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
             images = []
             for i in chunk:
                 t0 = time.perf_counter()
+                exposures[i] = meter_exposure(renderer, poses, i, cfg_drawn, seed)
                 images.append(render_frame(renderer, poses, i, seed, drawn))
                 render_seconds += time.perf_counter() - t0
                 interrupts.stage("frame")
@@ -317,8 +376,13 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
         write_motion_channels(writer, channels, poses, K, subject.lens,
                               depth_renderer.depth_kind, cam.width, cam.height, interrupts.boundary)
         wide[fmt.CHANNELS_KEY] = list(channels)
+    if tone != (1.0, 1.0):
+        wide[fmt.TONE_KEY] = fmt.tone_meta(*tone)
+    if mask is not None:
+        wide[fmt.MASK_KEY] = mask
     writer.finish(fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
-                                fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames, exposure),
+                                fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames),
+                                **{fmt.EXPOSURES_KEY: [exposures[i] for i in range(frames)]},
                                 source=source, **{fmt.DEPTH_RANGE_KEY: depth_range(subject.lumen.vertices)},
                                 **wide))
     return len(todo), render_seconds

@@ -1,17 +1,19 @@
-"""The camera behind the renderer: lens, vignetting, auto-gain, noise, motion blur (numpy).
+"""The camera behind the renderer: lens, vignetting, auto-gain, noise, tone curve, motion blur (numpy).
 
-What happens to a rendered frame between Mitsuba's linear radiance and the sRGB PNG when domain
-randomisation (sim/randomize.py) turns it on, in a real endoscope's order:
+What happens to a rendered frame between Mitsuba's linear radiance and the sRGB PNG, in a real
+endoscope's order (the effects in brackets only when domain randomisation, sim/randomize.py,
+turns them on):
 
     [lens: the wide pinhole render is distorted into the raw sensor image]
-    -> vignetting -> exposure -> shot + read noise (at the sensor)
-    -> x auto-gain (the camera's processing: it amplifies the noise too) -> clip
+    -> [vignetting] -> exposure -> [shot + read noise (at the sensor)]
+    -> [x auto-gain (the camera's processing: it amplifies the noise too)]
+    -> tone curve (gamma, then a soft shoulder above tone_knee: `tone_curve`; meta.json "tone") -> clip
     -> [lens: the raw image is undistorted to the output pinhole, meta.json's K]
 
-generate.py then encodes sRGB (which clips to [0, 1]). With everything off, `Sensor.apply` is
-`linear * exposure`, the expression generate.py always used, so unrandomised frames keep their
-bytes. Motion blur acts before, in the renderer: a frame is the mean of sub-frame renders at
-`subframe_poses`.
+generate.py then encodes sRGB (which clips to [0, 1]) and blacks out what lies outside the lens
+mask. With tone_knee 1 and tone_gamma 1 (flat light) and everything else off, `Sensor.apply` is
+`linear * exposure`. Motion blur acts before, in the renderer: a frame is the mean of sub-frame
+renders at `subframe_poses`.
 
 Depth never goes through this module: it is cast for the output pinhole at the frame's own
 pose, so depth, K and pose stay exact whatever the image went through.
@@ -53,6 +55,22 @@ def add_noise(signal: np.ndarray, shot: float, read: float, rng: np.random.Gener
     """
     var = shot * shot * np.maximum(signal, 0) + read * read
     return signal + np.sqrt(var) * rng.standard_normal(signal.shape, dtype=np.float32)
+
+
+def tone_curve(x: np.ndarray, knee: float, gamma: float = 1.0) -> np.ndarray:
+    """The camera's tone curve (endosim/format.py, "tone"): u = max(x, 0)^gamma (the contrast
+    of a scope's processing: gamma > 1 darkens the shadows and saturates the colours), then a
+    soft shoulder: u up to the knee, knee + (1 - knee) (1 - exp(-(u - knee) / (1 - knee)))
+    above, slope 1 at the knee and never above 1, so a wall lit well over the knee still has
+    an 8-bit value below 255 (the mucosa's red channel, its brightest, would clip first
+    otherwise). knee 1 and gamma 1: x unchanged."""
+    if knee >= 1 and gamma == 1:
+        return x
+    u = np.maximum(x, 0).astype(np.float64) ** gamma     # float64: monotone through the knee
+    if knee < 1:
+        w = 1 - knee
+        u = np.where(u > knee, knee + w * -np.expm1(-np.maximum(u - knee, 0) / w), u)
+    return u.astype(np.float32)
 
 
 # --------------------------------------------------------------------------------------------
@@ -147,23 +165,26 @@ def make_optics(K_raw: np.ndarray, size: tuple[int, int], lens: lenses.Lens) -> 
 
 @dataclass(frozen=True)
 class Sensor:
-    """Per-frame image effects of one sequence; `apply(linear, i, noise_seed)` -> the linear
-    output image (H, W, 3) float32, before sRGB encoding. It is clipped to [0, 1] only where a
-    lens resamples it (the raw image saturates before undistortion); elsewhere values above 1
-    (or, with noise, below 0) are left to srgb_encode's clip, so the off path stays exactly
-    `linear * exposure`."""
+    """Per-frame image effects of one sequence; `apply(linear, i, noise_seed)` -> the
+    tone-mapped output image (H, W, 3) float32, before sRGB encoding. It is clipped to [0, 1]
+    only where a lens resamples it (the raw image saturates before undistortion); elsewhere
+    values above 1 (without a shoulder) or, with noise, below 0 are left to srgb_encode's clip."""
     exposure: float
     gain: tuple[float, ...] | None = None    # per-frame auto-gain, applied after the noise
     vignetting: float = 0.0
     shot_noise: float = 0.0
     read_noise: float = 0.0
     optics: Optics | None = None
+    tone_knee: float = 1.0                   # 1: no shoulder (a hard clip at 1, by srgb_encode)
+    tone_gamma: float = 1.0                  # 1: no contrast curve
 
     @classmethod
-    def from_drawn(cls, drawn: dict, exposure: float, optics: Optics | None = None) -> "Sensor":
+    def from_drawn(cls, drawn: dict, exposure: float, optics: Optics | None = None,
+                   tone: tuple[float, float] = (1.0, 1.0)) -> "Sensor":
+        """tone: (knee, gamma) of the tone curve."""
         gain = drawn.get("gain")
         return cls(exposure, tuple(gain) if gain is not None else None, drawn.get("vignetting", 0.0),
-                   drawn.get("shot_noise", 0.0), drawn.get("read_noise", 0.0), optics)
+                   drawn.get("shot_noise", 0.0), drawn.get("read_noise", 0.0), optics, *tone)
 
     def apply(self, linear: np.ndarray, i: int, noise_seed: int) -> np.ndarray:
         x = linear
@@ -177,6 +198,7 @@ class Sensor:
             x = add_noise(x, self.shot_noise, self.read_noise, np.random.default_rng(noise_seed))
         if self.gain is not None:                # the camera's gain amplifies signal and noise alike
             x = x * np.float32(self.gain[i])
+        x = tone_curve(x, self.tone_knee, self.tone_gamma)
         if self.optics is not None:
             x = lenses.remap(np.clip(x, 0.0, 1.0), *self.optics.undistort_maps)
         return x

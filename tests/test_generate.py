@@ -101,7 +101,7 @@ def test_meta_json_content(reference):
     assert config.from_dict(meta["source"]["config"]) == cfg     # reproducible from its own files
     assert "generator" in meta["source"] and "versions" in meta["source"]
     assert meta["light"]["mode"] == "spot"
-    assert meta["light"]["exposure"] > 0
+    assert len(meta["exposures"]) == N and min(meta["exposures"]) > 0
     assert meta["light"]["spp"] == cfg.render.spp
 
 
@@ -119,10 +119,10 @@ def test_poses_txt_has_one_line_per_frame(reference):
 def test_flat_light_has_unit_exposure(tmp_path):
     out = tmp_path / "flat"
     render(out, frames=2, cfg=small_config("stomach_flat"))
-    light = fmt.read_meta(out)["light"]
-    assert light["mode"] == "flat"
-    assert light["exposure"] == 1.0
-    assert "intensity" not in light
+    meta = fmt.read_meta(out)
+    assert meta["light"]["mode"] == "flat"
+    assert meta["exposures"] == [1.0, 1.0]
+    assert "intensity" not in meta["light"]
     fmt.validate(out)
 
 

@@ -16,7 +16,7 @@ from endosim.config import ConfigError
 from endosim import lens as lenses
 from endosim.lens import Lens
 from sim import camera, randomize, sensor
-from sim.generate import (NOISE_STREAM, SUBFRAME_STREAM, build_subject, choose_exposure, frame_seed,
+from sim.generate import (NOISE_STREAM, SUBFRAME_STREAM, build_subject, meter_exposure, tone_params, frame_seed,
                           generate_sequence, make_renderer, render_frame, srgb_encode, subframe_seed)
 
 SEED = 11
@@ -470,19 +470,23 @@ def test_stomach_random_depth_is_exact_for_the_output_K(random_seq):
 
 
 def test_unrandomised_render_is_the_plain_pipeline(tmp_path):
-    """stomach.toml (every range off) renders exactly what build_subject + Renderer + one
-    exposure + srgb_encode give without any randomisation code in between."""
+    """stomach.toml (every range off) renders exactly what build_subject + Renderer + each
+    frame's metered exposure + the tone curve + srgb_encode give without any randomisation code
+    in between."""
     cfg = small_config()
     out = tmp_path / "seq"
     generate_sequence(cfg, SEED, out, 3, progress=False)
     seq = fmt.read_sequence(out)
     subject = build_subject(cfg, SEED, 3)
     r = make_renderer(cfg, subject)
-    exposure = choose_exposure(r, subject.poses, cfg, SEED)
+    knee, gamma = tone_params(cfg)
     depths = r.depths(subject.poses)
     for i in range(3):
+        exposure = meter_exposure(r, subject.poses, i, cfg, SEED)
+        assert seq.meta["exposures"][i] == exposure
         r.set_pose(subject.poses[i])
-        assert np.array_equal(seq.rgb(i), srgb_encode(r.rgb(seed=frame_seed(SEED, i)) * exposure))
+        expected = srgb_encode(sensor.tone_curve(r.rgb(seed=frame_seed(SEED, i)) * exposure, knee, gamma))
+        assert np.array_equal(seq.rgb(i), expected)
         assert np.array_equal(seq.depth(i), depths[i])
     assert fmt.read_meta(out)["source"]["randomization"] == {}
 
@@ -496,7 +500,7 @@ def test_stomach_random_pngs_carry_the_drawn_effects(tmp_path):
     generate_sequence(cfg, SEED, out, 3, progress=False)
     seq = fmt.read_sequence(out)
     drawn = seq.meta["source"]["randomization"]
-    exposure = seq.meta["light"]["exposure"]
+    exposure = seq.meta["exposures"][0]
     cfg_drawn = randomize.draw(cfg, SEED, 3)[0]
     subject = build_subject(cfg_drawn, SEED, 3)
     w, h = cfg.camera.width, cfg.camera.height
@@ -504,11 +508,12 @@ def test_stomach_random_pngs_carry_the_drawn_effects(tmp_path):
     r = make_renderer(cfg_drawn, subject, optics.K_render, optics.size_render)
     noise_seed = frame_seed(SEED, 0, NOISE_STREAM)
     blurred = render_frame(r, subject.poses, 0, SEED, drawn)
-    chain = sensor.Sensor.from_drawn(drawn, exposure, optics)
+    tone = tone_params(cfg_drawn)
+    chain = sensor.Sensor.from_drawn(drawn, exposure, optics, tone)
     png = seq.rgb(0)
     assert np.array_equal(png, srgb_encode(chain.apply(blurred, 0, noise_seed)))
     sharp = render_frame(r, subject.poses, 0, SEED, {})
-    no_effects = sensor.Sensor.from_drawn({}, exposure, optics)   # the lens only
+    no_effects = sensor.Sensor.from_drawn({}, exposure, optics, tone)   # the lens and the tone curve only
     assert not np.array_equal(png, srgb_encode(no_effects.apply(sharp, 0, noise_seed)))
     assert not np.array_equal(png, srgb_encode(chain.apply(sharp, 0, noise_seed)))      # no blur
     assert not np.array_equal(png, srgb_encode(no_effects.apply(blurred, 0, noise_seed)))  # no sensor

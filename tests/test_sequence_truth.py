@@ -51,7 +51,7 @@ def test_colon_depth_is_the_first_hit_through_each_pixel_centre(colon_flat_seque
 
 def test_exposure_keeps_frames_neither_black_nor_clipped(spot_sequence):
     seq = fmt.read_sequence(spot_sequence)
-    assert seq.meta["light"]["exposure"] > 0
+    assert len(seq.meta["exposures"]) == len(seq) and min(seq.meta["exposures"]) > 0
     for i in range(len(seq)):
         rgb = seq.rgb(i)
         assert (rgb == 255).any(axis=2).mean() < 0.01, f"frame {i}: clipped"
@@ -60,7 +60,8 @@ def test_exposure_keeps_frames_neither_black_nor_clipped(spot_sequence):
 
 def test_flat_frames_show_the_albedo_unexposed(flat_sequence):
     seq = fmt.read_sequence(flat_sequence)
-    assert seq.meta["light"]["exposure"] == 1.0
+    assert seq.meta["exposures"] == [1.0] * len(seq)
+    assert "tone" not in seq.meta                         # flat: no tone curve, the albedo itself
     assert seq.rgb(0).max() < 255                         # albedo <= 0.95 never clips
 
 

@@ -164,6 +164,39 @@ def lens_tables(paths: list[Path], sequences: list, size: tuple[int, int]) -> li
     return out
 
 
+def resize_mask(mask: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
+    """(H, W) bool lens mask -> (1, H', W') float32 at size (W', H'): 1 where the area-averaged
+    pixel lies wholly inside (an image pixel there mixes no black border), else 0."""
+    m = torch.from_numpy(mask.astype(np.float32))[None]
+    if tuple(size) != (mask.shape[1], mask.shape[0]):
+        m = F.interpolate(m[None], size=(size[1], size[0]), mode="bilinear", align_corners=False,
+                          antialias=True)[0]
+    return (m >= 1 - 1e-4).float()
+
+
+def camera_responses(sequences: list, size: tuple[int, int]) -> list[dict] | None:
+    """Per sequence, what TripletDataset hands out of its camera response (tone curve,
+    per-frame exposures, lens mask), with neutral values where one sequence declares what
+    another does not (so every item of a batch has the same keys); None when none declares any."""
+    tones = [fmt.tone_params(s.meta) if fmt.TONE_KEY in s.meta else None for s in sequences]
+    exposures = [fmt.frame_exposures(s.meta) for s in sequences]
+    masks = [s.image_mask for s in sequences]
+    if all(v is None for v in tones + exposures + masks):
+        return None
+    out = []
+    for s, tone, e, m in zip(sequences, tones, exposures, masks):
+        r = {}
+        if any(v is not None for v in tones):
+            knee, gamma = tone or (1.0, 1.0)
+            r.update(tone_knee=torch.tensor(knee, dtype=torch.float32), tone_gamma=torch.tensor(gamma, dtype=torch.float32))
+        if any(v is not None for v in exposures):
+            r["exposures"] = e if e is not None else np.ones(len(s))
+        if any(v is not None for v in masks):
+            r["mask"] = resize_mask(m if m is not None else np.ones((s.height, s.width), bool), size)
+        out.append(r)
+    return out
+
+
 class TripletDataset(torch.utils.data.Dataset):
     """Every (t-k, t, t+k) of the given sequences (k = stride, default 1) as a dict of tensors:
 
@@ -174,7 +207,12 @@ class TripletDataset(torch.utils.data.Dataset):
     source frame (translation in depth_scale units); sequence, frame (ints) to find the triplet
     again. With light=True also light_cutoff, light_beam_width (float32 scalars, radians): the
     spotlight of the item's sequence from its meta.json "light" (train.lighting.SpotLight);
-    every sequence must then be spotlit.
+    every sequence must then be spotlit. The camera's response, when any sequence declares it
+    (endosim/format.py; a sequence without gets the neutral value): tone_knee, tone_gamma
+    (float32 scalars; 1, 1: plain sRGB) of meta.json "tone"; exposure_ratio_prev,
+    exposure_ratio_next (float32 scalars, e_t / e_s of meta.json "exposures"; 1 without); mask
+    (1, H, W) float32, 1 inside the lens mask (meta.json "mask"; at another size, 1 where the
+    resized pixel lies wholly inside) and 0 outside, where the depth is 0 too.
     """
 
     def __init__(self, paths: list[str | Path], size: tuple[int, int] | None = None,
@@ -198,6 +236,7 @@ class TripletDataset(torch.utils.data.Dataset):
                                f"({', '.join(map(str, self.paths))})")
         self._epoch = 0
         self.lenses = lens_tables(self.paths, self.sequences, self.size)
+        self.responses = camera_responses(self.sequences, self.size)
         self.lights = None
         if light:
             self.lights = []
@@ -238,6 +277,15 @@ class TripletDataset(torch.utils.data.Dataset):
             return torch.from_numpy(T).float()
         if self.lenses is not None:
             item.update(self.lenses[k])
+        if self.responses is not None:
+            r = self.responses[k]
+            item.update({key: r[key] for key in ("tone_knee", "tone_gamma", "mask") if key in r})
+            if "exposures" in r:
+                e = r["exposures"]
+                item["exposure_ratio_prev"] = torch.tensor(e[t] / e[t - self.stride], dtype=torch.float32)
+                item["exposure_ratio_next"] = torch.tensor(e[t] / e[t + self.stride], dtype=torch.float32)
+        if "mask" in item:   # a resized pixel that mixes in the black border has no depth either
+            depth = depth * item["mask"]
         return {**item,
                 "K": torch.from_numpy(K).float(), "depth": depth / self.depth_scale,
                 "T_prev_t": relative(t - self.stride), "T_next_t": relative(t + self.stride),

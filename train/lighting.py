@@ -20,7 +20,9 @@ Assumptions (each one breaks on real data to some degree; docs/light.md):
   at a point is minus its viewing ray.
 - Single bounce: no inter-reflection inside the lumen (Mitsuba's `direct` integrator renders
   exactly this).
-- A fixed exposure within a pair (meta.json's exposure is one per sequence); a per-frame camera
+- The camera's response is known: meta.json's per-frame "exposures" (the auto-exposure) are
+  divided out (``compensate``'s ``exposure_ratio``), its tone curve ("tone": a gamma and a soft
+  shoulder, endosim/format.py) is inverted with sRGB (``camera_to_linear``). A per-frame camera
   auto-gain (`[randomize] gain`, recorded in meta.json source.randomization.gain) is absorbed by
   the per-pair gain of ``compensate`` when it is on. Vignetting is not modelled.
 - Normals come from the target depth (finite differences of back-projected neighbours), so they
@@ -48,7 +50,8 @@ from endosim import EndosimError
 from train.geometry import backproject, transform_points, warp
 
 __all__ = [
-    "srgb_to_linear", "linear_to_srgb", "spot_profile", "SpotLight", "LearnedSpotProfile",
+    "srgb_to_linear", "linear_to_srgb", "tone_to_linear", "linear_to_tone", "camera_to_linear",
+    "linear_to_camera", "spot_profile", "SpotLight", "LearnedSpotProfile",
     "surface_normals", "LightTerms", "light_terms", "irradiance_ratio", "Compensation",
     "least_squares_gain", "compensate",
 ]
@@ -79,6 +82,58 @@ def linear_to_srgb(x: torch.Tensor) -> torch.Tensor:
     # the clamp keeps the unused branch's infinite slope of x^(1/2.4) at 0 out of the gradient
     curve = 1.055 * x.clamp(min=0.0031308) ** (1 / 2.4) - 0.055
     return torch.where(x <= 0.0031308, 12.92 * x, curve)
+
+
+# --------------------------------------------------------------------------------------------
+# The camera's tone curve (endosim/format.py, "tone"; sim.sensor.tone_curve writes it)
+
+def _per_item(v, like: torch.Tensor):
+    """A float, or a (B,) tensor shaped to broadcast over a (B, ...) tensor."""
+    if torch.is_tensor(v):
+        return v.to(like).reshape(-1, *([1] * (like.ndim - 1)))
+    return torch.tensor(float(v), dtype=like.dtype, device=like.device)
+
+
+def _identity(knee, gamma) -> bool:
+    """No tone curve at all (plain floats 1, 1): the curve functions return their input as is."""
+    return not torch.is_tensor(knee) and not torch.is_tensor(gamma) and knee == 1 and gamma == 1
+
+
+def linear_to_tone(x: torch.Tensor, knee=1.0, gamma=1.0) -> torch.Tensor:
+    """The tone curve: u = max(x, 0)^gamma, then u below the knee and
+    knee + (1 - knee)(1 - exp(-(u - knee) / (1 - knee))) above. knee, gamma: floats or (B,)
+    tensors (one sequence's curve per batch item); knee 1 and gamma 1: x unchanged."""
+    if _identity(knee, gamma):
+        return x
+    k, g = _per_item(knee, x), _per_item(gamma, x)
+    u = x.clamp(min=1e-12) ** g
+    w = (1 - k).clamp(min=1e-6)
+    above = k + w * -torch.expm1(-(u - k).clamp(min=0) / w)
+    return torch.where((u > k) & (k < 1), above, u)
+
+
+def tone_to_linear(y: torch.Tensor, knee=1.0, gamma=1.0) -> torch.Tensor:
+    """Inverse of linear_to_tone: u = knee - (1 - knee) ln(1 - (y - knee) / (1 - knee)) above the
+    knee (y -> 1 is clipped: the log is floored at ln 1e-6, a finite stand-in for "unknown",
+    which the saturation mask drops anyway), else u = y; x = u^(1/gamma)."""
+    if _identity(knee, gamma):
+        return y
+    k, g = _per_item(knee, y), _per_item(gamma, y)
+    w = (1 - k).clamp(min=1e-6)
+    above = k - w * torch.log((1 - (y - k) / w).clamp(min=1e-6))
+    u = torch.where((y > k) & (k < 1), above, y)
+    return u.clamp(min=1e-12) ** (1 / g)
+
+
+def camera_to_linear(v: torch.Tensor, knee=1.0, gamma=1.0) -> torch.Tensor:
+    """A stored value in [0, 1] (8-bit / 255) -> the exposed linear signal: sRGB decoded, then
+    the tone curve inverted. Without a tone curve (knee 1, gamma 1) it is srgb_to_linear."""
+    return tone_to_linear(srgb_to_linear(v), knee, gamma)
+
+
+def linear_to_camera(x: torch.Tensor, knee=1.0, gamma=1.0) -> torch.Tensor:
+    """Inverse of camera_to_linear: the tone curve, then sRGB (clipped to [0, 1])."""
+    return linear_to_srgb(linear_to_tone(x, knee, gamma))
 
 
 # --------------------------------------------------------------------------------------------
@@ -325,12 +380,16 @@ class Compensation:
     min_cos: grazing incidence below this cosine in either camera (there the normal from depth
     differences is unreliable, and a small normal error is a large relative ratio error).
     min_profile: the spot's profile below this in either camera counts as outside the beam.
+    tone_knee, tone_gamma: the data's tone curve (meta.json "tone"; floats or (B,) tensors,
+    TripletDataset's tone_knee / tone_gamma), inverted to get linear light; 1, 1: plain sRGB.
     """
     light: object
     gain: bool = True
     saturation: float = 0.98
     min_cos: float = 0.1
     min_profile: float = 0.02
+    tone_knee: float | torch.Tensor = 1.0
+    tone_gamma: float | torch.Tensor = 1.0
 
 
 def least_squares_gain(target: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -348,11 +407,13 @@ def least_squares_gain(target: torch.Tensor, pred: torch.Tensor, mask: torch.Ten
 
 
 def compensate(target: torch.Tensor, src: torch.Tensor, depth_tgt: torch.Tensor,
-               T_s_t: torch.Tensor, K: torch.Tensor, comp: Compensation
-               ) -> tuple[torch.Tensor, torch.Tensor]:
+               T_s_t: torch.Tensor, K: torch.Tensor, comp: Compensation,
+               exposure_ratio: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Warp the source into the target view and relight it as the target camera sees it.
 
-    The warped source is decoded from sRGB to linear, multiplied by irradiance_ratio (and, with
+    The warped source is decoded to linear (camera_to_linear: sRGB, then the tone curve of
+    comp), multiplied by exposure_ratio (the target's exposure over the source's, (B,): meta.json
+    "exposures"; None: 1) and by irradiance_ratio (and, with
     comp.gain, by the least-squares gain to the target over the valid pixels, DETACHED: a
     per-step nuisance estimate like the automask, so the networks cannot lower the loss by
     steering what enters its sums), and encoded back to sRGB. The comparison then happens in
@@ -366,8 +427,9 @@ def compensate(target: torch.Tensor, src: torch.Tensor, depth_tgt: torch.Tensor,
         src: (B, C, H, W) source image, likewise.
         depth_tgt, T_s_t, K: as train.geometry.warp.
         comp: Compensation.
+        exposure_ratio: (B,) e_t / e_s, or None (the same exposure).
     Returns:
-        warped: (B, C, H, W) compensated warped source, sRGB in [0, 1].
+        warped: (B, C, H, W) compensated warped source, as stored (tone curve and sRGB) in [0, 1].
         valid: (B, 1, H, W) bool: warp's valid, no saturated value in the target or the source
             taps, incidence not grazing in either camera, inside the beam in both cameras, and
             normals defined.
@@ -386,7 +448,10 @@ def compensate(target: torch.Tensor, src: torch.Tensor, depth_tgt: torch.Tensor,
     if lt is not None:
         valid = (valid & lt.normals_ok & (lt.cos_t >= comp.min_cos) & (lt.cos_s >= comp.min_cos)
                  & (lt.profile_t >= comp.min_profile) & (lt.profile_s >= comp.min_profile))
-    relit = srgb_to_linear(warped) * ratio
+    knee, gamma = comp.tone_knee, comp.tone_gamma
+    relit = camera_to_linear(warped, knee, gamma) * ratio
+    if exposure_ratio is not None:
+        relit = relit * _per_item(exposure_ratio, relit)
     if comp.gain:
-        relit = relit * least_squares_gain(srgb_to_linear(target), relit, valid).detach()
-    return linear_to_srgb(relit), valid
+        relit = relit * least_squares_gain(camera_to_linear(target, knee, gamma), relit, valid).detach()
+    return linear_to_camera(relit, knee, gamma), valid

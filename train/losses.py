@@ -266,20 +266,30 @@ class PhotometricTerm:
 
 def photometric_term(target: torch.Tensor, sources: list[torch.Tensor], depth: torch.Tensor,
                      transforms: list[torch.Tensor], K: torch.Tensor, identity_min: torch.Tensor,
-                     alpha: float = 0.85, light: Compensation | None = None) -> PhotometricTerm:
+                     alpha: float = 0.85, light: Compensation | None = None,
+                     exposure_ratios: list[torch.Tensor] | None = None,
+                     image_mask: torch.Tensor | None = None) -> PhotometricTerm:
     """min over sources of pe(I_t, I_s->t) warped with `depth` (B,1,H,W) and T_s_t (B,4,4),
     masked by the automask against identity_min and by where some source is valid.
 
     light: None compares the plain warped source (photometric constancy, the paper). A
     Compensation relights the warped source for the co-located spotlight first
-    (train.lighting.compensate: linear light x E_t/E_s x per-pair gain, back to sRGB) and drops
-    the pixels its model cannot explain (saturated, grazing, outside the beam)."""
+    (train.lighting.compensate: linear light x e_t/e_s x E_t/E_s x per-pair gain, back to the
+    camera's values) and drops the pixels its model cannot explain (saturated, grazing, outside
+    the beam). exposure_ratios: per source, (B,) e_t / e_s of the frames' exposures (meta.json
+    "exposures"), used by the light model only. image_mask: (B, 1, H, W), 1 inside the lens
+    mask (meta.json "mask"): a target pixel outside it, or whose warped source sample reads
+    any pixel outside the source's mask (a bilinear tap in the black border), is not valid."""
     errors, valid = [], []
-    for src, T in zip(sources, transforms):
+    for k, (src, T) in enumerate(zip(sources, transforms)):
         if light is None:
             warped, ok = warp(src, depth, T, K)
         else:
-            warped, ok = compensate(target, src, depth, T, K, light)
+            ratio = exposure_ratios[k] if exposure_ratios is not None else None
+            warped, ok = compensate(target, src, depth, T, K, light, ratio)
+        if image_mask is not None:
+            inside, _ = warp(image_mask.to(src.dtype), depth, T, K)
+            ok = ok & (inside >= 1 - 1e-4) & (image_mask > 0.5)
         errors.append(photometric_error(target, warped, alpha))
         valid.append(ok)
     error, any_valid = min_reprojection(errors, valid)
@@ -306,10 +316,12 @@ class LossInputs:
     max_depth: float
     alpha: float
     light: Compensation | None
+    exposure_ratios: list[torch.Tensor] | None = None   # per source, e_t / e_s (B,)
+    image_mask: torch.Tensor | None = None              # (B, 1, H, W) 1 inside the lens mask
 
     def photometric(self, depth: torch.Tensor, transforms: list[torch.Tensor]) -> torch.Tensor:
         return photometric_term(self.target, self.sources, depth, transforms, self.K, self.identity_min,
-                                self.alpha, self.light).loss()
+                                self.alpha, self.light, self.exposure_ratios, self.image_mask).loss()
 
     def over_scales(self, term) -> torch.Tensor:
         """mean over scales of term(scale, scaled disparity, depth)."""
@@ -375,7 +387,9 @@ def method_loss(method: str, batch: dict, disps: dict[int, torch.Tensor],
                 ) -> tuple[torch.Tensor, dict[str, float]]:
     """Total loss of one method (LOSSES[method]) and its terms (floats, for logging).
 
-    batch: the TripletDataset dict (target, prev, next, K, depth, T_prev_t, T_next_t).
+    batch: the TripletDataset dict (target, prev, next, K, depth, T_prev_t, T_next_t; with them
+        exposure_ratio_prev / _next, used by the light model, and mask, the lens mask that every
+        photometric term leaves out).
     disps: {scale: (B, 1, H/2^s, W/2^s) sigmoid disparity} from the depth network.
     poses: {"prev": T_prev_t, "next": T_next_t} (B, 4, 4) predicted by the pose network.
 
@@ -402,7 +416,9 @@ def method_loss(method: str, batch: dict, disps: dict[int, torch.Tensor],
         scaled.append((s, *disp_to_depth(disp, min_depth, max_depth)))
     inputs = LossInputs(target, camera_of(batch), sources, [poses[s] for s in SOURCES],
                         [batch[f"T_{s}_t"] for s in SOURCES], batch["depth"], identity_min, disps, scaled,
-                        min_depth, max_depth, weights.alpha, light)
+                        min_depth, max_depth, weights.alpha, light,
+                        [batch[f"exposure_ratio_{s}"] for s in SOURCES] if "exposure_ratio_prev" in batch else None,
+                        batch.get("mask"))
     total, terms = LOSSES[method](inputs, weights)
     logged = {k: float(v.detach()) for k, v in terms.items()}
     logged["total"] = float(total.detach())

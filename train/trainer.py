@@ -285,7 +285,8 @@ def _compensation(cfg: TrainConfig, batch: dict, model: DepthPoseModel) -> Compe
     if cfg.light == "off":
         return None
     light = SpotLight.from_batch(batch) if cfg.light == "known" else model.light
-    return Compensation(light, gain=cfg.light_gain)
+    return Compensation(light, gain=cfg.light_gain, tone_knee=batch.get("tone_knee", 1.0),
+                        tone_gamma=batch.get("tone_gamma", 1.0))
 
 
 def _to(batch: dict, dev: torch.device) -> dict:
