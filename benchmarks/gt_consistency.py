@@ -60,10 +60,11 @@ def light_gate(args) -> None:
         print(f"\nlight model gate: tests/light_scene.py, {spot.width}x{spot.height}, {len(spot)} frames, "
               f"mean step {steps.mean():.2f} mm; mean |warped - target| at the true depth and pose")
         light = SpotLight.from_meta(spot.meta["light"])
-        rows = {"flat-lit": ("flat", Compensation(light)), "spotlit": ("spot", Compensation(light)),
-                "spotlit modelled": ("modelled", Compensation(light)),
-                "  without S": ("modelled", Compensation(SpotLight(1.5, 1.5))),
-                "  without gain": ("modelled", Compensation(light, gain=False))}
+        comp = lambda lt, **kw: Compensation.for_meta(lt, spot.meta, **kw)   # noqa: E731  (its tone curve)
+        rows = {"flat-lit": ("flat", comp(light)), "spotlit": ("spot", comp(light)),
+                "spotlit modelled": ("modelled", comp(light)),
+                "  without S": ("modelled", comp(SpotLight(1.5, 1.5))),
+                "  without gain": ("modelled", comp(light, gain=False))}
         gaps = (1, 2, 4)
         print(f"{'':20s}" + "".join(f"{'gap ' + str(g):>10s}" for g in gaps))
         for name, (key, comp) in rows.items():
@@ -75,8 +76,8 @@ def light_gate(args) -> None:
         print(f"\nspecular 0.2 (roughness {spec.meta['source']['config']['render']['roughness']}), "
               f"{100 * sat:.2f} % of pixels saturated: spotlit modelled")
         print(f"{'':20s}" + "".join(f"{'gap ' + str(g):>10s}" for g in gaps))
-        for name, comp in (("saturation mask", Compensation(light)),
-                           ("no saturation mask", Compensation(light, saturation=2.0))):
+        for name, comp in (("saturation mask", Compensation.for_meta(light, spec.meta)),
+                           ("no saturation mask", Compensation.for_meta(light, spec.meta, saturation=2.0))):
             print(f"{name:20s}" + "".join(f"{gt_warp_errors(spec, flat, g, comp)['modelled']:10.4f}" for g in gaps))
 
 

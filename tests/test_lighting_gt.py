@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from endosim import format as fmt
-from light_scene import MIN_MEAN_STEP_MM, gt_warp_errors, load_pair, occlusion_free
+from light_scene import MIN_MEAN_STEP_MM, exposure_ratio, gt_warp_errors, load_pair, occlusion_free
 from train.data import TripletDataset
 from train.geometry import pose_vec_to_mat
 from train.lighting import (Compensation, LearnedSpotProfile, SpotLight, compensate,
@@ -28,7 +28,7 @@ def seqs(light_sequences):
 @pytest.fixture(scope="module")
 def errors(seqs):
     spot, flat = seqs
-    comp = Compensation(SpotLight.from_meta(spot.meta["light"]))
+    comp = Compensation.for_meta(SpotLight.from_meta(spot.meta["light"]), spot.meta)
     return {gap: gt_warp_errors(spot, flat, gap, comp) for gap in (1, 2, 4)}
 
 
@@ -67,9 +67,9 @@ def light_loss(batch, depth_factor=1.0, perturb=None):
     if perturb is not None:
         Ts = [perturb @ T for T in Ts]
     ident = torch.stack([photometric_error(b["target"], s) for s in sources]).min(0).values
-    comp = Compensation(SpotLight.from_batch(b))
-    return float(photometric_term(b["target"], sources, b["depth"] * depth_factor, Ts, b["K"],
-                                  ident, light=comp).loss())
+    comp = Compensation(SpotLight.from_batch(b), tone_knee=b["tone_knee"], tone_gamma=b["tone_gamma"])
+    return float(photometric_term(b["target"], sources, b["depth"] * depth_factor, Ts, b["K"], ident, light=comp,
+                                  exposure_ratios=[b["exposure_ratio_prev"], b["exposure_ratio_next"]]).loss())
 
 
 def test_the_true_depth_is_the_minimum_of_a_depth_sweep(batch):
@@ -99,7 +99,8 @@ def test_gradients_reach_depth_and_pose_on_rendered_frames(batch):
     depth = b["depth"].clone().requires_grad_()
     aa = torch.zeros(len(depth), 3, requires_grad=True)
     T = pose_vec_to_mat(aa, torch.zeros(len(depth), 3)) @ b["T_next_t"]
-    warped, valid = compensate(b["target"], b["next"], depth, T, b["K"], Compensation(SpotLight.from_batch(b)))
+    comp = Compensation(SpotLight.from_batch(b), tone_knee=b["tone_knee"], tone_gamma=b["tone_gamma"])
+    warped, valid = compensate(b["target"], b["next"], depth, T, b["K"], comp, b["exposure_ratio_next"])
     loss = (warped - b["target"]).abs()[valid.expand_as(warped)].mean()
     loss.backward()
     assert depth.grad.abs().sum() > 0 and aa.grad.abs().sum() > 0
@@ -131,7 +132,8 @@ def test_a_learned_profile_recovers_the_true_one(seqs):
         opt.zero_grad()
         loss = 0.0
         for tgt, src, d_t, T, K, unoccluded in pairs:
-            warped, valid = compensate(tgt, src, d_t, T, K, Compensation(profile))
+            warped, valid = compensate(tgt, src, d_t, T, K, Compensation.for_meta(profile, spot.meta),
+                                       exposure_ratio(spot, t, t + gap))
             m = (valid & unoccluded).expand_as(tgt)
             loss = loss + (warped - tgt).abs()[m].mean()
         loss.backward()

@@ -47,6 +47,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from endosim import EndosimError
+from endosim.format import tone_params
 from train.geometry import backproject, transform_points, warp
 
 __all__ = [
@@ -390,6 +391,12 @@ class Compensation:
     min_profile: float = 0.02
     tone_knee: float | torch.Tensor = 1.0
     tone_gamma: float | torch.Tensor = 1.0
+
+    @classmethod
+    def for_meta(cls, light, meta: dict, **kwargs) -> "Compensation":
+        """For frames of one sequence: its tone curve from meta.json ("tone"; none: sRGB only)."""
+        knee, gamma = tone_params(meta)
+        return cls(light, tone_knee=knee, tone_gamma=gamma, **kwargs)
 
 
 def least_squares_gain(target: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
