@@ -126,6 +126,7 @@ def test_too_short_sequence_is_refused(tmp_path, flat_sequence):
     shutil.copytree(flat_sequence, short)
     meta = fmt.read_meta(short)
     meta["frames"] = 2
+    meta["exposures"] = meta["exposures"][:2]
     fmt.write_meta(short, meta)
     ts, poses = fmt.read_poses(short / "poses.txt")
     fmt.write_poses(short, ts[:2], poses[:2])
