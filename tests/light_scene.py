@@ -70,13 +70,13 @@ def exposure_ratio(seq, t: int, s: int):
     return torch.tensor([1.0 if e is None else e[t] / e[s]], dtype=torch.float64)
 
 
-def gt_warp_errors(spot_seq, flat_seq, gap: int, comp=None):
+def gt_warp_errors(spot_seq, flat_seq, gap: int, comp=None, exposures: bool = True):
     """Mean absolute error (sRGB, [0, 1], channel mean) of warping frame t + gap into t with
     the TRUE depth and pose, over every pair of the sequences, as a dict:
       flat: the flat-lit render (same stomach and path); spot: the spotlit render, plain warp;
       modelled: the spotlit render relit by train.lighting.compensate(comp), the frames'
         exposure ratio divided out (comp should carry the sequence's tone curve:
-        Compensation.for_meta).
+        Compensation.for_meta); exposures=False leaves the exposure ratio out.
     All three over the same pixels: warp-valid, unoccluded, and kept by compensate's masks
     (saturation, grazing, beam) on the spotlit frames."""
     import torch
@@ -87,7 +87,7 @@ def gt_warp_errors(spot_seq, flat_seq, gap: int, comp=None):
     for t in range(len(spot_seq) - gap):
         tgt, src, d_t, T, K, d_s = load_pair(spot_seq, t, t + gap)
         f_tgt, f_src = load_pair(flat_seq, t, t + gap)[:2]
-        relit, valid = compensate(tgt, src, d_t, T, K, comp, exposure_ratio(spot_seq, t, t + gap))
+        relit, valid = compensate(tgt, src, d_t, T, K, comp, exposure_ratio(spot_seq, t, t + gap) if exposures else None)
         valid = valid & occlusion_free(d_t, d_s, T, K)
         plain, _ = warp(src, d_t, T, K)
         flat, _ = warp(f_src, d_t, T, K)

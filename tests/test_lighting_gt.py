@@ -52,6 +52,20 @@ def test_modelling_halves_the_error_at_gap_4(errors):
     assert e["spot"] > 2 * e["flat"], e
 
 
+def test_the_camera_response_is_divided_out(seqs):
+    """With the gain off nothing absorbs the per-frame exposure or the tone curve: modelled with
+    both, the gap-4 error is still as small as flat's; leaving out the exposure ratio, or decoding
+    plain sRGB instead of inverting the tone curve, makes it far worse (so both are needed)."""
+    spot, flat = seqs
+    light = SpotLight.from_meta(spot.meta["light"])
+    assert len(set(spot.meta["exposures"])) > 1 and spot.meta["tone"]["knee"] < 1
+    both = gt_warp_errors(spot, flat, 4, Compensation.for_meta(light, spot.meta, gain=False))
+    assert both["modelled"] <= 1.2 * both["flat"], both
+    no_exposure = gt_warp_errors(spot, flat, 4, Compensation.for_meta(light, spot.meta, gain=False), exposures=False)
+    no_tone = gt_warp_errors(spot, flat, 4, Compensation(light, gain=False))
+    assert no_exposure["modelled"] > 2 * both["modelled"] and no_tone["modelled"] > 1.5 * both["modelled"]
+
+
 @pytest.fixture(scope="module")
 def batch(light_sequences):
     ds = TripletDataset([light_sequences[0]], channels="rgb", stride=4, light=True)
