@@ -224,3 +224,20 @@ def test_octagon_key_is_documented_in_the_root_preset():
     text = (config.SCENES_DIR / "stomach.toml").read_text()
     assert 'mask = "none"' in text and "octagon" in text
     assert math.isclose(config.load("stomach").render.tone_knee, 0.6)
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("exposures", [1.0, 2.0], "exposures must be a list of 12 positive numbers"),
+    ("exposures", [0.0] * 12, "exposures must be a list of 12 positive numbers"),
+    ("tone", {"curve": "shoulder", "gamma": 1.5, "knee": 1.5, "encoding": "sRGB"}, "tone must be"),
+    ("tone", {"curve": "filmic", "gamma": 1.5, "knee": 0.6, "encoding": "sRGB"}, "tone must be"),
+])
+def test_bad_response_keys_are_refused(short_and_long, tmp_path, key, value, message):
+    import shutil
+    _, seq = short_and_long
+    bad = tmp_path / "bad"
+    shutil.copytree(seq.path, bad)
+    meta = dict(seq.meta, **{key: value})
+    fmt.write_meta(bad, meta)
+    with pytest.raises(fmt.FormatError, match=f"meta.json: {message}"):
+        fmt.read_sequence(bad)
