@@ -152,7 +152,9 @@ NORMAL_NORM_TOL = 1e-4
 # Every name the format owns inside a sequence folder: replacing a sequence deletes these and
 # nothing else (a user's notes next to them survive).
 FORMAT_DIRS = (RGB_DIR, DEPTH_DIR, *CHANNELS)
-FORMAT_FILES = (META_FILE, POSES_FILE, MESH_FILE, INCOMPLETE_MARKER)
+# While a render runs: the exposures of the frames written so far (meta.json gets them at the end)
+EXPOSURES_PROGRESS_FILE = ".exposures.json"
+FORMAT_FILES = (META_FILE, POSES_FILE, MESH_FILE, INCOMPLETE_MARKER, EXPOSURES_PROGRESS_FILE)
 
 # Optional camera response and lens mask (module docstring).
 EXPOSURES_KEY = "exposures"

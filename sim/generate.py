@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 import dataclasses
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +22,7 @@ import numpy as np
 
 import endosim
 from endosim import EndosimError, ParameterError, config, format as fmt, interrupts
+from endosim.atomic import atomic_write_bytes
 from endosim.channels import write_motion_channels
 from endosim.lens import Lens, camera_meta
 from endosim.progress import progress_bar
@@ -32,8 +34,8 @@ from sim.trajectory import make_trajectory, motion_stats
 
 
 CHUNK = 8   # frames rendered before their depth pass and writes (see Renderer.depths)
-# Seed streams: SeedSequence([seed, stream, frame]) (frame_seed; PROBE_STREAM: the exposure's
-# metering renders), [seed, SUBFRAME_STREAM, frame,
+# Seed streams: SeedSequence([seed, stream, frame]) (frame_seed; PROBE_STREAM was the old
+# exposure probes', kept so that the other numbers stay), [seed, SUBFRAME_STREAM, frame,
 # k] (subframe_seed); randomize.py draws its per-sequence values from [seed, RANDOMIZE_STREAM].
 # A new stream takes the next free number.
 FRAME_STREAM, PROBE_STREAM, NOISE_STREAM, SUBFRAME_STREAM = 0, 1, 3, 4
@@ -57,8 +59,8 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
 
 
 def frame_seed(seed: int, i: int, stream: int = FRAME_STREAM) -> int:
-    """Seed of frame i in one stream (FRAME_STREAM: the frames' sampler, PROBE_STREAM: exposure
-    probes, NOISE_STREAM: sensor noise); it does not depend on which frames were rendered
+    """Seed of frame i in one stream (FRAME_STREAM: the frames' sampler, NOISE_STREAM: sensor
+    noise); it does not depend on which frames were rendered
     before, so a resumed render gives the same images."""
     return int(np.random.SeedSequence([seed, stream, i]).generate_state(1)[0])
 
@@ -188,9 +190,9 @@ def clip_headroom(knee: float, gamma: float) -> float:
     return float(y ** (1 / gamma))
 
 
-def meter_exposure(renderer, poses: np.ndarray, i: int, cfg: config.SceneConfig, seed: int) -> float:
-    """Frame i's exposure, as a scope's auto-exposure sets it, from a 1-spp metering render at
-    the frame's own pose (its own seed stream, PROBE_STREAM):
+def meter_exposure(linear: np.ndarray, cfg: config.SceneConfig) -> float:
+    """A frame's exposure, as a scope's auto-exposure sets it, from the frame's own linear
+    render (exposure 1):
 
     - keyed on the centre: the exposure_percentile of the linear luminance over the centre disc
       (centre_region) maps to exposure_level;
@@ -199,20 +201,33 @@ def meter_exposure(renderer, poses: np.ndarray, i: int, cfg: config.SceneConfig,
       (clip_headroom); luminance alone would clip the red channel of a near wall off-centre,
       which the shoulder only softens.
 
-    A function of frame i alone: a frame does not change with how many frames are rendered
-    after it, and a resumed render meters the frames it did not render again to the same
-    values. (A real ISP converges over a few frames; metering each frame on itself is the limit
-    of a fast one.) Flat lighting shows the albedo itself (always < 1): exposure 1."""
+    A function of the frame alone: a frame does not change with how many frames are rendered
+    after it. (A real ISP converges over a few frames; metering each frame on itself is the
+    limit of a fast one.) Flat lighting shows the albedo itself (always < 1): exposure 1."""
     if cfg.light.mode == "flat":
         return 1.0
-    renderer.set_pose(poses[i])
-    img = renderer.rgb(seed=frame_seed(seed, i, PROBE_STREAM), spp=1)   # only AA differs
-    centre = np.percentile(luminance(img[centre_region(img.shape[1], img.shape[0])]),
-                           cfg.render.exposure_percentile)
-    brightest = np.percentile(img.max(axis=2), CLIP_PERCENTILE)
+    h, w = linear.shape[:2]
+    centre = np.percentile(luminance(linear[centre_region(w, h)]), cfg.render.exposure_percentile)
+    brightest = np.percentile(linear.max(axis=2), CLIP_PERCENTILE)
     keyed = cfg.render.exposure_level / max(float(centre), 1e-6)
     limit = clip_headroom(*tone_params(cfg)) / max(float(brightest), 1e-6)
     return float(min(keyed, limit))
+
+
+def read_exposure_progress(out: Path) -> dict[int, float]:
+    """The exposures of the frames an interrupted render wrote (format.EXPOSURES_PROGRESS_FILE)."""
+    path = out / fmt.EXPOSURES_PROGRESS_FILE
+    if not path.is_file():
+        return {}
+    try:
+        return {int(k): float(v) for k, v in json.loads(path.read_text()).items()}
+    except (ValueError, AttributeError, OSError):
+        return {}        # unreadable: the frames it lacks are metered again (below)
+
+
+def write_exposure_progress(out: Path, exposures: dict[int, float]) -> None:
+    atomic_write_bytes(out / fmt.EXPOSURES_PROGRESS_FILE,
+                       json.dumps({str(k): v for k, v in sorted(exposures.items())}).encode())
 
 
 def tone_params(cfg: config.SceneConfig) -> tuple[float, float]:
@@ -328,13 +343,20 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
     outside = None if mask is None else ~fmt.image_mask({"width": cam.width, "height": cam.height, fmt.MASK_KEY: mask})
     normals = fmt.NORMALS in channels
     todo = [i for i in range(frames) if not writer.has_frame(i, normals=normals)]
-    # frames already on disk (a resumed render): metered again, for meta.json's exposures
-    exposures = {i: meter_exposure(renderer, poses, i, cfg_drawn, seed) for i in range(frames) if i not in todo}
+    # Exposures of the frames already on disk (a resumed render), for meta.json: recorded as they
+    # were written; one the record lacks (killed between the two) is metered on a re-render.
+    recorded = read_exposure_progress(out)
+    exposures = {i: recorded[i] if i in recorded else
+                 meter_exposure(render_frame(renderer, poses, i, seed, drawn), cfg_drawn)
+                 for i in range(frames) if i not in todo}
     render_seconds = 0.0
     bar = progress_bar(len(todo), progress, f"render {out.name}", "frame")
 
     def write(chunk, images, cast):
         depths, faces = cast if normals else (cast, [None] * len(chunk))
+        for i, linear in zip(chunk, images):
+            exposures[i] = meter_exposure(linear, cfg_drawn)
+        write_exposure_progress(out, exposures)     # before the frames: a frame on disk has its exposure
         for i, linear, depth, face in zip(chunk, images, depths, faces):   # stops at the first failure
             frame_chain = dataclasses.replace(chain, exposure=exposures[i])
             rgb = srgb_encode(frame_chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM)))
@@ -353,7 +375,6 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
             images = []
             for i in chunk:
                 t0 = time.perf_counter()
-                exposures[i] = meter_exposure(renderer, poses, i, cfg_drawn, seed)
                 images.append(render_frame(renderer, poses, i, seed, drawn))
                 render_seconds += time.perf_counter() - t0
                 interrupts.stage("frame")
@@ -380,6 +401,8 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
         wide[fmt.TONE_KEY] = fmt.tone_meta(*tone)
     if mask is not None:
         wide[fmt.MASK_KEY] = mask
+    # the record goes before meta.json: killed in between, a resume meters those frames again
+    (out / fmt.EXPOSURES_PROGRESS_FILE).unlink(missing_ok=True)
     writer.finish(fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
                                 fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames),
                                 **{fmt.EXPOSURES_KEY: [exposures[i] for i in range(frames)]},

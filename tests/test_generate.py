@@ -249,6 +249,25 @@ def test_resume_after_interruption(reference, tmp_path, monkeypatch, scene):
     assert_same_bytes(full, out)
 
 
+@pytest.mark.parametrize("record", ["kept", "lost"])
+def test_resume_knows_the_exposures_of_frames_it_does_not_render(reference, tmp_path, monkeypatch, record):
+    """Each frame's exposure is metered on its own render; an interrupted render keeps those
+    of the frames it wrote in format.EXPOSURES_PROGRESS_FILE, so the resumed meta.json (and
+    every frame) is the uninterrupted one's. Without the record (killed between it and a
+    frame), the frames on disk are metered again on a re-render, to the same values."""
+    out = tmp_path / "resumed"
+    written = interrupt_render(out, monkeypatch, small_config(), on_call=3)
+    progress = out / fmt.EXPOSURES_PROGRESS_FILE
+    recorded = {int(k): v for k, v in json.loads(progress.read_text()).items()}
+    assert written == 2 and set(recorded) >= {0, 1}        # every frame on disk has its exposure
+    assert recorded[0] == fmt.read_meta(reference)["exposures"][0]
+    if record == "lost":
+        progress.unlink()
+    render(out)
+    assert not progress.exists()
+    assert_same_bytes(reference, out)
+
+
 def test_resume_rerenders_frame_with_only_depth(tmp_path, monkeypatch):
     """Interrupted between a frame's depth and its image: that frame is rendered again."""
     cfg = small_config("stomach_flat")

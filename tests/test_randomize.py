@@ -482,10 +482,11 @@ def test_unrandomised_render_is_the_plain_pipeline(tmp_path):
     knee, gamma = tone_params(cfg)
     depths = r.depths(subject.poses)
     for i in range(3):
-        exposure = meter_exposure(r, subject.poses, i, cfg, SEED)
-        assert seq.meta["exposures"][i] == exposure
         r.set_pose(subject.poses[i])
-        expected = srgb_encode(sensor.tone_curve(r.rgb(seed=frame_seed(SEED, i)) * exposure, knee, gamma))
+        linear = r.rgb(seed=frame_seed(SEED, i))
+        exposure = meter_exposure(linear, cfg)
+        assert seq.meta["exposures"][i] == exposure
+        expected = srgb_encode(sensor.tone_curve(linear * exposure, knee, gamma))
         assert np.array_equal(seq.rgb(i), expected)
         assert np.array_equal(seq.depth(i), depths[i])
     assert fmt.read_meta(out)["source"]["randomization"] == {}

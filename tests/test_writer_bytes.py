@@ -114,8 +114,8 @@ PINNED: dict[str, str] = {
     'c3vd': 'a73e0f512f94a1eb',   # 8 files
     'frames': 'd2590b53f5931896',   # 6 files
     'reference': '01c4d9a75efc658d',   # 10 files (two parts)
-    'render_stomach': '503417214058a0a7',   # 9 files
-    'render_stomach_random': 'd70ab4b62d068c01',   # 9 files
+    'render_stomach': 'd5c324a2de5505d9',   # 9 files
+    'render_stomach_random': 'e78f6fe27a00e5b6',   # 9 files
     'simcol3d': 'd5a3e919ecae3ec0',   # 8 files
     'write_sequence': '4f81554d4f4771a6',   # 8 files
 }
