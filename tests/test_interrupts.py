@@ -81,9 +81,9 @@ def _render(out: Path, stage: str | None) -> subprocess.CompletedProcess:
 
 
 # The points where a timed SIGINT went wrong in the issue: inside the mitsuba import and inside
-# a Mitsuba render call (the 10th: in the frame loop). (The depth
+# a Mitsuba render call (the 5th: frame 4 of 10, in the frame loop, with frames left to render). (The depth
 # ray cast, stage "depth-cast", behaves as the render call; each run costs a mitsuba start.)
-@pytest.mark.parametrize("stage", ["mitsuba-import", "mitsuba-render:10"])
+@pytest.mark.parametrize("stage", ["mitsuba-import", "mitsuba-render:5"])
 def test_interrupted_render_exits_130_and_resumes(stage, tmp_path):
     out = tmp_path / "seq"
     r = _render(out, stage)
