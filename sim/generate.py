@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 import dataclasses
+import functools
 import json
 import time
 from dataclasses import dataclass
@@ -163,13 +164,16 @@ def render_frame(renderer, poses: np.ndarray, i: int, seed: int, drawn: dict) ->
 CENTRE_FRACTION = 0.5     # the metered centre: a disc of this x half the shorter side
 
 
+@functools.lru_cache(maxsize=8)    # one size per sequence
 def centre_region(width: int, height: int) -> np.ndarray:
     """(H, W) bool: the disc of radius CENTRE_FRACTION x half the shorter side at the image
     centre, where a scope's auto-exposure meters."""
     du = np.arange(width) - (width - 1) / 2
     dv = np.arange(height) - (height - 1) / 2
     r = CENTRE_FRACTION * min(width, height) / 2
-    return du[None, :] ** 2 + dv[:, None] ** 2 <= r * r
+    disc = du[None, :] ** 2 + dv[:, None] ** 2 <= r * r
+    disc.flags.writeable = False     # shared by the cache
+    return disc
 
 
 def luminance(linear: np.ndarray) -> np.ndarray:

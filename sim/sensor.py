@@ -66,11 +66,12 @@ def tone_curve(x: np.ndarray, knee: float, gamma: float = 1.0) -> np.ndarray:
     otherwise). knee 1 and gamma 1: x unchanged."""
     if knee >= 1 and gamma == 1:
         return x
-    u = np.maximum(x, 0).astype(np.float64) ** gamma     # float64: monotone through the knee
+    u = (np.maximum(x, 0) ** np.float32(gamma) if gamma != 1 else np.array(x, np.float32)).astype(np.float32)
     if knee < 1:
+        above = u > knee      # the shoulder in float64 (monotone through the knee), where it acts
         w = 1 - knee
-        u = np.where(u > knee, knee + w * -np.expm1(-np.maximum(u - knee, 0) / w), u)
-    return u.astype(np.float32)
+        u[above] = knee + w * -np.expm1(-(u[above].astype(np.float64) - knee) / w)
+    return u
 
 
 # --------------------------------------------------------------------------------------------
