@@ -139,9 +139,15 @@ def test_mask_shapes():
     assert fmt.mask_meta("octagon", 288, 256) == {"shape": "octagon", "centre": [143.5, 127.5], "radius": 128.0}
 
 
-def test_bad_mask_value_is_one_clear_line():
+def test_bad_mask_or_tone_value_is_one_clear_line():
     with pytest.raises(ConfigError, match="camera.mask must be one of none, round, octagon, got 'square'"):
         config.replace(config.load("stomach"), "camera", mask="square")
+    with pytest.raises(ConfigError, match=r"render.tone_knee must be in \(0, 1\] \(1: no shoulder\), got 1.5"):
+        config.replace(config.load("stomach"), "render", tone_knee=1.5)
+    with pytest.raises(ConfigError, match=r"render.tone_gamma must be in \(0, 4\]"):
+        config.replace(config.load("stomach"), "render", tone_gamma=0.0)
+    # mask "none" leaves the config dict (fingerprint, meta.json) as before the key existed
+    assert "mask" not in config.to_dict(config.load("stomach"))["camera"]
 
 
 @pytest.fixture(scope="module")
