@@ -12,6 +12,9 @@ render resumes where it stopped and a reader never mistakes a partial sequence f
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+import dataclasses
+import functools
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +23,7 @@ import numpy as np
 
 import endosim
 from endosim import EndosimError, ParameterError, config, format as fmt, interrupts
+from endosim.atomic import atomic_write_bytes
 from endosim.channels import write_motion_channels
 from endosim.lens import Lens, camera_meta
 from endosim.progress import progress_bar
@@ -31,7 +35,8 @@ from sim.trajectory import make_trajectory, motion_stats
 
 
 CHUNK = 8   # frames rendered before their depth pass and writes (see Renderer.depths)
-# Seed streams: SeedSequence([seed, stream, frame]) (frame_seed), [seed, SUBFRAME_STREAM, frame,
+# Seed streams: SeedSequence([seed, stream, frame]) (frame_seed; PROBE_STREAM was the old
+# exposure probes', kept so that the other numbers stay), [seed, SUBFRAME_STREAM, frame,
 # k] (subframe_seed); randomize.py draws its per-sequence values from [seed, RANDOMIZE_STREAM].
 # A new stream takes the next free number.
 FRAME_STREAM, PROBE_STREAM, NOISE_STREAM, SUBFRAME_STREAM = 0, 1, 3, 4
@@ -55,8 +60,8 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
 
 
 def frame_seed(seed: int, i: int, stream: int = FRAME_STREAM) -> int:
-    """Seed of frame i in one stream (FRAME_STREAM: the frames' sampler, PROBE_STREAM: exposure
-    probes, NOISE_STREAM: sensor noise); it does not depend on which frames were rendered
+    """Seed of frame i in one stream (FRAME_STREAM: the frames' sampler, NOISE_STREAM: sensor
+    noise); it does not depend on which frames were rendered
     before, so a resumed render gives the same images."""
     return int(np.random.SeedSequence([seed, stream, i]).generate_state(1)[0])
 
@@ -157,21 +162,83 @@ def render_frame(renderer, poses: np.ndarray, i: int, seed: int, drawn: dict) ->
     return total / np.float32(subframes)
 
 
-def choose_exposure(renderer, poses: np.ndarray, cfg: config.SceneConfig, seed: int) -> float:
-    """One exposure for the whole sequence: the chosen percentile of the brightest channel over
-    a few probe frames maps to exposure_level, so frames are neither black nor clipped. (Not
-    luminance: the mucosa is red, and a luminance-based exposure clips the red channel.) Flat
-    lighting shows the albedo itself (always < 1), so it keeps exposure 1."""
+CENTRE_FRACTION = 0.5     # the metered centre: a disc of this x half the shorter side
+
+
+@functools.lru_cache(maxsize=8)    # one size per sequence
+def centre_region(width: int, height: int) -> np.ndarray:
+    """(H, W) bool: the disc of radius CENTRE_FRACTION x half the shorter side at the image
+    centre, where a scope's auto-exposure meters."""
+    du = np.arange(width) - (width - 1) / 2
+    dv = np.arange(height) - (height - 1) / 2
+    r = CENTRE_FRACTION * min(width, height) / 2
+    disc = du[None, :] ** 2 + dv[:, None] ** 2 <= r * r
+    disc.flags.writeable = False     # shared by the cache
+    return disc
+
+
+def luminance(linear: np.ndarray) -> np.ndarray:
+    """Rec. 709 / sRGB relative luminance of linear RGB (..., 3)."""
+    return linear @ np.array([0.2126, 0.7152, 0.0722], dtype=linear.dtype)
+
+
+CLIP_PERCENTILE = 99.5    # the red-clip guard: at most (100 - this) % of the pixels reach 255
+
+
+def clip_headroom(knee: float, gamma: float) -> float:
+    """The largest linear signal whose tone-mapped value still encodes below 255 (as 254): the
+    inverse of sensor.tone_curve at sRGB 254 / 255 (IEC 61966-2-1's decoding). 254/255
+    decoded is 0.991; a shoulder at 0.6 raises it to about 2.4 (before the gamma)."""
+    y = ((254 / 255 + 0.055) / 1.055) ** 2.4
+    if knee < 1 and y > knee:
+        y = knee - (1 - knee) * np.log(1 - (y - knee) / (1 - knee))
+    return float(y ** (1 / gamma))
+
+
+def meter_exposure(linear: np.ndarray, cfg: config.SceneConfig) -> float:
+    """A frame's exposure, as a scope's auto-exposure sets it, from the frame's own linear
+    render (exposure 1):
+
+    - keyed on the centre: the exposure_percentile of the linear luminance over the centre disc
+      (centre_region) maps to exposure_level;
+    - guarded against clipping: lowered, where needed, until the CLIP_PERCENTILE of the
+      brightest channel (the mucosa's red) stays below 255 through the tone curve
+      (clip_headroom); luminance alone would clip the red channel of a near wall off-centre,
+      which the shoulder only softens.
+
+    A function of the frame alone: a frame does not change with how many frames are rendered
+    after it. (A real ISP converges over a few frames; metering each frame on itself is the
+    limit of a fast one.) Flat lighting shows the albedo itself (always < 1): exposure 1."""
     if cfg.light.mode == "flat":
         return 1.0
-    probes = np.unique(np.linspace(0, len(poses) - 1, min(8, len(poses))).astype(int))
-    brightest = []
-    for i in probes:
-        renderer.set_pose(poses[i])
-        img = renderer.rgb(seed=frame_seed(seed, int(i), PROBE_STREAM), spp=1)   # only AA differs
-        brightest.append(img.max(axis=2).ravel())
-    level = np.percentile(np.concatenate(brightest), cfg.render.exposure_percentile)
-    return float(cfg.render.exposure_level / max(level, 1e-12))
+    h, w = linear.shape[:2]
+    centre = np.percentile(luminance(linear[centre_region(w, h)]), cfg.render.exposure_percentile)
+    brightest = np.percentile(linear.max(axis=2), CLIP_PERCENTILE)
+    keyed = cfg.render.exposure_level / max(float(centre), 1e-6)
+    limit = clip_headroom(*tone_params(cfg)) / max(float(brightest), 1e-6)
+    return float(min(keyed, limit))
+
+
+def read_exposure_progress(out: Path) -> dict[int, float]:
+    """The exposures of the frames an interrupted render wrote (format.EXPOSURES_PROGRESS_FILE)."""
+    path = out / fmt.EXPOSURES_PROGRESS_FILE
+    if not path.is_file():
+        return {}
+    try:
+        return {int(k): float(v) for k, v in json.loads(path.read_text()).items()}
+    except (ValueError, AttributeError, OSError):
+        return {}        # unreadable: the frames it lacks are metered again (below)
+
+
+def write_exposure_progress(out: Path, exposures: dict[int, float]) -> None:
+    atomic_write_bytes(out / fmt.EXPOSURES_PROGRESS_FILE,
+                       json.dumps({str(k): v for k, v in sorted(exposures.items())}).encode())
+
+
+def tone_params(cfg: config.SceneConfig) -> tuple[float, float]:
+    """(knee, gamma) of the sequence's tone curve: the scene's, or (1, 1) (none) under flat
+    light, whose frames are the albedo itself."""
+    return (1.0, 1.0) if cfg.light.mode == "flat" else (cfg.render.tone_knee, cfg.render.tone_gamma)
 
 
 def make_optics(cfg_drawn: config.SceneConfig, drawn: dict) -> sensor.Optics | None:
@@ -206,12 +273,13 @@ def make_renderers(cfg_drawn: config.SceneConfig, subject: Subject, optics: sens
     return renderer, depth_renderer, optics.K_out
 
 
-def light_meta(cfg_drawn: config.SceneConfig, drawn: dict, frames: int, exposure: float) -> dict:
-    """meta.json's "light": the (drawn) light, the exposure, and the samples per pixel actually
-    taken (with motion blur: blur_subframes renders of spp_per_subframe each)."""
+def light_meta(cfg_drawn: config.SceneConfig, drawn: dict, frames: int) -> dict:
+    """meta.json's "light": the (drawn) light and the samples per pixel actually taken (with
+    motion blur: blur_subframes renders of spp_per_subframe each). The exposure is per frame,
+    in meta.json's "exposures"."""
     lt = cfg_drawn.light
     subframes, spp = blur_samples(cfg_drawn.render.spp, drawn, frames, cfg_drawn.render.sampler)
-    light = {"mode": lt.mode, "exposure": exposure, "spp": subframes * spp}
+    light = {"mode": lt.mode, "spp": subframes * spp}
     if subframes > 1:
         light.update(blur_subframes=subframes, spp_per_subframe=spp)
     if lt.mode == "spot":
@@ -274,18 +342,34 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
 
     interrupts.boundary()
     renderer, depth_renderer, K = make_renderers(cfg_drawn, subject, optics)
-    exposure = choose_exposure(renderer, poses, cfg_drawn, seed)
-    chain = sensor.Sensor.from_drawn(drawn, exposure, optics)
+    tone = tone_params(cfg_drawn)
+    chain = sensor.Sensor.from_drawn(drawn, 1.0, optics, tone)   # exposure: per frame, below
+    mask = fmt.mask_meta(cam.mask, cam.width, cam.height)
+    outside = None if mask is None else ~fmt.image_mask({"width": cam.width, "height": cam.height, fmt.MASK_KEY: mask})
     normals = fmt.NORMALS in channels
     todo = [i for i in range(frames) if not writer.has_frame(i, normals=normals)]
+    # Exposures of the frames already on disk (a resumed render), for meta.json: recorded as they
+    # were written; one the record lacks (killed between the two) is metered on a re-render.
+    recorded = read_exposure_progress(out)
+    exposures = {i: recorded[i] if i in recorded else
+                 meter_exposure(render_frame(renderer, poses, i, seed, drawn), cfg_drawn)
+                 for i in range(frames) if i not in todo}
     render_seconds = 0.0
     bar = progress_bar(len(todo), progress, f"render {out.name}", "frame")
 
     def write(chunk, images, cast):
         depths, faces = cast if normals else (cast, [None] * len(chunk))
+        for i, linear in zip(chunk, images):
+            exposures[i] = meter_exposure(linear, cfg_drawn)
+        write_exposure_progress(out, exposures)     # before the frames: a frame on disk has its exposure
         for i, linear, depth, face in zip(chunk, images, depths, faces):   # stops at the first failure
-            writer.write_frame(i, srgb_encode(chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM))), depth,
-                               face)
+            frame_chain = dataclasses.replace(chain, exposure=exposures[i])
+            rgb = srgb_encode(frame_chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM)))
+            if outside is not None:      # the lens mask: black, no depth (format.py, "mask")
+                rgb[outside], depth[outside] = 0, 0.0
+                if face is not None:
+                    face[outside] = 0.0
+            writer.write_frame(i, rgb, depth, face)
         return len(chunk)
 
     # Frames go in chunks: the RGB images of a chunk, then their depth in one ray cast; a second
@@ -318,8 +402,15 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
         write_motion_channels(writer, channels, poses, K, subject.lens,
                               depth_renderer.depth_kind, cam.width, cam.height, interrupts.boundary)
         wide[fmt.CHANNELS_KEY] = list(channels)
+    if tone != (1.0, 1.0):
+        wide[fmt.TONE_KEY] = fmt.tone_meta(*tone)
+    if mask is not None:
+        wide[fmt.MASK_KEY] = mask
+    # the record goes before meta.json: killed in between, a resume meters those frames again
+    (out / fmt.EXPOSURES_PROGRESS_FILE).unlink(missing_ok=True)
     writer.finish(fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
-                                fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames, exposure),
+                                fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames),
+                                **{fmt.EXPOSURES_KEY: [exposures[i] for i in range(frames)]},
                                 source=source, **{fmt.DEPTH_RANGE_KEY: depth_range(subject.lumen.vertices)},
                                 **wide))
     return len(todo), render_seconds

@@ -101,7 +101,7 @@ def test_meta_json_content(reference):
     assert config.from_dict(meta["source"]["config"]) == cfg     # reproducible from its own files
     assert "generator" in meta["source"] and "versions" in meta["source"]
     assert meta["light"]["mode"] == "spot"
-    assert meta["light"]["exposure"] > 0
+    assert len(meta["exposures"]) == N and min(meta["exposures"]) > 0
     assert meta["light"]["spp"] == cfg.render.spp
 
 
@@ -119,10 +119,10 @@ def test_poses_txt_has_one_line_per_frame(reference):
 def test_flat_light_has_unit_exposure(tmp_path):
     out = tmp_path / "flat"
     render(out, frames=2, cfg=small_config("stomach_flat"))
-    light = fmt.read_meta(out)["light"]
-    assert light["mode"] == "flat"
-    assert light["exposure"] == 1.0
-    assert "intensity" not in light
+    meta = fmt.read_meta(out)
+    assert meta["light"]["mode"] == "flat"
+    assert meta["exposures"] == [1.0, 1.0]
+    assert "intensity" not in meta["light"]
     fmt.validate(out)
 
 
@@ -247,6 +247,25 @@ def test_resume_after_interruption(reference, tmp_path, monkeypatch, scene):
     assert not fmt.is_incomplete(out)
     fmt.validate(out)
     assert_same_bytes(full, out)
+
+
+@pytest.mark.parametrize("record", ["kept", "lost"])
+def test_resume_knows_the_exposures_of_frames_it_does_not_render(reference, tmp_path, monkeypatch, record):
+    """Each frame's exposure is metered on its own render; an interrupted render keeps those
+    of the frames it wrote in format.EXPOSURES_PROGRESS_FILE, so the resumed meta.json (and
+    every frame) is the uninterrupted one's. Without the record (killed between it and a
+    frame), the frames on disk are metered again on a re-render, to the same values."""
+    out = tmp_path / "resumed"
+    written = interrupt_render(out, monkeypatch, small_config(), on_call=3)
+    progress = out / fmt.EXPOSURES_PROGRESS_FILE
+    recorded = {int(k): v for k, v in json.loads(progress.read_text()).items()}
+    assert written == 2 and set(recorded) >= {0, 1}        # every frame on disk has its exposure
+    assert recorded[0] == fmt.read_meta(reference)["exposures"][0]
+    if record == "lost":
+        progress.unlink()
+    render(out)
+    assert not progress.exists()
+    assert_same_bytes(reference, out)
 
 
 def test_resume_rerenders_frame_with_only_depth(tmp_path, monkeypatch):
