@@ -268,31 +268,30 @@ def channel_frames(name: str, frames: int) -> int:
     return frames if name == NORMALS else max(frames - 1, 0)
 
 
-def write_normals(seq: str | os.PathLike, i: int, normals: np.ndarray) -> Path:
-    """Frame ``i``'s camera-frame unit normals, (H, W, 3) float32, 0 where there is no surface."""
-    path = channel_path(seq, NORMALS, i)
-    _check_channel_array(path, NORMALS, normals)
+def write_channel(seq: str | os.PathLike, name: str, i: int, values: np.ndarray) -> Path:
+    """Frame ``i``'s file of channel ``name``: normals (H, W, 3) float32 camera-frame unit
+    vectors, 0 where there is no surface; flow (H, W, 2) float32 pixels to frame i + 1 (u, then
+    v); occlusion (H, W) uint8 codes (OCC_*) as an 8-bit greyscale PNG."""
+    path = channel_path(seq, name, i)
+    _check_channel_array(path, name, values)
     with atomic_path(path, durable=False) as tmp:
-        np.save(tmp, normals, allow_pickle=False)
+        if name == OCCLUSION:
+            Image.fromarray(np.ascontiguousarray(values), mode="L").save(tmp, format="PNG", compress_level=1)
+        else:
+            np.save(tmp, values, allow_pickle=False)
     return path
+
+
+def write_normals(seq: str | os.PathLike, i: int, normals: np.ndarray) -> Path:
+    return write_channel(seq, NORMALS, i, normals)
 
 
 def write_flow(seq: str | os.PathLike, i: int, flow: np.ndarray) -> Path:
-    """Frame ``i``'s forward flow to frame i + 1, (H, W, 2) float32 pixels (u, then v)."""
-    path = channel_path(seq, FLOW, i)
-    _check_channel_array(path, FLOW, flow)
-    with atomic_path(path, durable=False) as tmp:
-        np.save(tmp, flow, allow_pickle=False)
-    return path
+    return write_channel(seq, FLOW, i, flow)
 
 
 def write_occlusion(seq: str | os.PathLike, i: int, codes: np.ndarray) -> Path:
-    """Frame ``i``'s flow validity codes (OCC_*), (H, W) uint8, as an 8-bit greyscale PNG."""
-    path = channel_path(seq, OCCLUSION, i)
-    _check_channel_array(path, OCCLUSION, codes)
-    with atomic_path(path, durable=False) as tmp:
-        Image.fromarray(np.ascontiguousarray(codes), mode="L").save(tmp, format="PNG", compress_level=1)
-    return path
+    return write_channel(seq, OCCLUSION, i, codes)
 
 
 def _check_channel_array(path: Path, name: str, a: Any, shape: tuple[int, int] | None = None) -> None:
