@@ -79,6 +79,7 @@ def fisheye_flat_sequence(tmp_path_factory):
     cfg = config.replace(config.load("stomach_flat"), "camera", width=144, height=128, **FISHEYE_CAMERA)
     cfg = config.replace(cfg, "texture", feature_scale=2.4, width=1024, height=512)
     cfg = config.replace(cfg, "anatomy", rings=300, segments=120)
+    cfg = config.replace(cfg, "render", spp=16)      # as scenes/stomach_fisheye.toml: 4 spp aliases
     out = tmp_path_factory.mktemp("fisheye_flat") / "seq"
     generate_sequence(cfg, 3, out, 16, progress=False)
     return out
