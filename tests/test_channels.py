@@ -466,3 +466,20 @@ def test_a_randomised_render_and_a_dataset_carry_their_channels(tmp_path, capsys
     capsys.readouterr()
     assert cli.main(["info", str(tmp_path / "D" / "subject_1")]) == 0
     assert "; channels: flow" in capsys.readouterr().out
+
+
+def test_a_lens_mask_leaves_no_valid_flow_outside_it(tmp_path):
+    """Outside the mask depth is 0, so its pixels have no surface and nothing inside may be a
+    valid correspondence that lands outside the next frame's mask."""
+    render(tmp_path / "masked", config.replace(fast_config(), "camera", mask="round"))
+    s = fmt.read_sequence(tmp_path / "masked")
+    mask = s.image_mask
+    assert mask is not None and 0.3 < mask.mean() < 0.9
+    for i in range(len(s) - 1):
+        codes, flow = s.occlusion(i), s.flow(i)
+        assert (codes[~mask] == fmt.OCC_NO_SURFACE).all()
+        v, u = np.nonzero(codes == fmt.OCC_VALID)
+        assert len(u) > 0.3 * mask.sum()
+        tu = np.clip(np.rint(u + flow[v, u, 0]).astype(int), 0, s.width - 1)
+        tv = np.clip(np.rint(v + flow[v, u, 1]).astype(int), 0, s.height - 1)
+        assert mask[tv, tu].all()
