@@ -29,6 +29,8 @@ def light_scene_config(mode: str = "spot", specular: float = 0.0, width: int = 1
     # (the gate is about the light, not about how much of a frame the next one still sees).
     cfg = config.replace(cfg, "trajectory", speed_mm_s=(30.0, 30.0), pause=0.0, burst=0.0)
     cfg = config.replace(cfg, "render", spp=spp, specular=specular)
+    # `specular` is the wall's, not a per-seed draw (the default stomach's wet layer is drawn)
+    cfg = config.replace(cfg, "randomize", specular=(), roughness=())
     return config.replace(cfg, "light", mode=mode)
 
 

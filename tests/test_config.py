@@ -38,15 +38,20 @@ def test_load_default_is_stomach():
     assert cfg.anatomy.radius_profile[0] == (0.0, 40.0)
 
 
-def test_stomach_flat_differs_only_in_light_mode():
+def test_stomach_flat_differs_only_in_light_mode_and_its_dry_wall():
     spot = config.to_dict(config.load("stomach"))
     flat = config.to_dict(config.load("stomach_flat"))
     assert spot["name"] == "stomach" and flat["name"] == "stomach_flat"
     assert spot["light"]["mode"] == "spot" and flat["light"]["mode"] == "flat"
-    # everything else is the same: drop the two fields that differ and compare the rest
+    # the default wall is wet (a drawn GGX layer); flat light ignores it, so it draws none
+    assert spot["randomize"]["specular"] and spot["randomize"]["roughness"]
+    assert flat["randomize"]["specular"] == [] and flat["randomize"]["roughness"] == []
+    assert flat["render"]["specular"] == 0
+    # everything else is the same: drop the fields that differ and compare the rest
     for d in (spot, flat):
         del d["name"]
         del d["light"]["mode"]
+        del d["randomize"]["specular"], d["randomize"]["roughness"]
     assert spot == flat
 
 
@@ -63,7 +68,8 @@ def test_every_shipped_preset_loads(scene):
 
 def test_stomach_random_only_turns_randomisation_on():
     """stomach_random is stomach plus ranges and more samples (motion blur splits them among
-    its sub-frames): every other section is the same, and in stomach.toml every range is off ([])."""
+    its sub-frames): every other section is the same, and in stomach.toml every range is off ([])
+    but the wet layer's (specular, roughness: wet mucosa by default)."""
     plain, rnd = config.load("stomach"), config.load("stomach_random")
     for sec in ("anatomy", "texture", "trajectory", "camera", "light"):
         assert getattr(plain, sec) == getattr(rnd, sec), sec
@@ -71,7 +77,9 @@ def test_stomach_random_only_turns_randomisation_on():
     ranges = [f.name for f in dataclasses.fields(config.RandomizeConfig)
               if isinstance(getattr(plain.randomize, f.name), tuple)]
     assert len(ranges) == 17
-    assert all(getattr(plain.randomize, k) == () for k in ranges)
+    wet = ("specular", "roughness")
+    assert all(getattr(plain.randomize, k) == () for k in ranges if k not in wet)
+    assert all(len(getattr(plain.randomize, k)) == 2 for k in wet)
     assert all(len(getattr(rnd.randomize, k)) == 2 for k in ranges)
 
 

@@ -71,12 +71,33 @@ def test_every_key_of_stomach_random_is_drawn_and_in_its_range():
         assert drawn_cfg.light.intensity == cfg.light.intensity
 
 
-@pytest.mark.parametrize("scene", ["stomach", "stomach_flat"])
-def test_with_every_range_off_the_config_is_the_input(scene):
-    cfg = config.load(scene)
+def dry(cfg: config.SceneConfig) -> config.SceneConfig:
+    """cfg without the default stomach's wet-layer draw: every range off."""
+    return config.replace(cfg, "randomize", specular=(), roughness=())
+
+
+@pytest.mark.parametrize("cfg", [dry(config.load("stomach")), config.load("stomach_flat")],
+                         ids=["stomach dry", "stomach_flat"])
+def test_with_every_range_off_the_config_is_the_input(cfg):
     drawn_cfg, drawn = randomize.draw(cfg, SEED, 50)
     assert drawn_cfg is cfg
     assert drawn == {}
+
+
+def test_default_stomach_draws_only_its_wet_layer_per_seed():
+    """Wet mucosa by default: each seed draws its GGX layer's strength and roughness inside
+    stomach.toml's ranges (the same for the same seed, other values for another seed), and
+    nothing else."""
+    cfg = config.load("stomach")
+    (lo_s, hi_s), (lo_r, hi_r) = cfg.randomize.specular, cfg.randomize.roughness
+    assert 0 < lo_s < hi_s <= 1 and 0 < lo_r < hi_r < 0.2
+    drawn_cfg, drawn = randomize.draw(cfg, SEED, 50)
+    assert set(drawn) == {"specular", "roughness"}
+    assert lo_s <= drawn["specular"] <= hi_s and lo_r <= drawn["roughness"] <= hi_r
+    assert (drawn_cfg.render.specular, drawn_cfg.render.roughness) == (drawn["specular"], drawn["roughness"])
+    assert dataclasses.replace(drawn_cfg, render=cfg.render) == cfg
+    assert randomize.draw(cfg, SEED, 7)[1] == drawn
+    assert randomize.draw(cfg, SEED + 1, 50)[1]["specular"] != drawn["specular"]
 
 
 def test_a_zero_width_range_gives_exactly_its_value():
@@ -470,10 +491,10 @@ def test_stomach_random_depth_is_exact_for_the_output_K(random_seq):
 
 
 def test_unrandomised_render_is_the_plain_pipeline(tmp_path):
-    """stomach.toml (every range off) renders exactly what build_subject + Renderer + each
-    frame's metered exposure + the tone curve + srgb_encode give without any randomisation code
-    in between."""
-    cfg = small_config()
+    """stomach.toml with every range off (its wet-layer draw too) renders exactly what
+    build_subject + Renderer + each frame's metered exposure + the tone curve + srgb_encode give
+    without any randomisation code in between."""
+    cfg = dry(small_config())
     out = tmp_path / "seq"
     generate_sequence(cfg, SEED, out, 3, progress=False)
     seq = fmt.read_sequence(out)

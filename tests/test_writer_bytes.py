@@ -113,12 +113,14 @@ MAKERS = {
 # rendered ones re-pinned when the scenes' sampler became multijitter (their images and
 # meta.json's config.render.sampler changed; with sampler "independent" they give the old pins),
 # and the two spotlit ones again for the camera response (per-frame exposure and tone curve:
-# their PNGs and meta.json change; flat frames, depth, poses and mesh do not)
+# their PNGs and meta.json change; flat frames, depth, poses and mesh do not), and the stomach
+# once more for its wet mucosa by default (the drawn GGX layer: its PNGs and meta.json's
+# randomization change; stomach_random draws its own specular, so its pin stays)
 PINNED: dict[str, str] = {
     'c3vd': 'a73e0f512f94a1eb',   # 8 files
     'frames': 'd2590b53f5931896',   # 6 files
     'reference': '7eb83efed8ce4e56',   # 10 files (two parts)
-    'render_stomach': 'c1f386d6862d872b',   # 9 files
+    'render_stomach': '650b3f1660fc50eb',   # 9 files
     'render_stomach_random': '36d0eb5fbabb9ba7',   # 9 files
     'simcol3d': 'd5a3e919ecae3ec0',   # 8 files
     'write_sequence': '4f81554d4f4771a6',   # 8 files
