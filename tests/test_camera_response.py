@@ -247,3 +247,26 @@ def test_bad_response_keys_are_refused(short_and_long, tmp_path, key, value, mes
     fmt.write_meta(bad, meta)
     with pytest.raises(fmt.FormatError, match=f"meta.json: {message}"):
         fmt.read_sequence(bad)
+
+
+def _highlights(seq) -> tuple[np.ndarray, np.ndarray]:
+    """(highlight mask, brightest channel) of every frame: look_stats' highlight definition
+    (every channel > 0.85, saturation < 0.25) on the stored 8-bit values."""
+    x = np.stack([seq.rgb(i) for i in range(len(seq))]).astype(np.float64) / 255.0
+    hi, lo = x.max(-1), x.min(-1)
+    return (lo > 0.85) & ((hi - lo) / np.maximum(hi, 1e-9) < 0.25), hi
+
+
+def test_wet_highlights_survive_the_camera_response_and_the_saturation_mask(tmp_path):
+    """The default stomach's drawn GGX layer puts white highlights in the frames after the
+    metered exposure and the tone curve's shoulder (the diffuse wall of the same seed has none),
+    and most of them reach the light model's saturation level, so its mask drops them."""
+    cfg = small_config(width=96, height=80, spp=4)
+    dry = config.replace(cfg, "randomize", specular=(), roughness=())
+    for name, c in (("wet", cfg), ("dry", dry)):
+        generate_sequence(c, 1, tmp_path / name, 6, progress=False)
+    wet_hl, wet_hi = _highlights(fmt.read_sequence(tmp_path / "wet"))
+    dry_hl, _ = _highlights(fmt.read_sequence(tmp_path / "dry"))
+    assert fmt.read_meta(tmp_path / "wet")["source"]["randomization"].keys() == {"specular", "roughness"}
+    assert 0.001 < wet_hl.mean() < 0.05 and not dry_hl.any()
+    assert np.mean(wet_hi[wet_hl] >= Compensation.saturation) > 0.5
