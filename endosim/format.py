@@ -318,22 +318,7 @@ def _check_channel_array(path: Path, name: str, a: Any, shape: tuple[int, int] |
 def _load_channel(path: Path, name: str, height: int, width: int) -> np.ndarray:
     """Read and check one channel file; FormatError names the file."""
     if name == OCCLUSION:
-        try:
-            data = path.read_bytes()
-        except FileNotFoundError:
-            raise FormatError(f"{path}: missing frame file") from None
-        except OSError as e:
-            raise FormatError(f"{path}: unreadable ({_one_line(e)})") from e
-        if not data.endswith(_PNG_IEND):
-            raise FormatError(f"{path}: truncated or not a PNG (no IEND chunk at the end)")
-        try:
-            with Image.open(io.BytesIO(data)) as im:
-                im.load()
-                mode, a = im.mode, np.asarray(im)
-        except Exception as e:  # Pillow raises many kinds on bad data
-            raise FormatError(f"{path}: truncated or unreadable ({_one_line(e)})") from e
-        if mode != "L":
-            raise FormatError(f"{path}: expected an 8-bit greyscale PNG, got mode {mode!r}")
+        a = _read_png(path, "L", "an 8-bit greyscale PNG")
     else:
         try:
             a = np.load(path, allow_pickle=False)
@@ -359,8 +344,9 @@ def _check_depth_values(path: Path, depth: np.ndarray) -> None:
         raise FormatError(f"{path}: depth has negative values (min {float(depth.min())})")
 
 
-def _load_rgb(path: Path, height: int, width: int) -> np.ndarray:
-    """Read and check one frame image -> (H, W, 3) uint8; FormatError names the file."""
+def _read_png(path: Path, mode: str, what: str) -> np.ndarray:
+    """The pixels of a PNG of Pillow mode ``mode`` (``what`` in words); FormatError names the
+    file when it is missing, truncated, unreadable or of another mode."""
     try:
         data = path.read_bytes()
     except FileNotFoundError:
@@ -372,12 +358,17 @@ def _load_rgb(path: Path, height: int, width: int) -> np.ndarray:
     try:
         with Image.open(io.BytesIO(data)) as im:
             im.load()
-            mode = im.mode
-            rgb = np.asarray(im)
+            found, pixels = im.mode, np.asarray(im)
     except Exception as e:  # Pillow raises OSError, SyntaxError, ValueError, ... on bad data
         raise FormatError(f"{path}: truncated or unreadable ({_one_line(e)})") from e
-    if mode != "RGB":
-        raise FormatError(f"{path}: expected an 8-bit RGB PNG, got mode {mode!r}")
+    if found != mode:
+        raise FormatError(f"{path}: expected {what}, got mode {found!r}")
+    return pixels
+
+
+def _load_rgb(path: Path, height: int, width: int) -> np.ndarray:
+    """Read and check one frame image -> (H, W, 3) uint8; FormatError names the file."""
+    rgb = _read_png(path, "RGB", "an 8-bit RGB PNG")
     if rgb.shape != (height, width, 3):
         raise FormatError(f"{path}: expected shape {(height, width, 3)}, got {rgb.shape}")
     return rgb
