@@ -320,12 +320,7 @@ def _load_channel(path: Path, name: str, height: int, width: int) -> np.ndarray:
     if name == OCCLUSION:
         a = _read_png(path, "L", "an 8-bit greyscale PNG")
     else:
-        try:
-            a = np.load(path, allow_pickle=False)
-        except FileNotFoundError:
-            raise FormatError(f"{path}: missing frame file") from None
-        except Exception as e:  # truncation shows up as ValueError or EOFError
-            raise FormatError(f"{path}: truncated or unreadable ({_one_line(e)})") from e
+        a = _read_npy(path)
     _check_channel_array(path, name, a, (height, width))
     return a
 
@@ -342,6 +337,17 @@ def _check_depth_values(path: Path, depth: np.ndarray) -> None:
         raise FormatError(f"{path}: depth has {int((~finite).sum())} non-finite values")
     if (depth < 0).any():
         raise FormatError(f"{path}: depth has negative values (min {float(depth.min())})")
+
+
+def _read_npy(path: Path) -> Any:
+    """The array of a .npy frame file (no pickles); FormatError names the file when it is
+    missing, truncated or unreadable."""
+    try:
+        return np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise FormatError(f"{path}: missing frame file") from None
+    except Exception as e:  # truncation shows up as ValueError or EOFError
+        raise FormatError(f"{path}: truncated or unreadable ({_one_line(e)})") from e
 
 
 def _read_png(path: Path, mode: str, what: str) -> np.ndarray:
@@ -382,12 +388,7 @@ def read_depth(seq: str | os.PathLike, i: int, height: int, width: int) -> np.nd
 
 def _load_depth(path: Path, height: int, width: int) -> np.ndarray:
     """Read and check one depth map -> (H, W) float32 mm; FormatError names the file."""
-    try:
-        depth = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise FormatError(f"{path}: missing frame file") from None
-    except Exception as e:  # truncation shows up as ValueError or EOFError
-        raise FormatError(f"{path}: truncated or unreadable ({_one_line(e)})") from e
+    depth = _read_npy(path)
     if not isinstance(depth, np.ndarray) or depth.dtype != np.float32:
         raise FormatError(f"{path}: expected float32 depth, got {_describe(depth)}")
     if depth.shape != (height, width):
