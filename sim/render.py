@@ -284,17 +284,17 @@ class MeshScene:
 
     def _cast_frames(self, poses: np.ndarray, normals: bool = False):
         """(K * N,) like _cast for every pixel ray of K poses (rays made by _trace)."""
-        import drjit as dr
         ray, si = self._trace(poses, self._dirs_dr, len(self._unit_dirs))
-        if normals:
-            return self._hits_and_normals(si, ray)
-        return np.asarray(dr.select(self._counts(si, ray), si.t, 0.0), dtype=np.float64)
+        return self._hits(si, ray, normals)
 
-    def _hits_and_normals(self, si, ray) -> tuple[np.ndarray, np.ndarray]:
-        """(M,) distances as _cast, and (M, 3) world face normals turned against the ray (a
-        two-sided scene counts back faces too), 0 for a miss; evaluated in one kernel."""
+    def _hits(self, si, ray, normals: bool):
+        """(M,) distance to each counted hit, 0 otherwise (validity, facing and distance in one
+        kernel); with ``normals`` also the (M, 3) world face normals turned against the ray (a
+        two-sided scene counts back faces too), 0 for a miss."""
         import drjit as dr
         hit = self._counts(si, ray)
+        if not normals:
+            return np.asarray(dr.select(hit, si.t, 0.0), dtype=np.float64)
         t = dr.select(hit, si.t, 0.0)
         n = dr.select(hit, dr.select(dr.dot(si.n, ray.d) < 0, si.n, -si.n), 0.0)
         dr.eval(t, n)
@@ -328,7 +328,7 @@ class MeshScene:
 
     def _cast(self, origins: np.ndarray, dirs: np.ndarray, normals: bool = False):
         """(M,) distance along unit world rays to the first front-facing hit; 0 = miss or back face
-        (with ``normals`` also the (M, 3) world face normals, as _hits_and_normals)."""
+        (with ``normals`` also the (M, 3) world face normals, as _hits)."""
         mi = self._mi
         if mi.variant().startswith("scalar"):
             hits = [self._hit_scalar(o, d, normals) for o, d in zip(origins, dirs)]
@@ -336,17 +336,13 @@ class MeshScene:
                 return (np.array([h[0] for h in hits], dtype=np.float64),
                         np.array([h[1] for h in hits], dtype=np.float64).reshape(-1, 3))
             return np.array(hits)
-        import drjit as dr
 
         def column(a, k):
             return mi.Float(np.ascontiguousarray(a[:, k], np.float32))
         ray = mi.Ray3f(mi.Point3f(*[column(origins, k) for k in range(3)]),
                        mi.Vector3f(*[column(dirs, k) for k in range(3)]))
         si = self.scene.ray_intersect(ray, ray_flags=mi.RayFlags.Minimal, coherent=True)
-        if normals:
-            return self._hits_and_normals(si, ray)
-        # one kernel: validity, facing and distance evaluated together
-        return np.asarray(dr.select(self._counts(si, ray), si.t, 0.0), dtype=np.float64)
+        return self._hits(si, ray, normals)
 
     def _hit_scalar(self, o, d, normals: bool = False):
         si = self.scene.ray_intersect(self._mi.Ray3f(o, d))
