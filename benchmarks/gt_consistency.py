@@ -45,6 +45,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=12)
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--light-only", action="store_true", help="only the light model's tables")
+    ap.add_argument("--translucent", action="store_true",
+                    help="the light gate on the default's translucent wall (the tests' is opaque)")
     args = ap.parse_args()
     if not args.light_only:
         consistency(args)
@@ -54,11 +56,13 @@ def main() -> None:
 def light_gate(args) -> None:
     from train.lighting import Compensation, SpotLight
     with tempfile.TemporaryDirectory() as tmp:
-        spot = fmt.read_sequence(render_light_scene(Path(tmp) / "spot", "spot", seed=args.seed, frames=13))
-        flat = fmt.read_sequence(render_light_scene(Path(tmp) / "flat", "flat", seed=args.seed, frames=13))
+        wall = {"translucent": args.translucent}
+        spot = fmt.read_sequence(render_light_scene(Path(tmp) / "spot", "spot", seed=args.seed, frames=13, **wall))
+        flat = fmt.read_sequence(render_light_scene(Path(tmp) / "flat", "flat", seed=args.seed, frames=13, **wall))
         steps = np.linalg.norm(np.diff(spot.poses[:, :3, 3], axis=0), axis=1)
         print(f"\nlight model gate: tests/light_scene.py, {spot.width}x{spot.height}, {len(spot)} frames, "
-              f"mean step {steps.mean():.2f} mm; mean |warped - target| at the true depth and pose")
+              f"mean step {steps.mean():.2f} mm, {'translucent' if args.translucent else 'opaque'} wall; "
+              "mean |warped - target| at the true depth and pose")
         light = SpotLight.from_meta(spot.meta["light"])
         comp = lambda lt, **kw: Compensation.for_meta(lt, spot.meta, **kw)   # noqa: E731  (its tone curve)
         rows = {"flat-lit": ("flat", comp(light)), "spotlit": ("spot", comp(light)),
@@ -71,7 +75,7 @@ def light_gate(args) -> None:
             print(f"{name:20s}" + "".join(f"{gt_warp_errors(spot, flat, g, comp)[key]:10.4f}" for g in gaps))
 
         spec = fmt.read_sequence(render_light_scene(Path(tmp) / "spec", "spot", specular=0.2,
-                                                    seed=args.seed, frames=13))
+                                                    seed=args.seed, frames=13, **wall))
         sat = np.mean([(np.array(spec.rgb(i)).max(axis=2) >= 250).mean() for i in range(len(spec))])
         print(f"\nspecular 0.2 (roughness {spec.meta['source']['config']['render']['roughness']}), "
               f"{100 * sat:.2f} % of pixels saturated: spotlit modelled")

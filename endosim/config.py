@@ -50,6 +50,8 @@ class TextureConfig:
     mottle: float
     vessels: float
     feature_scale: float
+    vessel_width_mm: float                      # width of the larger vessels (the others: half)
+    scatter_mm: tuple[float, float, float]      # subsurface blur per channel (0 0 0: none)
 
 
 @dataclass(frozen=True)
@@ -347,6 +349,9 @@ def check(cfg: SceneConfig, source: str) -> None:
     tx = cfg.texture
     need(all(0 < v <= 1 for v in tx.mucosa_rgb), f"texture.mucosa_rgb values must be in (0, 1], got {list(tx.mucosa_rgb)}")
     need(tx.mottle >= 0 and tx.vessels >= 0, "texture.mottle and texture.vessels must be >= 0")
+    need(tx.vessel_width_mm > 0, f"texture.vessel_width_mm must be > 0, got {tx.vessel_width_mm}")
+    need(len(tx.scatter_mm) == 3 and all(0 <= v <= 20 for v in tx.scatter_mm),
+         f"texture.scatter_mm must be three values (red, green, blue) in [0, 20] mm, got {list(tx.scatter_mm)}")
     need(8 <= tx.width <= MAX_TEXTURE_SIDE and 8 <= tx.height <= MAX_TEXTURE_SIDE,
          f"texture size must be in [8, {MAX_TEXTURE_SIDE}] per side, got {tx.width} x {tx.height}")
     need(a.rings <= MAX_MESH_SIDE and a.segments <= MAX_MESH_SIDE,

@@ -74,10 +74,11 @@ def fisheye_flat_sequence(tmp_path_factory):
     """16 frames of stomach_flat at 144 x 128 through a fisheye of 160 degrees across the width
     (the corners look behind the image plane); range depth. Its centre resolves ~2.4x fewer
     pixels per degree than flat_sequence's pinhole, so the texture's features are 2.4x larger
-    (the loss-at-GT bounds are the pinhole's), and the mesh is halved in each direction."""
+    (the loss-at-GT bounds are the pinhole's), opaque (no subsurface blur, which is in mm and
+    would not scale with them), and the mesh is halved in each direction."""
     from sim.generate import generate_sequence
     cfg = config.replace(config.load("stomach_flat"), "camera", width=144, height=128, **FISHEYE_CAMERA)
-    cfg = config.replace(cfg, "texture", feature_scale=2.4, width=1024, height=512)
+    cfg = config.replace(cfg, "texture", feature_scale=2.4, width=1024, height=512, scatter_mm=(0.0, 0.0, 0.0))
     cfg = config.replace(cfg, "anatomy", rings=300, segments=120)
     cfg = config.replace(cfg, "render", spp=16)      # as scenes/stomach_fisheye.toml: 4 spp aliases
     out = tmp_path_factory.mktemp("fisheye_flat") / "seq"

@@ -18,12 +18,18 @@ MIN_MEAN_STEP_MM = 0.8
 
 
 def light_scene_config(mode: str = "spot", specular: float = 0.0, width: int = 128,
-                       height: int = 96, spp: int = 8) -> config.SceneConfig:
+                       height: int = 96, spp: int = 8, translucent: bool = False) -> config.SceneConfig:
     """The gate's scene: the default stomach, small, diffuse (specular 0) unless asked, lit by
-    the spot (mode "spot") or flat (mode "flat": same stomach, path and texture, no light)."""
+    the spot (mode "spot") or flat (mode "flat": same stomach, path and texture, no light).
+
+    The wall is opaque unless `translucent`: the gate compares the light model's residual with
+    the flat-lit warp error, and the default's subsurface blur smooths the texture, which lowers
+    that reference (interpolation error) but not the model's own floor. The benchmark prints
+    the translucent wall's numbers too (docs/light.md)."""
     cfg = config.load("stomach")
     cfg = config.replace(cfg, "anatomy", rings=200, segments=96)
-    cfg = config.replace(cfg, "texture", width=512, height=256)
+    cfg = config.replace(cfg, "texture", width=512, height=256,
+                         **({} if translucent else {"scatter_mm": (0.0, 0.0, 0.0)}))
     cfg = config.replace(cfg, "camera", width=width, height=height)
     # Speed: a fixed 30 mm/s without pauses, strokes at 0.7-1.3 x 1 mm per frame; no fast turns
     # (the gate is about the light, not about how much of a frame the next one still sees).

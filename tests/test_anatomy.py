@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import trimesh
 
 from endosim import config
 from sim.anatomy import make_stomach
-from sim.texture import make_albedo, smooth_noise
+from sim.texture import line_halfwidth, make_albedo, smooth_noise, subsurface_blur
 
 
 @pytest.fixture(scope="module")
@@ -118,3 +120,52 @@ def test_albedo_is_reddish_mucosa_with_texture():
     assert r > 1.5 * g and g > bl * 0.9                      # red mucosa
     assert a[..., 0].std() > 0.03                             # enough texture to match
     assert np.abs(a - b).mean() > 0.01                        # seeds give other subjects
+
+
+def test_subsurface_blur_is_a_gaussian_of_the_channels_scattering_length():
+    # one bright texel on a grey periodic texture: each channel spreads into a Gaussian whose
+    # std on the surface, in mm along rows and columns, is that channel's scatter_mm
+    texel_mm = (0.25, 0.1)
+    albedo = np.full((256, 512, 3), 0.2, np.float32)
+    albedo[128, 256] = 0.9
+    out = subsurface_blur(albedo, (1.5, 0.5, 0.0), texel_mm)
+    np.testing.assert_array_equal(out[..., 2], albedo[..., 2])         # 0: untouched, bit for bit
+    y = (np.arange(256) - 128)[:, None] * texel_mm[0]
+    x = (np.arange(512) - 256)[None, :] * texel_mm[1]
+    for c, sigma in ((0, 1.5), (1, 0.5)):
+        spot = out[..., c].astype(np.float64) - float(albedo[0, 0, c])   # above the float32 grey
+        assert spot.sum() == pytest.approx(0.7, rel=1e-4)                # energy kept
+        assert np.sqrt((spot * y ** 2).sum() / spot.sum()) == pytest.approx(sigma, rel=0.01)
+        assert np.sqrt((spot * x ** 2).sum() / spot.sum()) == pytest.approx(sigma, rel=0.01)
+
+
+def test_vessel_line_width_rests_on_the_noise_fields_gradient():
+    # line_halfwidth assumes |grad| of a unit-std smooth_noise field of feature size s is about
+    # pi / s: measure it (the RMS gradient magnitude), so a change of the filter fails here
+    s = 12.0
+    field = smooth_noise(np.random.default_rng(3), (512, 512), (s, s)).astype(np.float64)
+    gy, gx = np.gradient(field)
+    assert np.sqrt((gy ** 2 + gx ** 2).mean()) == pytest.approx(np.pi / s, rel=0.05)
+    assert line_halfwidth(0.8, s) == pytest.approx(0.8 * np.pi / (2 * s))
+
+
+def test_translucent_albedo_keeps_fine_detail_in_green_more_than_in_red():
+    cfg = config.replace(config.load("stomach"), "texture", width=512, height=256).texture
+    assert cfg.scatter_mm[0] > cfg.scatter_mm[1] > 0          # the default mucosa is translucent
+    sharp = make_albedo(dataclasses.replace(cfg, scatter_mm=(0.0, 0.0, 0.0)), np.random.default_rng(0), (0.2, 0.2))
+    soft = make_albedo(cfg, np.random.default_rng(0), (0.2, 0.2))
+
+    def detail(a):   # std of the texel-to-texel steps: the fine texture photometric losses use
+        return np.abs(np.diff(a, axis=1)).mean(axis=(0, 1)) / a.mean(axis=(0, 1))
+
+    d_sharp, d_soft = detail(sharp), detail(soft)
+    assert (d_soft < 0.8 * d_sharp).all()                    # every channel softened ...
+    assert d_soft[1] / d_sharp[1] > 1.5 * d_soft[0] / d_sharp[0]   # ... red the most
+    np.testing.assert_allclose(soft.mean(axis=(0, 1)), sharp.mean(axis=(0, 1)), rtol=1e-3)   # same colour
+
+
+def test_texture_config_refuses_bad_translucency():
+    cfg = config.load("stomach")
+    for bad in ({"scatter_mm": (1.0, 0.3)}, {"scatter_mm": (-0.1, 0.3, 0.2)}, {"vessel_width_mm": 0.0}):
+        with pytest.raises(config.ConfigError, match="texture.(scatter_mm|vessel_width_mm)"):
+            config.replace(cfg, "texture", **bad)

@@ -178,10 +178,13 @@ def test_presets_have_their_kind():
     assert config.load("stomach").anatomy.kind == "stomach"
 
 
-def test_colon_flat_differs_from_colon_only_in_light_mode():
+def test_colon_flat_differs_from_colon_only_in_light_mode_and_its_dry_wall():
     spot, flat = config.to_dict(config.load("colon")), config.to_dict(config.load("colon_flat"))
     assert spot.pop("name") == "colon" and flat.pop("name") == "colon_flat"
-    assert spot.pop("light").pop("mode") == "spot" and flat.pop("light").pop("mode") == "flat"
+    assert spot["light"].pop("mode") == "spot" and flat["light"].pop("mode") == "flat"
+    # the colon's wall is wet like the stomach's; flat light ignores it, so it draws none
+    assert spot["randomize"].pop("specular") and spot["randomize"].pop("roughness")
+    assert flat["randomize"].pop("specular") == [] and flat["randomize"].pop("roughness") == []
     assert spot == flat
 
 

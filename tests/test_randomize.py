@@ -167,7 +167,7 @@ def test_check_refuses_ranges_that_are_not_tuples_and_fractional_subframes(chang
 def test_feature_scale_makes_texture_features_larger():
     from sim.texture import make_albedo
     tex = config.load().texture
-    small = dataclasses.replace(tex, width=128, height=64)
+    small = dataclasses.replace(tex, width=128, height=64, scatter_mm=(0.0, 0.0, 0.0))   # the blur is in mm, not scaled
     grads = []
     for scale in (1.0, 2.0):
         albedo = make_albedo(dataclasses.replace(small, feature_scale=scale), np.random.default_rng(0))

@@ -115,13 +115,16 @@ MAKERS = {
 # and the two spotlit ones again for the camera response (per-frame exposure and tone curve:
 # their PNGs and meta.json change; flat frames, depth, poses and mesh do not), and the stomach
 # once more for its wet mucosa by default (the drawn GGX layer: its PNGs and meta.json's
-# randomization change; stomach_random draws its own specular, so its pin stays)
+# randomization change; stomach_random draws its own specular, so its pin stays), and the
+# three rendered ones for the translucent look (the albedo's subsurface blur and wider vessels,
+# the stomach's colour and tone, stomach_random's wet ranges: PNGs and meta.json change; depth,
+# poses and mesh do not)
 PINNED: dict[str, str] = {
     'c3vd': 'a73e0f512f94a1eb',   # 8 files
     'frames': 'd2590b53f5931896',   # 6 files
-    'reference': '7eb83efed8ce4e56',   # 10 files (two parts)
-    'render_stomach': '650b3f1660fc50eb',   # 9 files
-    'render_stomach_random': '36d0eb5fbabb9ba7',   # 9 files
+    'reference': '32ece29b7b370f30',   # 10 files (two parts)
+    'render_stomach': '2edd40b1c2177d79',   # 9 files
+    'render_stomach_random': 'b4ac42bb9f5eaac7',   # 9 files
     'simcol3d': 'd5a3e919ecae3ec0',   # 8 files
     'write_sequence': '4f81554d4f4771a6',   # 8 files
 }
