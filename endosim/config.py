@@ -136,6 +136,24 @@ class RandomizeConfig:
 
 
 @dataclass(frozen=True)
+class FluidConfig:
+    """Optional fluid pool and bubbles (sim/fluid.py, docs/scenes.md "Fluid and bubbles"), off
+    by default. ``level_mm``: depth of the pool at the lumen's lowest point along ``gravity``
+    (a world direction, any length but 0); 0 = no pool. ``rgb``: the fluid's linear colour
+    (its diffuse base under the spot, its emission under flat light). ``bubbles``: how many
+    spherical bubbles sit on the wall, radii drawn uniformly in ``bubble_radius_mm``."""
+    level_mm: float = 0.0
+    gravity: tuple[float, float, float] = (0.0, -1.0, 0.0)
+    rgb: tuple[float, float, float] = (0.40, 0.36, 0.10)
+    bubbles: int = 0
+    bubble_radius_mm: tuple[float, float] = (0.8, 2.5)
+
+    @property
+    def enabled(self) -> bool:
+        return self.level_mm > 0 or self.bubbles > 0
+
+
+@dataclass(frozen=True)
 class SceneConfig:
     name: str
     anatomy: Any        # an instance of its kind's schema (endosim.anatomy_kinds.KINDS)
@@ -145,6 +163,7 @@ class SceneConfig:
     light: LightConfig
     render: RenderConfig
     randomize: RandomizeConfig
+    fluid: FluidConfig = FluidConfig()
 
 
 _SECTION_TYPES = {   # the schema of every section but [anatomy], whose schema depends on its kind
@@ -154,6 +173,7 @@ _SECTION_TYPES = {   # the schema of every section but [anatomy], whose schema d
     "light": LightConfig,
     "render": RenderConfig,
     "randomize": RandomizeConfig,
+    "fluid": FluidConfig,
 }
 SECTIONS = ("anatomy", *_SECTION_TYPES)
 LIGHT_MODES = ("spot", "flat")
@@ -166,6 +186,10 @@ CAMERA_DEFAULTS = {"model": "pinhole", "fov_axis": "x", "lens_params": [], "mask
 MASKS = ("none", "round", "octagon")
 # Likewise [render] sampler: every sequence made before the key existed used "independent".
 RENDER_DEFAULTS = {"sampler": "independent"}
+# [fluid] is optional as a whole (a scene, or a dict written before it existed, leaves it out);
+# to_dict leaves the section out while it is all at these values (no fluid, no bubbles), so the
+# fingerprint and meta.json of every scene without fluid are unchanged.
+FLUID_DEFAULTS = {k: tomlconfig.plain(v) for k, v in dataclasses.asdict(FluidConfig()).items()}
 
 
 def _is_power_of_four(n: int) -> bool:
@@ -275,6 +299,8 @@ def from_dict(data: dict, source: str = "<config>", name: str | None = None) -> 
             given = {**CAMERA_DEFAULTS, **given}
         if sec == "render" and isinstance(given, dict):
             given = {**RENDER_DEFAULTS, **given}
+        if sec == "fluid" and isinstance(given, dict):
+            given = {**FLUID_DEFAULTS, **given}
         sections[sec] = tomlconfig.build(cls, given, source, sec)
     cfg = SceneConfig(name=name, **sections)
     check(cfg, source)
@@ -304,6 +330,8 @@ def to_dict(cfg: SceneConfig) -> dict:
     for key, default in RENDER_DEFAULTS.items():
         if out["render"].get(key) == default:
             del out["render"][key]
+    if out["fluid"] == FLUID_DEFAULTS:
+        del out["fluid"]
     return out
 
 
@@ -383,6 +411,19 @@ def check(cfg: SceneConfig, source: str) -> None:
     need(0 <= t.offset < 1, "trajectory.offset must be in [0, 1)")
     need(cfg.texture.feature_scale > 0, "texture.feature_scale must be > 0")
     _check_randomize(cfg, need)
+    _check_fluid(cfg.fluid, need)
+
+
+def _check_fluid(fl: FluidConfig, need) -> None:
+    """[fluid]: the values a pool and bubbles can be built from (the lumen's own limits, such as
+    a level above its highest point, are sim/fluid.py's SceneValueError)."""
+    need(fl.level_mm >= 0, f"fluid.level_mm must be >= 0 (0: no pool), got {fl.level_mm}")
+    need(len(fl.gravity) == 3 and math.hypot(*fl.gravity) > 1e-9,
+         f"fluid.gravity must be a non-zero 3-vector (a world direction), got {list(fl.gravity)}")
+    need(all(0 < v <= 1 for v in fl.rgb), f"fluid.rgb values must be in (0, 1], got {list(fl.rgb)}")
+    need(0 <= fl.bubbles <= MAX_BUBBLES, f"fluid.bubbles must be in [0, {MAX_BUBBLES}], got {fl.bubbles}")
+    r = fl.bubble_radius_mm
+    need(len(r) == 2 and 0 < r[0] <= r[1], f"fluid.bubble_radius_mm must be [lo, hi] with 0 < lo <= hi, got {list(r)}")
 
 
 # Upper bounds no real scene comes near; they keep sizes and counts from overflowing int64 or
@@ -392,6 +433,7 @@ MAX_TEXTURE_SIDE = 32768
 MAX_MESH_SIDE = 100_000
 MAX_SPP = 65536
 MAX_SAMPLES_PER_RENDER = 2 ** 32
+MAX_BUBBLES = 1000
 
 
 def _check_finite(cfg: SceneConfig, need) -> None:

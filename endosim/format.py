@@ -98,6 +98,21 @@ exposure change, as for a real scope's auto-exposure).
   holds it (None without the key). Readers must leave the pixels outside out of every
   photometric comparison (their depth 0 already leaves them out of depth metrics).
 
+A sequence whose mesh has more than the wall (``[fluid]``: a fluid pool, bubbles;
+docs/scenes.md "Fluid and bubbles") declares its components in the optional key
+``"surfaces"``: ``{"wall": {"faces": [0, a]}, "fluid": {"faces": [a, b], "plane": {"normal":
+[nx, ny, nz], "offset_mm": d}, "level_mm": l}, "bubbles": {"faces": [b, c], "spheres": [[x, y,
+z, r], ...]}}``. ``faces`` is the half-open range of each component's triangles in mesh.ply
+(in that order, from 0, together all of them); the pool's surface is the plane ``n . x = d``
+(n the unit vector against gravity, world mm), ``l`` mm above the lumen's lowest point; each
+bubble is the sphere of centre (x, y, z) and radius r (mesh.ply holds an icosphere inscribed
+in it). Depth (and normals) are those of the first surface along each ray, the pool's surface
+and the bubbles included: the fluid is opaque to depth, as a stereo or structured-light
+measurement of it would be. The key leaves the version alone: mesh.ply is the union that depth
+agrees with, so a reader older than it ray-casts, fuses and checks the sequence right and only
+does not know which triangles are fluid. :func:`surface_ranges` reads it; :func:`validate`
+checks it (deep: against mesh.ply's face count). Absent: the mesh is all wall.
+
 Version 1 still: a reader older than these keys opens no such sequence silently wrong, it
 refuses it (``poses.txt: missing``, ``depth/: missing folder``). Code that needs ground truth
 (direct or generalized training, evaluation) must check ``has_depth`` / ``has_poses``.
@@ -161,6 +176,9 @@ EXPOSURES_KEY = "exposures"
 TONE_KEY, TONE_SHOULDER, TONE_ENCODING = "tone", "shoulder", "sRGB"
 MASK_KEY = "mask"
 MASK_SHAPES = ("round", "octagon")
+# Optional mesh components (module docstring): the wall, then these, in mesh.ply's face order.
+SURFACES_KEY = "surfaces"
+SURFACE_NAMES = ("wall", "fluid", "bubbles")
 
 # Keys read_sequence and validate insist on; "light" and "source" are written by make_meta but
 # not required, so adapters for real data (no known light, no generator) can still comply.
@@ -608,6 +626,7 @@ def _check_meta(meta: dict, path: Path) -> None:
         if len(set(listed)) != len(listed):
             raise FormatError(f"{path}: {CHANNELS_KEY} lists a channel twice: {listed!r}")
     _check_response(meta, path)
+    _check_surfaces(meta, path)
     for key in GROUND_TRUTH_KEYS:
         if key in meta and meta[key] != NO_GROUND_TRUTH:
             raise FormatError(f"{path}: {key} is {meta[key]!r}; the only value this key takes is "
@@ -676,6 +695,58 @@ def _check_response(meta: dict, path: Path) -> None:
         if not ok:
             raise FormatError(f"{path}: {MASK_KEY} must be {{\"shape\": {' or '.join(map(repr, MASK_SHAPES))}, "
                               f"\"centre\": [cx, cy], \"radius\": r > 0}}, got {m!r}")
+
+
+def surfaces_meta(ranges: dict, plane: tuple | None = None, spheres: np.ndarray | None = None) -> dict:
+    """meta.json's "surfaces": the face ranges ``ranges`` (name -> [first, end)) of the mesh's
+    components, with the pool's ``plane`` (unit normal against gravity, offset mm, level mm)
+    and the bubbles' ``spheres`` (B, 4) = centre, radius (module docstring)."""
+    out = {name: {"faces": [int(a), int(b)]} for name, (a, b) in ranges.items()}
+    if plane is not None:
+        normal, offset, level = plane
+        out["fluid"].update(plane={"normal": [float(v) for v in normal], "offset_mm": float(offset)},
+                            level_mm=float(level))
+    if spheres is not None:
+        out["bubbles"]["spheres"] = [[float(v) for v in row] for row in np.asarray(spheres)]
+    return out
+
+
+def surface_ranges(meta: dict) -> dict[str, tuple[int, int]]:
+    """name -> (first face, end face) of meta.json's "surfaces"; {} without the key (all wall)."""
+    return {name: (int(v["faces"][0]), int(v["faces"][1])) for name, v in meta.get(SURFACES_KEY, {}).items()}
+
+
+def _check_surfaces(meta: dict, path: Path) -> None:
+    """The optional "surfaces" key (module docstring): known names in order, each a face range
+    following the one before, from 0; the plane a unit normal and an offset; spheres [x, y, z, r > 0]."""
+    if SURFACES_KEY not in meta:
+        return
+    sf = meta[SURFACES_KEY]
+    what = (f"{path}: {SURFACES_KEY} must be an object of \"wall\" and optionally {', '.join(SURFACE_NAMES[1:])}, "
+            f"each {{\"faces\": [first, end]}}, their ranges following one another from 0 in that order")
+    if not (isinstance(sf, dict) and "wall" in sf and set(sf) <= set(SURFACE_NAMES)):
+        raise FormatError(f"{what}, got {str(sf)[:120]}")
+    end = 0
+    for name in (n for n in SURFACE_NAMES if n in sf):      # meta.json's keys are sorted: not this order
+        entry = sf[name]
+        r = entry.get("faces") if isinstance(entry, dict) else None
+        if not (isinstance(r, list) and len(r) == 2 and all(_is_int(v) for v in r) and r[0] == end < r[1]):
+            raise FormatError(f"{what}; {name} has {str(entry)[:80]}")
+        end = r[1]
+    plane = sf.get("fluid", {}).get("plane")
+    if plane is not None:
+        n = plane.get("normal") if isinstance(plane, dict) else None
+        ok = (isinstance(n, list) and len(n) == 3 and all(_is_number(v) for v in n)
+              and abs(math.hypot(*n) - 1) < 1e-6 and _is_number(plane.get("offset_mm"))
+              and _is_number(sf["fluid"].get("level_mm")) and sf["fluid"]["level_mm"] > 0)
+        if not ok:
+            raise FormatError(f"{path}: {SURFACES_KEY}.fluid must carry \"plane\": {{\"normal\": a unit "
+                              f"3-vector, \"offset_mm\": d}} and \"level_mm\" > 0, got {str(sf['fluid'])[:120]}")
+    spheres = sf.get("bubbles", {}).get("spheres")
+    if spheres is not None and not (isinstance(spheres, list) and all(
+            isinstance(b, list) and len(b) == 4 and all(_is_number(v) for v in b) and b[3] > 0 for b in spheres)):
+        raise FormatError(f"{path}: {SURFACES_KEY}.bubbles.spheres must be a list of [x, y, z, r > 0], "
+                          f"got {str(spheres)[:80]}")
 
 
 def require_pinhole_z(seq: "Sequence", what: str) -> None:
@@ -1026,9 +1097,13 @@ def _validate_sequence(seq: Path, deep: bool) -> dict:
     if deep and s.has_mesh:
         from endosim.ply import PlyError, read_ply
         try:
-            read_ply(s.mesh_path)
+            _, mesh_faces = read_ply(s.mesh_path)
         except (PlyError, OSError) as e:
             raise FormatError(f"{s.mesh_path}: not a readable mesh ({e})") from None
+        ranges = surface_ranges(s.meta)
+        if ranges and max(b for _, b in ranges.values()) != len(mesh_faces):
+            raise FormatError(f"{s.mesh_path}: has {len(mesh_faces)} faces, but meta.json's {SURFACES_KEY} "
+                              f"covers {max(b for _, b in ranges.values())}")
     if deep:
         lit = False
         depth_range = plausible_depth_range(s.meta)

@@ -1,7 +1,8 @@
 """generate_sequence(cfg, seed, out_dir, frames): anatomy -> trajectory -> render -> format.
 
 The lumen (of the scene's anatomy kind), texture and path are drawn from one numpy Generator
-seeded with `seed`, in a fixed order; domain randomisation draws from its own stream (sim/randomize.py), and every frame's
+seeded with `seed`, in a fixed order; domain randomisation draws from its own stream (sim/randomize.py),
+the optional fluid and bubbles from theirs (FLUID_STREAM), and every frame's
 samplers and noise are seeded by (seed, stream, frame) (`frame_seed`, `subframe_seed`), so the
 same seed and config give the same lumen, path and images. The folder is written through
 endosim.writer.SequenceWriter: locked against a second writer, marked incomplete (the marker
@@ -28,7 +29,7 @@ from endosim.channels import write_motion_channels
 from endosim.lens import Lens, camera_meta
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
-from sim import camera, randomize, sensor
+from sim import camera, fluid as fluids, randomize, sensor
 from sim.lumen import Lumen, make_lumen
 from sim.texture import make_albedo
 from sim.trajectory import make_trajectory, motion_stats
@@ -38,8 +39,9 @@ CHUNK = 8   # frames rendered before their depth pass and writes (see Renderer.d
 # Seed streams: SeedSequence([seed, stream, frame]) (frame_seed; PROBE_STREAM was the old
 # exposure probes', kept so that the other numbers stay), [seed, SUBFRAME_STREAM, frame,
 # k] (subframe_seed); randomize.py draws its per-sequence values from [seed, RANDOMIZE_STREAM].
-# A new stream takes the next free number.
+# A new stream takes the next free number; sim/fluid.py's bubbles draw from [seed, FLUID_STREAM].
 FRAME_STREAM, PROBE_STREAM, NOISE_STREAM, SUBFRAME_STREAM = 0, 1, 3, 4
+FLUID_STREAM = 5
 
 
 @dataclass(frozen=True)
@@ -108,21 +110,40 @@ class Subject:
     K: np.ndarray
     motion: dict             # the path's drawn values (speed, start, ...), for meta.json
     lens: Lens = Lens()      # the camera model with K (a pinhole unless [camera] model says)
+    fluid: fluids.Fluid | None = None   # the optional pool and bubbles ([fluid])
+
+    @property
+    def surfaces(self) -> fluids.Surfaces:
+        """The union mesh of the wall and the fluid's components (mesh.ply, the depth casts)."""
+        return fluids.union(self.lumen, self.fluid)
 
 
 def build_subject(cfg: config.SceneConfig, seed: int, frames: int) -> Subject:
     """Lumen (of the scene's anatomy kind), texture and trajectory, drawn in this fixed order
-    from one Generator."""
+    from one Generator; the optional fluid (after the texture, before the path, which keeps
+    clear of it) from its own stream, so the other draws are the same with it or without."""
     rng = np.random.default_rng(seed)
     lumen = make_lumen(cfg.anatomy, rng)
     # texel size on the wall, so that texture features come out in millimetres
     circumference = 2 * np.pi * float(np.median(lumen.wall_min))
     length = float(lumen.arc[-1] - lumen.arc[0])
     albedo = make_albedo(cfg.texture, rng, (circumference / cfg.texture.height, length / cfg.texture.width))
-    path = make_trajectory(cfg.trajectory, lumen, frames, rng)
+    fluid = fluids.make_fluid(cfg.fluid, lumen, np.random.default_rng([seed, FLUID_STREAM]), cfg.texture.mucosa_rgb)
+    path = make_trajectory(cfg.trajectory, lumen, frames, rng, fluid)
     cam = cfg.camera
     K, lens = camera.model_camera(cam.width, cam.height, cam.fov_deg, cam.model, cam.fov_axis, cam.lens_params)
-    return Subject(lumen, albedo, path.timestamps, path.poses, K, path.drawn, lens)
+    return Subject(lumen, albedo, path.timestamps, path.poses, K, path.drawn, lens, fluid)
+
+
+def fluid_parts(fluid: fluids.Fluid | None) -> tuple:
+    """The render.Parts of the pool (a glossy water film of its colour) and the bubbles (a clear
+    film: the mucosa's colour, lightened, under a sharper highlight)."""
+    from sim import render
+    if fluid is None:
+        return ()
+    looks = {"fluid": (fluid.rgb, fluids.FLUID_SPECULAR, fluids.FLUID_ROUGHNESS),
+             "bubbles": (fluid.bubble_rgb, fluids.BUBBLE_SPECULAR, fluids.BUBBLE_ROUGHNESS)}
+    return tuple(render.Part(name, v, f, *looks[name], ior=fluids.WATER_IOR) for name, v, f in fluid.parts())
 
 
 def make_renderer(cfg: config.SceneConfig, subject: Subject, K: np.ndarray | None = None,
@@ -134,7 +155,7 @@ def make_renderer(cfg: config.SceneConfig, subject: Subject, K: np.ndarray | Non
     w, h = size or (cam.width, cam.height)
     return render.Renderer(render.MeshData(st.vertices, st.faces, st.uv), subject.albedo,
                            subject.K if K is None else K, w, h, cfg.light, cfg.render,
-                           lens=subject.lens if K is None else None)
+                           lens=subject.lens if K is None else None, parts=fluid_parts(subject.fluid))
 
 
 def blur_samples(spp: int, drawn: dict, frames: int, sampler: str = "independent") -> tuple[int, int]:
@@ -268,8 +289,8 @@ def make_renderers(cfg_drawn: config.SceneConfig, subject: Subject, optics: sens
                            f"camera is {subject.K.tolist()}")
     cam = cfg_drawn.camera
     renderer = make_renderer(cfg_drawn, subject, optics.K_render, optics.size_render)
-    depth_renderer = render.Renderer.depth_only(subject.lumen.vertices, subject.lumen.faces,
-                                                optics.K_out, cam.width, cam.height)
+    mesh = subject.surfaces
+    depth_renderer = render.Renderer.depth_only(mesh.vertices, mesh.faces, optics.K_out, cam.width, cam.height)
     return renderer, depth_renderer, optics.K_out
 
 
@@ -336,8 +357,9 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
     out, cam = writer.out, cfg_drawn.camera
     subject = build_subject(cfg_drawn, seed, frames)
     poses = subject.poses
+    mesh = subject.surfaces
     if not writer.has_mesh:
-        writer.write_mesh(subject.lumen.vertices, subject.lumen.faces, subject.lumen.uv)
+        writer.write_mesh(mesh.vertices, mesh.faces, mesh.uv)
     writer.write_poses(subject.timestamps, poses)
 
     interrupts.boundary()
@@ -406,6 +428,11 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
         wide[fmt.TONE_KEY] = fmt.tone_meta(*tone)
     if mask is not None:
         wide[fmt.MASK_KEY] = mask
+    if subject.fluid is not None:
+        f = subject.fluid
+        wide[fmt.SURFACES_KEY] = fmt.surfaces_meta(
+            mesh.ranges, plane=(f.up, f.height, f.level_mm) if f.level_mm > 0 else None,
+            spheres=np.column_stack([f.centres, f.radii]) if len(f.radii) else None)
     # the record goes before meta.json: killed in between, a resume meters those frames again
     (out / fmt.EXPOSURES_PROGRESS_FILE).unlink(missing_ok=True)
     writer.finish(fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),

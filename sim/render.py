@@ -110,6 +110,21 @@ class MeshData:
     uv: np.ndarray
 
 
+@dataclass(frozen=True)
+class Part:
+    """A mesh component besides the textured wall (the fluid pool, bubbles: sim/fluid.py), of
+    one colour: ``rgb`` the linear diffuse base under the spot (its emission under flat light,
+    as the wall emits its albedo), with a GGX layer of ``specular`` strength and ``roughness``
+    (0 strength: diffuse) at index of refraction ``ior``. Depth casts see it like the wall."""
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    rgb: tuple[float, float, float]
+    specular: float = 0.0
+    roughness: float = 0.1
+    ior: float = 1.49
+
+
 def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V, 3) float32 unit vertex normals for smooth shading: area-weighted face normals,
     shared by vertices at the same position (so a texture seam shades without a crease).
@@ -191,7 +206,8 @@ class MeshScene:
         d[~ok] = [0.0, 0.0, 1.0]
         return d, ok
 
-    def _make_mesh(self, vertices: np.ndarray, faces: np.ndarray, surface: dict, uv: np.ndarray | None = None):
+    def _make_mesh(self, vertices: np.ndarray, faces: np.ndarray, surface: dict, uv: np.ndarray | None = None,
+                   name: str = "wall"):
         """A Mitsuba mesh; with ``uv`` also texture coordinates and smooth normals for shading
         (depth needs neither: the hit's facing uses the face normal)."""
         mi = self._mi
@@ -199,7 +215,7 @@ class MeshScene:
         props = mi.Properties()
         for key, value in surface.items():
             props[key] = mi.load_dict(value)
-        m = mi.Mesh("wall", len(vertices), len(faces), props=props,
+        m = mi.Mesh(name, len(vertices), len(faces), props=props,
                     has_vertex_normals=shading, has_vertex_texcoords=shading)
         p = mi.traverse(m)
         buffers = [("vertex_positions", np.asarray(vertices, np.float32)),
@@ -354,6 +370,20 @@ class MeshScene:
         return t, (n if float(np.dot(n, d)) < 0 else -n) if ok else np.zeros(3)
 
 
+def _part_surface(part: Part, mode: str) -> dict:
+    """A Part's Mitsuba surface: under flat light it emits its colour (the wall's rule), under
+    the spot a diffuse base with an optional GGX layer (the wall's wet layer, own values)."""
+    colour = {"type": "rgb", "value": [float(c) for c in part.rgb]}
+    if mode == "flat":
+        return {"bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
+                "emitter": {"type": "area", "radiance": colour}}
+    if part.specular <= 0:
+        return {"bsdf": {"type": "diffuse", "reflectance": colour}}
+    return {"bsdf": {"type": "roughplastic", "distribution": "ggx", "alpha": float(part.roughness),
+                     "int_ior": float(part.ior), "diffuse_reflectance": colour,
+                     "specular_reflectance": {"type": "rgb", "value": float(part.specular)}}}
+
+
 class DepthRenderer(MeshScene):
     """Only casts z-depth (`depth`, `depths`; no `rgb`) from a bare mesh (vertices (V, 3) world
     mm, faces (F, 3)) through the pixel centres of any pinhole K (fx != fy, off-centre cx, cy) or
@@ -372,10 +402,12 @@ class DepthRenderer(MeshScene):
 
 class Renderer(MeshScene):
     """One shaded scene, many viewpoints: `rgb` and `depth` of each pose (through ``lens``'s own
-    rays when it is not the pinhole of K: see MeshScene)."""
+    rays when it is not the pinhole of K: see MeshScene). ``parts``: more components (Part),
+    each its own Mitsuba shape with its own BSDF, shaded, lit and ray-cast as the wall is."""
 
     def __init__(self, mesh: MeshData, albedo: np.ndarray, K: np.ndarray, width: int, height: int,
-                 light: LightConfig, render: RenderConfig, lens: "lenses.Lens | None" = None):
+                 light: LightConfig, render: RenderConfig, lens: "lenses.Lens | None" = None,
+                 parts: tuple[Part, ...] = ()):
         super().__init__(K, width, height, two_sided=False, lens=lens)
         self.spp, self.sampler = render.spp, render.sampler
         mi = self._mi
@@ -406,6 +438,11 @@ class Renderer(MeshScene):
         identity = mi.ScalarTransform4f()
         self._flat = light.mode == "flat"
         scene = {"type": "scene", "integrator": integrator, "wall": mesh_obj}
+        for part in parts:
+            if part.name in scene:
+                raise ValueError(f"Renderer: part name {part.name!r} is taken")
+            scene[part.name] = self._make_mesh(part.vertices, part.faces, _part_surface(part, light.mode),
+                                               uv=np.zeros((len(part.vertices), 2)), name=part.name)
         if self._sensor:
             scene["camera"] = {
                 "type": "perspective", "fov": float(fov_x), "fov_axis": "x",

@@ -15,7 +15,9 @@ tip, not all the same way:
   so acceleration stays below ACCEL_MM (mm per frame^2 at 30 fps) and the smoothed path, a weighted mean
   of planned positions, never leaves `span`.
 - Sideways, it drifts slowly within the free part of the lumen (`offset`), shrunk wherever the
-  exact distance to the mesh says it would come closer to the wall than `wall_margin_mm`.
+  exact distance to the mesh says it would come closer to the wall than `wall_margin_mm`. With
+  fluid (sim/fluid.py) the mesh is the union of the wall, the pool's sheet and the bubbles, and
+  the camera also stays `wall_margin_mm` above the pool's level and outside every bubble.
 - The view direction holds for `glance_s` seconds, then turns to a new yaw / pitch (up to
   `look_deg` off the centreline direction) and roll (up to `roll_deg`) along a raised-cosine
   profile. A fraction `burst` of the turns are fast re-orientations whose peak rate is
@@ -28,7 +30,7 @@ endosim.motion measures what they give.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -37,6 +39,9 @@ from endosim import EndosimError
 from endosim.config import SceneValueError, TrajectoryConfig
 from endosim.motion import steps
 from sim.lumen import Lumen
+
+if TYPE_CHECKING:
+    from sim.fluid import Fluid
 
 
 def smooth_signal(rng: np.random.Generator, t: np.ndarray, freq_hz: tuple[float, float],
@@ -205,8 +210,10 @@ def _glances(rng: np.random.Generator, frames: int, amplitude_deg: float, fps: f
 
 
 def make_trajectory(cfg: TrajectoryConfig, lumen: Lumen, frames: int,
-                    rng: np.random.Generator) -> Trajectory:
-    """The endoscope path of one sequence: timestamps, camera-to-world poses, drawn values."""
+                    rng: np.random.Generator, fluid: "Fluid | None" = None) -> Trajectory:
+    """The endoscope path of one sequence: timestamps, camera-to-world poses, drawn values.
+    ``fluid``: the pool and bubbles the camera keeps wall_margin_mm from too (the draws are
+    the same with or without it; only where the drift is shrunk can differ)."""
     if frames < 1:
         raise EndosimError(f"a trajectory needs at least 1 frame, got {frames}")
     # one Generator per process, split off with a fixed number of draws: prefix-stable paths
@@ -231,19 +238,34 @@ def make_trajectory(cfg: TrajectoryConfig, lumen: Lumen, frames: int,
         i = int(np.argmax(free <= 0))
         raise SceneValueError(f"the lumen at arc {arc[i]:.0f} mm is narrower than trajectory.wall_margin_mm "
                            f"= {cfg.wall_margin_mm} mm: reduce the margin or trajectory.span")
+    if fluid is not None and fluid.level_mm > 0:
+        flooded = centre @ fluid.up - fluid.height < cfg.wall_margin_mm
+        if flooded.any():
+            i = int(np.argmax(flooded))
+            raise SceneValueError(f"the fluid pool (fluid.level_mm = {fluid.level_mm} mm) comes within "
+                                  f"trajectory.wall_margin_mm = {cfg.wall_margin_mm} mm of the centreline at arc "
+                                  f"{arc[i]:.0f} mm: give a shallower pool, a smaller margin or another trajectory.span")
     u, v = smooth_signal(r_drift, t, (0.04, 0.15)), smooth_signal(r_drift, t, (0.04, 0.15))
     drift = cfg.offset * free[:, None] * (u[:, None] * normal + v[:, None] * binormal) / np.sqrt(2)
     position = centre + drift
-    wall = WallProximity(lumen.vertices, lumen.faces)
+    if fluid is None:
+        wall = WallProximity(lumen.vertices, lumen.faces)
+    else:
+        from sim.fluid import union
+        mesh = union(lumen, fluid)
+        wall = WallProximity(mesh.vertices, mesh.faces)
     for _ in range(20):
         too_close = wall.distance(position, cfg.wall_margin_mm) < cfg.wall_margin_mm
+        if fluid is not None:
+            too_close |= fluid.too_close(position, cfg.wall_margin_mm)
         if not too_close.any():
             break
         drift[too_close] *= 0.7
         position = centre + drift
     else:
-        raise SceneValueError("could not keep the camera trajectory.wall_margin_mm from the wall: "
-                           "reduce the margin, trajectory.offset or trajectory.span")
+        what = "wall" if fluid is None else "wall, the fluid and the bubbles"
+        raise SceneValueError(f"could not keep the camera trajectory.wall_margin_mm from the {what}: "
+                              "reduce the margin, trajectory.offset or trajectory.span")
 
     # Orientation: start from the centreline frame (optical axis along the tangent, image x to
     # the lumen's normal: the stomach's greater curvature), then yaw, pitch and roll away from
