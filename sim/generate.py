@@ -338,24 +338,29 @@ def _generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, 
         raise ParameterError("channels", f": unknown channel {unknown[0]!r} (choose from {', '.join(fmt.CHANNELS)})")
     channels = tuple(c for c in fmt.CHANNELS if c in channels)   # one order, so one fingerprint
     wanted = fingerprint(cfg, seed, frames, drawn, channels)
+    # the subject before the folder is touched: a pool the lumen cannot hold or a margin it
+    # cannot keep (SceneValueError) is refused with nothing written, nothing replaced
+    subject = build_subject(cfg_drawn, seed, frames)
     with SequenceWriter(out, wanted, overwrite=overwrite, resume=True,
                         meta_fingerprint=fingerprint_of_meta) as writer:
         if writer.complete:
             return RenderReport(out, frames, 0, time.perf_counter() - start, 0.0, render.variant())
         rendered, render_seconds = _render_frames(writer, cfg, cfg_drawn, drawn, optics, seed, frames,
-                                                  progress, channels)
+                                                  progress, channels, subject)
     return RenderReport(out, frames, rendered, time.perf_counter() - start, render_seconds,
                         render.variant())
 
 
 def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: config.SceneConfig,
                    drawn: dict, optics: sensor.Optics | None, seed: int, frames: int,
-                   progress: bool, channels: tuple[str, ...] = ()) -> tuple[int, float]:
-    """Subject, mesh, poses, the frames not yet written, meta.json: (frames rendered, seconds
-    inside mi.render)."""
+                   progress: bool, channels: tuple[str, ...] = (),
+                   subject: Subject | None = None) -> tuple[int, float]:
+    """Mesh, poses, the frames not yet written, meta.json of the subject (built here unless
+    given): (frames rendered, seconds inside mi.render)."""
     from sim import render
     out, cam = writer.out, cfg_drawn.camera
-    subject = build_subject(cfg_drawn, seed, frames)
+    if subject is None:
+        subject = build_subject(cfg_drawn, seed, frames)
     poses = subject.poses
     mesh = subject.surfaces
     if not writer.has_mesh:
