@@ -28,9 +28,9 @@ from endosim.config import FluidConfig, SceneValueError
 from sim.lumen import Lumen
 
 CELL_MM = 1.0             # grid step of the pool's triangulation (flat: only its edge depends on it)
-OVERSHOOT_CELLS = 3       # the sheet runs this many cells past the wall, hidden behind it
+OVERSHOOT_CELLS = 3       # the sheet runs this many cells (>= 1) past the wall, hidden behind it
 EMBED = 0.3               # a bubble's centre sits this x its radius off the wall, inside the lumen
-SPHERE_SUBDIVISIONS = 3   # icosphere of 1280 faces: 1e-3 of the radius from the true sphere
+SPHERE_SUBDIVISIONS = 3   # icosphere of 1280 faces: its faces within 0.5 % of the radius of the sphere
 # How they look (sim/render.py Part): the pool a glossy bile-tinted water film (water's index
 # 1.33, F0 ~ 0.02), a bubble a clear film over the mucosa it sits on, sharper still.
 FLUID_SPECULAR, FLUID_ROUGHNESS = 1.0, 0.03
@@ -44,7 +44,8 @@ class Fluid:
 
     up: unit vector against gravity; height: the pool surface's height along up (points x on it
     have x . up == height); level_mm: the pool's depth at the lumen's lowest point (0: no pool).
-    surface_vertices/faces: the pool's sheet, wound to face up (empty without a pool).
+    surface_vertices/faces: the pool's sheet, wound to face up (empty without a pool; its
+    overshoot past the wall lies outside the lumen, hidden).
     centres (B, 3), radii (B,): the bubbles' spheres; bubble_vertices/faces: their meshes
     (facing out, all bubbles in one mesh)."""
     up: np.ndarray
@@ -56,8 +57,8 @@ class Fluid:
     radii: np.ndarray
     bubble_vertices: np.ndarray
     bubble_faces: np.ndarray
-    rgb: tuple[float, float, float] = (0.40, 0.36, 0.10)
-    bubble_rgb: tuple[float, float, float] = (0.9, 0.6, 0.5)
+    rgb: tuple[float, float, float]           # the pool's colour ([fluid] rgb)
+    bubble_rgb: tuple[float, float, float]    # the bubbles': the mucosa's, lightened (BUBBLE_CLEAR)
 
     def parts(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
         """(name, vertices, faces) of the non-empty components, in mesh.ply's order."""

@@ -6,6 +6,11 @@ camera and the co-located spotlight move (`params.update()`, kernels are reused)
 AOV is ray length at jittered sample positions (measured here), and the format wants z-depth at the
 pixel centre.
 
+Besides the textured wall a scene may hold Parts (the optional fluid pool and bubbles,
+sim/fluid.py): each its own Mitsuba shape with its own BSDF (its own emission under flat light),
+shaded by the same integrator and hit by the same depth casts, so depth is the first surface of
+any of them.
+
 Lighting modes: "spot", a spotlight at the camera looking along the optical axis, shading the
 diffuse (optionally wet) mucosa; "flat", the wall emits its own albedo and nothing else lights
 it, so a surface point looks the same from every viewpoint.
