@@ -190,11 +190,16 @@ def pool_sheet(lumen: Lumen, up: np.ndarray, height: float, lowest: np.ndarray):
     v = lo[1] + (np.arange(nv) + 0.5) * CELL_MM
     inside = inside_plane(seg2, u, v)
     labels, _ = ndimage.label(inside)
-    # the sheet over the lowest point: the inside cell nearest to it, seen along gravity
+    # the sheet over the lowest point: the inside cell nearest to it, seen along gravity (a pool
+    # narrower than a cell has none: its cell, the overshoot covers the rest)
     target = np.array([lowest @ e1, lowest @ e2])
-    jj, ii = np.nonzero(inside)
+    jj, ii = np.nonzero(inside) if inside.any() else np.nonzero(np.ones_like(inside))
     k = int(np.argmin((u[ii] - target[0]) ** 2 + (v[jj] - target[1]) ** 2))
-    pool = labels == labels[jj[k], ii[k]]
+    if inside.any():
+        pool = labels == labels[jj[k], ii[k]]
+    else:
+        pool = np.zeros_like(inside)
+        pool[jj[k], ii[k]] = True
     dry = ndimage.binary_dilation(inside & ~pool, iterations=1)
     cells = pool | (ndimage.binary_dilation(pool, iterations=OVERSHOOT_CELLS) & ~inside & ~dry)
     # corners of the kept cells; corner (i, j) at lo + (i, j) * CELL_MM

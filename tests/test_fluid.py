@@ -296,3 +296,15 @@ def test_spot_light_shades_the_pool_with_its_own_bsdf(subject, cfg):
     ratio = img[:, 1] / np.maximum(img[:, 0], 1e-9)
     assert np.median(ratio[on_pool]) == pytest.approx(cfg.fluid.rgb[1] / cfg.fluid.rgb[0], rel=0.1)
     assert np.median(ratio[~on_pool]) < 0.7 * cfg.fluid.rgb[1] / cfg.fluid.rgb[0]
+
+
+@pytest.mark.parametrize("level", [0.01, 0.3])
+def test_a_pool_narrower_than_a_grid_cell_still_covers_the_lowest_point(cfg, level):
+    lumen = build_subject(cfg, SEED, 2).lumen
+    f = fluids.make_fluid(config.replace(cfg, "fluid", level_mm=level, bubbles=0).fluid, lumen,
+                          np.random.default_rng(0), cfg.texture.mucosa_rgb)
+    lowest = lumen.vertices[np.argmin(lumen.vertices @ f.up)]
+    foot = lowest + (f.height - lowest @ f.up) * f.up          # the plane straight above it
+    tri = f.surface_vertices[f.surface_faces]
+    assert len(tri) and np.linalg.norm(trimesh.triangles.closest_point(
+        tri, np.broadcast_to(foot, (len(tri), 3))) - foot, axis=1).min() < 1e-9
