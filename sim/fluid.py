@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from endosim.config import FluidConfig, SceneValueError
@@ -189,6 +188,7 @@ def pool_sheet(lumen: Lumen, up: np.ndarray, height: float, lowest: np.ndarray):
     u = lo[0] + (np.arange(nu) + 0.5) * CELL_MM                        # cell centres
     v = lo[1] + (np.arange(nv) + 0.5) * CELL_MM
     inside = inside_plane(seg2, u, v)
+    from scipy import ndimage      # here: importing it costs ~0.3 s of every render's start-up
     labels, _ = ndimage.label(inside)
     # the sheet over the lowest point: the inside cell nearest to it, seen along gravity (a pool
     # narrower than a cell has none: its cell, the overshoot covers the rest)
