@@ -234,7 +234,10 @@ def meter_exposure(linear: np.ndarray, cfg: config.SceneConfig) -> float:
         return 1.0
     h, w = linear.shape[:2]
     centre = np.percentile(luminance(linear[centre_region(w, h)]), cfg.render.exposure_percentile)
-    brightest = np.percentile(linear.max(axis=2), CLIP_PERCENTILE)
+    # the brightest channel per pixel; channel by channel: the same values as max(axis=2), which
+    # reduces the short last axis ~10x slower (2.6 ms of every frame's 3.5 ms of metering)
+    brightest = np.percentile(np.maximum(np.maximum(linear[..., 0], linear[..., 1]), linear[..., 2]),
+                              CLIP_PERCENTILE)
     keyed = cfg.render.exposure_level / max(float(centre), 1e-6)
     limit = clip_headroom(*tone_params(cfg)) / max(float(brightest), 1e-6)
     return float(min(keyed, limit))
