@@ -256,12 +256,23 @@ def write_rgb(seq: str | os.PathLike, i: int, rgb: np.ndarray) -> Path:
     path = rgb_path(seq, i)
     if not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise FormatError(f"{path}: rgb must be an (H, W, 3) uint8 array, got {_describe(rgb)}")
-    image = Image.fromarray(np.ascontiguousarray(rgb))  # (H, W, 3) uint8 -> mode "RGB"
     with atomic_path(path, durable=False) as tmp:
-        # zlib level 1: ~4x faster than the default 6 for ~10% larger files; writing must not
-        # dominate rendering (the render benchmark's ratio)
-        image.save(tmp, format="PNG", compress_level=1)
+        _write_png(tmp, rgb[..., ::-1])          # OpenCV takes BGR
     return path
+
+
+def _write_png(path: Path, pixels: np.ndarray) -> None:
+    """An 8-bit PNG of (H, W, 3) BGR or (H, W) grey uint8 pixels, made for speed: libpng's
+    adaptive row filters, then zlib Huffman coding without string matching (Z_HUFFMAN_ONLY).
+    Measured on default frames (docs/benchmarks.md): 3.4 ms and 72 kB a frame, against 4.9 ms and
+    84 kB for Pillow at zlib level 1 (the writer runs beside the renderer, on the same cores)."""
+    import cv2        # here: importing it costs ~0.13 s, and reading frames never needs it
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(pixels),
+                            [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
+                             cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY])
+    if not ok:
+        raise FormatError(f"{path}: OpenCV could not encode a PNG of {_describe(pixels)}")
+    path.write_bytes(data.tobytes())
 
 
 def write_depth(seq: str | os.PathLike, i: int, depth: np.ndarray) -> Path:
@@ -294,7 +305,7 @@ def write_channel(seq: str | os.PathLike, name: str, i: int, values: np.ndarray)
     _check_channel_array(path, name, values)
     with atomic_path(path, durable=False) as tmp:
         if name == OCCLUSION:
-            Image.fromarray(np.ascontiguousarray(values), mode="L").save(tmp, format="PNG", compress_level=1)
+            _write_png(tmp, values)
         else:
             np.save(tmp, values, allow_pickle=False)
     return path

@@ -118,15 +118,16 @@ MAKERS = {
 # randomization change; stomach_random draws its own specular, so its pin stays), and the
 # three rendered ones for the translucent look (the albedo's subsurface blur and wider vessels,
 # the stomach's colour and tone, stomach_random's wet ranges: PNGs and meta.json change; depth,
-# poses and mesh do not)
+# poses and mesh do not), then all of them for the PNG encoder (OpenCV's, Huffman-only: every
+# PNG's bytes change, none of their pixels; the other files are as before)
 PINNED: dict[str, str] = {
-    'c3vd': 'a73e0f512f94a1eb',   # 8 files
-    'frames': 'd2590b53f5931896',   # 6 files
-    'reference': '32ece29b7b370f30',   # 10 files (two parts)
-    'render_stomach': '2edd40b1c2177d79',   # 9 files
-    'render_stomach_random': 'b4ac42bb9f5eaac7',   # 9 files
-    'simcol3d': 'd5a3e919ecae3ec0',   # 8 files
-    'write_sequence': '4f81554d4f4771a6',   # 8 files
+    'c3vd': 'b720fb1619ac052c',   # 8 files
+    'frames': 'b3832638c1b068c4',   # 6 files
+    'reference': '4993ed1ba1263eae',   # 10 files (two parts)
+    'render_stomach': '8806e20d12d3f6d1',   # 9 files
+    'render_stomach_random': '0c6fc66b86fdcce1',   # 9 files
+    'simcol3d': '20b89c46a573fa93',   # 8 files
+    'write_sequence': '845d3f99c58d530f',   # 8 files
 }
 
 
