@@ -136,6 +136,8 @@ def _train(a) -> None:
 
 def _eval(a) -> None:
     _path("--ckpt", a.ckpt)
+    if not 0 < a.half_fov_deg < 180:
+        raise EndosimError(f"--half-fov-deg must be in (0, 180) degrees, got {a.half_fov_deg:g}")
     _paths("--data", a.data)
     _path("--out", a.out)
     outputs.claim_folder(a.out, a.overwrite)
@@ -149,6 +151,9 @@ def _ablate(a) -> None:
         raise EndosimError(f"--seed {a.seed} + --seeds {a.seeds} exceeds the largest seed {MAX_SEED}")
     _paths("--train", a.train)
     _paths("--test", a.test)
+    if a.methods is not None:
+        from train.methods import parse_variants   # torch-free
+        parse_variants(a.methods)
 
 
 def _vo(a) -> None:

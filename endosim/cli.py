@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from endosim import EndosimError, ParameterError, checks
-from train.methods import METHODS   # torch-free: the names only
+from train.methods import METHODS, VARIANTS, parse_variants   # torch-free: the names only
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -383,7 +383,9 @@ def cmd_eval(args) -> None:
     from train.evaluate import evaluate
     from train.protocols import TABLE_KEYS, resolve
     protocol = resolve(args.protocol, args.scaling)        # a conflict is an error before any work
-    results = evaluate(args.ckpt, args.data, args.out, protocol=protocol)
+    results = evaluate(args.ckpt, args.data, args.out, protocol=protocol, half_fov_deg=args.half_fov_deg)
+    if results.get("camera_note"):
+        print(results["camera_note"])
     depth_keys, pose_keys = TABLE_KEYS[protocol]
     for name, r in results["sequences"].items():
         d, p = r["depth"], r["pose"]
@@ -399,8 +401,9 @@ def cmd_eval(args) -> None:
 
 def cmd_ablate(args) -> None:
     from train.ablate import ablate
-    path = ablate(args.out, args.preset, seed=args.seed, seeds=args.seeds, progress=not args.quiet,
-                  train_data=args.train, test_data=args.test)
+    variants = parse_variants(args.methods) if args.methods is not None else None
+    path = ablate(args.out, args.preset, seed=args.seed, variants=variants, seeds=args.seeds,
+                  progress=not args.quiet, train_data=args.train, test_data=args.test)
     print(f"wrote {path}")
 
 
@@ -521,6 +524,9 @@ def build_parser() -> argparse.ArgumentParser:
         "SimCol3D challenge's metrics: median ATE and RTE)"))
     e.add_argument("--scaling", choices=["sequence", "median"], help=(
         "former name of --protocol: sequence = paper, median = monodepth2"))
+    e.add_argument("--half-fov-deg", type=float, default=50.0, metavar="DEG", help=(
+        "on a wide-angle test sequence, also score depth inside and outside this angle off the axis "
+        "(default 50: the half field of view of the default 100-degree pinhole; docs/optics.md)"))
     e.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an existing, non-empty --out")
     e.set_defaults(func=cmd_eval)
 
@@ -533,6 +539,9 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--train", metavar="DIR", nargs="+", help="train on these sequence or dataset "
                    "folders instead of rendering the paper's subjects (needs --test)")
     a.add_argument("--test", metavar="DIR", nargs="+", help="test sets (each a sequence or dataset)")
+    a.add_argument("--methods", metavar="LIST", help="only these rows, comma-separated, e.g. "
+                   f"direct,generalized (default: all of {', '.join(VARIANTS)}; the +light rows only "
+                   "on spotlit training data); rows added later to the same --out reuse the finished ones")
     a.add_argument("--quiet", action="store_true")
     a.set_defaults(func=cmd_ablate)
 

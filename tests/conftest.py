@@ -84,3 +84,17 @@ def fisheye_flat_sequence(tmp_path_factory):
     out = tmp_path_factory.mktemp("fisheye_flat") / "seq"
     generate_sequence(cfg, 3, out, 16, progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_fisheye(tmp_path_factory):
+    """10 flat-lit frames at 64 x 64 through the 160-degree fisheye. Seed 1 moves ~0.9 mm per
+    frame: at 2.5 degrees per pixel a slower path barely moves the image, and the automask
+    then keeps almost no pixel to learn from. Opaque: at that resolution the subsurface blur
+    leaves too little texture for 12 steps to learn from."""
+    from sim.generate import generate_sequence
+    cfg = config.replace(small_config("stomach_flat", 64, 64, spp=2), "camera", **FISHEYE_CAMERA)
+    cfg = config.replace(cfg, "texture", scatter_mm=(0.0, 0.0, 0.0))
+    out = tmp_path_factory.mktemp("tiny_fisheye") / "seq"
+    generate_sequence(cfg, 1, out, 10, progress=False)
+    return out

@@ -51,21 +51,6 @@ def test_lens_camera_projects_through_the_lens(model, params):
     assert flag.item() < 0
 
 
-@pytest.fixture(scope="module")
-def tiny_fisheye(tmp_path_factory):
-    """10 flat-lit frames at 64 x 64 through the 160-degree fisheye. Seed 1 moves ~0.9 mm per
-    frame: at 2.5 degrees per pixel a slower path barely moves the image, and the automask
-    then keeps almost no pixel to learn from. Opaque: at that resolution the subsurface blur
-    leaves too little texture for 12 steps to learn from."""
-    from endosim import config
-    from sim.generate import generate_sequence
-    cfg = config.replace(small_config("stomach_flat", 64, 64, spp=2), "camera", **FISHEYE_CAMERA)
-    cfg = config.replace(cfg, "texture", scatter_mm=(0.0, 0.0, 0.0))
-    out = tmp_path_factory.mktemp("tiny_fisheye") / "seq"
-    generate_sequence(cfg, 1, out, 10, progress=False)
-    return out
-
-
 @pytest.mark.parametrize("method", ["self", "direct", "generalized"])
 def test_every_method_trains_on_a_fisheye_sequence(tiny_fisheye, tmp_path, method):
     cfg = make_config(method, [str(tiny_fisheye)], "smoke", epochs=3, steps_per_epoch=4, lr=3e-4)

@@ -25,10 +25,13 @@ import torch
 import endosim
 from endosim import EndosimError, ParameterError
 from endosim import format as fmt
+from endosim import lens as lenses
 from endosim.atomic import atomic_write_bytes
 from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME, evaluate_baselines
 from train.data import sequence_folders
+from train.methods import VARIANTS
 from train.evaluate import VO_NAME, diagnostics_markdown, evaluate, evaluate_vo, tables_markdown
+from train.field_angle import field_angle_markdown
 from train.pooling import pool
 from train.trainer import CHECKPOINT, make_config, train
 from train.verdicts import CLAIMS, verdict_lines
@@ -38,11 +41,6 @@ TEST_SUBJECTS = (1, 2)
 # Dataset per preset: frames per subject and render size (the trainer resizes to its own).
 DATASETS = {"paper": dict(frames=2000, size=(288, 256)), "medium": dict(frames=600, size=(160, 128)),
             "small": dict(frames=300, size=(192, 128)), "smoke": dict(frames=12, size=(64, 64))}
-# The ablation's rows: label -> TrainConfig overrides (method plus anything else).
-VARIANTS = {"self": dict(method="self"), "direct": dict(method="direct"),
-            "generalized": dict(method="generalized"),
-            "self+light": dict(method="self", light="known"),
-            "generalized+light": dict(method="generalized", light="known")}
 
 
 def render_subjects(out: Path, preset: str, seed: int, progress: bool) -> Path:
@@ -101,6 +99,31 @@ def _evaluated_already(ev_root: Path, test_sets: dict, cfg) -> bool:
     return True
 
 
+SETUP = "ablate.json"
+
+
+def claim_setup(out: Path, preset: str, train_dirs: list[Path]) -> None:
+    """out/ablate.json records the preset and training data every row of this --out shares
+    (the mean-motion baseline and the cached evaluations depend on them); a later call with
+    other ones is refused, whichever rows it asks for, so rows added later with --methods
+    reuse the finished ones and never mix data. A folder from before this file gets one."""
+    setup = {"preset": preset, "train": [str(d) for d in train_dirs]}
+    path = out / SETUP
+    if path.is_file():
+        saved = json.loads(path.read_text())
+        for key, what in (("preset", "--preset"), ("train", "training data")):
+            if saved.get(key) != setup[key]:
+                old, new = (", ".join(v) if isinstance(v, list) else v for v in (saved.get(key), setup[key]))
+                raise EndosimError(f"{path}: this ablation used {what} {old}, not {new}; use another --out")
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, (json.dumps(setup, indent=2) + "\n").encode())
+
+
+def _is_pinhole(seq: Path) -> bool:
+    return lenses.lens_from_camera_meta(fmt.read_meta(seq).get("camera")).is_pinhole
+
+
 def _slug(label: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", label).strip("_") or "data"
 
@@ -130,12 +153,13 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
         explicit = True
     else:
         explicit = True
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if train_data is None:
         if test_data:
             raise EndosimError("--test needs --train (without both, the paper's subjects are rendered)")
-        data = render_subjects(out, preset, seed, progress)
+        data = out / "data"
+        claim_setup(out, preset, [data / f"subject_{k}" for k in TRAIN_SUBJECTS])
+        render_subjects(out, preset, seed, progress)
         train_dirs = [data / f"subject_{k}" for k in TRAIN_SUBJECTS]
         test_sets = {f"subject_{k}": [data / f"subject_{k}"] for k in TEST_SUBJECTS}
         train_label = "train (3-6)"
@@ -145,6 +169,7 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
         if not test_data:
             raise EndosimError("--train needs at least one --test data set")
         train_dirs = sequence_folders(train_data)
+        claim_setup(out, preset, train_dirs)
         names = " ".join(map(str, train_data))
         test_sets = {str(t): sequence_folders([t]) for t in test_data}
         count = f"{len(train_dirs)} sequence" + ("s" if len(train_dirs) > 1 else "")
@@ -182,7 +207,13 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
             results = evaluate_baselines(train_dirs, seqs, folder, stride=stride or 1)
         for n, r in results.items():
             evals[n][0][label] = list(r["sequences"].values())
-    evals[VO_NAME] = [_evaluated(out / "eval" / "vo", test_sets, evaluate_vo)]
+    # OpenCV's essential-matrix tracking needs a pinhole: no VO row on wide-angle test sets
+    pinhole_sets = {t: seqs for t, seqs in test_sets.items() if all(_is_pinhole(d) for d in seqs)}
+    if len(pinhole_sets) < len(test_sets):
+        split += (f" `{VO_NAME}` has no row on "
+                  + ", ".join(f"`{t}`" for t in test_sets if t not in pinhole_sets)
+                  + ": a wide-angle lens (OpenCV's essential-matrix tracking needs a pinhole).")
+    evals[VO_NAME] = [_evaluated(out / "eval" / "vo", pinhole_sets, evaluate_vo)]
     runs = {label: {"sequences": _rows(per_seed)} for label, per_seed in evals.items()}
     learned = {label: evals[label] for label in variants}
     text = _report(runs, learned, preset, seed, seeds, timings, time.perf_counter() - t0, split + skipped,
@@ -241,6 +272,7 @@ def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timin
              f"motion, `{MEAN_MOTION_NAME}` the training data's mean step at the training stride, at "
              "every step (each group starting at its reference pose); they learn nothing from images.",
              "", tables_markdown(runs), diagnostics_markdown({m: runs[m] for m in learned}),
+             field_angle_markdown({m: runs[m] for m in learned}),
              "## Verdicts", "",
              "Paired differences (> 0 supports the claim) with 95 % bootstrap intervals: seeds "
              "resampled in pairs by seed index, 150-frame blocks resampled alike for both rows; "

@@ -236,6 +236,8 @@ class TripletDataset(torch.utils.data.Dataset):
                                f"({', '.join(map(str, self.paths))})")
         self._epoch = 0
         self.lenses = lens_tables(self.paths, self.sequences, self.size)
+        # one kind of camera (lens_tables refuses a mix): recorded in checkpoints for eval
+        self.camera_model = lenses.lens_from_camera_meta(self.sequences[0].meta.get("camera")).model
         self.responses = camera_responses(self.sequences, self.size)
         self.lights = None
         if light:

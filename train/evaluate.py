@@ -19,12 +19,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from endosim import EndosimError
 from endosim import format as fmt
 from endosim.atomic import atomic_path, atomic_write_bytes
 from endosim import lens as lenses
 from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME
 from train.data import load_image, require_references, resize_intrinsics, sequence_folders
 from train.diagnostics import flatten, pose_diagnostics
+from train.field_angle import DEFAULT_HALF_FOV_DEG, field_angle_markdown, ray_angles, split_by_field_angle
 from train.geometry import pose_vec_to_mat
 from train.inference import load_checkpoint, predict_depths
 from train.metrics import depth_groups, depth_metrics, pose_ape, relative_rotation_error
@@ -111,22 +113,56 @@ def inference_rate(model, cfg, frames: int = 20) -> float:
     return frames / (time.perf_counter() - t0)
 
 
+def trained_camera(ckpt: str | Path, cfg) -> str:
+    """The camera model the checkpoint was trained on: as the trainer recorded it, else read from
+    its training data's meta.json where that is still there, else "unknown"."""
+    saved = torch.load(ckpt, map_location="cpu", weights_only=False).get("camera")
+    if saved:
+        return saved
+    try:
+        metas = [fmt.read_meta(p) for p in sequence_folders(list(cfg.data))]
+    except (EndosimError, OSError):
+        return "unknown"
+    models = {lenses.lens_from_camera_meta(m.get("camera")).model for m in metas}
+    return models.pop() if len(models) == 1 else "unknown"
+
+
+def camera_note(trained: str, tested: dict[str, str]) -> str:
+    """One sentence on how depth was read when a checkpoint meets another kind of camera
+    ("" when every test sequence has the training camera)."""
+    other = {n: m for n, m in tested.items() if m != trained}
+    if not other:
+        return ""
+    return (f"Trained on {trained} frames, evaluated on {', '.join(sorted(set(other.values())))} "
+            f"({', '.join(sorted(other))}): the predicted depth is scored as the test data stores "
+            "depth (range along each pixel's ray for a wide-angle lens, z-depth for a pinhole), one "
+            "least-squares scale per sequence; a wide-angle sequence is also scored by field angle, "
+            "with the prediction read as z-depth too (docs/optics.md).")
+
+
 def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling: str | None = None,
-             group: int = 150, figures: bool = True, protocol: str | None = None) -> dict:
+             group: int = 150, figures: bool = True, protocol: str | None = None,
+             half_fov_deg: float = DEFAULT_HALF_FOV_DEG) -> dict:
     """Score ckpt on every sequence of data into out/ (metrics.json, metrics.md); with figures
     also the depth grid, trajectory plot and point clouds per sequence (the slow part: an
     ablation draws them for one seed only). protocol: one of train.protocols.PROTOCOLS
     (default `paper`); scaling, its former name, is an alias (`sequence` -> paper, `median` ->
-    monodepth2). Only `paper` writes depth_groups (what pooling and the bootstrap read)."""
+    monodepth2). Only `paper` writes depth_groups (what pooling and the bootstrap read) and, on a
+    wide-angle sequence, `field_angle`: depth inside and outside half_fov_deg off the axis
+    (train.field_angle). Any checkpoint scores on any camera: metrics.json records the training
+    camera, each sequence's camera and depth kind, and camera_note says how depth was read."""
     protocol = resolve(protocol, scaling)
     out = Path(out)
+    if not 0 < half_fov_deg < 180:
+        raise EndosimError(f"half_fov_deg must be in (0, 180) degrees, got {half_fov_deg:g}")
     require_references(data, ("depth", "poses"), "eval scores against both")
     model, cfg, depth_scale = load_checkpoint(ckpt)
     out.mkdir(parents=True, exist_ok=True)
     results = {"checkpoint": str(ckpt), "method": cfg.method, "protocol": protocol,
                "protocol_source": CITES[protocol],
                "scaling": {"paper": "sequence", "monodepth2": "median"}.get(protocol, protocol),
-               "trained_on": list(cfg.data), "sequences": {}}
+               "trained_on": list(cfg.data), "trained_camera": trained_camera(ckpt, cfg),
+               "half_fov_deg": float(half_fov_deg), "sequences": {}}
     for path in sequence_folders(data):
         name = path.name
         pred, ref = predict_depths(model, cfg, depth_scale, path)
@@ -139,9 +175,14 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
         traj = predict_trajectory(model, cfg, depth_scale, path, stride=s)
         pose_group = max(3, group // s)
         pose = {**score_pose(protocol, traj, seq.poses[::s], pose_group), "stride": s}
-        entry = {"frames": len(seq), "depth": score_depth(protocol, pred, ref)}
+        entry = {"frames": len(seq), "camera": lenses.lens_from_camera_meta(seq.meta.get("camera")).model,
+                 "depth_kind": seq.depth_kind, "depth": score_depth(protocol, pred, ref)}
         if protocol == "paper":
             entry["depth_groups"] = depth_groups(pred, ref, "sequence", group)
+            theta = ray_angles(seq, (cfg.width, cfg.height))
+            if theta is not None:
+                entry["field_angle"] = split_by_field_angle(pred, ref, theta, entry["depth"]["scale"],
+                                                            half_fov_deg, group)
         entry["pose"] = pose
         entry["pose_diagnostics"] = pose_diagnostics(network_predictor(model, cfg, depth_scale, seq),
                                                      seq.poses, stride=s)
@@ -161,12 +202,15 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
         img = load_image(seq, i, "rgb", (cfg.width, cfg.height)).permute(1, 2, 0).numpy()
         write_point_cloud(out / f"cloud_{name}_pred.ply", pred[i] * seq_scale, K, img, rays)
         write_point_cloud(out / f"cloud_{name}_ref.ply", ref[i], K, img, rays)
+    results["camera_note"] = camera_note(results["trained_camera"],
+                                         {n: e["camera"] for n, e in results["sequences"].items()})
     results["inference_fps"] = inference_rate(model, cfg)
     with atomic_path(out / "metrics.json") as tmp:
         tmp.write_text(json_text(results))
     with atomic_path(out / "metrics.md") as tmp:
-        tmp.write_text(tables_markdown({cfg.method: results}, protocol) + "\n"
-                       + diagnostics_markdown({cfg.method: results}))
+        tmp.write_text((results["camera_note"] + "\n\n" if results["camera_note"] else "")
+                       + tables_markdown({cfg.method: results}, protocol) + "\n"
+                       + diagnostics_markdown({cfg.method: results}) + field_angle_markdown({cfg.method: results}))
     return results
 
 

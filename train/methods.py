@@ -3,6 +3,8 @@
 The CLI takes ``--method``'s choices from :data:`METHODS` (so ``endosim --help`` stays fast);
 the loss of each method is ``train.losses.LOSSES[name]``, a test checks both tables name the
 same methods. A new method: an entry here and its loss function in ``train/losses.py``.
+The ablation's rows (:data:`VARIANTS`) live here too, so that ``endosim ablate --methods`` is
+checked before torch is imported.
 """
 
 from __future__ import annotations
@@ -28,3 +30,21 @@ _TABLE = (
 )
 BY_NAME = {m.name: m for m in _TABLE}
 METHODS = tuple(BY_NAME)
+
+# The ablation's rows (train/ablate.py): a row label -> TrainConfig overrides (method plus anything else).
+VARIANTS = {"self": dict(method="self"), "direct": dict(method="direct"),
+            "generalized": dict(method="generalized"),
+            "self+light": dict(method="self", light="known"),
+            "generalized+light": dict(method="generalized", light="known")}
+
+
+def parse_variants(text: str, flag: str = "--methods") -> list[str]:
+    """``direct,generalized`` -> the named rows of VARIANTS in the order given (repeats once);
+    an EndosimError naming a bad one and listing the valid ones."""
+    from endosim import EndosimError
+    names = [n.strip() for n in text.split(",")]
+    for name in names:
+        if name not in VARIANTS:
+            what = "an empty name" if not name else f"unknown row '{name}'"
+            raise EndosimError(f"{flag} {text}: {what}; choose from {', '.join(VARIANTS)} (comma-separated)")
+    return list(dict.fromkeys(names))

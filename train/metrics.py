@@ -16,8 +16,10 @@ from endosim import EndosimError
 SCALINGS = ("sequence", "median")
 
 
-def depth_metrics(pred, ref, scaling: str = "sequence") -> dict:
+def depth_metrics(pred, ref, scaling: str = "sequence", scale: float | None = None) -> dict:
     """pred, ref: (N, H, W) arrays (or lists of (H, W)) in the same unit; ref 0 = invalid.
+    scale: a given factor in place of the fitted sequence factor (scaling "sequence" only),
+    e.g. a whole sequence's factor to score a subset of its pixels.
 
     Returns a1 a2 a3 rel_mean rel_max rel_median, plus scale (the sequence factor, or the median
     of the per-frame factors) and scaling (which one was used)."""
@@ -27,22 +29,25 @@ def depth_metrics(pred, ref, scaling: str = "sequence") -> dict:
     ref = np.asarray(ref, dtype=np.float64)
     if pred.shape != ref.shape:
         raise ValueError(f"pred {pred.shape} and ref {ref.shape} differ in shape")
-    rel, ratio, _, factors = _depth_errors(pred, ref, scaling)
+    rel, ratio, _, factors = _depth_errors(pred, ref, scaling, scale)
     return {"a1": float(np.mean(ratio < 1.25)), "a2": float(np.mean(ratio < 1.25 ** 2)),
             "a3": float(np.mean(ratio < 1.25 ** 3)), "rel_mean": float(rel.mean()),
             "rel_max": float(rel.max()), "rel_median": float(np.median(rel)),
             "scale": float(np.median(factors)), "scaling": scaling}
 
 
-def _depth_errors(pred: np.ndarray, ref: np.ndarray, scaling: str):
-    """Per valid pixel, in frame order: (rel, ratio, frame index, scale factors) after scaling."""
+def _depth_errors(pred: np.ndarray, ref: np.ndarray, scaling: str, scale: float | None = None):
+    """Per valid pixel, in frame order: (rel, ratio, frame index, scale factors) after scaling
+    (by the given scale instead of the fitted factor, where one is given)."""
+    if scale is not None and scaling != "sequence":
+        raise ValueError(f"a given scale replaces the sequence factor, not scaling '{scaling}'")
     valid = (ref > 0) & np.isfinite(pred) & (pred > 0)
     if not valid.any():
         raise ValueError("no valid pixel (reference depth > 0 and positive prediction)")
     frame_of = np.nonzero(valid)[0]
     if scaling == "sequence":
         p, r = pred[valid], ref[valid]
-        factors = np.array([np.sum(r * p) / np.sum(p * p)])
+        factors = np.array([np.sum(r * p) / np.sum(p * p) if scale is None else scale])
         scaled = p * factors[0]
     else:
         frames = [i for i in range(len(pred)) if valid[i].any()]
@@ -61,16 +66,17 @@ REL_BINS_PER_DECADE = 50
 REL_EDGES = np.logspace(-5, 2, 7 * REL_BINS_PER_DECADE + 1)
 
 
-def depth_groups(pred, ref, scaling: str = "sequence", group: int = 150) -> list[dict]:
+def depth_groups(pred, ref, scaling: str = "sequence", group: int = 150,
+                 scale: float | None = None) -> list[dict]:
     """Additive per-block counts of depth_metrics, the blocks being groups of `group` frames
-    (split_groups), with the same scaling as depth_metrics over the whole sequence.
+    (split_groups), with the same scaling (and given scale) as depth_metrics over the whole sequence.
 
     pred, ref: (N, H, W). Returns per group: frames [start, stop), valid (pixels), a1 a2 a3
     (pixels within 1.25^k), rel_sum, rel_max (nan without valid pixels) and rel_hist (counts
     over [0, REL_EDGES[0]), the REL_EDGES bins, [REL_EDGES[-1], inf))."""
     pred = np.asarray(pred, dtype=np.float64)
     ref = np.asarray(ref, dtype=np.float64)
-    rel, ratio, frame_of, _ = _depth_errors(pred, ref, scaling)
+    rel, ratio, frame_of, _ = _depth_errors(pred, ref, scaling, scale)
     bins = np.searchsorted(REL_EDGES, rel, side="right")   # 0 below the first edge
     out = []
     for g in split_groups(len(pred), group):

@@ -69,8 +69,25 @@ def _nanmean(values) -> float:
     return sum(xs) / len(xs) if xs else float("nan")
 
 
+def pooled_field_angle(entries: list[dict]) -> dict:
+    """train.field_angle.flat's keys, each region pooled over its pixels in every entry's
+    `field_angle` (as pooled_depth pools the whole frame); NaN for a region no entry has."""
+    from train.field_angle import METRIC_KEYS, REGIONS
+    splits = [e["field_angle"] for e in entries]
+    angles = {s["half_fov_deg"] for s in splits}
+    if len(angles) > 1:
+        raise EndosimError(f"cannot pool field-angle splits at different angles {sorted(angles)}")
+    out = {"half_fov_deg": angles.pop()}
+    for r in REGIONS:
+        parts = [{"depth_groups": s[r]["depth_groups"], "depth": s[r]} for s in splits if s[r]["pixels"]]
+        out[f"{r}_pixels"] = sum(s[r]["pixels"] for s in splits)
+        pooled = pooled_depth(parts) if parts else {}
+        out.update({f"{r}_{k}": pooled.get(k, float("nan")) for k in METRIC_KEYS})
+    return out
+
+
 def pool(entries: list[dict]) -> dict:
-    """{"depth", "pose", "pose_diagnostics"}: each kind that every entry has, pooled."""
+    """{"depth", "pose", "pose_diagnostics", "field_angle"}: each kind that every entry has, pooled."""
     out = {}
     if all("depth_groups" in e for e in entries):
         out["depth"] = pooled_depth(entries)
@@ -78,6 +95,8 @@ def pool(entries: list[dict]) -> dict:
         out["pose"] = pooled_pose(entries)
     if all("pose_diagnostics" in e for e in entries):
         out["pose_diagnostics"] = pooled_diagnostics(entries)
+    if all("field_angle" in e for e in entries):
+        out["field_angle"] = pooled_field_angle(entries)
     return out
 
 

@@ -233,7 +233,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
                 _save_atomic({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
                               "scheduler": scheduler.state_dict(), "config": config_to_dict(cfg),
                               "method": cfg.method, "seed": cfg.seed, "epoch": epoch + 1, "step": step,
-                              "depth_scale": dataset.depth_scale, "torch": torch.__version__}, ckpt_path)
+                              "depth_scale": dataset.depth_scale, "camera": dataset.camera_model,
+                              "torch": torch.__version__}, ckpt_path)
         completed = True
     finally:
         if log:
