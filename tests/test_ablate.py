@@ -98,3 +98,45 @@ def test_any_train_and_test_sets(tmp_path, tiny_seq, flat_sequence):
     assert "(2 seeds)" in verdicts and "\u00b1" in table1
     assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet",
                  "--train", str(flat_sequence), "--test", str(tiny_seq)]) == 1
+
+
+def test_methods_flag_is_checked_before_any_work(tmp_path, capsys):
+    out = tmp_path / "m"
+    for bad, what in (("direct,nope", "unknown row 'nope'"), ("direct,", "an empty name")):
+        assert main(["ablate", "--out", str(out), "--preset", "smoke", "--methods", bad, "--quiet"]) == 1
+        err = capsys.readouterr().err
+        assert what in err and "choose from self, direct, generalized, self+light, generalized+light" in err
+        assert len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_rows_added_later_reuse_the_finished_ones(tmp_path, tiny_seq, tiny_fisheye, capsys):
+    """--methods direct, then direct,self into the same --out: direct is not retrained and both
+    rows are in ablation.md; a wide-angle test set gets the field-angle table and no VO row;
+    another --train into that --out is refused whatever rows are asked for."""
+    out = tmp_path / "later"
+    args = ["ablate", "--out", str(out), "--preset", "smoke", "--quiet", "--train", str(tiny_seq),
+            "--test", str(tiny_fisheye)]
+    assert main(args + ["--methods", "direct"]) == 0
+    text = (out / "ablation.md").read_text()
+    assert "| direct |" in text and "| self |" not in text
+    assert f"| direct | {tiny_fisheye} | theta <= 50 deg, sequence scale |" in text
+    assert f"| VO (OpenCV) | {tiny_fisheye} |" not in text and "| VO (OpenCV) | train (1 sequence) |" in text
+    assert "no row on" in text
+    verdicts = text.split("## Verdicts")[1].split("## Figures")[0]
+    assert all(line.endswith("row in this run.") for line in verdicts.splitlines() if line.startswith("- "))
+    ckpt = out / "runs" / "direct" / "seed_0" / "last.pt"
+    stamp = ckpt.stat().st_mtime_ns
+    assert main(args + ["--methods", "direct,self"]) == 0
+    assert ckpt.stat().st_mtime_ns == stamp
+    text = (out / "ablation.md").read_text()
+    assert "| self | train (1 sequence) |" in text and "| direct | train (1 sequence) |" in text
+    self_ckpt = out / "runs" / "self" / "seed_0" / "last.pt"
+    stamp = self_ckpt.stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet", "--methods", "self",
+                 "--train", str(tiny_fisheye), "--test", str(tiny_seq)]) == 1
+    assert "ablate.json: this ablation used training data" in capsys.readouterr().err
+    assert self_ckpt.stat().st_mtime_ns == stamp                  # refused before any work
+    assert main(args + ["--methods", "self", "--preset", "small"]) == 1
+    assert "used --preset smoke, not small" in capsys.readouterr().err
