@@ -5,9 +5,11 @@ finished step."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
+from endosim import EndosimError
 from endosim.cli import main
 from train.ablate import ablate
 
@@ -140,3 +142,18 @@ def test_rows_added_later_reuse_the_finished_ones(tmp_path, tiny_seq, tiny_fishe
     assert self_ckpt.stat().st_mtime_ns == stamp                  # refused before any work
     assert main(args + ["--methods", "self", "--preset", "small"]) == 1
     assert "used --preset smoke, not small" in capsys.readouterr().err
+
+
+def test_the_setup_record_names_data_inside_the_folder_relative_to_it(tmp_path, monkeypatch):
+    from train.ablate import SETUP, claim_setup
+    out = tmp_path / "abl"
+    claim_setup(out, "medium", [out / "data" / "subject_3", tmp_path / "elsewhere"])
+    saved = json.loads((out / SETUP).read_text())
+    assert saved["train"] == ["data/subject_3", str((tmp_path / "elsewhere").resolve())]
+    monkeypatch.chdir(tmp_path)        # the same folder spelled relative, then moved: still the same setup
+    claim_setup(Path("abl"), "medium", [Path("abl/data/subject_3"), tmp_path / "elsewhere"])
+    moved = tmp_path / "moved"
+    out.rename(moved)
+    claim_setup(moved, "medium", [moved / "data" / "subject_3", tmp_path / "elsewhere"])
+    with pytest.raises(EndosimError, match="used training data"):
+        claim_setup(moved, "medium", [moved / "data" / "subject_4", tmp_path / "elsewhere"])

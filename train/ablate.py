@@ -107,7 +107,11 @@ def claim_setup(out: Path, preset: str, train_dirs: list[Path]) -> None:
     (the mean-motion baseline and the cached evaluations depend on them); a later call with
     other ones is refused, whichever rows it asks for, so rows added later with --methods
     reuse the finished ones and never mix data. A folder from before this file gets one."""
-    setup = {"preset": preset, "train": [str(d) for d in train_dirs]}
+    def name(d: Path) -> str:     # inside out: relative, so a moved or re-spelled --out still matches
+        d, root = Path(d).resolve(), out.resolve()
+        return str(d.relative_to(root)) if d.is_relative_to(root) else str(d)
+
+    setup = {"preset": preset, "train": [name(d) for d in train_dirs]}
     path = out / SETUP
     if path.is_file():
         saved = json.loads(path.read_text())
