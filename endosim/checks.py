@@ -150,10 +150,7 @@ def _ablate(a) -> None:
     if a.seed + a.seeds > MAX_SEED:
         raise EndosimError(f"--seed {a.seed} + --seeds {a.seeds} exceeds the largest seed {MAX_SEED}")
     _paths("--train", a.train)
-    _paths("--test", a.test)
-    if a.methods is not None:
-        from train.methods import parse_variants   # torch-free
-        parse_variants(a.methods)
+    _paths("--test", a.test)     # --methods: endosim.cli parses it first (train.methods)
 
 
 def _vo(a) -> None:

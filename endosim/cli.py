@@ -400,8 +400,8 @@ def cmd_eval(args) -> None:
 
 
 def cmd_ablate(args) -> None:
+    variants = parse_variants(args.methods) if args.methods is not None else None   # before torch
     from train.ablate import ablate
-    variants = parse_variants(args.methods) if args.methods is not None else None
     path = ablate(args.out, args.preset, seed=args.seed, variants=variants, seeds=args.seeds,
                   progress=not args.quiet, train_data=args.train, test_data=args.test)
     print(f"wrote {path}")

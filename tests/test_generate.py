@@ -205,10 +205,10 @@ def interrupt_render(out: Path, monkeypatch, cfg, on_call: int) -> int:
     def interrupted_write_rgb(seq, i, rgb):
         calls.append(i)
         if len(calls) == on_call:
-            def half_save(self, fp, *a, **k):
-                Path(fp).write_bytes(b"\x89PNG\r\n\x1a\n half")
+            def half_save(path, pixels):
+                Path(path).write_bytes(b"\x89PNG\r\n\x1a\n half")
                 raise KeyboardInterrupt
-            monkeypatch.setattr(fmt.Image.Image, "save", half_save)
+            monkeypatch.setattr(fmt, "_write_png", half_save)
         return real_write_rgb(seq, i, rgb)
 
     monkeypatch.setattr(fmt, "write_rgb", interrupted_write_rgb)
