@@ -430,11 +430,13 @@ def cmd_predict(args) -> None:
 def cmd_fuse(args) -> None:
     from train.fuse import fuse
     r = fuse(args.data, args.out, voxel=args.voxel_mm, trunc=args.trunc_mm, reference=args.reference,
-             device=args.device)
+             device=args.device, align=args.align)
     line = (f"wrote {args.out}/mesh.ply ({r['vertices']} vertices, {r['triangles']} triangles) "
             f"from {r['frames']} frames in {r['seconds']:.1f} s")
     if r.get("alignment"):
-        line += f"; Sim(3)-aligned to the reference, scale {r['alignment']['scale']:.4f}"
+        a = r["alignment"]
+        line += (f"; Sim(3)-aligned to the reference, scale {a['scale']:.4f}" if a["align"] == "sim3"
+                 else f"; SE(3)-aligned to the reference (scale kept), rmse {a['rmse_mm']:.2f} mm")
     if "score" in r:
         s = r["score"]
         f = "/".join(f"{s['fscore'][k]['f']:.3f}" for k in ("1mm", "2mm", "5mm"))
@@ -582,6 +584,9 @@ def build_parser() -> argparse.ArgumentParser:
     fu.add_argument("--trunc-mm", type=float, help="truncation distance in mm (default 3 voxels)")
     fu.add_argument("--reference", metavar="SEQ", help="sequence with the true poses (and mesh.ply) to "
                     "align a predicted sequence to (default: its meta.json source.predicted_by.reference)")
+    fu.add_argument("--align", choices=("sim3", "se3"), default="sim3",
+                    help="how a predicted sequence is aligned to its reference: sim3 (default: scale, "
+                    "rotation, translation) or se3 (no scale: a metric prediction's scale error is scored)")
     fu.add_argument("--device", default="cpu", help="cpu, cuda, ... (default cpu)")
     fu.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an existing, non-empty --out")
     fu.set_defaults(func=cmd_fuse)

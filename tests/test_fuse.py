@@ -113,3 +113,25 @@ def test_surface_nets_of_a_sphere_lie_on_it():
     mesh = trimesh.Trimesh(v, faces)
     assert mesh.is_watertight and mesh.volume > 0           # closed, normals outward
     assert mesh.volume == pytest.approx(4 / 3 * np.pi * 6.3 ** 3, rel=0.05)
+
+
+def test_se3_alignment_keeps_a_metric_predictions_scale_error(tiny_seq, tmp_path):
+    """The truth at 0.8 scale, declared in mm (a metric network that is 20 % short): Sim(3)
+    hides the error (scale 1.25 found, fused surface right), SE(3) keeps it (scale 1, the surface
+    misplaced by millimetres, a low F-score), and relative depth cannot be fused at its own scale."""
+    by = {"reference": str(tiny_seq), "source_frames": list(range(10))}
+    T = np.diag([0.8, 0.8, 0.8, 1.0])
+    short = _copy(tiny_seq, tmp_path / "short", 0.8, T, {"source": {"predicted_by": by}})
+    (short / "mesh.ply").unlink()
+    sim3 = fuse(short, tmp_path / "sim3")
+    se3 = fuse(short, tmp_path / "se3", align="se3")
+    assert sim3["alignment"]["scale"] == pytest.approx(1.25, rel=1e-6) and sim3["alignment"]["align"] == "sim3"
+    assert se3["alignment"]["scale"] == 1.0 and se3["alignment"]["align"] == "se3"
+    assert se3["alignment"]["rmse_mm"] > 1000 * sim3["alignment"]["rmse_mm"]   # scale 1 fits worse
+    assert sim3["score"]["fscore"]["2mm"]["f"] >= 0.95 > 0.5 > se3["score"]["fscore"]["2mm"]["f"]
+    rel = _copy(short, tmp_path / "rel", meta_update={"depth_unit": "relative"})
+    with pytest.raises(EndosimError, match="relative.*--align sim3"):
+        fuse(rel, tmp_path / "r", align="se3")
+    with pytest.raises(EndosimError, match="align must be one of sim3, se3"):
+        fuse(short, tmp_path / "r", align="sim2")
+    assert not (tmp_path / "r").exists()

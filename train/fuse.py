@@ -275,26 +275,37 @@ def error_figure(samples: Samples, png: Path, title: str) -> None:
     plt.close(fig)
 
 
-def align_to_reference(seq: fmt.Sequence, ref: fmt.Sequence, frames: list[int]) -> dict:
-    """Sim(3) taking the predicted camera centres onto the reference ones of the same frames."""
+ALIGNMENTS = ("sim3", "se3")
+
+
+def align_to_reference(seq: fmt.Sequence, ref: fmt.Sequence, frames: list[int], align: str = "sim3") -> dict:
+    """Sim(3) (``align="sim3"``) or SE(3) (``"se3"``: scale 1, so a metric prediction's scale
+    error stays in the score) taking the predicted camera centres onto the reference ones of the
+    same frames."""
     from train.metrics import DegenerateAlignment, umeyama
     a, b = seq.poses[:, :3, 3], ref.poses[frames, :3, 3]
+    with_scale = align == "sim3"
     degenerate = False
     try:
-        s, R, t = umeyama(a, b)
+        s, R, t = umeyama(a, b, with_scale=with_scale)
     except DegenerateAlignment:
-        s, R, t = umeyama(a, b, degenerate="minimal")
+        s, R, t = umeyama(a, b, with_scale=with_scale, degenerate="minimal")
         degenerate = True
     rmse = float(np.sqrt(np.mean(np.sum((s * a @ R.T + t - b) ** 2, axis=1))))
+    method = ("Umeyama Sim(3) on camera centres (train.metrics.umeyama); depth multiplied by the same "
+              "scale before fusing" if with_scale else
+              "Umeyama SE(3) on camera centres (train.metrics.umeyama, scale 1); depth as predicted")
     return {"scale": float(s), "rotation": R.tolist(), "translation_mm": t.tolist(), "rmse_mm": rmse,
-            "degenerate": degenerate, "frames": len(frames), "method": "Umeyama Sim(3) on camera centres "
-            "(train.metrics.umeyama); depth multiplied by the same scale before fusing"}
+            "degenerate": degenerate, "frames": len(frames), "align": align, "method": method}
 
 
 def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | None = None,
-         reference: str | Path | None = None, device: str = "cpu") -> dict:
-    """Fuse the sequence ``data`` into ``out/mesh.ply``; score it when a surface is known."""
+         reference: str | Path | None = None, device: str = "cpu", align: str = "sim3") -> dict:
+    """Fuse the sequence ``data`` into ``out/mesh.ply``; score it when a surface is known.
+    ``align``: how a predicted sequence is put into its reference's frame (align_to_reference)."""
     t0 = time.perf_counter()
+    if align not in ALIGNMENTS:
+        raise ParameterError("align", f"must be one of {', '.join(ALIGNMENTS)}, got {align!r}")
     if not (np.isfinite(voxel) and voxel > 0):
         raise ParameterError("voxel", f"must be a positive number, got {voxel}")
     trunc = 3.0 * voxel if trunc is None else trunc
@@ -321,7 +332,10 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
         if not ref_seq.has_poses:
             raise EndosimError(f"{reference}: has no poses to align to")
         if Path(reference).resolve() != data.resolve():
-            alignment = align_to_reference(seq, ref_seq, frames)
+            if align == "se3" and seq.depth_unit == fmt.DEPTH_UNIT_RELATIVE:
+                raise EndosimError(f"{data}: depth is relative (up to scale), so --align se3 cannot "
+                                   "fuse it at its own scale; use --align sim3")
+            alignment = align_to_reference(seq, ref_seq, frames, align)
     poses = seq.poses.copy()
     scale = 1.0
     if alignment is not None:
