@@ -253,18 +253,25 @@ def test_sequence_declares_its_surfaces_and_mesh_ply_is_their_union(tmp_path, cf
         fmt._check_meta(bad, out / fmt.META_FILE)
 
 
-def test_flat_light_shows_the_fluid_in_its_own_colour(subject, cfg):
-    """Under flat light a Part emits its colour, as the wall emits its albedo: the pool's pixels
-    are exactly the fluid's rgb."""
+def looking_down_at_the_pool(cfg, subject):
+    """(renderer at 64 x 56, K, pose): the camera on the centreline nearest the lowest wall
+    point, looking down along gravity at the pool."""
     from sim.generate import make_renderer
-    flat = config.replace(cfg, "light", mode="flat")
     K = camera.intrinsics(64, 56, 100.0)
-    r = make_renderer(flat, dataclasses.replace(subject, K=K))
+    r = make_renderer(cfg, dataclasses.replace(subject, K=K))
     f, lumen = subject.fluid, subject.lumen
     lowest = lumen.vertices[np.argmin(lumen.vertices @ f.up)]
     centre = lumen.centres[np.argmin(np.linalg.norm(lumen.centres - lowest, axis=1))]
     pose = look_at(centre, -f.up)
     r.set_pose(pose)
+    return r, K, pose
+
+
+def test_flat_light_shows_the_fluid_in_its_own_colour(subject, cfg):
+    """Under flat light a Part emits its colour, as the wall emits its albedo: the pool's pixels
+    are exactly the fluid's rgb."""
+    r, K, pose = looking_down_at_the_pool(config.replace(cfg, "light", mode="flat"), subject)
+    f, lumen = subject.fluid, subject.lumen
     img = r.rgb(seed=1).reshape(-1, 3)
     wall = depth_of(lumen.vertices, lumen.faces, K, 64, 56, pose).ravel()
     d = camera_rays(pose, K, 64, 56)
@@ -280,14 +287,8 @@ def test_flat_light_shows_the_fluid_in_its_own_colour(subject, cfg):
 def test_spot_light_shades_the_pool_with_its_own_bsdf(subject, cfg):
     """Under the spot the pool shows its own colour (a diffuse base under a glossy layer), not
     the mucosa's: the median green/red of its pixels is the fluid's, far from the wall's."""
-    from sim.generate import make_renderer
-    K = camera.intrinsics(64, 56, 100.0)
-    r = make_renderer(cfg, dataclasses.replace(subject, K=K))
+    r, K, pose = looking_down_at_the_pool(cfg, subject)
     f, lumen = subject.fluid, subject.lumen
-    lowest = lumen.vertices[np.argmin(lumen.vertices @ f.up)]
-    centre = lumen.centres[np.argmin(np.linalg.norm(lumen.centres - lowest, axis=1))]
-    pose = look_at(centre, -f.up)
-    r.set_pose(pose)
     img = r.rgb(seed=1).reshape(-1, 3).astype(np.float64)
     depth = r.depth(pose).ravel()
     d = camera_rays(pose, K, 64, 56)
