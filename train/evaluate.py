@@ -116,7 +116,8 @@ def inference_rate(model, cfg, frames: int = 20) -> float:
 def trained_camera(ckpt: str | Path, cfg) -> str:
     """The camera model the checkpoint was trained on: as the trainer recorded it, else read from
     its training data's meta.json where that is still there, else "unknown"."""
-    saved = torch.load(ckpt, map_location="cpu", weights_only=False).get("camera")
+    # mmap: the tensors (hundreds of MB with the optimiser's state) are not read for one key
+    saved = torch.load(ckpt, map_location="cpu", weights_only=False, mmap=True).get("camera")
     if saved:
         return saved
     try:
