@@ -112,7 +112,7 @@ class Subject:
     lens: Lens = Lens()      # the camera model with K (a pinhole unless [camera] model says)
     fluid: fluids.Fluid | None = None   # the optional pool and bubbles ([fluid])
 
-    @property
+    @functools.cached_property     # mesh.ply, the depth renderer and meta.json read it: one concatenation
     def surfaces(self) -> fluids.Surfaces:
         """The union mesh of the wall and the fluid's components (mesh.ply, the depth casts)."""
         return fluids.union(self.lumen, self.fluid)
@@ -356,14 +356,11 @@ def _generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, 
 
 def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: config.SceneConfig,
                    drawn: dict, optics: sensor.Optics | None, seed: int, frames: int,
-                   progress: bool, channels: tuple[str, ...] = (),
-                   subject: Subject | None = None) -> tuple[int, float]:
-    """Mesh, poses, the frames not yet written, meta.json of the subject (built here unless
-    given): (frames rendered, seconds inside mi.render)."""
+                   progress: bool, channels: tuple[str, ...], subject: Subject) -> tuple[int, float]:
+    """Mesh, poses, the frames not yet written, meta.json of the subject: (frames rendered,
+    seconds inside mi.render)."""
     from sim import render
     out, cam = writer.out, cfg_drawn.camera
-    if subject is None:
-        subject = build_subject(cfg_drawn, seed, frames)
     poses = subject.poses
     mesh = subject.surfaces
     if not writer.has_mesh:

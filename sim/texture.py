@@ -89,11 +89,11 @@ def subsurface_blur(albedo: np.ndarray, scatter_mm, texel_mm: tuple[float, float
     """Each channel of the periodic (H, W, 3) albedo blurred by a Gaussian of std scatter_mm[c]
     millimetres on the surface (0: that channel as it is)."""
     out = albedo.copy()
+    fy = np.fft.fftfreq(albedo.shape[0]).astype(np.float32)[:, None]
+    fx = np.fft.rfftfreq(albedo.shape[1]).astype(np.float32)[None, :]
 
     def blur(c: int) -> None:
         sigma = (scatter_mm[c] / texel_mm[0], scatter_mm[c] / texel_mm[1])
-        fy = np.fft.fftfreq(albedo.shape[0]).astype(np.float32)[:, None]
-        fx = np.fft.rfftfreq(albedo.shape[1]).astype(np.float32)[None, :]
         gain = np.exp(-2.0 * np.pi ** 2 * ((fy * sigma[0]) ** 2 + (fx * sigma[1]) ** 2))
         mean = albedo[..., c].mean(dtype=np.float64)   # kept out of the float32 FFT's DC bin
         detail = np.fft.irfft2(np.fft.rfft2(albedo[..., c] - np.float32(mean)) * gain, s=albedo.shape[:2])

@@ -248,12 +248,9 @@ def make_trajectory(cfg: TrajectoryConfig, lumen: Lumen, frames: int,
     u, v = smooth_signal(r_drift, t, (0.04, 0.15)), smooth_signal(r_drift, t, (0.04, 0.15))
     drift = cfg.offset * free[:, None] * (u[:, None] * normal + v[:, None] * binormal) / np.sqrt(2)
     position = centre + drift
-    if fluid is None:
-        wall = WallProximity(lumen.vertices, lumen.faces)
-    else:
-        from sim.fluid import union
-        mesh = union(lumen, fluid)
-        wall = WallProximity(mesh.vertices, mesh.faces)
+    from sim.fluid import union        # the wall alone without fluid
+    mesh = union(lumen, fluid)
+    wall = WallProximity(mesh.vertices, mesh.faces)
     for _ in range(20):
         too_close = wall.distance(position, cfg.wall_margin_mm) < cfg.wall_margin_mm
         if fluid is not None:
