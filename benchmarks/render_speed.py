@@ -2,9 +2,11 @@
 
 1. Error versus samples per pixel, for each Mitsuba sampler: a few frames of the scene (8 by
    default, spread over the sequence) rendered with each sampler at each count it takes, encoded
-   like the command's PNGs (exposure, 8-bit sRGB, then intensities in [0, 1]), and the mean
-   absolute error against an `independent` render of 256 spp of the same frames (16 renders of
-   16 spp, other seeds, averaged). Also the mean time of one `mi.render` at each setting.
+   like the command's PNGs (exposure, tone curve, 8-bit sRGB, then intensities in [0, 1]), and
+   the mean absolute error against an `independent` render of 256 spp of the same frames (16
+   renders of 16 spp, other seeds, averaged). Each frame's exposure is metered on its
+   reference, as the command meters a frame on itself. Also the mean time of one `mi.render` at
+   each setting.
 2. Speed: runs `endosim render --n N` (the scene's own sampler and spp unless --spp/--sampler
    say) in a fresh process, timed from start to exit, start-up included; then builds the same
    scene in this process and times `mi.render` alone (RGB only, through `Renderer.rgb` as the
@@ -27,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-TABLE_SPP = (1, 2, 4, 8, 16)
+TABLE_SPP = (1, 2, 3, 4, 8, 16)
 REFERENCE_SPP, REFERENCE_RENDERS = 16, 16     # 256 spp, as 16 independent renders averaged
 
 
@@ -43,26 +45,29 @@ def scene_config(args):
     return cfg
 
 
-def encoded(linear: np.ndarray, exposure: float) -> np.ndarray:
-    """What the command writes for an unrandomised scene, as intensities in [0, 1]."""
+def encoded(linear: np.ndarray, exposure: float, tone: tuple[float, float]) -> np.ndarray:
+    """What the command writes for an unrandomised scene (exposure, tone curve, 8-bit sRGB), as
+    intensities in [0, 1]."""
     from sim.generate import srgb_encode
-    return srgb_encode(linear * np.float32(exposure)) / 255.0
+    from sim.sensor import Sensor
+    return srgb_encode(Sensor.from_drawn({}, exposure, None, tone).apply(linear, 0, 0)) / 255.0
 
 
 def error_table(cfg, seed: int, n: int, frames: int) -> None:
     """Print the error-versus-spp table (module docstring, 1.)."""
     from endosim import config
-    from sim.generate import build_subject, choose_exposure, frame_seed, make_renderer
+    from sim.generate import build_subject, frame_seed, make_renderer, meter_exposure, tone_params
     subject = build_subject(cfg, seed, n)
     which = np.unique(np.linspace(0, n - 1, frames).astype(int))
     ref_cfg = config.replace(cfg, "render", sampler="independent", spp=REFERENCE_SPP)
     ref = make_renderer(ref_cfg, subject)
-    exposure = choose_exposure(ref, subject.poses, ref_cfg, seed)
-    reference = []
+    tone = tone_params(cfg)
+    reference, exposures = [], []
     for i in which:
         ref.set_pose(subject.poses[i])
         total = sum(ref.rgb(seed=frame_seed(seed + 1000 + k, int(i))) for k in range(REFERENCE_RENDERS))
-        reference.append(encoded(total / REFERENCE_RENDERS, exposure))
+        exposures.append(meter_exposure(total / REFERENCE_RENDERS, cfg))
+        reference.append(encoded(total / REFERENCE_RENDERS, exposures[-1], tone))
     del ref
     print(f"\nmean absolute error vs an independent {REFERENCE_SPP * REFERENCE_RENDERS}-spp render, "
           f"{len(which)} frames (8-bit sRGB as [0, 1]); in brackets ms per mi.render")
@@ -78,12 +83,12 @@ def error_table(cfg, seed: int, n: int, frames: int) -> None:
             r.set_pose(subject.poses[0])
             r.rgb(seed=0)                          # JIT compilation outside the timing
             err, seconds = [], 0.0
-            for i, want in zip(which, reference):
+            for i, want, exposure in zip(which, reference, exposures):
                 r.set_pose(subject.poses[i])
                 t = time.perf_counter()
                 img = r.rgb(seed=frame_seed(seed, int(i)))
                 seconds += time.perf_counter() - t
-                err.append(np.abs(encoded(img, exposure) - want).mean())
+                err.append(np.abs(encoded(img, exposure, tone) - want).mean())
             cells.append(f"{np.mean(err):.4f} ({1000 * seconds / len(which):.0f})")
         print(f"| {sampler} | " + " | ".join(cells) + " |")
     print()

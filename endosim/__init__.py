@@ -4,7 +4,15 @@ Importing the package stays light (no torch, no mitsuba): heavy parts are import
 subcommand that needs them.
 """
 
+import os
+
 __version__ = "0.1.0"
+
+# numpy advises the kernel to back every array of 4 MB or more with transparent huge pages. On
+# virtual machines each such fault is slow: a render's albedo took 2.1 s with the advice and
+# 0.6 s without, and `endosim render --n 500` ~1.2 s longer (docs/benchmarks.md). This only
+# takes effect when endosim is imported before numpy (the CLI); a user's own setting wins.
+os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 
 class EndosimError(Exception):

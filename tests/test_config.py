@@ -31,7 +31,7 @@ def test_load_default_is_stomach():
     # a few values straight from scenes/stomach.toml
     assert (cfg.camera.width, cfg.camera.height) == (288, 256)
     assert cfg.light.mode == "spot"
-    assert (cfg.render.sampler, cfg.render.spp) == ("multijitter", 4)
+    assert (cfg.render.sampler, cfg.render.spp) == ("multijitter", 3)
     # lists in the TOML become tuples (hashable, frozen all the way down)
     assert isinstance(cfg.anatomy.radius_profile, tuple)
     assert all(isinstance(p, tuple) for p in cfg.anatomy.radius_profile)
@@ -287,9 +287,9 @@ def test_from_dict_unknown_key_and_source():
 
 def test_replace_changes_one_section():
     cfg = config.load()
-    new = config.replace(cfg, "render", spp=3)
-    assert new.render.spp == 3
-    assert cfg.render.spp == 4           # the original is untouched
+    new = config.replace(cfg, "render", spp=6)
+    assert new.render.spp == 6
+    assert cfg.render.spp == 3           # the original is untouched
     assert new.camera == cfg.camera and new.anatomy == cfg.anatomy
 
 

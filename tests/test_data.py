@@ -114,10 +114,13 @@ def test_augmentation_is_the_same_for_the_three_frames(flat_sequence):
     a, b = plain["target"].flatten(), aug["aug_target"].flatten()
     order = torch.argsort(a)
     assert (torch.diff(b[order]) >= -1e-6).all()
-    # the next frame goes through the same map: its pixels fall on the target's curve
+    # the next frame goes through the same map: its pixels fall exactly on the target's curve
+    # wherever the target has the same 8-bit level (np.interp would clamp outside its range)
     a2, b2 = plain["next"].flatten(), aug["aug_next"].flatten()
-    curve = np.interp(a2.numpy(), a[order].numpy(), b[order].numpy())
-    assert np.abs(curve - b2.numpy()).max() < 0.02
+    known = np.isin(a2.numpy(), a.numpy())
+    assert known.mean() > 0.99
+    curve = np.interp(a2.numpy()[known], a[order].numpy(), b[order].numpy())
+    assert np.abs(curve - b2.numpy()[known]).max() < 1e-5
 
 
 def test_too_short_sequence_is_refused(tmp_path, flat_sequence):
