@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from endosim import EndosimError
@@ -37,7 +38,11 @@ def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_v
     assert "| self | subject_1 |" in diagnostics
     lines = [line for line in verdicts.split("## Figures")[0].splitlines() if line.startswith("- ")]
     assert len(lines) >= 4 and all(line.endswith(VERDICT_ENDINGS) for line in lines)
-    assert sum(line.endswith(VERDICT_ENDINGS) for line in lines) >= 8   # 4 paper claims, 4 light ones
+    # the paper's 4 claims (rotation judged twice: APE and frame to frame), 6 light ones
+    assert sum(line.endswith(VERDICT_ENDINGS) for line in lines) == 11
+    assert any(line.startswith("- generalized beats direct on unseen subjects in frame-to-frame rotation error")
+               and "rpe_rot_mean(direct, unseen)" in line for line in lines)
+    assert "rpe_rot_mean |" in table2
     assert any(line.startswith("- self+light beats self on unseen subjects in depth a1") for line in lines)
     # each seed is its own run, trained with its own seed
     ckpts = {(m, k): out / "runs" / m / f"seed_{k}" / "last.pt" for m in ("self", "direct", "generalized")
@@ -96,7 +101,7 @@ def test_any_train_and_test_sets(tmp_path, tiny_seq, flat_sequence):
     assert float(vo_row.rstrip(" |").split("|")[-1]) == 1.0         # clean render: every step tracked
     verdicts = text.split("## Verdicts")[1].split("## Figures")[0]
     assert "direct is best on the training subjects in depth a1: skipped, no `self` row" in verdicts
-    assert sum(line.endswith(VERDICT_ENDINGS) for line in verdicts.splitlines()) == 3
+    assert sum(line.endswith(VERDICT_ENDINGS) for line in verdicts.splitlines()) == 4   # 1, 2 twice, 4
     assert "(2 seeds)" in verdicts and "\u00b1" in table1
     assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet",
                  "--train", str(flat_sequence), "--test", str(tiny_seq)]) == 1
@@ -157,3 +162,47 @@ def test_the_setup_record_names_data_inside_the_folder_relative_to_it(tmp_path, 
     claim_setup(moved, "medium", [moved / "data" / "subject_3", tmp_path / "elsewhere"])
     with pytest.raises(EndosimError, match="used training data"):
         claim_setup(moved, "medium", [moved / "data" / "subject_4", tmp_path / "elsewhere"])
+
+
+def test_evaluations_from_before_the_frame_to_frame_rotation_are_brought_up_to_date(tmp_path, tiny_seq):
+    """A re-run over evaluations that lack rpe_rot_errors (made by an older version) adds them
+    from the kept checkpoint (the same values a fresh evaluation gives), recomputes the
+    baselines' and VO's (VO's between poses at the networks' stride), retrains nothing, and
+    refuses an evaluation that is not of its checkpoint."""
+    out = tmp_path / "old"
+    ablate(out, "smoke", variants=["direct"], progress=False, train_data=[tiny_seq], test_data=[tiny_seq])
+    net = next((out / "eval" / "direct" / "seed_0").glob("*/metrics.json"))
+    base = next((out / "eval" / "baselines").glob("*/identity/metrics.json"))
+    vo = next((out / "eval" / "vo").glob("*/metrics.json"))
+    fresh = {p: json.loads(p.read_text()) for p in (net, base, vo)}
+    stride = next(iter(fresh[net]["sequences"].values()))["pose"]["stride"]
+    assert all(e["pose"]["rpe_stride"] == stride for e in fresh[vo]["sequences"].values())
+    for p, result in fresh.items():
+        old = json.loads(p.read_text())
+        for e in old["sequences"].values():
+            for k in ("rpe_rot_errors", "rpe_rot_mean", "rpe_rot_median", "rpe_rot_max", "rpe_steps"):
+                e["pose"].pop(k)
+        p.write_text(json.dumps(old))
+    ckpt = out / "runs" / "direct" / "seed_0" / "last.pt"
+    stamp = ckpt.stat().st_mtime_ns
+    ablate(out, "smoke", variants=["direct"], progress=False, train_data=[tiny_seq], test_data=[tiny_seq])
+    assert ckpt.stat().st_mtime_ns == stamp
+    for p, result in fresh.items():
+        again = json.loads(p.read_text())
+        for name, e in result["sequences"].items():
+            np.testing.assert_allclose(again["sequences"][name]["pose"]["rpe_rot_errors"],
+                                       e["pose"]["rpe_rot_errors"], rtol=1e-6)
+    assert "rpe_rot_mean |" in (out / "ablation.md").read_text()
+    other = json.loads(vo.read_text())            # VO's steps taken at another stride: run again
+    for e in other["sequences"].values():
+        e["pose"]["rpe_stride"] = stride + 6
+    vo.write_text(json.dumps(other))
+    ablate(out, "smoke", variants=["direct"], progress=False, train_data=[tiny_seq], test_data=[tiny_seq])
+    assert all(e["pose"]["rpe_stride"] == stride for e in json.loads(vo.read_text())["sequences"].values())
+    tampered = json.loads(net.read_text())
+    for e in tampered["sequences"].values():
+        e["pose"].pop("rpe_rot_errors")
+        e["pose"]["rot_mean"] *= 1.1
+    net.write_text(json.dumps(tampered))
+    with pytest.raises(EndosimError, match="is not that of .*evaluate it again"):
+        ablate(out, "smoke", variants=["direct"], progress=False, train_data=[tiny_seq], test_data=[tiny_seq])

@@ -9,6 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from endosim import EndosimError
 from train.baselines import constant_motion_trajectory, mean_motion, rotation_mean
+from train.baselines import evaluate_baselines
 from train.metrics import chain_relative, pose_ape
 
 
@@ -46,3 +47,20 @@ def test_mean_motion_baseline_reproduces_a_constant_motion_path_and_identity_doe
     # every group starts at its reference pose
     traj = constant_motion_trajectory(np.eye(4), P, 15)
     np.testing.assert_array_equal(traj[[0, 15, 30]], P[[0, 15, 30]])
+
+
+def test_baselines_frame_to_frame_rotation_is_of_their_unbroken_chain(tmp_path, flat_sequence):
+    """identity's error per step is the true step's rotation; the constant chain has no jump
+    back to the reference at group starts (which only the APE's per-group anchoring needs)."""
+    from endosim import format as fmt
+    from train.metrics import rotation_angle
+    res = evaluate_baselines([flat_sequence], [flat_sequence], tmp_path, stride=1, group=6)
+    P = fmt.read_sequence(flat_sequence).poses
+    true_steps = np.degrees(rotation_angle(np.swapaxes(P[:-1, :3, :3], 1, 2) @ P[1:, :3, :3]))
+    pose = res["identity"]["sequences"][flat_sequence.name]["pose"]
+    np.testing.assert_allclose(pose["rpe_rot_errors"], true_steps, atol=1e-9)
+    assert pose["rpe_steps"] == len(P) - 1 and pose["groups"] > 1
+    mean = res["mean motion"]["sequences"][flat_sequence.name]["pose"]["rpe_rot_errors"]
+    chained = mean_motion([P], 1)
+    expected = np.degrees(rotation_angle(np.swapaxes(P[:-1, :3, :3] @ chained[:3, :3], 1, 2) @ P[1:, :3, :3]))
+    np.testing.assert_allclose(mean, expected, atol=1e-9)

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from train.metrics import depth_groups, depth_metrics, pooled_rel_median, pose_ape
-from train.pooling import blocks, pool
+from train.metrics import depth_groups, depth_metrics, pooled_rel_median, pose_ape, relative_rotation_error
+from train.pooling import blocks, has_blocks, pool
 from train.verdicts import Claim, verdict, verdict_lines
 
 
@@ -47,7 +47,8 @@ def pose_entry(rng, n: int) -> dict:
     P[:, :3, :3] = Rotation.from_rotvec(np.cumsum(rng.normal(0, 0.05, (n, 3)), axis=0)).as_matrix()
     Q = P.copy()
     Q[:, :3, 3] += rng.normal(0, 0.3, (n, 3))
-    return {"pose": pose_ape(Q, P, group=10)}
+    Q[:, :3, :3] = Q[:, :3, :3] @ Rotation.from_rotvec(rng.normal(0, 0.02, (n, 3))).as_matrix()
+    return {"pose": {**pose_ape(Q, P, group=10), **relative_rotation_error(Q, P)}}
 
 
 def test_pooled_pose_uses_every_frame_and_blocks_are_the_groups():
@@ -60,6 +61,36 @@ def test_pooled_pose_uses_every_frame_and_blocks_are_the_groups():
     assert den.tolist() == [10, 10, 5, 12] and num.sum() / den.sum() == pytest.approx(errs.mean())
     with pytest.raises(Exception, match="no block counts for metric 'nope'"):
         blocks([e1], "nope")
+
+
+def test_frame_to_frame_rotation_pools_every_step_and_blocks_by_the_steps_first_frame():
+    rng = np.random.default_rng(4)
+    e1, e2 = pose_entry(rng, 25), pose_entry(rng, 12)
+    steps = np.concatenate([e1["pose"]["rpe_rot_errors"], e2["pose"]["rpe_rot_errors"]])
+    assert len(steps) == 24 + 11 and steps.max() > 0
+    pooled = pool([e1, e2])["pose"]
+    assert pooled["rpe_rot_mean"] == pytest.approx(steps.mean())
+    assert pooled["rpe_rot_median"] == pytest.approx(np.median(steps))
+    num, den = blocks([e1, e2], "rpe_rot_mean")
+    # groups of 10, 10, 5 frames hold steps 0-9, 10-19, 20-23 (the last step starts at frame 23)
+    assert den.tolist() == [10, 10, 4, 11]
+    assert num[0] == pytest.approx(sum(e1["pose"]["rpe_rot_errors"][:10]))
+    assert num.sum() / den.sum() == pytest.approx(steps.mean())
+
+
+def test_an_evaluation_without_per_step_errors_has_no_rpe_blocks_and_its_claim_is_skipped():
+    rng = np.random.default_rng(5)
+    new = pose_entry(rng, 20)
+    old = {"pose": {k: v for k, v in pose_entry(rng, 20)["pose"].items() if k != "rpe_rot_errors"}}
+    assert has_blocks([new], "rpe_rot_mean") and not has_blocks([new, old], "rpe_rot_mean")
+    assert has_blocks([new, old], "rot_mean")
+    assert "rpe_rot_mean" not in pool([new, old])["pose"]      # not pooled from part of the steps
+    with pytest.raises(Exception, match="no rpe_rot_errors in this evaluation"):
+        blocks([old], "rpe_rot_mean")
+    evals = {"a": [{"test": [old], "train": [old]}], "b": [{"test": [new], "train": [new]}]}
+    claim = Claim("a beats b", "rpe_rot_mean", (((1, "b", "unseen"), (-1, "a", "unseen")),))
+    line, = verdict_lines(evals, "train", (claim,))
+    assert line.startswith("- a beats b: skipped, these evaluations predate `rpe_rot_mean`")
 
 
 def test_verdict_words():

@@ -12,6 +12,7 @@ evaluation whose metrics.json exists is read back.
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 import re
@@ -30,7 +31,8 @@ from endosim.atomic import atomic_write_bytes
 from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME, evaluate_baselines
 from train.data import sequence_folders
 from train.methods import VARIANTS
-from train.evaluate import VO_NAME, diagnostics_markdown, evaluate, evaluate_vo, tables_markdown
+from train.evaluate import (VO_NAME, add_frame_to_frame_rotation, diagnostics_markdown, evaluate, evaluate_vo,
+                            tables_markdown)
 from train.field_angle import field_angle_markdown
 from train.pooling import pool
 from train.trainer import CHECKPOINT, make_config, train
@@ -44,10 +46,16 @@ DATASETS = {"paper": dict(frames=2000, size=(288, 256)), "medium": dict(frames=6
 
 
 def render_subjects(out: Path, preset: str, seed: int, progress: bool) -> Path:
-    """data/subject_1..6 (rendered in a separate process: mitsuba and torch stay apart)."""
+    """data/subject_1..6 (rendered in a separate process: mitsuba and torch stay apart). Six
+    finished subjects of the preset's frame count are a finished step, kept as they are even if
+    this version would render them otherwise (each meta.json says what made it)."""
     import subprocess
     spec = DATASETS[preset]
     data = out / "data"
+    subjects = [data / f"subject_{k}" for k in range(1, 7)]
+    if all(fmt.is_sequence(d) and not fmt.is_incomplete(d) and fmt.read_meta(d).get("frames") == spec["frames"]
+           for d in subjects):
+        return data
     cmd = [sys.executable, "-m", "endosim.cli", "dataset", "--subjects", "6", "--n", str(spec["frames"]),
            "--out", str(data), "--size", "{}x{}".format(*spec["size"]), "--seed", str(seed)]
     if preset == "smoke":   # a coarse stomach: seconds
@@ -199,15 +207,17 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
                 timings[f"{label} seed {k}"] = time.perf_counter() - t
             # figures for the first seed's test sets only (ablation.md links those)
             evals[label].append(_evaluated(ev_root, test_sets, lambda seqs, ev, run=run, k=k: evaluate(
-                run / CHECKPOINT, seqs, ev, figures=k == seed and ev.name != _slug(train_label))))
+                run / CHECKPOINT, seqs, ev, figures=k == seed and ev.name != _slug(train_label)),
+                update=add_frame_to_frame_rotation))
     for name in (IDENTITY_NAME, MEAN_MOTION_NAME):
         evals[name] = [{}]
     for label, seqs in test_sets.items():
         folder = out / "eval" / "baselines" / _slug(label)
         saved = {n: folder / n.replace(" ", "_") / "metrics.json" for n in (IDENTITY_NAME, MEAN_MOTION_NAME)}
-        if all(p.is_file() for p in saved.values()):
-            results = {n: json.loads(p.read_text()) for n, p in saved.items()}
-        else:
+        results = {n: json.loads(p.read_text()) for n, p in saved.items() if p.is_file()}
+        # computed again (seconds) when missing or older than their frame-to-frame rotation
+        if len(results) < len(saved) or not all("rpe_rot_errors" in e["pose"] for r in results.values()
+                                                for e in r["sequences"].values()):
             results = evaluate_baselines(train_dirs, seqs, folder, stride=stride or 1)
         for n, r in results.items():
             evals[n][0][label] = list(r["sequences"].values())
@@ -217,7 +227,9 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
         split += (f" `{VO_NAME}` has no row on "
                   + ", ".join(f"`{t}`" for t in test_sets if t not in pinhole_sets)
                   + ": a wide-angle lens (OpenCV's essential-matrix tracking needs a pinhole).")
-    evals[VO_NAME] = [_evaluated(out / "eval" / "vo", pinhole_sets, evaluate_vo)]
+    vo = functools.partial(evaluate_vo, stride=stride or 1)     # its RPE at the networks' stride
+    evals[VO_NAME] = [_evaluated(out / "eval" / "vo", pinhole_sets, vo,
+                                 update=functools.partial(_vo_up_to_date, vo, stride or 1))]
     runs = {label: {"sequences": _rows(per_seed)} for label, per_seed in evals.items()}
     learned = {label: evals[label] for label in variants}
     text = _report(runs, learned, preset, seed, seeds, timings, time.perf_counter() - t0, split + skipped,
@@ -226,14 +238,26 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
     return out / "ablation.md"
 
 
-def _evaluated(folder: Path, test_sets: dict, evaluate_one) -> dict[str, list[dict]]:
+def _vo_up_to_date(evaluate_one, stride: int, result: dict, seqs: list[Path], folder: Path) -> dict:
+    """A VO evaluation from before the per-step rotation errors, or with them at another stride,
+    run again (there is no network to reuse)."""
+    if all(e["pose"].get("rpe_stride") == stride and "rpe_rot_errors" in e["pose"]
+           for e in result["sequences"].values()):
+        return result
+    return evaluate_one(seqs, folder)
+
+
+def _evaluated(folder: Path, test_sets: dict, evaluate_one, update=None) -> dict[str, list[dict]]:
     """{test set label: [per-sequence entries]}; each set is evaluated into folder/<label>/
-    once, and read back from its metrics.json when re-run."""
+    once, and read back from its metrics.json when re-run (through update(result, seqs, folder)
+    when given: an evaluation of an older version brought up to date)."""
     rows = {}
     for label, seqs in test_sets.items():
         ev = folder / _slug(label)
         if (ev / "metrics.json").is_file():
             result = json.loads((ev / "metrics.json").read_text())
+            if update is not None:
+                result = update(result, seqs, ev)
         else:
             result = evaluate_one(seqs, ev)
         rows[label] = list(result["sequences"].values())
@@ -246,7 +270,7 @@ def _rows(per_seed: list[dict[str, list[dict]]]) -> dict[str, dict]:
     out = {}
     for label in per_seed[0]:
         pooled = [pool(seed[label]) for seed in per_seed]
-        out[label] = {kind: {k: _spread([p[kind][k] for p in pooled]) for k in pooled[0][kind]
+        out[label] = {kind: {k: _spread([p[kind].get(k) for p in pooled]) for k in pooled[0][kind]
                              if k != "frames"}
                       for kind in pooled[0]}
     return out
@@ -281,7 +305,7 @@ def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timin
              "Paired differences (> 0 supports the claim) with 95 % bootstrap intervals: seeds "
              "resampled in pairs by seed index, 150-frame blocks resampled alike for both rows; "
              f"`train` is the `{train_label}` row, `unseen` every other test set pooled; a1 is "
-             "pooled over pixels, rot_mean over frames.", ""]
+             "pooled over pixels, rot_mean over frames, rpe_rot_mean over frame-to-frame steps.", ""]
     lines += verdict_lines(learned, train_label, CLAIMS)
     lines += ["", "## Figures", ""]
     first = _slug(first_set)

@@ -26,7 +26,7 @@ from endosim import EndosimError
 from endosim import format as fmt
 from endosim.atomic import atomic_path
 from train.data import sequence_folders
-from train.metrics import pose_ape, split_groups
+from train.metrics import pose_ape, relative_rotation_error, split_groups
 
 IDENTITY_NAME = "identity"
 MEAN_MOTION_NAME = "mean motion"
@@ -68,7 +68,8 @@ def evaluate_baselines(train_data: list[str | Path], data: list[str | Path], out
                        stride: int = 1, group: int = 150) -> dict[str, dict]:
     """Both baselines on each sequence of data: {name: {"method", "step", "sequences": {seq:
     {"frames", "pose"}}}}, also written to out/<name>/metrics.json (name with _ for spaces).
-    Poses of every stride-th frame in groups of max(3, group // stride), as evaluate() does."""
+    Poses of every stride-th frame in groups of max(3, group // stride), as evaluate() does, and
+    the frame-to-frame rotation error (train.metrics.relative_rotation_error)."""
     out = Path(out)
     step = {IDENTITY_NAME: np.eye(4),
             MEAN_MOTION_NAME: mean_motion([fmt.read_sequence(p).poses for p in sequence_folders(train_data)], stride)}
@@ -79,7 +80,9 @@ def evaluate_baselines(train_data: list[str | Path], data: list[str | Path], out
         seq = fmt.read_sequence(path)
         ref = seq.poses[::stride]
         for name, T in step.items():
-            pose = pose_ape(constant_motion_trajectory(T, ref, pose_group), ref, group=pose_group)
+            # APE re-anchors each group; the frame-to-frame error is of the unbroken chain of steps
+            pose = {**pose_ape(constant_motion_trajectory(T, ref, pose_group), ref, group=pose_group),
+                    **relative_rotation_error(constant_motion_trajectory(T, ref, len(ref)), ref)}
             results[name]["sequences"][path.name] = {"frames": len(seq), "pose": {**pose, "stride": stride}}
     for name, r in results.items():
         folder = out / name.replace(" ", "_")

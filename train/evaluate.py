@@ -215,10 +215,37 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
     return results
 
 
-def evaluate_vo(data: list[str | Path], out: str | Path, group: int = 150) -> dict:
-    """The classical baseline of Table II: OpenCV monocular visual odometry on each sequence,
-    scored like the networks (pose_ape), plus the fraction of steps it tracked. Writes
-    out/metrics.json, out/metrics.md and out/trajectory_<seq>.png."""
+def add_frame_to_frame_rotation(result: dict, data: list[str | Path], out: str | Path) -> dict:
+    """A network evaluation written before the per-step rotation errors existed, brought up to
+    date: each sequence's trajectory is predicted again (the pose network only: seconds, where
+    the depth of every frame took minutes) and scored frame to frame (relative_rotation_error,
+    at the run's stride), the rest kept, out/metrics.json rewritten. Returned as it was when up
+    to date already or when its checkpoint is gone (results kept without checkpoints)."""
+    entries = result["sequences"]
+    if all("rpe_rot_errors" in e["pose"] for e in entries.values()) or not Path(result["checkpoint"]).is_file():
+        return result
+    model, cfg, depth_scale = load_checkpoint(result["checkpoint"])
+    for path in sequence_folders(data):
+        pose = entries[path.name]["pose"]
+        s = pose["stride"]
+        traj, ref = predict_trajectory(model, cfg, depth_scale, path, stride=s), fmt.read_sequence(path).poses[::s]
+        # the same trajectory as the evaluation's, or this is not the evaluation of this run
+        again = pose_ape(traj, ref, group=pose["group_sizes"][0])["rot_mean"]
+        if not math.isclose(again, pose["rot_mean"], rel_tol=1e-4, abs_tol=1e-9):
+            raise EndosimError(f"{Path(out) / 'metrics.json'}: {path.name}'s rot_mean {pose['rot_mean']:.6g} is "
+                               f"not that of {result['checkpoint']}'s trajectory ({again:.6g}); evaluate it again")
+        pose.update(relative_rotation_error(traj, ref))
+    with atomic_path(Path(out) / "metrics.json") as tmp:
+        tmp.write_text(json_text(result))
+    return result
+
+
+def evaluate_vo(data: list[str | Path], out: str | Path, group: int = 150, stride: int = 1) -> dict:
+    """The classical baseline of Table II: OpenCV monocular visual odometry on each sequence
+    (tracked through every frame), scored like the networks (pose_ape), plus the fraction of
+    steps it tracked. Its frame-to-frame rotation error is taken between every stride-th pose,
+    so that it compares with networks run at that stride. Writes out/metrics.json,
+    out/metrics.md and out/trajectory_<seq>.png."""
     from train.visual_odometry import run_vo
     out = Path(out)
     require_references(data, ("poses",), "vo scores its trajectory against the reference poses")
@@ -228,7 +255,8 @@ def evaluate_vo(data: list[str | Path], out: str | Path, group: int = 150) -> di
         seq = fmt.read_sequence(path)
         fmt.require_pinhole_z(seq, "vo (OpenCV's pinhole essential-matrix tracking)")
         vo = run_vo((seq.rgb(i) for i in range(len(seq))), seq.K)
-        pose = {**pose_ape(vo.poses, seq.poses, group=group), **relative_rotation_error(vo.poses, seq.poses)}
+        pose = {**pose_ape(vo.poses, seq.poses, group=group),
+                **relative_rotation_error(vo.poses[::stride], seq.poses[::stride]), "rpe_stride": stride}
         pose["tracked"] = vo.tracked
         results["sequences"][path.name] = {"frames": len(seq), "pose": pose}
         trajectory_figure(vo.poses, seq.poses, group, out / f"trajectory_{path.name}.png")
@@ -259,7 +287,7 @@ def tables_markdown(runs: dict[str, dict], protocol: str = "paper") -> str:
     bold (highest accuracy, lowest error). A run without depth (the VO baseline) has no row in
     Table I; Table II gets a `tracked` column when a run reports one. A value may be a float or
     [mean, std] over seeds (written "mean \u00b1 std", ranked by the mean). Where a `mean motion`
-    row exists, a learned row's trans_mean or rot_mean that does not beat it on the same data
+    row exists, a learned row's trans_mean, rot_mean or rpe_rot_mean that does not beat it on the same data
     gets a \u2020. protocol (train.protocols) picks the columns and titles; all runs must share it."""
     marked = []
 
@@ -282,7 +310,7 @@ def tables_markdown(runs: dict[str, dict], protocol: str = "paper") -> str:
                 means = [_value(w[k])[0] for w in rivals if k in w]
                 best = len(rivals) > 1 and k != "tracked" and mean == pick(x for x in means if x is not None)
                 text = f"**{_cell(v[k])}**" if best else _cell(v[k])
-                if (kind == "pose" and k in ("trans_mean", "rot_mean") and floor is not None
+                if (kind == "pose" and k in ("trans_mean", "rot_mean", "rpe_rot_mean") and floor is not None
                         and m not in NOT_LEARNED and k in floor and mean >= _value(floor[k])[0]):
                     text += " " + DAGGER
                     marked.append(m)

@@ -336,16 +336,17 @@ def relative_rotation_error(pred, ref) -> dict:
     network, not how well one similarity fits a back-and-forth clip.
 
     pred, ref: (N, 4, 4) camera-to-world poses of the same frames. Returns rpe_rot_mean,
-    rpe_rot_median, rpe_rot_max (degrees; nan when N < 2) and rpe_steps (N - 1)."""
+    rpe_rot_median, rpe_rot_max (degrees; nan when N < 2), rpe_steps (N - 1) and
+    rpe_rot_errors (per step, for pooling over sequences and block bootstraps)."""
     pred = _check_poses(pred, "pred")
     ref = _check_poses(ref, "ref")
     if pred.shape != ref.shape:
         raise ValueError(f"pred {pred.shape} and ref {ref.shape} differ in shape")
     if len(ref) < 2:                          # no step: nothing to compare (nan, as JSON null)
         return {"rpe_rot_mean": float("nan"), "rpe_rot_median": float("nan"),
-                "rpe_rot_max": float("nan"), "rpe_steps": 0}
+                "rpe_rot_max": float("nan"), "rpe_steps": 0, "rpe_rot_errors": []}
     R_q = np.swapaxes(ref[:-1, :3, :3], 1, 2) @ ref[1:, :3, :3]
     R_p = np.swapaxes(pred[:-1, :3, :3], 1, 2) @ pred[1:, :3, :3]
     err = np.degrees(rotation_angle(np.swapaxes(R_q, 1, 2) @ R_p))
     return {"rpe_rot_mean": float(err.mean()), "rpe_rot_median": float(np.median(err)),
-            "rpe_rot_max": float(err.max()), "rpe_steps": int(len(err))}
+            "rpe_rot_max": float(err.max()), "rpe_steps": int(len(err)), "rpe_rot_errors": err.tolist()}

@@ -21,7 +21,7 @@ from train.diagnostics import flatten
 from train.metrics import pooled_rel_median
 
 DEPTH_BLOCK_KEYS = ("a1", "a2", "a3")
-POSE_BLOCK_KEYS = ("rot_mean", "trans_mean")
+POSE_BLOCK_KEYS = ("rot_mean", "trans_mean", "rpe_rot_mean")
 
 
 def pooled_depth(entries: list[dict]) -> dict:
@@ -41,14 +41,20 @@ def pooled_depth(entries: list[dict]) -> dict:
 
 
 def pooled_pose(entries: list[dict]) -> dict:
-    """rot_* and trans_* (mean, max, median) over every frame of the entries, plus frames and,
-    where every entry has one, tracked (weighted by steps)."""
+    """rot_* and trans_* (mean, max, median) over every frame of the entries, rpe_rot_* over
+    every step where every entry has its per-step errors, plus frames and, where every entry has
+    one, tracked (weighted by steps)."""
     poses = [e["pose"] for e in entries]
     out = {}
     for q in ("rot", "trans"):
         err = np.concatenate([p[f"{q}_errors"] for p in poses])
         out.update({f"{q}_mean": float(err.mean()), f"{q}_max": float(err.max()),
                     f"{q}_median": float(np.median(err))})
+    if all("rpe_rot_errors" in p for p in poses):     # evaluations before it have none
+        err = np.concatenate([p["rpe_rot_errors"] for p in poses])
+        out.update({"rpe_rot_mean": float(err.mean()) if len(err) else float("nan"),
+                    "rpe_rot_median": float(np.median(err)) if len(err) else float("nan"),
+                    "rpe_rot_max": float(err.max()) if len(err) else float("nan")})
     out["frames"] = sum(p["frames"] for p in poses)
     if all("tracked" in p for p in poses):
         steps = [max(p["frames"] - 1, 0) for p in poses]
@@ -100,10 +106,20 @@ def pool(entries: list[dict]) -> dict:
     return out
 
 
+def has_blocks(entries: list[dict], metric: str) -> bool:
+    """Whether every entry carries what blocks() needs for metric (evaluations made before the
+    per-step rotation errors have no rpe_rot_mean blocks)."""
+    if metric in DEPTH_BLOCK_KEYS:
+        return all("depth_groups" in e for e in entries)
+    key = metric.replace("_mean", "_errors")
+    return all(key in e.get("pose", {}) for e in entries)
+
+
 def blocks(entries: list[dict], metric: str) -> tuple[np.ndarray, np.ndarray]:
     """(num, den) (B,) per 150-frame group of the entries, the metric pooled over any set of
     groups being sum(num) / sum(den): a1-a3 (pixels within 1.25^k, valid pixels), rot_mean and
-    trans_mean (summed per-frame error, frames)."""
+    trans_mean (summed per-frame error, frames), rpe_rot_mean (summed per-step error, steps; a
+    step belongs to the group of its first frame)."""
     if metric in DEPTH_BLOCK_KEYS:
         groups = [g for e in entries for g in e["depth_groups"]]
         return (np.array([g[metric] for g in groups], dtype=float),
@@ -111,8 +127,11 @@ def blocks(entries: list[dict], metric: str) -> tuple[np.ndarray, np.ndarray]:
     if metric in POSE_BLOCK_KEYS:
         num, den = [], []
         for e in entries:
-            err = np.asarray(e["pose"][metric.replace("_mean", "_errors")])
-            edges = np.cumsum([0] + e["pose"]["group_sizes"])
+            key = metric.replace("_mean", "_errors")
+            if key not in e["pose"]:
+                raise EndosimError(f"no {key} in this evaluation (it predates them): evaluate again")
+            err = np.asarray(e["pose"][key])
+            edges = np.minimum(np.cumsum([0] + e["pose"]["group_sizes"]), len(err))
             num += [err[a:b].sum() for a, b in zip(edges[:-1], edges[1:])]
             den += list(np.diff(edges))
         return np.array(num, dtype=float), np.array(den, dtype=float)

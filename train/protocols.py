@@ -61,7 +61,7 @@ CITES = {
 MONO_DEPTH_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 TABLE_KEYS = {
     "paper": (("a1", "a2", "a3", "rel_mean", "rel_max", "rel_median"),
-              ("rot_mean", "rot_max", "rot_median", "trans_mean", "trans_max", "trans_median")),
+              ("rot_mean", "rot_max", "rot_median", "trans_mean", "trans_max", "trans_median", "rpe_rot_mean")),
     "monodepth2": (MONO_DEPTH_KEYS, ("ate5_mean", "ate5_std", "re5_mean", "re5_std", "rpe_rot_mean")),
     "scale-shift": (MONO_DEPTH_KEYS,
                     ("rot_mean", "rot_max", "rot_median", "trans_mean", "trans_max", "trans_median")),
@@ -70,11 +70,13 @@ TABLE_KEYS = {
 HIGHER_IS_BETTER = {"a1", "a2", "a3"}
 TITLES = {
     "paper": ("depth (scaled per sequence)",
-              "pose (groups of 150 frames, Umeyama Sim(3); rotation ||R - I||_F, translation mm)"),
+              "pose (groups of 150 frames, Umeyama Sim(3); rotation ||R - I||_F, translation mm; "
+              "rpe_rot_mean: frame-to-frame rotation error, degrees, no alignment)"),
     "monodepth2": ("depth (monodepth2: median scaling per frame, capped at 150 mm; rmse mm)",
                    "pose (5-frame snippets, one scale each, Zhou et al.; ATE mm, RE rad)"),
     "scale-shift": ("depth (scale and shift of inverse depth per frame, MiDaS; rmse mm)",
-                    "pose (groups of 150 frames, Umeyama Sim(3); rotation ||R - I||_F, translation mm)"),
+                    "pose (groups of 150 frames, Umeyama Sim(3); rotation ||R - I||_F, translation mm; "
+              "rpe_rot_mean: frame-to-frame rotation error, degrees, no alignment)"),
     "simcol3d": ("depth (SimCol3D: one scale per sequence; L1 and RMSE mm, median relative %)",
                  "pose (SimCol3D: one scale per sequence; median ATE and RTE mm, rotation degrees)"),
 }

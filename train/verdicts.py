@@ -4,7 +4,8 @@ A claim is one or more *differences*, each a signed sum of pooled metrics of (ro
 oriented so that > 0 supports the claim (for an error such as rot_mean, write worse minus
 better). Pools: "train" (the training-data row) and "unseen" (every other test set, pooled).
 Verdict: `holds` if every difference's 95 % interval lies above 0, `reversed` if any lies below
-0, else `not resolved`. A claim whose rows are not in the run is skipped with a note.
+0, else `not resolved`. A claim whose rows are not in the run, or whose evaluations lack its
+metric's per-frame errors, is skipped with a note.
 Adding a claim is one entry in CLAIMS, e.g.
     Claim("self+light beats self on unseen subjects in depth a1", "a1",
           (((1, "self+light", UNSEEN), (-1, "self", UNSEEN)),)),
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from train.bootstrap import bootstrap
-from train.pooling import blocks
+from train.pooling import blocks, has_blocks
 
 TRAIN, UNSEEN = "train", "unseen"
 VERDICTS = ("holds", "reversed", "not resolved")
@@ -28,7 +29,7 @@ Term = tuple[float, str, str]          # (coefficient, row, pool)
 @dataclass(frozen=True)
 class Claim:
     text: str
-    metric: str                         # a block metric of train.pooling: a1-a3, rot_mean, trans_mean
+    metric: str                         # a block metric of train.pooling: a1-a3, rot_mean, trans_mean, rpe_rot_mean
     differences: tuple[tuple[Term, ...], ...]
 
 
@@ -37,6 +38,10 @@ CLAIMS = (
           (((1, "generalized", UNSEEN), (-1, "direct", UNSEEN)),)),
     Claim("generalized beats direct on unseen subjects in rotation APE (rot_mean, lower is better)",
           "rot_mean", (((1, "direct", UNSEEN), (-1, "generalized", UNSEEN)),)),
+    # the same question judged frame to frame: no Sim(3) alignment for the centres to get wrong
+    Claim("generalized beats direct on unseen subjects in frame-to-frame rotation error "
+          "(rpe_rot_mean, degrees, lower is better)",
+          "rpe_rot_mean", (((1, "direct", UNSEEN), (-1, "generalized", UNSEEN)),)),
     Claim("direct is best on the training subjects in depth a1", "a1",
           (((1, "direct", TRAIN), (-1, "generalized", TRAIN)), ((1, "direct", TRAIN), (-1, "self", TRAIN)))),
     Claim("generalized loses less depth a1 from training to unseen subjects", "a1",
@@ -46,10 +51,16 @@ CLAIMS = (
           (((1, "self+light", UNSEEN), (-1, "self", UNSEEN)),)),
     Claim("self+light beats self on unseen subjects in rotation APE (rot_mean, lower is better)",
           "rot_mean", (((1, "self", UNSEEN), (-1, "self+light", UNSEEN)),)),
+    Claim("self+light beats self on unseen subjects in frame-to-frame rotation error "
+          "(rpe_rot_mean, degrees, lower is better)",
+          "rpe_rot_mean", (((1, "self", UNSEEN), (-1, "self+light", UNSEEN)),)),
     Claim("generalized+light beats generalized on unseen subjects in depth a1", "a1",
           (((1, "generalized+light", UNSEEN), (-1, "generalized", UNSEEN)),)),
     Claim("generalized+light beats generalized on unseen subjects in rotation APE (rot_mean, lower is better)",
           "rot_mean", (((1, "generalized", UNSEEN), (-1, "generalized+light", UNSEEN)),)),
+    Claim("generalized+light beats generalized on unseen subjects in frame-to-frame rotation error "
+          "(rpe_rot_mean, degrees, lower is better)",
+          "rpe_rot_mean", (((1, "generalized", UNSEEN), (-1, "generalized+light", UNSEEN)),)),
 )
 
 
@@ -88,6 +99,10 @@ def verdict_lines(evals: dict[str, list[dict[str, list[dict]]]], train_set: str,
             lines.append(f"- {claim.text}: skipped, no unseen test set in this run.")
             continue
         S = min(len(evals[r]) for r in rows)
+        if not all(has_blocks(entries, claim.metric) for r in rows for k in range(S) for entries in evals[r][k].values()):
+            lines.append(f"- {claim.text}: skipped, these evaluations predate `{claim.metric}`'s per-frame "
+                         "errors (evaluate the runs again).")
+            continue
         cells, pools = {}, {}
         for row in rows:
             for pool, labels in sets.items():
