@@ -141,6 +141,7 @@ import numpy as np
 from PIL import Image
 
 from endosim import EndosimError
+from endosim import lens as lenses
 from endosim.atomic import atomic_path, atomic_write_bytes, json_default
 from endosim.rotations import quat_to_rotation, rotation_to_quat
 
@@ -893,7 +894,8 @@ class Sequence:
 
     Attributes: ``path`` (Path), ``meta`` (dict), ``K`` (3, 3) float64 pixels, ``poses``
     (N, 4, 4) float64 camera-to-world mm, ``timestamps`` (N,) seconds, ``width``, ``height``,
-    ``fps``; ``image_mask`` (H, W) bool inside the lens mask, or None; ``mesh_path`` is where
+    ``fps``; ``lens`` the camera model (endosim.lens.Lens); ``image_mask`` (H, W) bool inside
+    the lens mask, or None; ``mesh_path`` is where
     the optional mesh lives, ``has_mesh`` whether it is there;
     ``has_depth`` / ``has_poses``: False when meta.json declares none (then depth(i) is all zeros
     and poses are identity placeholders).
@@ -917,6 +919,11 @@ class Sequence:
 
     def __len__(self) -> int:
         return len(self.poses)
+
+    @property
+    def lens(self) -> "lenses.Lens":
+        """The camera model of meta.json's "camera" (endosim.lens.Lens); the pinhole of K without one."""
+        return lenses.lens_from_camera_meta(self.meta.get("camera"))
 
     def __repr__(self) -> str:
         return f"Sequence({str(self.path)!r}, frames={len(self)}, {self.width}x{self.height})"

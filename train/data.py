@@ -141,7 +141,7 @@ def lens_tables(paths: list[Path], sequences: list, size: tuple[int, int]) -> li
     """Per sequence, the wide-angle lens of its meta.json "camera" as the tensors of
     train.geometry.LensCamera (keys geometry.LENS_KEYS) at the training size; None when every
     sequence is a pinhole. Pinhole and lens sequences cannot share batches: refused."""
-    lenses_ = [lenses.lens_from_camera_meta(seq.meta.get("camera")) for seq in sequences]
+    lenses_ = [seq.lens for seq in sequences]
     wide = [not lens.is_pinhole for lens in lenses_]
     if not any(wide):
         return None
@@ -237,7 +237,7 @@ class TripletDataset(torch.utils.data.Dataset):
         self._epoch = 0
         self.lenses = lens_tables(self.paths, self.sequences, self.size)
         # one kind of camera (lens_tables refuses a mix): recorded in checkpoints for eval
-        self.camera_model = lenses.lens_from_camera_meta(self.sequences[0].meta.get("camera")).model
+        self.camera_model = self.sequences[0].lens.model
         self.responses = camera_responses(self.sequences, self.size)
         self.lights = None
         if light:

@@ -176,7 +176,7 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
         traj = predict_trajectory(model, cfg, depth_scale, path, stride=s)
         pose_group = max(3, group // s)
         pose = {**score_pose(protocol, traj, seq.poses[::s], pose_group), "stride": s}
-        entry = {"frames": len(seq), "camera": lenses.lens_from_camera_meta(seq.meta.get("camera")).model,
+        entry = {"frames": len(seq), "camera": seq.lens.model,
                  "depth_kind": seq.depth_kind, "depth": score_depth(protocol, pred, ref)}
         if protocol == "paper":
             entry["depth_groups"] = depth_groups(pred, ref, "sequence", group)
@@ -196,7 +196,7 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
         depth_figure(seq, cfg, pred, ref, seq_scale, out / f"depth_{name}.png")
         trajectory_figure(traj, seq.poses[::s], pose_group, out / f"trajectory_{name}.png", s)
         K = resize_intrinsics(seq.K, (seq.width, seq.height), (cfg.width, cfg.height))
-        lens = lenses.lens_from_camera_meta(seq.meta.get("camera"))
+        lens = seq.lens
         rays = None if lens.is_pinhole else lenses.radial_camera(
             seq.K, lens, (seq.width, seq.height), (cfg.width, cfg.height))["rays"]
         i = len(seq) // 2

@@ -38,7 +38,7 @@ def ray_angles(seq, size: tuple[int, int]) -> np.ndarray | None:
     """(H', W') degrees between each pixel's ray and the optical axis at size (W', H') (NaN where
     a pixel has no ray), or None for a pinhole sequence (no split: every ray is within its own
     field of view)."""
-    lens = lenses.lens_from_camera_meta(seq.meta.get("camera"))
+    lens = seq.lens
     if lens.is_pinhole:
         return None
     rays = lenses.radial_camera(seq.K, lens, (seq.width, seq.height), size)["rays"]
