@@ -3,19 +3,14 @@ render check passes a rendered sequence and fails one whose stored depth is off 
 
 from __future__ import annotations
 
-import importlib.util
 import shutil
-import sys
-from pathlib import Path
 
 import numpy as np
+
+from conftest import load_benchmark
 from endosim import format as fmt
 
-spec = importlib.util.spec_from_file_location(
-    "gpu_check", Path(__file__).resolve().parents[1] / "benchmarks" / "gpu_check.py")
-gpu_check = importlib.util.module_from_spec(spec)
-sys.modules["gpu_check"] = gpu_check
-spec.loader.exec_module(gpu_check)
+gpu_check = load_benchmark("gpu_check")
 
 
 def test_torch_parts_time_every_row_on_the_cpu(capsys):

@@ -1,23 +1,15 @@
 """benchmarks/render_speed.py's error-versus-spp table runs on the current renderer (it once
-imported a function that had gone), and encodes frames as the command writes them: the error of
-a frame against itself is 0, and the table's every cell is a finite error in [0, 1]."""
+imported a function that had gone) with a cell for every count each sampler takes, and encodes
+frames as the command writes them (exposure, tone curve, 8-bit sRGB)."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 
-from conftest import small_config
+from conftest import load_benchmark, small_config
 from endosim import config
 
-spec = importlib.util.spec_from_file_location(
-    "render_speed", Path(__file__).resolve().parents[1] / "benchmarks" / "render_speed.py")
-render_speed = importlib.util.module_from_spec(spec)
-sys.modules["render_speed"] = render_speed
-spec.loader.exec_module(render_speed)
+render_speed = load_benchmark("render_speed")
 
 
 def test_error_table_has_a_cell_for_every_count_each_sampler_takes(capsys):
