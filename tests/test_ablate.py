@@ -206,3 +206,21 @@ def test_evaluations_from_before_the_frame_to_frame_rotation_are_brought_up_to_d
     net.write_text(json.dumps(tampered))
     with pytest.raises(EndosimError, match="is not that of .*evaluate it again"):
         ablate(out, "smoke", variants=["direct"], progress=False, train_data=[tiny_seq], test_data=[tiny_seq])
+
+
+def test_six_finished_subjects_are_kept_as_they_are(tmp_path, tiny_seq, monkeypatch):
+    """The paper's split renders data/subject_1..6 only while one is missing or unfinished: a
+    finished set is a finished step, whatever this version would render."""
+    import shutil
+    import subprocess
+    from train import ablate as ablate_module
+    calls = []
+    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: calls.append(cmd))
+    monkeypatch.setitem(ablate_module.DATASETS, "tiny", dict(frames=10, size=(64, 64)))
+    for k in range(1, 7):
+        shutil.copytree(tiny_seq, tmp_path / "data" / f"subject_{k}")
+    assert ablate_module.render_subjects(tmp_path, "tiny", 0, False) == tmp_path / "data"
+    assert calls == []
+    shutil.rmtree(tmp_path / "data" / "subject_6")
+    ablate_module.render_subjects(tmp_path, "tiny", 0, False)
+    assert len(calls) == 1 and "dataset" in calls[0]
