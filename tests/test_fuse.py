@@ -135,3 +135,12 @@ def test_se3_alignment_keeps_a_metric_predictions_scale_error(tiny_seq, tmp_path
     with pytest.raises(EndosimError, match="align must be one of sim3, se3"):
         fuse(short, tmp_path / "r", align="sim2")
     assert not (tmp_path / "r").exists()
+
+
+def test_the_cli_offers_exactly_the_alignments_fuse_knows():
+    """The parser may not import torch (train.fuse does), so it spells the choices out: pinned."""
+    from endosim.cli import build_parser
+    from train.fuse import ALIGNMENTS
+    parser = build_parser()
+    fuse = next(a for a in parser._subparsers._group_actions[0].choices["fuse"]._actions if "--align" in a.option_strings)
+    assert tuple(fuse.choices) == ALIGNMENTS
