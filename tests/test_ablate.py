@@ -56,7 +56,8 @@ def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_v
     assert main(["ablate", "--out", str(out), "--preset", "smoke", "--seeds", "2", "--quiet"]) == 0
     assert {key: p.stat().st_mtime_ns for key, p in ckpts.items()} == stamps
     again = (out / "ablation.md").read_text()
-    assert "all cached" in again
+    timing = lambda report: next(line for line in report.splitlines() if line.startswith("- training time"))  # noqa: E731
+    assert timing(again) == timing(text) and '"self seed 0"' in timing(again)   # kept from the first call
     assert again.split("## Verdicts")[1].split("## Figures")[0] == verdicts.split("## Figures")[0]
     # evaluations kept without their checkpoints (e.g. committed results) need no retraining
     import shutil
@@ -138,6 +139,8 @@ def test_rows_added_later_reuse_the_finished_ones(tmp_path, tiny_seq, tiny_fishe
     assert ckpt.stat().st_mtime_ns == stamp
     text = (out / "ablation.md").read_text()
     assert "| self | train (1 sequence) |" in text and "| direct | train (1 sequence) |" in text
+    timing = next(line for line in text.splitlines() if line.startswith("- training time"))
+    assert '"direct seed 0"' in timing and '"self seed 0"' in timing     # direct's from the first call
     self_ckpt = out / "runs" / "self" / "seed_0" / "last.pt"
     stamp = self_ckpt.stat().st_mtime_ns
     capsys.readouterr()

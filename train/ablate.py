@@ -205,6 +205,7 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
                 t = time.perf_counter()
                 train(cfg, run, resume=(run / CHECKPOINT).is_file(), progress=progress)
                 timings[f"{label} seed {k}"] = time.perf_counter() - t
+                _record_timing(out, f"{label} seed {k}", timings[f"{label} seed {k}"])
             # figures for the first seed's test sets only (ablation.md links those)
             evals[label].append(_evaluated(ev_root, test_sets, lambda seqs, ev, run=run, k=k: evaluate(
                 run / CHECKPOINT, seqs, ev, figures=k == seed and ev.name != _slug(train_label)),
@@ -232,10 +233,27 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
                                  update=functools.partial(_vo_up_to_date, vo, stride or 1))]
     runs = {label: {"sequences": _rows(per_seed)} for label, per_seed in evals.items()}
     learned = {label: evals[label] for label in variants}
-    text = _report(runs, learned, preset, seed, seeds, timings, time.perf_counter() - t0, split + skipped,
+    text = _report(runs, learned, preset, seed, seeds, _recorded_timings(out), time.perf_counter() - t0, split + skipped,
                    list(test_sets)[0], train_label, variants)
     atomic_write_bytes(out / "ablation.md", text.encode())
     return out / "ablation.md"
+
+
+TIMINGS = "timings.json"
+
+
+def _recorded_timings(out: Path) -> dict[str, float]:
+    """{"<row> seed <k>": seconds} of every training this --out has run, in any call, from
+    out/timings.json, so that a report written later still has them. A call stopped before its
+    run finished records nothing: a resumed run counts the call that finished it."""
+    path = out / TIMINGS
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _record_timing(out: Path, run: str, seconds: float) -> None:
+    known = _recorded_timings(out)
+    known[run] = known.get(run, 0.0) + seconds
+    atomic_write_bytes(out / TIMINGS, (json.dumps(known, indent=2) + "\n").encode())
 
 
 def _vo_up_to_date(evaluate_one, stride: int, result: dict, seqs: list[Path], folder: Path) -> dict:
@@ -315,7 +333,7 @@ def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timin
     lines.append(f"- {VO_NAME}: `eval/vo/{first}/trajectory_<sequence>.png`")
     lines += ["", "## How this was made", "", f"- command: `{' '.join(sys.argv)}`",
               f"- versions: {versions}",
-              "- training time this run (s): "
-              + (json.dumps({k: round(v) for k, v in timings.items()}) if timings else "all cached"),
+              "- training time (s, every run trained into this folder, timings.json): "
+              + (json.dumps({k: round(v) for k, v in timings.items()}) if timings else "none recorded"),
               f"- whole run: {seconds:.0f} s", ""]
     return "\n".join(lines)
