@@ -34,7 +34,7 @@ from train.methods import VARIANTS
 from train.evaluate import (VO_NAME, add_frame_to_frame_rotation, diagnostics_markdown, evaluate, evaluate_vo,
                             tables_markdown)
 from train.field_angle import field_angle_markdown
-from train.pooling import pool
+from train.pooling import has_blocks, pool
 from train.trainer import CHECKPOINT, make_config, train
 from train.verdicts import CLAIMS, verdict_lines
 
@@ -192,7 +192,7 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
     skipped = ""
     if not explicit:
         variants, skipped = runnable_variants(variants, train_dirs)
-    evals, timings, stride = {label: [] for label in variants}, {}, None
+    evals, stride = {label: [] for label in variants}, None
     # seeds outermost: a run stopped part-way has every row for its first seeds
     for k in range(seed, seed + seeds):
         for label, overrides in variants.items():
@@ -204,8 +204,7 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
             if not _evaluated_already(ev_root, test_sets, cfg) and not _trained(run, cfg):
                 t = time.perf_counter()
                 train(cfg, run, resume=(run / CHECKPOINT).is_file(), progress=progress)
-                timings[f"{label} seed {k}"] = time.perf_counter() - t
-                _record_timing(out, f"{label} seed {k}", timings[f"{label} seed {k}"])
+                _record_timing(out, f"{label} seed {k}", time.perf_counter() - t)
             # figures for the first seed's test sets only (ablation.md links those)
             evals[label].append(_evaluated(ev_root, test_sets, lambda seqs, ev, run=run, k=k: evaluate(
                 run / CHECKPOINT, seqs, ev, figures=k == seed and ev.name != _slug(train_label)),
@@ -217,8 +216,8 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
         saved = {n: folder / n.replace(" ", "_") / "metrics.json" for n in (IDENTITY_NAME, MEAN_MOTION_NAME)}
         results = {n: json.loads(p.read_text()) for n, p in saved.items() if p.is_file()}
         # computed again (seconds) when missing or older than their frame-to-frame rotation
-        if len(results) < len(saved) or not all("rpe_rot_errors" in e["pose"] for r in results.values()
-                                                for e in r["sequences"].values()):
+        if len(results) < len(saved) or not all(has_blocks(list(r["sequences"].values()), "rpe_rot_mean")
+                                                for r in results.values()):
             results = evaluate_baselines(train_dirs, seqs, folder, stride=stride or 1)
         for n, r in results.items():
             evals[n][0][label] = list(r["sequences"].values())
@@ -230,11 +229,11 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
                   + ": a wide-angle lens (OpenCV's essential-matrix tracking needs a pinhole).")
     vo = functools.partial(evaluate_vo, stride=stride or 1)     # its RPE at the networks' stride
     evals[VO_NAME] = [_evaluated(out / "eval" / "vo", pinhole_sets, vo,
-                                 update=functools.partial(_vo_up_to_date, vo, stride or 1))]
+                                 update=functools.partial(_vo_up_to_date, stride or 1))]
     runs = {label: {"sequences": _rows(per_seed)} for label, per_seed in evals.items()}
     learned = {label: evals[label] for label in variants}
-    text = _report(runs, learned, preset, seed, seeds, _recorded_timings(out), time.perf_counter() - t0, split + skipped,
-                   list(test_sets)[0], train_label, variants)
+    text = _report(runs, learned, preset, seed, seeds, _recorded_timings(out), time.perf_counter() - t0,
+                   split + skipped, list(test_sets)[0], train_label, variants)
     atomic_write_bytes(out / "ablation.md", text.encode())
     return out / "ablation.md"
 
@@ -256,13 +255,13 @@ def _record_timing(out: Path, run: str, seconds: float) -> None:
     atomic_write_bytes(out / TIMINGS, (json.dumps(known, indent=2) + "\n").encode())
 
 
-def _vo_up_to_date(evaluate_one, stride: int, result: dict, seqs: list[Path], folder: Path) -> dict:
+def _vo_up_to_date(stride: int, result: dict, seqs: list[Path], folder: Path) -> dict:
     """A VO evaluation from before the per-step rotation errors, or with them at another stride,
     run again (there is no network to reuse)."""
-    if all(e["pose"].get("rpe_stride") == stride and "rpe_rot_errors" in e["pose"]
-           for e in result["sequences"].values()):
+    entries = list(result["sequences"].values())
+    if has_blocks(entries, "rpe_rot_mean") and all(e["pose"].get("rpe_stride") == stride for e in entries):
         return result
-    return evaluate_one(seqs, folder)
+    return evaluate_vo(seqs, folder, stride=stride)
 
 
 def _evaluated(folder: Path, test_sets: dict, evaluate_one, update=None) -> dict[str, list[dict]]:

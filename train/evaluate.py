@@ -31,6 +31,7 @@ from train.geometry import pose_vec_to_mat
 from train.inference import load_checkpoint, predict_depths
 from train.metrics import depth_groups, depth_metrics, pose_ape, relative_rotation_error
 from train.networks import normalise_input
+from train.pooling import has_blocks
 from train.protocols import CITES, HIGHER_IS_BETTER, TABLE_KEYS, TITLES, resolve, score_depth, score_pose
 
 DEPTH_KEYS, POSE_KEYS = TABLE_KEYS["paper"]
@@ -222,7 +223,7 @@ def add_frame_to_frame_rotation(result: dict, data: list[str | Path], out: str |
     at the run's stride), the rest kept, out/metrics.json rewritten. Returned as it was when up
     to date already or when its checkpoint is gone (results kept without checkpoints)."""
     entries = result["sequences"]
-    if all("rpe_rot_errors" in e["pose"] for e in entries.values()) or not Path(result["checkpoint"]).is_file():
+    if has_blocks(list(entries.values()), "rpe_rot_mean") or not Path(result["checkpoint"]).is_file():
         return result
     model, cfg, depth_scale = load_checkpoint(result["checkpoint"])
     for path in sequence_folders(data):

@@ -50,7 +50,7 @@ def pooled_pose(entries: list[dict]) -> dict:
         err = np.concatenate([p[f"{q}_errors"] for p in poses])
         out.update({f"{q}_mean": float(err.mean()), f"{q}_max": float(err.max()),
                     f"{q}_median": float(np.median(err))})
-    if all("rpe_rot_errors" in p for p in poses):     # evaluations before it have none
+    if has_blocks(entries, "rpe_rot_mean"):     # evaluations before them have no per-step errors
         err = np.concatenate([p["rpe_rot_errors"] for p in poses])
         out.update({"rpe_rot_mean": float(err.mean()) if len(err) else float("nan"),
                     "rpe_rot_median": float(np.median(err)) if len(err) else float("nan"),
