@@ -2,28 +2,34 @@
 
 Three checks, each with a verdict ``consistent``, ``suspect (...)`` or ``inconsistent (...)``
 and the numbers behind it. Any sequence with metric depth and poses can be checked: rendered,
-imported or reconstructed. Conventions as everywhere (endosim.format): OpenCV camera axes,
-the centre of pixel (u, v) at (u, v), poses camera-to-world in mm, z-depth in mm, 0 = none.
+imported or reconstructed, through a pinhole or a wide-angle lens. Conventions as everywhere
+(endosim.format): OpenCV camera axes, the centre of pixel (u, v) at (u, v), poses
+camera-to-world in mm, depth in mm (z-depth, or range along the pixel's ray for a "range"
+sequence), 0 = none. "The camera" below is K with meta.json's lens model ("camera"; the
+pinhole of K without one): every check back-projects and projects through it.
 
 1. Photometric (``photometric``): frame t + g is warped into frame t through frame t's depth,
-   the poses and K, for gaps g = 1, 2, 4, and the mean absolute colour difference (intensities
-   in [0, 1], over pixels seen in both frames and not hidden, as the training losses see them)
-   is compared with the same warp under perturbations of +-1 px (the sampling position), +-1
+   the poses and the camera, for gaps g = 1, 2, 4, and the mean absolute difference of the
+   gradients of log grey level (over pixels within 60 degrees of the axis, lit and seen in both
+   frames and not hidden; the light that moves with the scope and the auto-exposure change the
+   brightness between frames, smoothly or uniformly, and the log's gradient drops that) is
+   compared with the same warp under perturbations of +-1 px (the sampling position), +-1
    degree (about each camera axis) and +-1 mm (along each axis), over the same pixels. Exact
    ground truth is a strict minimum: every perturbation raises the error.
 2. Depth consistency (``depth``): the median disagreement between frames' depth maps through
-   the poses and K (real.consistency, the check that decided the SimCol3D cam.txt reading), with
-   the stored reading and with the usual misreadings: transposed rotations, inverted poses
-   (world-to-camera stored), the principal point half a pixel off, fx and fy swapped, and the
-   focal length 5 % off. A misreading that agrees clearly better than the stored one names what
-   is wrong with it.
+   the poses and the camera (real.consistency, the check that decided the SimCol3D cam.txt
+   reading), with the stored reading and with the usual misreadings: transposed rotations,
+   inverted poses (world-to-camera stored), the principal point half a pixel off, fx and fy
+   swapped, the focal length 5 % off, and range read as z-depth or z-depth as range. A
+   misreading that agrees clearly better than the stored one names what is wrong with it.
 3. RGB/depth alignment (``alignment``): the edges of the depth map against the edges of the
-   image (gradient of log grey level): the shift of the depth map, in px, that maximises their
-   correlation. Aligned data peak at (0, 0). The depth's edges are those of the shading it
+   image (gradient of log grey level), within 60 degrees of the axis and away from unlit
+   pixels: the shift of the depth map, in px, that maximises their correlation. Aligned data peak at (0, 0). The depth's edges are those of the shading it
    predicts under a light at the camera (|n . l| / r^2, as an endoscope lights the wall); the raw
    gradient of log depth peaks 1-2 px off on spotlit renders because the light's fall-off is
-   smooth and broad. A sequence endosim rendered flat-lit has no shading, and there the
-   gradient of log depth is used (its image edges are texture that follows the geometry).
+   smooth and broad. A sequence endosim rendered flat-lit has no shading: its image is the
+   albedo, whose edges do not follow the depth's (exact flat-lit renders peaked at the window's
+   edge for three seeds of four), so it is not checked.
 """
 
 from __future__ import annotations
@@ -34,15 +40,19 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from endosim import EndosimError
+from endosim import EndosimError, channels
 from endosim import format as fmt
+from endosim import lens as lenses
 from endosim.atomic import atomic_path, atomic_write_bytes
 from endosim.outputs import claim_file
 from real.consistency import pair_disagreement
 
 GAPS = (1, 2, 4)
 MAX_PAIRS = 6                      # pairs per gap, evenly spread over the sequence
-OCCLUSION_TOL = 0.02               # relative z agreement for a pixel to count as seen in both
+OCCLUSION_TOL = 0.02               # relative depth agreement for a pixel to count as seen in both
+UNLIT = 20 / 255                   # grey level at or below which a pixel is unlit (black, or too dark to compare)
+LOG_FLOOR = 0.02                   # log(grey + LOG_FLOOR): finite at black, dark pixels' noise damped
+FIELD_DEG = 60.0                   # images are compared within this angle of the optical axis (within_field)
 # Photometric: a perturbation that lowers the error by more than this share is a finding; one
 # within it (a tie) makes the check suspect.
 PHOTO_MARGIN = 0.02
@@ -55,8 +65,8 @@ DEPTH_REL_SUSPECT = 0.01
 FOCAL_OFF = 0.05
 # Alignment: the search window (px) and the offsets (px, length) that are suspect / inconsistent.
 ALIGN_RADIUS = 3
-# Exact renders peak within 0.1 px (spotlit 96 x 80 to 192 x 160, flat-lit 64 x 64) and a
-# planted 2 px shift is found to 0.1 px.
+# Exact spotlit renders peak within 0.3 px (pinhole and 160-degree fisheye, 64 x 64 and 96 x 80), and a
+# planted 2 px shift is found to 0.1 px (pinhole), 0.45 px (fisheye) (docs/check.md).
 ALIGN_SUSPECT_PX = 0.5
 ALIGN_INCONSISTENT_PX = 1.0
 
@@ -75,9 +85,10 @@ class Verdict:
 
 # ---- shared geometry ------------------------------------------------------------------------
 
-def _rays(K: np.ndarray, h: int, w: int) -> np.ndarray:
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+def _points(depth: np.ndarray, K: np.ndarray, lens: lenses.Lens, depth_kind: str) -> np.ndarray:
+    """(H, W, 3) camera-frame points of a depth map through the camera; NaN without depth or ray."""
+    h, w = depth.shape
+    return channels.back_project(depth, channels.pixel_rays(K, lens, (w, h)), depth_kind)
 
 
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -91,32 +102,75 @@ def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return top * (1 - fv) + bottom * fv
 
 
+def log_grey(rgb: np.ndarray) -> np.ndarray:
+    """(H, W) log of the grey level (channel mean, 0-1) plus LOG_FLOOR."""
+    return np.log(rgb.astype(np.float64).mean(axis=2) / 255.0 + LOG_FLOOR)
+
+
+def lit(rgb: np.ndarray) -> np.ndarray:
+    """(H, W) pixels more than 2 px from any unlit one (grey at or below UNLIT): black borders,
+    lens masks and the dark beyond the light's cone are left out, and so are their rims."""
+    return ndimage.binary_erosion(rgb.astype(np.float64).mean(axis=2) / 255.0 > UNLIT, iterations=2,
+                                  border_value=1)
+
+
+def within_field(K: np.ndarray, lens: lenses.Lens, size: tuple[int, int]) -> np.ndarray:
+    """(H, W) pixels of a (W, H) image whose ray is within FIELD_DEG of the optical axis (all of
+    a 100-degree pinhole's). Beyond it a wide lens sees the wall at grazing angles, where the
+    scope's light falls off (its beam is narrower than the lens) and a light at the camera, the
+    model of both the warp's brightness constancy and the alignment's shading, stops holding:
+    on exact 160-degree renders the periphery moved the alignment's peak by up to 1.7 px and
+    made a 1 mm perturbation lower the warp error (docs/check.md)."""
+    rays = channels.pixel_rays(K, lens, size)
+    with np.errstate(invalid="ignore"):
+        return rays[..., 2] >= np.cos(np.radians(FIELD_DEG))
+
+
+def _with_neighbours(ok: np.ndarray) -> np.ndarray:
+    """ok where the pixel and its four neighbours are (a central difference's support)."""
+    out = np.zeros_like(ok)
+    out[1:-1, 1:-1] = ok[1:-1, 1:-1] & ok[:-2, 1:-1] & ok[2:, 1:-1] & ok[1:-1, :-2] & ok[1:-1, 2:]
+    return out
+
+
 def warp_error(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0),
-               pixels: np.ndarray | None = None) -> tuple[float, np.ndarray]:
-    """Mean |rgb_t - rgb_s warped into t| (intensities / 255) and the (H, W) mask of pixels it
-    is taken over: those of t that land inside s, in front of it and, unless `pixels` is given,
-    not hidden there (z within OCCLUSION_TOL of s's depth). With `pixels` (the mask of the
-    unperturbed warp) that set replaces the hiding test, so that a perturbed pose is scored on
-    the same pixels rather than on those it happens to keep. shift (du, dv) moves every
-    sampling position (the +-1 px perturbation)."""
+               pixels: np.ndarray | None = None, lens: lenses.Lens = lenses.Lens(),
+               depth_kind: str = fmt.DEPTH_KIND_Z) -> tuple[float, np.ndarray]:
+    """The mean over pixels of |d/du log grey| + |d/dv log grey| between frame t and frame s
+    warped into t (gradients per pixel, the log of the grey level plus LOG_FLOOR), and the
+    (H, W) mask of pixels it is taken over: those of t that land inside s, where s's camera
+    (K, lens) has a pixel for them, with their four neighbours, and, unless `pixels` is given,
+    within the field (:func:`within_field`), lit in both frames (:func:`lit`) and not hidden in s (their depth, of depth_kind, within
+    OCCLUSION_TOL of s's). With `pixels` (the mask of the unperturbed warp) that set replaces
+    the lighting and hiding tests, so that a perturbed pose is scored on the same pixels rather
+    than on those it happens to keep. shift (du, dv) moves every sampling position (the +-1 px
+    perturbation).
+
+    Gradients of log grey, not intensities: the endoscope's light moves with it, so the wall
+    brightens and darkens between frames (1 / r^2, the angle to the light) and auto-exposure
+    scales whole frames; both are smooth or constant over the image, and the log's gradient
+    drops them, while texture and fold edges, which a wrong pose misplaces, stay."""
     h, w = depth_t.shape
-    X = _rays(K, h, w) * depth_t[..., None]
-    X = X @ T_s_t[:3, :3].T + T_s_t[:3, 3]
-    z = X[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        us = K[0, 0] * X[..., 0] / z + K[0, 2] + shift[0]
-        vs = K[1, 1] * X[..., 1] / z + K[1, 2] + shift[1]
-    ok = (depth_t > 0) & (z > 1e-6) & (us >= 0) & (us <= w - 1) & (vs >= 0) & (vs <= h - 1)
+    X = _points(depth_t, K, lens, depth_kind) @ T_s_t[:3, :3].T + T_s_t[:3, 3]
+    z = channels.point_depth(X, depth_kind)
+    uv = lenses.project_rays(X, K, lens)                   # NaN: no depth, or no pixel of s for it
+    us, vs = uv[..., 0] + shift[0], uv[..., 1] + shift[1]
+    with np.errstate(invalid="ignore"):
+        ok = (us >= 0) & (us <= w - 1) & (vs >= 0) & (vs <= h - 1)
     us, vs = np.where(ok, us, 0.0), np.where(ok, vs, 0.0)
     if pixels is None:
         seen = _bilinear(depth_s[..., None].astype(np.float64), us, vs)[..., 0]
         ok &= np.abs(seen - z) < OCCLUSION_TOL * np.maximum(z, 1e-6)
+        ok &= within_field(K, lens, (w, h)) & lit(rgb_t)
+        ok &= _bilinear(lit(rgb_s)[..., None].astype(np.float64), us, vs)[..., 0] == 1.0
+        ok = _with_neighbours(ok)
     else:
-        ok &= pixels
+        ok = _with_neighbours(ok) & pixels
     if not ok.any():
         return float("nan"), ok
-    warped = _bilinear(rgb_s.astype(np.float64), us, vs)
-    return float(np.abs(warped - rgb_t.astype(np.float64))[ok].mean() / 255.0), ok
+    gv_s, gu_s = np.gradient(_bilinear(log_grey(rgb_s)[..., None], us, vs)[..., 0])
+    gv_t, gu_t = np.gradient(log_grey(rgb_t))
+    return float((np.abs(gu_s - gu_t) + np.abs(gv_s - gv_t))[ok].mean()), ok
 
 
 def _rotation(axis: int, degrees: float) -> np.ndarray:
@@ -173,10 +227,11 @@ def photometric_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
         for t, s in pairs:
             rgb_t, rgb_s, d_t, d_s = seq.rgb(t), seq.rgb(s), seq.depth(t), seq.depth(s)
             T = rigid_inverse(seq.poses[s]) @ seq.poses[t]
-            err, seen = warp_error(rgb_t, rgb_s, d_t, d_s, T, seq.K)
+            camera = {"lens": seq.lens, "depth_kind": seq.depth_kind}
+            err, seen = warp_error(rgb_t, rgb_s, d_t, d_s, T, seq.K, **camera)
             errs["true"].append(err)
             for name, (D, shift) in cases.items():
-                errs[name].append(warp_error(rgb_t, rgb_s, d_t, d_s, D @ T, seq.K, shift, pixels=seen)[0])
+                errs[name].append(warp_error(rgb_t, rgb_s, d_t, d_s, D @ T, seq.K, shift, pixels=seen, **camera)[0])
         mean = {k: float(np.nanmean(v)) if np.isfinite(v).any() else float("nan") for k, v in errs.items()}
         best = min(cases, key=lambda k: mean[k] if np.isfinite(mean[k]) else np.inf)
         per_gap[g] = {"pairs": pairs, "true": mean["true"],
@@ -209,22 +264,27 @@ def rigid_inverse(P: np.ndarray) -> np.ndarray:
 
 # ---- 2. depth consistency -------------------------------------------------------------------
 
-def readings(K: np.ndarray) -> dict[str, tuple[np.ndarray, str]]:
-    """The alternatives to the stored reading: name -> (K, pose rule). Pose rules: "stored",
-    "transposed" (each rotation transposed, translation kept), "inverse" (each pose inverted).
-    A reading equal to the stored one (fx and fy swapped when fx = fy) is left out."""
+def readings(K: np.ndarray, depth_kind: str = fmt.DEPTH_KIND_Z) -> dict[str, tuple[np.ndarray, str, str]]:
+    """The alternatives to the stored reading: name -> (K, pose rule, depth kind). Pose rules:
+    "stored", "transposed" (each rotation transposed, translation kept), "inverse" (each pose
+    inverted). The depth kind is the stored one but for the reading of the other kind (range
+    read as z-depth, the classic "ray length for z" fault, or z read as range). A reading equal
+    to the stored one (fx and fy swapped when fx = fy) is left out."""
     def with_(**kw):
         k = K.copy()
         for key, val in kw.items():
             k[{"fx": (0, 0), "fy": (1, 1), "cx": (0, 2), "cy": (1, 2)}[key]] = val
         return k
-    out = {"transposed pose": (K, "transposed"), "inverse pose": (K, "inverse"),
-           "centre +0.5 px": (with_(cx=K[0, 2] + 0.5, cy=K[1, 2] + 0.5), "stored"),
-           "centre -0.5 px": (with_(cx=K[0, 2] - 0.5, cy=K[1, 2] - 0.5), "stored")}
+    kind = depth_kind
+    out = {"transposed pose": (K, "transposed", kind), "inverse pose": (K, "inverse", kind),
+           "centre +0.5 px": (with_(cx=K[0, 2] + 0.5, cy=K[1, 2] + 0.5), "stored", kind),
+           "centre -0.5 px": (with_(cx=K[0, 2] - 0.5, cy=K[1, 2] - 0.5), "stored", kind)}
     if K[0, 0] != K[1, 1]:
-        out["fx, fy swapped"] = (with_(fx=K[1, 1], fy=K[0, 0]), "stored")
+        out["fx, fy swapped"] = (with_(fx=K[1, 1], fy=K[0, 0]), "stored", kind)
     for f in (1 - FOCAL_OFF, 1 + FOCAL_OFF):
-        out[f"focal x {f:.2f}"] = (with_(fx=K[0, 0] * f, fy=K[1, 1] * f), "stored")
+        out[f"focal x {f:.2f}"] = (with_(fx=K[0, 0] * f, fy=K[1, 1] * f), "stored", kind)
+    other = fmt.DEPTH_KIND_RANGE if kind == fmt.DEPTH_KIND_Z else fmt.DEPTH_KIND_Z
+    out[f"depth read as {other}"] = (K, "stored", other)
     return out
 
 
@@ -238,8 +298,10 @@ def _posed(P: np.ndarray, rule: str) -> np.ndarray:
     return P
 
 
-def disagreement(seq, pairs, K: np.ndarray, rule: str = "stored", depths=None) -> tuple[float, float]:
-    """(median |z disagreement| mm, the same / median depth) over the pairs, both ways round."""
+def disagreement(seq, pairs, K: np.ndarray, rule: str = "stored", depths=None,
+                 depth_kind: str | None = None) -> tuple[float, float]:
+    """(median |depth disagreement| mm, the same / median depth) over the pairs, both ways round,
+    through K with the sequence's lens, its depth read as depth_kind (default: as stored)."""
     depths = depths if depths is not None else {}
 
     def depth(k):
@@ -250,7 +312,8 @@ def disagreement(seq, pairs, K: np.ndarray, rule: str = "stored", depths=None) -
     for a, b in pairs:
         for i, j in ((a, b), (b, a)):
             da, db = depth(i), depth(j)
-            errs.append(pair_disagreement(da, db, _posed(seq.poses[i], rule), _posed(seq.poses[j], rule), K))
+            errs.append(pair_disagreement(da, db, _posed(seq.poses[i], rule), _posed(seq.poses[j], rule), K,
+                                          seq.lens, depth_kind or seq.depth_kind))
             zs.append(da[da > 0])
     e = np.concatenate(errs) if errs else np.zeros(0)
     if e.size < 100:
@@ -265,7 +328,8 @@ def depth_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
     stored, rel = disagreement(seq, pairs, seq.K, depths=cache)
     if not np.isfinite(stored):
         raise EndosimError(f"{seq.path}: the frame pairs {pairs} see too little common surface to compare depth")
-    alts = {name: disagreement(seq, pairs, K, rule, cache)[0] for name, (K, rule) in readings(seq.K).items()}
+    alts = {name: disagreement(seq, pairs, K, rule, cache, kind)[0]
+            for name, (K, rule, kind) in readings(seq.K, seq.depth_kind).items()}
     finite = {k: v for k, v in alts.items() if np.isfinite(v)}
     best = min(finite, key=finite.get) if finite else None
     if best is not None and finite[best] < PREFER * stored:
@@ -285,13 +349,14 @@ def depth_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
 
 # ---- 3. RGB / depth alignment ---------------------------------------------------------------
 
-def headlight_shading(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+def headlight_shading(depth: np.ndarray, K: np.ndarray, lens: lenses.Lens = lenses.Lens(),
+                      depth_kind: str = fmt.DEPTH_KIND_Z) -> np.ndarray:
     """log of the shading a light at the camera gives a diffuse surface of this depth map:
     |n . l| / r^2 per pixel (n the surface normal from the back-projected depth, l the direction
     to the camera, r the distance). Its edges are where the depth's geometry shows in an image
-    lit from the endoscope: folds, rims, the falling off into the lumen."""
-    h, w = depth.shape
-    X = _rays(K, h, w) * depth[..., None]
+    lit from the endoscope: folds, rims, the falling off into the lumen. NaN where the camera
+    has no ray or there is no depth."""
+    X = _points(depth, K, lens, depth_kind)
     dX_v, dX_u = np.gradient(X, axis=(0, 1))
     n = np.cross(dX_u, dX_v)
     n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-12
@@ -300,29 +365,34 @@ def headlight_shading(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     return np.log(np.clip(cos, 1e-3, None) / np.maximum(r, 1e-9) ** 2)
 
 
-def edge_vectors(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, signal: str) -> tuple[np.ndarray, np.ndarray]:
+def edge_vectors(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, lens: lenses.Lens = lenses.Lens(),
+                 depth_kind: str = fmt.DEPTH_KIND_Z) -> tuple[np.ndarray, np.ndarray]:
     """(image edges, depth edges), each (2, H, W): the gradients (x, y) of log grey level and of
-    the depth's signal, `shading` (headlight_shading) or `log depth` (for flat-lit sequences,
-    whose images hold no shading); both free of any scale of brightness or depth. The depth's is
-    0 within 2 px of a pixel without depth, so the border of the seen surface is no edge."""
+    the depth's headlight shading (headlight_shading); both free of any scale of brightness or
+    depth. The depth's is 0 within 2 px of a pixel without depth (or without a ray of the
+    camera), so the border of the seen surface is no edge; the image's is 0 within 2 px of an
+    unlit pixel (black: the scope's border or lens mask, or beyond the light's cone), whose rim
+    is no edge of the depth; both are 0 beyond the field (within_field)."""
     grey = rgb.astype(np.float64).mean(axis=2) / 255.0 + 1e-3        # +1e-3: black stays finite
-    valid = depth > 0
-    filled = np.where(valid, depth, 1.0)
-    z = headlight_shading(filled, K) if signal == "shading" else np.log(filled)
+    z = headlight_shading(np.where(depth > 0, depth, 1.0), K, lens, depth_kind)
+    valid = (depth > 0) & np.isfinite(z)
+    z = np.where(valid, z, 0.0)
     gy_i, gx_i = np.gradient(np.log(grey))
     gy_d, gx_d = np.gradient(z)
-    near = ndimage.binary_erosion(valid, iterations=2, border_value=1)
-    return np.stack([gx_i, gy_i]), np.stack([np.where(near, gx_d, 0.0), np.where(near, gy_d, 0.0)])
+    field = within_field(K, lens, depth.shape[::-1])
+    shown = lit(rgb) & field
+    near = ndimage.binary_erosion(valid, iterations=2, border_value=1) & field
+    return (np.stack([np.where(shown, gx_i, 0.0), np.where(shown, gy_i, 0.0)]),
+            np.stack([np.where(near, gx_d, 0.0), np.where(near, gy_d, 0.0)]))
 
 
-def edge_signal(seq) -> str:
-    """`log depth` for a sequence endosim rendered flat-lit (meta.json light mode "flat": the
-    wall shows its albedo only), else `shading` (a light at the endoscope, as real ones have)."""
+def is_flat_lit(seq) -> bool:
+    """A sequence endosim rendered flat-lit (meta.json light mode "flat": the wall shows its albedo only)."""
     light = seq.meta.get("light") or {}
-    return "log depth" if isinstance(light, dict) and light.get("mode") == "flat" else "shading"
+    return isinstance(light, dict) and light.get("mode") == "flat"
 
 
-def alignment_scores(seq, frames, radius: int = ALIGN_RADIUS, signal: str = "shading") -> np.ndarray:
+def alignment_scores(seq, frames, radius: int = ALIGN_RADIUS) -> np.ndarray:
     """(2r+1, 2r+1) agreement of image edges with the depth edges moved by (dx, dy) (columns
     dx, rows dy, both -r..r): per frame |sum of dot products| / (norms), the normalised
     correlation of the two gradient fields, averaged over frames. Its sign is dropped because
@@ -330,7 +400,7 @@ def alignment_scores(seq, frames, radius: int = ALIGN_RADIUS, signal: str = "sha
     scores = np.zeros((2 * radius + 1, 2 * radius + 1))
     r = radius
     for i in frames:
-        e_i, e_d = edge_vectors(seq.rgb(i), seq.depth(i), seq.K, signal)
+        e_i, e_d = edge_vectors(seq.rgb(i), seq.depth(i), seq.K, seq.lens, seq.depth_kind)
         h, w = e_i.shape[1:]
         a = e_i[:, r:h - r, r:w - r]
         for dy in range(-r, r + 1):
@@ -350,8 +420,7 @@ def _refine(c_minus: float, c0: float, c_plus: float) -> float:
 
 def alignment_check(seq, frames: int = 6, radius: int = ALIGN_RADIUS) -> dict:
     picks = np.unique(np.linspace(0, len(seq) - 1, min(frames, len(seq))).round().astype(int)).tolist()
-    signal = edge_signal(seq)
-    scores = alignment_scores(seq, picks, radius, signal)
+    scores = alignment_scores(seq, picks, radius)
     iy, ix = np.unravel_index(int(np.argmax(scores)), scores.shape)
     dx, dy = float(ix - radius), float(iy - radius)
     if 0 < ix < 2 * radius:
@@ -361,7 +430,7 @@ def alignment_check(seq, frames: int = 6, radius: int = ALIGN_RADIUS) -> dict:
     dx, dy = 0.0 - dx, 0.0 - dy      # the best move of the depth undoes its offset from the image
     peak, at_zero = float(scores[iy, ix]), float(scores[radius, radius])
     offset = float(np.hypot(dx, dy))
-    numbers = (f"edge correlation ({signal}) {peak:.3f} at ({dx:+.1f}, {dy:+.1f}) px, "
+    numbers = (f"edge correlation {peak:.3f} at ({dx:+.1f}, {dy:+.1f}) px, "
                f"{at_zero:.3f} at (0, 0)")
     if offset >= ALIGN_INCONSISTENT_PX:
         verdict = Verdict("inconsistent", f"depth is offset from the image by ({dx:+.1f}, {dy:+.1f}) px: {numbers}")
@@ -371,7 +440,7 @@ def alignment_check(seq, frames: int = 6, radius: int = ALIGN_RADIUS) -> dict:
         verdict = Verdict("suspect", f"depth and image edges do not agree at any offset: {numbers}")
     else:
         verdict = Verdict("consistent", numbers)
-    return {"frames": picks, "signal": signal, "offset_px": [dx, dy], "peak": peak, "at_zero": at_zero,
+    return {"frames": picks, "offset_px": [dx, dy], "peak": peak, "at_zero": at_zero,
             "scores": scores.tolist(), "radius": radius, "verdict": verdict}
 
 
@@ -384,9 +453,9 @@ NOT_CHECKED = "not checked"
 def unmet_needs(seq: fmt.Sequence) -> dict[str, str]:
     """{check: why it cannot run} for the checks this sequence's ground truth does not allow.
     The warp and the depth consistency perturb and compare in mm between posed frames; the
-    RGB/depth alignment compares gradients of log depth (or of headlight shading), which no
-    depth scale changes, so it also runs on relative depth and on sequences without poses
-    (e.g. Hamlyn's stereo depth)."""
+    RGB/depth alignment compares gradients of headlight shading, which no depth scale changes,
+    so it also runs on relative depth and on sequences without poses (e.g. Hamlyn's stereo
+    depth), but not on a flat-lit render, whose image holds no shading."""
     between_frames = []
     if not seq.has_poses:
         between_frames.append("no poses (meta.json \"poses\": \"none\")")
@@ -395,17 +464,19 @@ def unmet_needs(seq: fmt.Sequence) -> dict[str, str]:
     if len(seq) < 2:
         between_frames.append(f"{len(seq)} frame, at least 2 needed")
     why = "; ".join(between_frames)
-    return {"photometric": why, "depth": why} if why else {}
+    unmet = {"photometric": why, "depth": why} if why else {}
+    if is_flat_lit(seq):
+        unmet["alignment"] = ("flat-lit (meta.json light mode \"flat\"): the image is the albedo, "
+                              "whose edges do not follow the depth's")
+    return unmet
 
 
 def load_checkable(path) -> fmt.Sequence:
-    """The sequence, or a one-line error when it has nothing to check against (no depth) or
-    a camera the checks cannot read (they cast the pinhole rays of K through z-depth)."""
+    """The sequence, or a one-line error when it has nothing to check against (no depth)."""
     seq = fmt.read_sequence(path)
     if not seq.has_depth:
         raise EndosimError(f"{seq.path}: has no ground-truth depth (meta.json \"depth\": \"none\"); "
                            "nothing to check")
-    fmt.require_pinhole_z(seq, "check")
     return seq
 
 
@@ -434,7 +505,7 @@ def report_text(result: dict) -> str:
     for name in CHECKS:
         lines.append(f"  {name:12s} {result[name]['verdict'].text()}")
     if "gaps" in result["photometric"]:
-        lines.append("  warp error (mean |I_t - warped I_t+g|, intensities 0-1):")
+        lines.append("  warp error (mean |grad log I_t - grad log warped I_t+g|, per px):")
         for g, d in result["photometric"]["gaps"].items():
             lines.append(f"    gap {g}: true {d['true']:.4f}; least perturbed "
                          f"{d['perturbed'][d['best_perturbation']]:.4f} ({d['best_perturbation']})")
@@ -471,11 +542,9 @@ def figure(result: dict, png: Path) -> None:
             ax.text(0.5, 0.5, f"{name}: {result[name]['verdict'].text()}", ha="center", va="center",
                     wrap=True, fontsize=9, transform=ax.transAxes)
             ax.set_axis_off()
-    if result["photometric"]["verdict"].status != NOT_CHECKED:
-        _photometric_panel(axes[0], result["photometric"])
-    if result["depth"]["verdict"].status != NOT_CHECKED:
-        _depth_panel(axes[1], result["depth"])
-    _alignment_panel(axes[2], result["alignment"])
+    for ax, name, panel in zip(axes, CHECKS, (_photometric_panel, _depth_panel, _alignment_panel)):
+        if result[name]["verdict"].status != NOT_CHECKED:
+            panel(ax, result[name])
     fig.tight_layout()
     with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=80, format="png")

@@ -1,9 +1,11 @@
 """Depth consistency between frames: do the depth maps, the poses and K describe one surface?
 
-For a pair (a, b): every pixel of frame a with a depth is back-projected through K, carried into
-frame b's camera by the poses (P_b^-1 P_a, camera-to-world), and projected through K; where it
-lands inside frame b, its z there is compared with frame b's depth at that point (bilinear, only
-where all four neighbouring pixels have a depth, so an edge against "no surface" is not blended).
+For a pair (a, b): every pixel of frame a with a depth is back-projected through the camera (K
+and the lens model of meta.json's "camera", pinhole without one), carried into frame b's camera
+by the poses (P_b^-1 P_a, camera-to-world), and projected through the camera; where it lands
+inside frame b, its depth there (z, or range along the ray for a "range" sequence) is compared
+with frame b's depth at that point (bilinear, only where all four neighbouring pixels have a
+depth, so an edge against "no surface" is not blended).
 The result is the median absolute disagreement in mm over all valid pixels of all pairs.
 
 With exact depth, poses and K the disagreement is the depth maps' own error (quantisation,
@@ -13,7 +15,7 @@ the median ignores them while they are a minority. This is how the SimCol3D cam.
 decided (see real/simcol3d.py) and is a check any imported sequence with depth and poses can run.
 
 Conventions: OpenCV camera axes, pixel centre of (u, v) at (u, v), poses camera-to-world in mm,
-z-depth in mm with 0 = no surface (endosim.format).
+depth in mm with 0 = no surface, z-depth or range as meta.json's "depth_kind" says (endosim.format).
 """
 
 from __future__ import annotations
@@ -22,7 +24,9 @@ from typing import Iterable
 
 import numpy as np
 
-from endosim import EndosimError
+from endosim import EndosimError, channels
+from endosim import format as fmt
+from endosim import lens as lenses
 
 
 def _bilinear_valid(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -40,21 +44,20 @@ def _bilinear_valid(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np
 
 
 def pair_disagreement(depth_a: np.ndarray, depth_b: np.ndarray, pose_a: np.ndarray, pose_b: np.ndarray,
-                      K: np.ndarray) -> np.ndarray:
-    """|z of frame a's surface in camera b - frame b's depth there| (mm) for every usable pixel of a."""
+                      K: np.ndarray, lens: lenses.Lens = lenses.Lens(),
+                      depth_kind: str = fmt.DEPTH_KIND_Z) -> np.ndarray:
+    """|depth of frame a's surface in camera b - frame b's depth there| (mm) for every usable pixel
+    of a, through the camera (K, lens) and depth of ``depth_kind`` (z or range) of both frames."""
     h, w = depth_a.shape
-    K = np.asarray(K, dtype=np.float64)
-    v, u = np.nonzero(depth_a > 0)
-    z = depth_a[v, u].astype(np.float64)
-    X_a = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+    X_a = channels.back_project(depth_a, channels.pixel_rays(K, lens, (w, h)), depth_kind)
+    X_a = X_a[np.isfinite(X_a).all(axis=-1)]
     T = np.linalg.inv(np.asarray(pose_b, dtype=np.float64)) @ np.asarray(pose_a, dtype=np.float64)
     X_b = X_a @ T[:3, :3].T + T[:3, 3]
-    front = X_b[:, 2] > 1e-6
-    X_b = X_b[front]
-    ub = K[0, 0] * X_b[:, 0] / X_b[:, 2] + K[0, 2]
-    vb = K[1, 1] * X_b[:, 1] / X_b[:, 2] + K[1, 2]
-    seen, ok = _bilinear_valid(depth_b.astype(np.float64), ub, vb)
-    return np.abs(X_b[ok, 2] - seen[ok])
+    uv = lenses.project_rays(X_b, K, lens)                 # NaN where camera b has no pixel for it
+    seen_by_b = np.isfinite(uv).all(axis=-1)
+    X_b, uv = X_b[seen_by_b], uv[seen_by_b]
+    seen, ok = _bilinear_valid(depth_b.astype(np.float64), uv[:, 0], uv[:, 1])
+    return np.abs(channels.point_depth(X_b[ok], depth_kind) - seen[ok])
 
 
 def depth_consistency(seq, pairs: Iterable[tuple[int, int]], K: np.ndarray | None = None,
@@ -63,14 +66,12 @@ def depth_consistency(seq, pairs: Iterable[tuple[int, int]], K: np.ndarray | Non
     over frame pairs ``pairs`` [(a, b), ...]; ``K`` overrides the sequence's intrinsics (to compare
     readings of a calibration on the same frames). Fewer than ``min_pixels`` usable pixels in all
     (the frames do not overlap) is an error, never a number."""
-    from endosim import format as fmt
     if not isinstance(seq, fmt.Sequence):
         seq = fmt.read_sequence(seq)
     if not (seq.has_depth and seq.has_poses):
         raise EndosimError(f"{seq.path}: has no ground-truth depth or poses (meta.json); nothing to check")
-    fmt.require_pinhole_z(seq, "the depth consistency check")
     K = seq.K if K is None else np.asarray(K, dtype=np.float64)
-    errors = [pair_disagreement(seq.depth(a), seq.depth(b), seq.poses[a], seq.poses[b], K)
+    errors = [pair_disagreement(seq.depth(a), seq.depth(b), seq.poses[a], seq.poses[b], K, seq.lens, seq.depth_kind)
               for a, b in pairs]
     pooled = np.concatenate(errors) if errors else np.zeros(0)
     if pooled.size < min_pixels:

@@ -1,5 +1,6 @@
-"""endosim check: exact renders are consistent on every check; planted faults fire the check
-that matches them (a 2 px depth shift, transposed poses, a focal length 5 % off)."""
+"""endosim check: exact renders are consistent on every check, through a pinhole and a
+160-degree fisheye; planted faults fire the check that matches them (a 2 px depth shift,
+transposed poses, a focal length 5 % off, range stored where z-depth is declared)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,12 @@ import json
 import numpy as np
 import pytest
 
-from endosim import EndosimError
+from conftest import FISHEYE_CAMERA, small_config
+from endosim import EndosimError, channels, config
 from endosim import format as fmt
-from real.check import (check_sequence, depth_check, frame_pairs, perturbations, readings, warp_error)
+from endosim import lens as L
+from real.check import (check_sequence, depth_check, frame_pairs, lit, perturbations, readings, warp_error,
+                        within_field)
 
 
 def planted(src_path, out, depth=None, poses=None, K=None):
@@ -45,45 +49,88 @@ def shifted_2px(d):
     return out
 
 
+def as_range(K):
+    """z-depth -> range along the pixel's ray (the values a pinhole sequence must not store)."""
+    def convert(d):
+        rays = channels.pixel_rays(K, L.Lens(), d.shape[::-1])
+        return (d / rays[..., 2]).astype(np.float32)
+    return convert
+
+
+def render(tmp_path_factory, name, scene, seed, frames, camera=None):
+    from sim.generate import generate_sequence
+    cfg = small_config(scene, 64, 64, spp=2)
+    cfg = config.replace(cfg, "camera", **camera) if camera else cfg
+    out = tmp_path_factory.mktemp(name) / "seq"
+    generate_sequence(cfg, seed, out, frames, progress=False)
+    return out
+
+
 @pytest.fixture(scope="module")
 def tiny_spot(tmp_path_factory):
     """6 spotlit frames at 64 x 64: the shading edges of the alignment check (tiny_seq is flat-lit)."""
-    from conftest import small_config
-    from sim.generate import generate_sequence
-    out = tmp_path_factory.mktemp("spot") / "seq"
-    generate_sequence(small_config("stomach", 64, 64, spp=2), 2, out, 6, progress=False)
-    return out
+    return render(tmp_path_factory, "spot", "stomach", 2, 6)
+
+
+@pytest.fixture(scope="module")
+def wide_spot(tmp_path_factory):
+    """6 spotlit frames at 64 x 64 through the 160-degree fisheye (range depth): its corners look
+    ~108 degrees off the axis, beyond the light's 70-degree cone."""
+    return render(tmp_path_factory, "wide_spot", "stomach", 2, 6, FISHEYE_CAMERA)
 
 
 def statuses(result):
     return {k: result[k]["verdict"].status for k in ("photometric", "depth", "alignment")}
 
 
-@pytest.mark.parametrize("which", ["tiny_seq", "tiny_spot"])
+def texts(result):
+    return {k: result[k]["verdict"].text() for k in ("photometric", "depth", "alignment")}
+
+
+@pytest.mark.parametrize("which", ["tiny_spot", "wide_spot"])
 def test_rendered_sequences_are_consistent(which, request):
     result = check_sequence(request.getfixturevalue(which))
     assert statuses(result) == {"photometric": "consistent", "depth": "consistent", "alignment": "consistent"}, \
-        {k: result[k]["verdict"].text() for k in ("photometric", "depth", "alignment")}
-    al = result["alignment"]
-    assert al["signal"] == ("log depth" if which == "tiny_seq" else "shading")
-    assert np.hypot(*al["offset_px"]) < 0.3
+        texts(result)
+    assert np.hypot(*result["alignment"]["offset_px"]) < 0.3
     for d in result["photometric"]["gaps"].values():               # a strict minimum at the truth
         assert all(v > d["true"] for v in d["perturbed"].values())
 
 
-@pytest.mark.parametrize("which", ["tiny_seq", "tiny_spot"])
-def test_a_2px_depth_shift_fires_the_alignment_check(which, request, tmp_path):
+@pytest.mark.parametrize("which", ["tiny_seq", "tiny_fisheye"])
+def test_flat_lit_renders_are_consistent_where_they_can_be_checked(which, request):
+    """A flat-lit image is the albedo: the warp and the depth are checked (exact: consistent),
+    the RGB/depth alignment is not (its edges do not follow the depth's)."""
+    result = check_sequence(request.getfixturevalue(which))
+    assert statuses(result) == {"photometric": "consistent", "depth": "consistent", "alignment": "not checked"}, \
+        texts(result)
+    assert "flat-lit" in result["alignment"]["verdict"].why
+
+
+@pytest.mark.parametrize("which, tol", [("tiny_spot", 0.3), ("wide_spot", 0.5)])
+def test_a_2px_depth_shift_fires_the_alignment_check(which, tol, request, tmp_path):
     result = check_sequence(planted(request.getfixturevalue(which), tmp_path / "s", depth=shifted_2px))
     al = result["alignment"]
     assert al["verdict"].status == "inconsistent" and "offset from the image" in al["verdict"].why
-    assert al["offset_px"] == pytest.approx([2.0, 0.0], abs=0.3)
+    assert al["offset_px"] == pytest.approx([2.0, 0.0], abs=tol)
 
 
-def test_transposed_poses_fire_the_depth_check(tiny_seq, tmp_path):
-    result = check_sequence(planted(tiny_seq, tmp_path / "t", poses=transposed))
+@pytest.mark.parametrize("which", ["tiny_seq", "wide_spot"])
+def test_transposed_poses_fire_the_depth_check(which, request, tmp_path):
+    result = check_sequence(planted(request.getfixturevalue(which), tmp_path / "t", poses=transposed))
     dep = result["depth"]
     assert dep["verdict"].status == "inconsistent" and dep["preferred"] == "transposed pose"
     assert dep["readings_mm"]["transposed pose"] < 0.2 * dep["stored_mm"]
+
+
+def test_range_stored_as_z_depth_fires_the_depth_check(tiny_spot, tmp_path):
+    """The classic fault: ray length written where z-depth is declared. The reading of the other
+    kind undoes it; on the true data (and on the fisheye's range) it is clearly worse."""
+    src = fmt.read_sequence(tiny_spot)
+    dep = depth_check(fmt.read_sequence(planted(tiny_spot, tmp_path / "r", depth=as_range(src.K))))
+    assert dep["verdict"].status == "inconsistent" and dep["preferred"] == "depth read as range", dep["verdict"].text()
+    exact = depth_check(src)["readings_mm"]
+    assert exact["depth read as range"] > 5 * exact["centre +0.5 px"]
 
 
 @pytest.mark.parametrize("f, fix", [(1.05, "focal x 0.95"), (0.95, "focal x 1.05")])
@@ -91,6 +138,26 @@ def test_a_focal_length_5_percent_off_fires_the_depth_check(tiny_seq, tmp_path, 
     seq = fmt.read_sequence(planted(tiny_seq, tmp_path / "f", K=focal(f)))
     dep = depth_check(seq)
     assert dep["verdict"].status == "inconsistent" and dep["preferred"] == fix, dep["verdict"].text()
+
+
+def test_wide_angle_readings_are_of_the_other_depth_kind(wide_spot):
+    dep = depth_check(fmt.read_sequence(wide_spot))
+    assert "depth read as z" in dep["readings_mm"] and "depth read as range" not in dep["readings_mm"]
+    assert dep["readings_mm"]["depth read as z"] > 20 * dep["stored_mm"]
+
+
+def test_the_compared_pixels_are_lit_and_within_60_degrees(wide_spot):
+    seq = fmt.read_sequence(wide_spot)
+    field = within_field(seq.K, seq.lens, (64, 64))
+    rays = L.pixel_ray_grid(seq.K, seq.lens, (64, 64))
+    angle = np.degrees(np.arccos(rays[..., 2]))
+    assert field.any() and (~field).any() and np.array_equal(field, angle <= 60.0)
+    K = np.array([[26.9, 0, 31.5], [0, 26.9, 31.5], [0, 0, 1]])           # the 100-degree pinhole
+    assert within_field(K, L.Lens(), (64, 64)).all()
+    rgb = np.full((32, 32, 3), 128, np.uint8)
+    rgb[:, :8] = 0                                                         # a black border
+    shown = lit(rgb)
+    assert not shown[:, :10].any() and shown[:, 10:].all()                 # and 2 px of its rim
 
 
 def test_the_warp_and_its_perturbations(tiny_seq):
@@ -120,27 +187,27 @@ def test_readings_leave_out_what_equals_the_stored_one():
     assert readings(K)["centre -0.5 px"][0][0, 2] == 31.0
 
 
-def test_cli_check_writes_a_report_and_refuses_to_overwrite(tiny_seq, tmp_path, capsys):
+def test_cli_check_writes_a_report_and_refuses_to_overwrite(tiny_spot, tmp_path, capsys):
     from endosim.cli import main
     out = tmp_path / "rep"
-    assert main(["check", str(tiny_seq), "--out", str(out)]) == 0
+    assert main(["check", str(tiny_spot), "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "photometric  consistent" in text and "alignment    consistent" in text
     saved = json.loads((out / "check.json").read_text())
     assert saved["depth"]["verdict"]["status"] == "consistent"
-    assert (out / "check.png").stat().st_size > 5000 and (out / "check.txt").read_text().startswith(str(tiny_seq))
+    assert (out / "check.png").stat().st_size > 5000 and (out / "check.txt").read_text().startswith(str(tiny_spot))
     before = (out / "check.json").read_bytes()
-    assert main(["check", str(tiny_seq), "--out", str(out)]) == 1
+    assert main(["check", str(tiny_spot), "--out", str(out)]) == 1
     assert "pass --overwrite" in capsys.readouterr().err and (out / "check.json").read_bytes() == before
 
 
-def test_cli_check_strict_and_bad_input(tiny_seq, tmp_path, capsys):
+def test_cli_check_strict_and_bad_input(tiny_spot, tmp_path, capsys):
     from endosim.cli import main
-    bad = planted(tiny_seq, tmp_path / "t", poses=transposed)
+    bad = planted(tiny_spot, tmp_path / "t", poses=transposed)
     assert main(["check", str(bad), "--out", str(tmp_path / "r"), "--strict"]) == 1
     assert "not every check is consistent" in capsys.readouterr().err
     # no depth: refused before anything is written
-    src = fmt.read_sequence(tiny_seq)
+    src = fmt.read_sequence(tiny_spot)
     meta = {**src.meta, "depth": "none"}
     fmt.write_meta(tmp_path / "t", meta)
     assert main(["check", str(tmp_path / "t"), "--out", str(tmp_path / "none")]) == 1
@@ -155,10 +222,6 @@ def test_cli_check_strict_and_bad_input(tiny_seq, tmp_path, capsys):
     assert main(["check", str(tmp_path / "t"), "--out", str(tmp_path / "rel"), "--strict"]) == 0
     assert (tmp_path / "rel" / "check.png").is_file()
     assert "not checked" in (tmp_path / "rel" / "check.txt").read_text()
-    shifted = planted(tiny_seq, tmp_path / "s", depth=lambda d: shifted_2px(d) * 0.01)
+    shifted = planted(tiny_spot, tmp_path / "s", depth=lambda d: shifted_2px(d) * 0.01)
     fmt.write_meta(shifted, {**src.meta, "depth_unit": "relative"})
     assert check_sequence(shifted)["alignment"]["verdict"].status == "inconsistent"
-    # range depth (a wide-angle lens): the checks cast the pinhole rays of K, so it is refused
-    fmt.write_meta(shifted, {**src.meta, "depth_kind": "range", "version": 2})
-    assert main(["check", str(shifted), "--out", str(tmp_path / "range")]) == 1
-    assert "needs z-depth of a pinhole" in capsys.readouterr().err and not (tmp_path / "range").exists()
