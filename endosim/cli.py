@@ -562,8 +562,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", required=True, help="output sequence folder")
     pr.add_argument("--K", type=_intrinsics, metavar="FX,FY,CX,CY", help=(
         "pinhole K of the input frames in OpenCV pixels (centre of pixel (u, v) at (u, v))"))
-    pr.add_argument("--intrinsics", metavar="FILE", help="COLMAP cameras.txt (one pinhole camera) or a "
-                    "sequence's meta.json, for the input's frame size")
+    pr.add_argument("--intrinsics", metavar="FILE", help="COLMAP cameras.txt (one PINHOLE or OPENCV_FISHEYE "
+                    "camera) or a sequence's meta.json (K and its camera model), for the input's frame size")
     pr.add_argument("--size", type=_size, metavar="WxH", help="network size (divisible by 32): centre-crop "
                     "to its aspect, then resize; default the frames' own size")
     pr.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1 ... (default cpu)")

@@ -160,6 +160,26 @@ def resize_intrinsics(K: np.ndarray, old_size: tuple[int, int], new_size: tuple[
     return K2
 
 
+def resize_camera(K: np.ndarray, lens: Lens, old_size: tuple[int, int],
+                  new_size: tuple[int, int]) -> tuple[np.ndarray, Lens]:
+    """(K, lens) of an image resized from (W, H) to (W', H'), pixel centres kept as in
+    :func:`resize_intrinsics`: every ray lands at u' = sx (u + 0.5) - 0.5, v' = sy (v + 0.5) - 0.5.
+
+    The pinhole, OpenCV and fisheye models distort normalised coordinates, so K alone changes.
+    Scaramuzza's polynomial is in pixels: with p' = sy p (rho' = sy rho) the same ray needs
+    a0' = sy a0, a_k' = a_k / sy^(k-1), and the stretch's first row times sx / sy (its s22 stays 1).
+    """
+    K2 = resize_intrinsics(K, old_size, new_size)
+    if lens.model != "OMNIDIRECTIONAL":
+        return K2, lens
+    sx, sy = new_size[0] / old_size[0], new_size[1] / old_size[1]
+    a2, a3, a4, s11, s12, s21 = lens.params
+    a0 = _omni_a0(K)
+    K2[0, 0] = K2[1, 1] = a0 * sy
+    K2[0, 1] = 0.0
+    return K2, Lens(lens.model, (a2 / sy, a3 / sy ** 2, a4 / sy ** 3, s11 * sx / sy, s12 * sx / sy, s21))
+
+
 def distort_points(xy: np.ndarray, lens: Lens) -> np.ndarray:
     """Undistorted normalised coordinates (..., 2) -> distorted normalised coordinates (..., 2)."""
     xy = np.asarray(xy, dtype=np.float64)

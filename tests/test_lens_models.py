@@ -127,3 +127,18 @@ def test_ray_only_model_is_refused_by_the_z1_functions():
         L.distort_points(np.zeros((1, 2)), OMNI)
     with pytest.raises(L.LensError, match="a0, 0, cx"):
         L.unproject_pixels(np.zeros((1, 2)), np.array([[80.0, 0, 1], [0, 81.0, 1], [0, 0, 1]]), OMNI)
+
+
+@pytest.mark.parametrize("K, lens", [(K_FISH, FISHEYE), (K_OMNI, OMNI)], ids=["fisheye", "omnidirectional"])
+@pytest.mark.parametrize("old, new", [((160, 120), (64, 48)), ((160, 120), (96, 64)), ((135, 108), (320, 256))])
+def test_a_resized_camera_images_every_ray_at_the_resized_pixel(K, lens, old, new):
+    """resize_camera, isotropic or not (96 x 64 and 320 x 256 change the aspect): each ray lands at
+    u' = sx (u + 0.5) - 0.5, v' = sy (v + 0.5) - 0.5, pixel centres kept (resize_intrinsics)."""
+    K2, lens2 = L.resize_camera(K, lens, old, new)
+    X = unit_dirs(400, 80.0, seed=7)
+    uv, uv2 = L.project_rays(X, K, lens), L.project_rays(X, K2, lens2)
+    sx, sy = new[0] / old[0], new[1] / old[1]
+    assert np.isfinite(uv).all()
+    np.testing.assert_allclose(uv2, np.stack([sx * (uv[:, 0] + 0.5) - 0.5, sy * (uv[:, 1] + 0.5) - 0.5], 1),
+                               atol=1e-6)
+    np.testing.assert_allclose(L.unproject_pixels(uv2, K2, lens2), X, atol=1e-9)

@@ -219,3 +219,46 @@ def test_interpolated_rotation_is_on_the_geodesic():
     np.testing.assert_allclose(got[1][:3, :3], half, atol=1e-9)
     np.testing.assert_allclose(got[1][:3, 3], [1.0, 0, 0])
     np.testing.assert_array_equal(got[4], Pb)
+
+
+@pytest.fixture(scope="module")
+def fisheye_ckpt(tiny_fisheye, tmp_path_factory):
+    run = tmp_path_factory.mktemp("fisheye_gen")
+    train(make_config("generalized", [str(tiny_fisheye)], "smoke"), run, progress=False)
+    return run / "last.pt"
+
+
+def test_a_fisheye_checkpoint_predicts_range_through_its_lens(fisheye_ckpt, tiny_fisheye, tmp_path):
+    """A wide-angle sequence keeps its camera model: the output is range along the lens's rays
+    (what the network learnt), at the training size the resized camera (endosim.lens.resize_camera),
+    and equals the depths evaluation predicts."""
+    from endosim import lens as L
+    src = fmt.read_sequence(tiny_fisheye)
+    out = predict(fisheye_ckpt, tiny_fisheye, tmp_path / "p", progress=False).out
+    seq = fmt.read_sequence(out)
+    assert seq.meta["version"] == 2 and seq.depth_kind == "range" and seq.lens == src.lens
+    np.testing.assert_allclose(seq.K, src.K, atol=1e-12)
+    model, cfg, scale = load_checkpoint(fisheye_ckpt)
+    pred, _ = predict_depths(model, cfg, scale, tiny_fisheye)
+    np.testing.assert_allclose(np.stack([seq.depth(i) for i in range(len(seq))]), pred, rtol=1e-5)
+    big = fmt.read_sequence(predict(fisheye_ckpt, tiny_fisheye, tmp_path / "b", size=(128, 96), progress=False).out)
+    K2, lens2 = L.resize_camera(src.K.copy() - [[0, 0, 0], [0, 0, 8], [0, 0, 0]], src.lens, (64, 48), (128, 96))
+    np.testing.assert_allclose(big.K, K2, atol=1e-12)            # cropped to 64 x 48 (cy - 8), then doubled
+    assert big.lens == lens2 and big.depth_kind == "range"
+
+
+def test_frames_with_a_fisheye_meta_json_keep_its_lens(fisheye_ckpt, tiny_fisheye, tmp_path):
+    src = fmt.read_sequence(tiny_fisheye)
+    _write_video(tmp_path / "clip.avi", [src.rgb(i) for i in range(4)])
+    seq = fmt.read_sequence(predict(fisheye_ckpt, tmp_path / "clip.avi", tmp_path / "v",
+                                    intrinsics=tiny_fisheye / "meta.json", progress=False).out)
+    assert seq.lens == src.lens and seq.depth_kind == "range"
+
+
+def test_a_checkpoint_meets_only_its_kind_of_camera(ckpts, fisheye_ckpt, tiny_seq, tiny_fisheye, tmp_path, capsys):
+    for ckpt, src, trained in ((ckpts["gen"], tiny_fisheye, "PINHOLE"), (fisheye_ckpt, tiny_seq, "OPENCV_FISHEYE")):
+        out = tmp_path / f"out_{trained}"
+        code = main(["predict", "--ckpt", str(ckpt), "--input", str(src), "--out", str(out), "--quiet"])
+        err = capsys.readouterr().err.strip()
+        assert code == 1 and len(err.splitlines()) == 1 and f"trained on {trained} frames" in err, err
+        assert not out.exists()

@@ -1,4 +1,4 @@
-"""Run a trained checkpoint on new frames and write what it sees as a sequence (format v1).
+"""Run a trained checkpoint on new frames and write what it sees as a sequence (format v1; v2 for a wide-angle lens).
 
 ``predict(ckpt, src, out)``: SRC is a video file (anything OpenCV decodes: mp4, avi, ...), a
 folder of images (png/jpg, natural name order, as ``endosim import frames`` lists them) or a
@@ -6,12 +6,17 @@ sequence folder. OUT becomes a sequence folder holding, for every kept frame (ev
 
 - ``rgb/``: the input frame as the network saw it: centre-cropped to the aspect of the network
   size when that differs, area-resized (antialiased bilinear, the trainer's ``load_image``) to
-  it, rounded to 8 bits. K follows: the crop shifts the principal point, the resize uses
-  ``endosim.lens.resize_intrinsics`` (pixel centres kept);
+  it, rounded to 8 bits. The camera follows: the crop shifts the principal point, the resize
+  uses ``endosim.lens.resize_camera`` (pixel centres kept; a lens model keeps its distortion);
 - ``depth/``: the depth network's output times the checkpoint's ``depth_scale``, in mm for a
   model trained with ground truth (direct, generalized); a self-supervised model's depth (and
   translation) is only known up to one factor, so meta.json then says ``"depth_unit":
-  "relative"`` (endosim/format.py);
+  "relative"`` (endosim/format.py). It is z-depth for a pinhole, and for a wide-angle lens
+  (OPENCV_FISHEYE, OMNIDIRECTIONAL: a sequence's meta.json "camera", a meta.json or a COLMAP
+  OPENCV_FISHEYE camera as --intrinsics) range along each pixel's ray, as a network trained on
+  such frames learnt it (meta.json "camera" and ``"depth_kind": "range"``; 0 where the lens has
+  no ray). A checkpoint meets only the kind of camera it was trained on: a pinhole network's
+  z-depth has no meaning beyond 90 degrees, a fisheye network's range is not z-depth;
 - ``poses.txt``: a pose for every kept frame, from the pose network at its training stride s:
   it is chained over the nodes 0, s, 2s, ... (as ``train.evaluate.predict_trajectory``); frames
   between two nodes get the rotation interpolated on the geodesic (slerp) and the camera centre
@@ -47,7 +52,7 @@ import torch.nn.functional as F
 
 from endosim import EndosimError, ParameterError
 from endosim import format as fmt
-from endosim.lens import resize_intrinsics
+from endosim import lens as lenses
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
 from train.data import select_channels
@@ -59,6 +64,19 @@ from train.trainer import config_to_dict
 
 PREVIEW_FILE = "preview.png"
 VIDEO_FPS_DEFAULT = 30.0
+WIDE_MODELS = ("OPENCV_FISHEYE", "OMNIDIRECTIONAL")     # the wide-angle lenses training runs through
+
+
+def check_camera(trained: str, lens: lenses.Lens, where: str, ckpt: str | Path) -> None:
+    """Refuse frames of another kind of camera than the checkpoint was trained on (pinhole, or
+    wide-angle): its depth is z-depth of a pinhole or range along a lens's rays, and means
+    nothing as the other. A checkpoint that does not record its camera ("unknown": made before
+    wide-angle training, or its data gone) is taken for a pinhole one."""
+    trained_wide = trained in WIDE_MODELS
+    if trained_wide != (not lens.is_pinhole):
+        raise EndosimError(f"{where}: {lens.model} frames, but {ckpt} was trained on {trained} frames; its depth "
+                           f"is {'range along a lens ray' if trained_wide else 'z-depth of a pinhole'}, which "
+                           "these frames cannot be read by: use a checkpoint trained on this kind of camera")
 
 
 @dataclass
@@ -73,6 +91,7 @@ class Source:
     frames: Callable[[], Iterator[np.ndarray]]
     sequence: fmt.Sequence | None = None
     timestamps: np.ndarray | None = None
+    lens: lenses.Lens = lenses.Lens()   # a sequence's camera model (meta.json "camera")
 
 
 @dataclass
@@ -111,10 +130,9 @@ def open_source(src: str | Path, fps: float | None = None) -> Source:
         raise EndosimError(f"{src}: does not exist")
     if src.is_dir() and (fmt.is_sequence(src) or fmt.is_incomplete(src)):
         seq = fmt.read_sequence(src)
-        fmt.require_pinhole_z(seq, "predict (it writes z-depth for the pinhole K)")
         first = seq.rgb(0)
         return Source("sequence", src, (seq.width, seq.height), _is_gray(first), float(seq.fps), len(seq),
-                      lambda: (seq.rgb(i) for i in range(len(seq))), seq, seq.timestamps)
+                      lambda: (seq.rgb(i) for i in range(len(seq))), seq, seq.timestamps, seq.lens)
     if src.is_dir():
         from PIL import Image
         from real.frames import list_frames
@@ -156,9 +174,10 @@ def open_source(src: str | Path, fps: float | None = None) -> Source:
     return Source("video", src, (first.shape[1], first.shape[0]), _is_gray(first), rate, count, frames)
 
 
-def read_intrinsics_file(path: str | Path, size: tuple[int, int]) -> np.ndarray:
-    """K (OpenCV pixels) from a COLMAP cameras.txt (one pinhole camera) or a sequence's
-    meta.json, for frames of ``size``; the file's image size must be ``size``."""
+def read_intrinsics_file(path: str | Path, size: tuple[int, int]) -> tuple[np.ndarray, lenses.Lens]:
+    """(K in OpenCV pixels, lens) from a COLMAP cameras.txt (one PINHOLE or OPENCV_FISHEYE
+    camera) or a sequence's meta.json (its "camera" model), for frames of ``size``; the file's
+    image size must be ``size``."""
     path = Path(path)
     if path.is_dir():
         path = path / fmt.META_FILE
@@ -171,33 +190,43 @@ def read_intrinsics_file(path: str | Path, size: tuple[int, int]) -> np.ndarray:
             raise EndosimError(f"{path}: needs K (3x3), width and height (a sequence's meta.json)") from None
         if K.shape != (3, 3):
             raise EndosimError(f"{path}: K must be 3x3, got {meta['K']!r}")
+        try:
+            lens = lenses.lens_from_camera_meta(meta.get("camera"))
+        except lenses.LensError as e:
+            raise EndosimError(f"{path}: {e}") from None
     else:
         from real.colmap import read_cameras
         cameras = read_cameras(path)
         if len(cameras) != 1:
             raise EndosimError(f"{path}: holds {len(cameras)} cameras; predict needs exactly one")
         cam = next(iter(cameras.values()))
-        if not cam.lens().is_pinhole:
-            raise EndosimError(f"{path}: camera model {cam.model} has lens distortion; undistort the frames "
-                               "first (endosim reference) or pass a PINHOLE camera")
-        K, file_size = cam.K(), cam.size
+        K, file_size, lens = cam.K(), cam.size, cam.lens()
+    if not (lens.is_pinhole or lens.model in WIDE_MODELS):
+        raise EndosimError(f"{path}: camera model {lens.model} has lens distortion the networks are not trained "
+                           "through; undistort the frames first (endosim reference) or pass a PINHOLE or "
+                           "OPENCV_FISHEYE camera")
     if tuple(file_size) != tuple(size):
         raise EndosimError(f"{path}: intrinsics are for {file_size[0]}x{file_size[1]} images, "
                            f"but the frames are {size[0]}x{size[1]}")
-    return K
+    return K, lens
 
 
-def resolve_intrinsics(source: Source, K: tuple | None, intrinsics: str | Path | None) -> np.ndarray:
+def resolve_intrinsics(source: Source, K: tuple | None,
+                       intrinsics: str | Path | None) -> tuple[np.ndarray, lenses.Lens]:
+    """(K, lens) of the source frames: a sequence's own, --K's pinhole, or --intrinsics'."""
     if source.kind == "sequence":
         if K is not None or intrinsics is not None:
             raise EndosimError(f"{source.path}: a sequence brings its own K (meta.json); "
                                "leave out --K and --intrinsics")
-        return source.sequence.K
+        if not (source.lens.is_pinhole or source.lens.model in WIDE_MODELS):
+            raise EndosimError(f"{source.path}: camera model {source.lens.model} has lens distortion the networks "
+                               "are not trained through (docs/optics.md)")
+        return source.sequence.K, source.lens
     if K is not None and intrinsics is not None:
         raise EndosimError("pass --K or --intrinsics, not both")
     if K is not None:
         from real.frames import check_intrinsics
-        return check_intrinsics(K, source.size)
+        return check_intrinsics(K, source.size), lenses.Lens()
     if intrinsics is not None:
         return read_intrinsics_file(intrinsics, source.size)
     raise EndosimError(f"{source.path}: {'a video' if source.kind == 'video' else 'an image folder'} "
@@ -270,7 +299,9 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
         raise ParameterError("device", f"{device}: CUDA is not available on this machine")
     model, cfg, depth_scale = load_checkpoint(ckpt, device)
     source = open_source(src, fps)
-    K_src = resolve_intrinsics(source, K, intrinsics)
+    K_src, lens_src = resolve_intrinsics(source, K, intrinsics)
+    from train.evaluate import trained_camera
+    check_camera(trained_camera(ckpt, cfg), lens_src, str(source.path), ckpt)
     if source.gray and cfg.channels != "gray":
         raise EndosimError(f"{source.path}: the frames are grayscale (R = G = B) but {ckpt} was trained on "
                            f"'{cfg.channels}' input; a grayscale source can feed only a gray checkpoint")
@@ -290,7 +321,10 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
     K_crop = K_src.copy()
     K_crop[0, 2] -= crop[0]
     K_crop[1, 2] -= crop[1]
-    K_out = resize_intrinsics(K_crop, crop[2:], size)
+    K_out, lens_out = lenses.resize_camera(K_crop, lens_src, crop[2:], size)
+    wide = not lens_out.is_pinhole
+    # a pixel where the lens has no ray has no depth
+    has_ray = np.isfinite(lenses.pixel_ray_grid(K_out, lens_out, size)).all(axis=-1) if wide else None
     out = Path(out)
     fingerprint = {"predict": str(Path(ckpt).resolve()), "input": str(source.path.resolve()),
                    "size": list(size), "every": every}
@@ -318,6 +352,8 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
             x = torch.cat([d[0] for d in depth_batch])
             disp = model.depth(x)[0]
             depth = disp_to_depth(disp, cfg.min_depth, cfg.max_depth)[1][:, 0].cpu().numpy() * depth_scale
+            if has_ray is not None:
+                depth = np.where(has_ray, depth, 0.0)
             for (_, rgb8), d in zip(depth_batch, depth):
                 k = len(kept_written)
                 writer.write_frame(k, rgb8, d.astype(np.float32))
@@ -395,16 +431,20 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
                    "area-resized (antialiased bilinear) to size, 8-bit",
             "depth": ("network depth x depth_scale_mm, mm" if unit == fmt.DEPTH_UNIT_MM else
                       "network depth x depth_scale_mm: self-supervised, so mm only up to one unknown factor "
-                      "(depth_unit relative); translations share that factor"),
+                      "(depth_unit relative); translations share that factor") +
+                     ("; range along each pixel's ray (a wide-angle checkpoint's depth), 0 where the lens has "
+                      "no ray" if wide else ""),
             "poses": pose_method,
         }
         if source.sequence is not None and source.sequence.has_poses:
             predicted_by["reference"] = str(source.path.resolve())
         light = (source.sequence.meta.get("light") if source.sequence is not None else None) or {
             "mode": "unknown", "description": "predicted from frames; light not recorded"}
+        camera = ({"camera": lenses.camera_meta(lens_out, K_out), "depth_kind": fmt.DEPTH_KIND_RANGE}
+                  if wide else {})
         meta = fmt.make_meta(frames=len(kept), width=size[0], height=size[1], K=K_out,
                              fps=source.fps / every, light=light,
-                             source={"predicted_by": predicted_by}, depth_unit=unit)
+                             source={"predicted_by": predicted_by}, depth_unit=unit, **camera)
         writer.finish(meta)
     from endosim.preview import contact_sheet
     sheet = contact_sheet(out, out / PREVIEW_FILE)
