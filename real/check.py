@@ -45,7 +45,7 @@ from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.atomic import atomic_path, atomic_write_bytes
 from endosim.outputs import claim_file
-from real.consistency import pair_disagreement
+from real.consistency import camera_rays, pair_disagreement
 
 GAPS = (1, 2, 4)
 MAX_PAIRS = 6                      # pairs per gap, evenly spread over the sequence
@@ -88,7 +88,7 @@ class Verdict:
 def _points(depth: np.ndarray, K: np.ndarray, lens: lenses.Lens, depth_kind: str) -> np.ndarray:
     """(H, W, 3) camera-frame points of a depth map through the camera; NaN without depth or ray."""
     h, w = depth.shape
-    return channels.back_project(depth, channels.pixel_rays(K, lens, (w, h)), depth_kind)
+    return channels.back_project(depth, camera_rays(K, lens, (w, h)), depth_kind)
 
 
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -121,9 +121,8 @@ def within_field(K: np.ndarray, lens: lenses.Lens, size: tuple[int, int]) -> np.
     model of both the warp's brightness constancy and the alignment's shading, stops holding:
     on exact 160-degree renders the periphery moved the alignment's peak by up to 1.7 px and
     made a 1 mm perturbation lower the warp error (docs/check.md)."""
-    rays = channels.pixel_rays(K, lens, size)
     with np.errstate(invalid="ignore"):
-        return rays[..., 2] >= np.cos(np.radians(FIELD_DEG))
+        return camera_rays(K, lens, size)[..., 2] >= np.cos(np.radians(FIELD_DEG))
 
 
 def _with_neighbours(ok: np.ndarray) -> np.ndarray:

@@ -20,6 +20,7 @@ depth in mm with 0 = no surface, z-depth or range as meta.json's "depth_kind" sa
 
 from __future__ import annotations
 
+import functools
 from typing import Iterable
 
 import numpy as np
@@ -43,13 +44,26 @@ def _bilinear_valid(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np
     return value, ok
 
 
+def camera_rays(K: np.ndarray, lens: lenses.Lens, size: tuple[int, int]) -> np.ndarray:
+    """channels.pixel_rays, read-only and kept for the last few cameras: the checks ask for the
+    same camera's rays once per frame pair and reading (a third of their time at 640 x 512)."""
+    return _cached_rays(tuple(np.asarray(K, dtype=np.float64).ravel()), lens, tuple(size))
+
+
+@functools.lru_cache(maxsize=4)      # a few grids: 35 MB each at C3VD's 1350 x 1080
+def _cached_rays(K: tuple, lens: lenses.Lens, size: tuple[int, int]) -> np.ndarray:
+    rays = channels.pixel_rays(np.array(K).reshape(3, 3), lens, size)
+    rays.setflags(write=False)
+    return rays
+
+
 def pair_disagreement(depth_a: np.ndarray, depth_b: np.ndarray, pose_a: np.ndarray, pose_b: np.ndarray,
                       K: np.ndarray, lens: lenses.Lens = lenses.Lens(),
                       depth_kind: str = fmt.DEPTH_KIND_Z) -> np.ndarray:
     """|depth of frame a's surface in camera b - frame b's depth there| (mm) for every usable pixel
     of a, through the camera (K, lens) and depth of ``depth_kind`` (z or range) of both frames."""
     h, w = depth_a.shape
-    X_a = channels.back_project(depth_a, channels.pixel_rays(K, lens, (w, h)), depth_kind)
+    X_a = channels.back_project(depth_a, camera_rays(K, lens, (w, h)), depth_kind)
     X_a = X_a[np.isfinite(X_a).all(axis=-1)]
     T = np.linalg.inv(np.asarray(pose_b, dtype=np.float64)) @ np.asarray(pose_a, dtype=np.float64)
     X_b = X_a @ T[:3, :3].T + T[:3, 3]
