@@ -144,3 +144,15 @@ def test_the_cli_offers_exactly_the_alignments_fuse_knows():
     parser = build_parser()
     fuse = next(a for a in parser._subparsers._group_actions[0].choices["fuse"]._actions if "--align" in a.option_strings)
     assert tuple(fuse.choices) == ALIGNMENTS
+
+
+def test_a_fisheye_sequence_fuses_through_its_lens(tiny_fisheye, tmp_path):
+    """The gate through the 160-degree fisheye (range depth, rays beyond 90 degrees): exact depth
+    and poses give F-score >= 0.95 at 2 mm; through a focal length 10 % off it does not pass."""
+    s = fuse(tiny_fisheye, tmp_path / "r")["score"]
+    assert s["fscore"]["2mm"]["f"] >= 0.95 and s["accuracy_median_mm"] < 0.5, s
+    K = fmt.read_sequence(tiny_fisheye).K.copy()
+    K[0, 0] *= 1.1
+    K[1, 1] *= 1.1
+    bad = _copy(tiny_fisheye, tmp_path / "bad", meta_update={"K": K.tolist()})
+    assert fuse(bad, tmp_path / "b", reference=tiny_fisheye)["score"]["fscore"]["2mm"]["f"] < 0.8

@@ -6,8 +6,10 @@ known also ``out/recon.json`` and ``out/recon.png`` (the reconstruction coloured
 Fusion (docs/reconstruction.md): a dense voxel grid over the bounding box of every frame's
 back-projected depth, plus the truncation distance T. Each frame updates the voxels inside the
 bounding box of its points and its camera centre (every voxel it can see lies there): a voxel's
-centre is projected into the frame (nearest pixel), its projective signed distance is
-``sdf = depth(u, v) - z``; voxels with ``sdf >= -T`` get ``min(1, sdf / T)`` averaged in with
+centre is projected into the frame (nearest pixel) through the sequence's camera (K, or K with
+meta.json's wide-angle lens model), its projective signed distance is ``sdf = depth(u, v) - z``,
+z the voxel's depth of the sequence's kind (z-depth, or range along the ray for a "range"
+sequence: the distance along the pixel's ray either way); voxels with ``sdf >= -T`` get ``min(1, sdf / T)`` averaged in with
 weight 1 (voxels further behind the surface are left alone, so the back of a fold is not carved
 by its front). Written in torch, so ``device="cuda"`` runs on a GPU. The surface is the zero set
 of the averaged TSDF, meshed by naive surface nets (one vertex per grid cube crossed by the
@@ -17,9 +19,9 @@ no marching-cubes table and no extra package.
 Scoring, when the surface is known (the simulator's ``mesh.ply`` in the sequence, or in the
 reference sequence of a predicted one): points are sampled uniformly on both surfaces. The
 reference is restricted to the part the frames saw: a reference point is *seen* when, in at
-least one of up to 100 evenly spaced frames of the reference sequence (its poses and K), it
-projects inside the image in front of the camera and its z is within max(1 mm, 2% of z) of the
-reference depth at that pixel (the rendered depth is the ray-cast of the mesh). For a predicted
+least one of up to 100 evenly spaced frames of the reference sequence (its poses and camera), it
+projects inside the image (where the camera has a pixel for it) and its depth (of the
+reference's kind) is within max(1 mm, 2% of it) of the reference depth at that pixel (the rendered depth is the ray-cast of the mesh). For a predicted
 sequence the reference is the sequence it was predicted from, so the depth being scored never
 decides what was seen. A splatted z-buffer of the samples was tried instead and let hidden points
 through its holes (recall 0.92 instead of 1.00 on a 200-frame oracle); a reference without depth
@@ -45,8 +47,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from endosim import EndosimError, ParameterError
+from endosim import EndosimError, ParameterError, channels
 from endosim import format as fmt
+from endosim import lens as lenses
 from endosim.atomic import atomic_path
 
 THRESHOLDS_MM = (1.0, 2.0, 5.0)
@@ -56,24 +59,56 @@ SAMPLE_SPACING_MM = 0.2          # about one sample per (0.2 mm)^2 of surface
 MAX_SAMPLES = 2_000_000
 
 
-def _backproject(depth: np.ndarray, K: np.ndarray, P: np.ndarray, step: int = 1) -> np.ndarray:
+@dataclass(frozen=True)
+class Camera:
+    """A sequence's camera as fusion reads it: K, the lens model and the depth kind."""
+    K: np.ndarray
+    lens: lenses.Lens = lenses.Lens()
+    depth_kind: str = fmt.DEPTH_KIND_Z
+
+    @classmethod
+    def of(cls, seq: fmt.Sequence) -> "Camera":
+        return cls(seq.K, seq.lens, seq.depth_kind)
+
+    def rays(self, size: tuple[int, int]) -> np.ndarray:
+        return lenses.pixel_ray_grid(self.K, self.lens, size)
+
+
+def _backproject(depth: np.ndarray, camera: Camera, P: np.ndarray, step: int = 1) -> np.ndarray:
     """World points (N, 3) of the valid pixels of one frame (every step-th pixel)."""
     h, w = depth.shape
-    v, u = np.mgrid[0:h:step, 0:w:step]
-    z = depth[::step, ::step]
-    keep = z > 0
-    z, u, v = z[keep], u[keep], v[keep]
-    y = (v - K[1, 2]) / K[1, 1] * z
-    x = (u - K[0, 2] - K[0, 1] * y / np.maximum(z, 1e-12)) / K[0, 0] * z
-    Xc = np.stack([x, y, z], axis=1)
+    rays = camera.rays((w, h))[::step, ::step]
+    Xc = channels.back_project(depth[::step, ::step], rays, camera.depth_kind).reshape(-1, 3)
+    Xc = Xc[np.isfinite(Xc).all(axis=1)]
     return Xc @ P[:3, :3].T + P[:3, 3]
 
 
-def integrate(depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray, voxel: float, trunc: float,
+def _pixels(Xc: torch.Tensor, camera: Camera) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Camera-frame points (N, 3) -> nearest pixel (u, v) (N,) long and whether the camera has a
+    pixel for each point; a pinhole in torch (on any device), a lens through endosim.lens."""
+    if camera.lens.is_pinhole:
+        K = torch.as_tensor(camera.K, dtype=Xc.dtype, device=Xc.device)
+        z = Xc[:, 2]
+        zs = z.clamp(min=1e-9)
+        u = torch.round(K[0, 0] * Xc[:, 0] / zs + K[0, 1] * Xc[:, 1] / zs + K[0, 2]).long()
+        v = torch.round(K[1, 1] * Xc[:, 1] / zs + K[1, 2]).long()
+        return u, v, z > 0
+    uv = torch.as_tensor(lenses.project_rays(Xc.cpu().numpy(), camera.K, camera.lens), device=Xc.device)
+    ok = torch.isfinite(uv).all(dim=1)
+    uv = torch.round(torch.nan_to_num(uv, nan=-1.0)).long()
+    return uv[:, 0], uv[:, 1], ok
+
+
+def _point_depth(Xc: torch.Tensor, camera: Camera) -> torch.Tensor:
+    """What the camera's depth maps store for camera-frame points: z, or range (channels.point_depth)."""
+    return Xc[:, 2] if camera.depth_kind == fmt.DEPTH_KIND_Z else Xc.norm(dim=1)
+
+
+def integrate(depths: list[np.ndarray], poses: np.ndarray, camera: Camera, voxel: float, trunc: float,
               device: str = "cpu"):
     """TSDF of the frames -> (tsdf (nx, ny, nz) float32, weight (nx, ny, nz), origin (3,) mm):
     voxel (i, j, k) is centred at origin + voxel * (i, j, k)."""
-    points = [_backproject(d, K, P, 4) for d, P in zip(depths, poses)]
+    points = [_backproject(d, camera, P, 4) for d, P in zip(depths, poses)]
     if not any(len(p) for p in points):
         raise EndosimError("no valid depth in any frame: nothing to fuse")
     allp = np.concatenate([p for p in points if len(p)])
@@ -85,7 +120,6 @@ def integrate(depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray, voxel:
     dev = torch.device(device)
     tsdf = torch.ones(tuple(dims), dtype=torch.float32, device=dev)
     weight = torch.zeros(tuple(dims), dtype=torch.float32, device=dev)
-    Kt = torch.as_tensor(K, dtype=torch.float64, device=dev)
     for depth, P, pts in zip(depths, poses, points):
         if not len(pts):
             continue
@@ -97,12 +131,10 @@ def integrate(depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray, voxel:
         R = torch.as_tensor(P[:3, :3], device=dev)
         t = torch.as_tensor(P[:3, 3], device=dev)
         Xc = (X - t) @ R                                  # R^T (X - t), row vectors
-        z = Xc[:, 2]
-        zs = z.clamp(min=1e-9)
-        u = torch.round(Kt[0, 0] * Xc[:, 0] / zs + Kt[0, 1] * Xc[:, 1] / zs + Kt[0, 2]).long()
-        v = torch.round(Kt[1, 1] * Xc[:, 1] / zs + Kt[1, 2]).long()
+        u, v, ok = _pixels(Xc, camera)
+        z = _point_depth(Xc, camera)
         h, w = depth.shape
-        ok = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
         D = torch.as_tensor(depth, device=dev, dtype=torch.float64)
         d = torch.zeros_like(z)
         d[ok] = D[v[ok], u[ok]]
@@ -179,20 +211,19 @@ def _sample(vertices: np.ndarray, faces: np.ndarray, seed: int) -> tuple[np.ndar
 
 def seen_points(points: np.ndarray, seq: fmt.Sequence, frames: list[int]) -> np.ndarray:
     """(N,) bool: which of the reference surface's sample points some of ``frames`` of the
-    reference ``seq`` saw. A point inside the image and in front of the camera is seen where its z
-    is within max(1 mm, 2% of z) of the reference depth at its pixel (the renderer's depth is the
-    ray-cast of the mesh). The reference must have depth maps."""
+    reference ``seq`` saw. A point inside the image, where the camera has a pixel for it, is seen
+    where its depth (z or range, as the sequence stores) is within max(1 mm, 2% of it) of the
+    reference depth at its pixel (the renderer's depth is the ray-cast of the mesh). The
+    reference must have depth maps."""
     seen = np.zeros(len(points), bool)
     picks = np.unique(np.linspace(0, len(frames) - 1, min(len(frames), VISIBILITY_FRAMES)).astype(int))
-    K = seq.K
+    camera = Camera.of(seq)
     for i in (frames[k] for k in picks):
         P = seq.poses[i]
-        Xc = (points - P[:3, 3]) @ P[:3, :3]
-        z = Xc[:, 2]
-        zs = np.maximum(z, 1e-9)
-        u = np.round(K[0, 0] * Xc[:, 0] / zs + K[0, 1] * Xc[:, 1] / zs + K[0, 2]).astype(np.int64)
-        v = np.round(K[1, 1] * Xc[:, 1] / zs + K[1, 2]).astype(np.int64)
-        ok = np.flatnonzero((z > 0) & (u >= 0) & (u < seq.width) & (v >= 0) & (v < seq.height))
+        Xc = torch.from_numpy((points - P[:3, 3]) @ P[:3, :3])
+        u, v, front = (a.numpy() for a in _pixels(Xc, camera))
+        z = _point_depth(Xc, camera).numpy()
+        ok = np.flatnonzero(front & (u >= 0) & (u < seq.width) & (v >= 0) & (v < seq.height))
         zk = z[ok]
         d = seq.depth(i)[v[ok], u[ok]]
         seen[ok[(d > 0) & (np.abs(d - zk) <= np.maximum(1.0, 0.02 * zk))]] = True
@@ -315,7 +346,6 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
         raise ParameterError("device", f"{device}: CUDA is not available on this machine")
     data, out = Path(data), Path(out)
     seq = fmt.read_sequence(data)
-    fmt.require_pinhole_z(seq, "fuse")
     if not seq.has_depth or not seq.has_poses:
         raise EndosimError(f"{data}: has no depth or no poses (meta.json declares none); fuse needs both")
     by = seq.meta.get("source", {}).get("predicted_by") if isinstance(seq.meta.get("source"), dict) else None
@@ -324,7 +354,6 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
     ref_seq, alignment = seq, None
     if reference is not None:
         ref_seq = fmt.read_sequence(reference)
-        fmt.require_pinhole_z(ref_seq, "fuse")
         if by is not None:
             frames = [int(i) for i in by["source_frames"]]
         if len(frames) != len(seq) or max(frames) >= len(ref_seq):
@@ -344,7 +373,7 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
         poses[:, :3, :3] = R @ poses[:, :3, :3]
         poses[:, :3, 3] = scale * poses[:, :3, 3] @ R.T + t
     depths = [seq.depth(i) * np.float32(scale) for i in range(len(seq))]
-    tsdf, weight, origin = integrate(depths, poses, seq.K, voxel, trunc, device)
+    tsdf, weight, origin = integrate(depths, poses, Camera.of(seq), voxel, trunc, device)
     vertices, faces = surface_nets(tsdf, weight, origin, voxel)
     if len(faces) == 0:
         raise EndosimError(f"{data}: the fusion found no surface (try a larger --trunc-mm)")
