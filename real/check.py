@@ -132,18 +132,19 @@ def _with_neighbours(ok: np.ndarray) -> np.ndarray:
     return out
 
 
-def warp_error(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0),
-               pixels: np.ndarray | None = None, lens: lenses.Lens = lenses.Lens(),
-               depth_kind: str = fmt.DEPTH_KIND_Z) -> tuple[float, np.ndarray]:
-    """The mean over pixels of |d/du log grey| + |d/dv log grey| between frame t and frame s
-    warped into t (gradients per pixel, the log of the grey level plus LOG_FLOOR), and the
-    (H, W) mask of pixels it is taken over: those of t that land inside s, where s's camera
-    (K, lens) has a pixel for them, with their four neighbours, and, unless `pixels` is given,
-    within the field (:func:`within_field`), lit in both frames (:func:`lit`) and not hidden in s (their depth, of depth_kind, within
-    OCCLUSION_TOL of s's). With `pixels` (the mask of the unperturbed warp) that set replaces
-    the lighting and hiding tests, so that a perturbed pose is scored on the same pixels rather
-    than on those it happens to keep. shift (du, dv) moves every sampling position (the +-1 px
-    perturbation).
+def warp_error_map(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0),
+                   pixels: np.ndarray | None = None, lens: lenses.Lens = lenses.Lens(),
+                   depth_kind: str = fmt.DEPTH_KIND_Z, images: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) per-pixel |d/du log grey| + |d/dv log grey| between frame t and frame s warped into
+    t (gradients per pixel, the log of the grey level plus LOG_FLOOR), and the (H, W) mask of the
+    pixels it holds: those of t that land inside s, where s's camera (K, lens) has a pixel for
+    them, with their four neighbours, and, unless `pixels` is given, within the field of t
+    (:func:`within_field`), lit in both frames (:func:`lit`) and not hidden in s (their depth,
+    of depth_kind, within OCCLUSION_TOL of s's). With `pixels` (the mask of the unperturbed warp)
+    that set replaces the field, lighting and hiding tests, so that a perturbed pose is scored on
+    the unperturbed warp's pixels (less those it moves out of s) rather than on those it happens
+    to keep. shift (du, dv) moves every sampling position (the +-1 px perturbation). images:
+    :func:`pair_images` of the two frames, when the caller warps the same pair many times.
 
     Gradients of log grey, not intensities: the endoscope's light moves with it, so the wall
     brightens and darkens between frames (1 / r^2, the angle to the light) and auto-exposure
@@ -165,11 +166,22 @@ def warp_error(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0),
         ok = _with_neighbours(ok)
     else:
         ok = _with_neighbours(ok) & pixels
-    if not ok.any():
-        return float("nan"), ok
-    gv_s, gu_s = np.gradient(_bilinear(log_grey(rgb_s)[..., None], us, vs)[..., 0])
-    gv_t, gu_t = np.gradient(log_grey(rgb_t))
-    return float((np.abs(gu_s - gu_t) + np.abs(gv_s - gv_t))[ok].mean()), ok
+    log_s, (gv_t, gu_t) = images if images is not None else pair_images(rgb_t, rgb_s)
+    gv_s, gu_s = np.gradient(_bilinear(log_s[..., None], us, vs)[..., 0])
+    return np.abs(gu_s - gu_t) + np.abs(gv_s - gv_t), ok
+
+
+def pair_images(rgb_t, rgb_s) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """(log grey of s, its gradients (d/dv, d/du) of t): what every warp of the pair reuses."""
+    return log_grey(rgb_s), tuple(np.gradient(log_grey(rgb_t)))
+
+
+def warp_error(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0),
+               pixels: np.ndarray | None = None, lens: lenses.Lens = lenses.Lens(),
+               depth_kind: str = fmt.DEPTH_KIND_Z) -> tuple[float, np.ndarray]:
+    """The mean of :func:`warp_error_map` over its pixels (NaN without any), and their mask."""
+    err, ok = warp_error_map(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift, pixels, lens, depth_kind)
+    return (float(err[ok].mean()) if ok.any() else float("nan")), ok
 
 
 def _rotation(axis: int, degrees: float) -> np.ndarray:
@@ -213,9 +225,11 @@ def frame_pairs(n: int, gap: int, max_pairs: int = MAX_PAIRS) -> list[tuple[int,
 # ---- 1. photometric -------------------------------------------------------------------------
 
 def photometric_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
-    """Per gap: the warp error at the true depth and pose, under each perturbation, and the
-    verdict (see the module docstring)."""
+    """Per gap: the warp error at the true depth and pose, under each perturbation, the ratio of
+    the two over the perturbed warp's pixels (true / perturbed: above 1, the perturbation lowers
+    the error), and the verdict (see the module docstring)."""
     cases = perturbations()
+    camera = {"lens": seq.lens, "depth_kind": seq.depth_kind}
     per_gap = {}
     findings, ties = [], []
     for g in gaps:
@@ -223,23 +237,28 @@ def photometric_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
         if not pairs:
             continue
         errs = {name: [] for name in ("true", *cases)}
+        sums = {name: np.zeros(2) for name in cases}        # (true, perturbed) over the perturbed pixels
         for t, s in pairs:
             rgb_t, rgb_s, d_t, d_s = seq.rgb(t), seq.rgb(s), seq.depth(t), seq.depth(s)
             T = rigid_inverse(seq.poses[s]) @ seq.poses[t]
-            camera = {"lens": seq.lens, "depth_kind": seq.depth_kind}
-            err, seen = warp_error(rgb_t, rgb_s, d_t, d_s, T, seq.K, **camera)
-            errs["true"].append(err)
+            images = pair_images(rgb_t, rgb_s)
+            true, seen = warp_error_map(rgb_t, rgb_s, d_t, d_s, T, seq.K, images=images, **camera)
+            errs["true"].append(true[seen].mean() if seen.any() else np.nan)
             for name, (D, shift) in cases.items():
-                errs[name].append(warp_error(rgb_t, rgb_s, d_t, d_s, D @ T, seq.K, shift, pixels=seen, **camera)[0])
+                err, used = warp_error_map(rgb_t, rgb_s, d_t, d_s, D @ T, seq.K, shift, pixels=seen,
+                                           images=images, **camera)
+                errs[name].append(err[used].mean() if used.any() else np.nan)
+                sums[name] += (true[used].sum(), err[used].sum())
         mean = {k: float(np.nanmean(v)) if np.isfinite(v).any() else float("nan") for k, v in errs.items()}
-        best = min(cases, key=lambda k: mean[k] if np.isfinite(mean[k]) else np.inf)
-        per_gap[g] = {"pairs": pairs, "true": mean["true"],
-                      "perturbed": {k: mean[k] for k in cases}, "best_perturbation": best}
-        ratio = mean["true"] / mean[best]
-        if ratio > 1 + PHOTO_MARGIN:
-            findings.append(f"{best} lowers the warp error by {100 * (1 - 1 / ratio):.0f} % at gap {g}")
-        elif ratio > 1 - PHOTO_MARGIN:
-            ties.append(f"{best} gives about the same warp error at gap {g} ({mean[best]:.4f} vs {mean['true']:.4f})")
+        ratio = {k: float(a / b) if b > 0 else float("nan") for k, (a, b) in sums.items()}
+        best = max(cases, key=lambda k: ratio[k] if np.isfinite(ratio[k]) else -np.inf)
+        per_gap[g] = {"pairs": pairs, "true": mean["true"], "perturbed": {k: mean[k] for k in cases},
+                      "true_over_perturbed": ratio, "best_perturbation": best}
+        r = ratio[best]
+        if r > 1 + PHOTO_MARGIN:
+            findings.append(f"{best} lowers the warp error by {100 * (1 - 1 / r):.0f} % at gap {g}")
+        elif r > 1 - PHOTO_MARGIN:
+            ties.append(f"{best} gives about the same warp error at gap {g} ({100 * (1 / r - 1):+.1f} %)")
     if not per_gap:
         raise EndosimError(f"{seq.path}: {len(seq)} frames give no pair {min(gaps)} apart; nothing to warp")
     if findings:
@@ -247,7 +266,7 @@ def photometric_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
     elif ties:
         verdict = Verdict("suspect", "; ".join(ties))
     else:
-        margin = min(d["perturbed"][d["best_perturbation"]] / d["true"] for d in per_gap.values())
+        margin = min(1 / d["true_over_perturbed"][d["best_perturbation"]] for d in per_gap.values())
         verdict = Verdict("consistent", f"every perturbation raises the error, the least by "
                                         f"{100 * (margin - 1):.0f} %")
     return {"gaps": per_gap, "verdict": verdict}
@@ -506,8 +525,9 @@ def report_text(result: dict) -> str:
     if "gaps" in result["photometric"]:
         lines.append("  warp error (mean |grad log I_t - grad log warped I_t+g|, per px):")
         for g, d in result["photometric"]["gaps"].items():
-            lines.append(f"    gap {g}: true {d['true']:.4f}; least perturbed "
-                         f"{d['perturbed'][d['best_perturbation']]:.4f} ({d['best_perturbation']})")
+            best = d["best_perturbation"]
+            lines.append(f"    gap {g}: true {d['true']:.4f}; least perturbed {d['perturbed'][best]:.4f} ({best}, "
+                         f"{100 * (1 / d['true_over_perturbed'][best] - 1):+.0f} % over the same pixels)")
     dep = result["depth"]
     if "stored_mm" in dep:
         lines.append(f"  depth disagreement (median mm): stored {dep['stored_mm']:.3f}; "

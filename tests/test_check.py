@@ -94,7 +94,7 @@ def test_rendered_sequences_are_consistent(which, request):
         texts(result)
     assert np.hypot(*result["alignment"]["offset_px"]) < 0.3
     for d in result["photometric"]["gaps"].values():               # a strict minimum at the truth
-        assert all(v > d["true"] for v in d["perturbed"].values())
+        assert all(r < 1 for r in d["true_over_perturbed"].values())
 
 
 @pytest.mark.parametrize("which", ["tiny_seq", "tiny_fisheye"])

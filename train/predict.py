@@ -70,13 +70,13 @@ WIDE_MODELS = ("OPENCV_FISHEYE", "OMNIDIRECTIONAL")     # the wide-angle lenses 
 def check_camera(trained: str, lens: lenses.Lens, where: str, ckpt: str | Path) -> None:
     """Refuse frames of another kind of camera than the checkpoint was trained on (pinhole, or
     wide-angle): its depth is z-depth of a pinhole or range along a lens's rays, and means
-    nothing as the other. A checkpoint that does not record its camera ("unknown": made before
-    wide-angle training, or its data gone) is taken for a pinhole one."""
+    nothing as the other. A checkpoint that does not record its camera and whose training data
+    does not tell ("unknown": checkpoints from before wide-angle training) is taken for a pinhole one."""
     trained_wide = trained in WIDE_MODELS
     if trained_wide != (not lens.is_pinhole):
-        raise EndosimError(f"{where}: {lens.model} frames, but {ckpt} was trained on {trained} frames; its depth "
-                           f"is {'range along a lens ray' if trained_wide else 'z-depth of a pinhole'}, which "
-                           "these frames cannot be read by: use a checkpoint trained on this kind of camera")
+        depth = "range along a lens's rays" if trained_wide else "z-depth of a pinhole"
+        raise EndosimError(f"{where}: {lens.model} frames, but {ckpt} was trained on {trained} frames, so its depth "
+                           f"is {depth}: use a checkpoint trained on this kind of camera")
 
 
 @dataclass
@@ -203,8 +203,8 @@ def read_intrinsics_file(path: str | Path, size: tuple[int, int]) -> tuple[np.nd
         K, file_size, lens = cam.K(), cam.size, cam.lens()
     if not (lens.is_pinhole or lens.model in WIDE_MODELS):
         raise EndosimError(f"{path}: camera model {lens.model} has lens distortion the networks are not trained "
-                           "through; undistort the frames first (endosim reference) or pass a PINHOLE or "
-                           "OPENCV_FISHEYE camera")
+                           "through; undistort the frames first (endosim reference) or pass a PINHOLE, "
+                           "OPENCV_FISHEYE or (meta.json) OMNIDIRECTIONAL camera")
     if tuple(file_size) != tuple(size):
         raise EndosimError(f"{path}: intrinsics are for {file_size[0]}x{file_size[1]} images, "
                            f"but the frames are {size[0]}x{size[1]}")
