@@ -24,12 +24,13 @@ pinhole of K without one): every check back-projects and projects through it.
    misreading that agrees clearly better than the stored one names what is wrong with it.
 3. RGB/depth alignment (``alignment``): the edges of the depth map against the edges of the
    image (gradient of log grey level), within 60 degrees of the axis and away from unlit
-   pixels: the shift of the depth map, in px, that maximises their correlation. Aligned data peak at (0, 0). The depth's edges are those of the shading it
-   predicts under a light at the camera (|n . l| / r^2, as an endoscope lights the wall); the raw
-   gradient of log depth peaks 1-2 px off on spotlit renders because the light's fall-off is
-   smooth and broad. A sequence endosim rendered flat-lit has no shading: its image is the
-   albedo, whose edges do not follow the depth's (exact flat-lit renders peaked at the window's
-   edge for three seeds of four), so it is not checked.
+   pixels: the shift of the depth map, in px, that maximises their correlation. Aligned data
+   peak at (0, 0). The depth's edges are those of the shading it predicts under a light at the
+   camera (|n . l| / r^2, as an endoscope lights the wall); the raw gradient of log depth peaks
+   1-2 px off on spotlit renders because the light's fall-off is smooth and broad. A sequence
+   endosim rendered flat-lit has no shading: its image is the albedo, whose edges do not follow
+   the depth's (exact flat-lit renders peaked at the window's edge for three seeds of four), so
+   it is not checked.
 """
 
 from __future__ import annotations

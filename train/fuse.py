@@ -9,19 +9,20 @@ bounding box of its points and its camera centre (every voxel it can see lies th
 centre is projected into the frame (nearest pixel) through the sequence's camera (K, or K with
 meta.json's wide-angle lens model), its projective signed distance is ``sdf = depth(u, v) - z``,
 z the voxel's depth of the sequence's kind (z-depth, or range along the ray for a "range"
-sequence: the distance along the pixel's ray either way); voxels with ``sdf >= -T`` get ``min(1, sdf / T)`` averaged in with
-weight 1 (voxels further behind the surface are left alone, so the back of a fold is not carved
-by its front). Written in torch, so ``device="cuda"`` runs on a GPU. The surface is the zero set
-of the averaged TSDF, meshed by naive surface nets (one vertex per grid cube crossed by the
-surface, at the mean of the crossings on its edges; one quad per crossed grid edge); this needs
-no marching-cubes table and no extra package.
+sequence); voxels with ``sdf >= -T`` get ``min(1, sdf / T)`` averaged in with weight 1 (voxels
+further behind the surface are left alone, so the back of a fold is not carved by its front).
+Written in torch, so ``device="cuda"`` runs on a GPU. The surface is the zero set of the
+averaged TSDF, meshed by naive surface nets (one vertex per grid cube crossed by the surface, at
+the mean of the crossings on its edges; one quad per crossed grid edge); this needs no
+marching-cubes table and no extra package.
 
 Scoring, when the surface is known (the simulator's ``mesh.ply`` in the sequence, or in the
 reference sequence of a predicted one): points are sampled uniformly on both surfaces. The
 reference is restricted to the part the frames saw: a reference point is *seen* when, in at
 least one of up to 100 evenly spaced frames of the reference sequence (its poses and camera), it
 projects inside the image (where the camera has a pixel for it) and its depth (of the
-reference's kind) is within max(1 mm, 2% of it) of the reference depth at that pixel (the rendered depth is the ray-cast of the mesh). For a predicted
+reference's kind) is within max(1 mm, 2% of it) of the reference depth at that pixel (the
+rendered depth is the ray-cast of the mesh). For a predicted
 sequence the reference is the sequence it was predicted from, so the depth being scored never
 decides what was seen. A splatted z-buffer of the samples was tried instead and let hidden points
 through its holes (recall 0.92 instead of 1.00 on a 200-frame oracle); a reference without depth
