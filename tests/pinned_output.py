@@ -1,6 +1,14 @@
 """Digests of tiny rendered sequences, to pin the generator's output byte for byte across
 refactors (tests/test_pinned_output.py; the pinned values are in tests/pinned/).
 
+Bytes are only comparable on one machine stack: numpy's and libm's transcendental functions
+and Mitsuba's LLVM JIT follow the CPU's instruction set, and their last bits differ between
+an AVX-512 and an AVX2 machine (measured: every poses.txt and the colon's mesh.ply changed in
+the last digit). So the pins also keep the numpy-only files' numbers (poses, a fingerprint of
+the mesh), compared everywhere to a tolerance far below any real change, and the byte digests
+are compared where the stack (render_stack: Mitsuba, variant, CPU features, libc) is the
+pins' own.
+
 Run as a script to (re)write the pins from the current code:
     PYTHONPATH=$PWD python tests/pinned_output.py
 Only do that when an output change is intended, and say so in the commit message.
@@ -13,6 +21,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 PIN_FILE = Path(__file__).resolve().parent / "pinned" / "sequence_digests.json"
 # (scene, seed, frames): spot light, flat light, and randomisation with a lens (the depth-only
 # renderer, the sensor chain) -- together they go through every branch of the writer -- and
@@ -21,6 +31,9 @@ CASES = [("stomach", 7, 4), ("stomach_flat", 7, 4), ("stomach_random", 3, 4), ("
 SIZE = (48, 40)
 # Files whose bytes come from numpy alone; the others also depend on the renderer build
 NUMPY_ONLY = ("poses.txt", "mesh.ply")
+# CPU features that change floating-point results (vector math libraries, the JIT's code)
+CPU_FEATURES = ("avx512f", "avx2", "fma")
+MESH_SAMPLES = 64            # evenly spaced vertices kept in the mesh fingerprint
 
 
 def tiny_config(scene: str):
@@ -32,11 +45,41 @@ def tiny_config(scene: str):
     return config.replace(cfg, "render", spp=2)
 
 
+def cpu_features() -> list[str]:
+    """Those of CPU_FEATURES this machine has (Linux /proc/cpuinfo; elsewhere the machine name)."""
+    import platform
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines()
+                     if line.startswith("flags")).split()
+    except (OSError, StopIteration):
+        return [platform.machine()]
+    return [f for f in CPU_FEATURES if f in flags]
+
+
 def render_stack() -> dict:
-    """What the rendered bytes depend on besides the code: the Mitsuba build and variant."""
+    """What the bytes depend on besides the code: the Mitsuba build and variant, the CPU's
+    instruction set and the C library (module docstring)."""
+    import platform
     from sim import render
     v = render.versions()
-    return {"mitsuba": v["mitsuba"], "drjit": v["drjit"], "variant": v["variant"]}
+    return {"mitsuba": v["mitsuba"], "drjit": v["drjit"], "variant": v["variant"],
+            "cpu": cpu_features(), "libc": " ".join(platform.libc_ver())}
+
+
+def numbers(seq: Path) -> dict:
+    """The numpy-only files as numbers: every pose (timestamp and 7 values per line) and the
+    mesh's counts, face digest, vertex sums and MESH_SAMPLES evenly spaced vertices."""
+    from endosim.ply import read_ply
+    poses = [[float(x) for x in line.split()] for line in (seq / "poses.txt").read_text().splitlines()
+             if line.strip() and not line.startswith("#")]
+    vertices, faces = read_ply(seq / "mesh.ply")
+    picks = np.linspace(0, len(vertices) - 1, MESH_SAMPLES).round().astype(int)
+    return {"poses": poses,
+            "mesh": {"vertices": len(vertices), "faces": len(faces),
+                     "faces_sha256": hashlib.sha256(faces.astype("<i8").tobytes()).hexdigest(),
+                     "vertex_sum": vertices.sum(axis=0).tolist(),
+                     "vertex_sq_sum": (vertices * vertices).sum(axis=0).tolist(),
+                     "samples": vertices[picks].tolist()}}
 
 
 def meta_digest(path: Path) -> str:
@@ -61,18 +104,19 @@ def digests(seq: Path) -> dict[str, str]:
     return out
 
 
-def render_case(scene: str, seed: int, frames: int, out: Path) -> dict[str, str]:
+def render_case(scene: str, seed: int, frames: int, out: Path) -> tuple[dict[str, str], dict]:
+    """(digests, numbers) of a freshly rendered case."""
     from sim.generate import generate_sequence
     generate_sequence(tiny_config(scene), seed, out, frames, progress=False)
-    return digests(out)
+    return digests(out), numbers(out)
 
 
 def main() -> None:
     import tempfile
-    pins = {"render_stack": render_stack(), "cases": {}}
+    pins = {"render_stack": render_stack(), "cases": {}, "numbers": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for scene, seed, frames in CASES:
-            pins["cases"][scene] = render_case(scene, seed, frames, Path(tmp) / scene)
+            pins["cases"][scene], pins["numbers"][scene] = render_case(scene, seed, frames, Path(tmp) / scene)
     PIN_FILE.parent.mkdir(exist_ok=True)
     PIN_FILE.write_text(json.dumps(pins, indent=2, sort_keys=True) + "\n")
     print(f"wrote {PIN_FILE}", file=sys.stderr)

@@ -4,8 +4,10 @@ before it. meta.json is compared after removing what depends on the machine or t
 (source.versions, the test's temporary paths) and the depth_range_mm key added after the pins
 were made; every other file byte for byte.
 
-The render digests pin this machine's Mitsuba build (scalar/LLVM on CPU); a different Mitsuba
-or drjit version may legitimately change them (constraints.txt pins both)."""
+The digests of what renders or runs a lens model's math (the renders, reference, C3VD's
+omnidirectional import) also pin the machine stack they were made on (PINNED_STACK:
+tests/pinned_output.render_stack, the Mitsuba build, CPU features and libc, whose last bits
+differ between machines); on another stack those cases skip. The others are checked everywhere."""
 
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ import pytest
 
 from conftest import small_config
 from endosim import format as fmt
+from pinned_output import render_stack
 
 
 def _canonical_meta(path: Path, root: Path) -> bytes:
@@ -120,12 +123,17 @@ MAKERS = {
 # the stomach's colour and tone, stomach_random's wet ranges: PNGs and meta.json change; depth,
 # poses and mesh do not), then all of them for the PNG encoder (OpenCV's, Huffman-only: every
 # PNG's bytes change, none of their pixels; the other files are as before)
+# ... and the stack-dependent ones again on an AVX2 machine (AMD EPYC, no AVX-512) when the
+# pins learnt their stack: the code was the same, their bytes were not
+PINNED_STACK = {"cpu": ["avx2", "fma"], "drjit": "1.5.0", "libc": "glibc 2.36", "mitsuba": "3.9.1",
+                "variant": "llvm_ad_rgb"}
+STACK_DEPENDENT = ("c3vd", "reference", "render_stomach", "render_stomach_random")
 PINNED: dict[str, str] = {
-    'c3vd': 'b720fb1619ac052c',   # 8 files
+    'c3vd': '5ee249782bd4dfea',   # 8 files
     'frames': 'b3832638c1b068c4',   # 6 files
-    'reference': '4993ed1ba1263eae',   # 10 files (two parts)
-    'render_stomach': '8806e20d12d3f6d1',   # 9 files
-    'render_stomach_random': '0c6fc66b86fdcce1',   # 9 files
+    'reference': '1378186b851c3e22',   # 10 files (two parts)
+    'render_stomach': 'bb01e3334516e532',   # 9 files
+    'render_stomach_random': '10e8e4b9120fc8ca',   # 9 files
     'simcol3d': '20b89c46a573fa93',   # 8 files
     'write_sequence': '845d3f99c58d530f',   # 8 files
 }
@@ -133,6 +141,8 @@ PINNED: dict[str, str] = {
 
 @pytest.mark.parametrize("name", sorted(MAKERS))
 def test_output_is_byte_identical_to_before_the_refactor(name, tmp_path):
+    if name in STACK_DEPENDENT and render_stack() != PINNED_STACK:
+        pytest.skip(f"pinned on {PINNED_STACK}, this is {render_stack()}")
     d = digest(MAKERS[name](tmp_path), tmp_path)
     assert d and not any(Path(k).name.startswith(".") for k in d), d   # no marker, lock or litter
     assert combined(d) == PINNED[name], d
