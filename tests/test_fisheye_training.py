@@ -98,3 +98,19 @@ def test_eval_across_camera_kinds_says_how_depth_was_read(tiny_fisheye, tiny_seq
     del state["camera"]
     torch.save(state, tmp_path / "old.pt")
     assert evaluate(tmp_path / "old.pt", [tiny_fisheye], tmp_path / "old", figures=False)["trained_camera"] == "PINHOLE"
+
+
+def test_lens_camera_projects_points_at_and_beyond_the_fold_in_float32():
+    """A point at theta_max (or past it) interpolates the table's last interval, is flagged
+    unseen past it, and never indexes past the table (float32 put pos at n - 1 exactly)."""
+    K, lens = camera.model_camera(64, 48, 160.0, "opencv_fisheye", "x", FISHEYE_CAMERA["lens_params"])
+    cam = L.radial_camera(K, lens, (64, 48))
+    t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)[None]   # noqa: E731
+    lc = LensCamera(t(cam["rays"]).permute(0, 3, 1, 2), t(cam["radial"]), t(cam["theta_max"]), t(cam["affine"]))
+    theta = torch.tensor([cam["theta_max"], cam["theta_max"] * 1.01, 3.1], dtype=torch.float32)
+    X = torch.stack([torch.sin(theta), torch.zeros_like(theta), torch.cos(theta)])[None, :, :, None]   # (1, 3, 3, 1)
+    uv, signed = lc.project(X)
+    assert torch.isfinite(uv).all()
+    u_end = cam["affine"][0, 0] * cam["radial"][-1] + cam["affine"][0, 2]
+    assert float(uv[0, 0, 0, 0]) == pytest.approx(u_end, rel=1e-5)          # at the fold: the table's end
+    assert (signed[0, 0, 1:] < 0).all()                                    # beyond it: unseen

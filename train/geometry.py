@@ -54,8 +54,10 @@ class LensCamera:
         r_xy = torch.sqrt((x * x + y * y).clamp(min=1e-20))
         theta = torch.atan2(r_xy, z)                                   # (B, H, W)
         n = self.radial.shape[-1]
-        pos = (theta / self.theta_max.reshape(B, 1, 1) * (n - 1)).clamp(0, n - 1 - 1e-6)
-        i0 = pos.floor().long()
+        pos = (theta / self.theta_max.reshape(B, 1, 1) * (n - 1)).clamp(0, n - 1)
+        # the last interval takes theta_max itself (in float32, n - 1 - 1e-6 rounds to n - 1,
+        # and a floor there indexed past the table: a fisheye run crashed on such a point)
+        i0 = pos.floor().long().clamp(max=n - 2)
         frac = pos - i0
         table = self.radial.reshape(B, n)
         r0 = torch.gather(table, 1, i0.reshape(B, -1)).reshape(B, H, W)
