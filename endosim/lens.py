@@ -74,6 +74,7 @@ PARAM_NAMES: dict[str, tuple[str, ...]] = {
 }
 # Models described by a ray on the unit sphere rather than by normalised (x/z, y/z) coordinates.
 RAY_ONLY_MODELS = ("OMNIDIRECTIONAL",)
+RADIAL_MODELS = ("OPENCV_FISHEYE", "OMNIDIRECTIONAL")   # the radially symmetric wide-angle lenses (radial_camera)
 
 _NEWTON_STEPS = 30
 # A Newton result is accepted when re-distorting it lands this close to the target
@@ -428,7 +429,7 @@ def camera_meta(lens: Lens, K: np.ndarray) -> dict:
     """meta.json's "camera": the model, its parameters, its one-to-one angle and its
     unprojection in words (pixel (u, v) -> camera-frame ray; K is meta.json's). Read back with
     :func:`lens_from_camera_meta`."""
-    angle = fold_angle(lens, K) if lens.model in ("OPENCV_FISHEYE", "OMNIDIRECTIONAL") else np.pi / 2
+    angle = fold_angle(lens, K) if lens.model in RADIAL_MODELS else np.pi / 2
     return {**lens.to_dict(), "fold_deg": float(np.degrees(angle)), "unprojection": UNPROJECTION[lens.model],
             "pixel_convention": "opencv (pixel centre of (u, v) at (u, v))"}
 
@@ -453,8 +454,8 @@ def radial_camera(K: np.ndarray, lens: Lens, size_src: tuple[int, int], size_out
     - ``affine`` (2, 3): output pixel = affine @ (R(theta) (cos phi, sin phi), 1), phi the ray's
       azimuth: K's focal lengths and centre (fisheye) or the stretch and centre (omni), resized.
     """
-    if lens.model not in ("OPENCV_FISHEYE", "OMNIDIRECTIONAL"):
-        raise LensError(f"radial_camera takes OPENCV_FISHEYE or OMNIDIRECTIONAL, not {lens.model}")
+    if lens.model not in RADIAL_MODELS:
+        raise LensError(f"radial_camera takes {' or '.join(RADIAL_MODELS)}, not {lens.model}")
     K = np.asarray(K, dtype=np.float64)
     size_out = size_out or size_src
     sx, sy = size_out[0] / size_src[0], size_out[1] / size_src[1]

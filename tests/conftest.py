@@ -32,6 +32,25 @@ def small_config(scene: str = "stomach", width: int = 64, height: int = 56, spp:
 
 
 @pytest.fixture(scope="session")
+def smoke_checkpoint(tmp_path_factory):
+    """``smoke_checkpoint(method, sequence, **overrides)`` -> the last.pt of a smoke run of the
+    method on that one sequence (train.trainer.make_config's overrides, e.g. stride=2). Each
+    (method, sequence, overrides) is trained once per test session; tests read the checkpoint
+    and write elsewhere."""
+    from train.trainer import make_config, train
+    made = {}
+
+    def make(method: str, sequence, **overrides) -> Path:
+        key = (method, str(sequence), tuple(sorted(overrides.items())))
+        if key not in made:
+            run = tmp_path_factory.mktemp(f"smoke_{method}")
+            train(make_config(method, [str(sequence)], "smoke", **overrides), run, progress=False)
+            made[key] = run / "last.pt"
+        return made[key]
+    return make
+
+
+@pytest.fixture(scope="session")
 def flat_sequence(tmp_path_factory):
     """16 frames of stomach_flat at 288 x 256 with the scene's own mesh and texture."""
     from sim.generate import generate_sequence

@@ -12,14 +12,12 @@ from PIL import Image
 
 from train.evaluate import evaluate, inference_rate, predict_trajectory, tables_markdown
 from train.inference import load_checkpoint
-from train.trainer import make_config, train
+from train.trainer import make_config
 
 
 @pytest.fixture(scope="module")
-def run(tiny_seq, tmp_path_factory):
-    out = tmp_path_factory.mktemp("run")
-    train(make_config("generalized", [str(tiny_seq)], "smoke"), out, progress=False)
-    return out / "last.pt"
+def run(tiny_seq, smoke_checkpoint):
+    return smoke_checkpoint("generalized", tiny_seq)
 
 
 def test_evaluate_writes_metrics_tables_and_figures(run, tiny_seq, tmp_path):
@@ -88,14 +86,14 @@ def test_predicted_trajectory_starts_at_identity_and_is_rigid(run, tiny_seq):
     np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-5)
 
 
-def test_pose_is_evaluated_at_the_training_stride(tiny_seq, flat_sequence, tmp_path):
+def test_pose_is_evaluated_at_the_training_stride(tiny_seq, flat_sequence, smoke_checkpoint, tmp_path):
     """A network trained on pairs 2 frames apart is chained over every 2nd frame, and each
     group still spans `group` frames of video (6 frames -> 3 poses)."""
-    train(make_config("direct", [str(tiny_seq)], "smoke", stride=2), tmp_path / "run", progress=False)
-    model, cfg, scale = load_checkpoint(tmp_path / "run" / "last.pt")
+    ckpt = smoke_checkpoint("direct", tiny_seq, stride=2)
+    model, cfg, scale = load_checkpoint(ckpt)
     assert cfg.stride == 2
     assert predict_trajectory(model, cfg, scale, tiny_seq, stride=2).shape == (5, 4, 4)   # frames 0, 2, .., 8
-    result = evaluate(tmp_path / "run" / "last.pt", [flat_sequence], tmp_path / "ev", group=6)
+    result = evaluate(ckpt, [flat_sequence], tmp_path / "ev", group=6)
     pose = result["sequences"][flat_sequence.name]["pose"]
     # 16 frames -> 8 poses in groups of 3; the tail of 2 joins the group before it
     assert pose["stride"] == 2 and pose["frames"] == 8 and pose["group_sizes"] == [3, 5]

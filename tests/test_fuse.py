@@ -14,7 +14,6 @@ from endosim import format as fmt
 from endosim.cli import main
 from train.fuse import fuse, surface_nets
 from train.predict import predict
-from train.trainer import make_config, train
 
 
 def test_oracle_depth_and_poses_reconstruct_the_seen_surface(tiny_seq, tmp_path, capsys):
@@ -77,9 +76,8 @@ def test_predicted_sequence_is_sim3_aligned_before_fusing(tiny_seq, tmp_path):
     assert rec["score"]["fscore"]["2mm"]["f"] >= 0.95
 
 
-def test_predict_then_fuse_records_alignment(tiny_seq, tmp_path):
-    train(make_config("generalized", [str(tiny_seq)], "smoke"), tmp_path / "run", progress=False)
-    predict(tmp_path / "run" / "last.pt", tiny_seq, tmp_path / "pred", progress=False)
+def test_predict_then_fuse_records_alignment(tiny_seq, smoke_checkpoint, tmp_path):
+    predict(smoke_checkpoint("generalized", tiny_seq), tiny_seq, tmp_path / "pred", progress=False)
     rec = fuse(tmp_path / "pred", tmp_path / "r", voxel=2.0)
     assert rec["alignment"]["frames"] == 10 and rec["alignment"]["scale"] > 0
     assert set(rec["score"]["fscore"]) == {"1mm", "2mm", "5mm"}

@@ -15,18 +15,13 @@ from endosim.cli import main
 from train.evaluate import predict_trajectory
 from train.inference import load_checkpoint, predict_depths
 from train.predict import crop_for, predict
-from train.trainer import make_config, train
 
 
 @pytest.fixture(scope="module")
-def ckpts(tiny_seq, tmp_path_factory):
+def ckpts(tiny_seq, smoke_checkpoint):
     """Smoke checkpoints: generalized at stride 1 and 2 (red input), self at stride 1."""
-    out = {}
-    for name, method, stride in (("gen", "generalized", 1), ("gen2", "generalized", 2), ("self", "self", 1)):
-        run = tmp_path_factory.mktemp(name)
-        train(make_config(method, [str(tiny_seq)], "smoke", stride=stride), run, progress=False)
-        out[name] = run / "last.pt"
-    return out
+    return {"gen": smoke_checkpoint("generalized", tiny_seq), "gen2": smoke_checkpoint("generalized", tiny_seq, stride=2),
+            "self": smoke_checkpoint("self", tiny_seq)}
 
 
 def test_sequence_input_gives_evaluations_depth_and_trajectory(ckpts, tiny_seq, tmp_path):
@@ -158,6 +153,13 @@ def _colour_folder(root, tiny_seq, size):
 
 
 K_ARGS = ["--K", "60,60,31.5,31.5"]
+
+
+def _opencv_camera(root, tiny_seq):
+    """A 64x64 image folder and, beside it, a COLMAP camera with OPENCV distortion."""
+    folder = _colour_folder(root / "c", tiny_seq, (64, 64))
+    (root / "opencv.txt").write_text("1 OPENCV 64 64 60 60 32 32 -0.1 0.01 0 0\n")
+    return folder
 BAD_INPUTS = [
     # (name, make the input (tmp_path, tiny_seq) -> path, extra args, message part)
     ("unreadable video", lambda t, s: (t / "bad.mp4").write_bytes(b"not a video" * 50) and t / "bad.mp4",
@@ -177,6 +179,7 @@ BAD_INPUTS = [
      ["--intrinsics", "META"], "intrinsics are for 64x64"),
     ("principal point outside", lambda t, s: _colour_folder(t / "c", s, (64, 64)),
      ["--K", "60,60,99,31.5"], "outside"),
+    ("OPENCV distortion", _opencv_camera, ["--intrinsics", "OPENCV"], "OPENCV has lens distortion"),
 ]
 
 
@@ -184,7 +187,8 @@ BAD_INPUTS = [
 def test_bad_inputs_are_one_line_errors_and_write_nothing(ckpts, tiny_seq, tmp_path, capsys,
                                                           name, make, extra, message):
     src = make(tmp_path, tiny_seq)
-    extra = [str(tiny_seq / "meta.json") if a == "META" else a for a in extra]
+    files = {"META": tiny_seq / "meta.json", "OPENCV": tmp_path / "opencv.txt"}
+    extra = [str(files.get(a, a)) for a in extra]
     out = tmp_path / "out"
     code = main(["predict", "--ckpt", str(ckpts["gen"]), "--input", str(src), "--out", str(out),
                  "--quiet", *extra])
@@ -222,10 +226,8 @@ def test_interpolated_rotation_is_on_the_geodesic():
 
 
 @pytest.fixture(scope="module")
-def fisheye_ckpt(tiny_fisheye, tmp_path_factory):
-    run = tmp_path_factory.mktemp("fisheye_gen")
-    train(make_config("generalized", [str(tiny_fisheye)], "smoke"), run, progress=False)
-    return run / "last.pt"
+def fisheye_ckpt(tiny_fisheye, smoke_checkpoint):
+    return smoke_checkpoint("generalized", tiny_fisheye)
 
 
 def test_a_fisheye_checkpoint_predicts_range_through_its_lens(fisheye_ckpt, tiny_fisheye, tmp_path):

@@ -64,7 +64,6 @@ from train.trainer import config_to_dict
 
 PREVIEW_FILE = "preview.png"
 VIDEO_FPS_DEFAULT = 30.0
-WIDE_MODELS = ("OPENCV_FISHEYE", "OMNIDIRECTIONAL")     # the wide-angle lenses training runs through
 
 
 def check_camera(trained: str, lens: lenses.Lens, where: str, ckpt: str | Path) -> None:
@@ -72,7 +71,7 @@ def check_camera(trained: str, lens: lenses.Lens, where: str, ckpt: str | Path) 
     wide-angle): its depth is z-depth of a pinhole or range along a lens's rays, and means
     nothing as the other. A checkpoint that does not record its camera and whose training data
     does not tell ("unknown": checkpoints from before wide-angle training) is taken for a pinhole one."""
-    trained_wide = trained in WIDE_MODELS
+    trained_wide = trained in lenses.RADIAL_MODELS
     if trained_wide != (not lens.is_pinhole):
         depth = "range along a lens's rays" if trained_wide else "z-depth of a pinhole"
         raise EndosimError(f"{where}: {lens.model} frames, but {ckpt} was trained on {trained} frames, so its depth "
@@ -91,7 +90,6 @@ class Source:
     frames: Callable[[], Iterator[np.ndarray]]
     sequence: fmt.Sequence | None = None
     timestamps: np.ndarray | None = None
-    lens: lenses.Lens = lenses.Lens()   # a sequence's camera model (meta.json "camera")
 
 
 @dataclass
@@ -132,7 +130,7 @@ def open_source(src: str | Path, fps: float | None = None) -> Source:
         seq = fmt.read_sequence(src)
         first = seq.rgb(0)
         return Source("sequence", src, (seq.width, seq.height), _is_gray(first), float(seq.fps), len(seq),
-                      lambda: (seq.rgb(i) for i in range(len(seq))), seq, seq.timestamps, seq.lens)
+                      lambda: (seq.rgb(i) for i in range(len(seq))), seq, seq.timestamps)
     if src.is_dir():
         from PIL import Image
         from real.frames import list_frames
@@ -201,10 +199,6 @@ def read_intrinsics_file(path: str | Path, size: tuple[int, int]) -> tuple[np.nd
             raise EndosimError(f"{path}: holds {len(cameras)} cameras; predict needs exactly one")
         cam = next(iter(cameras.values()))
         K, file_size, lens = cam.K(), cam.size, cam.lens()
-    if not (lens.is_pinhole or lens.model in WIDE_MODELS):
-        raise EndosimError(f"{path}: camera model {lens.model} has lens distortion the networks are not trained "
-                           "through; undistort the frames first (endosim reference) or pass a PINHOLE, "
-                           "OPENCV_FISHEYE or (meta.json) OMNIDIRECTIONAL camera")
     if tuple(file_size) != tuple(size):
         raise EndosimError(f"{path}: intrinsics are for {file_size[0]}x{file_size[1]} images, "
                            f"but the frames are {size[0]}x{size[1]}")
@@ -213,22 +207,32 @@ def read_intrinsics_file(path: str | Path, size: tuple[int, int]) -> tuple[np.nd
 
 def resolve_intrinsics(source: Source, K: tuple | None,
                        intrinsics: str | Path | None) -> tuple[np.ndarray, lenses.Lens]:
-    """(K, lens) of the source frames: a sequence's own, --K's pinhole, or --intrinsics'."""
+    """(K, lens) of the source frames: a sequence's own, --K's pinhole, or --intrinsics'; the
+    lens must be one the networks train through (a pinhole or a radial wide-angle model)."""
+    K_lens, where = _intrinsics_of(source, K, intrinsics)
+    lens = K_lens[1]
+    if not (lens.is_pinhole or lens.model in lenses.RADIAL_MODELS):
+        raise EndosimError(f"{where}: camera model {lens.model} has lens distortion the networks are not trained "
+                           "through; undistort the frames first (endosim reference) or give a PINHOLE, "
+                           "OPENCV_FISHEYE or (meta.json) OMNIDIRECTIONAL camera (docs/optics.md)")
+    return K_lens
+
+
+def _intrinsics_of(source: Source, K: tuple | None,
+                   intrinsics: str | Path | None) -> tuple[tuple[np.ndarray, lenses.Lens], Path]:
+    """((K, lens), the file or folder they came from) for :func:`resolve_intrinsics`."""
     if source.kind == "sequence":
         if K is not None or intrinsics is not None:
             raise EndosimError(f"{source.path}: a sequence brings its own K (meta.json); "
                                "leave out --K and --intrinsics")
-        if not (source.lens.is_pinhole or source.lens.model in WIDE_MODELS):
-            raise EndosimError(f"{source.path}: camera model {source.lens.model} has lens distortion the networks "
-                               "are not trained through (docs/optics.md)")
-        return source.sequence.K, source.lens
+        return (source.sequence.K, source.sequence.lens), source.path
     if K is not None and intrinsics is not None:
         raise EndosimError("pass --K or --intrinsics, not both")
     if K is not None:
         from real.frames import check_intrinsics
-        return check_intrinsics(K, source.size), lenses.Lens()
+        return (check_intrinsics(K, source.size), lenses.Lens()), source.path
     if intrinsics is not None:
-        return read_intrinsics_file(intrinsics, source.size)
+        return read_intrinsics_file(intrinsics, source.size), Path(intrinsics)
     raise EndosimError(f"{source.path}: {'a video' if source.kind == 'video' else 'an image folder'} "
                        "has no intrinsics: pass --K fx,fy,cx,cy or --intrinsics cameras.txt|meta.json")
 
