@@ -407,6 +407,14 @@ def cmd_ablate(args) -> None:
     print(f"wrote {path}")
 
 
+def cmd_compare(args) -> None:
+    from train.compare import compare, compare_markdown, read_ablation
+    names = args.names.split(",") if args.names else [args.a, args.b]
+    if len(names) != 2 or not all(n.strip() for n in names):
+        raise EndosimError(f"--names: expected two names, A,B, got {args.names!r}")
+    print(compare_markdown(compare(read_ablation(args.a), read_ablation(args.b)), *names), end="")
+
+
 def cmd_vo(args) -> None:
     from train.evaluate import evaluate_vo
     results = evaluate_vo(args.data, args.out)
@@ -546,6 +554,17 @@ def build_parser() -> argparse.ArgumentParser:
                    "on spotlit training data); rows added later to the same --out reuse the finished ones")
     a.add_argument("--quiet", action="store_true")
     a.set_defaults(func=cmd_ablate)
+
+    cp = sub.add_parser("compare", help="two ablations side by side: does a change of data or code change each row?",
+                        description=(
+        "For every learned row both ablations ran, on the same test sequences (their geometry: "
+        "a new look, lens or code on the same subjects), the difference B - A in depth a1 and "
+        "rotation error over the seeds both ran, with a paired 95 % bootstrap interval and a "
+        "verdict; a Markdown table on standard output (docs/results.md)."))
+    cp.add_argument("a", metavar="A", help="an `endosim ablate` --out folder, or its kept evaluations")
+    cp.add_argument("b", metavar="B", help="the other one")
+    cp.add_argument("--names", metavar="A,B", help="what the table calls them (default: the folders)")
+    cp.set_defaults(func=cmd_compare)
 
     o = sub.add_parser("vo", help="the classical visual-odometry baseline (OpenCV), scored as Table II")
     o.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")

@@ -96,7 +96,7 @@ def _evaluated_already(ev_root: Path, test_sets: dict, cfg) -> bool:
     """Whether every test set of a run is evaluated already: then the run needs no checkpoint
     (results kept without their large checkpoints resume without retraining). Refuses
     evaluations of a run trained on other data, as _trained refuses its checkpoint."""
-    files = [ev_root / _slug(t) / "metrics.json" for t in test_sets]
+    files = [ev_root / slug(t) / "metrics.json" for t in test_sets]
     if not all(f.is_file() for f in files):
         return False
     for f in files:
@@ -136,7 +136,8 @@ def _is_pinhole(seq: Path) -> bool:
     return lenses.lens_from_camera_meta(fmt.read_meta(seq).get("camera")).is_pinhole
 
 
-def _slug(label: str) -> str:
+def slug(label: str) -> str:
+    """The folder name of a row or test set label (runs/<slug>, eval/<slug>)."""
     return re.sub(r"[^A-Za-z0-9._-]+", "_", label).strip("_") or "data"
 
 
@@ -199,20 +200,20 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
             settings = dict(overrides)
             cfg = make_config(settings.pop("method"), [str(d) for d in train_dirs], preset, seed=k, **settings)
             stride = stride or cfg.stride
-            run = out / "runs" / _slug(label) / f"seed_{k}"
-            ev_root = out / "eval" / _slug(label) / f"seed_{k}"
+            run = out / "runs" / slug(label) / f"seed_{k}"
+            ev_root = out / "eval" / slug(label) / f"seed_{k}"
             if not _evaluated_already(ev_root, test_sets, cfg) and not _trained(run, cfg):
                 t = time.perf_counter()
                 train(cfg, run, resume=(run / CHECKPOINT).is_file(), progress=progress)
                 _record_timing(out, f"{label} seed {k}", time.perf_counter() - t)
             # figures for the first seed's test sets only (ablation.md links those)
             evals[label].append(_evaluated(ev_root, test_sets, lambda seqs, ev, run=run, k=k: evaluate(
-                run / CHECKPOINT, seqs, ev, figures=k == seed and ev.name != _slug(train_label)),
+                run / CHECKPOINT, seqs, ev, figures=k == seed and ev.name != slug(train_label)),
                 update=add_frame_to_frame_rotation))
     for name in (IDENTITY_NAME, MEAN_MOTION_NAME):
         evals[name] = [{}]
     for label, seqs in test_sets.items():
-        folder = out / "eval" / "baselines" / _slug(label)
+        folder = out / "eval" / "baselines" / slug(label)
         saved = {n: folder / n.replace(" ", "_") / "metrics.json" for n in (IDENTITY_NAME, MEAN_MOTION_NAME)}
         results = {n: json.loads(p.read_text()) for n, p in saved.items() if p.is_file()}
         # computed again (seconds) when missing or older than their frame-to-frame rotation
@@ -270,7 +271,7 @@ def _evaluated(folder: Path, test_sets: dict, evaluate_one, update=None) -> dict
     when given: an evaluation of an older version brought up to date)."""
     rows = {}
     for label, seqs in test_sets.items():
-        ev = folder / _slug(label)
+        ev = folder / slug(label)
         if (ev / "metrics.json").is_file():
             result = json.loads((ev / "metrics.json").read_text())
             if update is not None:
@@ -325,9 +326,9 @@ def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timin
              "pooled over pixels, rot_mean over frames, rpe_rot_mean over frame-to-frame steps.", ""]
     lines += verdict_lines(learned, train_label, CLAIMS)
     lines += ["", "## Figures", ""]
-    first = _slug(first_set)
+    first = slug(first_set)
     for m in variants:
-        lines.append(f"- {m}: `eval/{_slug(m)}/seed_{seed}/{first}/` (depth grid, trajectory and point "
+        lines.append(f"- {m}: `eval/{slug(m)}/seed_{seed}/{first}/` (depth grid, trajectory and point "
                      "clouds per sequence)")
     lines.append(f"- {VO_NAME}: `eval/vo/{first}/trajectory_<sequence>.png`")
     lines += ["", "## How this was made", "", f"- command: `{' '.join(sys.argv)}`",

@@ -1,0 +1,104 @@
+"""endosim compare: two ablations' rows side by side, with paired intervals and verdicts."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from endosim import EndosimError
+from endosim.cli import main
+from train.compare import compare, compare_markdown, read_ablation
+
+SETS = {"subject_1": 4, "subject_2": 3, "train_3-6": 6}        # test set folder -> 150-frame groups
+
+
+def _entry(rng, a1_shift=0.0, rpe_scale=1.0, groups=4):
+    frac = np.clip(rng.uniform(0.6, 0.9, groups) + a1_shift, 0, 1)
+    rpe = rng.uniform(5, 15, groups * 10) * rpe_scale
+    return {"depth_groups": [{"valid": 1000, "a1": float(round(1000 * f))} for f in frac],
+            "pose": {"group_sizes": [10] * groups, "rpe_rot_errors": rpe.tolist(),
+                     "rot_errors": rng.uniform(1, 2, groups * 10).tolist()}}
+
+
+def _ablation(root, rows=("direct", "generalized"), seeds=(0, 1, 2), a1_shift=0.0, rpe_scale=1.0, sets=SETS):
+    """An ablate output's eval/ tree with made-up per-group counts; the same rng stream for every
+    call, so two trees differ only by the planted shift and scale."""
+    rng = np.random.default_rng(7)
+    for row in rows:
+        for k in seeds:
+            for name, groups in sets.items():
+                folder = root / "eval" / row / f"seed_{k}" / name
+                folder.mkdir(parents=True)
+                entry = _entry(rng, a1_shift, rpe_scale, groups)
+                (folder / "metrics.json").write_text(json.dumps({"sequences": {name: entry}}))
+    return root
+
+
+def _by(records):
+    return {(r["row"], r["metric"], r["pool"]): r for r in records}
+
+
+def test_an_ablation_against_itself_differs_by_nothing(tmp_path):
+    a = read_ablation(_ablation(tmp_path / "a"))
+    records = compare(a, a)
+    assert {r["row"] for r in records} == {"direct", "generalized"} and len(records) == 8
+    for r in records:
+        assert r["difference"] == 0 and r["low"] == 0 and r["high"] == 0 and r["A"] == r["B"]
+        assert r["verdict"] == "no difference resolved" and r["seeds"] == [0, 1, 2]
+
+
+def test_planted_differences_are_found_with_their_sign(tmp_path):
+    a = read_ablation(_ablation(tmp_path / "a"))
+    b = read_ablation(_ablation(tmp_path / "b", a1_shift=0.05, rpe_scale=1.3))
+    by = _by(compare(a, b))
+    for pool in ("unseen", "train"):
+        r = by["direct", "a1", pool]
+        assert r["difference"] == pytest.approx(r["B"] - r["A"]) and r["difference"] > 0.03
+        assert r["verdict"] == "B better"
+    r = by["direct", "rpe_rot_mean", "unseen"]          # an error: higher in B is worse
+    assert r["difference"] == pytest.approx(r["A"] - r["B"]) and r["difference"] < 0
+    assert r["verdict"] == "B worse"
+    # read the other way round, the verdicts turn
+    back = _by(compare(b, a))
+    assert back["direct", "a1", "unseen"]["verdict"] == "B worse"
+    assert back["direct", "rpe_rot_mean", "unseen"]["verdict"] == "B better"
+
+
+def test_pooled_values_are_the_counts_of_the_unseen_sets_over_the_seeds(tmp_path):
+    root = _ablation(tmp_path / "a", rows=("direct",))
+    num = den = 0.0
+    for k in range(3):
+        for name in ("subject_1", "subject_2"):
+            entry = json.loads((root / "eval" / "direct" / f"seed_{k}" / name / "metrics.json").read_text())
+            for g in entry["sequences"][name]["depth_groups"]:
+                num, den = num + g["a1"], den + g["valid"]
+    r = _by(compare(read_ablation(root), read_ablation(root)))["direct", "a1", "unseen"]
+    assert r["A"] == pytest.approx(num / den)
+
+
+def test_only_rows_and_seeds_both_ran_are_compared(tmp_path):
+    a = read_ablation(_ablation(tmp_path / "a", rows=("direct", "self")))
+    b = read_ablation(_ablation(tmp_path / "b", rows=("direct", "generalized"), seeds=(0,)))
+    records = compare(a, b)
+    assert {r["row"] for r in records} == {"direct"} and all(r["seeds"] == [0] for r in records)
+
+
+def test_other_frames_are_refused(tmp_path):
+    a = read_ablation(_ablation(tmp_path / "a", rows=("direct",)))
+    b = read_ablation(_ablation(tmp_path / "b", rows=("direct",), sets={**SETS, "subject_1": 5}))
+    with pytest.raises(EndosimError, match="different frames"):
+        compare(a, b)
+
+
+def test_command_prints_the_table_and_refuses_a_folder_without_evaluations(tmp_path, capsys):
+    _ablation(tmp_path / "a")
+    assert main(["compare", str(tmp_path / "a"), str(tmp_path / "a"), "--names", "old,new"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("A = old, B = new.") and out.count("| direct |") == 4
+    assert out == compare_markdown(compare(read_ablation(tmp_path / "a"), read_ablation(tmp_path / "a")), "old", "new")
+    (tmp_path / "empty").mkdir()
+    assert main(["compare", str(tmp_path / "a"), str(tmp_path / "empty")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no eval/ folder" in err
