@@ -215,6 +215,18 @@ def _import(a) -> None:
                            "choose an --out outside it")
 
 
+def _compare(a) -> None:
+    _path("A", a.a)
+    _path("B", a.b)
+    if a.names is not None and (len(a.names.split(",")) != 2 or not all(n.strip() for n in a.names.split(","))):
+        raise EndosimError(f"--names: expected two names, A,B, got {a.names!r}")
+    if a.figure is not None:
+        _path("--figure", a.figure)
+        outputs.claim_file(a.figure, a.overwrite, "--figure")
+        if Path(a.figure).suffix.lower() != ".png":
+            raise EndosimError(f"--figure {a.figure}: the figure is a PNG; give a name ending in .png")
+
+
 def _check(a) -> None:
     _path("SEQ", a.path)
     if a.out is not None:
@@ -223,7 +235,7 @@ def _check(a) -> None:
 
 _CHECKS = {"render": _render, "dataset": _dataset, "train": _train, "eval": _eval, "ablate": _ablate,
            "vo": _vo, "predict": _predict, "fuse": _fuse, "preview": _preview, "reference": _reference,
-           "export-colmap": _export_colmap, "import": _import, "check": _check}
+           "export-colmap": _export_colmap, "import": _import, "check": _check, "compare": _compare}
 
 
 def check_arguments(args: argparse.Namespace) -> None:

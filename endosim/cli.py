@@ -408,11 +408,13 @@ def cmd_ablate(args) -> None:
 
 
 def cmd_compare(args) -> None:
-    from train.compare import compare, compare_markdown, read_ablation
+    from train.compare import compare, compare_markdown, forest_plot, read_ablation
     names = args.names.split(",") if args.names else [args.a, args.b]
-    if len(names) != 2 or not all(n.strip() for n in names):
-        raise EndosimError(f"--names: expected two names, A,B, got {args.names!r}")
-    print(compare_markdown(compare(read_ablation(args.a), read_ablation(args.b)), *names), end="")
+    records = compare(read_ablation(args.a), read_ablation(args.b))
+    print(compare_markdown(records, *names), end="")
+    if args.figure:
+        forest_plot(records, *names, args.figure)
+        print(f"wrote {args.figure}")
 
 
 def cmd_vo(args) -> None:
@@ -564,6 +566,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("a", metavar="A", help="an `endosim ablate` --out folder, or its kept evaluations")
     cp.add_argument("b", metavar="B", help="the other one")
     cp.add_argument("--names", metavar="A,B", help="what the table calls them (default: the folders)")
+    cp.add_argument("--figure", metavar="FILE.png", help="also draw the differences and intervals, a panel per metric")
+    cp.add_argument("--overwrite", action="store_true", help="replace an existing --figure")
     cp.set_defaults(func=cmd_compare)
 
     o = sub.add_parser("vo", help="the classical visual-odometry baseline (OpenCV), scored as Table II")

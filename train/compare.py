@@ -106,3 +106,34 @@ def compare_markdown(records: list[dict], name_a: str, name_b: str) -> str:
         lines.append(f"| {r['row']} | {r['what']} | {seeds} | {r['A']:.4f} | {r['B']:.4f} | {r['difference']:+.4f} "
                      f"| [{r['low']:+.4f}, {r['high']:+.4f}] | {r['verdict']} |")
     return "\n".join(lines) + "\n"
+
+
+def forest_plot(records: list[dict], name_a: str, name_b: str, png: str | Path) -> None:
+    """One panel per metric: each row's difference B - A (oriented, > 0: B better) with its 95 %
+    interval, coloured by verdict, beside the line of no difference."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from endosim.atomic import atomic_path
+    panels = [(m, p, w) for m, p, _, w in COMPARED if any(r["metric"] == m and r["pool"] == p for r in records)]
+    if not panels:
+        raise EndosimError("no row and metric that both ablations evaluated: nothing to plot")
+    rows = [r for r in VARIANTS if any(rec["row"] == r for rec in records)]
+    colour = {"B better": "tab:green", "B worse": "tab:red", "no difference resolved": "0.4"}
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 0.45 * len(rows) + 1.4), squeeze=False)
+    for ax, (metric, pool_name, what) in zip(axes[0], panels):
+        for y, row in enumerate(rows):
+            r = next((r for r in records if (r["row"], r["metric"], r["pool"]) == (row, metric, pool_name)), None)
+            if r is not None:
+                ax.errorbar(r["difference"], y, xerr=[[r["difference"] - r["low"]], [r["high"] - r["difference"]]],
+                            fmt="o", color=colour[r["verdict"]], capsize=3)
+        ax.axvline(0, color="k", lw=0.8)
+        ax.set_yticks(range(len(rows)), rows if ax is axes[0][0] else [""] * len(rows))
+        ax.set_ylim(len(rows) - 0.5, -0.5)
+        ax.set_title(what.replace(", ", ",\n", 1), fontsize=8)
+        ax.tick_params(labelsize=7)
+    fig.suptitle(f"{name_b} against {name_a}: > 0 means {name_b} is better (95 % interval)", fontsize=9)
+    fig.tight_layout()
+    with atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
