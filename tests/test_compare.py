@@ -119,3 +119,16 @@ def test_figure_is_drawn_and_not_replaced_without_overwrite(tmp_path, capsys):
         assert len(err.splitlines()) == 1 and why in err, err
     assert png.read_bytes() == before and not (tmp_path / "f.jpg").exists()
     assert main(["compare", a, b, "--figure", str(png), "--overwrite"]) == 0
+
+
+def test_only_ablates_own_training_row_is_the_train_pool(tmp_path):
+    """A test set whose folder merely starts with "train" is unseen data; the training-data row
+    is ablate's "train (3-6)" or "train (N sequences)"."""
+    root = _ablation(tmp_path / "a", rows=("direct",), seeds=(0,), sets={"train_set": 3, "train_2_sequences": 4})
+    by = _by(compare(read_ablation(root), read_ablation(root)))
+
+    def a1(name):
+        groups = json.loads((root / "eval" / "direct" / "seed_0" / name / "metrics.json").read_text())["sequences"][name]["depth_groups"]
+        return sum(g["a1"] for g in groups) / sum(g["valid"] for g in groups)
+    assert by["direct", "a1", "unseen"]["A"] == pytest.approx(a1("train_set"))
+    assert by["direct", "a1", "train"]["A"] == pytest.approx(a1("train_2_sequences"))

@@ -53,8 +53,12 @@ def read_ablation(folder: str | Path) -> dict[str, dict[int, dict[str, list[dict
     return rows
 
 
+# the folder of ablate's training-data row: "train (3-6)" or "train (N sequences)"
+TRAIN_SET = re.compile(r"train_(3-6|\d+_sequences?)")
+
+
 def _pools(sets: list[str]) -> dict[str, list[str]]:
-    train = [s for s in sets if s.startswith("train")]
+    train = [s for s in sets if TRAIN_SET.fullmatch(s)]
     return {TRAIN: train, UNSEEN: [s for s in sets if s not in train]}
 
 
