@@ -43,7 +43,11 @@ def _by(records):
 def test_an_ablation_against_itself_differs_by_nothing(tmp_path):
     a = read_ablation(_ablation(tmp_path / "a"))
     records = compare(a, a)
-    assert {r["row"] for r in records} == {"direct", "generalized"} and len(records) == 8
+    assert {r["row"] for r in records} == {"direct", "generalized"}
+    # each metric on each unseen set alone, on them pooled, and on the training row
+    assert {(r["metric"], r["pool"]) for r in records} == {(m, p) for m in ("a1", "rpe_rot_mean", "rot_mean")
+                                                          for p in ("subject_1", "subject_2", "unseen", "train")}
+    assert len(records) == 24
     for r in records:
         assert r["difference"] == 0 and r["low"] == 0 and r["high"] == 0 and r["A"] == r["B"]
         assert r["verdict"] == "no difference resolved" and r["seeds"] == [0, 1, 2]
@@ -96,7 +100,7 @@ def test_command_prints_the_table_and_refuses_a_folder_without_evaluations(tmp_p
     _ablation(tmp_path / "a")
     assert main(["compare", str(tmp_path / "a"), str(tmp_path / "a"), "--names", "old,new"]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("A = old, B = new.") and out.count("| direct |") == 4
+    assert out.startswith("A = old, B = new.") and out.count("| direct |") == 12
     assert out == compare_markdown(compare(read_ablation(tmp_path / "a"), read_ablation(tmp_path / "a")), "old", "new")
     (tmp_path / "empty").mkdir()
     assert main(["compare", str(tmp_path / "a"), str(tmp_path / "empty")]) == 1

@@ -25,11 +25,12 @@ from train.methods import VARIANTS
 from train.pooling import blocks, has_blocks
 
 UNSEEN, TRAIN = "unseen", "train"
-# (metric, pool, +1 if higher is better else -1, what it is)
-COMPARED = (("a1", UNSEEN, 1, "depth a1, unseen subjects"),
-            ("a1", TRAIN, 1, "depth a1, training subjects"),
-            ("rpe_rot_mean", UNSEEN, -1, "frame-to-frame rotation error (degrees), unseen subjects"),
-            ("rot_mean", UNSEEN, -1, "rotation APE (rot_mean), unseen subjects"))
+# (metric, +1 if higher is better else -1, what it is)
+METRICS = (("a1", 1, "depth a1"),
+           ("rpe_rot_mean", -1, "frame-to-frame rotation error (degrees)"),
+           ("rot_mean", -1, "rotation APE (rot_mean)"))
+# the folder of ablate's training-data row: "train (3-6)" or "train (N sequences)"
+TRAIN_SET = re.compile(r"train_(3-6|\d+_sequences?)")
 
 
 def read_ablation(folder: str | Path) -> dict[str, dict[int, dict[str, list[dict]]]]:
@@ -58,41 +59,45 @@ TRAIN_SET = re.compile(r"train_(3-6|\d+_sequences?)")
 
 
 def _pools(sets: list[str]) -> dict[str, list[str]]:
-    train = [s for s in sets if TRAIN_SET.fullmatch(s)]
-    return {TRAIN: train, UNSEEN: [s for s in sets if s not in train]}
+    """{pool: its test sets}: each unseen set alone (when there are several), the unseen sets
+    pooled, and ablate's training-data row."""
+    train = [t for t in sets if TRAIN_SET.fullmatch(t)]
+    unseen = [t for t in sets if t not in train]
+    alone = {t: [t] for t in unseen} if len(unseen) > 1 else {}
+    return {**alone, UNSEEN: unseen, TRAIN: train}
 
 
-def compare(a: dict, b: dict, metrics=COMPARED) -> list[dict]:
-    """One record per (row both have, metric): the seeds both evaluated, each side's pooled value
-    (pooled over those seeds), and the oriented difference with its 95 % interval and verdict."""
+def compare(a: dict, b: dict, metrics=METRICS) -> list[dict]:
+    """One record per (row both have, metric, pool): the seeds both evaluated, each side's value
+    pooled over them, and the oriented difference with its 95 % interval and verdict. Pools:
+    :func:`_pools` of the test sets both have."""
     out = []
     for row in (r for r in VARIANTS if r in a and r in b):
         seeds = sorted(set(a[row]) & set(b[row]))
         if not seeds:
             continue
         sets = sorted(set.intersection(*(set(side[row][k]) for side in (a, b) for k in seeds)))
-        pools = _pools(sets)
-        for metric, pool_name, sign, what in metrics:
-            labels = pools[pool_name]
-            entries = {side: [[e for s in labels for e in d[row][k][s]] for k in seeds]
-                       for side, d in (("A", a), ("B", b))}
-            if not labels or not all(has_blocks(e, metric) for es in entries.values() for e in es):
-                continue
-            cells = {}
-            for side, per_seed in entries.items():
-                nd = [blocks(e, metric) for e in per_seed]
-                cells[side] = (np.stack([n for n, _ in nd]), np.stack([d for _, d in nd]))
-            if cells["A"][0].shape != cells["B"][0].shape:
-                raise EndosimError(f"{row}, {pool_name}: the two ablations' test sets have different frames "
-                                   f"({cells['A'][0].shape[1]} and {cells['B'][0].shape[1]} blocks); "
-                                   "they must be the same sequences")
-            est, lo, hi = bootstrap(cells, {"A": pool_name, "B": pool_name},
-                                    lambda v, s=sign: s * (v["B"] - v["A"]))
-            value = {side: float(n.sum() / d.sum()) for side, (n, d) in cells.items()}   # pooled over the seeds
-            verdict = "B better" if lo > 0 else "B worse" if hi < 0 else "no difference resolved"
-            out.append({"row": row, "metric": metric, "pool": pool_name, "what": what, "seeds": seeds,
-                        "A": value["A"], "B": value["B"], "difference": est, "low": lo, "high": hi,
-                        "verdict": verdict})
+        for metric, sign, what in metrics:
+            for pool_name, labels in _pools(sets).items():
+                entries = {side: [[e for t in labels for e in d[row][k][t]] for k in seeds]
+                           for side, d in (("A", a), ("B", b))}
+                if not labels or not all(has_blocks(e, metric) for es in entries.values() for e in es):
+                    continue
+                cells = {}
+                for side, per_seed in entries.items():
+                    nd = [blocks(e, metric) for e in per_seed]
+                    cells[side] = (np.stack([n for n, _ in nd]), np.stack([d for _, d in nd]))
+                if cells["A"][0].shape != cells["B"][0].shape:
+                    raise EndosimError(f"{row}, {pool_name}: the two ablations' test sets have different frames "
+                                       f"({cells['A'][0].shape[1]} and {cells['B'][0].shape[1]} blocks); "
+                                       "they must be the same sequences")
+                est, lo, hi = bootstrap(cells, {"A": pool_name, "B": pool_name},
+                                        lambda v, s=sign: s * (v["B"] - v["A"]))
+                value = {side: float(n.sum() / d.sum()) for side, (n, d) in cells.items()}   # pooled over the seeds
+                verdict = "B better" if lo > 0 else "B worse" if hi < 0 else "no difference resolved"
+                out.append({"row": row, "metric": metric, "pool": pool_name, "what": what, "seeds": seeds,
+                            "A": value["A"], "B": value["B"], "difference": est, "low": lo, "high": hi,
+                            "verdict": verdict})
     return out
 
 
@@ -103,41 +108,48 @@ def compare_markdown(records: list[dict], name_a: str, name_b: str) -> str:
     lines = [f"A = {name_a}, B = {name_b}. Difference oriented so that > 0 means B is better (a1 higher, "
              "rotation error lower), with its 95 % paired bootstrap interval (seeds paired by index, "
              "150-frame blocks resampled alike).", "",
-             "| row | metric | seeds | A | B | B better by | 95 % CI | verdict |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| row | metric | test data | seeds | A | B | B better by | 95 % CI | verdict |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         seeds = ",".join(map(str, r["seeds"]))
-        lines.append(f"| {r['row']} | {r['what']} | {seeds} | {r['A']:.4f} | {r['B']:.4f} | {r['difference']:+.4f} "
+        lines.append(f"| {r['row']} | {r['what']} | {r['pool']} | {seeds} | {r['A']:.4f} | {r['B']:.4f} | {r['difference']:+.4f} "
                      f"| [{r['low']:+.4f}, {r['high']:+.4f}] | {r['verdict']} |")
     return "\n".join(lines) + "\n"
 
 
 def forest_plot(records: list[dict], name_a: str, name_b: str, png: str | Path) -> None:
-    """One panel per metric: each row's difference B - A (oriented, > 0: B better) with its 95 %
-    interval, coloured by verdict, beside the line of no difference."""
+    """A panel per metric, a line per row: each pool's difference B - A (oriented, > 0: B
+    better) with its 95 % interval, a marker per pool, coloured by verdict, beside the line of
+    no difference."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
     from endosim.atomic import atomic_path
-    panels = [(m, p, w) for m, p, _, w in COMPARED if any(r["metric"] == m and r["pool"] == p for r in records)]
-    if not panels:
+    if not records:
         raise EndosimError("no row and metric that both ablations evaluated: nothing to plot")
+    panels = [(m, w) for m, _, w in METRICS if any(r["metric"] == m for r in records)]
     rows = [r for r in VARIANTS if any(rec["row"] == r for rec in records)]
-    colour = {"B better": "tab:green", "B worse": "tab:red", "no difference resolved": "0.4"}
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 0.45 * len(rows) + 1.4), squeeze=False)
-    for ax, (metric, pool_name, what) in zip(axes[0], panels):
-        for y, row in enumerate(rows):
-            r = next((r for r in records if (r["row"], r["metric"], r["pool"]) == (row, metric, pool_name)), None)
-            if r is not None:
-                ax.errorbar(r["difference"], y, xerr=[[r["difference"] - r["low"]], [r["high"] - r["difference"]]],
-                            fmt="o", color=colour[r["verdict"]], capsize=3)
+    pools = list(dict.fromkeys(r["pool"] for r in records))
+    markers = dict(zip(pools, "^vDpho"[:len(pools) - 2] + "os")) if len(pools) > 2 else dict(zip(pools, "os"))
+    offset = {p: 0.5 * (k - (len(pools) - 1) / 2) / len(pools) for k, p in enumerate(pools)}
+    colour = {"B better": "tab:green", "B worse": "tab:red", "no difference resolved": "0.45"}
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.4 * len(panels), 0.5 * len(rows) + 1.8), squeeze=False)
+    for ax, (metric, what) in zip(axes[0], panels):
+        for r in (r for r in records if r["metric"] == metric):
+            y = rows.index(r["row"]) + offset[r["pool"]]
+            ax.errorbar(r["difference"], y, xerr=[[r["difference"] - r["low"]], [r["high"] - r["difference"]]],
+                        fmt=markers[r["pool"]], color=colour[r["verdict"]], capsize=2, ms=4, lw=1)
         ax.axvline(0, color="k", lw=0.8)
         ax.set_yticks(range(len(rows)), rows if ax is axes[0][0] else [""] * len(rows))
         ax.set_ylim(len(rows) - 0.5, -0.5)
-        ax.set_title(what.replace(", ", ",\n", 1), fontsize=8)
+        ax.set_title(what, fontsize=8)
         ax.tick_params(labelsize=7)
+    handles = [Line2D([], [], marker=markers[p], color="0.3", ls="", label=p) for p in pools]
+    handles += [Line2D([], [], marker="s", color=c, ls="", label=v) for v, c in colour.items()]
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=7, frameon=False)
     fig.suptitle(f"{name_b} against {name_a}: > 0 means {name_b} is better (95 % interval)", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
