@@ -41,6 +41,9 @@ files of a sequence, and get the same values.
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
+
 import numpy as np
 
 from endosim import format as fmt
@@ -53,6 +56,48 @@ def pixel_rays(K: np.ndarray, lens: lenses.Lens, size: tuple[int, int]) -> np.nd
     """(H, W, 3) unit camera-frame rays through the pixel centres of a (W, H) image; NaN where the
     lens has none."""
     return lenses.pixel_ray_grid(np.asarray(K, np.float64), lens, size)
+
+
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """A camera as the geometry of a sequence reads it: K (OpenCV pixels, meta.json's), the lens
+    model (meta.json "camera"; the pinhole of K without one) and what its depth maps store
+    (meta.json "depth_kind": z-depth, or range along each pixel's ray). One type for the checks
+    (real.check, real.consistency) and fusion (train.fuse); ``dataclasses.replace`` gives a
+    misreading of it (another K, the other depth kind)."""
+    K: np.ndarray
+    lens: lenses.Lens = lenses.Lens()
+    depth_kind: str = fmt.DEPTH_KIND_Z
+
+    @classmethod
+    def of(cls, seq) -> "Camera":
+        """The camera of an endosim.format.Sequence."""
+        return cls(np.asarray(seq.K, dtype=np.float64), seq.lens, seq.depth_kind)
+
+    def rays(self, size: tuple[int, int]) -> np.ndarray:
+        """:func:`pixel_rays`, read-only and kept for the last few cameras: the checks ask for the
+        same camera's rays once per frame pair and reading (a third of their time at 640 x 512)."""
+        return _cached_rays(tuple(np.asarray(self.K, dtype=np.float64).ravel()), self.lens, tuple(size))
+
+    def points(self, depth: np.ndarray) -> np.ndarray:
+        """(H, W, 3) camera-frame points of a depth map (:func:`back_project` along :meth:`rays`)."""
+        h, w = depth.shape
+        return back_project(depth, self.rays((w, h)), self.depth_kind)
+
+    def depth_of(self, X: np.ndarray) -> np.ndarray:
+        """What this camera's depth maps store for camera-frame points X (..., 3) (:func:`point_depth`)."""
+        return point_depth(X, self.depth_kind)
+
+    def project(self, X: np.ndarray) -> np.ndarray:
+        """(..., 2) pixel positions of camera-frame points; NaN where the camera has no pixel for them."""
+        return lenses.project_rays(X, self.K, self.lens)
+
+
+@functools.lru_cache(maxsize=4)      # a few grids: 35 MB each at C3VD's 1350 x 1080
+def _cached_rays(K: tuple, lens: lenses.Lens, size: tuple[int, int]) -> np.ndarray:
+    rays = pixel_rays(np.array(K).reshape(3, 3), lens, size)
+    rays.setflags(write=False)
+    return rays
 
 
 def back_project(depth: np.ndarray, rays: np.ndarray, depth_kind: str) -> np.ndarray:

@@ -35,18 +35,19 @@ pinhole of K without one): every check back-projects and projects through it.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
 
-from endosim import EndosimError, channels
+from endosim import EndosimError
 from endosim import format as fmt
-from endosim import lens as lenses
+from endosim.channels import Camera
 from endosim.atomic import atomic_path, atomic_write_bytes
 from endosim.outputs import claim_file
-from real.consistency import camera_rays, pair_disagreement
+from real.consistency import pair_disagreement
 
 GAPS = (1, 2, 4)
 MAX_PAIRS = 6                      # pairs per gap, evenly spread over the sequence
@@ -86,12 +87,6 @@ class Verdict:
 
 # ---- shared geometry ------------------------------------------------------------------------
 
-def _points(depth: np.ndarray, K: np.ndarray, lens: lenses.Lens, depth_kind: str) -> np.ndarray:
-    """(H, W, 3) camera-frame points of a depth map through the camera; NaN without depth or ray."""
-    h, w = depth.shape
-    return channels.back_project(depth, camera_rays(K, lens, (w, h)), depth_kind)
-
-
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """img (H, W, C) at continuous (u, v) (callers keep them inside [0, W-1] x [0, H-1])."""
     h, w = img.shape[:2]
@@ -115,7 +110,7 @@ def lit(rgb: np.ndarray) -> np.ndarray:
                                   border_value=1)
 
 
-def within_field(K: np.ndarray, lens: lenses.Lens, size: tuple[int, int]) -> np.ndarray:
+def within_field(camera: Camera, size: tuple[int, int]) -> np.ndarray:
     """(H, W) pixels of a (W, H) image whose ray is within FIELD_DEG of the optical axis (all of
     a 100-degree pinhole's). Beyond it a wide lens sees the wall at grazing angles, where the
     scope's light falls off (its beam is narrower than the lens) and a light at the camera, the
@@ -123,7 +118,7 @@ def within_field(K: np.ndarray, lens: lenses.Lens, size: tuple[int, int]) -> np.
     on exact 160-degree renders the periphery moved the alignment's peak by up to 1.7 px and
     made a 1 mm perturbation lower the warp error (docs/check.md)."""
     with np.errstate(invalid="ignore"):
-        return camera_rays(K, lens, size)[..., 2] >= np.cos(np.radians(FIELD_DEG))
+        return camera.rays(size)[..., 2] >= np.cos(np.radians(FIELD_DEG))
 
 
 def _with_neighbours(ok: np.ndarray) -> np.ndarray:
@@ -133,15 +128,14 @@ def _with_neighbours(ok: np.ndarray) -> np.ndarray:
     return out
 
 
-def warp_error_map(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0),
-                   pixels: np.ndarray | None = None, lens: lenses.Lens = lenses.Lens(),
-                   depth_kind: str = fmt.DEPTH_KIND_Z, images: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+def warp_error_map(rgb_t, rgb_s, depth_t, depth_s, T_s_t, camera: Camera, shift=(0.0, 0.0),
+                   pixels: np.ndarray | None = None, images: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(H, W) per-pixel |d/du log grey| + |d/dv log grey| between frame t and frame s warped into
     t (gradients per pixel, the log of the grey level plus LOG_FLOOR), and the (H, W) mask of the
-    pixels it holds: those of t that land inside s, where s's camera (K, lens) has a pixel for
-    them, with their four neighbours, and, unless `pixels` is given, within the field of t
+    pixels it holds: those of t that land inside s, where the camera has a pixel for them, with
+    their four neighbours, and, unless `pixels` is given, within the field of t
     (:func:`within_field`), lit in both frames (:func:`lit`) and not hidden in s (their depth,
-    of depth_kind, within OCCLUSION_TOL of s's). With `pixels` (the mask of the unperturbed warp)
+    of the camera's kind, within OCCLUSION_TOL of s's). With `pixels` (the mask of the unperturbed warp)
     that set replaces the field, lighting and hiding tests, so that a perturbed pose is scored on
     the unperturbed warp's pixels (less those it moves out of s) rather than on those it happens
     to keep. shift (du, dv) moves every sampling position (the +-1 px perturbation). images:
@@ -152,9 +146,9 @@ def warp_error_map(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0),
     scales whole frames; both are smooth or constant over the image, and the log's gradient
     drops them, while texture and fold edges, which a wrong pose misplaces, stay."""
     h, w = depth_t.shape
-    X = _points(depth_t, K, lens, depth_kind) @ T_s_t[:3, :3].T + T_s_t[:3, 3]
-    z = channels.point_depth(X, depth_kind)
-    uv = lenses.project_rays(X, K, lens)                   # NaN: no depth, or no pixel of s for it
+    X = camera.points(depth_t) @ T_s_t[:3, :3].T + T_s_t[:3, 3]
+    z = camera.depth_of(X)
+    uv = camera.project(X)                                 # NaN: no depth, or no pixel of s for it
     us, vs = uv[..., 0] + shift[0], uv[..., 1] + shift[1]
     with np.errstate(invalid="ignore"):
         ok = (us >= 0) & (us <= w - 1) & (vs >= 0) & (vs <= h - 1)
@@ -162,7 +156,7 @@ def warp_error_map(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0),
     if pixels is None:
         seen = _bilinear(depth_s[..., None].astype(np.float64), us, vs)[..., 0]
         ok &= np.abs(seen - z) < OCCLUSION_TOL * np.maximum(z, 1e-6)
-        ok &= within_field(K, lens, (w, h)) & lit(rgb_t)
+        ok &= within_field(camera, (w, h)) & lit(rgb_t)
         ok &= _bilinear(lit(rgb_s)[..., None].astype(np.float64), us, vs)[..., 0] == 1.0
         ok = _with_neighbours(ok)
     else:
@@ -177,11 +171,10 @@ def pair_images(rgb_t, rgb_s) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]
     return log_grey(rgb_s), tuple(np.gradient(log_grey(rgb_t)))
 
 
-def warp_error(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift=(0.0, 0.0),
-               pixels: np.ndarray | None = None, lens: lenses.Lens = lenses.Lens(),
-               depth_kind: str = fmt.DEPTH_KIND_Z) -> tuple[float, np.ndarray]:
+def warp_error(rgb_t, rgb_s, depth_t, depth_s, T_s_t, camera: Camera, shift=(0.0, 0.0),
+               pixels: np.ndarray | None = None) -> tuple[float, np.ndarray]:
     """The mean of :func:`warp_error_map` over its pixels (NaN without any), and their mask."""
-    err, ok = warp_error_map(rgb_t, rgb_s, depth_t, depth_s, T_s_t, K, shift, pixels, lens, depth_kind)
+    err, ok = warp_error_map(rgb_t, rgb_s, depth_t, depth_s, T_s_t, camera, shift, pixels)
     return (float(err[ok].mean()) if ok.any() else float("nan")), ok
 
 
@@ -230,7 +223,7 @@ def photometric_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
     the two over the perturbed warp's pixels (true / perturbed: above 1, the perturbation lowers
     the error), and the verdict (see the module docstring)."""
     cases = perturbations()
-    camera = {"lens": seq.lens, "depth_kind": seq.depth_kind}
+    camera = Camera.of(seq)
     per_gap = {}
     findings, ties = [], []
     for g in gaps:
@@ -243,11 +236,10 @@ def photometric_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
             rgb_t, rgb_s, d_t, d_s = seq.rgb(t), seq.rgb(s), seq.depth(t), seq.depth(s)
             T = rigid_inverse(seq.poses[s]) @ seq.poses[t]
             images = pair_images(rgb_t, rgb_s)
-            true, seen = warp_error_map(rgb_t, rgb_s, d_t, d_s, T, seq.K, images=images, **camera)
+            true, seen = warp_error_map(rgb_t, rgb_s, d_t, d_s, T, camera, images=images)
             errs["true"].append(true[seen].mean() if seen.any() else np.nan)
             for name, (D, shift) in cases.items():
-                err, used = warp_error_map(rgb_t, rgb_s, d_t, d_s, D @ T, seq.K, shift, pixels=seen,
-                                           images=images, **camera)
+                err, used = warp_error_map(rgb_t, rgb_s, d_t, d_s, D @ T, camera, shift, pixels=seen, images=images)
                 errs[name].append(err[used].mean() if used.any() else np.nan)
                 sums[name] += (true[used].sum(), err[used].sum())
         mean = {k: float(np.nanmean(v)) if np.isfinite(v).any() else float("nan") for k, v in errs.items()}
@@ -283,27 +275,28 @@ def rigid_inverse(P: np.ndarray) -> np.ndarray:
 
 # ---- 2. depth consistency -------------------------------------------------------------------
 
-def readings(K: np.ndarray, depth_kind: str = fmt.DEPTH_KIND_Z) -> dict[str, tuple[np.ndarray, str, str]]:
-    """The alternatives to the stored reading: name -> (K, pose rule, depth kind). Pose rules:
-    "stored", "transposed" (each rotation transposed, translation kept), "inverse" (each pose
-    inverted). The depth kind is the stored one but for the reading of the other kind (range
-    read as z-depth, the classic "ray length for z" fault, or z read as range). A reading equal
-    to the stored one (fx and fy swapped when fx = fy) is left out."""
+def readings(camera: Camera) -> dict[str, tuple[Camera, str]]:
+    """The alternatives to the stored reading: name -> (camera, pose rule). Pose rules: "stored",
+    "transposed" (each rotation transposed, translation kept), "inverse" (each pose inverted).
+    The camera is the stored one with another K, or, for the reading of the other depth kind,
+    its depth read as that kind (range read as z-depth, the classic "ray length for z" fault, or
+    z read as range). A reading equal to the stored one (fx and fy swapped when fx = fy) is left out."""
+    K = camera.K
+
     def with_(**kw):
         k = K.copy()
         for key, val in kw.items():
             k[{"fx": (0, 0), "fy": (1, 1), "cx": (0, 2), "cy": (1, 2)}[key]] = val
-        return k
-    kind = depth_kind
-    out = {"transposed pose": (K, "transposed", kind), "inverse pose": (K, "inverse", kind),
-           "centre +0.5 px": (with_(cx=K[0, 2] + 0.5, cy=K[1, 2] + 0.5), "stored", kind),
-           "centre -0.5 px": (with_(cx=K[0, 2] - 0.5, cy=K[1, 2] - 0.5), "stored", kind)}
+        return dataclasses.replace(camera, K=k)
+    out = {"transposed pose": (camera, "transposed"), "inverse pose": (camera, "inverse"),
+           "centre +0.5 px": (with_(cx=K[0, 2] + 0.5, cy=K[1, 2] + 0.5), "stored"),
+           "centre -0.5 px": (with_(cx=K[0, 2] - 0.5, cy=K[1, 2] - 0.5), "stored")}
     if K[0, 0] != K[1, 1]:
-        out["fx, fy swapped"] = (with_(fx=K[1, 1], fy=K[0, 0]), "stored", kind)
+        out["fx, fy swapped"] = (with_(fx=K[1, 1], fy=K[0, 0]), "stored")
     for f in (1 - FOCAL_OFF, 1 + FOCAL_OFF):
-        out[f"focal x {f:.2f}"] = (with_(fx=K[0, 0] * f, fy=K[1, 1] * f), "stored", kind)
-    other = fmt.DEPTH_KIND_RANGE if kind == fmt.DEPTH_KIND_Z else fmt.DEPTH_KIND_Z
-    out[f"depth read as {other}"] = (K, "stored", other)
+        out[f"focal x {f:.2f}"] = (with_(fx=K[0, 0] * f, fy=K[1, 1] * f), "stored")
+    other = fmt.DEPTH_KIND_RANGE if camera.depth_kind == fmt.DEPTH_KIND_Z else fmt.DEPTH_KIND_Z
+    out[f"depth read as {other}"] = (dataclasses.replace(camera, depth_kind=other), "stored")
     return out
 
 
@@ -317,10 +310,9 @@ def _posed(P: np.ndarray, rule: str) -> np.ndarray:
     return P
 
 
-def disagreement(seq, pairs, K: np.ndarray, rule: str = "stored", depths=None,
-                 depth_kind: str | None = None) -> tuple[float, float]:
+def disagreement(seq, pairs, camera: Camera, rule: str = "stored", depths=None) -> tuple[float, float]:
     """(median |depth disagreement| mm, the same / median depth) over the pairs, both ways round,
-    through K with the sequence's lens, its depth read as depth_kind (default: as stored)."""
+    read through the camera (the sequence's own, or a misreading of it: readings)."""
     depths = depths if depths is not None else {}
 
     def depth(k):
@@ -331,8 +323,7 @@ def disagreement(seq, pairs, K: np.ndarray, rule: str = "stored", depths=None,
     for a, b in pairs:
         for i, j in ((a, b), (b, a)):
             da, db = depth(i), depth(j)
-            errs.append(pair_disagreement(da, db, _posed(seq.poses[i], rule), _posed(seq.poses[j], rule), K,
-                                          seq.lens, depth_kind or seq.depth_kind))
+            errs.append(pair_disagreement(da, db, _posed(seq.poses[i], rule), _posed(seq.poses[j], rule), camera))
             zs.append(da[da > 0])
     e = np.concatenate(errs) if errs else np.zeros(0)
     if e.size < 100:
@@ -344,11 +335,11 @@ def disagreement(seq, pairs, K: np.ndarray, rule: str = "stored", depths=None,
 def depth_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
     pairs = [p for g in gaps for p in frame_pairs(len(seq), g, max_pairs)]
     cache: dict = {}
-    stored, rel = disagreement(seq, pairs, seq.K, depths=cache)
+    camera = Camera.of(seq)
+    stored, rel = disagreement(seq, pairs, camera, depths=cache)
     if not np.isfinite(stored):
         raise EndosimError(f"{seq.path}: the frame pairs {pairs} see too little common surface to compare depth")
-    alts = {name: disagreement(seq, pairs, K, rule, cache, kind)[0]
-            for name, (K, rule, kind) in readings(seq.K, seq.depth_kind).items()}
+    alts = {name: disagreement(seq, pairs, cam, rule, cache)[0] for name, (cam, rule) in readings(camera).items()}
     finite = {k: v for k, v in alts.items() if np.isfinite(v)}
     best = min(finite, key=finite.get) if finite else None
     if best is not None and finite[best] < PREFER * stored:
@@ -368,14 +359,13 @@ def depth_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
 
 # ---- 3. RGB / depth alignment ---------------------------------------------------------------
 
-def headlight_shading(depth: np.ndarray, K: np.ndarray, lens: lenses.Lens = lenses.Lens(),
-                      depth_kind: str = fmt.DEPTH_KIND_Z) -> np.ndarray:
+def headlight_shading(depth: np.ndarray, camera: Camera) -> np.ndarray:
     """log of the shading a light at the camera gives a diffuse surface of this depth map:
     |n . l| / r^2 per pixel (n the surface normal from the back-projected depth, l the direction
     to the camera, r the distance). Its edges are where the depth's geometry shows in an image
     lit from the endoscope: folds, rims, the falling off into the lumen. NaN where the camera
     has no ray or there is no depth."""
-    X = _points(depth, K, lens, depth_kind)
+    X = camera.points(depth)
     dX_v, dX_u = np.gradient(X, axis=(0, 1))
     n = np.cross(dX_u, dX_v)
     n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-12
@@ -384,8 +374,7 @@ def headlight_shading(depth: np.ndarray, K: np.ndarray, lens: lenses.Lens = lens
     return np.log(np.clip(cos, 1e-3, None) / np.maximum(r, 1e-9) ** 2)
 
 
-def edge_vectors(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, lens: lenses.Lens = lenses.Lens(),
-                 depth_kind: str = fmt.DEPTH_KIND_Z) -> tuple[np.ndarray, np.ndarray]:
+def edge_vectors(rgb: np.ndarray, depth: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     """(image edges, depth edges), each (2, H, W): the gradients (x, y) of log grey level and of
     the depth's headlight shading (headlight_shading); both free of any scale of brightness or
     depth. The depth's is 0 within 2 px of a pixel without depth (or without a ray of the
@@ -393,12 +382,12 @@ def edge_vectors(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, lens: lenses
     unlit pixel (black: the scope's border or lens mask, or beyond the light's cone), whose rim
     is no edge of the depth; both are 0 beyond the field (within_field)."""
     grey = rgb.astype(np.float64).mean(axis=2) / 255.0 + 1e-3        # +1e-3: black stays finite
-    z = headlight_shading(np.where(depth > 0, depth, 1.0), K, lens, depth_kind)
+    z = headlight_shading(np.where(depth > 0, depth, 1.0), camera)
     valid = (depth > 0) & np.isfinite(z)
     z = np.where(valid, z, 0.0)
     gy_i, gx_i = np.gradient(np.log(grey))
     gy_d, gx_d = np.gradient(z)
-    field = within_field(K, lens, depth.shape[::-1])
+    field = within_field(camera, depth.shape[::-1])
     shown = lit(rgb) & field
     near = ndimage.binary_erosion(valid, iterations=2, border_value=1) & field
     return (np.stack([np.where(shown, gx_i, 0.0), np.where(shown, gy_i, 0.0)]),
@@ -418,8 +407,9 @@ def alignment_scores(seq, frames, radius: int = ALIGN_RADIUS) -> np.ndarray:
     it depends on the lighting (a spotlight darkens with depth, a lit fold brightens)."""
     scores = np.zeros((2 * radius + 1, 2 * radius + 1))
     r = radius
+    camera = Camera.of(seq)
     for i in frames:
-        e_i, e_d = edge_vectors(seq.rgb(i), seq.depth(i), seq.K, seq.lens, seq.depth_kind)
+        e_i, e_d = edge_vectors(seq.rgb(i), seq.depth(i), camera)
         h, w = e_i.shape[1:]
         a = e_i[:, r:h - r, r:w - r]
         for dy in range(-r, r + 1):

@@ -20,14 +20,13 @@ depth in mm with 0 = no surface, z-depth or range as meta.json's "depth_kind" sa
 
 from __future__ import annotations
 
-import functools
+import dataclasses
 from typing import Iterable
 
 import numpy as np
 
 from endosim import EndosimError, channels
 from endosim import format as fmt
-from endosim import lens as lenses
 
 
 def _bilinear_valid(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -44,34 +43,19 @@ def _bilinear_valid(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np
     return value, ok
 
 
-def camera_rays(K: np.ndarray, lens: lenses.Lens, size: tuple[int, int]) -> np.ndarray:
-    """channels.pixel_rays, read-only and kept for the last few cameras: the checks ask for the
-    same camera's rays once per frame pair and reading (a third of their time at 640 x 512)."""
-    return _cached_rays(tuple(np.asarray(K, dtype=np.float64).ravel()), lens, tuple(size))
-
-
-@functools.lru_cache(maxsize=4)      # a few grids: 35 MB each at C3VD's 1350 x 1080
-def _cached_rays(K: tuple, lens: lenses.Lens, size: tuple[int, int]) -> np.ndarray:
-    rays = channels.pixel_rays(np.array(K).reshape(3, 3), lens, size)
-    rays.setflags(write=False)
-    return rays
-
-
 def pair_disagreement(depth_a: np.ndarray, depth_b: np.ndarray, pose_a: np.ndarray, pose_b: np.ndarray,
-                      K: np.ndarray, lens: lenses.Lens = lenses.Lens(),
-                      depth_kind: str = fmt.DEPTH_KIND_Z) -> np.ndarray:
+                      camera: channels.Camera) -> np.ndarray:
     """|depth of frame a's surface in camera b - frame b's depth there| (mm) for every usable pixel
-    of a, through the camera (K, lens) and depth of ``depth_kind`` (z or range) of both frames."""
-    h, w = depth_a.shape
-    X_a = channels.back_project(depth_a, camera_rays(K, lens, (w, h)), depth_kind)
+    of a, through the camera (K, lens, and depth of its kind: z or range) of both frames."""
+    X_a = camera.points(depth_a)
     X_a = X_a[np.isfinite(X_a).all(axis=-1)]
     T = np.linalg.inv(np.asarray(pose_b, dtype=np.float64)) @ np.asarray(pose_a, dtype=np.float64)
     X_b = X_a @ T[:3, :3].T + T[:3, 3]
-    uv = lenses.project_rays(X_b, K, lens)                 # NaN where camera b has no pixel for it
+    uv = camera.project(X_b)                               # NaN where camera b has no pixel for it
     seen_by_b = np.isfinite(uv).all(axis=-1)
     X_b, uv = X_b[seen_by_b], uv[seen_by_b]
     seen, ok = _bilinear_valid(depth_b.astype(np.float64), uv[:, 0], uv[:, 1])
-    return np.abs(channels.point_depth(X_b[ok], depth_kind) - seen[ok])
+    return np.abs(camera.depth_of(X_b[ok]) - seen[ok])
 
 
 def depth_consistency(seq, pairs: Iterable[tuple[int, int]], K: np.ndarray | None = None,
@@ -84,9 +68,10 @@ def depth_consistency(seq, pairs: Iterable[tuple[int, int]], K: np.ndarray | Non
         seq = fmt.read_sequence(seq)
     if not (seq.has_depth and seq.has_poses):
         raise EndosimError(f"{seq.path}: has no ground-truth depth or poses (meta.json); nothing to check")
-    K = seq.K if K is None else np.asarray(K, dtype=np.float64)
-    errors = [pair_disagreement(seq.depth(a), seq.depth(b), seq.poses[a], seq.poses[b], K, seq.lens, seq.depth_kind)
-              for a, b in pairs]
+    camera = channels.Camera.of(seq)
+    if K is not None:
+        camera = dataclasses.replace(camera, K=np.asarray(K, dtype=np.float64))
+    errors = [pair_disagreement(seq.depth(a), seq.depth(b), seq.poses[a], seq.poses[b], camera) for a, b in pairs]
     pooled = np.concatenate(errors) if errors else np.zeros(0)
     if pooled.size < min_pixels:
         raise EndosimError(f"{seq.path}: only {pooled.size} pixels of the pairs {list(pairs)} see a common "

@@ -11,6 +11,7 @@ import pytest
 
 from conftest import FISHEYE_CAMERA, small_config
 from endosim import EndosimError, channels, config
+from endosim.channels import Camera
 from endosim import format as fmt
 from endosim import lens as L
 from real.check import (check_sequence, depth_check, frame_pairs, lit, perturbations, readings, warp_error,
@@ -148,12 +149,12 @@ def test_wide_angle_readings_are_of_the_other_depth_kind(wide_spot):
 
 def test_the_compared_pixels_are_lit_and_within_60_degrees(wide_spot):
     seq = fmt.read_sequence(wide_spot)
-    field = within_field(seq.K, seq.lens, (64, 64))
+    field = within_field(Camera.of(seq), (64, 64))
     rays = L.pixel_ray_grid(seq.K, seq.lens, (64, 64))
     angle = np.degrees(np.arccos(rays[..., 2]))
     assert field.any() and (~field).any() and np.array_equal(field, angle <= 60.0)
     K = np.array([[26.9, 0, 31.5], [0, 26.9, 31.5], [0, 0, 1]])           # the 100-degree pinhole
-    assert within_field(K, L.Lens(), (64, 64)).all()
+    assert within_field(Camera(K), (64, 64)).all()
     rgb = np.full((32, 32, 3), 128, np.uint8)
     rgb[:, :8] = 0                                                         # a black border
     shown = lit(rgb)
@@ -163,9 +164,9 @@ def test_the_compared_pixels_are_lit_and_within_60_degrees(wide_spot):
 def test_the_warp_and_its_perturbations(tiny_seq):
     """At the truth the warp of a frame onto itself is exact; the perturbation set is +-1 of each."""
     seq = fmt.read_sequence(tiny_seq)
-    err, seen = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), seq.K)
+    err, seen = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), Camera.of(seq))
     assert err == pytest.approx(0.0, abs=1e-12) and seen.sum() > 0.9 * 64 * 64
-    shifted, used = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), seq.K, (1.0, 0.0),
+    shifted, used = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), Camera.of(seq), (1.0, 0.0),
                                pixels=seen)
     assert shifted > 0.001 and not (used & ~seen).any()            # scored on the truth's pixels only
     names = list(perturbations())
@@ -180,11 +181,14 @@ def test_the_warp_and_its_perturbations(tiny_seq):
 
 def test_readings_leave_out_what_equals_the_stored_one():
     K = np.array([[100.0, 0, 31.5], [0, 100.0, 31.5], [0, 0, 1]])
-    assert "fx, fy swapped" not in readings(K)                      # fx = fy: the same K
+    assert "fx, fy swapped" not in readings(Camera(K))              # fx = fy: the same K
     K[1, 1] = 90.0
-    swapped = readings(K)["fx, fy swapped"][0]
-    assert swapped[0, 0] == 90.0 and swapped[1, 1] == 100.0
-    assert readings(K)["centre -0.5 px"][0][0, 2] == 31.0
+    swapped = readings(Camera(K))["fx, fy swapped"][0]
+    assert swapped.K[0, 0] == 90.0 and swapped.K[1, 1] == 100.0 and swapped.depth_kind == "z"
+    assert readings(Camera(K))["centre -0.5 px"][0].K[0, 2] == 31.0
+    other = readings(Camera(K))["depth read as range"][0]
+    assert other.depth_kind == "range" and np.array_equal(other.K, K)
+    assert K[0, 2] == 31.5                                          # a reading copies K, never edits it
 
 
 def test_cli_check_writes_a_report_and_refuses_to_overwrite(tiny_spot, tmp_path, capsys):

@@ -50,29 +50,14 @@ import torch
 
 from endosim import EndosimError, ParameterError, channels
 from endosim import format as fmt
-from endosim import lens as lenses
 from endosim.atomic import atomic_path
+from endosim.channels import Camera
 
 THRESHOLDS_MM = (1.0, 2.0, 5.0)
 MAX_VOXELS = 200_000_000
 VISIBILITY_FRAMES = 100
 SAMPLE_SPACING_MM = 0.2          # about one sample per (0.2 mm)^2 of surface
 MAX_SAMPLES = 2_000_000
-
-
-@dataclass(frozen=True)
-class Camera:
-    """A sequence's camera as fusion reads it: K, the lens model and the depth kind."""
-    K: np.ndarray
-    lens: lenses.Lens = lenses.Lens()
-    depth_kind: str = fmt.DEPTH_KIND_Z
-
-    @classmethod
-    def of(cls, seq: fmt.Sequence) -> "Camera":
-        return cls(seq.K, seq.lens, seq.depth_kind)
-
-    def rays(self, size: tuple[int, int]) -> np.ndarray:
-        return lenses.pixel_ray_grid(self.K, self.lens, size)
 
 
 def _backproject(depth: np.ndarray, camera: Camera, P: np.ndarray, step: int = 1) -> np.ndarray:
@@ -94,7 +79,7 @@ def _pixels(Xc: torch.Tensor, camera: Camera) -> tuple[torch.Tensor, torch.Tenso
         u = torch.round(K[0, 0] * Xc[:, 0] / zs + K[0, 1] * Xc[:, 1] / zs + K[0, 2]).long()
         v = torch.round(K[1, 1] * Xc[:, 1] / zs + K[1, 2]).long()
         return u, v, z > 0
-    uv = torch.as_tensor(lenses.project_rays(Xc.cpu().numpy(), camera.K, camera.lens), device=Xc.device)
+    uv = torch.as_tensor(camera.project(Xc.cpu().numpy()), device=Xc.device)
     ok = torch.isfinite(uv).all(dim=1)
     uv = torch.round(torch.nan_to_num(uv, nan=-1.0)).long()
     return uv[:, 0], uv[:, 1], ok
