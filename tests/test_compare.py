@@ -16,10 +16,11 @@ SETS = {"subject_1": 4, "subject_2": 3, "train_3-6": 6}        # test set folder
 
 def _entry(rng, a1_shift=0.0, rpe_scale=1.0, groups=4):
     frac = np.clip(rng.uniform(0.6, 0.9, groups) + a1_shift, 0, 1)
-    rpe = rng.uniform(5, 15, groups * 10) * rpe_scale
+    poses = groups * 10                     # 10 evaluated poses a group, a step between neighbours
+    rpe = rng.uniform(5, 15, poses - 1) * rpe_scale
     return {"depth_groups": [{"valid": 1000, "a1": float(round(1000 * f))} for f in frac],
-            "pose": {"group_sizes": [10] * groups, "rpe_rot_errors": rpe.tolist(),
-                     "rot_errors": rng.uniform(1, 2, groups * 10).tolist()}}
+            "pose": {"frames": poses, "group_sizes": [10] * groups, "rot_errors": rng.uniform(1, 2, poses).tolist(),
+                     "rpe_steps": poses - 1, "rpe_rot_errors": rpe.tolist()}}
 
 
 def _ablation(root, rows=("direct", "generalized"), seeds=(0, 1, 2), a1_shift=0.0, rpe_scale=1.0, sets=SETS):
@@ -80,6 +81,21 @@ def test_pooled_values_are_the_counts_of_the_unseen_sets_over_the_seeds(tmp_path
                 num, den = num + g["a1"], den + g["valid"]
     r = _by(compare(read_ablation(root), read_ablation(root)))["direct", "a1", "unseen"]
     assert r["A"] == pytest.approx(num / den)
+
+
+def test_vo_is_compared_in_pose_only(tmp_path):
+    """VO learns nothing: a change in it is the data's alone. It has no depth."""
+    roots = []
+    for name, scale in (("a", 1.0), ("b", 1.5)):
+        root = _ablation(tmp_path / name, rows=("direct",))
+        for s, groups in SETS.items():
+            entry = _entry(np.random.default_rng(len(s)), rpe_scale=scale, groups=groups)
+            (root / "eval" / "vo" / s).mkdir(parents=True)
+            (root / "eval" / "vo" / s / "metrics.json").write_text(json.dumps({"sequences": {s: {"pose": entry["pose"]}}}))
+        roots.append(read_ablation(root))
+    vo = [r for r in compare(*roots) if r["row"] == "VO (OpenCV)"]
+    assert {r["metric"] for r in vo} == {"rpe_rot_mean", "rot_mean"} and all(r["seeds"] == [0] for r in vo)
+    assert _by(vo)["VO (OpenCV)", "rpe_rot_mean", "unseen"]["verdict"] == "B worse"
 
 
 def test_only_rows_and_seeds_both_ran_are_compared(tmp_path):

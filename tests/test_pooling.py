@@ -78,6 +78,22 @@ def test_frame_to_frame_rotation_pools_every_step_and_blocks_by_the_steps_first_
     assert num.sum() / den.sum() == pytest.approx(steps.mean())
 
 
+def test_steps_between_every_stride_th_pose_block_by_their_first_frame():
+    """VO's trajectory is scored at every frame, its frame-to-frame steps between every 14th pose
+    (the networks' stride): step k starts at frame 14 k, so 4 groups of 150 frames hold steps
+    0-10, 11-21, 22-32 and 33-41."""
+    rng = np.random.default_rng(6)
+    Q, P = (np.tile(np.eye(4), (600, 1, 1)) for _ in range(2))
+    P[:, :3, 3] = np.cumsum(rng.normal(0, 1, (600, 3)), axis=0)
+    vo = {"pose": {**pose_ape(Q, P, group=150), **relative_rotation_error(Q[::14], P[::14]), "rpe_stride": 14}}
+    assert vo["pose"]["frames"] == 600 and vo["pose"]["rpe_steps"] == 42
+    num, den = blocks([vo], "rpe_rot_mean")
+    assert den.tolist() == [11, 11, 11, 9] and num.sum() == pytest.approx(sum(vo["pose"]["rpe_rot_errors"]))
+    broken = {"pose": {**vo["pose"], "rpe_stride": 10}}             # 600 poses at stride 10 would be 59 steps
+    with pytest.raises(Exception, match="which poses they join is not known"):
+        blocks([broken], "rpe_rot_mean")
+
+
 def test_an_evaluation_without_per_step_errors_has_no_rpe_blocks_and_its_claim_is_skipped():
     rng = np.random.default_rng(5)
     new = pose_entry(rng, 20)

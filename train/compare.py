@@ -21,6 +21,7 @@ import numpy as np
 from endosim import EndosimError
 from train.ablate import slug
 from train.bootstrap import bootstrap
+from train.evaluate import VO_NAME
 from train.methods import VARIANTS
 from train.pooling import blocks, has_blocks
 
@@ -29,13 +30,16 @@ UNSEEN, TRAIN = "unseen", "train"
 METRICS = (("a1", 1, "depth a1"),
            ("rpe_rot_mean", -1, "frame-to-frame rotation error (degrees)"),
            ("rot_mean", -1, "rotation APE (rot_mean)"))
+ROWS = (*VARIANTS, VO_NAME)           # the rows compared, in this order
 # the folder of ablate's training-data row: "train (3-6)" or "train (N sequences)"
 TRAIN_SET = re.compile(r"train_(3-6|\d+_sequences?)")
 
 
 def read_ablation(folder: str | Path) -> dict[str, dict[int, dict[str, list[dict]]]]:
     """{row: {seed: {test set folder name: per-sequence entries}}} of an ablation's
-    eval/<row>/seed_<k>/<set>/metrics.json (learned rows only; the baselines learn nothing)."""
+    eval/<row>/seed_<k>/<set>/metrics.json, and VO's eval/vo/<set>/metrics.json as the row
+    VO_NAME with seed 0 (it learns nothing, so a change in it is the data's alone; the trivial
+    baselines see no images and are left out)."""
     root = Path(folder) / "eval"
     if not root.is_dir():
         raise EndosimError(f"{folder}: no eval/ folder (not an `endosim ablate` output)")
@@ -43,19 +47,23 @@ def read_ablation(folder: str | Path) -> dict[str, dict[int, dict[str, list[dict
     for label in VARIANTS:
         seeds = {}
         for seed_dir in sorted((root / slug(label)).glob("seed_*")):
-            sets = {m.parent.name: list(json.loads(m.read_text())["sequences"].values())
-                    for m in sorted(seed_dir.glob("*/metrics.json"))}
+            sets = _sets(seed_dir)
             if sets and re.fullmatch(r"seed_\d+", seed_dir.name):
                 seeds[int(seed_dir.name[5:])] = sets
         if seeds:
             rows[label] = seeds
+    vo = _sets(root / "vo")
+    if vo:
+        rows[VO_NAME] = {0: vo}
     if not rows:
         raise EndosimError(f"{folder}: eval/ holds no evaluated row ({', '.join(VARIANTS)})")
     return rows
 
 
-# the folder of ablate's training-data row: "train (3-6)" or "train (N sequences)"
-TRAIN_SET = re.compile(r"train_(3-6|\d+_sequences?)")
+def _sets(folder: Path) -> dict[str, list[dict]]:
+    """{test set folder name: its per-sequence entries} of folder/<set>/metrics.json."""
+    return {m.parent.name: list(json.loads(m.read_text())["sequences"].values())
+            for m in sorted(folder.glob("*/metrics.json"))}
 
 
 def _pools(sets: list[str]) -> dict[str, list[str]]:
@@ -72,7 +80,7 @@ def compare(a: dict, b: dict, metrics=METRICS) -> list[dict]:
     pooled over them, and the oriented difference with its 95 % interval and verdict. Pools:
     :func:`_pools` of the test sets both have."""
     out = []
-    for row in (r for r in VARIANTS if r in a and r in b):
+    for row in (r for r in ROWS if r in a and r in b):
         seeds = sorted(set(a[row]) & set(b[row]))
         if not seeds:
             continue
@@ -87,6 +95,11 @@ def compare(a: dict, b: dict, metrics=METRICS) -> list[dict]:
                 for side, per_seed in entries.items():
                     nd = [blocks(e, metric) for e in per_seed]
                     cells[side] = (np.stack([n for n, _ in nd]), np.stack([d for _, d in nd]))
+                strides = {side: {e["pose"].get("rpe_stride") for es in per_seed for e in es}
+                           for side, per_seed in entries.items()} if metric == "rpe_rot_mean" else {}
+                if strides and strides["A"] != strides["B"]:
+                    raise EndosimError(f"{row}, {pool_name}: frame-to-frame steps of {sorted(strides['A'])} frames "
+                                       f"against {sorted(strides['B'])}; compare ablations of one stride")
                 if cells["A"][0].shape != cells["B"][0].shape:
                     raise EndosimError(f"{row}, {pool_name}: the two ablations' test sets have different frames "
                                        f"({cells['A'][0].shape[1]} and {cells['B'][0].shape[1]} blocks); "
@@ -129,7 +142,7 @@ def forest_plot(records: list[dict], name_a: str, name_b: str, png: str | Path) 
     if not records:
         raise EndosimError("no row and metric that both ablations evaluated: nothing to plot")
     panels = [(m, w) for m, _, w in METRICS if any(r["metric"] == m for r in records)]
-    rows = [r for r in VARIANTS if any(rec["row"] == r for rec in records)]
+    rows = [r for r in ROWS if any(rec["row"] == r for rec in records)]
     pools = list(dict.fromkeys(r["pool"] for r in records))
     markers = dict(zip(pools, "^vDpho"[:len(pools) - 2] + "os")) if len(pools) > 2 else dict(zip(pools, "os"))
     offset = {p: 0.5 * (k - (len(pools) - 1) / 2) / len(pools) for k, p in enumerate(pools)}

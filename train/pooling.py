@@ -115,11 +115,25 @@ def has_blocks(entries: list[dict], metric: str) -> bool:
     return all(key in e.get("pose", {}) for e in entries)
 
 
+def _poses_per_step(pose: dict) -> int:
+    """How many of the evaluated poses one frame-to-frame step spans: 1 when the trajectory was
+    evaluated at the step's stride (the networks, the baselines), the stride when it was
+    evaluated at every frame and the steps taken between every stride-th pose (VO)."""
+    if pose["frames"] == pose["rpe_steps"] + 1:
+        return 1
+    stride = pose.get("rpe_stride")
+    if not stride or -(-pose["frames"] // stride) != pose["rpe_steps"] + 1:
+        raise EndosimError(f"{pose['rpe_steps']} frame-to-frame steps over {pose['frames']} poses at stride "
+                           f"{stride}: which poses they join is not known")
+    return int(stride)
+
+
 def blocks(entries: list[dict], metric: str) -> tuple[np.ndarray, np.ndarray]:
     """(num, den) (B,) per 150-frame group of the entries, the metric pooled over any set of
     groups being sum(num) / sum(den): a1-a3 (pixels within 1.25^k, valid pixels), rot_mean and
     trans_mean (summed per-frame error, frames), rpe_rot_mean (summed per-step error, steps; a
-    step belongs to the group of its first frame)."""
+    step belongs to the group of its first frame, also when the steps join every stride-th of
+    the evaluated poses)."""
     if metric in DEPTH_BLOCK_KEYS:
         groups = [g for e in entries for g in e["depth_groups"]]
         return (np.array([g[metric] for g in groups], dtype=float),
@@ -131,7 +145,10 @@ def blocks(entries: list[dict], metric: str) -> tuple[np.ndarray, np.ndarray]:
             if key not in e["pose"]:
                 raise EndosimError(f"no {key} in this evaluation (it predates them): evaluate again")
             err = np.asarray(e["pose"][key])
-            edges = np.minimum(np.cumsum([0] + e["pose"]["group_sizes"]), len(err))
+            edges = np.cumsum([0] + e["pose"]["group_sizes"])          # in evaluated poses
+            if metric == "rpe_rot_mean":
+                edges = -(-edges // _poses_per_step(e["pose"]))          # the first step starting in each group
+            edges = np.minimum(edges, len(err))
             num += [err[a:b].sum() for a, b in zip(edges[:-1], edges[1:])]
             den += list(np.diff(edges))
         return np.array(num, dtype=float), np.array(den, dtype=float)
