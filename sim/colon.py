@@ -39,10 +39,17 @@ RADIUS_SMOOTH_MM = 20.0  # Gaussian smoothing of the radius profile
 GAP_MM = 3.0             # the least wall-to-wall gap between distant parts of the tube
 
 
+def _samples(length: float) -> int:
+    """Samples over `length` at the spacing nearest STEP_MM, ends included."""
+    return int(round(length / STEP_MM)) + 1
+
+
 def _resample(points: np.ndarray):
-    """(arc, points) of a dense polyline resampled every STEP_MM along its length."""
+    """(arc, points) of a dense polyline resampled evenly along its length, both ends kept, at
+    the spacing nearest STEP_MM. (Not arange(0, length, STEP_MM): the pursuit's path is a whole
+    number of steps long, so whether its last sample was kept flipped with the last bit.)"""
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    t = np.arange(0.0, cum[-1], STEP_MM)
+    t = np.linspace(0.0, cum[-1], _samples(cum[-1]))
     return t, np.stack([np.interp(t, cum, points[:, k]) for k in range(3)], axis=1)
 
 
@@ -87,12 +94,15 @@ def _smooth_path(points: np.ndarray, rho_min: float):
         target = guide[min(at + ahead, len(guide) - 1)]
         d = target - p
         d /= max(np.linalg.norm(d), 1e-12)
-        angle = np.arccos(np.clip(h @ d, -1.0, 1.0))
-        if angle > 1e-12:                               # rotate h towards d in their plane
-            turn = min(angle, max_turn)
-            ortho = d - (h @ d) * h
-            ortho /= np.linalg.norm(ortho)
-            h = np.cos(turn) * h + np.sin(turn) * ortho
+        # the angle from atan2, not arccos: arccos(h.d) near 0 turns a last-bit change of the
+        # dot product into a ~1e-8 change of the angle, which 2000 steps carried to 1e-7 mm
+        cross = np.linalg.norm(np.cross(h, d))
+        angle = np.arctan2(cross, h @ d)
+        if angle <= max_turn:                           # within reach: head straight at it
+            h = d
+        else:                                           # rotate h towards d in their plane
+            ortho = (d - (h @ d) * h) / cross
+            h = np.cos(max_turn) * h + np.sin(max_turn) * ortho
         p = p + STEP_MM * h
         out.append(p.copy())
         lo = at
@@ -118,7 +128,7 @@ def _radius(cfg: ColonConfig, s: np.ndarray, length: float, rng: np.random.Gener
     gentle wave along the length, smoothed over RADIUS_SMOOTH_MM so that its knots leave no
     crease in the wall."""
     knots = np.array(cfg.radius_profile, dtype=float)
-    fine = np.arange(0.0, length + STEP_MM, STEP_MM)
+    fine = np.linspace(0.0, length, _samples(length))
     frac = fine / length
     r = np.interp(frac, knots[:, 0], knots[:, 1])
     r = r * rng.uniform(1 - cfg.radius_jitter, 1 + cfg.radius_jitter) \

@@ -1,22 +1,22 @@
 """The generator's output, pinned (tests/pinned_output.py): a refactor of the anatomy, the
-trajectory or the sequence writer must not change one byte of a stomach sequence. Bytes are
-only comparable on the machine stack the pins were made on (Mitsuba build and variant, CPU
-features, libc): there every file's digest is checked. Everywhere, the numpy-only files
-(poses.txt, mesh.ply) are checked as numbers, to a tolerance that another CPU's last bits
-stay far inside and any real change of the path or the anatomy does not."""
+trajectory or the sequence writer must not change one byte of a sequence. Bytes are only
+comparable on a machine stack the pins were made on (Mitsuba build and variant, CPU features,
+libc): there every file's digest is checked. On every stack, the numpy-only files (poses.txt,
+mesh.ply) are checked as numbers, to tolerances measured between stacks
+(pinned_output.compare_numbers) that still fail a change of 1e-4 mm."""
 
 from __future__ import annotations
 
+import copy
 import json
 
 import numpy as np
 import pytest
 
-from pinned_output import CASES, PIN_FILE, render_case, render_stack
+from pinned_output import CASES, PIN_FILE, compare_numbers, pinned_digests, render_case, render_stack
 
 PINS = json.loads(PIN_FILE.read_text())
-POSE_RTOL, POSE_ATOL = 1e-9, 1e-9          # mm and quaternion units; last bits are ~1e-14
-MESH_ATOL = 1e-4                           # mm: float32 vertices near 100 mm step by ~1e-5
+pytestmark = pytest.mark.stack_sensitive         # also run on emulated stacks (test_other_stacks)
 
 
 @pytest.fixture(scope="module")
@@ -28,23 +28,35 @@ def rendered(tmp_path_factory):
 @pytest.mark.parametrize("scene", [c[0] for c in CASES])
 def test_numpy_files_are_unchanged(rendered, scene):
     digests, got = rendered[scene]
-    pinned = PINS["numbers"][scene]
-    assert sorted(digests) == sorted(PINS["cases"][scene])                # the same set of files
-    np.testing.assert_allclose(got["poses"], pinned["poses"], rtol=POSE_RTOL, atol=POSE_ATOL,
-                               err_msg=f"{scene}: poses.txt changed")
-    mesh, ref = got["mesh"], pinned["mesh"]
-    assert (mesh["vertices"], mesh["faces"], mesh["faces_sha256"]) == \
-        (ref["vertices"], ref["faces"], ref["faces_sha256"]), f"{scene}: mesh.ply's faces changed"
-    n = ref["vertices"]
-    np.testing.assert_allclose(mesh["samples"], ref["samples"], rtol=0, atol=MESH_ATOL)
-    np.testing.assert_allclose(mesh["vertex_sum"], ref["vertex_sum"], rtol=0, atol=MESH_ATOL * n)
-    np.testing.assert_allclose(mesh["vertex_sq_sum"], ref["vertex_sq_sum"], rtol=1e-6)
+    any_stack = next(entry["cases"][scene] for entry in PINS["digests"].values() if scene in entry["cases"])
+    assert sorted(digests) == sorted(any_stack)                            # the same set of files
+    assert compare_numbers(got, PINS["numbers"][scene]) == []
 
 
 @pytest.mark.parametrize("scene", [c[0] for c in CASES])
 def test_rendered_files_are_unchanged(rendered, scene):
-    if render_stack() != PINS["render_stack"]:
-        pytest.skip(f"pinned on {PINS['render_stack']}, this is {render_stack()}")
-    got, pinned = rendered[scene][0], PINS["cases"][scene]
+    pinned = (pinned_digests(PINS, render_stack()) or {}).get(scene)
+    if pinned is None:
+        stacks = [entry["stack"] for entry in PINS["digests"].values() if scene in entry["cases"]]
+        pytest.skip(f"{scene}'s bytes are pinned on {stacks}; this is {render_stack()}")
+    got = rendered[scene][0]
     changed = [name for name in sorted(pinned) if got.get(name) != pinned[name]]
     assert not changed, f"{scene}: {changed} changed"
+
+
+@pytest.mark.parametrize("scene", ["colon", "stomach"])
+def test_a_change_of_a_tenth_of_a_micrometre_fails_the_numbers(scene):
+    """The tolerances still catch a real change: 1e-4 mm on one pose's position, on every vertex
+    (a shifted anatomy), or on one sampled vertex, each fails."""
+    pinned = PINS["numbers"][scene]
+    assert compare_numbers(pinned, pinned) == []
+    pose = copy.deepcopy(pinned)
+    pose["poses"][2][1] += 1e-4                                  # frame 2's tx
+    shifted = copy.deepcopy(pinned)
+    mesh = shifted["mesh"]
+    mesh["samples"] = (np.asarray(mesh["samples"]) + 1e-4).tolist()
+    mesh["vertex_sum"] = (np.asarray(mesh["vertex_sum"]) + 1e-4 * mesh["vertices"]).tolist()
+    one = copy.deepcopy(pinned)
+    one["mesh"]["samples"][10][2] += 1e-4
+    for changed in (pose, shifted, one):
+        assert compare_numbers(changed, pinned), "a 1e-4 mm change passed the tolerances"
