@@ -5,9 +5,10 @@ before it. meta.json is compared after removing what depends on the machine or t
 were made; every other file byte for byte.
 
 The digests of what renders or runs a lens model's math (the renders, reference, C3VD's
-omnidirectional import) also pin the machine stack they were made on (PINNED_STACK:
+omnidirectional import) also pin the machine stack they were made on (PINNED_ON_STACK:
 tests/pinned_output.render_stack, the Mitsuba build, CPU features and libc, whose last bits
-differ between machines); on another stack those cases skip. The others are checked everywhere."""
+differ between machines), one set per stack; on a stack with none those cases skip. The others
+are checked everywhere."""
 
 from __future__ import annotations
 
@@ -124,28 +125,62 @@ MAKERS = {
 # poses and mesh do not), then all of them for the PNG encoder (OpenCV's, Huffman-only: every
 # PNG's bytes change, none of their pixels; the other files are as before)
 # ... and the stack-dependent ones again on an AVX2 machine (AMD EPYC, no AVX-512) when the
-# pins learnt their stack: the code was the same, their bytes were not
-PINNED_STACK = {"cpu": ["avx2", "fma"], "drjit": "1.5.0", "libc": "glibc 2.36", "mitsuba": "3.9.1",
-                "variant": "llvm_ad_rgb"}
-STACK_DEPENDENT = ("c3vd", "reference", "render_stomach", "render_stomach_random")
+# pins learnt their stack: the code was the same, their bytes were not; then added on an
+# AVX-512 one (AMD EPYC), same code. Keyed by the stack, as tests/pinned_output.render_stack.
 PINNED: dict[str, str] = {
-    'c3vd': '5ee249782bd4dfea',   # 8 files
+    'c3vd': 'e2757ea6e53f2cd2',   # 7 files: all but poses.txt, which is compared as numbers
     'frames': 'b3832638c1b068c4',   # 6 files
-    'reference': '1378186b851c3e22',   # 10 files (two parts)
-    'render_stomach': 'bb01e3334516e532',   # 9 files
-    'render_stomach_random': '10e8e4b9120fc8ca',   # 9 files
     'simcol3d': '20b89c46a573fa93',   # 8 files
     'write_sequence': '845d3f99c58d530f',   # 8 files
 }
+_EPYC = {"drjit": "1.5.0", "libc": "glibc 2.36", "mitsuba": "3.9.1", "variant": "llvm_ad_rgb"}
+PINNED_ON_STACK: list[tuple[dict, dict[str, str]]] = [
+    ({**_EPYC, "cpu": ["avx2", "fma"]}, {
+        'reference': '1378186b851c3e22',   # 10 files (two parts)
+        'render_stomach': 'bb01e3334516e532',   # 9 files
+        'render_stomach_random': '10e8e4b9120fc8ca',   # 9 files
+    }),
+    ({**_EPYC, "cpu": ["avx512f", "avx2", "fma"]}, {
+        'reference': '4993ed1ba1263eae',   # 10 files (two parts)
+        'render_stomach': '10c8c30f480b5d74',   # 9 files
+        'render_stomach_random': '88503328067e2bc3',   # 9 files
+    }),
+]
+STACK_DEPENDENT = ("reference", "render_stomach", "render_stomach_random")
+# Files compared as numbers, to POSES_ATOL, on every stack. C3VD's poses.txt was the one file of
+# its import whose bytes differed between the two machines: OpenBLAS's kernel for the CPU
+# (OPENBLAS_CORETYPE=Haswell here gives the AVX2 machine's bytes) moved one quaternion by
+# 1.4e-17; every other file of it was the same.
+NUMERIC = {"c3vd": ("poses.txt", [
+    [0, -37.962644131381573, -18.698233876120565, 1.2397793804173081, 0.037468696364515774,
+     -0.039368395027802448, 0.19085150432204731, 0.98011322282871494],
+    [0.033333333333333333, -69.750923239165033, -6.5637499179763719, -37.377328417591954,
+     0.031268058678613632, -0.15966942503888756, 0.10778229521241919, 0.98077059501851138],
+    [0.066666666666666666, -21.96802064110355, -16.327769485719298, -9.4890046910746371,
+     0.3733033963976955, 0.27112617175136916, -0.20146222745357786, 0.86403017547932615]])}
+POSES_ATOL = 1e-9          # as tests/pinned_output.POSE_ATOL, 1e8 x the drift measured here
+
+
+def pinned(name: str) -> str | None:
+    """The digest pinned for `name` on this machine's stack (None: not pinned on it)."""
+    if name not in STACK_DEPENDENT:
+        return PINNED[name]
+    here = render_stack()
+    return next((pins[name] for stack, pins in PINNED_ON_STACK if stack == here), None)
 
 
 @pytest.mark.parametrize("name", sorted(MAKERS))
 def test_output_is_byte_identical_to_before_the_refactor(name, tmp_path):
-    if name in STACK_DEPENDENT and render_stack() != PINNED_STACK:
-        pytest.skip(f"pinned on {PINNED_STACK}, this is {render_stack()}")
-    d = digest(MAKERS[name](tmp_path), tmp_path)
+    if pinned(name) is None:
+        pytest.skip(f"pinned on {[stack for stack, _ in PINNED_ON_STACK]}, this is {render_stack()}")
+    seq = MAKERS[name](tmp_path)
+    d = digest(seq, tmp_path)
     assert d and not any(Path(k).name.startswith(".") for k in d), d   # no marker, lock or litter
-    assert combined(d) == PINNED[name], d
+    if name in NUMERIC:
+        file, numbers = NUMERIC[name]
+        np.testing.assert_allclose(np.loadtxt(seq / file), numbers, rtol=0, atol=POSES_ATOL)
+        d.pop(file)
+    assert combined(d) == pinned(name), d
 
 
 if __name__ == "__main__":   # prints the digests to pin (run with the code whose output is pinned)
@@ -154,5 +189,9 @@ if __name__ == "__main__":   # prints the digests to pin (run with the code whos
     sys.path.insert(0, str(Path(__file__).parent))
     for name, make in sorted(MAKERS.items()):
         with tempfile.TemporaryDirectory() as t:
-            d = digest(make(Path(t)), Path(t))
+            seq = make(Path(t))
+            d = digest(seq, Path(t))
+            if name in NUMERIC:
+                print(f"    {name}'s {NUMERIC[name][0]}:\n{(seq / NUMERIC[name][0]).read_text()}")
+                d.pop(NUMERIC[name][0])
             print(f"    {name!r}: {combined(d)!r},   # {len(d)} files")
