@@ -81,10 +81,8 @@ def spot_sequence(tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_seq(tmp_path_factory):
     """10 flat-lit frames at 64 x 64: 8 triplets, seconds to train on."""
-    from sim.generate import generate_sequence
-    out = tmp_path_factory.mktemp("tiny") / "seq"
-    generate_sequence(small_config("stomach_flat", 64, 64, spp=2), 2, out, 10, progress=False)
-    return out
+    from smoke_training import tiny_sequence
+    return tiny_sequence(tmp_path_factory.mktemp("tiny") / "seq")
 
 
 @pytest.fixture(scope="session")

@@ -11,7 +11,8 @@ import torch
 from conftest import FISHEYE_CAMERA, small_config
 from endosim import EndosimError, lens as L
 from sim import camera
-from test_trainer import loss_on_all_triplets
+from smoke_training import SMOKE_DESCENT, loss_ratio
+from test_trainer import LEARNT
 from train import trainer
 from train.geometry import LensCamera, backproject, project
 from train.trainer import make_config, train
@@ -51,14 +52,11 @@ def test_lens_camera_projects_through_the_lens(model, params):
     assert flag.item() < 0
 
 
+@pytest.mark.stack_sensitive
 @pytest.mark.parametrize("method", ["self", "direct", "generalized"])
 def test_every_method_trains_on_a_fisheye_sequence(tiny_fisheye, tmp_path, method):
-    cfg = make_config(method, [str(tiny_fisheye)], "smoke", epochs=3, steps_per_epoch=4, lr=3e-4)
-    summary = train(cfg, tmp_path / "run", progress=False)
-    assert summary["steps"] == 12
-    before = loss_on_all_triplets(cfg)
-    after = loss_on_all_triplets(cfg, torch.load(tmp_path / "run" / trainer.CHECKPOINT, weights_only=False)["model"])
-    assert after < 0.9 * before, (before, after)
+    # test_trainer's smoke measure and threshold; its margins are measured there
+    assert loss_ratio(method, tiny_fisheye, 0, tmp_path / "run", **SMOKE_DESCENT) < LEARNT
 
 
 def test_pinhole_and_fisheye_sequences_do_not_mix(tiny_fisheye, tiny_seq):

@@ -15,6 +15,7 @@ import torch
 from endosim import EndosimError
 from train import trainer
 from train.trainer import NonFiniteLoss, make_config, train
+from smoke_training import SMOKE_DESCENT, loss_ratio
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -23,33 +24,28 @@ def rows(run: Path) -> list[dict]:
     return [json.loads(line) for line in open(run / trainer.LOG)]
 
 
-def loss_on_all_triplets(cfg, state_dict=None) -> float:
-    """The method's loss on one fixed batch of every triplet (train-mode forward, no update)."""
-    from train.data import TripletDataset
-    from train.losses import method_loss
-    from train.networks import DepthPoseModel
-    ds = TripletDataset(list(cfg.data), size=(cfg.width, cfg.height), channels=cfg.channels,
-                        stride=cfg.stride)
-    batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
-    torch.manual_seed(cfg.seed)                       # the trainer's initial weights
-    model = DepthPoseModel(cfg.channels, cfg.scales)
-    if state_dict is not None:
-        model.load_state_dict(state_dict)
-    with torch.no_grad():
-        disps, poses = model(batch)
-        return float(method_loss(cfg.method, batch, disps, poses, cfg.min_depth, cfg.max_depth)[0])
+# The smoke run's measure (tests/smoke_training.py): 4 steps on the whole tiny set as one batch
+# (so every step descends the very loss that is measured, BatchNorm's statistics included) at
+# the preset's lr, then that loss over its value at the same initial weights. Measured over
+# seeds 0-9 (2026-12-21, one thread): self 0.64-0.90, direct 0.83-0.87, generalized 0.73-0.87;
+# through the fisheye (seeds 0-4) self 0.46-0.75, direct 0.87-0.88, generalized 0.73-0.92.
+# Nothing learnt gives exactly 1 (test below). (The old measure, 24 steps of 2 triplets, gave 0.66-0.91 for self,
+# against a threshold of 0.9: the preset's StepLR had cut the lr tenfold after each 4 steps.)
+LEARNT = 0.97
 
 
+@pytest.mark.stack_sensitive
 @pytest.mark.parametrize("method", ["self", "direct", "generalized"])
 def test_smoke_run_lowers_the_training_loss(tiny_seq, tmp_path, method):
-    cfg = make_config(method, [str(tiny_seq)], "smoke", epochs=6, steps_per_epoch=4, lr=3e-4)
-    summary = train(cfg, tmp_path / "run", progress=False)
-    assert summary["steps"] == 24 and len(rows(tmp_path / "run")) == 24
-    before = loss_on_all_triplets(cfg)
-    after = loss_on_all_triplets(cfg, torch.load(tmp_path / "run" / trainer.CHECKPOINT,
-                                                 weights_only=False)["model"])
-    assert after < 0.9 * before, (before, after)
-    assert (tmp_path / "run" / "losses.png").stat().st_size > 1000
+    ratio = loss_ratio(method, tiny_seq, 0, tmp_path / "run", **SMOKE_DESCENT)
+    assert ratio < LEARNT, ratio
+    assert len(rows(tmp_path / "run")) == 4 and (tmp_path / "run" / "losses.png").stat().st_size > 1000
+
+
+def test_the_smoke_measure_fails_a_run_that_learns_nothing(tiny_seq, tmp_path, monkeypatch):
+    """The defect the smoke test guards: an optimiser that never moves the weights."""
+    monkeypatch.setattr(torch.optim.Adam, "step", lambda self, closure=None: None)
+    assert loss_ratio("generalized", tiny_seq, 0, tmp_path / "run", **SMOKE_DESCENT) == 1.0
 
 
 def test_checkpoint_carries_everything_to_resume_or_evaluate(tiny_seq, tmp_path):
