@@ -5,7 +5,9 @@ subcommand: a value out of range is an EndosimError naming the flag, the value a
 so no command starts, imports mitsuba or torch, or writes a file with it. The scene's own values
 are checked where the scene is loaded (`endosim.config.check`); the job's memory for its frame
 count here (`endosim.resources`). The commands whose output is not a sequence also claim it
-here (`endosim.outputs`): an existing output is refused before work unless --overwrite.
+here (`endosim.outputs`): an output that is not their own earlier one, or lies inside an input,
+is refused before work; `check_arguments` returns the claims for `endosim.cli.main` to enter
+around the command.
 
 `join_negative_values(argv, parser)` lets `--size -64x48` reach its type check (argparse would
 otherwise take "-64x48" for an option and answer "expected one argument").
@@ -107,6 +109,8 @@ def _render(a) -> None:
     _path("--scene", a.scene)
     _int_range("--spp", a.spp, 1, 2 ** 62)      # the scene check then bounds it by memory
     _frames_memory(a.n, f"--n {a.n}")
+    if a.out:
+        outputs.refuse_unusable(a.out, [])
 
 
 def _dataset(a) -> None:
@@ -115,6 +119,10 @@ def _dataset(a) -> None:
     _int_range("--workers", a.workers, 1, MAX_WORKERS)
     if a.seed + a.subjects > MAX_SEED:
         raise EndosimError(f"--seed {a.seed} + --subjects {a.subjects} exceeds the largest seed {MAX_SEED}")
+    from endosim import format as fmt      # light: numpy and Pillow
+    if fmt.is_sequence(a.out) or fmt.is_incomplete(a.out):
+        raise EndosimError(f"--out {a.out} holds a sequence, not a dataset: subject folders written "
+                           "inside it would hide in it; choose another --out")
 
 
 def _train(a) -> None:
@@ -132,6 +140,9 @@ def _train(a) -> None:
         resources.require_memory(batch * a.size[0] * a.size[1] * resources.BYTES_PER_TRAIN_PIXEL,
                                  f"training at --size {a.size[0]}x{a.size[1]} with batch {batch}")
     check_device("--device", a.device)
+    outputs.refuse_unusable(a.out, [*a.data, a.pretrained])
+    if Path(a.out).exists() and not Path(a.out).is_dir():
+        raise EndosimError(f"--out {a.out}: exists and is not a folder; --out names the run folder")
 
 
 def _eval(a) -> None:
@@ -140,11 +151,12 @@ def _eval(a) -> None:
         raise EndosimError(f"--half-fov-deg must be in (0, 180) degrees, got {a.half_fov_deg:g}")
     _paths("--data", a.data)
     _path("--out", a.out)
-    outputs.claim_folder(a.out, a.overwrite)
+    return outputs.claim_folder(a.out, a.overwrite, command="eval", inputs=[a.ckpt, *a.data])
 
 
 def _ablate(a) -> None:
     _path("--out", a.out)
+    outputs.refuse_unusable(a.out, [*(a.train or []), *(a.test or [])])
     _int_range("--seed", a.seed, 0, MAX_SEED)
     _int_range("--seeds", a.seeds, 1, 1000)
     if a.seed + a.seeds > MAX_SEED:
@@ -156,7 +168,7 @@ def _ablate(a) -> None:
 def _vo(a) -> None:
     _paths("--data", a.data)
     _path("--out", a.out)
-    outputs.claim_folder(a.out, a.overwrite)
+    return outputs.claim_folder(a.out, a.overwrite, command="vo", inputs=a.data)
 
 
 def _predict(a) -> None:
@@ -168,6 +180,7 @@ def _predict(a) -> None:
     _int_range("--every", a.every, 1, 10 ** 9)
     _positive("--fps", a.fps)
     check_device("--device", a.device)
+    outputs.refuse_unusable(a.out, [a.input, a.ckpt])
 
 
 def _fuse(a) -> None:
@@ -176,20 +189,22 @@ def _fuse(a) -> None:
     _positive("--voxel-mm", a.voxel_mm)
     _positive("--trunc-mm", a.trunc_mm)
     check_device("--device", a.device)
-    outputs.claim_folder(a.out, a.overwrite)
+    return outputs.claim_folder(a.out, a.overwrite, command="fuse", inputs=[a.data, a.reference])
 
 
 def _preview(a) -> None:
     _path("path", a.path)
     _path("-o", a.output)
-    outputs.claim_file(a.output, a.overwrite)
+    claim = outputs.claim_file(a.output, a.overwrite, command="preview", inputs=[a.path])
     if Path(a.output).suffix.lower() != ".png":
         raise EndosimError(f"-o {a.output}: the contact sheet is a PNG; give a name ending in .png")
     _int_range("--frames", a.frames, 1, MAX_SHEET_FRAMES)
+    return claim
 
 
 def _reference(a) -> None:
     _path("--out", a.out)
+    outputs.refuse_unusable(a.out, [a.colmap, a.mesh, a.images])
     _positive("--scale", a.scale)
     _positive("--fps", a.fps)
     _unit_interval("--balance", a.balance)
@@ -198,7 +213,7 @@ def _reference(a) -> None:
 def _export_colmap(a) -> None:
     _path("path", a.path)
     _path("--out", a.out)
-    outputs.claim_folder(a.out, a.overwrite)
+    return outputs.claim_folder(a.out, a.overwrite, command="export-colmap", inputs=[a.path])
 
 
 def _import(a) -> None:
@@ -213,6 +228,7 @@ def _import(a) -> None:
     if out == src or src in out.parents:
         raise EndosimError(f"--out {a.out} is inside the source {a.src}, which is only read; "
                            "choose an --out outside it")
+    outputs.refuse_unusable(a.out, [a.src])
 
 
 def _compare(a) -> None:
@@ -222,15 +238,19 @@ def _compare(a) -> None:
         raise EndosimError(f"--names: expected two names, A,B, got {a.names!r}")
     if a.figure is not None:
         _path("--figure", a.figure)
-        outputs.claim_file(a.figure, a.overwrite, "--figure")
+        claim = outputs.claim_file(a.figure, a.overwrite, "--figure", command="compare", inputs=[a.a, a.b])
         if Path(a.figure).suffix.lower() != ".png":
             raise EndosimError(f"--figure {a.figure}: the figure is a PNG; give a name ending in .png")
+        return claim
 
 
 def _check(a) -> None:
     _path("SEQ", a.path)
     if a.out is not None:
         _path("--out", a.out)
+    else:     # the default report folder, in the current one (decided here: it is claimed here)
+        a.out = f"check_{Path(a.path).resolve().name}"
+    return outputs.claim_folder(a.out, a.overwrite, command="check", inputs=[a.path])
 
 
 _CHECKS = {"render": _render, "dataset": _dataset, "train": _train, "eval": _eval, "ablate": _ablate,
@@ -238,11 +258,12 @@ _CHECKS = {"render": _render, "dataset": _dataset, "train": _train, "eval": _eva
            "export-colmap": _export_colmap, "import": _import, "check": _check, "compare": _compare}
 
 
-def check_arguments(args: argparse.Namespace) -> None:
-    """Raise EndosimError at the first value of the parsed command line outside its range."""
+def check_arguments(args: argparse.Namespace) -> list[outputs.Claim]:
+    """Raise EndosimError at the first value of the parsed command line outside its range; the
+    command's claimed outputs (`endosim.outputs.Claim`) otherwise, to enter around its work."""
     check = _CHECKS.get(args.command)
-    if check:
-        check(args)
+    claim = check(args) if check else None
+    return [claim] if claim is not None else []
 
 
 def _value_options(parser: argparse.ArgumentParser) -> set[str]:

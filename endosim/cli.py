@@ -5,6 +5,7 @@ them. Errors the user can act on are printed as one line and exit with code 1.""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -139,13 +140,12 @@ def cmd_preview(args) -> None:
 
 
 def cmd_check(args) -> None:
-    from real.check import check_sequence, failed_checks, load_checkable, refuse_existing, report_text, write_report
-    out = Path(args.out) if args.out else Path(f"check_{Path(args.path).resolve().name}")
-    load_checkable(args.path)                  # both refusals come before any work
-    refuse_existing(out, args.overwrite)
+    from real.check import check_sequence, failed_checks, load_checkable, report_text, write_report
+    out = Path(args.out)            # the default is set where --out is claimed (endosim.checks)
+    load_checkable(args.path)       # before any work
     result = check_sequence(args.path)
     print(report_text(result))
-    files = write_report(result, out, overwrite=args.overwrite)
+    files = write_report(result, out, overwrite=True)     # the claim decided whose --out it is
     print("wrote " + ", ".join(str(f) for f in files))
     if args.strict and failed_checks(result):
         raise EndosimError(f"not every check is consistent (--strict): {', '.join(failed_checks(result))}")
@@ -539,7 +539,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--half-fov-deg", type=float, default=50.0, metavar="DEG", help=(
         "on a wide-angle test sequence, also score depth inside and outside this angle off the axis "
         "(default 50: the half field of view of the default 100-degree pinhole; docs/optics.md)"))
-    e.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an existing, non-empty --out")
+    e.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an --out that holds something else (its own "
+                   "earlier output of the same input is replaced without it)")
     e.set_defaults(func=cmd_eval)
 
     a = sub.add_parser("ablate", help="the paper's ablation: render subjects, train every method, tables")
@@ -567,13 +568,14 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("b", metavar="B", help="the other one")
     cp.add_argument("--names", metavar="A,B", help="what the table calls them (default: the folders)")
     cp.add_argument("--figure", metavar="FILE.png", help="also draw the differences and intervals, a panel per metric")
-    cp.add_argument("--overwrite", action="store_true", help="replace an existing --figure")
+    cp.add_argument("--overwrite", action="store_true", help="replace a --figure file this command did not make from A and B")
     cp.set_defaults(func=cmd_compare)
 
     o = sub.add_parser("vo", help="the classical visual-odometry baseline (OpenCV), scored as Table II")
     o.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")
     o.add_argument("--out", required=True, help="folder for metrics.json, metrics.md and figures")
-    o.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an existing, non-empty --out")
+    o.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an --out that holds something else (its own "
+                   "earlier output of the same input is replaced without it)")
     o.set_defaults(func=cmd_vo)
 
     pr = sub.add_parser("predict", help="run a checkpoint on a video, image folder or sequence", description=(
@@ -611,14 +613,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="how a predicted sequence is aligned to its reference: sim3 (default: scale, "
                     "rotation, translation) or se3 (no scale: a metric prediction's scale error is scored)")
     fu.add_argument("--device", default="cpu", help="cpu, cuda, ... (default cpu)")
-    fu.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an existing, non-empty --out")
+    fu.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an --out that holds something else (its own "
+                   "earlier output of the same input is replaced without it)")
     fu.set_defaults(func=cmd_fuse)
 
     v = sub.add_parser("preview", help="contact sheet of frames beside colour-mapped depth")
     v.add_argument("path", help="sequence folder")
     v.add_argument("-o", "--output", default="sheet.png", help="PNG to write (default sheet.png)")
     v.add_argument("--frames", type=int, default=6, help="frames on the sheet (default 6)")
-    v.add_argument("--overwrite", action="store_true", help="replace an existing -o file")
+    v.add_argument("--overwrite", action="store_true", help="replace an -o file this command did not make from this sequence")
     v.set_defaults(func=cmd_preview)
 
     ck = sub.add_parser("check", help="ground-truth self-consistency of a sequence: warp, depth, RGB/depth alignment",
@@ -630,7 +633,8 @@ def build_parser() -> argparse.ArgumentParser:
         "image edges. One verdict per check: consistent, suspect (...) or inconsistent (...)."))
     ck.add_argument("path", metavar="SEQ", help="sequence folder with depth (mm) and poses")
     ck.add_argument("--out", help="folder for check.json, check.txt, check.png (default ./check_<SEQ name>)")
-    ck.add_argument("--overwrite", action="store_true", help="replace an earlier report in --out")
+    ck.add_argument("--overwrite", action="store_true", help="replace the report files in an --out that holds something else than this check's own "
+                    "earlier report of SEQ (that one is replaced without it)")
     ck.add_argument("--strict", action="store_true", help="exit 1 unless every check is consistent")
     ck.set_defaults(func=cmd_check)
 
@@ -643,7 +647,8 @@ def build_parser() -> argparse.ArgumentParser:
     x = sub.add_parser("export-colmap", help="write a sequence as a COLMAP text model")
     x.add_argument("path", help="sequence folder")
     x.add_argument("--out", required=True, help="folder for cameras.txt, images.txt, points3D.txt")
-    x.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an existing, non-empty --out")
+    x.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an --out that holds something else (its own "
+                   "earlier output of the same input is replaced without it)")
     x.set_defaults(func=cmd_export_colmap)
 
     imp = sub.add_parser("import", help="convert a public endoscopy dataset into sequence format v1",
@@ -657,12 +662,24 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _resume_hint(args: argparse.Namespace) -> str:
+    """What to run after Ctrl-C. A training run continues only when asked (--resume), so that a
+    new run never silently picks up an old one's checkpoint; every other command resumes, or
+    replaces its own output, when run again as it was."""
+    if args.command == "train" and not args.resume and (Path(args.out) / "last.pt").is_file():
+        return f"run the same command with --resume to continue from {Path(args.out) / 'last.pt'}"
+    return "run the same command again to resume"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(checks.join_negative_values(sys.argv[1:] if argv is None else argv, parser))
     try:
-        checks.check_arguments(args)      # every value in its range, outputs claimed: before any work
-        args.func(args)
+        claims = checks.check_arguments(args)   # every value in its range, outputs claimed: before any work
+        with contextlib.ExitStack() as stack:
+            for claim in claims:
+                stack.enter_context(claim)      # marks the output as this command's (endosim.outputs)
+            args.func(args)
     except ParameterError as e:
         print(f"endosim: error: {e.naming(_flag(args, e.parameter))}", file=sys.stderr)
         return 1
@@ -674,7 +691,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"endosim: error: {where}{e.strerror or e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("endosim: interrupted; run the same command again to resume", file=sys.stderr)
+        print(f"endosim: interrupted; {_resume_hint(args)}", file=sys.stderr)
         return 130
     return 0
 

@@ -191,18 +191,27 @@ def test_readings_leave_out_what_equals_the_stored_one():
     assert K[0, 2] == 31.5                                          # a reading copies K, never edits it
 
 
-def test_cli_check_writes_a_report_and_refuses_to_overwrite(tiny_spot, tmp_path, capsys):
+def test_cli_check_writes_a_report_replaces_its_own_and_refuses_another(tiny_spot, tmp_path, capsys, monkeypatch):
     from endosim.cli import main
-    out = tmp_path / "rep"
-    assert main(["check", str(tiny_spot), "--out", str(out)]) == 0
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / f"check_{tiny_spot.name}"           # the default place
+    assert main(["check", str(tiny_spot)]) == 0
     text = capsys.readouterr().out
     assert "photometric  consistent" in text and "alignment    consistent" in text
     saved = json.loads((out / "check.json").read_text())
     assert saved["depth"]["verdict"]["status"] == "consistent"
     assert (out / "check.png").stat().st_size > 5000 and (out / "check.txt").read_text().startswith(str(tiny_spot))
+    (out / "check.json").write_text("{}")                 # an earlier report (here: a stand-in)
+    assert main(["check", str(tiny_spot)]) == 0           # run again: its own report is replaced
+    assert json.loads((out / "check.json").read_text()) == saved
+    # another sequence of the same name has the same default place: refused before any work
+    other = planted(tiny_spot, tmp_path / "elsewhere" / tiny_spot.name)
     before = (out / "check.json").read_bytes()
-    assert main(["check", str(tiny_spot), "--out", str(out)]) == 1
-    assert "pass --overwrite" in capsys.readouterr().err and (out / "check.json").read_bytes() == before
+    capsys.readouterr()
+    assert main(["check", str(other)]) == 1
+    err = capsys.readouterr().err
+    assert f"holds the output of `endosim check` of {tiny_spot.resolve()}; pass --overwrite" in err, err
+    assert (out / "check.json").read_bytes() == before
 
 
 def test_cli_check_strict_and_bad_input(tiny_spot, tmp_path, capsys):

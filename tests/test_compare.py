@@ -124,17 +124,18 @@ def test_command_prints_the_table_and_refuses_a_folder_without_evaluations(tmp_p
     assert len(err.splitlines()) == 1 and "no eval/ folder" in err
 
 
-def test_figure_is_drawn_and_not_replaced_without_overwrite(tmp_path, capsys):
+def test_figure_is_drawn_replaced_by_the_same_compare_and_else_only_with_overwrite(tmp_path, capsys):
     a, b = str(_ablation(tmp_path / "a")), str(_ablation(tmp_path / "b", a1_shift=0.05))
     png = tmp_path / "forest.png"
     assert main(["compare", a, b, "--figure", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["compare", a, b, "--figure", str(png)]) == 0          # the same compare again: replaced
     before = png.read_bytes()
-    for argv, why in ((["--figure", str(png)], "exists; pass --overwrite"),
-                      (["--figure", str(tmp_path / "f.jpg")], "is a PNG"),
-                      (["--names", "only-one"], "expected two names")):
+    for ab, argv, why in (([b, a], ["--figure", str(png)], "holds the output of `endosim compare` of"),
+                          ([a, b], ["--figure", str(tmp_path / "f.jpg")], "is a PNG"),
+                          ([a, b], ["--names", "only-one"], "expected two names")):
         capsys.readouterr()
-        assert main(["compare", a, b, *argv]) == 1
+        assert main(["compare", *ab, *argv]) == 1
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and why in err, err
     assert png.read_bytes() == before and not (tmp_path / "f.jpg").exists()

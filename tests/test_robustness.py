@@ -243,13 +243,17 @@ def test_overwrite_lets_export_colmap_replace_its_files(tmp_path, capsys):
     assert (tmp_path / "out" / "notes.txt").read_text() == "kept"      # not deleted, only not written
 
 
-def test_preview_writes_png_only_where_nothing_is(tmp_path, capsys):
+def test_preview_replaces_only_its_own_sheet(tmp_path, capsys):
+    """The same preview again replaces its sheet; one of another sequence needs --overwrite."""
     setup_seq(tmp_path)
+    write_seq(tmp_path / "other")
     sheet = tmp_path / "sheet.png"
     assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(sheet)]) == 0
     assert sheet.read_bytes().startswith(b"\x89PNG")
-    assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(sheet)]) == 1
-    assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(sheet), "--overwrite"]) == 0
+    assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(sheet)]) == 0
+    assert cli.main(["preview", str(tmp_path / "other"), "-o", str(sheet)]) == 1
+    assert "holds the output of `endosim preview` of" in capsys.readouterr().err
+    assert cli.main(["preview", str(tmp_path / "other"), "-o", str(sheet), "--overwrite"]) == 0
 
 
 def test_old_folder_without_depth_range_is_still_valid(tmp_path, capsys):
