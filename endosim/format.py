@@ -143,6 +143,7 @@ from PIL import Image
 from endosim import EndosimError
 from endosim import lens as lenses
 from endosim.atomic import atomic_path, atomic_write_bytes, json_default
+from endosim.outputs import MADE_BY_FILE
 from endosim.rotations import quat_to_rotation, rotation_to_quat
 
 FORMAT_NAME = "endosim-sequence"
@@ -170,7 +171,9 @@ NORMAL_NORM_TOL = 1e-4
 FORMAT_DIRS = (RGB_DIR, DEPTH_DIR, *CHANNELS)
 # While a render runs: the exposures of the frames written so far (meta.json gets them at the end)
 EXPOSURES_PROGRESS_FILE = ".exposures.json"
-FORMAT_FILES = (META_FILE, POSES_FILE, MESH_FILE, INCOMPLETE_MARKER, EXPOSURES_PROGRESS_FILE)
+# A finished import or prediction: the fingerprint it was written with (endosim.writer), so that
+# running it again is known to be the same job (a render's meta.json says so itself).
+FORMAT_FILES = (META_FILE, POSES_FILE, MESH_FILE, INCOMPLETE_MARKER, EXPOSURES_PROGRESS_FILE, MADE_BY_FILE)
 
 # Optional camera response and lens mask (module docstring).
 EXPOSURES_KEY = "exposures"
@@ -839,6 +842,19 @@ def remove_incomplete_marker(seq: str | os.PathLike) -> None:
 def read_incomplete_marker(seq: str | os.PathLike) -> dict:
     """The config an interrupted render was writing (what :func:`write_incomplete_marker` got)."""
     return _read_json_object(Path(seq) / INCOMPLETE_MARKER)
+
+
+def write_made_by(seq: str | os.PathLike, fingerprint: Any) -> None:
+    """Record the fingerprint a finished sequence was written with (``MADE_BY_FILE``)."""
+    _atomic_write_json(Path(seq) / MADE_BY_FILE, fingerprint)
+
+
+def read_made_by(seq: str | os.PathLike) -> Any:
+    """What :func:`write_made_by` recorded, or None (none recorded, or unreadable)."""
+    try:
+        return json.loads((Path(seq) / MADE_BY_FILE).read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def is_incomplete(seq: str | os.PathLike) -> bool:

@@ -12,7 +12,9 @@ it, in this order:
 
    - missing or empty: ready;
    - holding files but no sequence: refused, never touched (not even with ``overwrite``);
-   - finished with the same fingerprint: :attr:`SequenceWriter.complete`, nothing to do;
+   - finished with the same fingerprint: :attr:`SequenceWriter.complete`, nothing to do (a
+     render: its meta.json says what made it); a finished import or prediction, whose
+     fingerprint its ``MADE_BY_FILE`` records, is redone (its source may have changed);
    - interrupted with the same fingerprint: resumed (``resume=True``: frames already written
      are kept) or redone from the start;
    - anything else: refused naming the keys that differ; with ``overwrite`` replaced, deleting
@@ -111,9 +113,10 @@ def _recorded_pid(fd: int) -> str:
 class SequenceFolder:
     """One sequence folder being written (marked incomplete by :meth:`SequenceWriter.begin`)."""
 
-    def __init__(self, path: Path, fingerprint: dict):
+    def __init__(self, path: Path, fingerprint: dict, record: bool = False):
         self.path = path
         self.fingerprint = fingerprint
+        self.record = record        # finish() records the fingerprint (fmt.write_made_by)
 
     def has_frame(self, i: int, depth: bool = True, normals: bool = False) -> bool:
         """Frame ``i``'s files are there (from a run this one resumes)."""
@@ -154,6 +157,8 @@ class SequenceFolder:
     def finish(self, meta: dict) -> Path:
         """The last step: meta.json, then the incomplete marker goes."""
         fmt.write_meta(self.path, meta)
+        if self.record:
+            fmt.write_made_by(self.path, self.fingerprint)
         fmt.remove_incomplete_marker(self.path)
         return self.path
 
@@ -183,14 +188,14 @@ class SequenceWriter(SequenceFolder):
             fingerprint = json.loads(json.dumps(fingerprint, default=json_default))
         except (TypeError, ValueError) as e:
             raise fmt.FormatError(f"{out / fmt.INCOMPLETE_MARKER}: cannot be written as JSON ({e})") from e
-        super().__init__(out, fingerprint)
+        super().__init__(out, fingerprint, record=meta_fingerprint is None)
         self.out = self.path
         self.overwrite = overwrite
         self.resume = resume
         self.meta_fingerprint = meta_fingerprint
         self.complete = False
         self.parts = [self] if parts == 1 else [
-            SequenceFolder(self.out / f"part_{k:0{max(2, len(str(parts)))}d}", self.fingerprint)
+            SequenceFolder(self.out / f"part_{k:0{max(2, len(str(parts)))}d}", self.fingerprint, self.record)
             for k in range(1, parts + 1)]
         self._lock = FolderLock(self.out)
 
@@ -237,14 +242,15 @@ class SequenceWriter(SequenceFolder):
                 existing = [fmt.read_incomplete_marker(p) for p in interrupted]
             elif self.meta_fingerprint is not None:
                 existing = [self.meta_fingerprint(fmt.read_meta(p)) for p in ours]
-            else:
-                existing = None        # finished, and nothing says by what
+            else:                      # finished: MADE_BY_FILE says by what (None: older, or not ours)
+                existing = [fmt.read_made_by(p) for p in ours]
+                existing = None if None in existing else existing
         except fmt.FormatError:
             if not self.overwrite:
                 raise
             existing = None            # damaged: overwrite replaces it
         same = existing is not None and all(e == self.fingerprint for e in existing)
-        if same and not interrupted:
+        if same and not interrupted and self.meta_fingerprint is not None:
             return True
         if not (same or self.overwrite):
             if existing is None:
@@ -255,7 +261,7 @@ class SequenceWriter(SequenceFolder):
             what = "an interrupted sequence" if interrupted else "a sequence"
             raise EndosimError(f"{self.out}: holds {what} made with a different config ({diff}); "
                                "pass --overwrite to replace it, or choose another --out")
-        if not (same and self.resume):
+        if not (same and self.resume and interrupted):
             for folder in ours:
                 remove_format_files(folder)
                 if folder != self.out and not any(folder.iterdir()):
@@ -288,6 +294,9 @@ def our_folders(out: Path) -> list[Path]:
 def _refuse_foreign(out: Path) -> None:
     """Refuse a file, or a folder with something in it but no sequence (a lock file and
     temporary files a killed writer left are not "something")."""
+    if out.is_symlink() and not out.exists():
+        raise EndosimError(f"{out}: is a symbolic link to {os.readlink(out)}, which does not exist; "
+                           "choose another --out")
     if out.exists() and not out.is_dir():
         raise EndosimError(f"{out}: exists and is not a folder")
     if out.is_dir() and not our_folders(out) and any(

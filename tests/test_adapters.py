@@ -244,9 +244,11 @@ def test_c3vd_failure_midway_leaves_a_folder_readers_refuse(tmp_path):
     Image.fromarray(code).save(src / "0002_depth.tiff")   # fixed: the same command now completes
     import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), progress=False)
     assert fmt.validate(out)["frames"] == 3
-    with pytest.raises(EndosimError, match="--overwrite"):  # a finished sequence is not replaced silently
-        import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), progress=False)
-    import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), overwrite=True, progress=False)
+    import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), progress=False)   # again: its own, redone
+    assert fmt.validate(out)["frames"] == 3
+    with pytest.raises(EndosimError, match="--overwrite"):  # another import's sequence is not replaced silently
+        import_c3vd(src, out, intrinsics=(51, 50, 44.5, 35.5), progress=False)
+    import_c3vd(src, out, intrinsics=(51, 50, 44.5, 35.5), overwrite=True, progress=False)
 
 
 def test_cli_import_c3vd_then_info(tmp_path, capsys):

@@ -375,15 +375,18 @@ def test_a_crash_in_the_second_part_is_redone_by_the_same_command(flat_sequence,
 
 
 def test_existing_output_is_refused_without_overwrite_and_user_files_survive(flat_sequence, exported, tmp_path):
-    """One rule with the dataset adapters: a finished OUT needs --overwrite, which deletes only
-    the format's own files (before, reference deleted the whole folder, notes included)."""
+    """One rule with the dataset adapters: the same reference again redoes its own OUT; another
+    one needs --overwrite, which deletes only the format's own files (before, reference deleted
+    the whole folder, notes included)."""
     model = colmap.read_model(exported)
     sparse = colmap.write_model(tmp_path / "sparse", list(model.cameras.values()), model.images[:2])
     args = (sparse, flat_sequence / "mesh.ply", flat_sequence / "rgb", tmp_path / "ref")
     import_reference(*args)
     (tmp_path / "ref" / "notes.txt").write_text("mine")
-    with pytest.raises(EndosimError, match="finished sequence; pass --overwrite"):
-        import_reference(*args)
+    import_reference(*args)                                   # the same job: redone
+    assert len(fmt.read_sequence(tmp_path / "ref")) == 2
+    with pytest.raises(EndosimError, match=r"made with a different config \(fps\); pass --overwrite"):
+        import_reference(*args, fps=10)
     import_reference(*args, overwrite=True)
     assert len(fmt.read_sequence(tmp_path / "ref")) == 2
     assert (tmp_path / "ref" / "notes.txt").read_text() == "mine"

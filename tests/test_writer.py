@@ -16,6 +16,7 @@ import pytest
 
 from endosim import EndosimError, cli
 from endosim import format as fmt
+from endosim.outputs import MADE_BY_FILE
 from endosim.writer import LOCK_FILE, FolderLock, SequenceWriter
 
 H, W = 12, 16
@@ -154,8 +155,27 @@ def test_finished_output_is_complete_only_with_a_meta_fingerprint(tmp_path):
     before = snapshot(seq)
     with SequenceWriter(seq, {"v": 7}, meta_fingerprint=lambda m: {"v": m["source"]["value"]}) as w:
         assert w.complete
+    (seq / MADE_BY_FILE).unlink()          # as a sequence written before the record existed
+    before = snapshot(seq)
     with pytest.raises(EndosimError, match="already holds a finished sequence; pass --overwrite"):
         SequenceWriter(seq, meta).begin()
+    assert snapshot(seq) == before
+
+
+def test_a_finished_output_that_records_its_fingerprint_is_redone_by_the_same_job_only(tmp_path):
+    """An import or prediction run again (same fingerprint) replaces its own finished output: its
+    source may have changed since, so it is redone, not called complete. Another job is refused."""
+    seq = tmp_path / "seq"
+    meta = small_sequence(seq)                       # write_sequence: no meta_fingerprint, so recorded
+    assert json.loads((seq / MADE_BY_FILE).read_text()) == json.loads(json.dumps(meta))
+    (seq / "notes.txt").write_text("mine")
+    with SequenceWriter(seq, meta) as again:
+        assert not again.complete and not (seq / "rgb").exists() and fmt.is_incomplete(seq)
+    assert (seq / "notes.txt").read_text() == "mine"
+    small_sequence(seq)
+    before = snapshot(seq)
+    with pytest.raises(EndosimError, match="made with a different config"):
+        SequenceWriter(seq, {"importer": "another"}).begin()
     assert snapshot(seq) == before
 
 
@@ -164,7 +184,8 @@ def test_overwrite_deletes_only_the_formats_files(tmp_path):
     small_sequence(seq, n=3)
     (seq / "notes.txt").write_text("mine")
     small_sequence(seq, n=1, overwrite=True)
-    assert sorted(snapshot(seq)) == ["depth/000000.npy", "meta.json", "notes.txt", "poses.txt", "rgb/000000.png"]
+    assert sorted(snapshot(seq)) == [MADE_BY_FILE, "depth/000000.npy", "meta.json", "notes.txt", "poses.txt",
+                                     "rgb/000000.png"]
     fmt.validate(seq)
 
 

@@ -21,6 +21,7 @@ import pytest
 
 from conftest import small_config
 from endosim import format as fmt
+from endosim.outputs import MADE_BY_FILE
 from pinned_output import render_stack
 
 
@@ -33,10 +34,12 @@ def _canonical_meta(path: Path, root: Path) -> bytes:
 
 
 def digest(folder: Path, root: Path) -> dict[str, str]:
-    """{relative file name: sha256 prefix} of every file under folder (hidden ones included)."""
+    """{relative file name: sha256 prefix} of every file under folder (hidden ones included),
+    but the record of what made an import (endosim.outputs.MADE_BY_FILE: the job's fingerprint,
+    absolute source paths and all, added after these pins; checked in test_writer.py)."""
     out = {}
     for p in sorted(folder.rglob("*")):
-        if not p.is_file():
+        if not p.is_file() or p.name == MADE_BY_FILE:
             continue
         data = _canonical_meta(p, root) if p.name == fmt.META_FILE else p.read_bytes()
         out[str(p.relative_to(folder))] = hashlib.sha256(data).hexdigest()[:16]
@@ -176,6 +179,10 @@ def test_output_is_byte_identical_to_before_the_refactor(name, tmp_path):
     seq = MAKERS[name](tmp_path)
     d = digest(seq, tmp_path)
     assert d and not any(Path(k).name.startswith(".") for k in d), d   # no marker, lock or litter
+    # a render's meta.json says what made it; every other writer records its fingerprint
+    records = sorted(str(p.relative_to(seq)) for p in Path(seq).rglob(MADE_BY_FILE))
+    assert records == ([] if name.startswith("render") else
+                       ["part_01/" + MADE_BY_FILE, "part_02/" + MADE_BY_FILE] if name == "reference" else [MADE_BY_FILE])
     if name in NUMERIC:
         file, numbers = NUMERIC[name]
         np.testing.assert_allclose(np.loadtxt(seq / file), numbers, rtol=0, atol=POSES_ATOL)
