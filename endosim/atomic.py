@@ -64,8 +64,9 @@ def atomic_path(path: str | os.PathLike, durable: bool = True) -> Iterator[Path]
         for p in candidates:
             with contextlib.suppress(OSError):
                 p.unlink()
-        if isinstance(e, OSError) and not e.filename:
-            # a full disk shows up in the writer's f.write(), which names no file: name it
+        if isinstance(e, OSError) and (not e.filename or str(e.filename) in map(str, candidates)):
+            # a full disk shows up in the writer's f.write(), which names no file, and a folder
+            # one may not write in names the temporary file: name the file being written
             raise OSError(e.errno, e.strerror or str(e), str(path)) from e
         raise
 
