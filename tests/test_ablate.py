@@ -155,7 +155,8 @@ def test_rows_added_later_reuse_the_finished_ones(tmp_path, tiny_seq, tiny_fishe
 def test_the_setup_record_names_data_inside_the_folder_relative_to_it(tmp_path, monkeypatch):
     from train.ablate import SETUP, claim_setup
     out = tmp_path / "abl"
-    claim_setup(out, "medium", [out / "data" / "subject_3", tmp_path / "elsewhere"])
+    with claim_setup(out, "medium", [out / "data" / "subject_3", tmp_path / "elsewhere"]):
+        pass                           # entering the claim writes the record
     saved = json.loads((out / SETUP).read_text())
     assert saved["train"] == ["data/subject_3", str((tmp_path / "elsewhere").resolve())]
     monkeypatch.chdir(tmp_path)        # the same folder spelled relative, then moved: still the same setup

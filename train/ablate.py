@@ -12,6 +12,7 @@ evaluation whose metrics.json exists is read back.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import platform
@@ -24,7 +25,7 @@ import numpy as np
 import torch
 
 import endosim
-from endosim import EndosimError, ParameterError
+from endosim import EndosimError, ParameterError, outputs
 from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.atomic import atomic_write_bytes
@@ -110,11 +111,14 @@ def _evaluated_already(ev_root: Path, test_sets: dict, cfg) -> bool:
 SETUP = "ablate.json"
 
 
-def claim_setup(out: Path, preset: str, train_dirs: list[Path]) -> None:
+def claim_setup(out: Path, preset: str, train_dirs: list[Path]) -> outputs.Claim:
     """out/ablate.json records the preset and training data every row of this --out shares
     (the mean-motion baseline and the cached evaluations depend on them); a later call with
     other ones is refused, whichever rows it asks for, so rows added later with --methods
-    reuse the finished ones and never mix data. A folder from before this file gets one."""
+    reuse the finished ones and never mix data. A folder from before this file gets one.
+    Refused here; the file is written when the returned claim is entered, and taken away
+    again if the ablation then fails before writing anything else (endosim.outputs.Claim), so
+    a refused command never leaves a record that refuses the corrected one."""
     def name(d: Path) -> str:     # inside out: relative, so a moved or re-spelled --out still matches
         d, root = Path(d).resolve(), out.resolve()
         return str(d.relative_to(root)) if d.is_relative_to(root) else str(d)
@@ -127,9 +131,7 @@ def claim_setup(out: Path, preset: str, train_dirs: list[Path]) -> None:
             if saved.get(key) != setup[key]:
                 old, new = (", ".join(v) if isinstance(v, list) else v for v in (saved.get(key), setup[key]))
                 raise EndosimError(f"{path}: this ablation used {what} {old}, not {new}; use another --out")
-        return
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(path, (json.dumps(setup, indent=2) + "\n").encode())
+    return outputs.Claim(out, setup, folder=True, marker=SETUP)
 
 
 def _is_pinhole(seq: Path) -> bool:
@@ -152,7 +154,12 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
     Without train_data: the paper's protocol on rendered subjects (3-6 train, 1 and 2 test).
     With train_data (sequence or dataset folders, all trained on together) and test_data (one or
     more; each is one test set, its sequences pooled): any data in the format, simulated or real."""
-    out = Path(out)
+    with contextlib.ExitStack() as claimed:      # out/ablate.json, from claim_setup
+        return _ablate(claimed, Path(out), preset, seed, variants, seeds, progress, train_data, test_data)
+
+
+def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, variants, seeds: int,
+            progress: bool, train_data, test_data) -> Path:
     if seeds < 1:
         raise ParameterError("seeds", f"must be at least 1, got {seeds}")
     if variants is None:
@@ -171,7 +178,7 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
         if test_data:
             raise EndosimError("--test needs --train (without both, the paper's subjects are rendered)")
         data = out / "data"
-        claim_setup(out, preset, [data / f"subject_{k}" for k in TRAIN_SUBJECTS])
+        claimed.enter_context(claim_setup(out, preset, [data / f"subject_{k}" for k in TRAIN_SUBJECTS]))
         render_subjects(out, preset, seed, progress)
         train_dirs = [data / f"subject_{k}" for k in TRAIN_SUBJECTS]
         test_sets = {f"subject_{k}": [data / f"subject_{k}"] for k in TEST_SUBJECTS}
@@ -182,7 +189,7 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
         if not test_data:
             raise EndosimError("--train needs at least one --test data set")
         train_dirs = sequence_folders(train_data)
-        claim_setup(out, preset, train_dirs)
+        claimed.enter_context(claim_setup(out, preset, train_dirs))
         names = " ".join(map(str, train_data))
         test_sets = {str(t): sequence_folders([t]) for t in test_data}
         count = f"{len(train_dirs)} sequence" + ("s" if len(train_dirs) > 1 else "")
