@@ -194,6 +194,37 @@ CASES = [
      "{tmp}/src/000.png: --size 32x24 is larger than the source frames (16x12); import only downscales"),
     ("pretrained random file", lambda t: (setup_seq(t), (t / "w.pt").write_bytes(b"random" * 100)),
      lambda t: train(t, "--pretrained", str(t / "w.pt")), 1, "{tmp}/w.pt: cannot read it as a torch weights file"),
+    # -- issue 27: outputs (probes 10, 17, 18, 19)
+    ("check --out its input", setup_seq, lambda t: ["check", str(t / "seq"), "--out", str(t / "seq")], 1,
+     "--out {tmp}/seq is the input {tmp}/seq, which this command only reads; choose an --out outside it"),
+    ("ablate --out inside its input", setup_seq,
+     lambda t: ["ablate", "--train", str(t / "seq"), "--test", str(t / "seq"), "--out", str(t / "seq" / "abl")], 1,
+     "--out {tmp}/seq/abl is inside the input {tmp}/seq"),
+    ("preview -o a frame of its input", setup_seq,
+     lambda t: ["preview", str(t / "seq"), "-o", str(t / "seq" / "rgb" / "000000.png"), "--overwrite"], 1,
+     "-o {tmp}/seq/rgb/000000.png is inside the input {tmp}/seq"),
+    ("predict --out inside its input", setup_seq,
+     lambda t: ["predict", "--ckpt", str(t / "x.pt"), "--input", str(t / "seq"), "--out", str(t / "seq" / "p")], 1,
+     "--out {tmp}/seq/p is inside the input {tmp}/seq"),
+    ("eval --out inside its data", setup_seq,
+     lambda t: ["eval", "--ckpt", str(t / "x.pt"), "--data", str(t / "seq"), "--out", str(t / "seq" / "ev")], 1,
+     "--out {tmp}/seq/ev is inside the input {tmp}/seq"),
+    ("dataset --out a sequence", setup_seq,
+     lambda t: ["dataset", "--out", str(t / "seq"), "--n", "2", "--subjects", "1", "--quiet"], 1,
+     "--out {tmp}/seq holds a sequence, not a dataset"),
+    ("train --out a file", lambda t: (setup_seq(t), (t / "run").write_text("a file")), train, 1,
+     "--out {tmp}/run: exists and is not a folder; --out names the run folder"),
+    ("render --out a dangling link", lambda t: (t / "out").symlink_to(t / "gone"), render, 1,
+     "{tmp}/out: is a symbolic link to {tmp}/gone, which does not exist; choose another --out"),
+    ("vo --out a dangling link", lambda t: (setup_seq(t), (t / "out").symlink_to(t / "gone")),
+     lambda t: ["vo", "--data", str(t / "seq"), "--out", str(t / "out")], 1,
+     "{tmp}/out: is a symbolic link to {tmp}/gone, which does not exist"),
+    ("refused eval leaves no folder", setup_seq,
+     lambda t: ["eval", "--ckpt", str(t / "x.pt"), "--data", str(t / "seq"), "--out", str(t / "new" / "ev")], 1,
+     "{tmp}/x.pt: checkpoint not found"),
+    ("refused ablate leaves no ablate.json", setup_seq,
+     lambda t: ["ablate", "--train", str(t / "seq"), "--test", str(t / "typo"), "--out", str(t / "abl"), "--quiet"],
+     1, "{tmp}/typo: does not exist"),
 ]
 
 
@@ -243,13 +274,17 @@ def test_overwrite_lets_export_colmap_replace_its_files(tmp_path, capsys):
     assert (tmp_path / "out" / "notes.txt").read_text() == "kept"      # not deleted, only not written
 
 
-def test_preview_writes_png_only_where_nothing_is(tmp_path, capsys):
+def test_preview_replaces_only_its_own_sheet(tmp_path, capsys):
+    """The same preview again replaces its sheet; one of another sequence needs --overwrite."""
     setup_seq(tmp_path)
+    write_seq(tmp_path / "other")
     sheet = tmp_path / "sheet.png"
     assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(sheet)]) == 0
     assert sheet.read_bytes().startswith(b"\x89PNG")
-    assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(sheet)]) == 1
-    assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(sheet), "--overwrite"]) == 0
+    assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(sheet)]) == 0
+    assert cli.main(["preview", str(tmp_path / "other"), "-o", str(sheet)]) == 1
+    assert "holds the output of `endosim preview` of" in capsys.readouterr().err
+    assert cli.main(["preview", str(tmp_path / "other"), "-o", str(sheet), "--overwrite"]) == 0
 
 
 def test_old_folder_without_depth_range_is_still_valid(tmp_path, capsys):
