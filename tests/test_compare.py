@@ -58,6 +58,9 @@ def test_planted_differences_are_found_with_their_sign(tmp_path):
     a = read_ablation(_ablation(tmp_path / "a"))
     b = read_ablation(_ablation(tmp_path / "b", a1_shift=0.05, rpe_scale=1.3))
     by = _by(compare(a, b))
+    # Paired by construction (one rng stream): the a1 difference is 0.05 in every block and the
+    # rpe one 0.3x each step, so the verdicts hold for any stream; measured over seeds 7-16 a1
+    # 0.0500, rpe -2.96 to -3.11 (thresholds 0.03 and 0).
     for pool in ("unseen", "train"):
         r = by["direct", "a1", pool]
         assert r["difference"] == pytest.approx(r["B"] - r["A"]) and r["difference"] > 0.03

@@ -109,6 +109,8 @@ def test_stride_spaces_the_sources(flat_sequence):
 def test_augmentation_is_the_same_for_the_three_frames(flat_sequence):
     plain = TripletDataset([flat_sequence], channels="red")[3]
     aug = TripletDataset([flat_sequence], channels="red", augment=True, seed=5)[3]
+    # every item is augmented: seed 5 draws gain, contrast, gamma 0.87, 0.95, 0.95 for item 3;
+    # over seeds 0-9 (items 0, 2, 3) the largest factor is never nearer 1 than 0.063
     assert not torch.allclose(plain["target"], aug["aug_target"])
     # one monotone intensity map for all frames: pixels equal in plain are equal in aug
     a, b = plain["target"].flatten(), aug["aug_target"].flatten()

@@ -318,4 +318,5 @@ def test_depthnet_overfits_one_target_a_little():
         loss.backward()
         opt.step()
         losses.append(loss.item())
+    # measured losses[-1] / losses[0] 0.09-0.35 over seeds 0-9; seed 0 0.091 (AVX-512), 0.096 (AVX2)
     assert losses[-1] < 0.7 * losses[0], losses
