@@ -54,14 +54,22 @@ def test_pose_error_makes_the_warp_worse(flat_seq, name):
 
 
 def test_scaled_depth_makes_the_warp_worse(flat_seq):
+    """Over the pairs 3 frames apart, the stored depth scaled by 0.9 or 1.1 (or more) warps
+    worse, by at least 1 %. Measured mean error / mean error at the stored depth: stomach 1.58
+    (0.9) and 1.44 (1.1), colon 1.032 and 1.021 (its worst single pair 1.013); the same on the
+    AVX2 stack. (The colon moves 0.18 mm a frame at 29 mm: one frame apart, depth x 1.1 warped
+    better than the truth on 9 of 11 pairs, and the former pair 3-4 passed by 0.02 %.)"""
     seq = fmt.read_sequence(flat_seq)
-    T_s_t = np.linalg.inv(seq.poses[4]) @ seq.poses[3]
-    target, src = seq.rgb(3) / 255.0, seq.rgb(4) / 255.0
-    errors = {}
-    for scale in (0.9, 1.0, 1.1):
-        warped, valid = warp(src, seq.depth(3) * scale, T_s_t, seq.K)
-        errors[scale] = np.abs(warped - target)[valid].mean()
-    assert errors[1.0] < errors[0.9] and errors[1.0] < errors[1.1], errors
+    gap = 3
+    errors = {scale: [] for scale in (0.8, 0.9, 1.0, 1.1, 1.25)}
+    for t in range(len(seq) - gap):
+        T_s_t = np.linalg.inv(seq.poses[t + gap]) @ seq.poses[t]
+        target, src = seq.rgb(t) / 255.0, seq.rgb(t + gap) / 255.0
+        for scale in errors:
+            warped, valid = warp(src, seq.depth(t) * scale, T_s_t, seq.K)
+            errors[scale].append(np.abs(warped - target)[valid].mean())
+    ratio = {scale: np.mean(e) / np.mean(errors[1.0]) for scale, e in errors.items()}
+    assert all(r > 1.01 for scale, r in ratio.items() if scale != 1.0), ratio
 
 
 def test_transposed_pose_convention_is_wrong(flat_seq):
