@@ -259,14 +259,22 @@ def _highlights(seq) -> tuple[np.ndarray, np.ndarray]:
 
 def test_wet_highlights_survive_the_camera_response_and_the_saturation_mask(tmp_path):
     """The default stomach's drawn GGX layer puts white highlights in the frames after the
-    metered exposure and the tone curve's shoulder (the diffuse wall of the same seed has none),
-    and most of them reach the light model's saturation level, so its mask drops them."""
+    metered exposure and the tone curve's shoulder (far more than the diffuse wall of the same
+    seeds shows), and most of them reach the light model's saturation level, so its mask drops
+    them. Pooled over seeds 0-5: one seed's highlights are too few to tell (per seed, wet
+    0-1.7 % of pixels and dry 0-0.23 %: of seeds 0-7 only 1 and 6 met the former single-seed
+    claim, 'wet > 0.1 % and dry none')."""
     cfg = small_config(width=96, height=80, spp=4)
     dry = config.replace(cfg, "randomize", specular=(), roughness=())
-    for name, c in (("wet", cfg), ("dry", dry)):
-        generate_sequence(c, 1, tmp_path / name, 6, progress=False)
-    wet_hl, wet_hi = _highlights(fmt.read_sequence(tmp_path / "wet"))
-    dry_hl, _ = _highlights(fmt.read_sequence(tmp_path / "dry"))
-    assert fmt.read_meta(tmp_path / "wet")["source"]["randomization"].keys() == {"specular", "roughness"}
-    assert 0.001 < wet_hl.mean() < 0.05 and not dry_hl.any()
+    wet_hl, wet_hi, dry_hl = [], [], []
+    for seed in range(6):
+        for name, c in (("wet", cfg), ("dry", dry)):
+            generate_sequence(c, seed, tmp_path / f"{name}{seed}", 6, progress=False)
+        hl, hi = _highlights(fmt.read_sequence(tmp_path / f"wet{seed}"))
+        wet_hl.append(hl), wet_hi.append(hi), dry_hl.append(_highlights(fmt.read_sequence(tmp_path / f"dry{seed}"))[0])
+    wet_hl, wet_hi, dry_hl = np.concatenate(wet_hl), np.concatenate(wet_hi), np.concatenate(dry_hl)
+    assert fmt.read_meta(tmp_path / "wet0")["source"]["randomization"].keys() == {"specular", "roughness"}
+    # measured: wet 0.64 % of pixels, dry 0.08 % (x 7.8), 82 % of wet highlights saturated;
+    # seeds 8-13 and 14-19 pooled: wet 0.60 and 0.30 %, x 15.7 and x 4.7, 74 and 90 %
+    assert 0.001 < wet_hl.mean() < 0.05 and wet_hl.mean() > 3 * dry_hl.mean(), (wet_hl.mean(), dry_hl.mean())
     assert np.mean(wet_hi[wet_hl] >= Compensation.saturation) > 0.5
