@@ -39,6 +39,10 @@ def test_the_scene_moves_fast_enough(seqs):
     assert spot.meta["light"]["mode"] == "spot" and spot.meta["source"]["config"]["render"]["specular"] == 0
 
 
+# Measured on the gate's scene (seed 3), gaps 1, 2, 4: modelled / flat 0.99, 1.03, 1.08,
+# modelled / spot 0.12, spot / flat 8.8 at gap 4; the AVX2 stack moves them by < 1e-5. Over
+# scene seeds 0-6: modelled / flat 0.90-1.09 (gate 1.2), modelled / spot 0.12-0.45 (0.5),
+# spot / flat 2.2-8.8 (2).
 @pytest.mark.parametrize("gap", [1, 2, 4])
 def test_modelled_light_is_as_consistent_as_flat_light(errors, gap):
     e = errors[gap]
@@ -56,6 +60,10 @@ def test_the_camera_response_is_divided_out(seqs):
     """With the gain off nothing absorbs the per-frame exposure or the tone curve: modelled with
     both, the gap-4 error is still as small as flat's; leaving out the exposure ratio, or decoding
     plain sRGB instead of inverting the tone curve, makes it far worse (so both are needed)."""
+    # Measured (seed 3): both / flat 1.08 (gate 1.2), no exposure / both 4.5 (2), no tone /
+    # both 3.1 (1.5), on both stacks. The defects' cost depends on how far the scene's metered
+    # exposure swings: over scene seeds 0-6 no exposure / both is 1.4-9.8 and no tone / both
+    # 1.3-3.1, so seeds 1 and 4 would not show them; seed 3 is a scene that does.
     spot, flat = seqs
     light = SpotLight.from_meta(spot.meta["light"])
     assert len(set(spot.meta["exposures"])) > 1 and spot.meta["tone"]["knee"] < 1
@@ -138,16 +146,15 @@ def test_a_learned_profile_recovers_the_true_one(seqs):
     for gap in (2, 4):
         for t in range(0, len(spot) - gap, 3):
             tgt, src, d_t, T, K, d_s = load_pair(spot, t, t + gap)
-            pairs.append((tgt, src, d_t, T, K, occlusion_free(d_t, d_s, T, K)))
+            pairs.append((tgt, src, d_t, T, K, occlusion_free(d_t, d_s, T, K), exposure_ratio(spot, t, t + gap)))
     torch.manual_seed(0)
     profile = LearnedSpotProfile().double()
     opt = torch.optim.Adam(profile.parameters(), lr=0.08)
     for _ in range(80):
         opt.zero_grad()
         loss = 0.0
-        for tgt, src, d_t, T, K, unoccluded in pairs:
-            warped, valid = compensate(tgt, src, d_t, T, K, Compensation.for_meta(profile, spot.meta),
-                                       exposure_ratio(spot, t, t + gap))
+        for tgt, src, d_t, T, K, unoccluded, ratio in pairs:
+            warped, valid = compensate(tgt, src, d_t, T, K, Compensation.for_meta(profile, spot.meta), ratio)
             m = (valid & unoccluded).expand_as(tgt)
             loss = loss + (warped - tgt).abs()[m].mean()
         loss.backward()
@@ -159,6 +166,6 @@ def test_a_learned_profile_recovers_the_true_one(seqs):
     with torch.no_grad():
         learned = profile.profile(a)
     true = spot_profile(a, light.cutoff, light.beam_width)
-    err = (learned - true).abs().max()
+    err = (learned - true).abs().max()        # measured 0.0061 on both stacks; bound 0.05
     print(f"learned profile max error {float(err):.4f}")
     assert err <= 0.05, (float(err), learned.numpy().round(3).tolist(), true.numpy().round(3).tolist())
