@@ -90,6 +90,11 @@ def texts(result):
 
 @pytest.mark.parametrize("which", ["tiny_spot", "wide_spot"])
 def test_rendered_sequences_are_consistent(which, request):
+    # measured (tiny_spot, wide_spot): photometric true / perturbed at most 0.71, 0.56 (a verdict
+    # "consistent" needs < 0.98), best misreading / stored depth 1.09, 1.12 (>= 0.95), stored
+    # disagreement 0.004-0.005 % of the depth (1 %), alignment offset 0.055, 0.078 px (0.3 here, 0.5
+    # suspect); tiny_seq, tiny_fisheye below: 0.64, 0.90 and 1.06, 2.2. The AVX2 stack moves
+    # none of them past 1e-5.
     result = check_sequence(request.getfixturevalue(which))
     assert statuses(result) == {"photometric": "consistent", "depth": "consistent", "alignment": "consistent"}, \
         texts(result)
@@ -113,7 +118,7 @@ def test_a_2px_depth_shift_fires_the_alignment_check(which, tol, request, tmp_pa
     result = check_sequence(planted(request.getfixturevalue(which), tmp_path / "s", depth=shifted_2px))
     al = result["alignment"]
     assert al["verdict"].status == "inconsistent" and "offset from the image" in al["verdict"].why
-    assert al["offset_px"] == pytest.approx([2.0, 0.0], abs=tol)
+    assert al["offset_px"] == pytest.approx([2.0, 0.0], abs=tol)     # measured x 2.05 (tiny), 1.94 (wide)
 
 
 @pytest.mark.parametrize("which", ["tiny_seq", "wide_spot"])
@@ -121,7 +126,7 @@ def test_transposed_poses_fire_the_depth_check(which, request, tmp_path):
     result = check_sequence(planted(request.getfixturevalue(which), tmp_path / "t", poses=transposed))
     dep = result["depth"]
     assert dep["verdict"].status == "inconsistent" and dep["preferred"] == "transposed pose"
-    assert dep["readings_mm"]["transposed pose"] < 0.2 * dep["stored_mm"]
+    assert dep["readings_mm"]["transposed pose"] < 0.2 * dep["stored_mm"]   # measured 0.013, 0.018
 
 
 def test_range_stored_as_z_depth_fires_the_depth_check(tiny_spot, tmp_path):
@@ -131,20 +136,20 @@ def test_range_stored_as_z_depth_fires_the_depth_check(tiny_spot, tmp_path):
     dep = depth_check(fmt.read_sequence(planted(tiny_spot, tmp_path / "r", depth=as_range(src.K))))
     assert dep["verdict"].status == "inconsistent" and dep["preferred"] == "depth read as range", dep["verdict"].text()
     exact = depth_check(src)["readings_mm"]
-    assert exact["depth read as range"] > 5 * exact["centre +0.5 px"]
+    assert exact["depth read as range"] > 5 * exact["centre +0.5 px"]       # measured 41x
 
 
 @pytest.mark.parametrize("f, fix", [(1.05, "focal x 0.95"), (0.95, "focal x 1.05")])
 def test_a_focal_length_5_percent_off_fires_the_depth_check(tiny_seq, tmp_path, f, fix):
     seq = fmt.read_sequence(planted(tiny_seq, tmp_path / "f", K=focal(f)))
-    dep = depth_check(seq)
+    dep = depth_check(seq)      # measured: the fix reads 0.43 of the stored disagreement (prefer < 0.8), the next 0.78
     assert dep["verdict"].status == "inconsistent" and dep["preferred"] == fix, dep["verdict"].text()
 
 
 def test_wide_angle_readings_are_of_the_other_depth_kind(wide_spot):
     dep = depth_check(fmt.read_sequence(wide_spot))
     assert "depth read as z" in dep["readings_mm"] and "depth read as range" not in dep["readings_mm"]
-    assert dep["readings_mm"]["depth read as z"] > 20 * dep["stored_mm"]
+    assert dep["readings_mm"]["depth read as z"] > 20 * dep["stored_mm"]    # measured 37.5x
 
 
 def test_the_compared_pixels_are_lit_and_within_60_degrees(wide_spot):
