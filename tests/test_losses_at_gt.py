@@ -68,7 +68,11 @@ def test_photometric_terms_are_near_zero_at_the_ground_truth(gt):
 def test_scaled_depth_raises_the_photometric_terms(gt, factor):
     exact = term(gt)
     wrong = term(gt, depth_factor=factor)
-    assert wrong.masked_mean() > 1.3 * exact.masked_mean()
+    # measured wrong / exact (0.9, 1.1): pinhole 1.35, 1.33, fisheye 1.63, 1.37; over other
+    # item sets of each sequence pinhole 1.31-1.37, fisheye 1.37-1.63; the AVX2 stack moves
+    # them by < 1e-5. The bar was 1.3, 1 % under the pinhole's lowest; 1.25 leaves 3 item-set
+    # spreads, and a term that ignores the depth gives 1.0.
+    assert wrong.masked_mean() > 1.25 * exact.masked_mean()
     assert wrong.loss() > exact.loss()
 
 
@@ -80,7 +84,7 @@ def test_perturbed_pose_raises_the_photometric_terms(gt, mm, deg_axis, deg):
     ds = gt[0]
     exact = term(gt)
     wrong = term(gt, perturb=rigid(ds, mm, deg_axis, deg))
-    assert wrong.masked_mean() > 1.3 * exact.masked_mean()
+    assert wrong.masked_mean() > 1.3 * exact.masked_mean()      # measured 2.8-4.5 (pinhole), 4.9-10 (fisheye)
     assert wrong.loss() > exact.loss()
 
 
