@@ -150,8 +150,11 @@ def test_the_path_is_a_withdrawal_looking_deeper(coarse_colons):
         net.append(lumen.arc[nearest[1]] - lumen.arc[nearest[0]])
         motion = np.diff(x, axis=0)
         against.append((motion * poses[1:, :3, 2]).sum())
-    assert sum(d < 0 for d in net) >= len(net) - 1, net
-    assert sum(a < 0 for a in against) >= len(against) - 1, against
+    # Measured over path seeds 100 + seed + 1000 k, k = 0-9: 5 or 6 of the 6 paths withdraw and
+    # look against their motion (56 and 57 of 60); k = 0 gives 5 of 6, so the former bar of 5
+    # was met exactly. A reversed withdrawal or a camera looking along its motion gives ~0.
+    assert sum(d < 0 for d in net) >= len(net) - 2, net
+    assert sum(a < 0 for a in against) >= len(against) - 2, against
 
 
 def test_make_lumen_dispatches_on_the_kind(coarse_colons):
@@ -230,7 +233,7 @@ def test_a_withdrawal_stays_in_the_span_and_is_smooth():
         assert np.abs(np.diff(arc, 2)).max() <= ACCEL_MM + 1e-9
         assert drawn["start_direction"] == "withdraw"
         net.append(arc[-1] - arc[0])
-    assert np.mean(np.array(net) < 0) > 0.8, net
+    assert np.mean(np.array(net) < 0) > 0.8, net          # measured 0.93 (28 of 30)
 
 
 @pytest.mark.parametrize("kind", ['"liver"', "[]", "3"])
