@@ -129,6 +129,9 @@ def test_bursts_turn_fast_and_can_be_turned_off(scene):
         tr = config.replace(cfg, "trajectory", burst=burst).trajectory
         _, rot = steps(make_trajectory(tr, st, 600, np.random.default_rng(5)).poses)
         turns[burst] = np.linalg.norm(rot, axis=1).max()
+    # Measured at seed 5: on 3.37 (stomach), 2.89 (colon), off 1.12, 1.03; both stacks alike.
+    # Over seeds 0-9 the largest step is on 2.96-4.23 / 2.62-3.73 and off 1.09-2.33 / 1.03-1.36:
+    # seed 7's stomach would fail 'off < 2.0', so these bounds hold for seed 5, not for any seed.
     assert turns[1.0] > 2.5 and turns[1.0] < 2 * cfg.trajectory.burst_deg
     assert turns[0.0] < 2.0
 
