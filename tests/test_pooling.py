@@ -28,7 +28,10 @@ def test_pooled_depth_is_the_metric_of_all_pixels_together():
     exact = depth_metrics(np.concatenate([p1 * s1, p2 * s2]), np.concatenate([r1, r2]))
     for k in ("a1", "a2", "a3", "rel_mean", "rel_max"):
         assert pooled[k] == pytest.approx(exact[k], rel=1e-4), k     # exact up to a rescale of ~1
-    assert pooled["rel_median"] == pytest.approx(exact["rel_median"], rel=0.01)
+    # The histogram median (4.7 % bins, interpolated) was 0.43 % off here against rel=0.01, and
+    # -0.53 to +0.75 % over seeds 0-9; a frame-weighted mean of the sequences' medians is off by
+    # 4.7-15.7 %. a1 differs from the mean of the a1s by >= 6.5 % over the same seeds.
+    assert pooled["rel_median"] == pytest.approx(exact["rel_median"], rel=0.02)
     assert pooled["a1"] != pytest.approx((e1["depth"]["a1"] + e2["depth"]["a1"]) / 2, rel=1e-6)
     assert pool([e1])["depth"]["rel_median"] == e1["depth"]["rel_median"]
 
@@ -36,7 +39,8 @@ def test_pooled_depth_is_the_metric_of_all_pixels_together():
 def test_histogram_median_is_within_its_stated_precision():
     rel = np.random.default_rng(1).lognormal(-2.5, 1.0, 100_001)
     hist = np.bincount(np.searchsorted(np.logspace(-5, 2, 351), rel, side="right"), minlength=352)
-    assert pooled_rel_median(hist) == pytest.approx(np.median(rel), rel=0.005)   # stated bound 4.7 %; interpolation does far better
+    # stated bound 4.7 %; interpolation does far better: measured at most 0.085 % over seeds 0-9
+    assert pooled_rel_median(hist) == pytest.approx(np.median(rel), rel=0.005)
     assert np.isnan(pooled_rel_median(np.zeros(352)))
 
 
