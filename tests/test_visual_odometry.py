@@ -83,6 +83,8 @@ def test_follows_a_rendered_sequence(flat_sequence):
     assert result.tracked == 1.0
     ape = pose_ape(result.poses, seq.poses)
     path = np.linalg.norm(np.diff(seq.poses[:, :3, 3], axis=0), axis=1).sum()
+    # measured trans_mean 0.054 mm against 0.51 (AVX2 stack, also with OPENCV_CPU_DISABLE=AVX512_SKX: 0.054);
+    # rotation error 0.056 deg (AVX2 0.055) against 0.15 and half the inverted step's 0.36
     assert ape["trans_mean"] < 0.1 * path
     # frame-to-frame rotations: far closer than an inverted step (off by twice the true turn).
     # Two frames a fraction of a mm apart leave rotation and translation entangled, so the error
