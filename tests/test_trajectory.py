@@ -124,16 +124,17 @@ def test_the_first_frames_do_not_depend_on_the_number_of_frames(scene):
 
 def test_bursts_turn_fast_and_can_be_turned_off(scene):
     cfg, st = scene[0], scene[1]
-    turns = {}
+    fast, top = {}, {}
     for burst in (0.0, 1.0):
         tr = config.replace(cfg, "trajectory", burst=burst).trajectory
         _, rot = steps(make_trajectory(tr, st, 600, np.random.default_rng(5)).poses)
-        turns[burst] = np.linalg.norm(rot, axis=1).max()
-    # Measured at seed 5: on 3.37 (stomach), 2.89 (colon), off 1.12, 1.03; both stacks alike.
-    # Over seeds 0-9 the largest step is on 2.96-4.23 / 2.62-3.73 and off 1.09-2.33 / 1.03-1.36:
-    # seed 7's stomach would fail 'off < 2.0', so these bounds hold for seed 5, not for any seed.
-    assert turns[1.0] > 2.5 and turns[1.0] < 2 * cfg.trajectory.burst_deg
-    assert turns[0.0] < 2.0
+        turn = np.linalg.norm(rot, axis=1)
+        fast[burst], top[burst] = np.mean(turn > 2.0), turn.max()
+    # Share of steps turning > 2 deg, bursts on minus off, over seeds 0-9: stomach 0.18-0.33,
+    # colon 0.115-0.21 (seed 5: 0.31, 0.16); the largest step with bursts 2.6-4.2 deg (bar 6).
+    # (The former 'largest step: on > 2.5, off < 2.0' held for seed 5, but the stomach's
+    # largest step without bursts reaches 2.33 at seed 7 and the colon's with them 2.62 at 0.)
+    assert fast[1.0] > fast[0.0] + 0.05 and top[1.0] < 2 * cfg.trajectory.burst_deg, (fast, top)
 
 
 def test_motion_targets_over_the_training_subjects():
