@@ -61,8 +61,8 @@ def flat_sequence(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def colon_flat_sequence(tmp_path_factory):
-    """12 frames of colon_flat at 128 x 112, coarse mesh and texture (small_config). Seed 8
-    draws a brisk withdrawal (about 1 mm per frame), so that a pose error shows in the warp."""
+    """12 frames of colon_flat at 128 x 112, coarse mesh and texture (small_config), seed 8: a
+    slow withdrawal (0.18 mm a frame), so depth tests compare frames several apart."""
     from sim.generate import generate_sequence
     out = tmp_path_factory.mktemp("colon_flat") / "seq"
     generate_sequence(small_config("colon_flat", 128, 112, spp=2), 8, out, 12, progress=False)
