@@ -15,8 +15,32 @@ from typing import Callable, ClassVar
 DEFAULT_KIND = "stomach"      # the kind of a scene whose [anatomy] table names none
 
 
-def _profile_ok(profile) -> bool:
-    return len(profile) >= 2 and all(len(p) == 2 and p[1] > 0 for p in profile)
+# Physical bounds: no anatomy is longer or wider than this (a colon is ~1.5 m); beyond them the
+# generator's arithmetic overflows (cKDTree: "data must be finite") instead of saying why.
+MAX_LENGTH_MM = 5000.0
+MAX_RADIUS_MM = 500.0
+# A stomach shorter than this is not a stomach (adults: ~170-250 mm); a much shorter one would
+# only fail later as a wall margin the lumen cannot keep.
+MIN_CENTRELINE_MM = 50.0
+
+
+def _profile_problems(profile) -> list[str]:
+    """radius_profile: >= 2 pairs [fraction, radius], fractions increasing in [0, 1]."""
+    if not (len(profile) >= 2 and all(len(p) == 2 for p in profile)):
+        return ["anatomy.radius_profile must be >= 2 pairs [fraction, radius_mm > 0]"]
+    out = []
+    fractions = [p[0] for p in profile]
+    if not (all(0 <= f <= 1 for f in fractions) and all(a < b for a, b in zip(fractions, fractions[1:]))):
+        out.append(f"anatomy.radius_profile fractions must increase strictly within [0, 1], got {fractions}")
+    if not all(0 < p[1] <= MAX_RADIUS_MM for p in profile):
+        out.append(f"anatomy.radius_profile radii must be in (0, {MAX_RADIUS_MM:g}] mm, got {[p[1] for p in profile]}")
+    return out
+
+
+def _length_problems(cfg, keys) -> list[str]:
+    """Each of these mm values at most MAX_LENGTH_MM."""
+    return [f"anatomy.{k} must be <= {MAX_LENGTH_MM:g} mm, got {getattr(cfg, k)}"
+            for k in keys if not getattr(cfg, k) <= MAX_LENGTH_MM]
 
 
 @dataclass(frozen=True)
@@ -39,10 +63,11 @@ class StomachConfig:
         out = []
         if not (self.rings >= 16 and self.segments >= 16):
             out.append("anatomy.rings and anatomy.segments must be >= 16")
-        if not _profile_ok(self.radius_profile):
-            out.append("anatomy.radius_profile must be >= 2 pairs [fraction, radius_mm > 0]")
-        if not self.centreline_mm > 0:
-            out.append(f"anatomy.centreline_mm must be > 0, got {self.centreline_mm}")
+        out += _profile_problems(self.radius_profile)
+        if not MIN_CENTRELINE_MM <= self.centreline_mm <= MAX_LENGTH_MM:
+            out.append(f"anatomy.centreline_mm must be in [{MIN_CENTRELINE_MM:g}, {MAX_LENGTH_MM:g}] mm, "
+                       f"got {self.centreline_mm}")
+        out += _length_problems(self, ("twist_mm", "rugae_height_mm", "noise_mm"))
         if min(self.radius_jitter, self.noise_mm, self.rugae_height_mm, self.twist_mm) < 0:
             out.append("anatomy.radius_jitter, noise_mm, rugae_height_mm and twist_mm must be >= 0")
         if not 0 <= self.rugae_count <= 1000:
@@ -78,8 +103,13 @@ class ColonConfig:
             out.append("anatomy.layout_mm must have >= 2 points [x, y, z]")
         elif any(math.dist(a, b) == 0 for a, b in zip(self.layout_mm, self.layout_mm[1:])):
             out.append("anatomy.layout_mm has two equal consecutive points")
-        if not _profile_ok(self.radius_profile):
-            out.append("anatomy.radius_profile must be >= 2 pairs [fraction, radius_mm > 0]")
+        elif not all(abs(v) <= MAX_LENGTH_MM for p in self.layout_mm for v in p):
+            out.append(f"anatomy.layout_mm coordinates must be within +-{MAX_LENGTH_MM:g} mm")
+        out += _profile_problems(self.radius_profile)
+        out += _length_problems(self, ("jitter_mm", "flexure_mm", "fold_width_mm", "fold_arch_mm",
+                                       "haustra_bulge_mm", "taenia_width_mm", "taenia_depth_mm", "noise_mm"))
+        if not self.haustra_spacing_mm[1] <= MAX_LENGTH_MM:
+            out.append(f"anatomy.haustra_spacing_mm must be <= {MAX_LENGTH_MM:g} mm, got {list(self.haustra_spacing_mm)}")
         if not 0 <= self.haustra_span[0] < self.haustra_span[1] <= 1:
             out.append(f"anatomy.haustra_span must be 0 <= a < b <= 1, got {list(self.haustra_span)}")
         lo, hi = self.haustra_spacing_mm

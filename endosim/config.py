@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from endosim import resources, tomlconfig
-from endosim.anatomy_kinds import DEFAULT_KIND, KINDS
+from endosim.anatomy_kinds import DEFAULT_KIND, KINDS, MAX_LENGTH_MM
 from endosim.tomlconfig import ConfigError
 
 __all__ = ["ConfigError", "SceneConfig", "load", "from_dict", "to_dict", "replace", "check",
@@ -392,6 +392,8 @@ def check(cfg: SceneConfig, source: str) -> None:
         need(0 < c.fov_deg < 170, f"camera.fov_deg must be in (0, 170) for a pinhole, got {c.fov_deg}")
     else:
         need(0 < c.fov_deg <= 170, f"camera.fov_deg must be in (0, 170], got {c.fov_deg}")
+    if c.model != "pinhole" and len(c.lens_params) == CAMERA_MODELS[c.model] and 0 < c.fov_deg <= 170:
+        _check_lens(c, need)
     need(r.spp >= 1, f"render.spp must be >= 1, got {r.spp}")
     need(r.sampler in SAMPLERS, f"render.sampler must be one of {', '.join(SAMPLERS)}, got {r.sampler!r}")
     need(sampler_takes(r.sampler, r.spp),
@@ -403,20 +405,54 @@ def check(cfg: SceneConfig, source: str) -> None:
     for problem in a.problems():
         need(False, problem)
     need(0 <= t.span[0] < t.span[1] <= 1, f"trajectory.span must be 0 <= a < b <= 1, got {list(t.span)}")
-    need(t.fps > 0, f"trajectory.fps must be > 0, got {t.fps}")
-    for key in ("speed_mm_s", "stroke_s", "glance_s"):
+    need(MIN_FPS <= t.fps <= MAX_FPS, f"trajectory.fps must be in [{MIN_FPS:g}, {MAX_FPS:g}], got {t.fps}")
+    for key, top in (("speed_mm_s", MAX_SPEED_MM_S), ("stroke_s", MAX_SECONDS), ("glance_s", MAX_SECONDS)):
         lo_hi = getattr(t, key)
-        need(len(lo_hi) == 2 and 0 < lo_hi[0] <= lo_hi[1],
-             f"trajectory.{key} must be [lo, hi] with 0 < lo <= hi, got {list(lo_hi)}")
+        need(len(lo_hi) == 2 and 0 < lo_hi[0] <= lo_hi[1] <= top,
+             f"trajectory.{key} must be [lo, hi] with 0 < lo <= hi <= {top:g}, got {list(lo_hi)}")
     need(0 <= t.pause < 1, f"trajectory.pause must be in [0, 1), got {t.pause}")
     need(0 <= t.burst <= 1, f"trajectory.burst must be in [0, 1], got {t.burst}")
     need(t.burst_deg > 0, f"trajectory.burst_deg must be > 0, got {t.burst_deg}")
     need(t.look_deg >= 0 and t.roll_deg >= 0, "trajectory.look_deg and roll_deg must be >= 0")
-    need(t.wall_margin_mm > 0, "trajectory.wall_margin_mm must be > 0")
+    need(0 < t.wall_margin_mm <= MAX_LENGTH_MM,
+         f"trajectory.wall_margin_mm must be in (0, {MAX_LENGTH_MM:g}] mm, got {t.wall_margin_mm}")
+    need(t.look_deg <= 180 and t.roll_deg <= 180 and t.burst_deg <= 180,
+         "trajectory.look_deg, roll_deg and burst_deg must be <= 180")
     need(0 <= t.offset < 1, "trajectory.offset must be in [0, 1)")
     need(cfg.texture.feature_scale > 0, "texture.feature_scale must be > 0")
     _check_randomize(cfg, need)
     _check_fluid(cfg.fluid, need)
+
+
+# How much further out than an undistorted (equidistant) fisheye a lens may put the ray at the
+# field's edge. A pinhole of 170 degrees does 7.7 x; beyond 100 x the image centre holds almost
+# none of the field (lens_params = [1e9, 0, 0, 0]: fx = 5e-8 px, every frame black).
+MAX_LENS_STRETCH = 100.0
+
+
+def _check_lens(c: CameraConfig, need) -> None:
+    """A lens model and field of view that make a physical image: the ray at fov_deg / 2 lands
+    before the lens's fold, at a radius no more than MAX_LENS_STRETCH times an equidistant
+    fisheye's. (sim/camera.model_camera finds the same fold, but without the scene file.)"""
+    import numpy as np
+    from endosim import lens as lenses
+    t = 0.5 * math.radians(c.fov_deg)
+    if c.model == "opencv_fisheye":
+        unit = lenses.Lens("OPENCV_FISHEYE", tuple(c.lens_params))
+    else:
+        unit = lenses.Lens("OMNIDIRECTIONAL", (*c.lens_params, 1.0, 0.0, 0.0))
+    with np.errstate(all="ignore"):
+        s = float(lenses.project_rays(np.array([math.sin(t), 0.0, math.cos(t)]), np.eye(3), unit)[0])
+    if not (math.isfinite(s) and s > 0):
+        with np.errstate(all="ignore"):
+            fold = math.degrees(lenses.fold_angle(unit, np.eye(3)))
+        need(False, f"camera.lens_params {list(c.lens_params)} ({c.model}): the ray at fov_deg / 2 = {math.degrees(t):g} "
+                    f"degrees is beyond the lens's fold ({fold:.4g} degrees): narrow fov_deg or change lens_params")
+    need(s <= MAX_LENS_STRETCH * t,
+         f"camera.lens_params {list(c.lens_params)} ({c.model}, fov_deg {c.fov_deg:g}) put the field's edge "
+         f"{s / t:.3g} times further out than an undistorted fisheye (at most {MAX_LENS_STRETCH:g}): the focal "
+         f"length at the image centre would be {t / s:.2g} of that fisheye's and the frames black; "
+         "use smaller lens_params")
 
 
 def _check_fluid(fl: FluidConfig, need) -> None:
@@ -439,6 +475,11 @@ MAX_MESH_SIDE = 100_000
 MAX_SPP = 65536
 MAX_SAMPLES_PER_RENDER = 2 ** 32
 MAX_BUBBLES = 1000
+# Physical ranges of the trajectory: a frame rate of a real (or high-speed) camera, a speed and
+# durations far beyond an endoscope's; beyond them the planner divides by zero or overflows.
+MIN_FPS, MAX_FPS = 0.1, 10_000.0
+MAX_SPEED_MM_S = 10_000.0
+MAX_SECONDS = 3600.0
 
 
 def _check_finite(cfg: SceneConfig, need) -> None:

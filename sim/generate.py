@@ -26,7 +26,7 @@ import endosim
 from endosim import EndosimError, ParameterError, config, format as fmt, interrupts
 from endosim.atomic import atomic_write_bytes
 from endosim.channels import write_motion_channels
-from endosim.lens import Lens, camera_meta
+from endosim.lens import Lens, LensError, camera_meta
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
 from sim import camera, fluid as fluids, randomize, sensor
@@ -335,7 +335,10 @@ def _generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, 
     cfg_drawn, drawn = randomize.draw(cfg, seed, frames)   # cfg itself when nothing is randomised
     optics = make_optics(cfg_drawn, drawn)   # before the folder is touched: a bad lens is refused here
     cam = cfg_drawn.camera
-    camera.model_camera(cam.width, cam.height, cam.fov_deg, cam.model, cam.fov_axis, cam.lens_params)   # ditto
+    try:     # ditto; a drawn fov_deg beyond the lens's fold is the scene's value (naming_scene names the file)
+        camera.model_camera(cam.width, cam.height, cam.fov_deg, cam.model, cam.fov_axis, cam.lens_params)
+    except LensError as e:
+        raise config.SceneValueError(str(e)) from None
     unknown = sorted(set(channels) - set(fmt.CHANNELS))
     if unknown:
         raise ParameterError("channels", f": unknown channel {unknown[0]!r} (choose from {', '.join(fmt.CHANNELS)})")

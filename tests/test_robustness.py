@@ -192,6 +192,29 @@ CASES = [
      lambda t: ["import", "frames", str(t / "src"), "--K", "10,10,7.5,5.5", "--size", "32x24", "--out",
                 str(t / "seq")], 1,
      "{tmp}/src/000.png: --size 32x24 is larger than the source frames (16x12); import only downscales"),
+    # -- issue 27, the probe's findings
+    ("fps 1e308", None, lambda t: render(t, "--scene", scene(t, "[trajectory]\nfps = 1e308\n")), 1,
+     "{tmp}/bad.toml: trajectory.fps must be in [0.1, 10000], got 1e+308"),
+    ("centreline 1e300", None, lambda t: render(t, "--scene", scene(t, "[anatomy]\ncentreline_mm = 1e300\n")), 1,
+     "{tmp}/bad.toml: anatomy.centreline_mm must be in [50, 5000] mm, got 1e+300"),
+    ("centreline 1e-9: its own error", None,
+     lambda t: render(t, "--scene", scene(t, "[anatomy]\ncentreline_mm = 1e-9\n")), 1,
+     "{tmp}/bad.toml: anatomy.centreline_mm must be in [50, 5000] mm, got 1e-09"),
+    ("radius_profile unsorted: its own error", None, lambda t: render(t, "--scene", scene(
+        t, "[anatomy]\nradius_profile = [[0.5, 40.0], [0.0, 42.0], [1.0, 9.0]]\n")), 1,
+     "{tmp}/bad.toml: anatomy.radius_profile fractions must increase strictly within [0, 1], got [0.5, 0.0, 1.0]"),
+    ("noise 1e300", None, lambda t: render(t, "--scene", scene(t, "[anatomy]\nnoise_mm = 1e300\n")), 1,
+     "{tmp}/bad.toml: anatomy.noise_mm must be <= 5000 mm"),
+    ("speed 1e300", None, lambda t: render(t, "--scene", scene(t, "[trajectory]\nspeed_mm_s = [1e300, 1e301]\n")), 1,
+     "{tmp}/bad.toml: trajectory.speed_mm_s must be [lo, hi] with 0 < lo <= hi <= 10000"),
+    ("fisheye k1 1e9", None, lambda t: render(t, "--scene", scene(
+        t, '[camera]\nmodel = "opencv_fisheye"\nfov_deg = 160\nlens_params = [1e9, 0, 0, 0]\n')), 1,
+     "{tmp}/bad.toml: camera.lens_params [1000000000.0, 0, 0, 0] (opencv_fisheye, fov_deg 160) put the field's "
+     "edge 1.95e+09 times further out"),
+    ("fisheye beyond its fold: names the scene", None, lambda t: render(t, "--scene", scene(
+        t, '[camera]\nmodel = "opencv_fisheye"\nfov_deg = 170\nlens_params = [-0.2, 0, 0, 0]\n')), 1,
+     "{tmp}/bad.toml: camera.lens_params [-0.2, 0, 0, 0] (opencv_fisheye): the ray at fov_deg / 2 = 85 degrees "
+     "is beyond the lens's fold (73.97 degrees)"),
     ("pretrained random file", lambda t: (setup_seq(t), (t / "w.pt").write_bytes(b"random" * 100)),
      lambda t: train(t, "--pretrained", str(t / "w.pt")), 1, "{tmp}/w.pt: cannot read it as a torch weights file"),
 ]
