@@ -1123,12 +1123,14 @@ def _validate_sequence(seq: Path, deep: bool) -> dict:
             raise FormatError(f"{s.mesh_path}: has {len(mesh_faces)} faces, but meta.json's {SURFACES_KEY} "
                               f"covers {max(b for _, b in ranges.values())}")
     if deep:
-        lit = False
+        lit = seen = False
         depth_range = plausible_depth_range(s.meta)
         for i in range(n):
-            lit = lit or bool(s.rgb(i).any())
+            # every frame is opened (decodes, its size and mode), not only until one is lit
+            lit = bool(s.rgb(i).any()) or lit
             if s.has_depth:
                 depth = s.depth(i)
+                seen = seen or bool((depth > 0).any())
                 if depth_range is not None:
                     _check_depth_range(depth_path(seq, i), depth, depth_range, s.meta)
             _check_channels(s, i)
@@ -1136,6 +1138,9 @@ def _validate_sequence(seq: Path, deep: bool) -> dict:
         if not lit:
             raise FormatError(f"{seq / RGB_DIR}: every frame is black (all pixels 0): nothing was lit "
                               "or exposed; such a sequence is no data")
+        if s.has_depth and not seen:
+            raise FormatError(f"{seq / DEPTH_DIR}: every depth map is 0 (no valid pixel in any frame); "
+                              "such depth is no data: write meta.json \"depth\": \"none\" if there is none")
     if deep and s.has_depth:
         # Statistics from a handful of evenly spaced frames: enough to spot a wrong unit.
         sampled = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(n, 5))})

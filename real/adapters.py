@@ -222,16 +222,21 @@ def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[in
         raise ParameterError("fps", f"must be a positive number, got {fps}")
     with SequenceWriter(out, fingerprint, overwrite=overwrite) as w:
         shape = None
+        seen = False           # a valid (non-zero) depth pixel in some frame
         bar = progress_bar(n, progress, desc, "frame")
         try:
             for i in range(n):
                 rgb, depth = frame(i)
                 if shape is None:
                     shape = depth.shape
+                seen = seen or bool((depth > 0).any())
                 w.write_frame(i, rgb, depth)
                 bar.update(1)
         finally:
             bar.close()
+        if not seen:    # endosim info refuses such a folder too: depth that is 0 everywhere is no data
+            raise DatasetError(f"{source.get('source_folder', desc)}: every depth map is 0 (no valid depth in any of the "
+                               f"{n} frames): nothing to import as ground truth")
         if poses is not None:
             w.write_poses(np.arange(n) / fps, poses)
         no_poses = {} if poses is not None else {"poses": fmt.NO_GROUND_TRUTH}

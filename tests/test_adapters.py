@@ -249,6 +249,19 @@ def test_c3vd_failure_midway_leaves_a_folder_readers_refuse(tmp_path):
     import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), overwrite=True, progress=False)
 
 
+def test_c3vd_all_zero_depth_is_refused(tmp_path):
+    """Depth that is 0 (no surface) in every frame is no ground truth: the import fails, and
+    the folder it leaves is one readers refuse (issue 27, finding 13)."""
+    src, out = tmp_path / "src", tmp_path / "seq"
+    _, _, code = write_c3vd(src, n=2)
+    for i in range(2):
+        Image.fromarray(np.zeros_like(code)).save(src / f"{i:04d}_depth.tiff")
+    with pytest.raises(EndosimError, match=r"src: every depth map is 0 \(no valid depth in any of the 2 frames\)"):
+        import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), progress=False)
+    with pytest.raises(fmt.FormatError, match="incomplete"):
+        fmt.validate(out)
+
+
 def test_cli_import_c3vd_then_info(tmp_path, capsys):
     src, out = tmp_path / "src", tmp_path / "seq"
     write_c3vd(src, n=2)

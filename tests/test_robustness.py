@@ -98,6 +98,22 @@ def setup_frames(tmp):
         Image.fromarray(np.full((12, 16, 3), 60 * i, np.uint8)).save(tmp / "src" / f"{i:03d}.png")
 
 
+def setup_bad_frame(kind):
+    """A valid sequence whose last frame (frame 2: after a lit one) is damaged as the probe did."""
+    def setup(tmp):
+        from PIL import Image
+        write_seq(tmp / "seq")
+        frame = tmp / "seq" / "rgb" / "000002.png"
+        if kind == "cut":
+            data = frame.read_bytes()
+            frame.write_bytes(data[:len(data) // 2])
+        elif kind == "resized":
+            Image.fromarray(np.full((24, 32, 3), 120, np.uint8)).save(frame)
+        else:
+            Image.fromarray(np.full((H, W), 120, np.uint8)).save(frame)   # greyscale, mode L
+    return setup
+
+
 N1 = {"n": "1000000000000"}
 
 # (id, setup or None, argv builder, exit code, first words of the error line)
@@ -215,6 +231,14 @@ CASES = [
         t, '[camera]\nmodel = "opencv_fisheye"\nfov_deg = 170\nlens_params = [-0.2, 0, 0, 0]\n')), 1,
      "{tmp}/bad.toml: camera.lens_params [-0.2, 0, 0, 0] (opencv_fisheye): the ray at fov_deg / 2 = 85 degrees "
      "is beyond the lens's fold (73.97 degrees)"),
+    ("info rgb cut in half", setup_bad_frame("cut"), lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/rgb/000002.png: truncated or not a PNG"),
+    ("info frame resized", setup_bad_frame("resized"), lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/rgb/000002.png: expected shape (12, 16, 3), got (24, 32, 3)"),
+    ("info greyscale frame", setup_bad_frame("grey"), lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/rgb/000002.png: expected an 8-bit RGB PNG, got mode 'L'"),
+    ("info all-zero depth", lambda t: write_seq(t / "seq", depth_value=0.0), lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/depth: every depth map is 0"),
     ("pretrained random file", lambda t: (setup_seq(t), (t / "w.pt").write_bytes(b"random" * 100)),
      lambda t: train(t, "--pretrained", str(t / "w.pt")), 1, "{tmp}/w.pt: cannot read it as a torch weights file"),
 ]
