@@ -117,7 +117,38 @@ def _dataset(a) -> None:
         raise EndosimError(f"--seed {a.seed} + --subjects {a.subjects} exceeds the largest seed {MAX_SEED}")
 
 
+# `train --weight NAME=VALUE`: the loss constants (train.losses.LossWeights, whose fields these
+# are; tests/test_robustness.py checks that they agree) and the range each takes. alpha mixes
+# SSIM and L1 (eq. 1); the others scale a term, and a negative one would reward that term's error.
+MAX_WEIGHT = 1e6
+WEIGHT_RULES = {
+    "alpha": (lambda v: 0 <= v <= 1, "in [0, 1] (the SSIM share of the photometric error)"),
+    **{name: (lambda v: 0 <= v <= MAX_WEIGHT, f"in [0, {MAX_WEIGHT:g}]")
+       for name in ("smoothness", "gamma", "psi", "zeta", "theta")},
+}
+
+
+def parse_weights(pairs: list[str] | None) -> dict[str, float]:
+    """['gamma=30', 'theta=160'] -> {'gamma': 30.0, 'theta': 160.0}; EndosimError naming the
+    pair for an unknown name, a value that is not a number, or one outside its range."""
+    changes = {}
+    for pair in pairs or []:
+        key, _, value = pair.partition("=")
+        if key not in WEIGHT_RULES:
+            raise EndosimError(f"--weight {pair}: unknown weight '{key}'; valid: {', '.join(WEIGHT_RULES)}")
+        try:
+            number = float(value)
+        except ValueError:
+            raise EndosimError(f"--weight {pair}: '{value}' is not a number") from None
+        rule, what = WEIGHT_RULES[key]
+        if not (math.isfinite(number) and rule(number)):
+            raise EndosimError(f"--weight {pair}: {key} must be a finite number {what}, got {value}")
+        changes[key] = number
+    return changes
+
+
 def _train(a) -> None:
+    parse_weights(a.weight)
     _paths("--data", a.data)
     _path("--out", a.out)
     _int_range("--epochs", a.epochs, 1, 100_000)

@@ -350,19 +350,16 @@ def cmd_import(args) -> None:
 
 def _weights(pairs: list[str] | None):
     """['gamma=30', 'theta=160'] -> LossWeights with those changed (the paper's defaults else)."""
-    import dataclasses
     from train.losses import LossWeights
-    names = [f.name for f in dataclasses.fields(LossWeights)]
-    changes = {}
-    for pair in pairs or []:
-        key, _, value = pair.partition("=")
-        if key not in names:
-            raise EndosimError(f"--weight {pair}: unknown weight '{key}'; valid: {', '.join(names)}")
-        try:
-            changes[key] = float(value)
-        except ValueError:
-            raise EndosimError(f"--weight {pair}: '{value}' is not a number") from None
+    changes = checks.parse_weights(pairs)
     return LossWeights(**changes) if changes else None
+
+
+# train's flags -> the TrainConfig fields they set: what --resume must find unchanged
+TRAIN_FLAG_FIELDS = {"lr": ("lr",), "batch_size": ("batch_size",), "weight": ("weights",),
+                     "size": ("width", "height"), "channels": ("channels",), "seed": ("seed",),
+                     "stride": ("stride",), "steps_per_epoch": ("steps_per_epoch",), "light": ("light",),
+                     "pretrained": ("pretrained",)}
 
 
 def cmd_train(args) -> None:
@@ -372,8 +369,10 @@ def cmd_train(args) -> None:
                       seed=args.seed, stride=args.stride, pretrained=args.pretrained,
                       steps_per_epoch=args.steps_per_epoch, light=args.light,
                       **({"width": args.size[0], "height": args.size[1]} if args.size else {}))
+    given = {"--" + flag.replace("_", "-"): fields for flag, fields in TRAIN_FLAG_FIELDS.items()
+             if getattr(args, flag) is not None}
     t0 = time.perf_counter()
-    summary = train(cfg, args.out, resume=args.resume, device=args.device, progress=not args.quiet)
+    summary = train(cfg, args.out, resume=args.resume, device=args.device, progress=not args.quiet, given=given)
     print(f"trained {args.method} for {summary['epochs']} epochs ({summary['steps']} steps) in "
           f"{time.perf_counter() - t0:.0f} s: {args.out}/last.pt, log.jsonl, losses.png; "
           f"last loss {summary['terms'].get('total', float('nan')):.4f}")

@@ -82,6 +82,15 @@ def setup_resume_ckpt(tmp):
     torch.save({"config": config_to_dict(cfg)}, tmp / "run" / "last.pt")
 
 
+def setup_resume_same_data(tmp):
+    import torch
+    from train.trainer import config_to_dict, make_config
+    write_seq(tmp / "seq")
+    (tmp / "run").mkdir()
+    cfg = make_config("self", [str(tmp / "seq")], "smoke")
+    torch.save({"config": config_to_dict(cfg)}, tmp / "run" / "last.pt")
+
+
 def setup_sheet(tmp):
     write_seq(tmp / "seq")
     (tmp / "sheet.png").write_bytes(b"an older sheet")
@@ -239,6 +248,18 @@ CASES = [
      "{tmp}/seq/rgb/000002.png: expected an 8-bit RGB PNG, got mode 'L'"),
     ("info all-zero depth", lambda t: write_seq(t / "seq", depth_value=0.0), lambda t: ["info", str(t / "seq")], 1,
      "{tmp}/seq/depth: every depth map is 0"),
+    ("train weight alpha -5", setup_seq, lambda t: train(t, "--weight", "alpha=-5"), 1,
+     "--weight alpha=-5: alpha must be a finite number in [0, 1]"),
+    ("train weight alpha nan", setup_seq, lambda t: train(t, "--weight", "alpha=nan"), 1,
+     "--weight alpha=nan: alpha must be a finite number in [0, 1]"),
+    ("train weight gamma inf", setup_seq, lambda t: train(t, "--weight", "gamma=inf"), 1,
+     "--weight gamma=inf: gamma must be a finite number in [0, 1e+06], got inf"),
+    ("train weight theta -1", setup_seq, lambda t: train(t, "--weight", "theta=-1"), 1,
+     "--weight theta=-1: theta must be a finite number in [0, 1e+06]"),
+    ("train resume --lr", setup_resume_same_data, lambda t: train(t, "--resume", "--lr", "0.5"), 1,
+     "{tmp}/run/last.pt: --lr 0.5 differs from the run's 0.0001; --resume continues the run as it was started"),
+    ("train resume --size", setup_resume_same_data, lambda t: train(t, "--resume", "--size", "96x64"), 1,
+     "{tmp}/run/last.pt: --size 96x64 differs from the run's 64x64"),
     ("pretrained random file", lambda t: (setup_seq(t), (t / "w.pt").write_bytes(b"random" * 100)),
      lambda t: train(t, "--pretrained", str(t / "w.pt")), 1, "{tmp}/w.pt: cannot read it as a torch weights file"),
 ]
@@ -331,3 +352,11 @@ def test_disk_full_names_the_file(tmp_path, capsys, monkeypatch):
     assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(tmp_path / "sheet.png")]) == 1
     assert capsys.readouterr().err.strip() == f"endosim: error: {tmp_path / 'sheet.png'}: No space left on device"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["seq"]       # no temporary file left
+
+
+def test_weight_rules_name_every_loss_weight():
+    """endosim.checks.WEIGHT_RULES (torch-free) covers exactly train.losses.LossWeights."""
+    import dataclasses
+    from endosim import checks
+    from train.losses import LossWeights
+    assert list(checks.WEIGHT_RULES) == [f.name for f in dataclasses.fields(LossWeights)]

@@ -63,6 +63,18 @@ def test_checkpoint_carries_everything_to_resume_or_evaluate(tiny_seq, tmp_path)
     assert state["depth_scale"] > 0
 
 
+def test_two_identical_runs_write_identical_checkpoint_bytes(tiny_seq, tmp_path, monkeypatch):
+    """last.pt is deterministic: the second run (another process id, so another temporary file
+    name, which torch used to record inside the zip) writes the same bytes (issue 27, finding 12)."""
+    from endosim import atomic
+    cfg = make_config("self", [str(tiny_seq)], "smoke", steps_per_epoch=1, seed=5)
+    train(cfg, tmp_path / "a", progress=False)
+    monkeypatch.setattr(atomic.os, "getpid", lambda: 424242)
+    train(cfg, tmp_path / "b", progress=False)
+    a, b = ((tmp_path / run / trainer.CHECKPOINT).read_bytes() for run in "ab")
+    assert b".tmp-" not in a and a == b
+
+
 def test_resume_equals_an_uninterrupted_run(tiny_seq, tmp_path):
     args = dict(steps_per_epoch=3, seed=7)
     train(make_config("generalized", [str(tiny_seq)], "smoke", epochs=2, **args), tmp_path / "full",

@@ -136,16 +136,21 @@ def _device(name: str) -> torch.device:
 
 
 def _save_atomic(obj, path: Path) -> None:
-    with atomic_path(path) as tmp:
-        torch.save(obj, tmp)
+    """torch.save through a file object: given a path, torch's zip names its records after the
+    file (here the temporary ``.last.pt.tmp-<pid>``), so two identical runs differed in bytes;
+    a file object's records are always ``archive/...``."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        torch.save(obj, f)
 
 
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str = "auto",
-          progress: bool = True) -> dict:
+          progress: bool = True, given: dict[str, tuple[str, ...]] | None = None) -> dict:
     """Train cfg.method; writes out/last.pt each epoch, out/log.jsonl, out/losses.png.
 
     With resume=True the run continues from out/last.pt with the config saved there (the log
-    is cut back to that checkpoint's step). Returns a summary (epochs, steps, last terms)."""
+    is cut back to that checkpoint's step). ``given``: flag -> the cfg fields it set (the CLI's
+    explicit flags); on resume a flag whose value differs from the saved run's is refused, since
+    the run continues with its own. Returns a summary (epochs, steps, last terms)."""
     out = Path(out)
     rank, world = _distributed()
     dev = _device(device)
@@ -161,6 +166,13 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
         if _resolved(cfg.data) != _resolved(saved.data):
             raise EndosimError(f"{ckpt_path}: was trained on --data {' '.join(saved.data)}, not "
                                f"{' '.join(cfg.data)}; resume with the same --data, or start a new --out")
+        for flag, names in (given or {}).items():
+            ours, theirs = (tuple(getattr(c, n) for n in names) for c in (cfg, saved))
+            if ours != theirs:
+                shown = lambda v: "x".join(map(str, v))   # noqa: E731  (--size: WxH)
+                raise EndosimError(f"{ckpt_path}: {flag} {shown(ours)} differs from the run's {shown(theirs)}; "
+                                   "--resume continues the run as it was started (only --epochs may grow): "
+                                   f"drop {flag}, or start a new --out")
         # resume exactly what was started; only the number of epochs may grow
         cfg = dataclasses.replace(saved, epochs=max(cfg.epochs, saved.epochs))
     elif ckpt_path.exists():
