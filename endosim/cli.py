@@ -630,7 +630,7 @@ def build_parser() -> argparse.ArgumentParser:
     ck.add_argument("path", metavar="SEQ", help="sequence folder with depth (mm) and poses")
     ck.add_argument("--out", help="folder for check.json, check.txt, check.png (default ./check_<SEQ name>)")
     ck.add_argument("--overwrite", action="store_true", help="replace an earlier report in --out")
-    ck.add_argument("--strict", action="store_true", help="exit 1 unless every check is consistent")
+    ck.add_argument("--strict", action="store_true", help="exit 1 unless every check is consistent (one not checked fails it too)")
     ck.set_defaults(func=cmd_check)
 
     for alias, name in ALIASES.items():

@@ -504,8 +504,9 @@ def check_sequence(path, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
 
 
 def failed_checks(result: dict) -> list[str]:
-    """The checks that ran and are not consistent (what --strict refuses)."""
-    return [k for k in CHECKS if result[k]["verdict"].status not in ("consistent", NOT_CHECKED)]
+    """The checks that are not consistent, with their status, e.g. "depth (not checked)": what
+    --strict refuses (every check must have run and be consistent, as its help says)."""
+    return [f"{k} ({result[k]['verdict'].status})" for k in CHECKS if result[k]["verdict"].status != "consistent"]
 
 
 def report_text(result: dict) -> str:

@@ -223,7 +223,10 @@ def test_cli_check_strict_and_bad_input(tiny_spot, tmp_path, capsys):
     for name in ("photometric", "depth"):
         assert result[name]["verdict"].status == "not checked" and "'relative', not mm" in result[name]["verdict"].why
     assert result["alignment"]["verdict"].status == "consistent"     # depth itself is untouched
-    assert main(["check", str(tmp_path / "t"), "--out", str(tmp_path / "rel"), "--strict"]) == 0
+    # --strict: exit 1 unless every check is consistent, and "not checked" is not (issue 27, 9)
+    assert main(["check", str(tmp_path / "t"), "--out", str(tmp_path / "rel"), "--strict"]) == 1
+    assert ("not every check is consistent (--strict): photometric (not checked), depth (not checked)"
+            in capsys.readouterr().err)
     assert (tmp_path / "rel" / "check.png").is_file()
     assert "not checked" in (tmp_path / "rel" / "check.txt").read_text()
     shifted = planted(tiny_spot, tmp_path / "s", depth=lambda d: shifted_2px(d) * 0.01)

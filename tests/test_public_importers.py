@@ -247,7 +247,9 @@ def test_hamlyn_conversion_and_check(tmp_path, capsys):
     assert result["alignment"]["verdict"].status == "consistent", result["alignment"]["verdict"].text()
     assert [result[k]["verdict"].status for k in ("photometric", "depth")] == ["not checked"] * 2
     assert "no poses" in result["depth"]["verdict"].why
-    assert main(["check", str(out), "--out", str(tmp_path / "chk"), "--strict"]) == 0
+    assert main(["check", str(out), "--out", str(tmp_path / "chk")]) == 0
+    # --strict wants every check consistent: the two that need poses were not run
+    assert main(["check", str(out), "--out", str(tmp_path / "chk2"), "--strict"]) == 1
 
 
 def test_hamlyn_bad_input(tmp_path, capsys):
