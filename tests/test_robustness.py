@@ -16,9 +16,9 @@ from endosim import cli, format as fmt
 H, W = 12, 16
 
 
-def write_seq(path: Path, depth_value: float = 50.0, rgb_value: int = 120, **meta_extra) -> Path:
-    """A valid 3-frame sequence (constant frames), written with the format's own writer."""
-    n = 3
+def write_seq(path: Path, depth_value: float = 50.0, rgb_value: int = 120, frames: int = 3, **meta_extra) -> Path:
+    """A valid sequence of 3 (constant) frames unless told, written with the format's own writer."""
+    n = frames
     poses = np.tile(np.eye(4), (n, 1, 1))
     poses[:, 2, 3] = np.arange(n)
     meta = fmt.make_meta(frames=n, width=W, height=H, K=[[10, 0, 8], [0, 10, 6], [0, 0, 1]], fps=30.0,
@@ -260,6 +260,12 @@ CASES = [
      "{tmp}/run/last.pt: --lr 0.5 differs from the run's 0.0001; --resume continues the run as it was started"),
     ("train resume --size", setup_resume_same_data, lambda t: train(t, "--resume", "--size", "96x64"), 1,
      "{tmp}/run/last.pt: --size 96x64 differs from the run's 64x64"),
+    ("vo 1 frame", lambda t: write_seq(t / "seq", frames=1), lambda t: ["vo", "--data", str(t / "seq"), "--out",
+                                                                       str(t / "out")], 1,
+     "{tmp}/seq: has 1 frame(s); pose errors need at least 2 (there is no motion to align or score)"),
+    ("eval 1 frame", lambda t: write_seq(t / "seq", frames=1), lambda t: ["eval", "--ckpt", str(t / "x.pt"), "--data",
+                                                                         str(t / "seq"), "--out", str(t / "out")], 1,
+     "{tmp}/seq: has 1 frame(s); pose errors need at least 2"),
     ("pretrained random file", lambda t: (setup_seq(t), (t / "w.pt").write_bytes(b"random" * 100)),
      lambda t: train(t, "--pretrained", str(t / "w.pt")), 1, "{tmp}/w.pt: cannot read it as a torch weights file"),
 ]

@@ -107,10 +107,13 @@ def median_depth(paths: list[Path], frames_per_sequence: int = 5) -> float:
 NEEDS_GROUND_TRUTH = tuple(m.name for m in BY_NAME.values() if m.needs_ground_truth)
 
 
-def require_references(paths: list[str | Path], needs: tuple[str, ...], purpose: str) -> None:
+def require_references(paths: list[str | Path], needs: tuple[str, ...], purpose: str,
+                       pose_frames: int = 1) -> None:
     """Refuse, in one line naming the sequence, any sequence whose meta.json declares none of
     the references in `needs` ("depth", "poses"; endosim import frames writes such sequences):
-    before any work starts, so nothing is scored against placeholder zeros or identities."""
+    before any work starts, so nothing is scored against placeholder zeros or identities.
+    ``pose_frames``: where poses are scored, the frames a sequence needs for that (2: one frame
+    has no motion, and aligning one pose to another is exact, so its errors would be 0)."""
     for p in sequence_folders(paths):
         seq = fmt.read_sequence(p)
         has = {"depth": seq.has_depth, "poses": seq.has_poses}
@@ -118,6 +121,9 @@ def require_references(paths: list[str | Path], needs: tuple[str, ...], purpose:
         if missing:
             raise EndosimError(f"{p}: has no ground-truth {' or '.join(missing)} (meta.json declares none); "
                                f"{purpose}")
+        if "poses" in needs and len(seq) < pose_frames:
+            raise EndosimError(f"{p}: has {len(seq)} frame(s); pose errors need at least {pose_frames} "
+                               "(there is no motion to align or score)")
 
 
 def require_ground_truth(method: str, paths: list[str | Path]) -> None:

@@ -157,8 +157,12 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
     out = Path(out)
     if not 0 < half_fov_deg < 180:
         raise EndosimError(f"half_fov_deg must be in (0, 180) degrees, got {half_fov_deg:g}")
-    require_references(data, ("depth", "poses"), "eval scores against both")
+    require_references(data, ("depth", "poses"), "eval scores against both", pose_frames=2)
     model, cfg, depth_scale = load_checkpoint(ckpt)
+    for path in sequence_folders(data):      # poses are scored at the run's stride: 2 of them at least
+        if fmt.read_sequence(path).meta["frames"] <= cfg.stride:
+            raise EndosimError(f"{path}: has {fmt.read_sequence(path).meta['frames']} frame(s); {ckpt} predicts "
+                               f"poses {cfg.stride} frames apart, so pose errors need more than {cfg.stride}")
     out.mkdir(parents=True, exist_ok=True)
     results = {"checkpoint": str(ckpt), "method": cfg.method, "protocol": protocol,
                "protocol_source": CITES[protocol],
@@ -249,7 +253,7 @@ def evaluate_vo(data: list[str | Path], out: str | Path, group: int = 150, strid
     out/metrics.md and out/trajectory_<seq>.png."""
     from train.visual_odometry import run_vo
     out = Path(out)
-    require_references(data, ("poses",), "vo scores its trajectory against the reference poses")
+    require_references(data, ("poses",), "vo scores its trajectory against the reference poses", pose_frames=2)
     out.mkdir(parents=True, exist_ok=True)
     results = {"method": VO_NAME, "sequences": {}}
     for path in sequence_folders(data):
