@@ -426,12 +426,26 @@ def write_model(sparse_dir: str | Path, cameras: list[Camera], images: list[Imag
     return sparse_dir
 
 
+# endosim lens models that are exactly a COLMAP camera model of the same name and parameters
+EXPORTED_LENSES = ("PINHOLE", "OPENCV", "OPENCV_FISHEYE")
+
+
 def export_sequence(seq: str | Path, sparse_dir: str | Path) -> Path:
-    """Write sequence ``seq`` as a COLMAP text model in ``sparse_dir``: one PINHOLE camera, one
+    """Write sequence ``seq`` as a COLMAP text model in ``sparse_dir``: one camera of the
+    sequence's own model (PINHOLE, OPENCV or OPENCV_FISHEYE: the same parameters, so exact), one
     image per frame named as its file in ``seq/rgb`` (so COLMAP's image path is ``seq/rgb``),
-    poses inverted to world-to-camera. Translations stay in mm."""
-    from endosim.format import read_sequence, rgb_path
+    poses inverted to world-to-camera. Translations stay in mm. A sequence without poses, or
+    with a lens COLMAP has no exact model for (OMNIDIRECTIONAL), is refused before anything is
+    written: identity poses or a PINHOLE in its place would be made-up ground truth."""
+    from endosim.format import POSES_FILE, read_sequence, rgb_path
     s = read_sequence(seq)
-    camera = camera_from_K(1, s.K, s.width, s.height)
+    if not s.has_poses:
+        raise ColmapError(f"{Path(seq) / POSES_FILE}: the sequence has no poses (meta.json \"poses\": \"none\"); "
+                          "a COLMAP model needs them (export-colmap would write made-up identity poses)")
+    lens = s.lens
+    if lens.model not in EXPORTED_LENSES:
+        raise ColmapError(f"{Path(seq)}: its camera model {lens.model} has no exact COLMAP camera model "
+                          f"(export-colmap writes {', '.join(EXPORTED_LENSES)}); undistort it to a pinhole first")
+    camera = camera_from_K(1, s.K, s.width, s.height, Lens() if lens.is_pinhole else lens)
     images = [image_from_pose(i + 1, P, 1, rgb_path(seq, i).name) for i, P in enumerate(s.poses)]
     return write_model(sparse_dir, [camera], images)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from endosim import cli, format as fmt
+from endosim.lens import Lens
 
 H, W = 12, 16
 
@@ -121,6 +122,19 @@ def setup_bad_frame(kind):
         else:
             Image.fromarray(np.full((H, W), 120, np.uint8)).save(frame)   # greyscale, mode L
     return setup
+
+
+def setup_no_poses(tmp):
+    write_seq(tmp / "seq")
+    meta = fmt.read_meta(tmp / "seq")
+    (tmp / "seq" / fmt.POSES_FILE).unlink()
+    fmt.write_meta(tmp / "seq", {**meta, "poses": fmt.NO_GROUND_TRUTH})
+
+
+def lens_seq(tmp: Path, lens) -> Path:
+    from endosim.lens import camera_meta
+    K = np.array([[10, 0, 8], [0, 10, 6], [0, 0, 1]], float)
+    return write_seq(tmp / "seq", camera=camera_meta(lens, K), depth_kind="range")
 
 
 N1 = {"n": "1000000000000"}
@@ -266,6 +280,12 @@ CASES = [
     ("eval 1 frame", lambda t: write_seq(t / "seq", frames=1), lambda t: ["eval", "--ckpt", str(t / "x.pt"), "--data",
                                                                          str(t / "seq"), "--out", str(t / "out")], 1,
      "{tmp}/seq: has 1 frame(s); pose errors need at least 2"),
+    ("export-colmap without poses", setup_no_poses,
+     lambda t: ["export-colmap", str(t / "seq"), "--out", str(t / "out")], 1,
+     "{tmp}/seq/poses.txt: the sequence has no poses (meta.json \"poses\": \"none\")"),
+    ("export-colmap omnidirectional", lambda t: lens_seq(t, Lens("OMNIDIRECTIONAL", (-2e-3, 0, 0, 1, 0, 0))),
+     lambda t: ["export-colmap", str(t / "seq"), "--out", str(t / "out")], 1,
+     "{tmp}/seq: its camera model OMNIDIRECTIONAL has no exact COLMAP camera model"),
     ("pretrained random file", lambda t: (setup_seq(t), (t / "w.pt").write_bytes(b"random" * 100)),
      lambda t: train(t, "--pretrained", str(t / "w.pt")), 1, "{tmp}/w.pt: cannot read it as a torch weights file"),
 ]
@@ -366,3 +386,15 @@ def test_weight_rules_name_every_loss_weight():
     from endosim import checks
     from train.losses import LossWeights
     assert list(checks.WEIGHT_RULES) == [f.name for f in dataclasses.fields(LossWeights)]
+
+
+def test_export_colmap_keeps_a_fisheye_lens(tmp_path, capsys):
+    """A fisheye sequence is exported as COLMAP's OPENCV_FISHEYE with its own k1..k4, not as a
+    PINHOLE that drops the lens (issue 27, finding 6); real/colmap.py reads it back the same."""
+    from real import colmap
+    lens = Lens("OPENCV_FISHEYE", (0.02, -0.004, 0.001, 0.0))
+    seq = lens_seq(tmp_path, lens)
+    assert cli.main(["export-colmap", str(seq), "--out", str(tmp_path / "out")]) == 0
+    camera = colmap.read_model(tmp_path / "out").cameras[1]
+    assert camera.model == "OPENCV_FISHEYE" and camera.lens() == lens
+    np.testing.assert_allclose(camera.K(), fmt.read_sequence(seq).K)
