@@ -27,6 +27,7 @@ MAX_FRAMES = 10_000_000
 MAX_SUBJECTS = 100_000
 MAX_WORKERS = 256
 MAX_SHEET_FRAMES = 1000       # frames on one contact sheet (preview --frames)
+NETWORK_STRIDE, NETWORK_MIN_SIDE = 32, 64     # train/networks.py: sizes the networks take
 
 
 def _int_range(flag: str, value: int | None, lo: int, hi: int) -> None:
@@ -190,14 +191,37 @@ def _vo(a) -> None:
     outputs.claim_folder(a.out, a.overwrite)
 
 
+def network_size(flag: str, size: tuple[int, int] | None) -> None:
+    """A size the depth and pose networks take: divisible by 32 (the encoder's five halvings)
+    and at least 64 per side (their decoders' reflection padding needs 2 pixels at 1/32)."""
+    if size is None:
+        return
+    w, h = size
+    if w % NETWORK_STRIDE or h % NETWORK_STRIDE or min(w, h) < NETWORK_MIN_SIDE:
+        raise EndosimError(f"{flag} {w}x{h}: the networks take sizes divisible by {NETWORK_STRIDE} and at least "
+                           f"{NETWORK_MIN_SIDE}x{NETWORK_MIN_SIDE} (e.g. 64x64, 96x64, 288x256)")
+
+
+def _outside(out: str, src: str, what: str) -> None:
+    """--out must not be the source folder or inside it (the source is only read)."""
+    src_path, out_path = Path(src).resolve(), Path(out).resolve()
+    if out_path == src_path or src_path in out_path.parents:
+        raise EndosimError(f"--out {out} is inside {what} {src}, which is only read; choose an --out outside it")
+
+
 def _predict(a) -> None:
     _path("--ckpt", a.ckpt)
     _path("--input", a.input)
     _path("--out", a.out)
+    _outside(a.out, a.input, "--input")
     _intrinsics("--K", a.K)
     _int_range("--batch", a.batch, 1, 65536)
     _int_range("--every", a.every, 1, 10 ** 9)
     _positive("--fps", a.fps)
+    network_size("--size", a.size)
+    if a.size:
+        resources.require_memory(a.batch * a.size[0] * a.size[1] * resources.BYTES_PER_PREDICT_PIXEL,
+                                 f"predict at --size {a.size[0]}x{a.size[1]} with --batch {a.batch}")
     check_device("--device", a.device)
 
 
@@ -240,10 +264,7 @@ def _import(a) -> None:
     _positive("--fps", a.fps)
     _intrinsics("--K", getattr(a, "K", None))
     _intrinsics("--intrinsics", getattr(a, "intrinsics", None))
-    src, out = Path(a.src).resolve(), Path(a.out).resolve()
-    if out == src or src in out.parents:
-        raise EndosimError(f"--out {a.out} is inside the source {a.src}, which is only read; "
-                           "choose an --out outside it")
+    _outside(a.out, a.src, "the source")
 
 
 def _compare(a) -> None:

@@ -51,12 +51,14 @@ def _scene_args(p: argparse.ArgumentParser) -> None:
 
 def _scene_config(args):
     from endosim import config
-    cfg = config.load(args.scene)
+    changes = {}
     if args.size:
-        cfg = config.replace(cfg, "camera", width=args.size[0], height=args.size[1])
+        changes["camera"] = {"width": args.size[0], "height": args.size[1]}
     if args.spp is not None:
-        cfg = config.replace(cfg, "render", spp=args.spp)
-    return cfg
+        changes["render"] = {"spp": args.spp}
+    # the memory estimate once, at the sizes the job runs at (not the scene's own camera)
+    cfg = config.load(args.scene, memory=not changes)
+    return config.override(cfg, changes) if changes else cfg
 
 
 def cmd_render(args) -> None:

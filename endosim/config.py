@@ -21,7 +21,7 @@ from endosim import resources, tomlconfig
 from endosim.anatomy_kinds import DEFAULT_KIND, KINDS, MAX_LENGTH_MM
 from endosim.tomlconfig import ConfigError
 
-__all__ = ["ConfigError", "SceneConfig", "load", "from_dict", "to_dict", "replace", "check",
+__all__ = ["ConfigError", "SceneConfig", "load", "from_dict", "to_dict", "replace", "override", "check",
            "preset_names", "scene_path", "ROOT_PRESET", "SECTIONS"]
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
@@ -280,8 +280,11 @@ def _combine(path: Path, base: dict, data: dict) -> dict:
     return tomlconfig.merge(base, data)
 
 
-def from_dict(data: dict, source: str = "<config>", name: str | None = None) -> SceneConfig:
-    """Build a SceneConfig from nested dicts; unknown or missing keys are a ConfigError."""
+def from_dict(data: dict, source: str = "<config>", name: str | None = None,
+              memory: bool = True) -> SceneConfig:
+    """Build a SceneConfig from nested dicts; unknown or missing keys are a ConfigError.
+    ``memory``: also check the memory estimate (False when command-line sizes replace the
+    scene's next, so that the refusal quotes the sizes the job would run at)."""
     data = dict(data)
     name = data.pop("name", name or "custom")
     unknown = set(data) - set(SECTIONS)
@@ -305,15 +308,16 @@ def from_dict(data: dict, source: str = "<config>", name: str | None = None) -> 
             given = {**FLUID_DEFAULTS, **given}
         sections[sec] = tomlconfig.build(cls, given, source, sec)
     cfg = SceneConfig(name=name, **sections)
-    check(cfg, source)
+    check(cfg, source, memory)
     return cfg
 
 
-def load(scene: str | Path = ROOT_PRESET) -> SceneConfig:
-    """Load a preset by name or a scene file by path, resolved on top of its base."""
+def load(scene: str | Path = ROOT_PRESET, memory: bool = True) -> SceneConfig:
+    """Load a preset by name or a scene file by path, resolved on top of its base (``memory``:
+    see `from_dict`)."""
     path = scene_path(scene)
     return from_dict(tomlconfig.resolve(path, scene_path, _default_base, _combine),
-                     source=str(path), name=path.stem)
+                     source=str(path), name=path.stem, memory=memory)
 
 
 def to_dict(cfg: SceneConfig) -> dict:
@@ -341,22 +345,30 @@ def replace(cfg: SceneConfig, section: str, **changes) -> SceneConfig:
     """Return cfg with some keys of one section changed (validated like a loaded file: types
     against the annotations, lists turned into tuples as from_dict does, then `check`). The
     anatomy's kind is the scene file's choice, not a key to replace."""
+    return override(cfg, {section: changes})
+
+
+def override(cfg: SceneConfig, changes: dict[str, dict]) -> SceneConfig:
+    """`replace` for several sections at once ({section: {key: value}}), checked once at the end:
+    the command line's --size and --spp together, so no check sees one without the other."""
     source = "<command line>"
-    if section not in SECTIONS:
-        raise ConfigError(f"{source}: unknown section '{section}'; valid sections: {', '.join(SECTIONS)}")
-    new_section = tomlconfig.replace(getattr(cfg, section), changes, source, section)
-    new = dataclasses.replace(cfg, **{section: new_section})
-    check(new, source)
-    return new
+    for section, keys in changes.items():
+        if section not in SECTIONS:
+            raise ConfigError(f"{source}: unknown section '{section}'; valid sections: {', '.join(SECTIONS)}")
+        cfg = dataclasses.replace(cfg, **{section: tomlconfig.replace(getattr(cfg, section), keys, source, section)})
+    check(cfg, source)
+    return cfg
 
 
-def check(cfg: SceneConfig, source: str) -> None:
-    """Value checks that a wrong file would otherwise only reveal deep inside the renderer."""
+def check(cfg: SceneConfig, source: str, memory: bool = True) -> None:
+    """Value checks that a wrong file would otherwise only reveal deep inside the renderer
+    (``memory``: the memory estimate too)."""
     def need(ok: bool, what: str):
         if not ok:
             raise ConfigError(f"{source}: {what}")
     _check_finite(cfg, need)
-    _check_memory(cfg, source)     # before the bounds: a size too big for the machine gets the figure
+    if memory:
+        _check_memory(cfg, source)     # before the bounds: a size too big for the machine gets the figure
     a, c, t, lt, r = cfg.anatomy, cfg.camera, cfg.trajectory, cfg.light, cfg.render
     need(c.width >= 8 and c.height >= 8, f"camera size must be at least 8 x 8, got {c.width} x {c.height}")
     need(c.width <= MAX_IMAGE_SIDE and c.height <= MAX_IMAGE_SIDE,

@@ -27,6 +27,9 @@ BYTES_PER_TEXEL = 120
 # their gradients for a target and two source frames (Monodepth2-like networks take ~7 kB; this
 # errs low, so only a size that surely cannot fit is refused).
 BYTES_PER_TRAIN_PIXEL = 4096
+# Bytes per pixel and frame of a batch in `predict` (no gradients): the depth and pose networks'
+# activations, measured at ~460 on CPU (1024x1024, batch 2, peak RSS), rounded up.
+BYTES_PER_PREDICT_PIXEL = 512
 # Bytes per frame of the trajectory (poses, timestamps and the planner's per-frame arrays).
 BYTES_PER_FRAME = 4096
 

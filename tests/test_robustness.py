@@ -45,6 +45,11 @@ def train(tmp: Path, *extra: str) -> list[str]:
             "--preset", "smoke", "--quiet", *extra]
 
 
+def predict(tmp: Path, *extra: str) -> list[str]:
+    return ["predict", "--ckpt", str(tmp / "x.pt"), "--input", str(tmp / "seq"), "--out", str(tmp / "pred"),
+            "--quiet", *extra]
+
+
 def setup_seq(tmp):
     write_seq(tmp / "seq")
 
@@ -286,6 +291,16 @@ CASES = [
     ("export-colmap omnidirectional", lambda t: lens_seq(t, Lens("OMNIDIRECTIONAL", (-2e-3, 0, 0, 1, 0, 0))),
      lambda t: ["export-colmap", str(t / "seq"), "--out", str(t / "out")], 1,
      "{tmp}/seq: its camera model OMNIDIRECTIONAL has no exact COLMAP camera model"),
+    ("predict --size 64x32", setup_seq, lambda t: predict(t, "--size", "64x32"), 1,
+     "--size 64x32: the networks take sizes divisible by 32 and at least 64x64"),
+    ("predict --size 32000x32000", setup_seq, lambda t: predict(t, "--size", "32000x32000"), 1,
+     "predict at --size 32000x32000 with --batch 8 needs about 3906.2 GiB of memory; this machine has"),
+    ("predict --out inside --input", setup_seq, lambda t: ["predict", "--ckpt", str(t / "x.pt"), "--input",
+                                                           str(t / "seq"), "--out", str(t / "seq" / "pred")], 1,
+     "--out {tmp}/seq/pred is inside --input {tmp}/seq, which is only read"),
+    ("render memory names the --size", None, lambda t: render(t, "--size", "64x48", "--scene", scene(
+        t, "[anatomy]\nrings = 100000\nsegments = 100000\n")), 1,
+     "<command line>: the scene (camera 64 x 48 at spp 3, mesh 100000 x 100000, texture 2048 x 1024) needs about"),
     ("pretrained random file", lambda t: (setup_seq(t), (t / "w.pt").write_bytes(b"random" * 100)),
      lambda t: train(t, "--pretrained", str(t / "w.pt")), 1, "{tmp}/w.pt: cannot read it as a torch weights file"),
 ]

@@ -50,7 +50,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from endosim import EndosimError, ParameterError
+from endosim import EndosimError, ParameterError, checks, resources
 from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.progress import progress_bar
@@ -312,11 +312,16 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
     train_size = f"{cfg.width}x{cfg.height}"
     if size is None:
         size = source.size
-        if size[0] % 32 or size[1] % 32:
-            raise EndosimError(f"{source.path}: frames are {size[0]}x{size[1]}, not divisible by 32; pass "
-                               f"--size WxH (the checkpoint was trained at {train_size})")
-    elif size[0] % 32 or size[1] % 32:
-        raise ParameterError("size", f"{size[0]}x{size[1]} is not divisible by 32 (trained at {train_size})")
+        try:     # the frames' own size: the same rule and memory check as --size (endosim.checks)
+            checks.network_size("frames of", size)
+        except EndosimError:
+            raise EndosimError(f"{source.path}: frames are {size[0]}x{size[1]}, not a size the networks take "
+                               f"(divisible by 32, at least 64x64); pass --size WxH (the checkpoint was "
+                               f"trained at {train_size})") from None
+        resources.require_memory(batch * size[0] * size[1] * resources.BYTES_PER_PREDICT_PIXEL,
+                                 f"{source.path}: predict at the frames' size {size[0]}x{size[1]} with --batch {batch}")
+    else:
+        checks.network_size("--size", size)
     s = cfg.stride
     if source.count is not None and source.count < s + 1:
         raise EndosimError(f"{source.path}: {source.count} frames; the pose network (training stride {s}) "
