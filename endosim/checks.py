@@ -285,7 +285,11 @@ def _check(a) -> None:
         _path("--out", a.out)
 
 
-_CHECKS = {"render": _render, "dataset": _dataset, "train": _train, "eval": _eval, "ablate": _ablate,
+def _info(a) -> None:
+    _path("path", a.path)        # "" would read the current folder
+
+
+_CHECKS = {"info": _info, "render": _render, "dataset": _dataset, "train": _train, "eval": _eval, "ablate": _ablate,
            "vo": _vo, "predict": _predict, "fuse": _fuse, "preview": _preview, "reference": _reference,
            "export-colmap": _export_colmap, "import": _import, "check": _check, "compare": _compare}
 

@@ -5,6 +5,9 @@ them. Errors the user can act on are printed as one line and exit with code 1.""
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -664,6 +667,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         checks.check_arguments(args)      # every value in its range, outputs claimed: before any work
         args.func(args)
+        sys.stdout.flush()                # a reader that has gone (info | head) shows up here
+    except BrokenPipeError:
+        # stdout was closed: end quietly, with the status of a program SIGPIPE ended, and keep
+        # the interpreter's own flush at exit from failing again
+        with contextlib.suppress(OSError, ValueError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
     except ParameterError as e:
         print(f"endosim: error: {e.naming(_flag(args, e.parameter))}", file=sys.stderr)
         return 1

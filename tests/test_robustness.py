@@ -301,6 +301,7 @@ CASES = [
     ("render memory names the --size", None, lambda t: render(t, "--size", "64x48", "--scene", scene(
         t, "[anatomy]\nrings = 100000\nsegments = 100000\n")), 1,
      "<command line>: the scene (camera 64 x 48 at spp 3, mesh 100000 x 100000, texture 2048 x 1024) needs about"),
+    ("info empty path", None, lambda t: ["info", ""], 1, "path must not be empty"),
     ("pretrained random file", lambda t: (setup_seq(t), (t / "w.pt").write_bytes(b"random" * 100)),
      lambda t: train(t, "--pretrained", str(t / "w.pt")), 1, "{tmp}/w.pt: cannot read it as a torch weights file"),
 ]
@@ -413,3 +414,22 @@ def test_export_colmap_keeps_a_fisheye_lens(tmp_path, capsys):
     camera = colmap.read_model(tmp_path / "out").cameras[1]
     assert camera.model == "OPENCV_FISHEYE" and camera.lens() == lens
     np.testing.assert_allclose(camera.K(), fmt.read_sequence(seq).K)
+
+
+def test_info_into_a_closed_pipe_ends_quietly(tmp_path):
+    """`endosim info SEQ | head -0`: the reader has gone before info prints; no "Broken pipe"
+    error and no traceback, exit status 141 (128 + SIGPIPE) as a program SIGPIPE ended."""
+    import os
+    import subprocess
+    import sys
+    write_seq(tmp_path / "seq")
+    root = Path(__file__).resolve().parent.parent
+    read, write = os.pipe()
+    os.close(read)                       # nobody will read stdout
+    try:
+        r = subprocess.run([sys.executable, "-m", "endosim.cli", "info", str(tmp_path / "seq")], stdout=write,
+                           stderr=subprocess.PIPE, text=True, timeout=120,
+                           env={**os.environ, "PYTHONPATH": str(root)})
+    finally:
+        os.close(write)
+    assert (r.returncode, r.stderr) == (141, "")
