@@ -154,3 +154,24 @@ def test_a_fisheye_sequence_fuses_through_its_lens(tiny_fisheye, tmp_path):
     K[1, 1] *= 1.1
     bad = _copy(tiny_fisheye, tmp_path / "bad", meta_update={"K": K.tolist()})
     assert fuse(bad, tmp_path / "b", reference=tiny_fisheye)["score"]["fscore"]["2mm"]["f"] < 0.8
+
+
+def test_nearest_distances_exact_near_and_bounded_far():
+    """Distances below fuse.FAR_MM are cKDTree's exactly; beyond it (points in a tube's lumen,
+    nearly equidistant from its whole wall: what made fuse of a poor prediction take > 300 s)
+    they are at most FAR_GRID_MM * sqrt(3) too long, never too short (issue 27, finding 15)."""
+    from scipy.spatial import cKDTree
+    from train import fuse as fuse_module
+    rng = np.random.default_rng(0)
+    angle, z = rng.uniform(0, 2 * np.pi, 200_000), rng.uniform(0, 100, 200_000)
+    wall = np.column_stack([30 * np.cos(angle), 30 * np.sin(angle), z])
+    r = np.concatenate([rng.uniform(25, 35, 500), rng.uniform(0, 15, 500)])      # near the wall, in the lumen
+    a, h = rng.uniform(0, 2 * np.pi, 1000), rng.uniform(10, 90, 1000)
+    queries = np.column_stack([r * np.cos(a), r * np.sin(a), h])
+    exact = cKDTree(wall).query(queries)[0]
+    got = fuse_module.nearest_distances(wall, queries)
+    near = exact < fuse_module.FAR_MM
+    assert near.sum() > 400 and (~near).sum() > 400
+    np.testing.assert_array_equal(got[near], exact[near])
+    excess = got[~near] - exact[~near]
+    assert excess.min() >= 0 and excess.max() <= fuse_module.FAR_GRID_MM * np.sqrt(3)

@@ -216,6 +216,35 @@ def seen_points(points: np.ndarray, seq: fmt.Sequence, frames: list[int]) -> np.
     return seen
 
 
+# Distances up to FAR_MM (twice the largest F-score threshold) are exact. Beyond it a kd-tree
+# search on a dense surface is slow (a point in the lumen is nearly equidistant from the whole
+# wall: ~10 ms a query, and a poor prediction's fusion has millions of such points, >300 s);
+# those are measured to one sample per FAR_GRID_MM voxel of the surface instead, which is at
+# most FAR_GRID_MM * sqrt(3) = 0.87 mm too long (measured +0.2 % at 42 mm).
+FAR_MM = 10.0
+FAR_GRID_MM = 0.5
+
+
+def _voxel_subsample(points: np.ndarray, grid: float) -> np.ndarray:
+    """One point of ``points`` per occupied voxel of side ``grid`` (the first in order)."""
+    k = np.floor(points / grid).astype(np.int64)
+    k -= k.min(axis=0)
+    span = k.max(axis=0) + 1
+    _, first = np.unique((k[:, 0] * span[1] + k[:, 1]) * span[2] + k[:, 2], return_index=True)
+    return points[np.sort(first)]
+
+
+def nearest_distances(points: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """(M,) distance of each query to its nearest point: exact below FAR_MM, beyond it to the
+    FAR_GRID_MM voxel subsample (see FAR_MM)."""
+    from scipy.spatial import cKDTree
+    d = cKDTree(points).query(queries, workers=1, distance_upper_bound=FAR_MM)[0]
+    far = ~np.isfinite(d)
+    if far.any():
+        d[far] = cKDTree(_voxel_subsample(points, FAR_GRID_MM)).query(queries[far], workers=1)[0]
+    return d
+
+
 @dataclass(frozen=True)
 class Samples:
     """What error_figure draws: sample points (N, 3) with their face normals (N, 3)."""
@@ -230,7 +259,6 @@ def score(rec_v: np.ndarray, rec_f: np.ndarray, ref_mesh_path: Path, ref_seq: fm
           frames: list[int]) -> tuple[dict, Samples]:
     """Accuracy, completeness and F-scores (module docstring) -> (numbers, the samples)."""
     import trimesh
-    from scipy.spatial import cKDTree
     ref = trimesh.load(ref_mesh_path, process=False, force="mesh")
     ref_pts, ref_n = _sample(np.asarray(ref.vertices), np.asarray(ref.faces), seed=1)
     seen = seen_points(ref_pts, ref_seq, frames)
@@ -239,12 +267,13 @@ def score(rec_v: np.ndarray, rec_f: np.ndarray, ref_mesh_path: Path, ref_seq: fm
     if len(rec_f) == 0:
         raise EndosimError("the fusion produced an empty mesh: nothing to score")
     rec_pts, rec_n = _sample(rec_v, rec_f, seed=2)
-    d_acc = cKDTree(ref_pts).query(rec_pts, workers=1)[0]
-    d_comp = cKDTree(rec_pts).query(ref_pts[seen], workers=1)[0]
+    d_acc = nearest_distances(ref_pts, rec_pts)
+    d_comp = nearest_distances(rec_pts, ref_pts[seen])
     out = {"accuracy_mean_mm": float(d_acc.mean()), "accuracy_median_mm": float(np.median(d_acc)),
            "completeness_mean_mm": float(d_comp.mean()), "completeness_median_mm": float(np.median(d_comp)),
            "reference_points": int(len(ref_pts)), "seen_reference_points": int(seen.sum()),
-           "reconstruction_points": int(len(rec_pts)), "fscore": {}}
+           "reconstruction_points": int(len(rec_pts)), "fscore": {},
+           "far_mm": FAR_MM, "far_grid_mm": FAR_GRID_MM}
     for tau in THRESHOLDS_MM:
         p, r = float((d_acc < tau).mean()), float((d_comp < tau).mean())
         out["fscore"][f"{tau:g}mm"] = {"precision": p, "recall": r,
