@@ -15,7 +15,7 @@ from pathlib import Path
 from dataclasses import dataclass
 from typing import Callable
 
-from endosim import EndosimError, ParameterError, checks
+from endosim import EndosimError, ParameterError, checks, interrupts
 from train.methods import METHODS, VARIANTS, parse_variants   # torch-free: the names only
 
 
@@ -661,7 +661,28 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+INTERRUPTED = "endosim: interrupted; run the same command again to resume"
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The command line (``argv``, or sys.argv when None) -> exit status. A Ctrl-C anywhere in
+    it, parsing included, is exit 130 with the one-line hint. Run as the program (argv None),
+    SIGINT is ignored once the command's work is done: the interpreter's exit (drjit's and
+    torch's teardown) runs after Python has put SIGINT back to its default action, and a
+    Ctrl-C there killed the finished command by the signal, with no message."""
+    try:
+        code = _main(argv)
+    except KeyboardInterrupt:
+        print(INTERRUPTED, file=sys.stderr)
+        code = 130
+    if argv is None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)    # Python's exit leaves SIG_IGN as it is
+        interrupts.stage("exit")
+    return code
+
+
+def _main(argv: list[str] | None) -> int:
+    interrupts.stage("parse")
     parser = build_parser()
     args = parser.parse_args(checks.join_negative_values(sys.argv[1:] if argv is None else argv, parser))
     try:
@@ -684,9 +705,6 @@ def main(argv: list[str] | None = None) -> int:
         where = f"{e.filename}: " if e.filename else ""
         print(f"endosim: error: {where}{e.strerror or e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("endosim: interrupted; run the same command again to resume", file=sys.stderr)
-        return 130
     return 0
 
 

@@ -96,3 +96,23 @@ def test_interrupted_render_exits_130_and_resumes(stage, tmp_path):
         r = _render(out, None)
         assert r.returncode == 0, r.stderr
         assert fmt.validate(out)["frames"] == 10
+
+
+def _cli(stage: str, *argv: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "ENDOSIM_TEST_SIGINT": stage}
+    return subprocess.run([sys.executable, "-m", "endosim.cli", *argv], env=env, capture_output=True, text=True,
+                          timeout=120, preexec_fn=_default_sigint_in_child)
+
+
+def test_sigint_while_parsing_is_exit_130_with_the_hint(tmp_path):
+    """A Ctrl-C 0.1 s after the start lands in build_parser: the hint, not a traceback (issue 27, 3)."""
+    r = _cli("parse", "info", str(tmp_path / "none"))
+    assert (r.returncode, r.stderr.strip().splitlines()) == (130, [HINT]), r.stderr
+
+
+def test_sigint_after_the_work_does_not_kill_the_command(tmp_path):
+    """A Ctrl-C once the command is done (the interpreter's exit: Python has put SIGINT back to
+    its default action there, and the process died by the signal) leaves its own outcome."""
+    r = _cli("exit", "info", str(tmp_path / "none"))
+    assert r.returncode == 1, r.stderr
+    assert r.stderr.strip().splitlines() == [f"endosim: error: {tmp_path / 'none'}: does not exist"]
