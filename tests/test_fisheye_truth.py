@@ -139,8 +139,15 @@ def test_the_fisheye_preset_renders(tmp_path):
 def test_a_field_of_view_beyond_the_fold_is_refused_before_any_file(tmp_path):
     from endosim import EndosimError
     from sim.generate import generate_sequence
-    cfg = config.replace(small_config("stomach_flat", 32, 24), "camera", model="opencv_fisheye", fov_deg=170.0,
-                         lens_params=[-0.2, 0.0, 0.0, 0.0])       # folds at 74 degrees
+    # refused where the scene is made (endosim.config.check), which names its source
+    with pytest.raises(EndosimError, match="<command line>: .*beyond the lens's fold"):
+        config.replace(small_config("stomach_flat", 32, 24), "camera", model="opencv_fisheye", fov_deg=170.0,
+                       lens_params=[-0.2, 0.0, 0.0, 0.0])       # folds at 74 degrees
+    # and by the renderer, should a config come past the check
+    import dataclasses
+    cfg = small_config("stomach_flat", 32, 24)
+    cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, model="opencv_fisheye", fov_deg=170.0,
+                                                              lens_params=(-0.2, 0.0, 0.0, 0.0)))
     with pytest.raises(EndosimError, match="beyond the lens's fold"):
         generate_sequence(cfg, 1, tmp_path / "s", 2, progress=False)
     assert not (tmp_path / "s").exists()
