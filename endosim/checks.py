@@ -29,6 +29,7 @@ MAX_FRAMES = 10_000_000
 MAX_SUBJECTS = 100_000
 MAX_WORKERS = 256
 MAX_SHEET_FRAMES = 1000       # frames on one contact sheet (preview --frames)
+NETWORK_STRIDE, NETWORK_MIN_SIDE = 32, 64     # train/networks.py: sizes the networks take
 
 
 def _int_range(flag: str, value: int | None, lo: int, hi: int) -> None:
@@ -125,7 +126,38 @@ def _dataset(a) -> None:
                            "inside it would hide in it; choose another --out")
 
 
+# `train --weight NAME=VALUE`: the loss constants (train.losses.LossWeights, whose fields these
+# are; tests/test_robustness.py checks that they agree) and the range each takes. alpha mixes
+# SSIM and L1 (eq. 1); the others scale a term, and a negative one would reward that term's error.
+MAX_WEIGHT = 1e6
+WEIGHT_RULES = {
+    "alpha": (lambda v: 0 <= v <= 1, "in [0, 1] (the SSIM share of the photometric error)"),
+    **{name: (lambda v: 0 <= v <= MAX_WEIGHT, f"in [0, {MAX_WEIGHT:g}]")
+       for name in ("smoothness", "gamma", "psi", "zeta", "theta")},
+}
+
+
+def parse_weights(pairs: list[str] | None) -> dict[str, float]:
+    """['gamma=30', 'theta=160'] -> {'gamma': 30.0, 'theta': 160.0}; EndosimError naming the
+    pair for an unknown name, a value that is not a number, or one outside its range."""
+    changes = {}
+    for pair in pairs or []:
+        key, _, value = pair.partition("=")
+        if key not in WEIGHT_RULES:
+            raise EndosimError(f"--weight {pair}: unknown weight '{key}'; valid: {', '.join(WEIGHT_RULES)}")
+        try:
+            number = float(value)
+        except ValueError:
+            raise EndosimError(f"--weight {pair}: '{value}' is not a number") from None
+        rule, what = WEIGHT_RULES[key]
+        if not (math.isfinite(number) and rule(number)):
+            raise EndosimError(f"--weight {pair}: {key} must be a finite number {what}, got {value}")
+        changes[key] = number
+    return changes
+
+
 def _train(a) -> None:
+    parse_weights(a.weight)
     _paths("--data", a.data)
     _path("--out", a.out)
     _int_range("--epochs", a.epochs, 1, 100_000)
@@ -171,6 +203,17 @@ def _vo(a) -> None:
     return outputs.claim_folder(a.out, a.overwrite, command="vo", inputs=a.data)
 
 
+def network_size(flag: str, size: tuple[int, int] | None) -> None:
+    """A size the depth and pose networks take: divisible by 32 (the encoder's five halvings)
+    and at least 64 per side (their decoders' reflection padding needs 2 pixels at 1/32)."""
+    if size is None:
+        return
+    w, h = size
+    if w % NETWORK_STRIDE or h % NETWORK_STRIDE or min(w, h) < NETWORK_MIN_SIDE:
+        raise EndosimError(f"{flag} {w}x{h}: the networks take sizes divisible by {NETWORK_STRIDE} and at least "
+                           f"{NETWORK_MIN_SIDE}x{NETWORK_MIN_SIDE} (e.g. 64x64, 96x64, 288x256)")
+
+
 def _predict(a) -> None:
     _path("--ckpt", a.ckpt)
     _path("--input", a.input)
@@ -179,6 +222,10 @@ def _predict(a) -> None:
     _int_range("--batch", a.batch, 1, 65536)
     _int_range("--every", a.every, 1, 10 ** 9)
     _positive("--fps", a.fps)
+    network_size("--size", a.size)
+    if a.size:
+        resources.require_memory(a.batch * a.size[0] * a.size[1] * resources.BYTES_PER_PREDICT_PIXEL,
+                                 f"predict at --size {a.size[0]}x{a.size[1]} with --batch {a.batch}")
     check_device("--device", a.device)
     outputs.refuse_unusable(a.out, [a.input, a.ckpt])
 
@@ -224,10 +271,6 @@ def _import(a) -> None:
     _positive("--fps", a.fps)
     _intrinsics("--K", getattr(a, "K", None))
     _intrinsics("--intrinsics", getattr(a, "intrinsics", None))
-    src, out = Path(a.src).resolve(), Path(a.out).resolve()
-    if out == src or src in out.parents:
-        raise EndosimError(f"--out {a.out} is inside the source {a.src}, which is only read; "
-                           "choose an --out outside it")
     outputs.refuse_unusable(a.out, [a.src])
 
 
@@ -253,7 +296,11 @@ def _check(a) -> None:
     return outputs.claim_folder(a.out, a.overwrite, command="check", inputs=[a.path])
 
 
-_CHECKS = {"render": _render, "dataset": _dataset, "train": _train, "eval": _eval, "ablate": _ablate,
+def _info(a) -> None:
+    _path("path", a.path)        # "" would read the current folder
+
+
+_CHECKS = {"info": _info, "render": _render, "dataset": _dataset, "train": _train, "eval": _eval, "ablate": _ablate,
            "vo": _vo, "predict": _predict, "fuse": _fuse, "preview": _preview, "reference": _reference,
            "export-colmap": _export_colmap, "import": _import, "check": _check, "compare": _compare}
 

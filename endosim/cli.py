@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -13,7 +15,7 @@ from pathlib import Path
 from dataclasses import dataclass
 from typing import Callable
 
-from endosim import EndosimError, ParameterError, checks
+from endosim import EndosimError, ParameterError, checks, interrupts
 from train.methods import METHODS, VARIANTS, parse_variants   # torch-free: the names only
 
 
@@ -52,12 +54,14 @@ def _scene_args(p: argparse.ArgumentParser) -> None:
 
 def _scene_config(args):
     from endosim import config
-    cfg = config.load(args.scene)
+    changes = {}
     if args.size:
-        cfg = config.replace(cfg, "camera", width=args.size[0], height=args.size[1])
+        changes["camera"] = {"width": args.size[0], "height": args.size[1]}
     if args.spp is not None:
-        cfg = config.replace(cfg, "render", spp=args.spp)
-    return cfg
+        changes["render"] = {"spp": args.spp}
+    # the memory estimate once, at the sizes the job runs at (not the scene's own camera)
+    cfg = config.load(args.scene, memory=not changes)
+    return config.override(cfg, changes) if changes else cfg
 
 
 def cmd_render(args) -> None:
@@ -350,19 +354,16 @@ def cmd_import(args) -> None:
 
 def _weights(pairs: list[str] | None):
     """['gamma=30', 'theta=160'] -> LossWeights with those changed (the paper's defaults else)."""
-    import dataclasses
     from train.losses import LossWeights
-    names = [f.name for f in dataclasses.fields(LossWeights)]
-    changes = {}
-    for pair in pairs or []:
-        key, _, value = pair.partition("=")
-        if key not in names:
-            raise EndosimError(f"--weight {pair}: unknown weight '{key}'; valid: {', '.join(names)}")
-        try:
-            changes[key] = float(value)
-        except ValueError:
-            raise EndosimError(f"--weight {pair}: '{value}' is not a number") from None
+    changes = checks.parse_weights(pairs)
     return LossWeights(**changes) if changes else None
+
+
+# train's flags -> the TrainConfig fields they set: what --resume must find unchanged
+TRAIN_FLAG_FIELDS = {"lr": ("lr",), "batch_size": ("batch_size",), "weight": ("weights",),
+                     "size": ("width", "height"), "channels": ("channels",), "seed": ("seed",),
+                     "stride": ("stride",), "steps_per_epoch": ("steps_per_epoch",), "light": ("light",),
+                     "pretrained": ("pretrained",)}
 
 
 def cmd_train(args) -> None:
@@ -372,8 +373,10 @@ def cmd_train(args) -> None:
                       seed=args.seed, stride=args.stride, pretrained=args.pretrained,
                       steps_per_epoch=args.steps_per_epoch, light=args.light,
                       **({"width": args.size[0], "height": args.size[1]} if args.size else {}))
+    given = {"--" + flag.replace("_", "-"): fields for flag, fields in TRAIN_FLAG_FIELDS.items()
+             if getattr(args, flag) is not None}
     t0 = time.perf_counter()
-    summary = train(cfg, args.out, resume=args.resume, device=args.device, progress=not args.quiet)
+    summary = train(cfg, args.out, resume=args.resume, device=args.device, progress=not args.quiet, given=given)
     print(f"trained {args.method} for {summary['epochs']} epochs ({summary['steps']} steps) in "
           f"{time.perf_counter() - t0:.0f} s: {args.out}/last.pt, log.jsonl, losses.png; "
           f"last loss {summary['terms'].get('total', float('nan')):.4f}")
@@ -635,7 +638,7 @@ def build_parser() -> argparse.ArgumentParser:
     ck.add_argument("--out", help="folder for check.json, check.txt, check.png (default ./check_<SEQ name>)")
     ck.add_argument("--overwrite", action="store_true", help="replace the report files in an --out that holds something else than this check's own "
                     "earlier report of SEQ (that one is replaced without it)")
-    ck.add_argument("--strict", action="store_true", help="exit 1 unless every check is consistent")
+    ck.add_argument("--strict", action="store_true", help="exit 1 unless every check is consistent (one not checked fails it too)")
     ck.set_defaults(func=cmd_check)
 
     for alias, name in ALIASES.items():
@@ -662,6 +665,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# Ctrl-C before the command line is parsed (after it, _resume_hint says what to run)
+INTERRUPTED = "endosim: interrupted; run the same command again to resume"
+
+
 def _resume_hint(args: argparse.Namespace) -> str:
     """What to run after Ctrl-C. A training run continues only when asked (--resume), so that a
     new run never silently picks up an old one's checkpoint; every other command resumes, or
@@ -672,6 +679,24 @@ def _resume_hint(args: argparse.Namespace) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line (``argv``, or sys.argv when None) -> exit status. A Ctrl-C anywhere in
+    it, parsing included, is exit 130 with the one-line hint. Run as the program (argv None),
+    SIGINT is ignored once the command's work is done: the interpreter's exit (drjit's and
+    torch's teardown) runs after Python has put SIGINT back to its default action, and a
+    Ctrl-C there killed the finished command by the signal, with no message."""
+    try:
+        code = _main(argv)
+    except KeyboardInterrupt:
+        print(INTERRUPTED, file=sys.stderr)
+        code = 130
+    if argv is None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)    # Python's exit leaves SIG_IGN as it is
+        interrupts.stage("exit")
+    return code
+
+
+def _main(argv: list[str] | None) -> int:
+    interrupts.stage("parse")
     parser = build_parser()
     args = parser.parse_args(checks.join_negative_values(sys.argv[1:] if argv is None else argv, parser))
     try:
@@ -680,6 +705,13 @@ def main(argv: list[str] | None = None) -> int:
             for claim in claims:
                 stack.enter_context(claim)      # marks the output as this command's (endosim.outputs)
             args.func(args)
+        sys.stdout.flush()                # a reader that has gone (info | head) shows up here
+    except BrokenPipeError:
+        # stdout was closed: end quietly, with the status of a program SIGPIPE ended, and keep
+        # the interpreter's own flush at exit from failing again
+        with contextlib.suppress(OSError, ValueError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
     except ParameterError as e:
         print(f"endosim: error: {e.naming(_flag(args, e.parameter))}", file=sys.stderr)
         return 1

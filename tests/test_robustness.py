@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 
 from endosim import cli, format as fmt
+from endosim.lens import Lens
 
 H, W = 12, 16
 
 
-def write_seq(path: Path, depth_value: float = 50.0, rgb_value: int = 120, **meta_extra) -> Path:
-    """A valid 3-frame sequence (constant frames), written with the format's own writer."""
-    n = 3
+def write_seq(path: Path, depth_value: float = 50.0, rgb_value: int = 120, frames: int = 3, **meta_extra) -> Path:
+    """A valid sequence of 3 (constant) frames unless told, written with the format's own writer."""
+    n = frames
     poses = np.tile(np.eye(4), (n, 1, 1))
     poses[:, 2, 3] = np.arange(n)
     meta = fmt.make_meta(frames=n, width=W, height=H, K=[[10, 0, 8], [0, 10, 6], [0, 0, 1]], fps=30.0,
@@ -42,6 +43,11 @@ def render(tmp: Path, *extra: str) -> list[str]:
 def train(tmp: Path, *extra: str) -> list[str]:
     return ["train", "--method", "self", "--data", str(tmp / "seq"), "--out", str(tmp / "run"),
             "--preset", "smoke", "--quiet", *extra]
+
+
+def predict(tmp: Path, *extra: str) -> list[str]:
+    return ["predict", "--ckpt", str(tmp / "x.pt"), "--input", str(tmp / "seq"), "--out", str(tmp / "pred"),
+            "--quiet", *extra]
 
 
 def setup_seq(tmp):
@@ -82,6 +88,15 @@ def setup_resume_ckpt(tmp):
     torch.save({"config": config_to_dict(cfg)}, tmp / "run" / "last.pt")
 
 
+def setup_resume_same_data(tmp):
+    import torch
+    from train.trainer import config_to_dict, make_config
+    write_seq(tmp / "seq")
+    (tmp / "run").mkdir()
+    cfg = make_config("self", [str(tmp / "seq")], "smoke")
+    torch.save({"config": config_to_dict(cfg)}, tmp / "run" / "last.pt")
+
+
 def setup_sheet(tmp):
     write_seq(tmp / "seq")
     (tmp / "sheet.png").write_bytes(b"an older sheet")
@@ -96,6 +111,35 @@ def setup_frames(tmp):
     (tmp / "src").mkdir()
     for i in range(3):
         Image.fromarray(np.full((12, 16, 3), 60 * i, np.uint8)).save(tmp / "src" / f"{i:03d}.png")
+
+
+def setup_bad_frame(kind):
+    """A valid sequence whose last frame (frame 2: after a lit one) is damaged as the probe did."""
+    def setup(tmp):
+        from PIL import Image
+        write_seq(tmp / "seq")
+        frame = tmp / "seq" / "rgb" / "000002.png"
+        if kind == "cut":
+            data = frame.read_bytes()
+            frame.write_bytes(data[:len(data) // 2])
+        elif kind == "resized":
+            Image.fromarray(np.full((24, 32, 3), 120, np.uint8)).save(frame)
+        else:
+            Image.fromarray(np.full((H, W), 120, np.uint8)).save(frame)   # greyscale, mode L
+    return setup
+
+
+def setup_no_poses(tmp):
+    write_seq(tmp / "seq")
+    meta = fmt.read_meta(tmp / "seq")
+    (tmp / "seq" / fmt.POSES_FILE).unlink()
+    fmt.write_meta(tmp / "seq", {**meta, "poses": fmt.NO_GROUND_TRUTH})
+
+
+def lens_seq(tmp: Path, lens) -> Path:
+    from endosim.lens import camera_meta
+    K = np.array([[10, 0, 8], [0, 10, 6], [0, 0, 1]], float)
+    return write_seq(tmp / "seq", camera=camera_meta(lens, K), depth_kind="range")
 
 
 N1 = {"n": "1000000000000"}
@@ -187,11 +231,74 @@ CASES = [
     ("out empty", None, lambda t: ["render", "--n", "2", "--out", ""], 1, "--out must not be empty"),
     ("import out inside source", setup_src,
      lambda t: ["import", "frames", str(t / "src"), "--K", "10,10,8,6", "--out", str(t / "src" / "seq")], 1,
-     "--out {tmp}/src/seq is inside the source {tmp}/src"),
+     "--out {tmp}/src/seq is inside the input {tmp}/src"),
     ("import --size upscales", setup_frames,
      lambda t: ["import", "frames", str(t / "src"), "--K", "10,10,7.5,5.5", "--size", "32x24", "--out",
                 str(t / "seq")], 1,
      "{tmp}/src/000.png: --size 32x24 is larger than the source frames (16x12); import only downscales"),
+    # -- issue 27, the probe's findings
+    ("fps 1e308", None, lambda t: render(t, "--scene", scene(t, "[trajectory]\nfps = 1e308\n")), 1,
+     "{tmp}/bad.toml: trajectory.fps must be in [0.1, 10000], got 1e+308"),
+    ("centreline 1e300", None, lambda t: render(t, "--scene", scene(t, "[anatomy]\ncentreline_mm = 1e300\n")), 1,
+     "{tmp}/bad.toml: anatomy.centreline_mm must be in [50, 5000] mm, got 1e+300"),
+    ("centreline 1e-9: its own error", None,
+     lambda t: render(t, "--scene", scene(t, "[anatomy]\ncentreline_mm = 1e-9\n")), 1,
+     "{tmp}/bad.toml: anatomy.centreline_mm must be in [50, 5000] mm, got 1e-09"),
+    ("radius_profile unsorted: its own error", None, lambda t: render(t, "--scene", scene(
+        t, "[anatomy]\nradius_profile = [[0.5, 40.0], [0.0, 42.0], [1.0, 9.0]]\n")), 1,
+     "{tmp}/bad.toml: anatomy.radius_profile fractions must increase strictly within [0, 1], got [0.5, 0.0, 1.0]"),
+    ("noise 1e300", None, lambda t: render(t, "--scene", scene(t, "[anatomy]\nnoise_mm = 1e300\n")), 1,
+     "{tmp}/bad.toml: anatomy.noise_mm must be <= 5000 mm"),
+    ("speed 1e300", None, lambda t: render(t, "--scene", scene(t, "[trajectory]\nspeed_mm_s = [1e300, 1e301]\n")), 1,
+     "{tmp}/bad.toml: trajectory.speed_mm_s must be [lo, hi] with 0 < lo <= hi <= 10000"),
+    ("fisheye k1 1e9", None, lambda t: render(t, "--scene", scene(
+        t, '[camera]\nmodel = "opencv_fisheye"\nfov_deg = 160\nlens_params = [1e9, 0, 0, 0]\n')), 1,
+     "{tmp}/bad.toml: camera.lens_params [1000000000.0, 0, 0, 0] (opencv_fisheye, fov_deg 160) put the field's "
+     "edge 1.95e+09 times further out"),
+    ("fisheye beyond its fold: names the scene", None, lambda t: render(t, "--scene", scene(
+        t, '[camera]\nmodel = "opencv_fisheye"\nfov_deg = 170\nlens_params = [-0.2, 0, 0, 0]\n')), 1,
+     "{tmp}/bad.toml: camera.lens_params [-0.2, 0, 0, 0] (opencv_fisheye): the ray at fov_deg / 2 = 85 degrees "
+     "is beyond the lens's fold (73.97 degrees)"),
+    ("info rgb cut in half", setup_bad_frame("cut"), lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/rgb/000002.png: truncated or not a PNG"),
+    ("info frame resized", setup_bad_frame("resized"), lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/rgb/000002.png: expected shape (12, 16, 3), got (24, 32, 3)"),
+    ("info greyscale frame", setup_bad_frame("grey"), lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/rgb/000002.png: expected an 8-bit RGB PNG, got mode 'L'"),
+    ("info all-zero depth", lambda t: write_seq(t / "seq", depth_value=0.0), lambda t: ["info", str(t / "seq")], 1,
+     "{tmp}/seq/depth: every depth map is 0"),
+    ("train weight alpha -5", setup_seq, lambda t: train(t, "--weight", "alpha=-5"), 1,
+     "--weight alpha=-5: alpha must be a finite number in [0, 1]"),
+    ("train weight alpha nan", setup_seq, lambda t: train(t, "--weight", "alpha=nan"), 1,
+     "--weight alpha=nan: alpha must be a finite number in [0, 1]"),
+    ("train weight gamma inf", setup_seq, lambda t: train(t, "--weight", "gamma=inf"), 1,
+     "--weight gamma=inf: gamma must be a finite number in [0, 1e+06], got inf"),
+    ("train weight theta -1", setup_seq, lambda t: train(t, "--weight", "theta=-1"), 1,
+     "--weight theta=-1: theta must be a finite number in [0, 1e+06]"),
+    ("train resume --lr", setup_resume_same_data, lambda t: train(t, "--resume", "--lr", "0.5"), 1,
+     "{tmp}/run/last.pt: --lr 0.5 differs from the run's 0.0001; --resume continues the run as it was started"),
+    ("train resume --size", setup_resume_same_data, lambda t: train(t, "--resume", "--size", "96x64"), 1,
+     "{tmp}/run/last.pt: --size 96x64 differs from the run's 64x64"),
+    ("vo 1 frame", lambda t: write_seq(t / "seq", frames=1), lambda t: ["vo", "--data", str(t / "seq"), "--out",
+                                                                       str(t / "out")], 1,
+     "{tmp}/seq: has 1 frame(s); pose errors need at least 2 (there is no motion to align or score)"),
+    ("eval 1 frame", lambda t: write_seq(t / "seq", frames=1), lambda t: ["eval", "--ckpt", str(t / "x.pt"), "--data",
+                                                                         str(t / "seq"), "--out", str(t / "out")], 1,
+     "{tmp}/seq: has 1 frame(s); pose errors need at least 2"),
+    ("export-colmap without poses", setup_no_poses,
+     lambda t: ["export-colmap", str(t / "seq"), "--out", str(t / "out")], 1,
+     "{tmp}/seq/poses.txt: the sequence has no poses (meta.json \"poses\": \"none\")"),
+    ("export-colmap omnidirectional", lambda t: lens_seq(t, Lens("OMNIDIRECTIONAL", (-2e-3, 0, 0, 1, 0, 0))),
+     lambda t: ["export-colmap", str(t / "seq"), "--out", str(t / "out")], 1,
+     "{tmp}/seq: its camera model OMNIDIRECTIONAL has no exact COLMAP camera model"),
+    ("predict --size 64x32", setup_seq, lambda t: predict(t, "--size", "64x32"), 1,
+     "--size 64x32: the networks take sizes divisible by 32 and at least 64x64"),
+    ("predict --size 32000x32000", setup_seq, lambda t: predict(t, "--size", "32000x32000"), 1,
+     "predict at --size 32000x32000 with --batch 8 needs about 3906.2 GiB of memory; this machine has"),
+    ("render memory names the --size", None, lambda t: render(t, "--size", "64x48", "--scene", scene(
+        t, "[anatomy]\nrings = 100000\nsegments = 100000\n")), 1,
+     "<command line>: the scene (camera 64 x 48 at spp 3, mesh 100000 x 100000, texture 2048 x 1024) needs about"),
+    ("info empty path", None, lambda t: ["info", ""], 1, "path must not be empty"),
     ("pretrained random file", lambda t: (setup_seq(t), (t / "w.pt").write_bytes(b"random" * 100)),
      lambda t: train(t, "--pretrained", str(t / "w.pt")), 1, "{tmp}/w.pt: cannot read it as a torch weights file"),
     # -- issue 27: outputs (probes 10, 17, 18, 19)
@@ -319,3 +426,42 @@ def test_disk_full_names_the_file(tmp_path, capsys, monkeypatch):
     assert cli.main(["preview", str(tmp_path / "seq"), "-o", str(tmp_path / "sheet.png")]) == 1
     assert capsys.readouterr().err.strip() == f"endosim: error: {tmp_path / 'sheet.png'}: No space left on device"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["seq"]       # no temporary file left
+
+
+def test_weight_rules_name_every_loss_weight():
+    """endosim.checks.WEIGHT_RULES (torch-free) covers exactly train.losses.LossWeights."""
+    import dataclasses
+    from endosim import checks
+    from train.losses import LossWeights
+    assert list(checks.WEIGHT_RULES) == [f.name for f in dataclasses.fields(LossWeights)]
+
+
+def test_export_colmap_keeps_a_fisheye_lens(tmp_path, capsys):
+    """A fisheye sequence is exported as COLMAP's OPENCV_FISHEYE with its own k1..k4, not as a
+    PINHOLE that drops the lens (issue 27, finding 6); real/colmap.py reads it back the same."""
+    from real import colmap
+    lens = Lens("OPENCV_FISHEYE", (0.02, -0.004, 0.001, 0.0))
+    seq = lens_seq(tmp_path, lens)
+    assert cli.main(["export-colmap", str(seq), "--out", str(tmp_path / "out")]) == 0
+    camera = colmap.read_model(tmp_path / "out").cameras[1]
+    assert camera.model == "OPENCV_FISHEYE" and camera.lens() == lens
+    np.testing.assert_allclose(camera.K(), fmt.read_sequence(seq).K)
+
+
+def test_info_into_a_closed_pipe_ends_quietly(tmp_path):
+    """`endosim info SEQ | head -0`: the reader has gone before info prints; no "Broken pipe"
+    error and no traceback, exit status 141 (128 + SIGPIPE) as a program SIGPIPE ended."""
+    import os
+    import subprocess
+    import sys
+    write_seq(tmp_path / "seq")
+    root = Path(__file__).resolve().parent.parent
+    read, write = os.pipe()
+    os.close(read)                       # nobody will read stdout
+    try:
+        r = subprocess.run([sys.executable, "-m", "endosim.cli", "info", str(tmp_path / "seq")], stdout=write,
+                           stderr=subprocess.PIPE, text=True, timeout=120,
+                           env={**os.environ, "PYTHONPATH": str(root)})
+    finally:
+        os.close(write)
+    assert (r.returncode, r.stderr) == (141, "")
