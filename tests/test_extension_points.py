@@ -107,7 +107,7 @@ def test_library_error_names_the_flag_through_the_cli(tmp_path, capsys, monkeypa
     """contact_sheet says "frames must be ..."; through `endosim preview` it reads --frames, and
     generate_sequence's frames is render's --n (the mapping above). The CLI's own range checks
     (endosim/checks.py) would refuse the value first, so they are switched off here."""
-    monkeypatch.setattr(cli.checks, "check_arguments", lambda args: None)
+    monkeypatch.setattr(cli.checks, "check_arguments", lambda args: [])     # no value checks, no claims
     assert cli.main(["preview", str(tmp_path), "--frames", "0"]) == 1
     assert capsys.readouterr().err.strip() == "endosim: error: --frames must be at least 1, got 0"
     import sim.generate
