@@ -1,7 +1,8 @@
 """The tests whose numbers depend on the CPU stack (marked stack_sensitive: the pinned numbers
-of tests/test_pinned_output.py, the smoke trainings) pass on other stacks too. Each emulated
-stack of tests/stacks.py (numpy's and PyTorch's AVX2 and pre-AVX2 code paths) runs them in a
-child pytest. On a CPU without AVX-512, "no-avx512" is its native stack and still runs."""
+of tests/test_pinned_output.py, the smoke trainings) pass on another stack too: the emulated
+stack of tests/stacks.py nearest this machine's that differs from it (an AVX-512 machine's AVX2
+code paths, an AVX2 machine's pre-AVX2 ones) runs them in a child pytest. One stack, for the
+suite's time (about 2 minutes); benchmarks/stack_drift.py measures every stack."""
 
 from __future__ import annotations
 
@@ -10,15 +11,19 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 
 import stacks
+from pinned_output import cpu_features
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.mark.parametrize("stack", ["no-avx512", "no-avx2"])
-def test_stack_sensitive_tests_pass_on_another_stack(stack):
+def other_stack() -> str:
+    return "no-avx512" if "avx512f" in cpu_features() else "no-avx2"
+
+
+def test_stack_sensitive_tests_pass_on_another_stack():
+    stack = other_stack()
     out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-m", "stack_sensitive", "-p", "no:cacheprovider",
                           "-o", "addopts=", str(ROOT / "tests")], env=stacks.environment(stack), cwd=ROOT,
                          capture_output=True, text=True, timeout=1500)
