@@ -11,7 +11,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-
 import stacks
 from pinned_output import cpu_features
 

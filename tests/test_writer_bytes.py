@@ -22,7 +22,7 @@ import pytest
 from conftest import small_config
 from endosim import format as fmt
 from endosim.outputs import MADE_BY_FILE
-from pinned_output import render_stack
+from pinned_output import POSE_ATOL, render_stack
 
 
 def _canonical_meta(path: Path, root: Path) -> bytes:
@@ -150,8 +150,9 @@ PINNED_ON_STACK: list[tuple[dict, dict[str, str]]] = [
     }),
 ]
 STACK_DEPENDENT = ("reference", "render_stomach", "render_stomach_random")
-# Files compared as numbers, to POSES_ATOL, on every stack. C3VD's poses.txt was the one file of
-# its import whose bytes differed between the two machines: OpenBLAS's kernel for the CPU
+# Files compared as numbers, to pinned_output.POSE_ATOL (1e8 x the drift measured here), on
+# every stack. C3VD's poses.txt was the one file of its import whose bytes differed between the
+# two machines: OpenBLAS's kernel for the CPU
 # (OPENBLAS_CORETYPE=Haswell here gives the AVX2 machine's bytes) moved one quaternion by
 # 1.4e-17; every other file of it was the same.
 NUMERIC = {"c3vd": ("poses.txt", [
@@ -161,7 +162,6 @@ NUMERIC = {"c3vd": ("poses.txt", [
      0.031268058678613632, -0.15966942503888756, 0.10778229521241919, 0.98077059501851138],
     [0.066666666666666666, -21.96802064110355, -16.327769485719298, -9.4890046910746371,
      0.3733033963976955, 0.27112617175136916, -0.20146222745357786, 0.86403017547932615]])}
-POSES_ATOL = 1e-9          # as tests/pinned_output.POSE_ATOL, 1e8 x the drift measured here
 
 
 def pinned(name: str) -> str | None:
@@ -185,7 +185,7 @@ def test_output_is_byte_identical_to_before_the_refactor(name, tmp_path):
                        ["part_01/" + MADE_BY_FILE, "part_02/" + MADE_BY_FILE] if name == "reference" else [MADE_BY_FILE])
     if name in NUMERIC:
         file, numbers = NUMERIC[name]
-        np.testing.assert_allclose(np.loadtxt(seq / file), numbers, rtol=0, atol=POSES_ATOL)
+        np.testing.assert_allclose(np.loadtxt(seq / file), numbers, rtol=0, atol=POSE_ATOL)
         d.pop(file)
     assert combined(d) == pinned(name), d
 
