@@ -28,6 +28,7 @@ from train.data import TripletDataset, require_ground_truth
 from train.lighting import Compensation, SpotLight
 from train.losses import METHODS, LossWeights, method_loss
 from train.networks import DepthPoseModel, load_pretrained
+from train.phases import PhaseTimer, no_timer
 
 LIGHTS = ("off", "known", "learned")
 CHECKPOINT = "last.pt"
@@ -144,13 +145,15 @@ def _save_atomic(obj, path: Path) -> None:
 
 
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str = "auto",
-          progress: bool = True, given: dict[str, tuple[str, ...]] | None = None) -> dict:
+          progress: bool = True, given: dict[str, tuple[str, ...]] | None = None,
+          timer: PhaseTimer | None = None) -> dict:
     """Train cfg.method; writes out/last.pt each epoch, out/log.jsonl, out/losses.png.
 
     With resume=True the run continues from out/last.pt with the config saved there (the log
     is cut back to that checkpoint's step). ``given``: flag -> the cfg fields it set (the CLI's
     explicit flags); on resume a flag whose value differs from the saved run's is refused, since
-    the run continues with its own. Returns a summary (epochs, steps, last terms)."""
+    the run continues with its own. ``timer``: a train.phases.PhaseTimer that times each phase
+of every step (benchmarks/train_speed.py). Returns a summary (epochs, steps, last terms)."""
     out = Path(out)
     rank, world = _distributed()
     dev = _device(device)
@@ -189,6 +192,9 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
         load_pretrained(model.depth.encoder, cfg.pretrained, frames=1)
         load_pretrained(model.pose.encoder, cfg.pretrained, frames=2)
     model.to(dev)
+    phase = timer or no_timer
+    if timer:
+        timer.attach(model)
     nets = [p for name, p in model.named_parameters() if not name.startswith("light.")]
     groups = [{"params": nets}]
     if model.light is not None:
@@ -220,33 +226,42 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
             bar = progress_bar(len(batches), progress and rank == 0,
                                f"{cfg.method} epoch {epoch + 1}/{cfg.epochs}", "step")
             for indices in batches:
-                batch = _to(torch.utils.data.default_collate([dataset[i] for i in indices]), dev)
-                disps, poses = net(batch)
-                loss, terms = method_loss(cfg.method, batch, disps, poses, cfg.min_depth,
-                                          cfg.max_depth, cfg.weights, _compensation(cfg, batch, model))
+                with phase("data"):
+                    batch = _to(torch.utils.data.default_collate([dataset[i] for i in indices]), dev)
+                with phase("forward"):
+                    disps, poses = net(batch)
+                with phase("loss"):
+                    loss, terms = method_loss(cfg.method, batch, disps, poses, cfg.min_depth,
+                                              cfg.max_depth, cfg.weights, _compensation(cfg, batch, model))
                 bad = [k for k, v in terms.items() if not math.isfinite(v)]
                 if bad or not torch.isfinite(loss):
                     raise NonFiniteLoss(f"non-finite loss at step {step} (epoch {epoch + 1}) in term(s) "
                                         f"{', '.join(bad) or 'total'}; {ckpt_path} keeps the last good epoch")
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
+                with phase("backward"):
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                with phase("optimiser"):
+                    optimizer.step()
                 step += 1
                 last_terms = terms
-                if log:
-                    log.write(json.dumps({"step": step, "epoch": epoch + 1, "lr": scheduler.get_last_lr()[0],
-                                          **terms}) + "\n")
-                bar.set_postfix(loss=f"{terms['total']:.4f}")
-                bar.update(1)
+                with phase("log"):
+                    if log:
+                        log.write(json.dumps({"step": step, "epoch": epoch + 1, "lr": scheduler.get_last_lr()[0],
+                                              **terms}) + "\n")
+                    bar.set_postfix(loss=f"{terms['total']:.4f}")
+                    bar.update(1)
+                if timer:
+                    timer.steps += 1
             bar.close()
             scheduler.step()
             if rank == 0:
                 log.flush()
-                _save_atomic({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                              "scheduler": scheduler.state_dict(), "config": config_to_dict(cfg),
-                              "method": cfg.method, "seed": cfg.seed, "epoch": epoch + 1, "step": step,
-                              "depth_scale": dataset.depth_scale, "camera": dataset.camera_model,
-                              "torch": torch.__version__}, ckpt_path)
+                with phase("checkpoint"):
+                    _save_atomic({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                                  "scheduler": scheduler.state_dict(), "config": config_to_dict(cfg),
+                                  "method": cfg.method, "seed": cfg.seed, "epoch": epoch + 1, "step": step,
+                                  "depth_scale": dataset.depth_scale, "camera": dataset.camera_model,
+                                  "torch": torch.__version__}, ckpt_path)
         completed = True
     finally:
         if log:
