@@ -199,7 +199,9 @@ of every step (benchmarks/train_speed.py). Returns a summary (epochs, steps, las
     groups = [{"params": nets}]
     if model.light is not None:
         groups.append({"params": list(model.light.parameters()), "lr": cfg.lr * cfg.light_lr_factor})
-    optimizer = torch.optim.Adam(groups, lr=cfg.lr)
+    # fused: one kernel over all parameters, a third of the per-tensor loop's time on the CPU
+    # (the same update up to float32 rounding; docs/benchmarks.md, "Training speed")
+    optimizer = torch.optim.Adam(groups, lr=cfg.lr, fused=True)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_epoch, gamma=0.1)
     start_epoch, step = 0, 0
     if state:
