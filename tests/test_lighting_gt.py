@@ -17,6 +17,7 @@ from train.geometry import pose_vec_to_mat
 from train.lighting import (Compensation, LearnedSpotProfile, SpotLight, compensate,
                             irradiance_ratio, spot_profile)
 from train.losses import photometric_error, photometric_term
+from train.memo import Memo
 
 
 @pytest.fixture(scope="module")
@@ -169,3 +170,32 @@ def test_a_learned_profile_recovers_the_true_one(seqs):
     err = (learned - true).abs().max()        # measured 0.0061 on both stacks; bound 0.05
     print(f"learned profile max error {float(err):.4f}")
     assert err <= 0.05, (float(err), learned.numpy().round(3).tolist(), true.numpy().round(3).tolist())
+
+
+def test_a_memo_shares_the_terms_common_parts_without_changing_a_number(batch):
+    """The generalized loss warps with one depth under two sets of poses; with a train.memo.Memo
+    the target side of the light model, the sources' saturation and the target's linear values
+    are computed once (5 entries for 2 terms x 2 sources) and the loss and its gradients are
+    those of computing everything again."""
+    _, b = batch
+    sources = [b["prev"], b["next"]]
+    ident = torch.stack([photometric_error(b["target"], s) for s in sources]).min(0).values
+    comp = Compensation(SpotLight.from_batch(b), tone_knee=b["tone_knee"], tone_gamma=b["tone_gamma"])
+    ratios = [b["exposure_ratio_prev"], b["exposure_ratio_next"]]
+    nudge = pose_vec_to_mat(torch.tensor([[0.0, 0.01, 0.0]]), torch.tensor([[0.01, 0.0, 0.0]]))
+
+    def two_terms(memo):
+        depth = (b["depth"] * 1.05).requires_grad_()
+        aa = torch.zeros(len(depth), 3, requires_grad=True)
+        moved = [pose_vec_to_mat(aa, torch.zeros(len(depth), 3)) @ nudge @ T for T in (b["T_prev_t"], b["T_next_t"])]
+        terms = [photometric_term(b["target"], sources, depth, Ts, b["K"], ident, light=comp, exposure_ratios=ratios,
+                                  memo=memo).loss() for Ts in (moved, [b["T_prev_t"], b["T_next_t"]])]
+        sum(terms).backward()
+        return [float(t) for t in terms], depth.grad, aa.grad
+
+    memo = Memo()
+    shared, fresh = two_terms(memo), two_terms(None)
+    assert len(memo._values) == 5
+    assert shared[0] == fresh[0] and shared[0][0] != shared[0][1]
+    for a, f in zip(shared[1:], fresh[1:]):     # gradients: the same sums, in another order
+        assert f.abs().sum() > 0 and torch.allclose(a, f, rtol=1e-4, atol=1e-7 * float(f.abs().max()))

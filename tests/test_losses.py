@@ -242,3 +242,27 @@ def test_pose_loss_hand_value():
     assert L.pose_loss(r_hat, x_hat, r, x).item() == pytest.approx(53.0)
     assert L.pose_loss(r_hat, x_hat, r, x, zeta=1.0, theta=0.0).item() == pytest.approx(3.0)
     assert L.pose_loss(r, x, r, x) == 0
+
+
+def test_box_mean_is_avg_pool2d_up_to_rounding():
+    """ssim's 3x3 window mean (sums of shifted slices) against torch's avg_pool2d: equal in float64
+    to round-off, in float32 to a few units of the last place; gradients likewise."""
+    g = torch.Generator().manual_seed(0)
+    for dtype, tol in ((torch.float64, 1e-14), (torch.float32, 1e-6)):
+        x = torch.rand(2, 3, 9, 13, generator=g, dtype=dtype, requires_grad=True)
+        box, pool = L.box_mean(x), torch.nn.functional.avg_pool2d(x, 3, stride=1)
+        assert box.shape == pool.shape == (2, 3, 7, 11)
+        assert torch.allclose(box, pool, rtol=0, atol=tol)
+        w = torch.rand(box.shape, generator=g, dtype=dtype)
+        (gb,) = torch.autograd.grad((box * w).sum(), x)
+        (gp,) = torch.autograd.grad((pool * w).sum(), x)
+        assert torch.allclose(gb, gp, rtol=0, atol=tol)
+    # a window is 9 pixels: one bright pixel lifts exactly the 9 windows that hold it, by 1/9
+    x = torch.zeros(1, 1, 5, 5, dtype=torch.float64)
+    x[0, 0, 2, 2] = 9.0
+    assert torch.equal(L.box_mean(x), torch.ones(1, 1, 3, 3, dtype=torch.float64))
+    x = torch.zeros(1, 1, 5, 5, dtype=torch.float64)
+    x[0, 0, 0, 4] = 9.0
+    expected = torch.zeros(1, 1, 3, 3, dtype=torch.float64)
+    expected[0, 0, 0, 2] = 1.0
+    assert torch.equal(L.box_mean(x), expected)

@@ -49,6 +49,7 @@ import torch.nn.functional as F
 from endosim import EndosimError
 from endosim.format import tone_params
 from train.geometry import backproject, transform_points, warp
+from train.memo import Memo, memoised
 
 __all__ = [
     "srgb_to_linear", "linear_to_srgb", "tone_to_linear", "linear_to_tone", "camera_to_linear",
@@ -319,27 +320,35 @@ class LightTerms:
     normals_ok: torch.Tensor  # bool: depth defined at the pixel and its difference neighbours
 
 
+def _target_light(depth_tgt: torch.Tensor, K: torch.Tensor, light, eps: float):
+    """The target camera's side of light_terms: points, normals, normals_ok, cos, S and E."""
+    X_t = backproject(depth_tgt, K)
+    n_t, ok = surface_normals(X_t, depth_tgt > 0)
+    r2_t, cos_t, ang_t = _view(X_t, n_t)
+    S_t = light.profile(ang_t)
+    return X_t, n_t, ok, cos_t, S_t, S_t * cos_t.clamp(min=0) / r2_t.clamp(min=eps)
+
+
 def light_terms(depth_tgt: torch.Tensor, T_s_t: torch.Tensor, K: torch.Tensor, light,
-                eps: float = 1e-6) -> LightTerms:
+                eps: float = 1e-6, memo: Memo | None = None) -> LightTerms:
     """The irradiance ratio E_t / E_s and its ingredients at every target pixel.
 
     E = S(angle to the optical axis) * cos(incidence) / r^2 in each camera; the source camera
     sees the same surface point and normal, moved by T_s_t (rotated normal, the point's distance
-    and angle in the source frame). See irradiance_ratio.
+    and angle in the source frame). See irradiance_ratio. memo: the target side is computed
+    once per depth and step (train.memo).
     """
     if getattr(light, "flat", False):
         one = torch.ones_like(depth_tgt)
         ok = torch.ones_like(depth_tgt, dtype=torch.bool)
         return LightTerms(one, one, one, one, one, ok)
-    X_t = backproject(depth_tgt, K)
-    n_t, ok = surface_normals(X_t, depth_tgt > 0)
+    X_t, n_t, ok, cos_t, S_t, E_t = memoised(memo, "light target", (depth_tgt, K, light),
+                                             lambda: _target_light(depth_tgt, K, light, eps))
     B, _, H, W = X_t.shape
     X_s = transform_points(T_s_t, X_t)
     n_s = (T_s_t[:, :3, :3] @ n_t.reshape(B, 3, H * W)).reshape(B, 3, H, W)
-    r2_t, cos_t, ang_t = _view(X_t, n_t)
     r2_s, cos_s, ang_s = _view(X_s, n_s)
-    S_t, S_s = light.profile(ang_t), light.profile(ang_s)
-    E_t = S_t * cos_t.clamp(min=0) / r2_t.clamp(min=eps)
+    S_s = light.profile(ang_s)
     E_s = S_s * cos_s.clamp(min=0) / r2_s.clamp(min=eps)
     # (E_s > 0 is only False where the masks of compensate drop the pixel anyway)
     good = ok & (E_s > 0)
@@ -415,7 +424,8 @@ def least_squares_gain(target: torch.Tensor, pred: torch.Tensor, mask: torch.Ten
 
 def compensate(target: torch.Tensor, src: torch.Tensor, depth_tgt: torch.Tensor,
                T_s_t: torch.Tensor, K: torch.Tensor, comp: Compensation,
-               exposure_ratio: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+               exposure_ratio: torch.Tensor | None = None, memo: Memo | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor]:
     """Warp the source into the target view and relight it as the target camera sees it.
 
     The warped source is decoded to linear (camera_to_linear: sRGB, then the tone curve of
@@ -435,6 +445,8 @@ def compensate(target: torch.Tensor, src: torch.Tensor, depth_tgt: torch.Tensor,
         depth_tgt, T_s_t, K: as train.geometry.warp.
         comp: Compensation.
         exposure_ratio: (B,) e_t / e_s, or None (the same exposure).
+        memo: what depends on the target, a source or a depth alone is computed once per step
+            (train.memo); the numbers are the same without it.
     Returns:
         warped: (B, C, H, W) compensated warped source, as stored (tone curve and sRGB) in [0, 1].
         valid: (B, 1, H, W) bool: warp's valid, no saturated value in the target or the source
@@ -442,16 +454,19 @@ def compensate(target: torch.Tensor, src: torch.Tensor, depth_tgt: torch.Tensor,
             normals defined.
     """
     C = src.shape[1]
-    saturated_src = (src.amax(1, keepdim=True) >= comp.saturation).to(src.dtype)
-    warped, valid = warp(torch.cat([src, saturated_src], 1), depth_tgt, T_s_t, K)
+    with_saturation = memoised(memo, "source and its saturation", (src, comp), lambda: torch.cat(
+        [src, (src.amax(1, keepdim=True) >= comp.saturation).to(src.dtype)], 1))
+    warped, valid = warp(with_saturation, depth_tgt, T_s_t, K)
     warped, sat_taps = warped[:, :C], warped[:, C:]
     if comp.light is None or getattr(comp.light, "flat", False):
         lt = None
         ratio = torch.ones_like(depth_tgt)
     else:
-        lt = light_terms(depth_tgt, T_s_t, K, comp.light)
+        lt = light_terms(depth_tgt, T_s_t, K, comp.light, memo=memo)
         ratio = lt.ratio
-    valid = valid & (sat_taps <= 0) & (target.amax(1, keepdim=True) < comp.saturation)
+    unsaturated = memoised(memo, "target unsaturated", (target, comp),
+                           lambda: target.amax(1, keepdim=True) < comp.saturation)
+    valid = valid & (sat_taps <= 0) & unsaturated
     if lt is not None:
         valid = (valid & lt.normals_ok & (lt.cos_t >= comp.min_cos) & (lt.cos_s >= comp.min_cos)
                  & (lt.profile_t >= comp.min_profile) & (lt.profile_s >= comp.min_profile))
@@ -460,5 +475,6 @@ def compensate(target: torch.Tensor, src: torch.Tensor, depth_tgt: torch.Tensor,
     if exposure_ratio is not None:
         relit = relit * _per_item(exposure_ratio, relit)
     if comp.gain:
-        relit = relit * least_squares_gain(camera_to_linear(target, knee, gamma), relit, valid).detach()
+        linear = memoised(memo, "target linear", (target, comp), lambda: camera_to_linear(target, knee, gamma))
+        relit = relit * least_squares_gain(linear, relit, valid).detach()
     return linear_to_camera(relit, knee, gamma), valid

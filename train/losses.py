@@ -11,18 +11,19 @@ formulas.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
 
 from train.geometry import camera_of, mat_to_pose_vec, warp
 from train.lighting import Compensation, compensate
+from train.memo import Memo
 from train.methods import METHODS
 from train.networks import disp_to_depth
 
 __all__ = [
-    "masked_mean", "ssim", "photometric_error", "min_reprojection", "automask",
+    "masked_mean", "box_mean", "ssim", "photometric_error", "min_reprojection", "automask",
     "smoothness", "inverse_depth_loss", "pose_loss", "pose_loss_parts",
     "METHODS", "LOSSES", "LossWeights", "PhotometricTerm", "photometric_term", "method_loss",
 ]
@@ -45,6 +46,14 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tens
     return torch.where(m, x, torch.zeros_like(x)).sum() / m.sum().clamp(min=1)
 
 
+def box_mean(t: torch.Tensor) -> torch.Tensor:
+    """Mean of every 3x3 window, (B, C, H, W) -> (B, C, H - 2, W - 2): avg_pool2d(t, 3, stride=1)
+    up to float32 rounding, as sums of shifted slices, rows then columns. Forward and backward
+    take a third of avg_pool2d's time on the CPU (docs/benchmarks.md, "Training speed")."""
+    rows = t[..., :, :-2] + t[..., :, 1:-1] + t[..., :, 2:]
+    return (rows[..., :-2, :] + rows[..., 1:-1, :] + rows[..., 2:, :]) / 9
+
+
 def ssim(x: torch.Tensor, y: torch.Tensor, c1: float = 0.01 ** 2, c2: float = 0.03 ** 2
          ) -> torch.Tensor:
     """SSIM index map with a 3x3 mean window over reflection-padded inputs (as monodepth2).
@@ -60,12 +69,11 @@ def ssim(x: torch.Tensor, y: torch.Tensor, c1: float = 0.01 ** 2, c2: float = 0.
         ``clamp((1 - ssim) / 2, 0, 1)`` (see photometric_error).
     """
     pad = lambda t: F.pad(t, (1, 1, 1, 1), mode="reflect")   # noqa: E731
-    pool = lambda t: F.avg_pool2d(t, 3, stride=1)            # noqa: E731
     x, y = pad(x), pad(y)
-    mu_x, mu_y = pool(x), pool(y)
-    var_x = pool(x * x) - mu_x ** 2
-    var_y = pool(y * y) - mu_y ** 2
-    cov_xy = pool(x * y) - mu_x * mu_y
+    mu_x, mu_y = box_mean(x), box_mean(y)
+    var_x = box_mean(x * x) - mu_x ** 2
+    var_y = box_mean(y * y) - mu_y ** 2
+    cov_xy = box_mean(x * y) - mu_x * mu_y
     num = (2 * mu_x * mu_y + c1) * (2 * cov_xy + c2)
     den = (mu_x ** 2 + mu_y ** 2 + c1) * (var_x + var_y + c2)
     return num / den
@@ -268,7 +276,7 @@ def photometric_term(target: torch.Tensor, sources: list[torch.Tensor], depth: t
                      transforms: list[torch.Tensor], K: torch.Tensor, identity_min: torch.Tensor,
                      alpha: float = 0.85, light: Compensation | None = None,
                      exposure_ratios: list[torch.Tensor] | None = None,
-                     image_mask: torch.Tensor | None = None) -> PhotometricTerm:
+                     image_mask: torch.Tensor | None = None, memo: Memo | None = None) -> PhotometricTerm:
     """min over sources of pe(I_t, I_s->t) warped with `depth` (B,1,H,W) and T_s_t (B,4,4),
     masked by the automask against identity_min and by where some source is valid.
 
@@ -279,14 +287,15 @@ def photometric_term(target: torch.Tensor, sources: list[torch.Tensor], depth: t
     the beam). exposure_ratios: per source, (B,) e_t / e_s of the frames' exposures (meta.json
     "exposures"), used by the light model only. image_mask: (B, 1, H, W), 1 inside the lens
     mask (meta.json "mask"): a target pixel outside it, or whose warped source sample reads
-    any pixel outside the source's mask (a bilinear tap in the black border), is not valid."""
+    any pixel outside the source's mask (a bilinear tap in the black border), is not valid.
+    memo: the light model's shared parts are computed once per step (train.memo)."""
     errors, valid = [], []
     for k, (src, T) in enumerate(zip(sources, transforms)):
         if light is None:
             warped, ok = warp(src, depth, T, K)
         else:
             ratio = exposure_ratios[k] if exposure_ratios is not None else None
-            warped, ok = compensate(target, src, depth, T, K, light, ratio)
+            warped, ok = compensate(target, src, depth, T, K, light, ratio, memo)
         if image_mask is not None:
             inside, _ = warp(image_mask.to(src.dtype), depth, T, K)
             ok = ok & (inside >= 1 - 1e-4) & (image_mask > 0.5)
@@ -318,10 +327,11 @@ class LossInputs:
     light: Compensation | None
     exposure_ratios: list[torch.Tensor] | None = None   # per source, e_t / e_s (B,)
     image_mask: torch.Tensor | None = None              # (B, 1, H, W) 1 inside the lens mask
+    memo: Memo = field(default_factory=Memo)            # what several terms of this step share
 
     def photometric(self, depth: torch.Tensor, transforms: list[torch.Tensor]) -> torch.Tensor:
         return photometric_term(self.target, self.sources, depth, transforms, self.K, self.identity_min,
-                                self.alpha, self.light, self.exposure_ratios, self.image_mask).loss()
+                                self.alpha, self.light, self.exposure_ratios, self.image_mask, self.memo).loss()
 
     def over_scales(self, term) -> torch.Tensor:
         """mean over scales of term(scale, scaled disparity, depth)."""
