@@ -185,3 +185,23 @@ def test_light_items_carry_the_sequences_spot(light_sequences, flat_sequence):
     assert "light_cutoff" not in TripletDataset([light_sequences[0]], channels="red")[0]
     with pytest.raises(EndosimError, match="flat-lit"):
         TripletDataset([flat_sequence], channels="red", light=True)
+
+
+def test_kept_frames_give_the_items_read_from_disk(flat_sequence):
+    """The decoded and resized frames and depth maps a TripletDataset keeps are what reading
+    them again gives, through augmentation and a second epoch; the byte budget bounds them."""
+    kept = TripletDataset([flat_sequence], size=(64, 64), channels="red", augment=True)
+    fresh = TripletDataset([flat_sequence], size=(64, 64), channels="red", augment=True, cache_bytes=0)
+    for epoch in (0, 1):
+        kept.set_epoch(epoch)
+        fresh.set_epoch(epoch)
+        for i in range(len(kept)):
+            a, b = kept[i], fresh[i]
+            assert a.keys() == b.keys()
+            assert all(torch.equal(a[k], b[k]) if torch.is_tensor(a[k]) else a[k] == b[k] for k in a)
+    frames = len(kept.sequences[0])
+    assert len(kept._cache) == 2 * frames - 2 * kept.stride and not fresh._cache   # depth: targets only
+    one_frame = 64 * 64 * 4
+    small = TripletDataset([flat_sequence], size=(64, 64), channels="red", cache_bytes=3 * one_frame + 1)
+    small[0], small[1]
+    assert len(small._cache) == 3

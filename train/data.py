@@ -35,6 +35,10 @@ from train.lighting import SpotLight
 from train.methods import BY_NAME
 
 CHANNELS = ("red", "gray", "rgb")
+# TripletDataset keeps the frames and depth maps it has decoded and resized, up to this many
+# bytes: each frame is read once per run instead of once per triplet it is in (a medium subject
+# at 160 x 128 is 600 x 160 KB with its depth; the paper's 4 x 2000 frames at 288 x 256, 4.7 GB).
+CACHE_BYTES = 2 * 2 ** 30
 
 
 def select_channels(rgb: torch.Tensor, channels: str) -> torch.Tensor:
@@ -219,12 +223,17 @@ class TripletDataset(torch.utils.data.Dataset):
     exposure_ratio_next (float32 scalars, e_t / e_s of meta.json "exposures"; 1 without); mask
     (1, H, W) float32, 1 inside the lens mask (meta.json "mask"; at another size, 1 where the
     resized pixel lies wholly inside) and 0 outside, where the depth is 0 too.
+
+    Decoded and resized frames and depth maps are kept in memory up to ``cache_bytes``
+    (CACHE_BYTES), so each is read once per run.
     """
 
     def __init__(self, paths: list[str | Path], size: tuple[int, int] | None = None,
                  channels: str = "red", depth_scale: float | None = None, augment: bool = False,
-                 seed: int = 0, stride: int = 1, light: bool = False):
+                 seed: int = 0, stride: int = 1, light: bool = False, cache_bytes: int = CACHE_BYTES):
         select_channels(torch.zeros(3, 1, 1), channels)            # validates the name
+        self._cache: dict[tuple, torch.Tensor] = {}
+        self._cache_room = cache_bytes
         self.paths = sequence_folders(paths)
         self.sequences = [fmt.read_sequence(p) for p in self.paths]
         sizes = {(s.width, s.height) for s in self.sequences}
@@ -261,10 +270,28 @@ class TripletDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.items)
 
+    def _kept(self, key: tuple, load) -> torch.Tensor:
+        """load() once while the cache has room (see CACHE_BYTES); callers never modify it."""
+        if key in self._cache:
+            return self._cache[key]
+        value = load()
+        if value.nbytes <= self._cache_room:
+            self._cache[key] = value
+            self._cache_room -= value.nbytes
+        return value
+
+    def image(self, k: int, i: int) -> torch.Tensor:
+        """Frame i of sequence k as the networks get it (load_image at the dataset's size)."""
+        return self._kept(("image", k, i), lambda: load_image(self.sequences[k], i, self.channels, self.size))
+
+    def depth(self, k: int, i: int) -> torch.Tensor:
+        """Depth of frame i of sequence k in mm at the dataset's size (load_depth)."""
+        return self._kept(("depth", k, i), lambda: load_depth(self.sequences[k], i, self.size))
+
     def __getitem__(self, index: int) -> dict:
         k, t = self.items[index]
         seq = self.sequences[k]
-        frames = [load_image(seq, i, self.channels, self.size) for i in (t - self.stride, t, t + self.stride)]
+        frames = [self.image(k, i) for i in (t - self.stride, t, t + self.stride)]
         item = {"prev": frames[0], "target": frames[1], "next": frames[2]}
         if self.augment:
             rng = np.random.default_rng([self.seed, self._epoch, index])
@@ -275,7 +302,7 @@ class TripletDataset(torch.utils.data.Dataset):
         if self.lights is not None:
             item["light_cutoff"] = torch.tensor(self.lights[k].cutoff, dtype=torch.float32)
             item["light_beam_width"] = torch.tensor(self.lights[k].beam_width, dtype=torch.float32)
-        depth = load_depth(seq, t, self.size)
+        depth = self.depth(k, t)
         K = resize_intrinsics(seq.K, (seq.width, seq.height), self.size)
         P = seq.poses
 
