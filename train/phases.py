@@ -13,7 +13,7 @@ import time
 from collections import defaultdict
 from contextlib import contextmanager, nullcontext
 
-PHASES = ("data", "depth", "pose", "forward", "loss", "backward", "optimiser", "log", "checkpoint")
+STEP_PHASES = ("data", "depth", "pose", "forward", "loss", "backward", "optimiser", "log")
 
 
 class PhaseTimer:
@@ -41,12 +41,13 @@ class PhaseTimer:
                 lambda *_, s=started, n=name: self.seconds.__setitem__(n, self.seconds[n] + time.perf_counter() - s.pop()))
 
     def shares(self) -> dict[str, float]:
-        """Each phase's share of the total, with forward's remainder (input normalisation, pose
-        matrices) as ``forward``; the shares sum to 1."""
-        s = dict(self.seconds)
-        s["forward"] = s.get("forward", 0.0) - s.get("depth", 0.0) - s.get("pose", 0.0)
+        """Each phase's share of the steps' time, with forward's remainder (input normalisation,
+        pose matrices) as ``forward``; the shares sum to 1. The checkpoint, once per epoch, is
+        left out (seconds["checkpoint"])."""
+        s = {p: self.seconds.get(p, 0.0) for p in STEP_PHASES}
+        s["forward"] -= s["depth"] + s["pose"]
         total = sum(s.values()) or 1.0
-        return {p: s.get(p, 0.0) / total for p in PHASES}
+        return {p: v / total for p, v in s.items()}
 
 
 def no_timer(phase: str) -> nullcontext:
