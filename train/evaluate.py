@@ -54,15 +54,16 @@ def json_text(obj) -> str:
     return json.dumps(clean(obj), indent=2)
 
 
-def network_predictor(model, cfg, depth_scale: float, seq, batch: int = 8):
+def network_predictor(model, cfg, depth_scale: float, seq, batch: int = 8, device=None):
     """predict(i, j) -> (K, 4, 4) T_j_i in mm for frame index arrays i, j (K,): the pose
-    network shown (i, j), run in batches (the predictor of train.diagnostics)."""
+    network shown (i, j), run in batches (the predictor of train.diagnostics). Frames are read
+    once and kept; on `device` (default: the CPU) when given."""
     size = (cfg.width, cfg.height)
     frames: dict[int, torch.Tensor] = {}
 
     def frame(k: int) -> torch.Tensor:
         if k not in frames:
-            frames[k] = normalise_input(load_image(seq, k, cfg.channels, size)[None], cfg.channels)
+            frames[k] = normalise_input(load_image(seq, k, cfg.channels, size)[None], cfg.channels).to(device)
         return frames[k]
 
     @torch.no_grad()
@@ -71,7 +72,7 @@ def network_predictor(model, cfg, depth_scale: float, seq, batch: int = 8):
         for start in range(0, len(i), batch):
             a = torch.cat([frame(int(k)) for k in i[start:start + batch]])
             b = torch.cat([frame(int(k)) for k in j[start:start + batch]])
-            out.append(pose_vec_to_mat(*model.pose(a, b)).double().numpy())   # T_b_a
+            out.append(pose_vec_to_mat(*model.pose(a, b)).double().cpu().numpy())   # T_b_a
         T = np.concatenate(out) if out else np.zeros((0, 4, 4))
         T[:, :3, 3] *= depth_scale                       # normalised unit -> mm
         return T

@@ -39,7 +39,13 @@ def predict_depths(model, cfg, depth_scale: float, seq_path: str | Path, batch: 
     for start in range(0, len(seq), batch):
         idx = range(start, min(start + batch, len(seq)))
         x = torch.stack([load_image(seq, i, cfg.channels, size) for i in idx]).to(device)
-        disp = model.depth(normalise_input(x, cfg.channels))[0]
-        preds.append(disp_to_depth(disp, cfg.min_depth, cfg.max_depth)[1][:, 0].cpu().numpy() * depth_scale)
+        preds.append(depth_mm(model, cfg, depth_scale, x))
         refs.append(torch.stack([load_depth(seq, i, size)[0] for i in idx]).numpy())
     return np.concatenate(preds), np.concatenate(refs)
+
+
+@torch.no_grad()
+def depth_mm(model, cfg, depth_scale: float, x: torch.Tensor) -> np.ndarray:
+    """(B, H, W) predicted depth in mm of images x (B, C, H, W) as load_image gives them."""
+    disp = model.depth(normalise_input(x, cfg.channels))[0]
+    return disp_to_depth(disp, cfg.min_depth, cfg.max_depth)[1][:, 0].cpu().numpy() * depth_scale

@@ -345,8 +345,25 @@ def relative_rotation_error(pred, ref) -> dict:
     if len(ref) < 2:                          # no step: nothing to compare (nan, as JSON null)
         return {"rpe_rot_mean": float("nan"), "rpe_rot_median": float("nan"),
                 "rpe_rot_max": float("nan"), "rpe_steps": 0, "rpe_rot_errors": []}
-    R_q = np.swapaxes(ref[:-1, :3, :3], 1, 2) @ ref[1:, :3, :3]
-    R_p = np.swapaxes(pred[:-1, :3, :3], 1, 2) @ pred[1:, :3, :3]
-    err = np.degrees(rotation_angle(np.swapaxes(R_q, 1, 2) @ R_p))
+    err = pair_rotation_errors(_inv_rigid(pred[:-1]) @ pred[1:], _inv_rigid(ref[:-1]) @ ref[1:])
     return {"rpe_rot_mean": float(err.mean()), "rpe_rot_median": float(np.median(err)),
             "rpe_rot_max": float(err.max()), "rpe_steps": int(len(err)), "rpe_rot_errors": err.tolist()}
+
+
+def pair_rotation_errors(T_pred, T_ref) -> np.ndarray:
+    """(K,) degrees: per pair, the angle of inv(R_ref) @ R_pred of relative poses (K, 4, 4) given
+    in one convention (both T_j_i, or both T_i_j: the angle is the same either way). The
+    per-step error of relative_rotation_error, for pairs that need not form a chain."""
+    R_p, R_q = np.asarray(T_pred, dtype=np.float64)[:, :3, :3], np.asarray(T_ref, dtype=np.float64)[:, :3, :3]
+    return np.degrees(rotation_angle(np.swapaxes(R_q, 1, 2) @ R_p))
+
+
+def translation_direction_errors(T_pred, T_ref) -> np.ndarray:
+    """(K,) degrees: per pair, the angle between the predicted and the true translation of
+    relative poses (K, 4, 4) in one convention. Free of the unknown monocular scale, so it needs
+    no alignment; nan where either translation is zero (no direction: the identity's)."""
+    a, b = np.asarray(T_pred, dtype=np.float64)[:, :3, 3], np.asarray(T_ref, dtype=np.float64)[:, :3, 3]
+    na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+    # arctan2 of |a x b| and a . b: accurate for small and for near-opposite angles alike
+    angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1)))
+    return np.where((na > 0) & (nb > 0), angle, np.nan)
