@@ -4,7 +4,9 @@ A claim is one or more *differences*, each a signed sum of pooled metrics of (ro
 oriented so that > 0 supports the claim (for an error such as rot_mean, write worse minus
 better). Pools: "train" (the training-data row) and "unseen" (every other test set, pooled).
 Verdict: `holds` if every difference's 95 % interval lies above 0, `reversed` if any lies below
-0, else `not resolved`. A claim whose rows are not in the run, or whose evaluations lack its
+0, else `not resolved`; a claim involving a row that was still improving when training stopped
+(train.convergence) is `not resolved (row still improving)` whatever its intervals say, since
+they compare networks that had not finished learning. A claim whose rows are not in the run, or whose evaluations lack its
 metric's per-frame errors, is skipped with a note.
 Adding a claim is one entry in CLAIMS, e.g.
     Claim("self+light beats self on unseen subjects in depth a1", "a1",
@@ -73,6 +75,13 @@ def verdict(intervals: list[tuple[float, float]]) -> str:
     return "not resolved"
 
 
+def judged(by_intervals: str, improving: list[str]) -> str:
+    """The verdict's text: the intervals' verdict, unless a row still improving leaves it open."""
+    if not improving:
+        return by_intervals
+    return f"the intervals alone: {by_intervals}; not resolved ({', '.join(improving)} still improving)"
+
+
 def _describe(metric: str, terms: tuple[Term, ...]) -> str:
     parts = []
     for k, (c, row, pool) in enumerate(terms):
@@ -83,10 +92,11 @@ def _describe(metric: str, terms: tuple[Term, ...]) -> str:
 
 
 def verdict_lines(evals: dict[str, list[dict[str, list[dict]]]], train_set: str,
-                  claims=CLAIMS) -> list[str]:
+                  claims=CLAIMS, still_improving: set[str] = frozenset()) -> list[str]:
     """One Markdown line per claim. evals: row -> per seed (the same count for every row) ->
     test set label -> the per-sequence entries evaluate() wrote; train_set: the label of the
-    training-data row (every other set is `unseen`)."""
+    training-data row (every other set is `unseen`); still_improving: the rows some seed of
+    which had not converged (their claims end `not resolved (... still improving)`)."""
     lines = []
     for claim in claims:
         rows = sorted({row for d in claim.differences for _, row, _ in d})
@@ -119,5 +129,5 @@ def verdict_lines(evals: dict[str, list[dict[str, list[dict]]]], train_set: str,
             intervals.append((lo, hi))
             parts.append(f"{_describe(claim.metric, terms)} = {est:+.4f} [95 % CI {lo:+.4f}, {hi:+.4f}]")
         lines.append(f"- {claim.text}: " + "; ".join(parts) + f" ({S} seed{'s' if S > 1 else ''}): "
-                     + verdict(intervals))
+                     + judged(verdict(intervals), [r for r in rows if r in still_improving]))
     return lines
