@@ -134,3 +134,8 @@ def test_verdict_lines_on_a_known_difference():
     assert lines[0].startswith("- good beats bad: a1(good, unseen) - a1(bad, unseen) = +")
     assert lines[0].endswith("(2 seeds): holds") and lines[1].endswith("reversed")
     assert lines[2] == "- other beats good: skipped, no `other` row in this run."
+    # a row still improving (train.convergence) holds both claims open, with the same numbers
+    held = verdict_lines(evals, "train", claims[:2], still_improving={"bad"})
+    assert held[0] == lines[0].removesuffix("holds") + "the intervals alone: holds; not resolved (bad still improving)"
+    assert held[1].endswith("(2 seeds): the intervals alone: reversed; not resolved (bad still improving)")
+    assert verdict_lines(evals, "train", claims[:2], still_improving={"other"}) == lines[:2]
