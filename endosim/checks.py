@@ -156,9 +156,21 @@ def parse_weights(pairs: list[str] | None) -> dict[str, float]:
     return changes
 
 
+def _folders(flag: str, values: list[str] | None) -> None:
+    """Folders that must exist (a missing one would fail only after the work it is for)."""
+    _paths(flag, values)
+    for v in values or []:
+        if not Path(v).is_dir():
+            raise EndosimError(f"{flag} {v}: no such folder")
+
+
 def _train(a) -> None:
     parse_weights(a.weight)
     _paths("--data", a.data)
+    _folders("--val", a.val)
+    _int_range("--val-every", a.val_every, 1, 10 ** 9)
+    if a.val_every is not None and not a.val and not a.resume:
+        raise EndosimError(f"--val-every {a.val_every} needs --val (the folders to score)")
     _path("--out", a.out)
     _int_range("--epochs", a.epochs, 1, 100_000)
     _int_range("--steps-per-epoch", a.steps_per_epoch, 0, 10 ** 9)
@@ -172,7 +184,7 @@ def _train(a) -> None:
         resources.require_memory(batch * a.size[0] * a.size[1] * resources.BYTES_PER_TRAIN_PIXEL,
                                  f"training at --size {a.size[0]}x{a.size[1]} with batch {batch}")
     check_device("--device", a.device)
-    outputs.refuse_unusable(a.out, [*a.data, a.pretrained])
+    outputs.refuse_unusable(a.out, [*a.data, *(a.val or []), a.pretrained])
     if Path(a.out).exists() and not Path(a.out).is_dir():
         raise EndosimError(f"--out {a.out}: exists and is not a folder; --out names the run folder")
 
@@ -188,7 +200,10 @@ def _eval(a) -> None:
 
 def _ablate(a) -> None:
     _path("--out", a.out)
-    outputs.refuse_unusable(a.out, [*(a.train or []), *(a.test or [])])
+    outputs.refuse_unusable(a.out, [*(a.train or []), *(a.test or []), *(a.val or [])])
+    if a.val and not a.train:
+        raise EndosimError("--val needs --train (without it, the paper's split renders its own validation subject)")
+    _folders("--val", a.val)
     _int_range("--seed", a.seed, 0, MAX_SEED)
     _int_range("--seeds", a.seeds, 1, 1000)
     if a.seed + a.seeds > MAX_SEED:

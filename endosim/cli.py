@@ -363,7 +363,7 @@ def _weights(pairs: list[str] | None):
 TRAIN_FLAG_FIELDS = {"lr": ("lr",), "batch_size": ("batch_size",), "weight": ("weights",),
                      "size": ("width", "height"), "channels": ("channels",), "seed": ("seed",),
                      "stride": ("stride",), "steps_per_epoch": ("steps_per_epoch",), "light": ("light",),
-                     "pretrained": ("pretrained",)}
+                     "pretrained": ("pretrained",), "val": ("val",), "val_every": ("val_every",)}
 
 
 def cmd_train(args) -> None:
@@ -372,13 +372,15 @@ def cmd_train(args) -> None:
                       batch_size=args.batch_size, lr=args.lr, channels=args.channels,
                       seed=args.seed, stride=args.stride, pretrained=args.pretrained,
                       steps_per_epoch=args.steps_per_epoch, light=args.light,
+                      val=tuple(args.val) if args.val else None, val_every=args.val_every,
                       **({"width": args.size[0], "height": args.size[1]} if args.size else {}))
     given = {"--" + flag.replace("_", "-"): fields for flag, fields in TRAIN_FLAG_FIELDS.items()
              if getattr(args, flag) is not None}
     t0 = time.perf_counter()
     summary = train(cfg, args.out, resume=args.resume, device=args.device, progress=not args.quiet, given=given)
     print(f"trained {args.method} for {summary['epochs']} epochs ({summary['steps']} steps) in "
-          f"{time.perf_counter() - t0:.0f} s: {args.out}/last.pt, log.jsonl, losses.png; "
+          f"{time.perf_counter() - t0:.0f} s: {args.out}/last.pt, log.jsonl, losses.png"
+          f"{', val.csv, curves.png' if (Path(args.out) / 'val.csv').is_file() else ''}; "
           f"last loss {summary['terms'].get('total', float('nan')):.4f}")
 
 
@@ -406,7 +408,7 @@ def cmd_ablate(args) -> None:
     variants = parse_variants(args.methods) if args.methods is not None else None   # before torch
     from train.ablate import ablate
     path = ablate(args.out, args.preset, seed=args.seed, variants=variants, seeds=args.seeds,
-                  progress=not args.quiet, train_data=args.train, test_data=args.test)
+                  progress=not args.quiet, train_data=args.train, test_data=args.test, val_data=args.val)
     print(f"wrote {path}")
 
 
@@ -523,6 +525,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--light", choices=["off", "known", "learned"],
                    help="light-aware photometric terms (docs/light.md): off (default, the paper), "
                    "known (the spotlight in the data's meta.json), learned (fit its profile)")
+    t.add_argument("--val", metavar="DIR", nargs="+", help="validation sequence or dataset folders (with "
+                   "depth and poses): learning curves in RUN/val.csv and RUN/curves.png (docs/ablation.md)")
+    t.add_argument("--val-every", type=int, metavar="N", help="score --val every N steps and after the "
+                   "last (default: a quarter of an epoch)")
     t.add_argument("--seed", type=int)
     t.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:1 ...")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -555,6 +561,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--train", metavar="DIR", nargs="+", help="train on these sequence or dataset "
                    "folders instead of rendering the paper's subjects (needs --test)")
     a.add_argument("--test", metavar="DIR", nargs="+", help="test sets (each a sequence or dataset)")
+    a.add_argument("--val", metavar="DIR", nargs="+", help="with --train: validation sequence or dataset "
+                   "folders for every run's learning curve (the paper's split renders subject 7)")
     a.add_argument("--methods", metavar="LIST", help="only these rows, comma-separated, e.g. "
                    f"direct,generalized (default: all of {', '.join(VARIANTS)}; the +light rows only "
                    "on spotlit training data); rows added later to the same --out reuse the finished ones")

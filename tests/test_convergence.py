@@ -17,7 +17,8 @@ STEPS = np.arange(25, 401, 25)                 # 16 evaluations of a 400-step ru
 
 def curve(a1, rot, steps=STEPS, tmp=None):
     rows = [{"step": int(s), "a1": float(a), "rot_deg": float(r), "tdir_deg": 30.0, "identity_rot_deg": 10.0,
-             "constant_depth_a1": 0.4, "mean_motion_tdir_deg": 50.0, "eval_s": 1.0}
+             "constant_depth_a1": 0.4, "mean_motion_tdir_deg": 50.0, "eval_s": 1.0,
+             "eval_cpu_s": 1.8}
             for s, a, r in zip(steps, a1, rot)]
     return curve_from_rows(tmp or "val.csv", rows)
 

@@ -11,7 +11,9 @@ one row per evaluation (train.validation), in step order:
 - ``identity_rot_deg``, ``constant_depth_a1``, ``mean_motion_tdir_deg``: the reference lines
   on the same frames and pairs (the same in every row): no motion's rotation error, one constant
   depth's a1, the training data's mean step's direction error (empty without training poses);
-- ``eval_s``: the evaluation's wall time in seconds.
+- ``eval_s``, ``eval_cpu_s``: the evaluation's wall time and the CPU time of the process's
+  threads during it, in seconds (a cost to set against training's: the CPU time is not
+  lengthened by other work on a shared machine).
 
 A value that could not be computed is written empty and read as nan.
 """
@@ -32,7 +34,7 @@ CURVES_PNG = "curves.png"
 VERSION = 1
 FIRST_LINE = f"# endosim val.csv version {VERSION}"
 COLUMNS = ("step", "a1", "rot_deg", "tdir_deg", "identity_rot_deg", "constant_depth_a1",
-           "mean_motion_tdir_deg", "eval_s")
+           "mean_motion_tdir_deg", "eval_s", "eval_cpu_s")
 # The panels: (metric, its reference line, title)
 PANELS = (("a1", "constant_depth_a1", "depth a1 (higher is better)"),
           ("rot_deg", "identity_rot_deg", "rotation error, degrees"),

@@ -28,6 +28,7 @@ from train.data import TripletDataset, require_ground_truth
 from train.lighting import Compensation, SpotLight
 from train.losses import METHODS, LossWeights, method_loss
 from train.networks import DepthPoseModel, load_pretrained
+from train.curves import CURVES_PNG, VAL_CSV
 
 LIGHTS = ("off", "known", "learned")
 CHECKPOINT = "last.pt"
@@ -61,6 +62,10 @@ class TrainConfig:
     light: str = "off"
     light_gain: bool = True        # per-pair least-squares gain (auto-gain drift) when light is on
     light_lr_factor: float = 100.0  # the learned profile's lr is lr x this (few, slow parameters)
+    # Learning curves (train.validation): validation sequence or dataset folders, scored every
+    # val_every steps (0: a quarter of an epoch) and after the last. Absent in older checkpoints.
+    val: tuple[str, ...] = ()
+    val_every: int = 0
 
 
 PRESETS = {
@@ -108,7 +113,7 @@ def config_to_dict(cfg: TrainConfig) -> dict:
 def config_from_dict(d: dict) -> TrainConfig:
     d = dict(d)
     d["weights"] = LossWeights(**d["weights"])
-    d["data"], d["scales"] = tuple(d["data"]), tuple(d["scales"])
+    d["data"], d["scales"], d["val"] = tuple(d["data"]), tuple(d["scales"]), tuple(d.get("val", ()))
     return TrainConfig(**d)
 
 
@@ -145,7 +150,8 @@ def _save_atomic(obj, path: Path) -> None:
 
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str = "auto",
           progress: bool = True, given: dict[str, tuple[str, ...]] | None = None) -> dict:
-    """Train cfg.method; writes out/last.pt each epoch, out/log.jsonl, out/losses.png.
+    """Train cfg.method; writes out/last.pt each epoch, out/log.jsonl, out/losses.png, and with
+    cfg.val the learning curve out/val.csv and out/curves.png (train.validation).
 
     With resume=True the run continues from out/last.pt with the config saved there (the log
     is cut back to that checkpoint's step). ``given``: flag -> the cfg fields it set (the CLI's
@@ -201,6 +207,11 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         start_epoch, step = state["epoch"], state["step"]
+    # learning curves: rank 0 scores the networks after steps (RUN/val.csv, curves.png)
+    validate = None
+    if cfg.val and rank == 0:
+        from train.validation import Validator    # here: it imports train.evaluate, which imports this module
+        validate = Validator(cfg, out, model, dataset.depth_scale, dev, step)
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
@@ -236,6 +247,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
                 if log:
                     log.write(json.dumps({"step": step, "epoch": epoch + 1, "lr": scheduler.get_last_lr()[0],
                                           **terms}) + "\n")
+                if validate:
+                    validate(step, cfg.epochs * len(batches))
                 bar.set_postfix(loss=f"{terms['total']:.4f}")
                 bar.update(1)
             bar.close()
@@ -267,7 +280,8 @@ def _resolved(paths) -> list[str]:
 def _remove_failed_start(out: Path, created: bool) -> None:
     """A run that failed before its first checkpoint leaves nothing behind: a log without a
     checkpoint is no run (and would make the next start refuse nothing, resume nothing)."""
-    (out / LOG).unlink(missing_ok=True)
+    for name in (LOG, VAL_CSV, CURVES_PNG):
+        (out / name).unlink(missing_ok=True)
     if created and out.is_dir() and not any(out.iterdir()):
         out.rmdir()
 
