@@ -14,7 +14,22 @@ from endosim import EndosimError
 from endosim.cli import main
 from train.ablate import ablate
 
-VERDICT_ENDINGS = ("holds", "reversed", "not resolved")
+VERDICT_ENDINGS = ("holds", "reversed", "not resolved", "still improving)")
+
+
+def claim_rows(line: str) -> set[str]:
+    """The rows a verdict line's claim compares (train.verdicts.CLAIMS)."""
+    from train.verdicts import CLAIMS
+    claim = next(c for c in CLAIMS if line.startswith(f"- {c.text}:"))
+    return {row for d in claim.differences for _, row, _ in d}
+
+
+def marks_of(text: str) -> dict[str, str]:
+    """{row: mark} from Table II's `training` column (every row, the baselines' `-`)."""
+    table2 = text.split("## Table II")[1].split("\n## ")[0]
+    return {cells[0]: cells[2] for cells in ([c.strip() for c in line.strip("|").split("|")]
+                                             for line in table2.splitlines() if line.startswith("| "))
+            if cells[0] != "method"}
 
 
 def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_verdicts(tmp_path):
@@ -26,7 +41,7 @@ def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_v
     table1, rest = text.split("## Table II")
     table2, rest = rest.split("## Pose diagnostics")
     diagnostics, verdicts = rest.split("## Verdicts")
-    rows = [line for line in text.splitlines() if line.startswith("| generalized |")]
+    rows = [line for line in text.split("## Verdicts")[0].splitlines() if line.startswith("| generalized |")]
     assert len(rows) == 9                                   # subject_1, subject_2, train x 3 tables
     for light_row in ("self+light", "generalized+light"):   # the smoke subjects are spotlit
         assert f"| {light_row} | subject_1 |" in table1 and f"| {light_row} | subject_2 |" in table2
@@ -44,11 +59,30 @@ def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_v
                and "rpe_rot_mean(direct, unseen)" in line for line in lines)
     assert "rpe_rot_mean |" in table2
     assert any(line.startswith("- self+light beats self on unseen subjects in depth a1") for line in lines)
+    # learning curves: every run validated on subject 7 (no test subject), a mark per row, the
+    # verdicts of rows still improving held open, one figure of every curve
+    from train.curves import read_curve
+    assert (out / "data" / "subject_7" / "meta.json").is_file()
+    for m in ("self", "direct", "generalized", "self+light", "generalized+light"):
+        for k in (0, 1):
+            assert read_curve(out / "runs" / m / f"seed_{k}" / "val.csv").steps.tolist() == [1, 2, 3, 4]
+    marks = marks_of(text)
+    assert set(marks) >= {"self", "direct", "generalized"} and marks["identity"] == "-"
+    assert all(marks[m] == "converged" or marks[m].startswith("still improving at 4 steps")
+               for m in ("self", "direct", "generalized", "self+light", "generalized+light"))
+    improving = {m for m, mark in marks.items() if mark.startswith("still improving")}
+    for line in lines:
+        held = sorted(claim_rows(line) & improving)
+        assert line.endswith(f"not resolved ({', '.join(held)} still improving)") == bool(held), line
+    assert "## Learning curves" in text and "[curves.png](curves.png)" in text
+    assert (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
     # each seed is its own run, trained with its own seed
     ckpts = {(m, k): out / "runs" / m / f"seed_{k}" / "last.pt" for m in ("self", "direct", "generalized")
              for k in (0, 1)}
     import torch
     assert all(torch.load(p, weights_only=False)["seed"] == k for (m, k), p in ckpts.items())
+    assert all(torch.load(p, weights_only=False)["config"]["val"] == [str(out / "data" / "subject_7")]
+               for p in ckpts.values())
     saved = json.loads((out / "eval" / "direct" / "seed_1" / "subject_1" / "metrics.json").read_text())
     entry = saved["sequences"]["subject_1"]
     assert {"depth_groups", "pose_diagnostics"} <= set(entry) and "rot_errors" in entry["pose"]
@@ -59,13 +93,20 @@ def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_v
     timing = lambda report: next(line for line in report.splitlines() if line.startswith("- training time"))  # noqa: E731
     assert timing(again) == timing(text) and '"self seed 0"' in timing(again)   # kept from the first call
     assert again.split("## Verdicts")[1].split("## Figures")[0] == verdicts.split("## Figures")[0]
-    # evaluations kept without their checkpoints (e.g. committed results) need no retraining
-    import shutil
-    shutil.rmtree(out / "runs")
+    # evaluations and curves kept without their checkpoints (scripts/keep_results.sh) need no retraining
+    for p in (out / "runs").glob("*/seed_*/last.pt"):
+        p.unlink()
     assert main(["ablate", "--out", str(out), "--preset", "smoke", "--seeds", "2", "--quiet"]) == 0
     assert not (out / "runs" / "self" / "seed_0" / "last.pt").exists()
     verdicts_of = lambda text: text.split("## Verdicts")[1].split("## Figures")[0]   # noqa: E731
     assert verdicts_of((out / "ablation.md").read_text()) == verdicts_of(again)
+    # a run without a curve (trained before curves existed) is `no curve`, nothing recomputed
+    (out / "runs" / "self" / "seed_1" / "val.csv").unlink()
+    assert main(["ablate", "--out", str(out), "--preset", "smoke", "--seeds", "2", "--quiet"]) == 0
+    last = (out / "ablation.md").read_text()
+    assert marks_of(last)["self"] in ("no curve", "still improving at 4 steps (1 of 2 seeds)")
+    assert "| self | 1 | - | - | - | no curve |" in last
+    assert not (out / "runs" / "self" / "seed_1" / "val.csv").exists()
 
 
 def test_light_rows_need_spotlit_training_data(tiny_seq, spot_sequence):
@@ -104,6 +145,7 @@ def test_any_train_and_test_sets(tmp_path, tiny_seq, flat_sequence):
     assert "direct is best on the training subjects in depth a1: skipped, no `self` row" in verdicts
     assert sum(line.endswith(VERDICT_ENDINGS) for line in verdicts.splitlines()) == 4   # 1, 2 twice, 4
     assert "(2 seeds)" in verdicts and "\u00b1" in table1
+    assert "No validation data (`--val`)" in text and "| generalized | 0 | - | - | - | no curve |" in text
     assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet",
                  "--train", str(flat_sequence), "--test", str(tiny_seq)]) == 1
 
@@ -223,8 +265,44 @@ def test_six_finished_subjects_are_kept_as_they_are(tmp_path, tiny_seq, monkeypa
     monkeypatch.setitem(ablate_module.DATASETS, "tiny", dict(frames=10, size=(64, 64)))
     for k in range(1, 7):
         shutil.copytree(tiny_seq, tmp_path / "data" / f"subject_{k}")
+    # the six of an ablation from before the validation subject: subject 7 is rendered alone
+    ablate_module.render_subjects(tmp_path, "tiny", 0, False)
+    assert len(calls) == 1 and calls[0][calls[0].index("--subjects") + 1] == "7"
+    assert calls[0][calls[0].index("--shard") + 1] == "6/7"
+    shutil.copytree(tiny_seq, tmp_path / "data" / "subject_7")
+    calls.clear()
     assert ablate_module.render_subjects(tmp_path, "tiny", 0, False) == tmp_path / "data"
     assert calls == []
     shutil.rmtree(tmp_path / "data" / "subject_6")
     ablate_module.render_subjects(tmp_path, "tiny", 0, False)
-    assert len(calls) == 1 and "dataset" in calls[0]
+    assert len(calls) == 1 and "dataset" in calls[0] and "--shard" not in calls[0]
+
+
+def test_validation_data_of_ones_own(tmp_path, tiny_seq, flat_sequence, monkeypatch, capsys):
+    """--train/--test with --val: every run has its curve on --val; a row still improving holds
+    its claims open (forced here: 4 smoke steps decide nothing), a converged one does not; --val
+    that is a test set, or without --train, is a one-line error before any work."""
+    from train import ablate as ablate_module
+    from train.convergence import IMPROVING, Convergence
+    monkeypatch.setattr(ablate_module, "judge", lambda curve: Convergence(IMPROVING, 4, 0.5, 0.0)
+                        if "generalized" in str(curve.path) else Convergence("converged", 4, 0.0, 0.0))
+    out = tmp_path / "own"
+    ablate(out, "smoke", variants=["direct", "generalized"], progress=False, train_data=[tiny_seq],
+           test_data=[flat_sequence], val_data=[tiny_seq])
+    text = (out / "ablation.md").read_text()
+    assert marks_of(text) == {"direct": "converged", "generalized": "still improving at 4 steps",
+                              "identity": "-", "mean motion": "-", "VO (OpenCV)": "-"}
+    verdicts = [line for line in text.split("## Verdicts")[1].split("## Learning curves")[0].splitlines()
+                if line.startswith("- ") and not line.endswith("row in this run.")]
+    assert verdicts and all(line.endswith("not resolved (generalized still improving)") for line in verdicts)
+    assert "No validation data" not in text and (out / "curves.png").is_file()
+    for args, message in (
+            (["--train", str(tiny_seq), "--test", str(flat_sequence), "--val", str(flat_sequence)],
+             "is also in the test set"),
+            (["--val", str(tiny_seq)], "--val needs --train"),
+            (["--train", str(tiny_seq), "--test", str(flat_sequence), "--val", str(tmp_path / "nope")],
+             "no such folder")):
+        assert main(["ablate", "--out", str(tmp_path / "bad"), "--preset", "smoke", "--quiet", *args]) == 1
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1
+        assert not (tmp_path / "bad").exists()

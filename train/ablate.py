@@ -30,6 +30,8 @@ from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.atomic import atomic_write_bytes
 from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME, evaluate_baselines
+from train.convergence import A1_RISE, IMPROVING, ROT_FALL, judge, row_mark
+from train.curves import CURVES_PNG, VAL_CSV, plot_rows, read_curve_if_any
 from train.data import sequence_folders
 from train.methods import VARIANTS
 from train.evaluate import (VO_NAME, add_frame_to_frame_rotation, diagnostics_markdown, evaluate, evaluate_vo,
@@ -41,24 +43,32 @@ from train.verdicts import CLAIMS, verdict_lines
 
 TRAIN_SUBJECTS = (3, 4, 5, 6)        # the paper's split
 TEST_SUBJECTS = (1, 2)
+VAL_SUBJECT = 7                      # the learning curves' (train --val): never a test subject
 # Dataset per preset: frames per subject and render size (the trainer resizes to its own).
 DATASETS = {"paper": dict(frames=2000, size=(288, 256)), "medium": dict(frames=600, size=(160, 128)),
             "small": dict(frames=300, size=(192, 128)), "smoke": dict(frames=12, size=(64, 64))}
 
 
 def render_subjects(out: Path, preset: str, seed: int, progress: bool) -> Path:
-    """data/subject_1..6 (rendered in a separate process: mitsuba and torch stay apart). Six
-    finished subjects of the preset's frame count are a finished step, kept as they are even if
-    this version would render them otherwise (each meta.json says what made it)."""
+    """data/subject_1..7 (rendered in a separate process: mitsuba and torch stay apart): the
+    paper's six and the validation subject 7 (seed + 7, as `endosim dataset` seeds subject k).
+    Finished subjects of the preset's frame count are a finished step, kept as they are even if
+    this version would render them otherwise (each meta.json says what made it): with the six
+    finished, subject 7 is rendered alone (--shard 6/7 keeps only it)."""
     import subprocess
     spec = DATASETS[preset]
     data = out / "data"
-    subjects = [data / f"subject_{k}" for k in range(1, 7)]
-    if all(fmt.is_sequence(d) and not fmt.is_incomplete(d) and fmt.read_meta(d).get("frames") == spec["frames"]
-           for d in subjects):
+
+    def finished(k: int) -> bool:
+        d = data / f"subject_{k}"
+        return fmt.is_sequence(d) and not fmt.is_incomplete(d) and fmt.read_meta(d).get("frames") == spec["frames"]
+    paper = all(finished(k) for k in range(1, 7))
+    if paper and finished(VAL_SUBJECT):
         return data
-    cmd = [sys.executable, "-m", "endosim.cli", "dataset", "--subjects", "6", "--n", str(spec["frames"]),
+    cmd = [sys.executable, "-m", "endosim.cli", "dataset", "--subjects", str(VAL_SUBJECT), "--n", str(spec["frames"]),
            "--out", str(data), "--size", "{}x{}".format(*spec["size"]), "--seed", str(seed)]
+    if paper:
+        cmd += ["--shard", f"{VAL_SUBJECT - 1}/{VAL_SUBJECT}"]
     if preset == "smoke":   # a coarse stomach: seconds
         scene = out / "smoke_scene.toml"
         scene.write_text("[anatomy]\nrings = 160\nsegments = 72\n[texture]\nwidth = 256\nheight = 128\n"
@@ -111,11 +121,13 @@ def _evaluated_already(ev_root: Path, test_sets: dict, cfg) -> bool:
 SETUP = "ablate.json"
 
 
-def claim_setup(out: Path, preset: str, train_dirs: list[Path]) -> outputs.Claim:
+def claim_setup(out: Path, preset: str, train_dirs: list[Path], val_dirs: list[Path] = ()) -> outputs.Claim:
     """out/ablate.json records the preset and training data every row of this --out shares
     (the mean-motion baseline and the cached evaluations depend on them); a later call with
     other ones is refused, whichever rows it asks for, so rows added later with --methods
-    reuse the finished ones and never mix data. A folder from before this file gets one.
+    reuse the finished ones and never mix data. A folder from before this file gets one; one
+    from before the validation data were recorded is not refused for them (its runs have no
+    curves to mix).
     Refused here; the file is written when the returned claim is entered, and taken away
     again if the ablation then fails before writing anything else (endosim.outputs.Claim), so
     a refused command never leaves a record that refuses the corrected one."""
@@ -123,12 +135,12 @@ def claim_setup(out: Path, preset: str, train_dirs: list[Path]) -> outputs.Claim
         d, root = Path(d).resolve(), out.resolve()
         return str(d.relative_to(root)) if d.is_relative_to(root) else str(d)
 
-    setup = {"preset": preset, "train": [name(d) for d in train_dirs]}
+    setup = {"preset": preset, "train": [name(d) for d in train_dirs], "val": [name(d) for d in val_dirs]}
     path = out / SETUP
     if path.is_file():
         saved = json.loads(path.read_text())
-        for key, what in (("preset", "--preset"), ("train", "training data")):
-            if saved.get(key) != setup[key]:
+        for key, what in (("preset", "--preset"), ("train", "training data"), ("val", "validation data")):
+            if (key in saved or key != "val") and saved.get(key) != setup[key]:
                 old, new = (", ".join(v) if isinstance(v, list) else v for v in (saved.get(key), setup[key]))
                 raise EndosimError(f"{path}: this ablation used {what} {old}, not {new}; use another --out")
     return outputs.Claim(out, setup, folder=True, marker=SETUP)
@@ -145,7 +157,7 @@ def slug(label: str) -> str:
 
 def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None, seeds: int = 1,
            progress: bool = True, train_data: list[str | Path] | None = None,
-           test_data: list[str | Path] | None = None) -> Path:
+           test_data: list[str | Path] | None = None, val_data: list[str | Path] | None = None) -> Path:
     """Train every variant with seeds seed, seed+1, ..., seed+seeds-1 (each run in
     out/runs/<variant>/seed_<k>), evaluate it on every test set and on its training data, add
     the identity, mean-motion and VO baselines to Table II, write out/ablation.md.
@@ -153,13 +165,16 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
     variants: a subset of VARIANTS' labels, or a {label: overrides} dict (default: VARIANTS).
     Without train_data: the paper's protocol on rendered subjects (3-6 train, 1 and 2 test).
     With train_data (sequence or dataset folders, all trained on together) and test_data (one or
-    more; each is one test set, its sequences pooled): any data in the format, simulated or real."""
+    more; each is one test set, its sequences pooled): any data in the format, simulated or real.
+    Every run is trained with learning curves (train.validation) on validation data: subject 7
+    for the paper's split, val_data with train_data (none given: no curves, and a note)."""
     with contextlib.ExitStack() as claimed:      # out/ablate.json, from claim_setup
-        return _ablate(claimed, Path(out), preset, seed, variants, seeds, progress, train_data, test_data)
+        return _ablate(claimed, Path(out), preset, seed, variants, seeds, progress, train_data, test_data,
+                       val_data)
 
 
 def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, variants, seeds: int,
-            progress: bool, train_data, test_data) -> Path:
+            progress: bool, train_data, test_data, val_data) -> Path:
     if seeds < 1:
         raise ParameterError("seeds", f"must be at least 1, got {seeds}")
     if variants is None:
@@ -175,10 +190,12 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
         explicit = True
     t0 = time.perf_counter()
     if train_data is None:
-        if test_data:
-            raise EndosimError("--test needs --train (without both, the paper's subjects are rendered)")
+        if test_data or val_data:
+            raise EndosimError(f"{'--test' if test_data else '--val'} needs --train (without it, the paper's "
+                               "subjects are rendered)")
         data = out / "data"
-        claimed.enter_context(claim_setup(out, preset, [data / f"subject_{k}" for k in TRAIN_SUBJECTS]))
+        val_dirs = [data / f"subject_{VAL_SUBJECT}"]
+        claimed.enter_context(claim_setup(out, preset, [data / f"subject_{k}" for k in TRAIN_SUBJECTS], val_dirs))
         render_subjects(out, preset, seed, progress)
         train_dirs = [data / f"subject_{k}" for k in TRAIN_SUBJECTS]
         test_sets = {f"subject_{k}": [data / f"subject_{k}"] for k in TEST_SUBJECTS}
@@ -189,9 +206,11 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
         if not test_data:
             raise EndosimError("--train needs at least one --test data set")
         train_dirs = sequence_folders(train_data)
-        claimed.enter_context(claim_setup(out, preset, train_dirs))
-        names = " ".join(map(str, train_data))
+        val_dirs = sequence_folders(val_data or [])
         test_sets = {str(t): sequence_folders([t]) for t in test_data}
+        _refuse_tested(val_dirs, test_sets)
+        claimed.enter_context(claim_setup(out, preset, train_dirs, val_dirs))
+        names = " ".join(map(str, train_data))
         count = f"{len(train_dirs)} sequence" + ("s" if len(train_dirs) > 1 else "")
         train_label = f"train ({count})"
         split = (f"Train on `{names}` ({count}); each test set's row pools its sequences' pixels "
@@ -205,7 +224,8 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
     for k in range(seed, seed + seeds):
         for label, overrides in variants.items():
             settings = dict(overrides)
-            cfg = make_config(settings.pop("method"), [str(d) for d in train_dirs], preset, seed=k, **settings)
+            cfg = make_config(settings.pop("method"), [str(d) for d in train_dirs], preset, seed=k,
+                              val=tuple(str(d) for d in val_dirs) or None, **settings)
             stride = stride or cfg.stride
             run = out / "runs" / slug(label) / f"seed_{k}"
             ev_root = out / "eval" / slug(label) / f"seed_{k}"
@@ -240,10 +260,62 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
                                  update=functools.partial(_vo_up_to_date, stride or 1))]
     runs = {label: {"sequences": _rows(per_seed)} for label, per_seed in evals.items()}
     learned = {label: evals[label] for label in variants}
+    curves = _learning_curves(out, variants, seed, seeds)
+    if not val_dirs:
+        split += (" No validation data (`--val`): the runs have no learning curves, so no row is "
+                  "known to have converged and the verdicts do not take it into account.")
     text = _report(runs, learned, preset, seed, seeds, _recorded_timings(out), time.perf_counter() - t0,
-                   split + skipped, list(test_sets)[0], train_label, variants)
+                   split + skipped, list(test_sets)[0], train_label, variants, curves)
     atomic_write_bytes(out / "ablation.md", text.encode())
     return out / "ablation.md"
+
+
+def _refuse_tested(val_dirs: list[Path], test_sets: dict[str, list[Path]]) -> None:
+    """The curves judge training on data no verdict is read on: a validation sequence that is
+    also in a test set is refused in one line."""
+    tested = {d.resolve(): label for label, seqs in test_sets.items() for d in seqs}
+    for d in val_dirs:
+        if d.resolve() in tested:
+            raise EndosimError(f"--val {d}: is also in the test set {tested[d.resolve()]}; validate on "
+                               "data that no verdict is read on")
+
+
+def _learning_curves(out: Path, variants: dict, seed: int, seeds: int) -> dict[str, list]:
+    """{row: [(curve or None, Convergence) per seed]} from each run's val.csv (train.curves'
+    reader); a run without one (trained before curves, or without --val) is `no curve`."""
+    out_curves = {}
+    for label in variants:
+        per_seed = []
+        for k in range(seed, seed + seeds):
+            curve = read_curve_if_any(out / "runs" / slug(label) / f"seed_{k}" / VAL_CSV)
+            per_seed.append((curve, judge(curve)))
+        out_curves[label] = per_seed
+    drawn = {label: [c for c, _ in per_seed if c is not None and len(c)] for label, per_seed in out_curves.items()}
+    if any(drawn.values()):
+        plot_rows({label: cs for label, cs in drawn.items() if cs}, out / CURVES_PNG,
+                  "validation curves: one colour per row, one line per seed")
+    return out_curves
+
+
+def _convergence_markdown(curves: dict[str, list], seed: int) -> list[str]:
+    """The `## Learning curves` section: the rule, the figure, one line per run."""
+    lines = ["## Learning curves", "",
+             f"Every run is scored on the validation data during training (`RUN/val.csv`, "
+             f"`RUN/curves.png`); all of them are drawn in [curves.png]({CURVES_PNG}). A run is "
+             f"`converged` when, over its last quarter of steps, its smoothed validation a1 rose by "
+             f"less than {A1_RISE:g} and its rotation error fell by less than {ROT_FALL:g} degrees "
+             "(smoothed: the Theil-Sen slope over the quarter's evaluations times its length; "
+             "docs/ablation.md). A row is `converged` when every seed is.", "",
+             "| row | seed | steps | a1 rise | rotation fall ° | verdict |", "|---|---|---|---|---|---|"]
+    for label, per_seed in curves.items():
+        for k, (_, c) in enumerate(per_seed, start=seed):
+            cells = [_signed(c.a1_rise, 4), _signed(c.rot_fall, 3)] if c.steps else ["-", "-"]
+            lines.append(f"| {label} | {k} | {c.steps or '-'} | " + " | ".join(cells) + f" | {c.text} |")
+    return lines + [""]
+
+
+def _signed(v: float, digits: int) -> str:
+    return "-" if v != v else f"{v:+.{digits}f}"
 
 
 TIMINGS = "timings.json"
@@ -311,11 +383,14 @@ def _spread(values: list) -> float | list:
 
 
 def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timings: dict,
-            seconds: float, split: str, first_set: str, train_label: str, variants: dict) -> str:
+            seconds: float, split: str, first_set: str, train_label: str, variants: dict,
+            curves: dict[str, list]) -> str:
     from importlib.metadata import version   # not `import mitsuba`: train never imports it
     versions = (f"endosim {endosim.__version__}, python {platform.python_version()}, torch "
                 f"{torch.__version__}, mitsuba {version('mitsuba')}, opencv {version('opencv-python-headless')}")
     seed_text = f"seed {seed}" if seeds == 1 else f"seeds {seed}-{seed + seeds - 1}"
+    marks = {label: row_mark([c for _, c in per_seed]) for label, per_seed in curves.items()}
+    improving = {label for label, per_seed in curves.items() if any(c.status == IMPROVING for _, c in per_seed)}
     lines = [f"# Ablation: preset `{preset}`, {seed_text}", "", split,
              f"Best value per column among the methods on the same data in bold"
              + ("" if seeds == 1 else f"; learned rows are mean \u00b1 std (ddof 1) over {seeds} seeds, "
@@ -324,15 +399,19 @@ def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timin
              f"is the fraction of frame-to-frame steps it could estimate. `{IDENTITY_NAME}` predicts no "
              f"motion, `{MEAN_MOTION_NAME}` the training data's mean step at the training stride, at "
              "every step (each group starting at its reference pose); they learn nothing from images.",
-             "", tables_markdown(runs), diagnostics_markdown({m: runs[m] for m in learned}),
+             "Each learned row's `training` column says whether it had stopped improving on the "
+             "validation data ([Learning curves](#learning-curves)).",
+             "", tables_markdown(runs, marks=marks), diagnostics_markdown({m: runs[m] for m in learned}),
              field_angle_markdown({m: runs[m] for m in learned}),
              "## Verdicts", "",
              "Paired differences (> 0 supports the claim) with 95 % bootstrap intervals: seeds "
              "resampled in pairs by seed index, 150-frame blocks resampled alike for both rows; "
              f"`train` is the `{train_label}` row, `unseen` every other test set pooled; a1 is "
              "pooled over pixels, rot_mean over frames, rpe_rot_mean over frame-to-frame steps.", ""]
-    lines += verdict_lines(learned, train_label, CLAIMS)
-    lines += ["", "## Figures", ""]
+    lines += verdict_lines(learned, train_label, CLAIMS, still_improving=improving)
+    lines += [""] + _convergence_markdown(curves, seed)
+    lines += ["## Figures", "", f"- learning curves of every run: [`{CURVES_PNG}`]({CURVES_PNG}); per run "
+              f"`runs/<row>/seed_<k>/{CURVES_PNG}` and `{VAL_CSV}`"]
     first = slug(first_set)
     for m in variants:
         lines.append(f"- {m}: `eval/{slug(m)}/seed_{seed}/{first}/` (depth grid, trajectory and point "

@@ -287,14 +287,16 @@ def _cell(v, digits: int = 4) -> str:
     return f"{mean:.{digits}f}" + ("" if std is None or not math.isfinite(std) else f" \u00b1 {std:.{digits}f}")
 
 
-def tables_markdown(runs: dict[str, dict], protocol: str = "paper") -> str:
+def tables_markdown(runs: dict[str, dict], protocol: str = "paper", marks: dict[str, str] | None = None) -> str:
     """Tables I (depth) and II (pose) in the paper's layout: one row per method and data set;
     with several methods, the best value per column among the methods on the same data is in
     bold (highest accuracy, lowest error). A run without depth (the VO baseline) has no row in
     Table I; Table II gets a `tracked` column when a run reports one. A value may be a float or
     [mean, std] over seeds (written "mean \u00b1 std", ranked by the mean). Where a `mean motion`
     row exists, a learned row's trans_mean, rot_mean or rpe_rot_mean that does not beat it on the same data
-    gets a \u2020. protocol (train.protocols) picks the columns and titles; all runs must share it."""
+    gets a \u2020. protocol (train.protocols) picks the columns and titles; all runs must share it.
+    marks: {method: text} adds a `training` column after `data` (the ablation's convergence
+    marks, train.convergence); "-" for a method without one."""
     marked = []
 
     def table(kind: str, keys: tuple[str, ...], higher_is_better: set[str]) -> str:
@@ -302,7 +304,8 @@ def tables_markdown(runs: dict[str, dict], protocol: str = "paper") -> str:
                 if kind in r["sequences"][s]]
         if any("tracked" in v for _, _, v in rows):
             keys = keys + ("tracked",)
-        lines = ["| method | data | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
+        lead = ["method", "data"] + (["training"] if marks is not None else [])
+        lines = ["| " + " | ".join(lead + list(keys)) + " |", "|" + "---|" * (len(lead) + len(keys))]
         for m, s, v in sorted(rows, key=lambda row: row[1]):
             rivals = [w for _, s2, w in rows if s2 == s]
             floor = next((w for m2, s2, w in rows if m2 == MEAN_MOTION_NAME and s2 == s), None)
@@ -321,7 +324,8 @@ def tables_markdown(runs: dict[str, dict], protocol: str = "paper") -> str:
                     text += " " + DAGGER
                     marked.append(m)
                 cells.append(text)
-            lines.append(f"| {m} | {s} | " + " | ".join(cells) + " |")
+            mark = [marks.get(m, "-")] if marks is not None else []
+            lines.append("| " + " | ".join([m, s] + mark + cells) + " |")
         return "\n".join(lines)
     depth_keys, pose_keys = TABLE_KEYS[protocol]
     depth = table("depth", depth_keys, HIGHER_IS_BETTER)
