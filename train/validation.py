@@ -36,8 +36,9 @@ from train.evaluate import network_predictor
 from train.inference import depth_mm
 from train.metrics import depth_groups, pair_rotation_errors, translation_direction_errors
 
-# Per validation sequence, sized by benchmarks/val_cost.py (docs/ablation.md, "Learning curves"):
-# MEASURED_NOTE
+# Per validation sequence: the forward work of about four training batches, so an evaluation
+# every 25 steps should cost a few percent of training (docs/ablation.md, "Learning curves",
+# says what benchmarks/val_cost.py has measured of it).
 VAL_FRAMES = 32
 VAL_PAIRS = 32
 
