@@ -299,9 +299,12 @@ def _learning_curves(out: Path, variants: dict, seed: int, seeds: int) -> dict[s
 
 def _convergence_markdown(curves: dict[str, list], seed: int) -> list[str]:
     """The `## Learning curves` section: the rule, the figure, one line per run."""
+    drawn = any(c is not None and len(c) for per_seed in curves.values() for c, _ in per_seed)
+    where = (f"all of them are drawn in [curves.png]({CURVES_PNG})" if drawn else
+             "no run here has one (trained without validation data, or before curves existed)")
     lines = ["## Learning curves", "",
              f"Every run is scored on the validation data during training (`RUN/val.csv`, "
-             f"`RUN/curves.png`); all of them are drawn in [curves.png]({CURVES_PNG}). A run is "
+             f"`RUN/curves.png`); {where}. A run is "
              f"`converged` when, over its last quarter of steps, its smoothed validation a1 rose by "
              f"less than {A1_RISE:g} and its rotation error fell by less than {ROT_FALL:g} degrees "
              "(smoothed: the Theil-Sen slope over the quarter's evaluations times its length; "
@@ -410,8 +413,10 @@ def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timin
              "pooled over pixels, rot_mean over frames, rpe_rot_mean over frame-to-frame steps.", ""]
     lines += verdict_lines(learned, train_label, CLAIMS, still_improving=improving)
     lines += [""] + _convergence_markdown(curves, seed)
-    lines += ["## Figures", "", f"- learning curves of every run: [`{CURVES_PNG}`]({CURVES_PNG}); per run "
-              f"`runs/<row>/seed_<k>/{CURVES_PNG}` and `{VAL_CSV}`"]
+    lines += ["## Figures", ""]
+    if any(c is not None and len(c) for per_seed in curves.values() for c, _ in per_seed):
+        lines.append(f"- learning curves of every run: [`{CURVES_PNG}`]({CURVES_PNG}); per run "
+                     f"`runs/<row>/seed_<k>/{CURVES_PNG}` and `{VAL_CSV}`")
     first = slug(first_set)
     for m in variants:
         lines.append(f"- {m}: `eval/{slug(m)}/seed_{seed}/{first}/` (depth grid, trajectory and point "

@@ -67,7 +67,7 @@ def judge(curve: Curve | None) -> Convergence:
         return Convergence(NO_CURVE)
     end = int(curve.steps[-1])
     rise = window_change(curve.steps, curve["a1"])
-    fall = -window_change(curve.steps, curve["rot_deg"])
+    fall = 0.0 - window_change(curve.steps, curve["rot_deg"])    # 0.0 - : no "-0.000"
     if math.isnan(rise) or math.isnan(fall):
         return Convergence(TOO_SHORT, end, rise, fall)
     return Convergence(CONVERGED if rise < A1_RISE and fall < ROT_FALL else IMPROVING, end, rise, fall)
