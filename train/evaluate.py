@@ -54,15 +54,16 @@ def json_text(obj) -> str:
     return json.dumps(clean(obj), indent=2)
 
 
-def network_predictor(model, cfg, depth_scale: float, seq, batch: int = 8):
+def network_predictor(model, cfg, depth_scale: float, seq, batch: int = 8, device=None):
     """predict(i, j) -> (K, 4, 4) T_j_i in mm for frame index arrays i, j (K,): the pose
-    network shown (i, j), run in batches (the predictor of train.diagnostics)."""
+    network shown (i, j), run in batches (the predictor of train.diagnostics). Frames are read
+    once and kept; on `device` (default: the CPU) when given."""
     size = (cfg.width, cfg.height)
     frames: dict[int, torch.Tensor] = {}
 
     def frame(k: int) -> torch.Tensor:
         if k not in frames:
-            frames[k] = normalise_input(load_image(seq, k, cfg.channels, size)[None], cfg.channels)
+            frames[k] = normalise_input(load_image(seq, k, cfg.channels, size)[None], cfg.channels).to(device)
         return frames[k]
 
     @torch.no_grad()
@@ -71,7 +72,7 @@ def network_predictor(model, cfg, depth_scale: float, seq, batch: int = 8):
         for start in range(0, len(i), batch):
             a = torch.cat([frame(int(k)) for k in i[start:start + batch]])
             b = torch.cat([frame(int(k)) for k in j[start:start + batch]])
-            out.append(pose_vec_to_mat(*model.pose(a, b)).double().numpy())   # T_b_a
+            out.append(pose_vec_to_mat(*model.pose(a, b)).double().cpu().numpy())   # T_b_a
         T = np.concatenate(out) if out else np.zeros((0, 4, 4))
         T[:, :3, 3] *= depth_scale                       # normalised unit -> mm
         return T
@@ -286,14 +287,16 @@ def _cell(v, digits: int = 4) -> str:
     return f"{mean:.{digits}f}" + ("" if std is None or not math.isfinite(std) else f" \u00b1 {std:.{digits}f}")
 
 
-def tables_markdown(runs: dict[str, dict], protocol: str = "paper") -> str:
+def tables_markdown(runs: dict[str, dict], protocol: str = "paper", marks: dict[str, str] | None = None) -> str:
     """Tables I (depth) and II (pose) in the paper's layout: one row per method and data set;
     with several methods, the best value per column among the methods on the same data is in
     bold (highest accuracy, lowest error). A run without depth (the VO baseline) has no row in
     Table I; Table II gets a `tracked` column when a run reports one. A value may be a float or
     [mean, std] over seeds (written "mean \u00b1 std", ranked by the mean). Where a `mean motion`
     row exists, a learned row's trans_mean, rot_mean or rpe_rot_mean that does not beat it on the same data
-    gets a \u2020. protocol (train.protocols) picks the columns and titles; all runs must share it."""
+    gets a \u2020. protocol (train.protocols) picks the columns and titles; all runs must share it.
+    marks: {method: text} adds a `training` column after `data` (the ablation's convergence
+    marks, train.convergence); "-" for a method without one."""
     marked = []
 
     def table(kind: str, keys: tuple[str, ...], higher_is_better: set[str]) -> str:
@@ -301,7 +304,8 @@ def tables_markdown(runs: dict[str, dict], protocol: str = "paper") -> str:
                 if kind in r["sequences"][s]]
         if any("tracked" in v for _, _, v in rows):
             keys = keys + ("tracked",)
-        lines = ["| method | data | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
+        lead = ["method", "data"] + (["training"] if marks is not None else [])
+        lines = ["| " + " | ".join(lead + list(keys)) + " |", "|" + "---|" * (len(lead) + len(keys))]
         for m, s, v in sorted(rows, key=lambda row: row[1]):
             rivals = [w for _, s2, w in rows if s2 == s]
             floor = next((w for m2, s2, w in rows if m2 == MEAN_MOTION_NAME and s2 == s), None)
@@ -320,7 +324,8 @@ def tables_markdown(runs: dict[str, dict], protocol: str = "paper") -> str:
                     text += " " + DAGGER
                     marked.append(m)
                 cells.append(text)
-            lines.append(f"| {m} | {s} | " + " | ".join(cells) + " |")
+            mark = [marks.get(m, "-")] if marks is not None else []
+            lines.append("| " + " | ".join([m, s] + mark + cells) + " |")
         return "\n".join(lines)
     depth_keys, pose_keys = TABLE_KEYS[protocol]
     depth = table("depth", depth_keys, HIGHER_IS_BETTER)

@@ -3,7 +3,8 @@
 ``train.trainer.train(..., timer=PhaseTimer())`` times each phase of every step as the command
 runs it: data (batch assembly), forward (of which depth and pose are the two networks, timed by
 forward hooks), loss, backward, optimiser, log (the log line and the progress bar), and once per
-epoch checkpoint. On the CPU every operation has finished when its Python call returns, so wall
+epoch checkpoint (and validate, with --val: its network passes then count in depth and pose
+too, so benchmark without it). On the CPU every operation has finished when its Python call returns, so wall
 time is the phase's cost; on CUDA the phases would need a synchronise and are not meaningful.
 """
 
