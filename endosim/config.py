@@ -101,7 +101,8 @@ class LightConfig:
 class RenderConfig:
     """``sampler``: Mitsuba's pixel sampler (SAMPLERS); with the delta spotlight only the
     sub-pixel positions are random, so a stratified one converges much faster
-    (docs/benchmarks.md)."""
+    (docs/benchmarks.md). ``exposure_time_constant``: seconds of the auto-exposure's smoothing
+    of the metered exposure (sim/generate.py auto_exposure); 0 meters every frame on itself."""
     spp: int
     specular: float
     roughness: float
@@ -110,6 +111,7 @@ class RenderConfig:
     tone_knee: float
     tone_gamma: float
     sampler: str = "independent"
+    exposure_time_constant: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -186,8 +188,9 @@ FOV_AXES = ("x", "diagonal")
 # leaves them out at these values, so a pinhole's dict (fingerprint, meta.json) is unchanged.
 CAMERA_DEFAULTS = {"model": "pinhole", "fov_axis": "x", "lens_params": [], "mask": "none"}
 MASKS = ("none", "round", "octagon")
-# Likewise [render] sampler: every sequence made before the key existed used "independent".
-RENDER_DEFAULTS = {"sampler": "independent"}
+# Likewise [render] sampler: every sequence made before the key existed used "independent";
+# and exposure_time_constant: each of their frames was exposed on its own metering (0).
+RENDER_DEFAULTS = {"sampler": "independent", "exposure_time_constant": 0.0}
 # [fluid] is optional as a whole (a scene, or a dict written before it existed, leaves it out);
 # to_dict leaves the section out while it is all at these values (no fluid, no bubbles), so the
 # fingerprint and meta.json of every scene without fluid are unchanged.
@@ -380,6 +383,8 @@ def check(cfg: SceneConfig, source: str, memory: bool = True) -> None:
     need(0 < r.exposure_percentile <= 100,
          f"render.exposure_percentile must be in (0, 100], got {r.exposure_percentile}")
     need(r.exposure_level > 0, f"render.exposure_level must be > 0, got {r.exposure_level}")
+    need(r.exposure_time_constant >= 0,
+         f"render.exposure_time_constant must be >= 0 seconds (0: no smoothing), got {r.exposure_time_constant}")
     need(0 < r.tone_knee <= 1, f"render.tone_knee must be in (0, 1] (1: no shoulder), got {r.tone_knee}")
     need(0 < r.tone_gamma <= 4, f"render.tone_gamma must be in (0, 4] (1: no contrast curve), got {r.tone_gamma}")
     need(c.mask in MASKS, f"camera.mask must be one of {', '.join(MASKS)}, got {c.mask!r}")

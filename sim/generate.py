@@ -16,6 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 import dataclasses
 import functools
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -227,9 +228,8 @@ def meter_exposure(linear: np.ndarray, cfg: config.SceneConfig) -> float:
       (clip_headroom); luminance alone would clip the red channel of a near wall off-centre,
       which the shoulder only softens.
 
-    A function of the frame alone: a frame does not change with how many frames are rendered
-    after it. (A real ISP converges over a few frames; metering each frame on itself is the
-    limit of a fast one.) Flat lighting shows the albedo itself (always < 1): exposure 1."""
+    A function of the frame alone: the target the auto-exposure loop (auto_exposure) steers
+    towards. Flat lighting shows the albedo itself (always < 1): exposure 1."""
     if cfg.light.mode == "flat":
         return 1.0
     h, w = linear.shape[:2]
@@ -243,8 +243,33 @@ def meter_exposure(linear: np.ndarray, cfg: config.SceneConfig) -> float:
     return float(min(keyed, limit))
 
 
+def auto_exposure(metered: list[float], fps: float, time_constant: float) -> list[float]:
+    """The exposures applied to frames 0..n-1 from their metered targets (meter_exposure), as a
+    scope's auto-exposure loop sets them: a first-order causal filter in log space,
+
+        log e_k = log e_{k-1} + a (log m_k - log e_{k-1}),  a = 1 - exp(-dt / time_constant),
+
+    dt = 1 / fps, e_0 = m_0. Frame k's exposure depends on frames 0..k alone, so it does not
+    change with how many frames come after it. time_constant 0: e_k = m_k, each frame on itself.
+    Exponential smoothing in log space moves by the same fraction of a brightness *ratio*
+    per frame, whichever way the scene changes."""
+    if time_constant == 0 or not metered:
+        return [float(m) for m in metered]
+    a = 1.0 - math.exp(-1.0 / (fps * time_constant))
+    log_e = math.log(metered[0])
+    out = [float(metered[0])]
+    for m in metered[1:]:
+        log_e += a * (math.log(m) - log_e)
+        out.append(math.exp(log_e))
+    return out
+
+
 def read_exposure_progress(out: Path) -> dict[int, float]:
-    """The exposures of the frames an interrupted render wrote (format.EXPOSURES_PROGRESS_FILE)."""
+    """The metered exposures (meter_exposure, before auto_exposure's smoothing) of the frames
+    an interrupted render wrote (format.EXPOSURES_PROGRESS_FILE). The smoothed exposure of a
+    frame needs the metering of every frame before it, so the record keeps the metered ones;
+    with time constant 0 they are the applied ones, which is what renders before the loop
+    recorded (their fingerprint is the same, so such a record resumes right)."""
     path = out / fmt.EXPOSURES_PROGRESS_FILE
     if not path.is_file():
         return {}
@@ -254,9 +279,9 @@ def read_exposure_progress(out: Path) -> dict[int, float]:
         return {}        # unreadable: the frames it lacks are metered again (below)
 
 
-def write_exposure_progress(out: Path, exposures: dict[int, float]) -> None:
+def write_exposure_progress(out: Path, metered: dict[int, float]) -> None:
     atomic_write_bytes(out / fmt.EXPOSURES_PROGRESS_FILE,
-                       json.dumps({str(k): v for k, v in sorted(exposures.items())}).encode())
+                       json.dumps({str(k): v for k, v in sorted(metered.items())}).encode())
 
 
 def tone_params(cfg: config.SceneConfig) -> tuple[float, float]:
@@ -378,20 +403,25 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
     outside = None if mask is None else ~fmt.image_mask({"width": cam.width, "height": cam.height, fmt.MASK_KEY: mask})
     normals = fmt.NORMALS in channels
     todo = [i for i in range(frames) if not writer.has_frame(i, normals=normals)]
-    # Exposures of the frames already on disk (a resumed render), for meta.json: recorded as they
-    # were written; one the record lacks (killed between the two) is metered on a re-render.
+    # Metered exposures of the frames already on disk (a resumed render): the loop's state at a
+    # frame needs them all. Recorded as they were written; one the record lacks (killed between
+    # the two) is metered on a re-render.
     recorded = read_exposure_progress(out)
-    exposures = {i: recorded[i] if i in recorded else
-                 meter_exposure(render_frame(renderer, poses, i, seed, drawn), cfg_drawn)
-                 for i in range(frames) if i not in todo}
+    metered = {i: recorded[i] if i in recorded else
+               meter_exposure(render_frame(renderer, poses, i, seed, drawn), cfg_drawn)
+               for i in range(frames) if i not in todo}
+    loop = functools.partial(auto_exposure, fps=cfg.trajectory.fps,
+                             time_constant=cfg_drawn.render.exposure_time_constant)
     render_seconds = 0.0
     bar = progress_bar(len(todo), progress, f"render {out.name}", "frame")
 
     def write(chunk, images, cast):
         depths, faces = cast if normals else (cast, [None] * len(chunk))
         for i, linear in zip(chunk, images):
-            exposures[i] = meter_exposure(linear, cfg_drawn)
-        write_exposure_progress(out, exposures)     # before the frames: a frame on disk has its exposure
+            metered[i] = meter_exposure(linear, cfg_drawn)
+        write_exposure_progress(out, metered)     # before the frames: a frame on disk has its metering
+        # chunks go in frame order, so every frame before this chunk's last one is metered
+        exposures = loop([metered[j] for j in range(int(chunk[-1]) + 1)])
         for i, linear, depth, face in zip(chunk, images, depths, faces):   # stops at the first failure
             frame_chain = dataclasses.replace(chain, exposure=exposures[i])
             rgb = srgb_encode(frame_chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM)))
@@ -445,7 +475,7 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
     (out / fmt.EXPOSURES_PROGRESS_FILE).unlink(missing_ok=True)
     writer.finish(fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
                                 fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames),
-                                **{fmt.EXPOSURES_KEY: [exposures[i] for i in range(frames)]},
+                                **{fmt.EXPOSURES_KEY: loop([metered[i] for i in range(frames)])},
                                 source=source, **{fmt.DEPTH_RANGE_KEY: depth_range(subject.lumen.vertices)},
                                 **wide))
     return len(todo), render_seconds

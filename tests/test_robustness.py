@@ -181,6 +181,9 @@ CASES = [
     # -- part 3: silent wrong results before
     ("exposure_level -1", None, lambda t: render(t, "--scene", scene(t, "[render]\nexposure_level = -1\n")),
      1, "{tmp}/bad.toml: render.exposure_level must be > 0, got -1"),
+    ("exposure_time_constant -0.5", None,
+     lambda t: render(t, "--scene", scene(t, "[render]\nexposure_time_constant = -0.5\n")),
+     1, "{tmp}/bad.toml: render.exposure_time_constant must be >= 0 seconds (0: no smoothing), got -0.5"),
     ("mucosa_rgb out of [0, 1]", None,
      lambda t: render(t, "--scene", scene(t, "[texture]\nmucosa_rgb = [2.0, -1.0, 0.5]\n")),
      1, "{tmp}/bad.toml: texture.mucosa_rgb values must be in (0, 1]"),
