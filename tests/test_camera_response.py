@@ -41,7 +41,7 @@ def test_a_frame_does_not_depend_on_the_number_of_frames(short_and_long):
         assert np.array_equal(short.rgb(k), long.rgb(k)), f"frame {k} differs"
         assert np.array_equal(short.depth(k), long.depth(k))
     assert short.meta["exposures"] == long.meta["exposures"][:6]
-    # ... and the exposure is metered per frame: it follows the view
+    # ... and the auto-exposure follows the view
     assert len(set(long.meta["exposures"])) > 1
 
 

@@ -251,16 +251,18 @@ def test_resume_after_interruption(reference, tmp_path, monkeypatch, scene):
 
 @pytest.mark.parametrize("record", ["kept", "lost"])
 def test_resume_knows_the_exposures_of_frames_it_does_not_render(reference, tmp_path, monkeypatch, record):
-    """Each frame's exposure is metered on its own render; an interrupted render keeps those
-    of the frames it wrote in format.EXPOSURES_PROGRESS_FILE, so the resumed meta.json (and
-    every frame) is the uninterrupted one's. Without the record (killed between it and a
-    frame), the frames on disk are metered again on a re-render, to the same values."""
+    """Each frame is metered on its own render; an interrupted render keeps the metering of
+    the frames it wrote in format.EXPOSURES_PROGRESS_FILE (the auto-exposure loop's state at the
+    next frame needs them), so the resumed meta.json (and every frame) is the uninterrupted
+    one's. Without the record (killed between it and a frame), the frames on disk are metered
+    again on a re-render, to the same values (tests/test_auto_exposure.py: the record holds
+    the metered values, not the applied)."""
     out = tmp_path / "resumed"
     written = interrupt_render(out, monkeypatch, small_config(), on_call=3)
     progress = out / fmt.EXPOSURES_PROGRESS_FILE
     recorded = {int(k): v for k, v in json.loads(progress.read_text()).items()}
-    assert written == 2 and set(recorded) >= {0, 1}        # every frame on disk has its exposure
-    assert recorded[0] == fmt.read_meta(reference)["exposures"][0]
+    assert written == 2 and set(recorded) >= {0, 1}        # every frame on disk has its metering
+    assert recorded[0] == fmt.read_meta(reference)["exposures"][0]     # the loop starts at m_0
     if record == "lost":
         progress.unlink()
     render(out)

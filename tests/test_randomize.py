@@ -16,8 +16,8 @@ from endosim.config import ConfigError
 from endosim import lens as lenses
 from endosim.lens import Lens
 from sim import camera, randomize, sensor
-from sim.generate import (NOISE_STREAM, SUBFRAME_STREAM, build_subject, meter_exposure, tone_params, frame_seed,
-                          generate_sequence, make_renderer, render_frame, srgb_encode, subframe_seed)
+from sim.generate import (NOISE_STREAM, SUBFRAME_STREAM, auto_exposure, build_subject, meter_exposure, tone_params,
+                          frame_seed, generate_sequence, make_renderer, render_frame, srgb_encode, subframe_seed)
 
 SEED = 11
 RANDOM = "stomach_random"
@@ -499,8 +499,8 @@ def test_stomach_random_depth_is_exact_for_the_output_K(random_seq):
 
 def test_unrandomised_render_is_the_plain_pipeline(tmp_path):
     """stomach.toml with every range off (its wet-layer draw too) renders exactly what
-    build_subject + Renderer + each frame's metered exposure + the tone curve + srgb_encode give
-    without any randomisation code in between."""
+    build_subject + Renderer + the auto-exposure loop over each frame's metering + the tone
+    curve + srgb_encode give without any randomisation code in between."""
     cfg = dry(small_config())
     out = tmp_path / "seq"
     generate_sequence(cfg, SEED, out, 3, progress=False)
@@ -509,11 +509,14 @@ def test_unrandomised_render_is_the_plain_pipeline(tmp_path):
     r = make_renderer(cfg, subject)
     knee, gamma = tone_params(cfg)
     depths = r.depths(subject.poses)
+    linears = []
     for i in range(3):
         r.set_pose(subject.poses[i])
-        linear = r.rgb(seed=frame_seed(SEED, i))
-        exposure = meter_exposure(linear, cfg)
-        assert seq.meta["exposures"][i] == exposure
+        linears.append(r.rgb(seed=frame_seed(SEED, i)))
+    exposures = auto_exposure([meter_exposure(x, cfg) for x in linears], cfg.trajectory.fps,
+                              cfg.render.exposure_time_constant)
+    assert cfg.render.exposure_time_constant > 0 and seq.meta["exposures"] == exposures
+    for i, (linear, exposure) in enumerate(zip(linears, exposures)):
         expected = srgb_encode(sensor.tone_curve(linear * exposure, knee, gamma))
         assert np.array_equal(seq.rgb(i), expected)
         assert np.array_equal(seq.depth(i), depths[i])

@@ -130,6 +130,9 @@ MAKERS = {
 # ... and the stack-dependent ones again on an AVX2 machine (AMD EPYC, no AVX-512) when the
 # pins learnt their stack: the code was the same, their bytes were not; then added on an
 # AVX-512 one (AMD EPYC), same code. Keyed by the stack, as tests/pinned_output.render_stack.
+# The two spotlit ones re-pinned on the AVX2 machine for the auto-exposure loop (frames 1-2's
+# exposures and PNGs, meta.json's config.render.exposure_time_constant); their AVX-512 digests
+# went with it, until someone on such a machine adds them (the test skips them there).
 PINNED: dict[str, str] = {
     'c3vd': 'e2757ea6e53f2cd2',   # 7 files: all but poses.txt, which is compared as numbers
     'frames': 'b3832638c1b068c4',   # 6 files
@@ -140,13 +143,11 @@ _EPYC = {"drjit": "1.5.0", "libc": "glibc 2.36", "mitsuba": "3.9.1", "variant": 
 PINNED_ON_STACK: list[tuple[dict, dict[str, str]]] = [
     ({**_EPYC, "cpu": ["avx2", "fma"]}, {
         'reference': '1378186b851c3e22',   # 10 files (two parts)
-        'render_stomach': 'bb01e3334516e532',   # 9 files
-        'render_stomach_random': '10e8e4b9120fc8ca',   # 9 files
+        'render_stomach': '8fc801d9a48e68b2',   # 9 files
+        'render_stomach_random': '41d9139bc7373df9',   # 9 files
     }),
     ({**_EPYC, "cpu": ["avx512f", "avx2", "fma"]}, {
         'reference': '4993ed1ba1263eae',   # 10 files (two parts)
-        'render_stomach': '10c8c30f480b5d74',   # 9 files
-        'render_stomach_random': '88503328067e2bc3',   # 9 files
     }),
 ]
 STACK_DEPENDENT = ("reference", "render_stomach", "render_stomach_random")
@@ -169,13 +170,14 @@ def pinned(name: str) -> str | None:
     if name not in STACK_DEPENDENT:
         return PINNED[name]
     here = render_stack()
-    return next((pins[name] for stack, pins in PINNED_ON_STACK if stack == here), None)
+    return next((pins.get(name) for stack, pins in PINNED_ON_STACK if stack == here), None)
 
 
 @pytest.mark.parametrize("name", sorted(MAKERS))
 def test_output_is_byte_identical_to_before_the_refactor(name, tmp_path):
     if pinned(name) is None:
-        pytest.skip(f"pinned on {[stack for stack, _ in PINNED_ON_STACK]}, this is {render_stack()}")
+        pytest.skip(f"{name} is pinned on {[stack for stack, pins in PINNED_ON_STACK if name in pins]}, "
+                    f"this is {render_stack()}")
     seq = MAKERS[name](tmp_path)
     d = digest(seq, tmp_path)
     assert d and not any(Path(k).name.startswith(".") for k in d), d   # no marker, lock or litter
