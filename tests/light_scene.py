@@ -18,14 +18,17 @@ MIN_MEAN_STEP_MM = 0.8
 
 
 def light_scene_config(mode: str = "spot", specular: float = 0.0, width: int = 128,
-                       height: int = 96, spp: int = 8, translucent: bool = False) -> config.SceneConfig:
+                       height: int = 96, spp: int = 8, translucent: bool = False,
+                       exposure_time_constant: float | None = None) -> config.SceneConfig:
     """The gate's scene: the default stomach, small, diffuse (specular 0) unless asked, lit by
     the spot (mode "spot") or flat (mode "flat": same stomach, path and texture, no light).
 
     The wall is opaque unless `translucent`: the gate compares the light model's residual with
     the flat-lit warp error, and the default's subsurface blur smooths the texture, which lowers
     that reference (interpolation error) but not the model's own floor. The benchmark prints
-    the translucent wall's numbers too (docs/light.md)."""
+    the translucent wall's numbers too (docs/light.md). `exposure_time_constant`: the
+    auto-exposure loop's, None for the preset's (0: each frame on its own metering, the
+    largest frame-to-frame exposure change the camera makes)."""
     cfg = config.load("stomach")
     cfg = config.replace(cfg, "anatomy", rings=200, segments=96)
     cfg = config.replace(cfg, "texture", width=512, height=256,
@@ -35,6 +38,8 @@ def light_scene_config(mode: str = "spot", specular: float = 0.0, width: int = 1
     # (the gate is about the light, not about how much of a frame the next one still sees).
     cfg = config.replace(cfg, "trajectory", speed_mm_s=(30.0, 30.0), pause=0.0, burst=0.0)
     cfg = config.replace(cfg, "render", spp=spp, specular=specular)
+    if exposure_time_constant is not None:
+        cfg = config.replace(cfg, "render", exposure_time_constant=exposure_time_constant)
     # `specular` is the wall's, not a per-seed draw (the default stomach's wet layer is drawn)
     cfg = config.replace(cfg, "randomize", specular=(), roughness=())
     return config.replace(cfg, "light", mode=mode)

@@ -56,15 +56,33 @@ def test_modelling_halves_the_error_at_gap_4(errors):
     assert e["spot"] > 2 * e["flat"], e
 
 
-def test_the_camera_response_is_divided_out(seqs):
+@pytest.fixture(scope="module")
+def per_frame_spot(tmp_path_factory):
+    """The spotlit gate scene with each frame exposed on its own metering (time constant 0):
+    the largest exposure change between frames the camera makes."""
+    from light_scene import render_light_scene
+    out = render_light_scene(tmp_path_factory.mktemp("light0") / "spot", "spot", frames=13,
+                             exposure_time_constant=0.0)
+    return fmt.read_sequence(out)
+
+
+def test_the_camera_response_is_divided_out(seqs, per_frame_spot):
     """With the gain off nothing absorbs the per-frame exposure or the tone curve: modelled with
-    both, the gap-4 error is still as small as flat's; leaving out the exposure ratio, or decoding
-    plain sRGB instead of inverting the tone curve, makes it far worse (so both are needed)."""
-    # Measured (seed 3): both / flat 1.08 (gate 1.2), no exposure / both 4.5 (2), no tone /
-    # both 3.1 (1.5), on both stacks. The defects' cost depends on how far the scene's metered
-    # exposure swings: over scene seeds 0-6 no exposure / both is 1.4-9.8 and no tone / both
-    # 1.3-3.1, so seeds 1 and 4 would not show them; seed 3 is a scene that does.
+    both, the gap-4 error is still as small as flat's, under the presets' auto-exposure loop and
+    under per-frame metering; leaving out the exposure ratio, or decoding plain sRGB instead of
+    inverting the tone curve, makes it far worse (so both are needed). The defects are checked
+    where the exposure swings most: the loop (1 s) moves it little within 13 frames, so there
+    leaving the ratio out costs less (no exposure / both 1.34, seed 3)."""
+    # Measured (seed 3, per-frame metering): both / flat 1.08 (gate 1.2), no exposure / both
+    # 4.5 (2), no tone / both 3.1 (1.5), on both stacks. The defects' cost depends on how far
+    # the scene's metered exposure swings: over scene seeds 0-6 no exposure / both is 1.4-9.8
+    # and no tone / both 1.3-3.1, so seeds 1 and 4 would not show them; seed 3 is a scene that does.
     spot, flat = seqs
+    light = SpotLight.from_meta(spot.meta["light"])
+    assert spot.meta["source"]["config"]["render"]["exposure_time_constant"] > 0
+    both = gt_warp_errors(spot, flat, 4, Compensation.for_meta(light, spot.meta, gain=False))
+    assert both["modelled"] <= 1.2 * both["flat"], both
+    spot = per_frame_spot
     light = SpotLight.from_meta(spot.meta["light"])
     assert len(set(spot.meta["exposures"])) > 1 and spot.meta["tone"]["knee"] < 1
     both = gt_warp_errors(spot, flat, 4, Compensation.for_meta(light, spot.meta, gain=False))
