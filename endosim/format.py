@@ -74,10 +74,11 @@ exposure change, as for a real scope's auto-exposure).
 
 - ``"exposures"``: a list of ``frames`` positive numbers, frame i's exposure: the factor
   between the scene's linear radiance and the sensor's signal (before noise, auto-gain and
-  the tone curve). The renderer's auto-exposure sets it per frame (so it is a function of the
-  frame alone, whatever the number of frames); linear-light code comparing two frames must
-  divide it out (``train.lighting.compensate``'s ``exposure_ratio``). :func:`frame_exposures`
-  reads it (None without the key: unknown). Folders written before it carried one exposure
+  the tone curve). The renderer's auto-exposure sets it per frame, a causal loop over the
+  frame's own metering and the earlier frames' (so it does not depend on the number of frames
+  after it; its time constant is in ``source.config.render``); linear-light code comparing
+  two frames must divide it out (``train.lighting.compensate``'s ``exposure_ratio``).
+  :func:`frame_exposures` reads it (None without the key: unknown). Folders written before it carried one exposure
   per sequence in ``light.exposure``.
 - ``"tone"``: the tone curve between the exposed linear signal x and the value the sRGB
   encoding gets, ``{"curve": "shoulder", "gamma": g, "knee": k, "encoding": "sRGB"}`` with
@@ -169,7 +170,8 @@ NORMAL_NORM_TOL = 1e-4
 # Every name the format owns inside a sequence folder: replacing a sequence deletes these and
 # nothing else (a user's notes next to them survive).
 FORMAT_DIRS = (RGB_DIR, DEPTH_DIR, *CHANNELS)
-# While a render runs: the exposures of the frames written so far (meta.json gets them at the end)
+# While a render runs: the metered exposures of the frames written so far (meta.json gets the
+# applied ones, the auto-exposure loop over them, at the end)
 EXPOSURES_PROGRESS_FILE = ".exposures.json"
 # A finished import or prediction: the fingerprint it was written with (endosim.writer), so that
 # running it again is known to be the same job (a render's meta.json says so itself).

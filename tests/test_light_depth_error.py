@@ -33,7 +33,7 @@ def test_the_table_runs_and_the_model_helps_at_the_true_depth(capsys, monkeypatc
     rows = [line.split("|") for line in capsys.readouterr().out.splitlines()
             if line.startswith(("| truth", "| noise"))]
     truth, noisy = ([float(c) for c in r[2:6]] for r in rows)
-    # measured on both stacks: truth[3] 0.12 (bar 0.5), noisy[0] 0.513 (0.9), noisy[2] 0.048
-    # against truth[2] 0.006
+    # measured (the 1 s auto-exposure loop, AVX2): truth[3] 0.09 (bar 0.5), noisy[0] 0.513 (0.9),
+    # noisy[2] 0.050 against truth[2] 0.006 (per-frame metering, both stacks: 0.12, 0.513, 0.048)
     assert truth[0] == 1.0 and truth[3] < 0.5            # relit well below plain at the truth
     assert noisy[0] < 0.9 and noisy[2] > truth[2]        # a wrong depth costs the relit warp

@@ -39,10 +39,11 @@ def test_the_scene_moves_fast_enough(seqs):
     assert spot.meta["light"]["mode"] == "spot" and spot.meta["source"]["config"]["render"]["specular"] == 0
 
 
-# Measured on the gate's scene (seed 3), gaps 1, 2, 4: modelled / flat 0.99, 1.03, 1.08,
-# modelled / spot 0.12, spot / flat 8.8 at gap 4; the AVX2 stack moves them by < 1e-5. Over
-# scene seeds 0-6: modelled / flat 0.90-1.09 (gate 1.2), modelled / spot 0.12-0.45 (0.5),
-# spot / flat 2.2-8.8 (2).
+# Measured on the gate's scene (seed 3, the presets' 1 s auto-exposure loop, AVX2), gaps 1, 2,
+# 4: modelled / flat 0.96, 1.00, 1.06, modelled / spot 0.09, spot / flat 11.4 at gap 4 (per-frame
+# metering: 0.99, 1.03, 1.08, 0.12, 8.8; the AVX2 stack moved those by < 1e-5). Over scene seeds
+# 0-6, measured with per-frame metering: modelled / flat 0.90-1.09 (gate 1.2), modelled / spot
+# 0.12-0.45 (0.5), spot / flat 2.2-8.8 (2).
 @pytest.mark.parametrize("gap", [1, 2, 4])
 def test_modelled_light_is_as_consistent_as_flat_light(errors, gap):
     e = errors[gap]
