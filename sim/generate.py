@@ -253,15 +253,32 @@ def auto_exposure(metered: list[float], fps: float, time_constant: float) -> lis
     change with how many frames come after it. time_constant 0: e_k = m_k, each frame on itself.
     Exponential smoothing in log space moves by the same fraction of a brightness *ratio*
     per frame, whichever way the scene changes."""
-    if time_constant == 0 or not metered:
-        return [float(m) for m in metered]
-    a = 1.0 - math.exp(-1.0 / (fps * time_constant))
-    log_e = math.log(metered[0])
-    out = [float(metered[0])]
-    for m in metered[1:]:
-        log_e += a * (math.log(m) - log_e)
-        out.append(math.exp(log_e))
-    return out
+    loop = ExposureLoop(fps, time_constant)
+    loop.extend(metered)
+    return loop.applied
+
+
+class ExposureLoop:
+    """auto_exposure one frame at a time (a render's chunks arrive in frame order): `applied`
+    holds the exposures of the frames pushed so far, the same numbers auto_exposure gives."""
+
+    def __init__(self, fps: float, time_constant: float):
+        self.a = 1.0 if time_constant == 0 else 1.0 - math.exp(-1.0 / (fps * time_constant))
+        self.smoothing = time_constant != 0
+        self.log_e = 0.0
+        self.applied: list[float] = []
+
+    def push(self, m: float) -> None:
+        if not self.smoothing or not self.applied:     # e_k = m_k exactly, not exp(log m_k)
+            self.log_e = math.log(m) if self.smoothing else 0.0
+            self.applied.append(float(m))
+            return
+        self.log_e += self.a * (math.log(m) - self.log_e)
+        self.applied.append(math.exp(self.log_e))
+
+    def extend(self, metered) -> None:
+        for m in metered:
+            self.push(m)
 
 
 def read_exposure_progress(out: Path) -> dict[int, float]:
@@ -410,8 +427,7 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
     metered = {i: recorded[i] if i in recorded else
                meter_exposure(render_frame(renderer, poses, i, seed, drawn), cfg_drawn)
                for i in range(frames) if i not in todo}
-    loop = functools.partial(auto_exposure, fps=cfg.trajectory.fps,
-                             time_constant=cfg_drawn.render.exposure_time_constant)
+    loop = ExposureLoop(cfg.trajectory.fps, cfg_drawn.render.exposure_time_constant)
     render_seconds = 0.0
     bar = progress_bar(len(todo), progress, f"render {out.name}", "frame")
 
@@ -420,8 +436,9 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
         for i, linear in zip(chunk, images):
             metered[i] = meter_exposure(linear, cfg_drawn)
         write_exposure_progress(out, metered)     # before the frames: a frame on disk has its metering
-        # chunks go in frame order, so every frame before this chunk's last one is metered
-        exposures = loop([metered[j] for j in range(int(chunk[-1]) + 1)])
+        # chunks go in frame order, so every frame up to this chunk's last one is metered
+        loop.extend(metered[j] for j in range(len(loop.applied), int(chunk[-1]) + 1))
+        exposures = loop.applied
         for i, linear, depth, face in zip(chunk, images, depths, faces):   # stops at the first failure
             frame_chain = dataclasses.replace(chain, exposure=exposures[i])
             rgb = srgb_encode(frame_chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM)))
@@ -472,10 +489,11 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
             mesh.ranges, plane=(f.up, f.height, f.level_mm) if f.level_mm > 0 else None,
             spheres=np.column_stack([f.centres, f.radii]) if len(f.radii) else None)
     # the record goes before meta.json: killed in between, a resume meters those frames again
+    loop.extend(metered[j] for j in range(len(loop.applied), frames))   # frames after the last one rendered
     (out / fmt.EXPOSURES_PROGRESS_FILE).unlink(missing_ok=True)
     writer.finish(fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
                                 fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames),
-                                **{fmt.EXPOSURES_KEY: loop([metered[i] for i in range(frames)])},
+                                **{fmt.EXPOSURES_KEY: loop.applied},
                                 source=source, **{fmt.DEPTH_RANGE_KEY: depth_range(subject.lumen.vertices)},
                                 **wide))
     return len(todo), render_seconds
