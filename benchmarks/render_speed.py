@@ -5,8 +5,9 @@
    like the command's PNGs (exposure, tone curve, 8-bit sRGB, then intensities in [0, 1]), and
    the mean absolute error against an `independent` render of 256 spp of the same frames (16
    renders of 16 spp, other seeds, averaged). Each frame's exposure is metered on its
-   reference, as the command meters a frame on itself. Also the mean time of one `mi.render` at
-   each setting.
+   reference (the command's loop smooths that metering over the frames before; 8 frames spread
+   over the sequence have no such history, and both sides of the error get the same exposure).
+   Also the mean time of one `mi.render` at each setting.
 2. Speed: runs `endosim render --n N` (the scene's own sampler and spp unless --spp/--sampler
    say) in a fresh process, timed from start to exit, start-up included; then builds the same
    scene in this process and times `mi.render` alone (RGB only, through `Renderer.rgb` as the
