@@ -40,10 +40,11 @@ def test_the_scene_moves_fast_enough(seqs):
     assert spot.meta["light"]["mode"] == "spot" and spot.meta["source"]["config"]["render"]["specular"] == 0
 
 
-# Measured on the gate's scene (seed 3), gaps 1, 2, 4: modelled / flat 0.99, 1.03, 1.08,
-# modelled / spot 0.12, spot / flat 8.8 at gap 4; the AVX2 stack moves them by < 1e-5. Over
-# scene seeds 0-6: modelled / flat 0.90-1.09 (gate 1.2), modelled / spot 0.12-0.45 (0.5),
-# spot / flat 2.2-8.8 (2).
+# Measured on the gate's scene (seed 3, the presets' 1 s auto-exposure loop, AVX2), gaps 1, 2,
+# 4: modelled / flat 0.96, 1.00, 1.06, modelled / spot 0.09, spot / flat 11.4 at gap 4 (per-frame
+# metering: 0.99, 1.03, 1.08, 0.12, 8.8; the AVX2 stack moved those by < 1e-5). Over scene seeds
+# 0-6, measured with per-frame metering: modelled / flat 0.90-1.09 (gate 1.2), modelled / spot
+# 0.12-0.45 (0.5), spot / flat 2.2-8.8 (2).
 @pytest.mark.parametrize("gap", [1, 2, 4])
 def test_modelled_light_is_as_consistent_as_flat_light(errors, gap):
     e = errors[gap]
@@ -57,15 +58,33 @@ def test_modelling_halves_the_error_at_gap_4(errors):
     assert e["spot"] > 2 * e["flat"], e
 
 
-def test_the_camera_response_is_divided_out(seqs):
+@pytest.fixture(scope="module")
+def per_frame_spot(tmp_path_factory):
+    """The spotlit gate scene with each frame exposed on its own metering (time constant 0):
+    the largest exposure change between frames the camera makes."""
+    from light_scene import render_light_scene
+    out = render_light_scene(tmp_path_factory.mktemp("light0") / "spot", "spot", frames=13,
+                             exposure_time_constant=0.0)
+    return fmt.read_sequence(out)
+
+
+def test_the_camera_response_is_divided_out(seqs, per_frame_spot):
     """With the gain off nothing absorbs the per-frame exposure or the tone curve: modelled with
-    both, the gap-4 error is still as small as flat's; leaving out the exposure ratio, or decoding
-    plain sRGB instead of inverting the tone curve, makes it far worse (so both are needed)."""
-    # Measured (seed 3): both / flat 1.08 (gate 1.2), no exposure / both 4.5 (2), no tone /
-    # both 3.1 (1.5), on both stacks. The defects' cost depends on how far the scene's metered
-    # exposure swings: over scene seeds 0-6 no exposure / both is 1.4-9.8 and no tone / both
-    # 1.3-3.1, so seeds 1 and 4 would not show them; seed 3 is a scene that does.
+    both, the gap-4 error is still as small as flat's, under the presets' auto-exposure loop and
+    under per-frame metering; leaving out the exposure ratio, or decoding plain sRGB instead of
+    inverting the tone curve, makes it far worse (so both are needed). The defects are checked
+    where the exposure swings most: the loop (1 s) moves it little within 13 frames, so there
+    leaving the ratio out costs less (no exposure / both 1.34, seed 3)."""
+    # Measured (seed 3, per-frame metering): both / flat 1.08 (gate 1.2), no exposure / both
+    # 4.5 (2), no tone / both 3.1 (1.5), on both stacks. The defects' cost depends on how far
+    # the scene's metered exposure swings: over scene seeds 0-6 no exposure / both is 1.4-9.8
+    # and no tone / both 1.3-3.1, so seeds 1 and 4 would not show them; seed 3 is a scene that does.
     spot, flat = seqs
+    light = SpotLight.from_meta(spot.meta["light"])
+    assert spot.meta["source"]["config"]["render"]["exposure_time_constant"] > 0
+    both = gt_warp_errors(spot, flat, 4, Compensation.for_meta(light, spot.meta, gain=False))
+    assert both["modelled"] <= 1.2 * both["flat"], both
+    spot = per_frame_spot
     light = SpotLight.from_meta(spot.meta["light"])
     assert len(set(spot.meta["exposures"])) > 1 and spot.meta["tone"]["knee"] < 1
     both = gt_warp_errors(spot, flat, 4, Compensation.for_meta(light, spot.meta, gain=False))
