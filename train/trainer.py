@@ -72,14 +72,16 @@ class TrainConfig:
 PRESETS = {
     # The paper's setting (Sec. III-A).
     "paper": dict(width=288, height=256, epochs=100, lr=1e-4, lr_decay_epoch=50, batch_size=8),
-    # Sized to train one method in under 10 minutes on 2 CPU cores (~0.5 s a step at 96 x 64
-    # with the loss) and still learn depth.
+    # Sized to train one method in under 10 minutes on 2 CPU cores and still learn depth. A step
+    # at 96 x 64 is 1.5-2.4 s on an AVX2 2-core machine, about a third of that with AVX-512
+    # (benchmarks/train_speed.py, docs/benchmarks.md).
     "small": dict(width=96, height=64, epochs=5, lr=2e-4, lr_decay_epoch=4, batch_size=8,
                   steps_per_epoch=200, stride=2),
     # Sized to discriminate the methods (benchmarks/flow_budget.py, dataset seed 0, 160 x 128,
     # 600 frames): at stride 14 the median flow between a target and its sources is 10.9 px and
     # a 10 % depth error moves pixels by a median 0.35 px (stride 2: 1.6 px, 0.05 px). 400 steps of
-    # 1.5-2.6 s: the five ablation rows x 3 seeds fit in about 4 hours of 2 CPU cores.
+    # 1.1-2.0 s on the AVX-512 2-core machine: the five rows x 3 seeds in about 3.3 hours; a step
+    # is 3.6-6.2 s with AVX2 only (docs/benchmarks.md).
     "medium": dict(width=160, height=128, epochs=4, lr=2e-4, lr_decay_epoch=3, batch_size=8,
                    steps_per_epoch=100, stride=14),
     # Seconds, for tests.
