@@ -12,7 +12,7 @@ import pytest
 
 from endosim import EndosimError
 from endosim.cli import main
-from train.ablate import ablate
+from train.ablate import ablate, slug
 
 VERDICT_ENDINGS = ("holds", "reversed", "not resolved", "still improving)")
 
@@ -65,7 +65,7 @@ def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_v
     assert (out / "data" / "subject_7" / "meta.json").is_file()
     for m in ("self", "direct", "generalized", "self+light", "generalized+light"):
         for k in (0, 1):
-            assert read_curve(out / "runs" / m / f"seed_{k}" / "val.csv").steps.tolist() == [1, 2, 3, 4]
+            assert read_curve(out / "runs" / slug(m) / f"seed_{k}" / "val.csv").steps.tolist() == [1, 2, 3, 4]
     marks = marks_of(text)
     assert set(marks) >= {"self", "direct", "generalized"} and marks["identity"] == "-"
     assert all(marks[m] == "converged" or marks[m].startswith("still improving at 4 steps")
