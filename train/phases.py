@@ -4,8 +4,8 @@
 runs it: data (batch assembly), forward (of which depth and pose are the two networks, timed by
 forward hooks), loss, backward, optimiser, log (the log line and the progress bar), and once per
 epoch checkpoint (and validate, with --val: its network passes then count in depth and pose
-too, so benchmark without it). On the CPU every operation has finished when its Python call returns, so wall
-time is the phase's cost; on CUDA the phases would need a synchronise and are not meaningful.
+too, so benchmark without it). On the CPU every operation has finished when its Python call
+returns, so wall time is the phase's cost; on CUDA the phases would need a synchronise and are not meaningful.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ class PhaseTimer:
 
     def __init__(self):
         self.seconds: dict[str, float] = defaultdict(float)
-        self.steps = 0
 
     @contextmanager
     def __call__(self, phase: str):

@@ -268,8 +268,6 @@ of every step (benchmarks/train_speed.py). Returns a summary (epochs, steps, las
                 if validate:
                     with phase("validate"):
                         validate(step, cfg.epochs * len(batches))
-                if timer:
-                    timer.steps += 1
             bar.close()
             scheduler.step()
             if rank == 0:
