@@ -2,9 +2,10 @@
 item 4; docs/ablation.md, "The pose signal").
 
     .venv/bin/python benchmarks/pose_signal.py DATA [DATA...] [--strides 1,2,4,7,10,14] [--pairs 96]
+        [--size 96x64]
 
 For every stride and `--pairs` (target, target + stride) pairs spread evenly over the given
-sequences (red channel, the sequences' own size), it warps the source with the TRUE depth and a
+sequences (red channel, at the sequences' own size or --size, as the trainer resizes), it warps the source with the TRUE depth and a
 pose at identity, where an untrained pose network starts, and takes the gradient of the
 photometric error (eq. 1, as generalized's L_r->p, averaged over the valid pixels) with respect
 to the rotation and translation vectors. It prints the cosine between the descent direction
@@ -36,8 +37,8 @@ from train.losses import masked_mean, photometric_error  # noqa: E402
 EXPOSURE_BINS = (1.0, 1.1, 1.3, math.inf)   # max(r, 1/r): within 10 %, 10-30 %, beyond 30 %
 
 
-def pairs(data: list[str], stride: int, count: int) -> dict:
-    ds = TripletDataset(data, channels="red", stride=stride)
+def pairs(data: list[str], stride: int, count: int, size: tuple[int, int] | None = None) -> dict:
+    ds = TripletDataset(data, size=size, channels="red", stride=stride)
     picks = np.unique(np.linspace(0, len(ds) - 1, min(count, len(ds))).astype(int))
     return torch.utils.data.default_collate([ds[int(i)] for i in picks])
 
@@ -85,19 +86,22 @@ def main() -> None:
     ap.add_argument("data", nargs="+", help="sequence or dataset folders (with depth, poses and exposures)")
     ap.add_argument("--strides", default="1,2,4,7,10,14")
     ap.add_argument("--pairs", type=int, default=96)
+    ap.add_argument("--size", help="WxH to resize to, as the trainer does (default: the data's size)")
     args = ap.parse_args()
     strides = [int(s) for s in args.strides.split(",")]
-    print(f"{' '.join(args.data)}: {args.pairs} pairs per stride, red channel, the true depth")
+    size = tuple(int(v) for v in args.size.split("x")) if args.size else None
+    print(f"{' '.join(args.data)}: {args.pairs} pairs per stride, red channel, the true depth"
+          + (f", at {args.size}" if size else ""))
     print(f"{'stride':>6s} {'pairs':>5s} {'median deg':>10s} {'cos rotation':>12s} {'cos translation':>15s} "
           f"{'cos rot >10 deg (n)':>20s}")
     batches = {}
     for s in strides:
-        batches[s] = b = pairs(args.data, s, args.pairs)
+        batches[s] = b = pairs(args.data, s, args.pairs, size)
         r = signal(b)
         print(f"{s:6d} {r['pairs']:5d} {r['degrees']:10.2f} {r['rotation']:12.2f} {r['translation']:15.2f} "
               f"{r['rotation >10 deg']:14.2f} ({r['big']})", flush=True)
     for s in (4, 14):
-        b = batches.get(s) or pairs(args.data, s, args.pairs)
+        b = batches.get(s) or pairs(args.data, s, args.pairs, size)
         print(f"\nstride {s}: photometric error at the true depth and pose by exposure ratio max(r, 1/r)")
         print(f"{'ratio':>10s} {'pairs':>5s} {'at truth':>9s} {'not moving':>10s}")
         for label, n, truth, still in exposure_table(b):

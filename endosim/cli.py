@@ -29,6 +29,19 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _strides(text: str) -> tuple[int, ...]:
+    """'4,4,7' -> (4, 4, 7); 'none' -> () (no warm-up)."""
+    if text.strip().lower() == "none":
+        return ()
+    try:
+        strides = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"strides must look like 4,4,7 or none, got '{text}'") from None
+    if any(s < 1 for s in strides):
+        raise argparse.ArgumentTypeError(f"strides must be at least 1, got '{text}'")
+    return strides
+
+
 def _shard(text: str) -> tuple[int, int]:
     try:
         i, n = (int(x) for x in text.split("/"))
@@ -362,7 +375,7 @@ def _weights(pairs: list[str] | None):
 # train's flags -> the TrainConfig fields they set: what --resume must find unchanged
 TRAIN_FLAG_FIELDS = {"lr": ("lr",), "batch_size": ("batch_size",), "weight": ("weights",),
                      "size": ("width", "height"), "channels": ("channels",), "seed": ("seed",),
-                     "stride": ("stride",), "steps_per_epoch": ("steps_per_epoch",), "light": ("light",),
+                     "stride": ("stride",), "stride_warmup": ("stride_warmup",), "steps_per_epoch": ("steps_per_epoch",), "light": ("light",),
                      "pretrained": ("pretrained",), "val": ("val",), "val_every": ("val_every",)}
 
 
@@ -370,7 +383,8 @@ def cmd_train(args) -> None:
     from train.trainer import make_config, train
     cfg = make_config(args.method, args.data, args.preset, epochs=args.epochs, weights=_weights(args.weight),
                       batch_size=args.batch_size, lr=args.lr, channels=args.channels,
-                      seed=args.seed, stride=args.stride, pretrained=args.pretrained,
+                      seed=args.seed, stride=args.stride, stride_warmup=args.stride_warmup,
+                      pretrained=args.pretrained,
                       steps_per_epoch=args.steps_per_epoch, light=args.light,
                       val=tuple(args.val) if args.val else None, val_every=args.val_every,
                       **({"width": args.size[0], "height": args.size[1]} if args.size else {}))
@@ -510,7 +524,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--method", required=True, choices=METHODS)
     t.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")
     t.add_argument("--out", required=True, help="run folder")
-    t.add_argument("--preset", default="paper", choices=["paper", "medium", "small", "smoke"])
+    t.add_argument("--preset", default="paper", choices=["paper", "converge", "medium", "small", "smoke"])
     t.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
     t.add_argument("--epochs", type=int)
     t.add_argument("--steps-per-epoch", type=int, help="0 = the whole dataset")
@@ -519,6 +533,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--size", type=_size, metavar="WxH", help="training size, divisible by 32")
     t.add_argument("--channels", choices=["red", "gray", "rgb"], help="network input (default red)")
     t.add_argument("--stride", type=int, help="sources at t - stride and t + stride (default 1)")
+    t.add_argument("--stride-warmup", type=_strides, metavar="S,S,...", help="a stride curriculum: the "
+                   "strides of the first epochs, one each, before --stride (e.g. 4,4,7,7,10; 'none': no "
+                   "warm-up; default: the preset's)")
     t.add_argument("--pretrained", metavar="FILE", help="local torchvision ResNet-18 state_dict")
     t.add_argument("--weight", action="append", metavar="NAME=VALUE",
                    help="change a loss constant: alpha, smoothness (lambda), gamma, psi, zeta, theta")
@@ -554,7 +571,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     a = sub.add_parser("ablate", help="the paper's ablation: render subjects, train every method, tables")
     a.add_argument("--out", required=True)
-    a.add_argument("--preset", default="small", choices=["paper", "medium", "small", "smoke"])
+    a.add_argument("--preset", default="small", choices=["paper", "converge", "medium", "small", "smoke"])
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--seeds", type=int, default=1, help="train every method this many times, with "
                    "seeds --seed, --seed+1, ...; tables give mean ± std, verdicts bootstrap over them")

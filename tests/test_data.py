@@ -106,6 +106,25 @@ def test_stride_spaces_the_sources(flat_sequence):
     np.testing.assert_allclose(item["T_next_t"][:3, :3].numpy(), T[:3, :3], atol=1e-6)
 
 
+def test_set_stride_respaces_the_sources_and_keeps_the_cache(flat_sequence):
+    """A stride curriculum changes the stride between epochs: the triplets and their poses
+    follow, frames already decoded are not decoded again."""
+    seq = fmt.read_sequence(flat_sequence)
+    ds = TripletDataset([flat_sequence], channels="rgb", stride=1)
+    first = ds[0]
+    assert first["frame"] == 1 and len(ds) == len(seq) - 2
+    ds.set_stride(4)
+    item = ds[0]
+    assert len(ds) == len(seq) - 8 and item["frame"] == 4
+    np.testing.assert_allclose(item["next"].permute(1, 2, 0).numpy(), seq.rgb(8) / 255.0, atol=1e-7)
+    T = np.linalg.inv(seq.poses[8]) @ seq.poses[4]
+    np.testing.assert_allclose(item["T_next_t"][:3, :3].numpy(), T[:3, :3], atol=1e-6)
+    assert ds.image(0, 0) is ds.image(0, 0)                 # kept from the stride-1 epoch
+    with pytest.raises(EndosimError, match="no triplets at stride 8: .* 17 frames"):
+        ds.set_stride(8)
+    assert ds.stride == 4 and len(ds) == len(seq) - 8       # a refused stride changes nothing
+
+
 def test_augmentation_is_the_same_for_the_three_frames(flat_sequence):
     plain = TripletDataset([flat_sequence], channels="red")[3]
     aug = TripletDataset([flat_sequence], channels="red", augment=True, seed=5)[3]

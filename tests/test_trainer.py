@@ -88,6 +88,37 @@ def test_resume_equals_an_uninterrupted_run(tiny_seq, tmp_path):
     assert [r["total"] for r in rows(tmp_path / "full")] == [r["total"] for r in rows(tmp_path / "part")]
 
 
+def test_stride_warmup_trains_its_epochs_at_their_strides_and_resumes(tiny_seq, tmp_path):
+    """The curriculum: epoch e trains at stride_warmup[e], then at stride; the log says which;
+    a run resumed after the warm-up equals an uninterrupted one; validation keeps stride."""
+    args = dict(steps_per_epoch=2, stride=2, stride_warmup=(1,), seed=4)
+    cfg = make_config("self", [str(tiny_seq)], "smoke", epochs=3, **args)
+    assert [trainer.epoch_stride(cfg, e) for e in range(3)] == [1, 2, 2]
+    train(cfg, tmp_path / "full", progress=False)
+    assert [(r["epoch"], r["stride"]) for r in rows(tmp_path / "full")] == [(1, 1), (1, 1), (2, 2), (2, 2),
+                                                                            (3, 2), (3, 2)]
+    train(make_config("self", [str(tiny_seq)], "smoke", epochs=2, **args), tmp_path / "part", progress=False)
+    train(cfg, tmp_path / "part", resume=True, progress=False)
+    assert [r["total"] for r in rows(tmp_path / "full")] == [r["total"] for r in rows(tmp_path / "part")]
+    saved = torch.load(tmp_path / "full" / trainer.CHECKPOINT, weights_only=False)["config"]
+    assert trainer.config_from_dict(saved) == cfg
+    del saved["stride_warmup"]                       # a checkpoint from before the curriculum
+    assert trainer.config_from_dict(saved).stride_warmup == ()
+    with pytest.raises(EndosimError, match="warm-up of 3 epochs leaves none of the 3 at stride 2"):
+        make_config("self", [str(tiny_seq)], "smoke", epochs=3, stride=2, stride_warmup=(1, 1, 1))
+    with pytest.raises(EndosimError, match="stride must be at least 1"):
+        make_config("self", [str(tiny_seq)], "smoke", epochs=3, stride_warmup=(0,))
+
+
+def test_converge_preset_ends_at_the_medium_stride():
+    """The converge preset evaluates at the medium preset's stride, after a warm-up at shorter ones."""
+    cfg = make_config("self", ["unused"], "converge")
+    assert cfg.stride == trainer.PRESETS["medium"]["stride"] and max(cfg.stride_warmup) < cfg.stride
+    assert list(cfg.stride_warmup) == sorted(cfg.stride_warmup)
+    from train.ablate import DATASETS
+    assert set(DATASETS) == set(trainer.PRESETS)            # ablate renders data for every preset
+
+
 def test_existing_run_needs_resume(tiny_seq, tmp_path):
     cfg = make_config("self", [str(tiny_seq)], "smoke")
     train(cfg, tmp_path / "run", progress=False)
@@ -175,6 +206,24 @@ def test_cli_train_smoke(tiny_seq, tmp_path, capsys):
                  "--preset", "smoke", "--quiet"])
     assert code == 0
     assert capsys.readouterr().out.startswith("trained self for 1 epochs (4 steps)")
+
+
+def test_cli_stride_warmup(tiny_seq, tmp_path, capsys):
+    """--stride-warmup sets the curriculum, 'none' removes a preset's, a bad list is a one-line
+    usage error, and --resume refuses a different one."""
+    from endosim.cli import main
+    run = tmp_path / "r"
+    args = ["train", "--method", "self", "--data", str(tiny_seq), "--preset", "smoke", "--quiet",
+            "--epochs", "2", "--steps-per-epoch", "1", "--stride", "2"]
+    assert main(args + ["--out", str(run), "--stride-warmup", "1"]) == 0
+    assert [r["stride"] for r in rows(run)] == [1, 2]
+    assert main(args + ["--out", str(tmp_path / "n"), "--stride-warmup", "none"]) == 0
+    assert [r["stride"] for r in rows(tmp_path / "n")] == [2, 2]
+    with pytest.raises(SystemExit):
+        main(args + ["--out", str(tmp_path / "x"), "--stride-warmup", "4,a"])
+    assert "strides must look like 4,4,7 or none, got '4,a'" in capsys.readouterr().err
+    assert main(args + ["--out", str(run), "--stride-warmup", "2", "--resume"]) != 0
+    assert "--stride-warmup" in capsys.readouterr().err
 
 
 def test_torchrun_with_two_cpu_processes(tiny_seq, tmp_path):

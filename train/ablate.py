@@ -46,6 +46,7 @@ TEST_SUBJECTS = (1, 2)
 VAL_SUBJECT = 7                      # the learning curves' (train --val): never a test subject
 # Dataset per preset: frames per subject and render size (the trainer resizes to its own).
 DATASETS = {"paper": dict(frames=2000, size=(288, 256)), "medium": dict(frames=600, size=(160, 128)),
+            "converge": dict(frames=600, size=(160, 128)),
             "small": dict(frames=300, size=(192, 128)), "smoke": dict(frames=12, size=(64, 64))}
 
 

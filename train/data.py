@@ -242,13 +242,7 @@ class TripletDataset(torch.utils.data.Dataset):
         self.size = size or sizes.pop()
         self.channels, self.augment, self.seed = channels, augment, seed
         self.depth_scale = float(depth_scale or median_depth(self.paths))
-        if stride < 1:
-            raise EndosimError(f"stride must be at least 1, got {stride}")
-        self.stride = stride
-        self.items = [(k, t) for k, s in enumerate(self.sequences) for t in range(stride, len(s) - stride)]
-        if not self.items:
-            raise EndosimError(f"no triplets: every sequence needs at least {2 * stride + 1} frames "
-                               f"({', '.join(map(str, self.paths))})")
+        self.set_stride(stride)
         self._epoch = 0
         self.lenses = lens_tables(self.paths, self.sequences, self.size)
         # one kind of camera (lens_tables refuses a mix): recorded in checkpoints for eval
@@ -262,6 +256,17 @@ class TripletDataset(torch.utils.data.Dataset):
                     self.lights.append(SpotLight.from_meta(seq.meta.get("light"), allow_flat=False))
                 except EndosimError as e:
                     raise EndosimError(f"{p}: cannot use the known light: {e}") from None
+
+    def set_stride(self, stride: int) -> None:
+        """Sources at t - stride and t + stride from now on (a stride curriculum changes it
+        between epochs); the triplets are every t with both sources in its sequence."""
+        if stride < 1:
+            raise EndosimError(f"stride must be at least 1, got {stride}")
+        items = [(k, t) for k, s in enumerate(self.sequences) for t in range(stride, len(s) - stride)]
+        if not items:
+            raise EndosimError(f"no triplets at stride {stride}: every sequence needs at least "
+                               f"{2 * stride + 1} frames ({', '.join(map(str, self.paths))})")
+        self.stride, self.items = stride, items
 
     def set_epoch(self, epoch: int) -> None:
         """Reseed the augmentation per epoch (call from the training loop)."""

@@ -49,7 +49,11 @@ class TrainConfig:
     channels: str = "red"
     min_depth: float = 0.1         # in units of depth_scale (the training data's median depth)
     max_depth: float = 10.0
-    stride: int = 1                # sources at t - stride and t + stride
+    stride: int = 1                # sources at t - stride and t + stride (validation and eval use it)
+    # A stride curriculum: the strides of the first epochs, one each, before `stride` (the
+    # photometric pose signal is strong at short strides and weak at long ones, docs/ablation.md
+    # "The pose signal"). Absent in older checkpoints: () (every epoch at `stride`).
+    stride_warmup: tuple[int, ...] = ()
     scales: tuple[int, ...] = (0, 1, 2, 3)
     weights: LossWeights = field(default_factory=LossWeights)
     augment: bool = True
@@ -84,6 +88,13 @@ PRESETS = {
     # is 3.6-6.2 s with AVX2 only (docs/benchmarks.md).
     "medium": dict(width=160, height=128, epochs=4, lr=2e-4, lr_decay_epoch=3, batch_size=8,
                    steps_per_epoch=100, stride=14),
+    # A schedule that converges on 2 CPU cores (issue 29; docs/ablation.md "The converge
+    # preset"): 96 x 64 for ~2.4x the steps of 160 x 128 in the same time, a stride curriculum
+    # 4 -> 7 -> 10 -> 14 (the pose signal's cosine at identity: 0.65 at stride 4, 0.26 at 14),
+    # 1500 steps, the lr cut tenfold for the last 400. About 45 minutes a plain row on the AVX2
+    # 2-core machine (1.5-1.9 s a step, docs/benchmarks.md); the paper's losses and networks.
+    "converge": dict(width=96, height=64, epochs=15, lr=2e-4, lr_decay_epoch=11, batch_size=8,
+                     steps_per_epoch=100, stride=14, stride_warmup=(4, 4, 7, 7, 10)),
     # Seconds, for tests.
     "smoke": dict(width=64, height=64, epochs=1, lr=1e-4, lr_decay_epoch=1, batch_size=2,
                   steps_per_epoch=4, scales=(0, 1), augment=False),
@@ -106,7 +117,17 @@ def make_config(method: str, data: list[str], preset: str = "paper", **overrides
     if cfg.width < 64 or cfg.height < 64:
         raise EndosimError(f"image size {cfg.width}x{cfg.height} must be at least 64x64 (2 pixels at the "
                            "networks' 1/32 scale)")
+    if any(s < 1 for s in (cfg.stride, *cfg.stride_warmup)):
+        raise ParameterError("stride", f"must be at least 1, got {cfg.stride} after warm-up {cfg.stride_warmup}")
+    if len(cfg.stride_warmup) >= cfg.epochs:
+        raise EndosimError(f"a stride warm-up of {len(cfg.stride_warmup)} epochs leaves none of the {cfg.epochs} "
+                           f"at stride {cfg.stride}: train more epochs or shorten the warm-up")
     return cfg
+
+
+def epoch_stride(cfg: TrainConfig, epoch: int) -> int:
+    """The stride of epoch `epoch` (0-based): the warm-up's, then cfg.stride."""
+    return cfg.stride_warmup[epoch] if epoch < len(cfg.stride_warmup) else cfg.stride
 
 
 def config_to_dict(cfg: TrainConfig) -> dict:
@@ -117,6 +138,7 @@ def config_from_dict(d: dict) -> TrainConfig:
     d = dict(d)
     d["weights"] = LossWeights(**d["weights"])
     d["data"], d["scales"], d["val"] = tuple(d["data"]), tuple(d["scales"]), tuple(d.get("val", ()))
+    d["stride_warmup"] = tuple(d.get("stride_warmup", ()))
     return TrainConfig(**d)
 
 
@@ -262,7 +284,7 @@ of every step (benchmarks/train_speed.py). Returns a summary (epochs, steps, las
                 with phase("log"):
                     if log:
                         log.write(json.dumps({"step": step, "epoch": epoch + 1, "lr": scheduler.get_last_lr()[0],
-                                              **terms}) + "\n")
+                                              "stride": dataset.stride, **terms}) + "\n")
                     bar.set_postfix(loss=f"{terms['total']:.4f}")
                     bar.update(1)
                 if validate:
@@ -315,6 +337,7 @@ def _epoch_batches(dataset, cfg: TrainConfig, epoch: int, rank: int, world: int)
     """This rank's batches of one epoch: a shuffle seeded by (seed, epoch), so a resumed run
     sees the same order as an uninterrupted one, split across ranks like DistributedSampler."""
     dataset.set_epoch(epoch)
+    dataset.set_stride(epoch_stride(cfg, epoch))
     order = np.random.default_rng([cfg.seed, epoch]).permutation(len(dataset))
     per_epoch = cfg.steps_per_epoch * cfg.batch_size * world if cfg.steps_per_epoch else len(order)
     order = np.resize(order, per_epoch) if per_epoch > len(order) else order[:per_epoch]
@@ -347,7 +370,7 @@ def plot_log(log_path: Path, png: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    keys = [k for k in rows[-1] if k not in ("step", "epoch", "lr")]
+    keys = [k for k in rows[-1] if k not in ("step", "epoch", "lr", "stride")]
     fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 2.8), squeeze=False)
     steps = [r["step"] for r in rows]
     for ax, k in zip(axes[0], keys):
