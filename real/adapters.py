@@ -121,12 +121,13 @@ def read_text(path: Path, missing: str = "missing", error: type[Exception] = Dat
         raise error(f"{path}: unreadable ({type(e).__name__}: {e})") from e
 
 
-def read_number_rows(path: Path, count: int, sep: str | None = None) -> np.ndarray:
-    """A text file of numeric rows, ``count`` values each (blank lines skipped) -> (N, count) float64."""
+def read_number_rows(path: Path, count: int, sep: str | None = None, comment: str | None = None) -> np.ndarray:
+    """A text file of numeric rows, ``count`` values each (blank lines, and lines starting with
+    ``comment`` when given, skipped) -> (N, count) float64."""
     lines = read_text(path).splitlines()
     rows = []
     for lineno, line in enumerate(lines, start=1):
-        if not line.strip():
+        if not line.strip() or (comment and line.lstrip().startswith(comment)):
             continue
         if sep:
             fields = [f.strip() for f in line.strip().split(sep)]
@@ -212,12 +213,13 @@ def versions() -> dict:
 def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[int], tuple[np.ndarray, np.ndarray]],
                     K: np.ndarray, poses: np.ndarray | None, fps: float, light: dict, source: dict,
                     overwrite: bool, progress: bool, desc: str, depth_unit: str = fmt.DEPTH_UNIT_MM,
-                    extra_meta: dict | None = None) -> Path:
+                    extra_meta: dict | None = None, timestamps: np.ndarray | None = None) -> Path:
     """Write frames ``frame(i) -> (rgb uint8 (H, W, 3), depth float32 mm (H, W))``, poses and meta
     (with ``extra_meta``'s keys, e.g. a kept lens's "camera" and "depth_kind") through
     ``endosim.writer.SequenceWriter``: a crash or a bad source file midway leaves a folder that
     readers refuse, and re-running the same import redoes it. ``poses`` None: the dataset has
-    none (meta.json ``"poses": "none"``); ``depth_unit``: see endosim.format."""
+    none (meta.json ``"poses": "none"``); ``depth_unit``: see endosim.format. ``timestamps``
+    (s, one per frame) when the dataset has its own; default ``i / fps``."""
     if not (np.isfinite(fps) and fps > 0):
         raise ParameterError("fps", f"must be a positive number, got {fps}")
     with SequenceWriter(out, fingerprint, overwrite=overwrite) as w:
@@ -238,7 +240,7 @@ def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[in
             raise DatasetError(f"{source.get('source_folder', desc)}: every depth map is 0 (no valid depth in any of the "
                                f"{n} frames): nothing to import as ground truth")
         if poses is not None:
-            w.write_poses(np.arange(n) / fps, poses)
+            w.write_poses(np.arange(n) / fps if timestamps is None else np.asarray(timestamps, np.float64), poses)
         no_poses = {} if poses is not None else {"poses": fmt.NO_GROUND_TRUTH}
         w.finish(fmt.make_meta(frames=n, width=shape[1], height=shape[0], K=K, fps=fps, light=light,
                                source=source, depth_unit=depth_unit, **no_poses, **(extra_meta or {})))

@@ -271,7 +271,12 @@ def import_scared(src: str | Path, out: str | Path, *, size: tuple[int, int] | N
     except DatasetError:
         video.close()
         raise
-    maps = cv2.initUndistortRectifyMap(K, D, None, K, src_size, cv2.CV_32FC1)
+    if D.any():
+        maps = cv2.initUndistortRectifyMap(K, D, None, K, src_size, cv2.CV_32FC1)
+    else:   # no distortion: the identity, exactly (OpenCV's float32 maps put row and column 0 a
+        # hair outside the image, which sampled_inside would black out)
+        u, v = np.meshgrid(np.arange(src_size[0], dtype=np.float32), np.arange(src_size[1], dtype=np.float32))
+        maps = (u, v)
     valid = lenses.sampled_inside(*maps, src_size)
     poses = rigid_inverse(M)          # camera-to-world, world = the keyframe's left camera
 
