@@ -100,7 +100,7 @@ class Quantiser:
         if self.far:
             px = sum(n for _, n, _ in self.far)
             deepest = max(m for _, _, m in self.far)
-            report.warn(f"{self.far[0][0]}: depth beyond {self.max_mm:g} mm (the layout's coded range) in "
+            report.warn(f"{self.far[0][0]}: depth beyond {round(self.max_mm, 1):g} mm (the layout's coded range) in "
                         f"{len(self.far)} file(s), {px} px, up to {deepest:.1f} mm: written as {beyond_means}")
         if self.near:
             report.warn(f"{self.near} px of depth below half a code ({0.5 * self.step / self.codes_per_mm:g} mm) "
