@@ -1,7 +1,8 @@
 """The prepared GPU check: one table of what a CUDA machine does with endosim, from one run.
 
     python benchmarks/gpu_check.py [--device cuda] [--size 288x256] [--train-batch 8]
-                                   [--infer-batch 32] [--steps 10] [--frames 500] [--out DIR]
+                                   [--infer-batch 32] [--steps 10] [--preset-steps 40]
+                                   [--frames 500] [--out DIR]
 
 Parts, each a few rows of the table (benchmarks/gpu_check.sh runs this with a time limit):
 
@@ -13,6 +14,11 @@ Parts, each a few rows of the table (benchmarks/gpu_check.sh runs this with a ti
 - train: one optimiser step of each ablation row (the three methods, and self / generalized with
   the known light) on a synthetic batch at SIZE, batch TRAIN_BATCH (speed does not depend on the
   pixels): median seconds over STEPS steps after two warm-ups, and images per second.
+- preset: `train()` itself, as `endosim train --preset converge` runs it (the real data path,
+  batch assembly, checkpoint), for PRESET_STEPS steps of one row (PRESET_METHOD) on a synthetic
+  sequence written at the preset's data size: seconds a step (the phases' sum over the steps,
+  the first included) and steps per second, beside the 2-core AVX2 CPU's figure for the same
+  step (CPU_STEP_S, docs/benchmarks.md). Nothing else depends on this row.
 - infer: the depth network on INFER_BATCH frames and the pose network on INFER_BATCH pairs, in
   float32 and under bfloat16 autocast: frames per second (aim on a GPU: >= 500 at 288x256,
   batch 32).
@@ -40,10 +46,14 @@ from train.geometry import pose_vec_to_mat  # noqa: E402
 from train.lighting import Compensation, SpotLight  # noqa: E402
 from train.losses import method_loss  # noqa: E402
 from train.networks import DepthPoseModel  # noqa: E402
+from train.phases import STEP_PHASES, PhaseTimer  # noqa: E402
 
 ROWS = {"self": ("self", False), "direct": ("direct", False), "generalized": ("generalized", False),
         "self+light": ("self", True), "generalized+light": ("generalized", True)}
 CHECK_EVERY = 50            # frames of the render that the depth check casts again
+PRESET, PRESET_METHOD = "converge", "generalized"
+# s a step at 96 x 64, batch 8, on the 2-core AVX2 EPYC (docs/benchmarks.md, "Training step")
+CPU_STEP_S = {"self": 1.53, "direct": 1.46, "generalized": 1.85}
 
 
 def synthetic_batch(b: int, w: int, h: int, dev: torch.device) -> dict:
@@ -95,6 +105,38 @@ def train_rows(dev: torch.device, w: int, h: int, batch_size: int, steps: int) -
         rows.append(("train", f"{label} step, {w}x{h} batch {batch_size}", s, "s",
                      f"{batch_size / s:.1f} img/s"))
     return rows
+
+
+def synthetic_sequence(out: Path, frames: int, w: int, h: int) -> Path:
+    """A sequence in the format without a renderer: a smooth random texture on a wall 30 mm away,
+    the camera moving 0.3 mm a frame along its axis (speed does not depend on the pixels)."""
+    import numpy as np
+    from endosim import format as fmt
+    rng = np.random.default_rng(0)
+    K = np.array([[0.42 * w, 0, (w - 1) / 2], [0, 0.42 * w, (h - 1) / 2], [0, 0, 1.0]])
+    poses = np.repeat(np.eye(4)[None], frames, axis=0)
+    poses[:, 2, 3] = 0.3 * np.arange(frames)
+    rgbs = [rng.integers(40, 220, (h, w, 3), dtype=np.uint8) for _ in range(frames)]
+    depths = [np.full((h, w), 30.0 - 0.3 * i, np.float32) for i in range(frames)]
+    meta = fmt.make_meta(frames=frames, width=w, height=h, K=K, fps=30.0, light={}, source={"gpu_check": True})
+    return fmt.write_sequence(out, rgbs=rgbs, depths=depths, timestamps=np.arange(frames) / 30.0, poses=poses,
+                              meta=meta)
+
+
+def preset_rows(dev: torch.device, steps: int, work: Path) -> list[tuple]:
+    """PRESET_METHOD trained by train() for `steps` steps of PRESET on a synthetic sequence."""
+    from train.ablate import DATASETS
+    from train.trainer import make_config, train
+    w, h = DATASETS[PRESET]["size"]
+    probe = make_config(PRESET_METHOD, ["unused"], PRESET)
+    seq = synthetic_sequence(work / "preset_seq", 2 * probe.stride + 8, w, h)
+    cfg = make_config(PRESET_METHOD, [str(seq)], PRESET, epochs=1, steps_per_epoch=steps, stride_warmup=())
+    timer = PhaseTimer()
+    train(cfg, work / "preset_run", device=str(dev), progress=False, timer=timer)
+    s = sum(timer.seconds[p] for p in STEP_PHASES) / steps
+    cpu = CPU_STEP_S[PRESET_METHOD]
+    return [("preset", f"{PRESET} {PRESET_METHOD} step, train(), {cfg.width}x{cfg.height} batch {cfg.batch_size}",
+             s, "s", f"{1 / s:.2f} steps/s; 2-core AVX2 CPU {cpu} s ({cpu / s:.1f}x)")]
 
 
 def infer_rows(dev: torch.device, w: int, h: int, batch_size: int, steps: int) -> list[tuple]:
@@ -178,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train-batch", type=int, default=8)
     ap.add_argument("--infer-batch", type=int, default=32)
     ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--preset-steps", type=int, default=40, help="steps of the preset row (0: skip it)")
     ap.add_argument("--frames", type=int, default=500, help="frames to render (0: skip the render part)")
     ap.add_argument("--out", default=None, help="folder for the render (default: a temporary one)")
     ap.add_argument("--check-depth", metavar="SEQ", help=argparse.SUPPRESS)
@@ -191,10 +234,13 @@ def main(argv: list[str] | None = None) -> int:
     w, h = (int(x) for x in args.size.split("x"))
     name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"CPU, {torch.get_num_threads()} threads"
     print(f"endosim GPU check: {name}; torch {torch.__version__}")
-    rows = train_rows(dev, w, h, args.train_batch, args.steps) + infer_rows(dev, w, h, args.infer_batch, args.steps)
-    if args.frames:
-        variant = "cuda_ad_rgb" if dev.type == "cuda" else os.environ.get("ENDOSIM_VARIANT", "llvm_ad_rgb")
-        with tempfile.TemporaryDirectory() as tmp:
+    rows = train_rows(dev, w, h, args.train_batch, args.steps)
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.preset_steps:
+            rows += preset_rows(dev, args.preset_steps, Path(tmp))
+        rows += infer_rows(dev, w, h, args.infer_batch, args.steps)
+        if args.frames:
+            variant = "cuda_ad_rgb" if dev.type == "cuda" else os.environ.get("ENDOSIM_VARIANT", "llvm_ad_rgb")
             rows += render_rows(args.frames, Path(args.out) if args.out else Path(tmp), variant)
     print(format_table(rows))
     return 0

@@ -15,7 +15,7 @@ gpu_check = load_benchmark("gpu_check")
 
 def test_torch_parts_time_every_row_on_the_cpu(capsys):
     assert gpu_check.main(["--device", "cpu", "--size", "64x64", "--train-batch", "2",
-                           "--infer-batch", "2", "--steps", "1", "--frames", "0"]) == 0
+                           "--infer-batch", "2", "--steps", "1", "--preset-steps", "0", "--frames", "0"]) == 0
     table = capsys.readouterr().out
     for label in gpu_check.ROWS:
         row = next(line for line in table.splitlines() if line.startswith(f"| train | {label} step"))
@@ -24,6 +24,17 @@ def test_torch_parts_time_every_row_on_the_cpu(capsys):
     infer = [line for line in table.splitlines() if line.startswith("| infer |")]
     assert len(infer) == 4                       # depth and pose, float32 and bf16 autocast
     assert all(float(line.split("|")[3]) > 0 for line in infer)
+
+
+def test_preset_row_trains_the_preset_with_train_on_a_synthetic_sequence(tmp_path, monkeypatch):
+    """The converge row runs train() itself (the preset's size and batch) on a sequence written
+    without a renderer, and compares with the CPU figure of the same row."""
+    monkeypatch.setattr(gpu_check, "PRESET", "smoke")
+    monkeypatch.setitem(gpu_check.CPU_STEP_S, gpu_check.PRESET_METHOD, 1.0)
+    (row,) = gpu_check.preset_rows(gpu_check.torch.device("cpu"), 2, tmp_path)
+    assert row[0] == "preset" and "64x64 batch 2" in row[1] and row[2] > 0
+    assert "steps/s" in row[4] and "2-core AVX2 CPU 1.0 s" in row[4]
+    assert (tmp_path / "preset_run" / "last.pt").is_file()
 
 
 def test_cuda_without_a_gpu_is_one_line_and_exit_2(capsys, monkeypatch):

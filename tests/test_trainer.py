@@ -119,6 +119,18 @@ def test_converge_preset_ends_at_the_medium_stride():
     assert set(DATASETS) == set(trainer.PRESETS)            # ablate renders data for every preset
 
 
+def test_a_start_killed_before_its_first_checkpoint_leaves_no_rows_behind(tiny_seq, tmp_path):
+    """A process killed mid-epoch (SIGKILL: no clean-up) leaves log.jsonl without last.pt; the
+    next start is a fresh run and its log holds its own steps only, once each."""
+    cfg = make_config("self", [str(tiny_seq)], "smoke", steps_per_epoch=2)
+    train(cfg, tmp_path / "clean", progress=False)
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    (killed / trainer.LOG).write_text('{"step": 1, "epoch": 1, "total": 9.0}\n{"step": 2, "epoch": 1, "total": 8.0}\n')
+    train(cfg, killed, progress=False)
+    assert rows(killed) == rows(tmp_path / "clean")
+
+
 def test_existing_run_needs_resume(tiny_seq, tmp_path):
     cfg = make_config("self", [str(tiny_seq)], "smoke")
     train(cfg, tmp_path / "run", progress=False)

@@ -251,8 +251,9 @@ of every step (benchmarks/train_speed.py). Returns a summary (epochs, steps, las
     created = not out.exists()
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
-        if state:
-            _truncate_log(out / LOG, step)
+        # rows past the checkpoint (all of them on a fresh start: a start killed before its
+        # first checkpoint leaves a log that no run owns) would repeat steps
+        _truncate_log(out / LOG, step)
     log = open(out / LOG, "a", buffering=1) if rank == 0 else None   # line-buffered: tail -f works
     last_terms: dict = {}
     completed = False
@@ -327,7 +328,8 @@ def _remove_failed_start(out: Path, created: bool) -> None:
 
 
 def _truncate_log(path: Path, step: int) -> None:
-    """Drop log rows past the checkpoint's step (written by a run that died mid-epoch)."""
+    """Drop log rows past the checkpoint's step (written by a run that died mid-epoch; step 0:
+    a fresh start's leftovers)."""
     if path.exists():
         keep = [line for line in open(path) if line.strip() and json.loads(line)["step"] <= step]
         atomic_write_bytes(path, "".join(keep).encode())
