@@ -30,10 +30,11 @@ fi
 # --- virtual environment and pinned packages ------------------------------------------
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 stamp="$VENV/.endosim-installed"
-want=$(cat pyproject.toml constraints.txt | sha256sum | cut -d' ' -f1)
+# what is installed follows the pins, the extras (pyproject.toml) and the extras named here
+want=$(cat pyproject.toml constraints.txt scripts/bootstrap.sh | sha256sum | cut -d' ' -f1)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     echo "bootstrap: installing pinned packages into $VENV"
     "$VENV/bin/python" -m pip install -q --upgrade pip
-    "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[train,test]"
+    "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[train,test,view]"
     echo "$want" > "$stamp"
 fi
