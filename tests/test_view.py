@@ -78,7 +78,7 @@ def frames_of(entity: dict) -> list[int]:
 
 
 def test_a_sequence_is_written_and_reads_back(seq, tmp_path, capsys):
-    pytest.importorskip("rerun")
+    rr = pytest.importorskip("rerun")
     rrd = tmp_path / "seq.rrd"
     run_view(seq, "--out", rrd)
     assert "sequence" in capsys.readouterr().out and rrd.is_file()
@@ -90,6 +90,7 @@ def test_a_sequence_is_written_and_reads_back(seq, tmp_path, capsys):
     pinhole = got["/world/truth/camera/image"]
     np.testing.assert_allclose(np.reshape(pinhole["Pinhole:image_from_camera"][0], (3, 3)).T, K)
     assert pinhole["Pinhole:resolution"][0] == [[W, H]]
+    assert pinhole["Pinhole:camera_xyz"][0] == rr.ViewCoordinates.RDF.as_arrow_array().to_pylist()  # OpenCV axes
     assert len(got["/world/truth/camera/image/rgb"]["EncodedImage:blob"]) == N
     depth = got["/world/truth/camera/image/depth"]
     assert len(depth["DepthImage:buffer"]) == N and depth["DepthImage:meter"][0] == [1000.0]

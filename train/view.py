@@ -126,8 +126,8 @@ def log_sequence(rec, rr, seq: fmt.Sequence, role: str, indices: list[int], fram
         rec.log(f"{base}/trajectory", rr.LineStrips3D([poses[:, :3, 3]], colors=[colour]), static=True)
     pinhole = seq.lens.is_pinhole and seq.depth_kind == fmt.DEPTH_KIND_Z
     if pinhole:         # a wide-angle lens has no pinhole: its images stay 2D
-        rec.log(f"{base}/camera/image", rr.Pinhole(image_from_camera=seq.K, resolution=[seq.width, seq.height]),
-                static=True)
+        rec.log(f"{base}/camera/image", rr.Pinhole(image_from_camera=seq.K, resolution=[seq.width, seq.height],
+                                                      camera_xyz=rr.ViewCoordinates.RDF), static=True)
     for i, n in zip(indices, frame_numbers):
         rec.set_time("frame", sequence=int(n))
         rec.set_time("time", duration=float(seq.timestamps[i]))
