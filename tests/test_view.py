@@ -223,3 +223,16 @@ def test_importing_the_module_loads_neither_rerun_nor_torch():
     assert out.returncode == 0, out.stderr
     tops = {m.split(".")[0] for m in out.stdout.split()}
     assert not {"rerun", "torch", "sim", "real", "mitsuba"} & tops
+
+
+def test_a_wide_angle_sequence_gets_no_pinhole(tmp_path):
+    """Range depth through a fisheye is not a pinhole's z-depth: frames and depth stay 2D."""
+    pytest.importorskip("rerun")
+    from endosim import lens as lenses
+    camera = lenses.camera_meta(lenses.Lens("OPENCV_FISHEYE", (0.0, 0.0, 0.0, 0.0)), np.asarray(K))
+    fisheye = write_seq(tmp_path / "fisheye", truth_poses(4), camera=camera, depth_kind=fmt.DEPTH_KIND_RANGE)
+    run_view(fisheye, "--out", tmp_path / "f.rrd")
+    got = logged(tmp_path / "f.rrd")
+    assert "/world/truth/camera/image" not in got
+    assert len(got["/world/truth/camera/image/depth"]["DepthImage:buffer"]) == 4
+    assert frames_of(got["/world/truth/camera"]) == [0, 1, 2, 3]
