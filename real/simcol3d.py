@@ -74,6 +74,7 @@ from endosim import lens as lenses
 from endosim.rotations import quat_to_rotation
 from real.adapters import (DatasetError, paired_frames, read_number_rows, read_rgb8, read_text, read_u16,
                            output_size, resize_frame, versions, write_converted)
+from real.options import CAM_PIXELS
 
 CAM_FILE = "cam.txt"
 CM_TO_MM = 10.0
@@ -137,7 +138,7 @@ def read_cam(path: Path, cam_pixels: str, size: tuple[int, int]) -> tuple[np.nda
     Refused with one line naming the file: not nine numbers, neither layout, fx or fy not
     positive, fx / fy outside 0.5-2, or a principal point outside the image.
     """
-    if cam_pixels not in ("corner", "centre"):
+    if cam_pixels not in CAM_PIXELS:
         raise DatasetError(f"cam_pixels must be 'corner' or 'centre', got {cam_pixels!r}")
     tokens = read_text(path, "missing (SimCol3D keeps the intrinsics next to the Frames_* folders)").split()
     if len(tokens) != 9:

@@ -33,8 +33,8 @@ from endosim import lens as lenses
 from endosim.lens import resize_intrinsics
 from train.lighting import SpotLight
 from train.methods import BY_NAME
+from train.options import CHANNELS
 
-CHANNELS = ("red", "gray", "rgb")
 # TripletDataset keeps the frames and depth maps it has decoded and resized, up to this many
 # bytes: each frame is read once per run instead of once per triplet it is in (a medium subject
 # at 160 x 128 is 600 x 160 KB with its depth; the paper's 4 x 2000 frames at 288 x 256, 4.7 GB).

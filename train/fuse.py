@@ -52,6 +52,7 @@ from endosim import EndosimError, ParameterError, channels
 from endosim import format as fmt
 from endosim.atomic import atomic_path
 from endosim.channels import Camera
+from train.options import ALIGNMENTS
 
 THRESHOLDS_MM = (1.0, 2.0, 5.0)
 MAX_VOXELS = 200_000_000
@@ -319,9 +320,6 @@ def error_figure(samples: Samples, png: Path, title: str) -> None:
     with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=90, format="png")
     plt.close(fig)
-
-
-ALIGNMENTS = ("sim3", "se3")
 
 
 def align_to_reference(seq: fmt.Sequence, ref: fmt.Sequence, frames: list[int], align: str = "sim3") -> dict:

@@ -50,7 +50,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from endosim import EndosimError, ParameterError, checks, resources
+from endosim import EndosimError, ParameterError, resources
 from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.progress import progress_bar
@@ -60,6 +60,7 @@ from train.geometry import pose_vec_to_mat
 from train.inference import load_checkpoint
 from train.methods import BY_NAME as METHODS_BY_NAME
 from train.networks import disp_to_depth, normalise_input
+from train.options import network_size
 from train.trainer import config_to_dict
 
 PREVIEW_FILE = "preview.png"
@@ -312,8 +313,8 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
     train_size = f"{cfg.width}x{cfg.height}"
     if size is None:
         size = source.size
-        try:     # the frames' own size: the same rule and memory check as --size (endosim.checks)
-            checks.network_size("frames of", size)
+        try:     # the frames' own size: the same rule and memory check as --size (train.options)
+            network_size("frames of", size)
         except EndosimError:
             raise EndosimError(f"{source.path}: frames are {size[0]}x{size[1]}, not a size the networks take "
                                f"(divisible by 32, at least 64x64); pass --size WxH (the checkpoint was "
@@ -321,7 +322,7 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
         resources.require_memory(batch * size[0] * size[1] * resources.BYTES_PER_PREDICT_PIXEL,
                                  f"{source.path}: predict at the frames' size {size[0]}x{size[1]} with --batch {batch}")
     else:
-        checks.network_size("--size", size)
+        network_size("--size", size)
     s = cfg.stride
     if source.count is not None and source.count < s + 1:
         raise EndosimError(f"{source.path}: {source.count} frames; the pose network (training stride {s}) "

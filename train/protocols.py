@@ -29,11 +29,8 @@ import numpy as np
 
 from endosim import EndosimError
 from train.metrics import _inv_rigid, depth_metrics, pose_ape, relative_rotation_error, rotation_angle
+from train.options import PROTOCOLS, SCALING_TO_PROTOCOL   # torch-free: the CLI's choices
 
-PROTOCOLS = ("paper", "monodepth2", "scale-shift", "simcol3d")
-# `--scaling` (the option this replaces) names the depth alignment; each maps onto the protocol
-# that uses it. `median` gains monodepth2's depth cap and pose metrics.
-SCALING_TO_PROTOCOL = {"sequence": "paper", "median": "monodepth2"}
 
 # monodepth2 evaluate_depth.py, evaluate(): MIN_DEPTH = 1e-3, MAX_DEPTH = 80 (KITTI, metres).
 # AF-SfMLearner evaluate_depth.py, evaluate() (SCARED, depth in mm): MIN_DEPTH = 1e-3,

@@ -28,10 +28,10 @@ from train.data import TripletDataset, require_ground_truth
 from train.lighting import Compensation, SpotLight
 from train.losses import METHODS, LossWeights, method_loss
 from train.networks import DepthPoseModel, load_pretrained
+from train.options import LIGHTS
 from train.curves import CURVES_PNG, VAL_CSV
 from train.phases import PhaseTimer, no_timer
 
-LIGHTS = ("off", "known", "learned")
 CHECKPOINT = "last.pt"
 LOG = "log.jsonl"
 
