@@ -129,7 +129,7 @@ def render_rows(frames: int, out: Path, variant: str) -> list[tuple]:
     seq = out / "render"
     env = dict(os.environ, ENDOSIM_VARIANT=variant, PYTHONPATH=str(ROOT))
     t0 = time.perf_counter()
-    run = subprocess.run([sys.executable, "-m", "endosim.cli", "render", "--n", str(frames), "--out", str(seq),
+    run = subprocess.run([sys.executable, "-m", "cli", "render", "--n", str(frames), "--out", str(seq),
                           "--quiet", "--overwrite"], env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
     if run.returncode != 0:

@@ -87,7 +87,7 @@ def medium_subject(work: Path) -> Path:
     """A medium subject (600 frames, 160 x 128, seed 0), rendered once into work/."""
     seq = work / "medium" / "subject_1"
     if not (seq / "meta.json").is_file() or (seq / ".incomplete").exists():
-        subprocess.run([sys.executable, "-m", "endosim.cli", "dataset", "--subjects", "1", "--n", "600",
+        subprocess.run([sys.executable, "-m", "cli", "dataset", "--subjects", "1", "--n", "600",
                         "--size", "160x128", "--seed", "0", "--out", str(work / "medium"), "--quiet"],
                        check=True, cwd=REPO)
     return seq

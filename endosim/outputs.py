@@ -4,14 +4,15 @@ never what it did not make unless it was given --overwrite. No command writes in
 
 Who made an output is recorded with it: a folder holds ``MADE_BY_FILE`` (JSON: the command and
 its resolved inputs), a PNG file a text chunk of the same JSON (``PNG_KEY``). `claim_folder` and
-`claim_file` are called before any work (by ``endosim.checks``) and refuse, in one line,
+`claim_file` are called before any work (by each command's argument check, in ``cli/``) and
+refuse, in one line,
 
 - a dangling symbolic link, a file where a folder is wanted or a folder where a file is;
 - an output that is an input, or inside an input folder (it would change what is being read);
 - an existing output that is not the same command's of the same inputs, unless ``overwrite``.
 
 A folder that is missing, empty, or holds only what a killed writer left (temporary files, a
-marker) is free. The claim they return is entered around the command (``endosim.cli.main``):
+marker) is free. The claim they return is entered around the command (``cli.entry.main``):
 it writes the marker before the first file, so an interrupted run is still its own and the
 re-run replaces it; a command that fails before writing anything takes the marker (and a
 folder it created) away again, leaving nothing behind. A file is stamped once it is written.

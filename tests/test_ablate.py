@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from endosim import EndosimError
-from endosim.cli import main
+from cli import main
 from train.ablate import ablate, slug
 
 VERDICT_ENDINGS = ("holds", "reversed", "not resolved", "still improving)")

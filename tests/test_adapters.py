@@ -18,7 +18,8 @@ import pytest
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
-from endosim import EndosimError, cli
+from endosim import EndosimError
+import cli
 from endosim import format as fmt
 from real.c3vd import C3VD_CALIBRATION, OmniCalibration, import_c3vd, read_c3vd_poses
 from real import simcol3d

@@ -14,7 +14,8 @@ import pytest
 import trimesh
 
 from conftest import FISHEYE_CAMERA, small_config
-from endosim import EndosimError, channels as ch, cli, config, format as fmt, lens as L
+from endosim import EndosimError, channels as ch, config, format as fmt, lens as L
+import cli
 from endosim.writer import remove_format_files
 from warp_numpy import bilinear, warp, warp_rays
 
@@ -402,7 +403,7 @@ def test_bad_channels_are_one_line_errors_before_any_file(tmp_path, capsys, valu
 
 
 def test_channels_parse_into_format_order():
-    from endosim.checks import parse_channels
+    from cli.render import parse_channels
     assert parse_channels("occlusion, normals") == ("normals", "occlusion")
     assert parse_channels("") == ()
 

@@ -197,7 +197,7 @@ def test_readings_leave_out_what_equals_the_stored_one():
 
 
 def test_cli_check_writes_a_report_replaces_its_own_and_refuses_another(tiny_spot, tmp_path, capsys, monkeypatch):
-    from endosim.cli import main
+    from cli import main
     monkeypatch.chdir(tmp_path)
     out = tmp_path / f"check_{tiny_spot.name}"           # the default place
     assert main(["check", str(tiny_spot)]) == 0
@@ -220,7 +220,7 @@ def test_cli_check_writes_a_report_replaces_its_own_and_refuses_another(tiny_spo
 
 
 def test_cli_check_strict_and_bad_input(tiny_spot, tmp_path, capsys):
-    from endosim.cli import main
+    from cli import main
     bad = planted(tiny_spot, tmp_path / "t", poses=transposed)
     assert main(["check", str(bad), "--out", str(tmp_path / "r"), "--strict"]) == 1
     assert "not every check is consistent" in capsys.readouterr().err

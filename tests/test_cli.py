@@ -1,4 +1,4 @@
-"""Tests for the `endosim` command (endosim.cli.main, called in-process)."""
+"""Tests for the `endosim` command (cli.main, called in-process)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from endosim import cli
+import cli
 from endosim import format as fmt
 
 TINY_SCENE = "[anatomy]\nrings = 120\nsegments = 64\n[texture]\nwidth = 128\nheight = 64\n"
@@ -445,8 +445,22 @@ def test_console_script_help():
         assert sub in r.stdout
 
 
+def test_the_console_script_and_python_m_cli_run_the_entry_point():
+    """pyproject's `endosim` script names cli.entry.main, and pyproject installs every package."""
+    import importlib
+    import tomllib
+    root = Path(__file__).resolve().parent.parent
+    project = tomllib.loads((root / "pyproject.toml").read_text(encoding="utf-8"))
+    module, _, name = project["project"]["scripts"]["endosim"].partition(":")
+    assert getattr(importlib.import_module(module), name) is cli.entry.main
+    packages = {p.parent.name for p in root.glob("*/__init__.py")}
+    assert set(project["tool"]["setuptools"]["packages"]) == packages
+    r = subprocess.run([sys.executable, "-m", "cli", "--help"], capture_output=True, text=True, timeout=60, cwd=root)
+    assert r.returncode == 0 and r.stdout.startswith("usage: endosim "), r.stderr
+
+
 def test_importing_the_cli_stays_light():
-    code = ("import sys, endosim, endosim.cli, endosim.config, endosim.format; "
+    code = ("import sys, endosim, cli, endosim.config, endosim.format; "
             "heavy = [m for m in ('mitsuba', 'drjit', 'torch', 'trimesh') if m in sys.modules]; "
             "print(heavy); sys.exit(1 if heavy else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from PIL import Image as PILImage
 
-from endosim import EndosimError, cli
+from endosim import EndosimError
+import cli
 from endosim import format as fmt
 from endosim import lens as L
 from real import colmap

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from endosim import EndosimError
-from endosim.cli import main
+from cli import main
 from train.compare import compare, compare_markdown, read_ablation
 
 SETS = {"subject_1": 4, "subject_2": 3, "train_3-6": 6}        # test set folder -> 150-frame groups

@@ -127,7 +127,7 @@ def test_tables_show_spread_over_seeds_and_mark_rows_that_lose_to_mean_motion():
 
 
 def test_cli_eval(run, tiny_seq, tmp_path, capsys):
-    from endosim.cli import main
+    from cli import main
     assert main(["eval", "--ckpt", str(run), "--data", str(tiny_seq), "--out", str(tmp_path / "e")]) == 0
     out = capsys.readouterr().out
     assert f"{tiny_seq.name}: a1 " in out and "frames/s (depth + pose)" in out
@@ -171,7 +171,7 @@ def test_tables_take_the_protocols_columns(protocol):
 
 
 def test_cli_eval_protocol_and_alias(run, tiny_seq, tmp_path, capsys):
-    from endosim.cli import main
+    from cli import main
     assert main(["eval", "--ckpt", str(run), "--data", str(tiny_seq), "--out", str(tmp_path / "m"),
                  "--scaling", "median"]) == 0
     assert f"{tiny_seq.name} (monodepth2): abs_rel " in capsys.readouterr().out

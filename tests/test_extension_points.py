@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import pytest
 
-from endosim import EndosimError, ParameterError, cli
+from endosim import EndosimError, ParameterError
+import cli
+from cli import importers
+from cli.entry import _flag
 from train import methods
 
 
@@ -53,11 +56,11 @@ def test_import_offers_exactly_the_table_and_reference_is_colmap():
     parser = cli.build_parser()
     imp = subcommand(parser, "import")
     action = next(a for a in imp._actions if a.__class__.__name__ == "_SubParsersAction")
-    assert sorted(action.choices) == sorted(cli.IMPORTERS) == ["c3vd", "colmap", "endoslam", "frames", "hamlyn", "scared", "simcol3d"]
+    assert sorted(action.choices) == sorted(importers.IMPORTERS) == ["c3vd", "colmap", "endoslam", "frames", "hamlyn", "scared", "simcol3d"]
     old = parser.parse_args(["reference", "--colmap", "S", "--mesh", "M", "--images", "I", "--out", "O"])
     new = parser.parse_args(["import", "colmap", "--colmap", "S", "--mesh", "M", "--images", "I", "--out", "O"])
     assert {**vars(old), "command": "import"} == vars(new)
-    assert new.func is cli.cmd_import and new.dataset == "colmap"
+    assert new.func is importers.run and new.dataset == "colmap"
 
 
 def test_unknown_adapter_is_a_clear_error(capsys):
@@ -100,13 +103,13 @@ def test_parameter_error_reads_with_the_parameter_or_the_flag():
     (["render"], "nothing_like_it", "nothing_like_it"),   # no flag: the parameter's own name
 ])
 def test_cli_maps_parameters_to_its_flags(argv, parameter, flag):
-    assert cli._flag(cli.build_parser().parse_args(argv), parameter) == flag
+    assert _flag(cli.build_parser().parse_args(argv), parameter) == flag
 
 
 def test_library_error_names_the_flag_through_the_cli(tmp_path, capsys, monkeypatch):
     """contact_sheet says "frames must be ..."; through `endosim preview` it reads --frames, and
     generate_sequence's frames is render's --n (the mapping above). The CLI's own range checks
-    (endosim/checks.py) would refuse the value first, so they are switched off here."""
+    (cli/checks.py) would refuse the value first, so they are switched off here."""
     monkeypatch.setattr(cli.checks, "check_arguments", lambda args: [])     # no value checks, no claims
     assert cli.main(["preview", str(tmp_path), "--frames", "0"]) == 1
     assert capsys.readouterr().err.strip() == "endosim: error: --frames must be at least 1, got 0"

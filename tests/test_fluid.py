@@ -12,7 +12,8 @@ import pytest
 import trimesh
 
 from conftest import small_config
-from endosim import cli, config
+from endosim import config
+import cli
 from endosim import format as fmt
 from endosim.config import ConfigError, SceneValueError
 from sim import camera, fluid as fluids

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from endosim import EndosimError, cli
+from endosim import EndosimError
+import cli
 from endosim import format as fmt
 from real.frames import import_frames
 

@@ -11,7 +11,7 @@ import trimesh
 
 from endosim import EndosimError
 from endosim import format as fmt
-from endosim.cli import main
+from cli import main
 from train.fuse import fuse, surface_nets
 from train.predict import predict
 
@@ -137,7 +137,7 @@ def test_se3_alignment_keeps_a_metric_predictions_scale_error(tiny_seq, tmp_path
 
 def test_the_cli_offers_exactly_the_alignments_fuse_knows():
     """The parser may not import torch (train.fuse does), so it spells the choices out: pinned."""
-    from endosim.cli import build_parser
+    from cli import build_parser
     from train.fuse import ALIGNMENTS
     parser = build_parser()
     fuse = next(a for a in parser._subparsers._group_actions[0].choices["fuse"]._actions if "--align" in a.option_strings)

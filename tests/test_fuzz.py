@@ -16,7 +16,9 @@ import pytest
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings, strategies as st   # noqa: E402
 
-from endosim import EndosimError, checks, cli, config, format as fmt   # noqa: E402
+from endosim import EndosimError, config, format as fmt   # noqa: E402
+import cli
+from cli import checks
 from endosim.anatomy_kinds import KINDS   # noqa: E402
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True, database=None,   # no .hypothesis/ folder

@@ -16,7 +16,7 @@ import pytest
 from endosim import format as fmt, interrupts
 
 ROOT = Path(__file__).resolve().parent.parent
-RENDER = ["-m", "endosim.cli", "render", "--n", "10", "--size", "32x24", "--spp", "1", "--quiet"]
+RENDER = ["-m", "cli", "render", "--n", "10", "--size", "32x24", "--spp", "1", "--quiet"]
 HINT = "endosim: interrupted; run the same command again to resume"
 
 
@@ -100,7 +100,7 @@ def test_interrupted_render_exits_130_and_resumes(stage, tmp_path):
 
 def _cli(stage: str, *argv: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "ENDOSIM_TEST_SIGINT": stage}
-    return subprocess.run([sys.executable, "-m", "endosim.cli", *argv], env=env, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "cli", *argv], env=env, capture_output=True, text=True,
                           timeout=120, preexec_fn=_default_sigint_in_child)
 
 

@@ -1,14 +1,16 @@
 """The import rule between the packages (docs/design.md, "Layers and the import rule"), checked two ways:
 
-- statically: every import statement of endosim/, sim/, train/ and real/, at module level or
-  inside a function, parsed with ast and held against the rules below; the exceptions the
+- statically: every import statement of endosim/, sim/, train/, real/ and cli/, at module level
+  or inside a function, parsed with ast and held against the rules below; the exceptions the
   code needs are listed by name in EXCEPTIONS, so a new one is a decision, not an accident;
 - at run time: what importing a module really loads (transitively), in a fresh interpreter.
 
-The rules: sim never imports torch, train or real; train never imports mitsuba, drjit or sim;
-real never imports torch or train, and sim only where listed; endosim imports none of sim,
-train, real, and none of torch, mitsuba, drjit, trimesh at module level, except the CLI, which
-imports each subcommand's module inside that subcommand.
+The rules: cli is the top, the only package above sim, real and train, and nothing imports it;
+at module level it imports only their torch-free tables (CLI_TABLES), the rest inside the
+command that runs it. sim never imports torch, train or real; train never imports mitsuba,
+drjit or sim; real never imports torch or train, and sim only where listed; endosim, the
+foundation, imports none of sim, train, real, torch, and none of mitsuba, drjit, trimesh at
+module level.
 """
 
 from __future__ import annotations
@@ -20,12 +22,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("endosim", "sim", "train", "real")
+PACKAGES = ("endosim", "sim", "train", "real", "cli")
+# what the CLI may import at module level from the layers below: names only, no torch or numpy
+CLI_TABLES = {"train.methods", "train.options", "real.options"}
+HEAVY = {"torch", "mitsuba", "drjit", "trimesh"}
 
 # (importing module, imported module, where): the only crossings the rules below allow.
 EXCEPTIONS = {
-    # the CLI's --method choices: a torch-free table, at module level so the parser has it
-    ("endosim.cli", "train.methods", "module"),
     # numpy-only intrinsics helper (no mitsuba behind it)
     ("real.c3vd", "sim.camera", "module"),
     # reference depth is ray cast by the renderer, imported when an import runs
@@ -87,17 +90,21 @@ def violations(imports: list[Import]) -> list[str]:
         if key in EXCEPTIONS or src == dst:
             continue
         rule = None
-        if src == "sim" and dst in {"torch", "train", "real"}:
+        if dst == "cli":
+            rule = "nothing imports cli, the top layer"
+        elif src == "cli" and imp.where == "module" and (dst in HEAVY | {"sim"} or (
+                dst in {"train", "real"} and imp.target not in CLI_TABLES | {dst})):
+            rule = f"cli imports at module level only the torch-free tables {sorted(CLI_TABLES)}"
+        elif src == "sim" and dst in {"torch", "train", "real"}:
             rule = "sim never imports torch, train or real"
         elif src == "train" and dst in {"mitsuba", "drjit", "sim", "real"}:
             rule = "train never imports mitsuba, drjit or sim (nor real, except as listed)"
         elif src == "real" and dst in {"torch", "train", "sim"}:
             rule = "real never imports torch or train (nor sim, except as listed)"
-        elif src == "endosim" and imp.module != "endosim.cli" and dst in {"sim", "train", "real"}:
-            rule = "endosim imports none of sim, train, real"
-        elif src == "endosim" and imp.where == "module" and dst in {"sim", "train", "real", "torch",
-                                                                       "mitsuba", "drjit", "trimesh"}:
-            rule = "endosim imports no heavy module or other package at module level"
+        elif src == "endosim" and dst in {"sim", "train", "real", "torch"}:
+            rule = "endosim, the foundation, imports none of sim, train, real, torch"
+        elif src == "endosim" and imp.where == "module" and dst in HEAVY:
+            rule = "endosim imports no heavy module at module level"
         if rule:
             bad.append(f"{imp.module}:{imp.line} imports {imp.target} ({imp.where} level): {rule}")
     return bad
@@ -128,8 +135,20 @@ def test_imports_inside_functions_are_seen_and_judged():
     assert [(i.target, i.where) for i in found] == [
         ("numpy", "module"), ("torch", "function"), ("train.losses", "function"), ("real.colmap", "function")]
     assert len(violations(found)) == 3
-    assert violations(imports_of("def f():\n    import torch\n", "endosim.format"))  == []   # lazy: allowed
-    assert violations(imports_of("import torch\n", "endosim.format"))
+    assert violations(imports_of("def f():\n    import trimesh\n", "endosim.format")) == []   # lazy: allowed
+    assert violations(imports_of("import trimesh\n", "endosim.format"))
+    assert violations(imports_of("def f():\n    import torch\n", "endosim.format"))     # at no level
+
+
+def test_the_cli_rules_are_judged():
+    assert violations(imports_of("def f():\n    import cli.entry\n", "train.ablate"))   # nothing imports cli
+    assert violations(imports_of("from cli import checks\n", "endosim.outputs"))
+    lazy = "def run(args):\n    import torch\n    from sim.generate import g\n    from train.trainer import t\n"
+    assert violations(imports_of(lazy, "cli.train")) == []      # inside the command: allowed
+    tables = "from train.methods import METHODS\nfrom train.options import LIGHTS\nfrom real.options import X\n"
+    assert violations(imports_of(tables, "cli.train")) == []
+    for heavy in ("import torch", "from train.trainer import train", "import sim.generate", "from real import colmap"):
+        assert violations(imports_of(heavy + "\n", "cli.x")), heavy
 
 
 # --------------------------------------------------------------------------------------------
@@ -159,11 +178,17 @@ def test_train_never_imports_mitsuba_or_sim():
     assert not {"mitsuba", "drjit", "sim"} & mods
 
 
-def test_import_endosim_and_building_the_cli_parser_is_light():
-    loaded = loaded_after("import endosim, endosim.cli, endosim.format, endosim.config, endosim.writer; "
-                          "endosim.cli.build_parser()")
-    assert not {"torch", "mitsuba", "drjit", "trimesh", "sim", "real"} & tops(loaded)
-    assert {m for m in loaded if top(m) == "train"} == {"train", "train.methods"}
+def test_importing_endosim_loads_only_the_foundation():
+    modules = sorted(p.stem for p in (ROOT / "endosim").glob("*.py") if p.stem != "__init__")
+    loaded = loaded_after("import endosim, " + ", ".join(f"endosim.{m}" for m in modules))
+    assert {f"endosim.{m}" for m in modules} <= loaded          # the walk found the modules
+    assert not {"cli", "sim", "train", "real", "torch", "mitsuba", "drjit", "trimesh"} & tops(loaded)
+
+
+def test_building_the_cli_parser_is_light():
+    loaded = loaded_after("import cli; cli.build_parser()")
+    assert not {"torch", "mitsuba", "drjit", "trimesh", "sim"} & tops(loaded)
+    assert {m for m in loaded if top(m) in ("train", "real")} == {"train", "real"} | CLI_TABLES
 
 
 def test_real_never_imports_torch_or_train():

@@ -33,3 +33,27 @@ def test_network_size_takes_what_the_networks_take():
     for bad in ((96, 48), (100, 64), (32, 32)):
         with pytest.raises(EndosimError, match=r"^--size \d+x\d+: the networks take sizes divisible by 32"):
             options.network_size("--size", bad)
+
+
+def test_every_choices_list_of_the_cli_is_its_table():
+    """Each option with choices offers exactly its table (a new one fails here until listed)."""
+    import argparse
+    import cli
+    from train.methods import METHODS
+
+    def choices(parser, path=()):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    yield from choices(sub, (*path, name))
+            elif action.choices is not None:
+                yield (" ".join(path), action.dest), action.choices
+
+    found = dict(choices(cli.build_parser()))
+    expected = {("train", "method"): METHODS, ("train", "preset"): options.PRESET_NAMES,
+                ("ablate", "preset"): options.PRESET_NAMES, ("train", "channels"): options.CHANNELS,
+                ("train", "light"): options.LIGHTS, ("eval", "protocol"): options.PROTOCOLS,
+                ("eval", "scaling"): tuple(options.SCALING_TO_PROTOCOL), ("fuse", "align"): options.ALIGNMENTS,
+                ("import simcol3d", "cam_pixels"): real_options.CAM_PIXELS}
+    assert {key: tuple(c) for key, c in found.items()} == expected
+    assert all(found[key] is expected[key] for key in expected if key != ("eval", "scaling"))

@@ -11,7 +11,7 @@ from PIL import Image
 
 from endosim import EndosimError
 from endosim import format as fmt
-from endosim.cli import main
+from cli import main
 from train.evaluate import predict_trajectory
 from train.inference import load_checkpoint, predict_depths
 from train.predict import crop_for, predict

@@ -16,7 +16,7 @@ from PIL import Image
 
 from endosim import EndosimError
 from endosim import format as fmt
-from endosim.cli import main
+from cli import main
 from endosim.rotations import rotation_to_quat
 from real.check import check_sequence
 

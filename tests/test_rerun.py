@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from endosim import cli, outputs
+from endosim import outputs
+import cli
 from endosim import format as fmt
 
 

@@ -1,6 +1,6 @@
 """Issue 14, case by case: every bad input is one line `endosim: error: ...` (or argparse's exit 2)
 naming the value, given before any work, and leaves nothing behind. Each row: the command (run
-in-process through endosim.cli.main), the exit code and the first words of the error line.
+in-process through cli.main), the exit code and the first words of the error line.
 {tmp} in a command or an expected line is the test's folder."""
 
 from __future__ import annotations
@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from endosim import cli, format as fmt
+from endosim import format as fmt
+import cli
 from endosim.lens import Lens
 
 H, W = 12, 16
@@ -432,11 +433,11 @@ def test_disk_full_names_the_file(tmp_path, capsys, monkeypatch):
 
 
 def test_weight_rules_name_every_loss_weight():
-    """endosim.checks.WEIGHT_RULES (torch-free) covers exactly train.losses.LossWeights."""
+    """cli.train.WEIGHT_RULES (torch-free) covers exactly train.losses.LossWeights."""
     import dataclasses
-    from endosim import checks
+    from cli import train as train_command
     from train.losses import LossWeights
-    assert list(checks.WEIGHT_RULES) == [f.name for f in dataclasses.fields(LossWeights)]
+    assert list(train_command.WEIGHT_RULES) == [f.name for f in dataclasses.fields(LossWeights)]
 
 
 def test_export_colmap_keeps_a_fisheye_lens(tmp_path, capsys):
@@ -462,7 +463,7 @@ def test_info_into_a_closed_pipe_ends_quietly(tmp_path):
     read, write = os.pipe()
     os.close(read)                       # nobody will read stdout
     try:
-        r = subprocess.run([sys.executable, "-m", "endosim.cli", "info", str(tmp_path / "seq")], stdout=write,
+        r = subprocess.run([sys.executable, "-m", "cli", "info", str(tmp_path / "seq")], stdout=write,
                            stderr=subprocess.PIPE, text=True, timeout=120,
                            env={**os.environ, "PYTHONPATH": str(root)})
     finally:

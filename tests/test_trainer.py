@@ -162,7 +162,7 @@ def test_light_settings(tiny_seq, tmp_path, capsys):
         make_config("self", [str(tiny_seq)], "smoke", light="on")
     with pytest.raises(EndosimError, match="flat-lit"):
         train(make_config("self", [str(tiny_seq)], "smoke", light="known"), tmp_path / "r", progress=False)
-    from endosim.cli import main
+    from cli import main
     code = main(["train", "--method", "self", "--data", str(tiny_seq), "--out", str(tmp_path / "c"),
                  "--preset", "smoke", "--quiet", "--light", "known"])
     assert code == 1 and "flat-lit" in capsys.readouterr().err
@@ -201,7 +201,7 @@ def test_direct_logs_the_two_parts_of_the_pose_loss(tiny_seq, tmp_path):
 
 
 def test_cli_train_smoke(tiny_seq, tmp_path, capsys):
-    from endosim.cli import main
+    from cli import main
     code = main(["train", "--method", "self", "--data", str(tiny_seq), "--out", str(tmp_path / "r"),
                  "--preset", "smoke", "--quiet"])
     assert code == 0
@@ -211,7 +211,7 @@ def test_cli_train_smoke(tiny_seq, tmp_path, capsys):
 def test_cli_stride_warmup(tiny_seq, tmp_path, capsys):
     """--stride-warmup sets the curriculum, 'none' removes a preset's, a bad list is a one-line
     usage error, and --resume refuses a different one."""
-    from endosim.cli import main
+    from cli import main
     run = tmp_path / "r"
     args = ["train", "--method", "self", "--data", str(tiny_seq), "--preset", "smoke", "--quiet",
             "--epochs", "2", "--steps-per-epoch", "1", "--stride", "2"]
@@ -231,7 +231,7 @@ def test_torchrun_with_two_cpu_processes(tiny_seq, tmp_path):
     run = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--standalone",
-           "-m", "endosim.cli", "train", "--method", "generalized", "--data", str(tiny_seq),
+           "-m", "cli", "train", "--method", "generalized", "--data", str(tiny_seq),
            "--out", str(run), "--preset", "smoke", "--quiet", "--device", "cpu"]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
@@ -256,7 +256,7 @@ def test_inference_gives_depth_in_mm_at_the_training_size(tiny_seq, tmp_path):
 
 
 def test_cli_weight_flags(tiny_seq, tmp_path, capsys):
-    from endosim.cli import main
+    from cli import main
     code = main(["train", "--method", "direct", "--data", str(tiny_seq), "--out", str(tmp_path / "r"),
                  "--preset", "smoke", "--quiet", "--weight", "gamma=3", "--weight", "theta=16"])
     assert code == 0

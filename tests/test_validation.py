@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from endosim.cli import main
+from cli import main
 from train import trainer
 from train.curves import COLUMNS, CURVES_PNG, FIRST_LINE, VAL_CSV, read_curve, write_curve
 from train.trainer import make_config, train

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from endosim import EndosimError, cli
+from endosim import EndosimError
+import cli
 from endosim import format as fmt
 from endosim.outputs import MADE_BY_FILE
 from endosim.writer import LOCK_FILE, FolderLock, SequenceWriter

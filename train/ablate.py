@@ -66,7 +66,7 @@ def render_subjects(out: Path, preset: str, seed: int, progress: bool) -> Path:
     paper = all(finished(k) for k in range(1, 7))
     if paper and finished(VAL_SUBJECT):
         return data
-    cmd = [sys.executable, "-m", "endosim.cli", "dataset", "--subjects", str(VAL_SUBJECT), "--n", str(spec["frames"]),
+    cmd = [sys.executable, "-m", "cli", "dataset", "--subjects", str(VAL_SUBJECT), "--n", str(spec["frames"]),
            "--out", str(data), "--size", "{}x{}".format(*spec["size"]), "--seed", str(seed)]
     if paper:
         cmd += ["--shard", f"{VAL_SUBJECT - 1}/{VAL_SUBJECT}"]
