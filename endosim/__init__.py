@@ -1,18 +1,11 @@
 """endosim: synthetic endoscope sequences with exact depth and pose.
 
-Importing the package stays light (no torch, no mitsuba): heavy parts are imported by the
-subcommand that needs them.
+The foundation layer: the format, configs, lens maths and what every layer above shares.
+Importing it stays light (no torch, no mitsuba) and changes no process-wide setting; the
+command line (the `cli` package) makes the ones it needs.
 """
 
-import os
-
 __version__ = "0.1.0"
-
-# numpy advises the kernel to back every array of 4 MB or more with transparent huge pages. On
-# virtual machines each such fault is slow: a render's albedo took 2.1 s with the advice and
-# 0.6 s without, and `endosim render --n 500` ~1.2 s longer (docs/benchmarks.md). This only
-# takes effect when endosim is imported before numpy (the CLI); a user's own setting wins.
-os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 
 class EndosimError(Exception):
