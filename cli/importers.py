@@ -10,8 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from cli import argtypes, checks
 from endosim import outputs
+from cli import argtypes, checks
 from real.options import CAM_PIXELS   # numpy-free: the names only
 
 
