@@ -5,17 +5,18 @@ from __future__ import annotations
 
 import argparse
 
-from cli import (ablate, check, compare, dataset, eval, export_colmap, fuse, importers, info,
-                 predict, preview, render, train, vo)
+from cli import (ablate, check, compare, dataset, eval, export, export_colmap, fuse, importers, info,
+                 predict, preview, render, train, view, vo)
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="endosim", description=(
         "Synthetic endoscope sequences of a procedural stomach with exact depth, pose and intrinsics."))
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for command in (render, dataset, info, train, eval, ablate, compare, vo, predict, fuse, preview, check):
+    for command in (render, dataset, info, train, eval, ablate, compare, vo, predict, fuse, preview, check, view):
         command.add(sub)
     importers.add_aliases(sub)        # `reference`: the old name of `import colmap`
-    export_colmap.add(sub)
+    export.add(sub)
+    export_colmap.add(sub)        # `export --layout colmap`'s first name
     importers.add(sub)
     return p

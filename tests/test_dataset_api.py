@@ -1,4 +1,4 @@
-"""The public Dataset (train/dataset.py): the runnable loop of docs/export.md runs as written on a
+"""The public Dataset (train/dataset.py): the README's runnable loop runs as written on a
 tiny sequence, every key an item carries is documented, and the optional channels are refused
 in one line where a sequence lacks them."""
 
@@ -13,22 +13,22 @@ import torch
 from endosim import EndosimError
 import train.dataset as public
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "export.md"
+DOC = Path(__file__).resolve().parents[1] / "README.md"
 EXAMPLE_SEQ = "out/stomach_seed1"
 
 
 def example() -> str:
-    """The python block of docs/export.md's Dataset section."""
-    section = DOC.read_text(encoding="utf-8").split("## A Dataset for any training loop", 1)[1]
+    """The python block of the README's training loop on endosim data."""
+    section = DOC.read_text(encoding="utf-8").split("Your own training loop on endosim data", 1)[1]
     return re.search(r"```python\n(.*?)```", section, re.S).group(1)
 
 
-def test_the_docs_example_runs_on_a_tiny_sequence(tiny_seq, capsys):
+def test_the_readme_example_runs_on_a_tiny_sequence(tiny_seq, capsys):
     code = example()
     assert EXAMPLE_SEQ in code and len(code.splitlines()) <= 25
     exec(compile(code.replace(EXAMPLE_SEQ, str(tiny_seq)), str(DOC), "exec"), {})
     lines = capsys.readouterr().out.splitlines()
-    assert [line.split()[0] for line in lines] == ["0", "1"] and lines[-1].endswith("mm")
+    assert len(lines) == 1 and lines[0].endswith("mm") and float(lines[0].split()[1]) > 0
 
 
 def test_every_key_of_an_item_is_documented(tiny_seq):

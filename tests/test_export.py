@@ -2,7 +2,7 @@
 layout's quantisation (poses 1e-6 mm, depth half a code, K exact, colour exact except SCARED's
 video), and `endosim check` calls the copy consistent; planted convention errors (a transposed
 rotation, Unity's y not flipped, a half-pixel shift, TUM's quaternion order) fail that round trip;
-clipping, refusals and --overwrite. Driven through the command's own add_parser and run."""
+clipping, refusals and --overwrite. Driven through the command's own parser and run (cli/export.py)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from endosim import EndosimError
 from endosim import format as fmt
 from real.check import check_sequence
 from real.exporters import EXPORT_FILE, c3vd, simcol3d, tum
-from real.exporters.command import add_parser
+from cli import export as export_command
 
 # the layout's half code (mm): what quantised depth may differ by
 HALF_CODE = {"c3vd": 0.5 * 100 / 65535, "simcol3d": 0.5 * 200 / 255, "tum": 0.1, "scared": 1e-4, "colmap": 1e-3}
@@ -34,9 +34,9 @@ def spot_tiny(tmp_path_factory):
 
 
 def cli(*argv):
-    """Parse and run `export ...` as the CLI will: through add_parser and the parsed func."""
+    """Parse and run `export ...` through the command's own parser and run (errors raise)."""
     parser = argparse.ArgumentParser(prog="endosim")
-    add_parser(parser.add_subparsers(dest="command", required=True))
+    export_command.add(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["export", *map(str, argv)])
     args.func(args)
 

@@ -25,6 +25,13 @@ def test_the_modules_check_values_against_the_same_lists():
     assert simcol3d.CAM_PIXELS is real_options.CAM_PIXELS
 
 
+def test_export_layouts_are_the_exporters():
+    from real import exporters
+    from real.exporters import simcol3d
+    assert tuple(exporters.LAYOUTS) == real_options.EXPORT_LAYOUTS
+    assert simcol3d.export.__defaults__[-1] == real_options.SIMCOL3D_SCENE
+
+
 def test_network_size_takes_what_the_networks_take():
     import pytest
     from endosim import EndosimError
@@ -54,6 +61,7 @@ def test_every_choices_list_of_the_cli_is_its_table():
                 ("ablate", "preset"): options.PRESET_NAMES, ("train", "channels"): options.CHANNELS,
                 ("train", "light"): options.LIGHTS, ("eval", "protocol"): options.PROTOCOLS,
                 ("eval", "scaling"): tuple(options.SCALING_TO_PROTOCOL), ("fuse", "align"): options.ALIGNMENTS,
-                ("import simcol3d", "cam_pixels"): real_options.CAM_PIXELS}
+                ("import simcol3d", "cam_pixels"): real_options.CAM_PIXELS,
+                ("export", "layout"): real_options.EXPORT_LAYOUTS}
     assert {key: tuple(c) for key, c in found.items()} == expected
     assert all(found[key] is expected[key] for key in expected if key != ("eval", "scaling"))

@@ -16,6 +16,7 @@ from PIL import Image
 from endosim import EndosimError
 from endosim import format as fmt
 from train import view
+from cli import view as view_command
 
 W, H, N = 32, 24, 12
 K = [[20.0, 0, (W - 1) / 2], [0, 20.0, (H - 1) / 2], [0, 0, 1]]
@@ -54,7 +55,7 @@ def seq(tmp_path) -> Path:
 
 def run_view(*argv) -> None:
     parser = argparse.ArgumentParser()
-    view.add_parser(parser.add_subparsers())
+    view_command.add(parser.add_subparsers())
     args = parser.parse_args(["view", *map(str, argv)])
     args.func(args)
 

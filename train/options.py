@@ -18,6 +18,8 @@ PROTOCOLS = ("paper", "monodepth2", "scale-shift", "simcol3d")     # how eval al
 # protocol that uses it. `median` gains monodepth2's depth cap and pose metrics.
 SCALING_TO_PROTOCOL = {"sequence": "paper", "median": "monodepth2"}
 ALIGNMENTS = ("sim3", "se3")              # how fuse aligns a predicted sequence to its reference
+VIEW_INSTALL_HINT = "pip install 'endosim[view]'"     # train.view needs rerun-sdk, an extra
+VIEW_MAX_FRAMES = 100      # frames `view` logs by default; a longer sequence is decimated to this many
 
 # The sizes the depth and pose networks take (train/networks.py): divisible by 32 (the encoder's
 # five halvings) and at least 64 per side (their decoders' reflection padding needs 2 pixels at 1/32).

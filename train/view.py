@@ -22,7 +22,6 @@ The recording goes to an .rrd file (``out``) or to a viewer spawned for it (``sp
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -35,10 +34,9 @@ from endosim import format as fmt
 from endosim.atomic import atomic_path
 from endosim.outputs import refuse_unusable
 from endosim.ply import PlyError, read_ply
+from train.options import VIEW_INSTALL_HINT as INSTALL_HINT, VIEW_MAX_FRAMES as MAX_FRAMES
 
-INSTALL_HINT = "pip install 'endosim[view]'"
 APPLICATION = "endosim view"
-MAX_FRAMES = 100            # frames logged by default; a longer sequence is decimated to this many
 METRICS_FILE = "metrics.json"
 KINDS = ("sequence", "prediction", "evaluation")
 TRUTH_COLOUR = (40, 180, 60)
@@ -290,31 +288,3 @@ def view(path: str | os.PathLike, out: str | os.PathLike | None = None, spawn: b
 
 # --------------------------------------------------------------------------------------------
 # The subcommand
-
-
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Add ``view PATH (--out FILE.rrd | --spawn) [--every N] [--no-mesh] [--overwrite]``."""
-    v = subparsers.add_parser(
-        "view", help="a sequence, prediction or evaluation as a rerun recording (needs endosim[view])",
-        description="Log a sequence (frames, depth, camera path with a pinhole per frame, mesh), a "
-                    "prediction beside its reference, or an evaluation's clouds and figures to a rerun "
-                    f"recording. Needs rerun-sdk: {INSTALL_HINT}. docs/export.md.")
-    v.add_argument("path", metavar="SEQ|PRED|EVAL", help="sequence, `endosim predict` or `endosim eval` folder")
-    where = v.add_mutually_exclusive_group(required=True)
-    where.add_argument("--out", help="the .rrd file to write (open it with `rerun FILE.rrd`)")
-    where.add_argument("--spawn", action="store_true", help="open a rerun viewer and stream to it")
-    v.add_argument("--every", type=int, default=None,
-                   help=f"log every N-th frame (default: enough to log at most {MAX_FRAMES} frames)")
-    v.add_argument("--no-mesh", dest="mesh", action="store_false", help="leave mesh.ply out")
-    v.add_argument("--overwrite", action="store_true",
-                   help="replace an --out file that is not this command's recording of the same input")
-    v.set_defaults(func=run)
-    return v
-
-
-def run(args: argparse.Namespace) -> None:
-    summary = view(args.path, out=args.out, spawn=args.spawn, every=args.every, mesh=args.mesh,
-                   overwrite=args.overwrite)
-    what = (f"{len(summary['sequences'])} sequence(s), {summary['clouds']} point cloud(s)"
-            if summary["kind"] == "evaluation" else f"{summary['frames']} frame(s), every {summary['every']}")
-    print(f"{summary['kind']} {args.path}: {what} -> {summary['out'] or 'a rerun viewer'}")

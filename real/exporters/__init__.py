@@ -15,6 +15,7 @@ from pathlib import Path
 from endosim import format as fmt
 from endosim import outputs
 from real.exporters import c3vd, colmap, scared, simcol3d, tum
+from real.options import SIMCOL3D_SCENE
 from real.exporters.common import EXPORT_FILE, ExportError, Report, write_export_md
 
 LAYOUTS = {"c3vd": c3vd.export, "simcol3d": simcol3d.export, "scared": scared.export, "tum": tum.export,
@@ -23,7 +24,7 @@ __all__ = ["EXPORT_FILE", "ExportError", "LAYOUTS", "Report", "export_sequence"]
 
 
 def export_sequence(seq: str | Path, out: str | Path, layout: str, *, overwrite: bool = False,
-                    scene: str = simcol3d.DEFAULT_SCENE) -> Report:
+                    scene: str = SIMCOL3D_SCENE) -> Report:
     """Write sequence ``seq`` in ``layout`` (a key of LAYOUTS) into ``out``; the Report says what
     was written and lost. ``scene``: SimCol3D's trajectory name (Frames_<scene>)."""
     if layout not in LAYOUTS:

@@ -27,8 +27,8 @@ from endosim import format as fmt
 from endosim.rotations import rotation_to_quat
 from real import simcol3d as reader
 from real.exporters.common import ExportError, Quantiser, Report, number, require, write_image, write_text
+from real.options import SIMCOL3D_SCENE
 
-DEFAULT_SCENE = "S1"
 CORNER_SHIFT = 0.5      # cam.txt's principal point is measured from the image corner
 
 
@@ -55,7 +55,7 @@ def cam_line(K: np.ndarray) -> tuple[str, str]:
     return " ".join(map(number, values)), layout
 
 
-def export(seq: fmt.Sequence, out: Path, report: Report, scene: str = DEFAULT_SCENE) -> None:
+def export(seq: fmt.Sequence, out: Path, report: Report, scene: str = SIMCOL3D_SCENE) -> None:
     require(seq, "simcol3d")
     frames = out / f"Frames_{scene}"
     q = depth_quantiser()
