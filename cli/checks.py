@@ -50,6 +50,11 @@ def unit_interval(flag: str, value: float | None) -> None:
         raise EndosimError(f"{flag} must be in [0, 1], got {value}")
 
 
+# --overwrite of a command that writes a folder of its own files (endosim.outputs.claim_folder)
+OVERWRITE_FOLDER_HELP = ("replace the files this command writes in an --out that holds something else (its own "
+                         "earlier output of the same input is replaced without it)")
+
+
 def path(flag: str, value: str | None) -> None:
     """An empty path would silently mean the current folder (or a default one)."""
     if value is not None and not str(value).strip():

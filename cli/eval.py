@@ -22,8 +22,7 @@ def add(sub) -> None:
     e.add_argument("--half-fov-deg", type=float, default=50.0, metavar="DEG", help=(
         "on a wide-angle test sequence, also score depth inside and outside this angle off the axis "
         "(default 50: the half field of view of the default 100-degree pinhole; docs/optics.md)"))
-    e.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an --out that holds something else (its own "
-                   "earlier output of the same input is replaced without it)")
+    e.add_argument("--overwrite", action="store_true", help=checks.OVERWRITE_FOLDER_HELP)
     e.set_defaults(func=run, check=check)
 
 

@@ -12,8 +12,7 @@ def add(sub) -> None:
     x = sub.add_parser("export-colmap", help="write a sequence as a COLMAP text model")
     x.add_argument("path", help="sequence folder")
     x.add_argument("--out", required=True, help="folder for cameras.txt, images.txt, points3D.txt")
-    x.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an --out that holds something else (its own "
-                   "earlier output of the same input is replaced without it)")
+    x.add_argument("--overwrite", action="store_true", help=checks.OVERWRITE_FOLDER_HELP)
     x.set_defaults(func=run, check=check)
 
 

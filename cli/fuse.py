@@ -23,8 +23,7 @@ def add(sub) -> None:
                     help="how a predicted sequence is aligned to its reference: sim3 (default: scale, "
                     "rotation, translation) or se3 (no scale: a metric prediction's scale error is scored)")
     fu.add_argument("--device", default="cpu", help="cpu, cuda, ... (default cpu)")
-    fu.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an --out that holds something else (its own "
-                   "earlier output of the same input is replaced without it)")
+    fu.add_argument("--overwrite", action="store_true", help=checks.OVERWRITE_FOLDER_HELP)
     fu.set_defaults(func=run, check=check)
 
 

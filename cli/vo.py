@@ -10,8 +10,7 @@ def add(sub) -> None:
     o = sub.add_parser("vo", help="the classical visual-odometry baseline (OpenCV), scored as Table II")
     o.add_argument("--data", required=True, nargs="+", help="sequence or dataset folders")
     o.add_argument("--out", required=True, help="folder for metrics.json, metrics.md and figures")
-    o.add_argument("--overwrite", action="store_true", help="replace the files this command writes in an --out that holds something else (its own "
-                   "earlier output of the same input is replaced without it)")
+    o.add_argument("--overwrite", action="store_true", help=checks.OVERWRITE_FOLDER_HELP)
     o.set_defaults(func=run, check=check)
 
 
