@@ -2,7 +2,7 @@
 item 4; docs/ablation.md, "The pose signal").
 
     .venv/bin/python benchmarks/pose_signal.py DATA [DATA...] [--strides 1,2,4,7,10,14] [--pairs 96]
-        [--size 96x64]
+        [--size 96x64] [--automask DEG]
 
 For every stride and `--pairs` (target, target + stride) pairs spread evenly over the given
 sequences (red channel, at the sequences' own size or --size, as the trainer resizes), it warps the source with the TRUE depth and a
@@ -54,10 +54,26 @@ def cosine(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return (a * b).sum(-1) / (a.norm(dim=-1) * b.norm(dim=-1)).clamp(min=1e-12)
 
 
-def signal(b: dict) -> dict[str, float]:
-    aa = torch.zeros(len(b["target"]), 3, requires_grad=True)
-    t = torch.zeros(len(b["target"]), 3, requires_grad=True)
-    error_at(b, pose_vec_to_mat(aa, t)).sum().backward()
+def masked_error_at(b: dict, T: torch.Tensor) -> torch.Tensor:
+    """(B,) as error_at, but only over the pixels the automask (eq. 4) keeps: where warping with
+    T beats not warping at all (the loss's own mask, without the minimum over two sources)."""
+    warped, valid = warp(b["next"], b["depth"], T, b["K"])
+    pe = photometric_error(b["target"], warped)
+    with torch.no_grad():
+        keep = (pe < photometric_error(b["target"], b["next"])) & valid.bool()
+    return torch.stack([masked_mean(pe[i], keep[i]) for i in range(len(pe))])
+
+
+def signal(b: dict, start_deg: float = 0.0, masked: bool = False, seed: int = 0) -> dict[str, float]:
+    """The cosines at identity, or with start_deg at a random pose of that rotation (and a
+    translation of the same relative size), as an untrained pose network's small output."""
+    n = len(b["target"])
+    g = torch.Generator().manual_seed(seed)
+    aa0 = torch.nn.functional.normalize(torch.randn(n, 3, generator=g), dim=-1) * math.radians(start_deg)
+    t0 = torch.nn.functional.normalize(torch.randn(n, 3, generator=g), dim=-1) * math.radians(start_deg)
+    aa = aa0.clone().requires_grad_(True)
+    t = t0.clone().requires_grad_(True)
+    (masked_error_at if masked else error_at)(b, pose_vec_to_mat(aa, t)).sum().backward()
     true_aa, true_t = mat_to_pose_vec(b["T_next_t"])
     rot, trans = cosine(-aa.grad, true_aa), cosine(-t.grad, true_t)
     big = true_aa.norm(dim=-1) > math.radians(10)
@@ -87,6 +103,9 @@ def main() -> None:
     ap.add_argument("--strides", default="1,2,4,7,10,14")
     ap.add_argument("--pairs", type=int, default=96)
     ap.add_argument("--size", help="WxH to resize to, as the trainer does (default: the data's size)")
+    ap.add_argument("--automask", metavar="DEG", type=float, help="also the cosines at a random start DEG "
+                    "degrees from identity, without and with the automask (where the loss's mask lets a "
+                    "pose gradient through at all)")
     args = ap.parse_args()
     strides = [int(s) for s in args.strides.split(",")]
     size = tuple(int(v) for v in args.size.split("x")) if args.size else None
@@ -100,6 +119,14 @@ def main() -> None:
         r = signal(b)
         print(f"{s:6d} {r['pairs']:5d} {r['degrees']:10.2f} {r['rotation']:12.2f} {r['translation']:15.2f} "
               f"{r['rotation >10 deg']:14.2f} ({r['big']})", flush=True)
+    if args.automask is not None:
+        print(f"\nat a random start {args.automask} deg from identity: cosine of the descent direction, "
+              "median over the pairs, without / with the automask")
+        print(f"{'stride':>6s} {'cos rotation':>16s} {'cos translation':>16s}")
+        for s in strides:
+            plain, masked = (signal(batches[s], args.automask, m) for m in (False, True))
+            print(f"{s:6d} {plain['rotation']:7.2f} / {masked['rotation']:5.2f} "
+                  f"{plain['translation']:7.2f} / {masked['translation']:5.2f}", flush=True)
     for s in (4, 14):
         b = batches.get(s) or pairs(args.data, s, args.pairs, size)
         print(f"\nstride {s}: photometric error at the true depth and pose by exposure ratio max(r, 1/r)")
