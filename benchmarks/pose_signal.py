@@ -43,25 +43,21 @@ def pairs(data: list[str], stride: int, count: int, size: tuple[int, int] | None
     return torch.utils.data.default_collate([ds[int(i)] for i in picks])
 
 
-def error_at(b: dict, T: torch.Tensor) -> torch.Tensor:
-    """(B,) mean photometric error of warping 'next' into the target with the true depth and T."""
+def error_at(b: dict, T: torch.Tensor, automask: bool = False) -> torch.Tensor:
+    """(B,) mean photometric error of warping 'next' into the target with the true depth and T;
+    with automask, only over the pixels the automask (eq. 4) keeps: where warping with T beats
+    not warping at all (the loss's own mask, without the minimum over two sources)."""
     warped, valid = warp(b["next"], b["depth"], T, b["K"])
     pe = photometric_error(b["target"], warped)
-    return torch.stack([masked_mean(pe[i], valid[i]) for i in range(len(pe))])
+    keep = valid.bool()
+    if automask:
+        with torch.no_grad():
+            keep = keep & (pe < photometric_error(b["target"], b["next"]))
+    return torch.stack([masked_mean(pe[i], keep[i]) for i in range(len(pe))])
 
 
 def cosine(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return (a * b).sum(-1) / (a.norm(dim=-1) * b.norm(dim=-1)).clamp(min=1e-12)
-
-
-def masked_error_at(b: dict, T: torch.Tensor) -> torch.Tensor:
-    """(B,) as error_at, but only over the pixels the automask (eq. 4) keeps: where warping with
-    T beats not warping at all (the loss's own mask, without the minimum over two sources)."""
-    warped, valid = warp(b["next"], b["depth"], T, b["K"])
-    pe = photometric_error(b["target"], warped)
-    with torch.no_grad():
-        keep = (pe < photometric_error(b["target"], b["next"])) & valid.bool()
-    return torch.stack([masked_mean(pe[i], keep[i]) for i in range(len(pe))])
 
 
 def signal(b: dict, start_deg: float = 0.0, masked: bool = False, seed: int = 0) -> dict[str, float]:
@@ -73,7 +69,7 @@ def signal(b: dict, start_deg: float = 0.0, masked: bool = False, seed: int = 0)
     t0 = torch.nn.functional.normalize(torch.randn(n, 3, generator=g), dim=-1) * math.radians(start_deg)
     aa = aa0.clone().requires_grad_(True)
     t = t0.clone().requires_grad_(True)
-    (masked_error_at if masked else error_at)(b, pose_vec_to_mat(aa, t)).sum().backward()
+    error_at(b, pose_vec_to_mat(aa, t), automask=masked).sum().backward()
     true_aa, true_t = mat_to_pose_vec(b["T_next_t"])
     rot, trans = cosine(-aa.grad, true_aa), cosine(-t.grad, true_t)
     big = true_aa.norm(dim=-1) > math.radians(10)

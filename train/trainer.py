@@ -183,7 +183,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
     is cut back to that checkpoint's step). ``given``: flag -> the cfg fields it set (the CLI's
     explicit flags); on resume a flag whose value differs from the saved run's is refused, since
     the run continues with its own. ``timer``: a train.phases.PhaseTimer that times each phase
-of every step (benchmarks/train_speed.py). Returns a summary (epochs, steps, last terms)."""
+    of every step (benchmarks/train_speed.py). Returns a summary (epochs, steps, last terms)."""
     out = Path(out)
     rank, world = _distributed()
     dev = _device(device)
