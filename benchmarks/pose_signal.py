@@ -2,7 +2,7 @@
 item 4; docs/ablation.md, "The pose signal").
 
     .venv/bin/python benchmarks/pose_signal.py DATA [DATA...] [--strides 1,2,4,7,10,14] [--pairs 96]
-        [--size 96x64] [--automask DEG]
+        [--size 96x64] [--automask DEG] [--descend STEPS]
 
 For every stride and `--pairs` (target, target + stride) pairs spread evenly over the given
 sequences (red channel, at the sequences' own size or --size, as the trainer resizes), it warps the source with the TRUE depth and a
@@ -13,6 +13,10 @@ to the rotation and translation vectors. It prints the cosine between the descen
 direction, and for the pairs rotating more than 10 degrees. The automask is left out: at
 identity the warped source is the source itself and the automask masks every pixel, so the
 loss's gradient there is that of the plain error.
+
+With --descend STEPS, it also lets free poses, one per pair, descend from identity by Adam on the
+same error (no network in between) and prints where they end: whether the loss itself leads to
+the true rotation from where an untrained pose network starts.
 
 Then, at strides 4 and 14, the photometric error at the true depth and pose against the
 exposure ratio e_t / e_s of the pair (meta.json "exposures"), binned, beside not moving at all.
@@ -78,6 +82,32 @@ def signal(b: dict, start_deg: float = 0.0, masked: bool = False, seed: int = 0)
             "pairs": len(rot), "degrees": float(true_aa.norm(dim=-1).rad2deg().median())}
 
 
+def rotation_error_deg(T: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
+    """(B,) angle of R^T R_true in degrees."""
+    R = T[:, :3, :3].transpose(1, 2) @ truth[:, :3, :3]
+    cos = ((R.diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2).clamp(-1, 1)
+    return torch.rad2deg(torch.acos(cos))
+
+
+def descend(b: dict, steps: int, lr: float = 2e-3, masked: bool = False) -> dict[str, float]:
+    """Free poses, one per pair, from identity, by Adam on the photometric error at the true
+    depth: where the loss itself leads, with no network in between. Median rotation error of
+    the result and of identity against the true motion, degrees."""
+    n = len(b["target"])
+    aa = torch.zeros(n, 3, requires_grad=True)
+    t = torch.zeros(n, 3, requires_grad=True)
+    opt = torch.optim.Adam([aa, t], lr=lr)
+    for _ in range(steps):
+        opt.zero_grad()
+        error_at(b, pose_vec_to_mat(aa, t), automask=masked).sum().backward()
+        opt.step()
+    with torch.no_grad():
+        reached = rotation_error_deg(pose_vec_to_mat(aa, t), b["T_next_t"])
+        still = rotation_error_deg(torch.eye(4).expand_as(b["T_next_t"]), b["T_next_t"])
+    return {"reached": float(reached.median()), "identity": float(still.median()),
+            "closer": float((reached < still).float().mean())}
+
+
 def exposure_table(b: dict) -> list[tuple[str, int, float, float]]:
     with torch.no_grad():
         truth = error_at(b, b["T_next_t"])
@@ -102,6 +132,9 @@ def main() -> None:
     ap.add_argument("--automask", metavar="DEG", type=float, help="also the cosines at a random start DEG "
                     "degrees from identity, without and with the automask (where the loss's mask lets a "
                     "pose gradient through at all)")
+    ap.add_argument("--descend", metavar="STEPS", type=int, help="also descend free per-pair poses from "
+                    "identity for STEPS Adam steps on the error at the true depth (no network), without and "
+                    "with the automask, and print where they end")
     args = ap.parse_args()
     strides = [int(s) for s in args.strides.split(",")]
     size = tuple(int(v) for v in args.size.split("x")) if args.size else None
@@ -123,6 +156,14 @@ def main() -> None:
             plain, masked = (signal(batches[s], args.automask, m) for m in (False, True))
             print(f"{s:6d} {plain['rotation']:7.2f} / {masked['rotation']:5.2f} "
                   f"{plain['translation']:7.2f} / {masked['translation']:5.2f}", flush=True)
+    if args.descend:
+        print(f"\nfree poses from identity after {args.descend} Adam steps (lr 2e-3): median rotation error, "
+              "degrees, without / with the automask; identity's; share of pairs ending closer than identity")
+        print(f"{'stride':>6s} {'reached':>15s} {'identity':>9s} {'closer':>13s}")
+        for s in strides:
+            plain, masked = (descend(batches[s], args.descend, masked=m) for m in (False, True))
+            print(f"{s:6d} {plain['reached']:6.2f} / {masked['reached']:6.2f} {plain['identity']:9.2f} "
+                  f"{plain['closer']:5.2f} / {masked['closer']:4.2f}", flush=True)
     for s in (4, 14):
         b = batches.get(s) or pairs(args.data, s, args.pairs, size)
         print(f"\nstride {s}: photometric error at the true depth and pose by exposure ratio max(r, 1/r)")

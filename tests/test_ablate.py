@@ -280,21 +280,28 @@ def test_six_finished_subjects_are_kept_as_they_are(tmp_path, tiny_seq, monkeypa
 
 def test_validation_data_of_ones_own(tmp_path, tiny_seq, flat_sequence, monkeypatch, capsys):
     """--train/--test with --val: every run has its curve on --val; a row still improving holds
-    its claims open (forced here: 4 smoke steps decide nothing), a converged one does not; --val
+    its claims open (forced here: 4 smoke steps decide nothing), a converged one does not, and a
+    converged one whose pose stayed at identity holds its pose claims open, not its depth ones; --val
     that is a test set, or without --train, is a one-line error before any work."""
     from train import ablate as ablate_module
     from train.convergence import IMPROVING, Convergence
     monkeypatch.setattr(ablate_module, "judge", lambda curve: Convergence(IMPROVING, 4, 0.5, 0.0)
-                        if "generalized" in str(curve.path) else Convergence("converged", 4, 0.0, 0.0))
+                        if "generalized" in str(curve.path) else Convergence("converged", 4, 0.0, 0.0, 1.0))
     out = tmp_path / "own"
     ablate(out, "smoke", variants=["direct", "generalized"], progress=False, train_data=[tiny_seq],
            test_data=[flat_sequence], val_data=[tiny_seq])
     text = (out / "ablation.md").read_text()
-    assert marks_of(text) == {"direct": "converged", "generalized": "still improving at 4 steps",
+    assert marks_of(text) == {"direct": "converged, pose at identity (1.00x identity's rotation error)",
+                              "generalized": "still improving at 4 steps",
                               "identity": "-", "mean motion": "-", "VO (OpenCV)": "-"}
     verdicts = [line for line in text.split("## Verdicts")[1].split("## Learning curves")[0].splitlines()
                 if line.startswith("- ") and not line.endswith("row in this run.")]
-    assert verdicts and all(line.endswith("not resolved (generalized still improving)") for line in verdicts)
+    depth = [line for line in verdicts if "depth a1" in line]
+    pose = [line for line in verdicts if "rotation" in line]
+    assert depth and all(line.endswith("not resolved (generalized still improving)") for line in depth)
+    assert pose and all(line.endswith("not resolved (generalized still improving; direct's pose at identity)")
+                        for line in pose)
+    assert "| direct | 0 | 4 | +0.0000 | +0.000 | 1.00 (at identity) | converged |" in text
     assert "No validation data" not in text and (out / "curves.png").is_file()
     for args, message in (
             (["--train", str(tiny_seq), "--test", str(flat_sequence), "--val", str(flat_sequence)],

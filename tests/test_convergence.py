@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from endosim import EndosimError
-from train.convergence import (A1_RISE, CONVERGED, IMPROVING, NO_CURVE, ROT_FALL, TOO_SHORT, Convergence, judge,
-                               row_mark, window_change)
+from train.convergence import (A1_RISE, CONVERGED, IMPROVING, NO_CURVE, POSE_RATIO, ROT_FALL, TOO_SHORT,
+                               Convergence, judge, row_mark, window_change)
 from train.curves import COLUMNS, FIRST_LINE, curve_from_rows, read_curve, read_curve_if_any, write_curve
 from train.verdicts import judged
 
@@ -95,6 +95,21 @@ def test_row_marks_over_seeds():
     assert row_mark([ok, Convergence(NO_CURVE)]) == "no curve"
 
 
+def test_a_flat_curve_at_identity_is_converged_with_its_pose_at_identity():
+    """The rule calls a never-started pose network flat; the ratio to identity (10 deg here) tells."""
+    stuck = judge(curve(0.7 + noise(0.002), 10.0 + noise(0.03, 1)))
+    learnt = judge(curve(0.7 + noise(0.002), 4.0 + noise(0.03, 1)))
+    assert stuck.status == learnt.status == CONVERGED
+    assert stuck.rot_ratio == pytest.approx(1.0, abs=0.02) and stuck.pose_at_identity
+    assert learnt.rot_ratio == pytest.approx(0.4, abs=0.02) and not learnt.pose_at_identity
+    # the gate's two sides, a margin away from POSE_RATIO
+    assert judge(curve(np.full(16, 0.7), np.full(16, 10 * (POSE_RATIO + 0.05)))).pose_at_identity
+    assert not judge(curve(np.full(16, 0.7), np.full(16, 10 * (POSE_RATIO - 0.05)))).pose_at_identity
+    assert not judge(None).pose_at_identity                     # unknown is not "at identity"
+    assert row_mark([learnt, stuck]) == "converged, pose at identity (1.00x identity's rotation error, 1 of 2 seeds)"
+    assert row_mark([learnt]) == CONVERGED
+
+
 def test_a_verdict_with_a_row_still_improving_is_not_resolved():
     for by_intervals in ("holds", "reversed", "not resolved"):
         text = judged(by_intervals, ["generalized"])
@@ -102,6 +117,9 @@ def test_a_verdict_with_a_row_still_improving_is_not_resolved():
         assert f"the intervals alone: {by_intervals}" in text
     assert judged("holds", []) == "holds"
     assert judged("reversed", ["direct", "self"]).endswith("not resolved (direct, self still improving)")
+    assert judged("reversed", [], ["self"]) == "the intervals alone: reversed; not resolved (self's pose at identity)"
+    assert judged("holds", ["direct"], ["self"]).endswith(
+        "not resolved (direct still improving; self's pose at identity)")
 
 
 def test_val_csv_round_trip_and_its_readers_errors(tmp_path):

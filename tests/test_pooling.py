@@ -135,7 +135,20 @@ def test_verdict_lines_on_a_known_difference():
     assert lines[0].endswith("(2 seeds): holds") and lines[1].endswith("reversed")
     assert lines[2] == "- other beats good: skipped, no `other` row in this run."
     # a row still improving (train.convergence) holds both claims open, with the same numbers
+    # a row whose pose stayed at identity leaves pose claims open, not depth claims
+    assert verdict_lines(evals, "train", claims[:2], pose_at_identity={"bad"}) == lines[:2]
     held = verdict_lines(evals, "train", claims[:2], still_improving={"bad"})
     assert held[0] == lines[0].removesuffix("holds") + "the intervals alone: holds; not resolved (bad still improving)"
     assert held[1].endswith("(2 seeds): the intervals alone: reversed; not resolved (bad still improving)")
     assert verdict_lines(evals, "train", claims[:2], still_improving={"other"}) == lines[:2]
+
+
+def test_a_pose_claim_with_a_row_at_identity_is_not_resolved():
+    rng = np.random.default_rng(6)
+    evals = {r: [{"test": [pose_entry(rng, 30)], "train": [pose_entry(rng, 30)]} for _ in range(2)] for r in "ab"}
+    claim = Claim("a beats b in rotation", "rot_mean", (((1, "b", "unseen"), (-1, "a", "unseen")),))
+    plain, = verdict_lines(evals, "train", (claim,))
+    held, = verdict_lines(evals, "train", (claim,), pose_at_identity={"a"})
+    by_intervals = plain.rsplit(": ", 1)[1]
+    assert by_intervals in ("holds", "reversed", "not resolved")
+    assert held == plain.rsplit(": ", 1)[0] + f": the intervals alone: {by_intervals}; not resolved (a's pose at identity)"

@@ -30,7 +30,7 @@ from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.atomic import atomic_write_bytes
 from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME, evaluate_baselines
-from train.convergence import A1_RISE, IMPROVING, ROT_FALL, judge, row_mark
+from train.convergence import A1_RISE, IMPROVING, POSE_RATIO, ROT_FALL, judge, row_mark
 from train.curves import CURVES_PNG, VAL_CSV, plot_rows, read_curve_if_any
 from train.data import sequence_folders
 from train.methods import VARIANTS
@@ -309,12 +309,18 @@ def _convergence_markdown(curves: dict[str, list], seed: int) -> list[str]:
              f"`converged` when, over its last quarter of steps, its smoothed validation a1 rose by "
              f"less than {A1_RISE:g} and its rotation error fell by less than {ROT_FALL:g} degrees "
              "(smoothed: the Theil-Sen slope over the quarter's evaluations times its length; "
-             "docs/ablation.md). A row is `converged` when every seed is.", "",
-             "| row | seed | steps | a1 rise | rotation fall ° | verdict |", "|---|---|---|---|---|---|"]
+             "docs/ablation.md). A row is `converged` when every seed is. The rule cannot tell a "
+             "pose network that never left identity from one that has learnt: `rotation / identity` "
+             "is the last evaluation's rotation error over identity's on the same pairs, and above "
+             f"{POSE_RATIO:g} the pose is `at identity`, which leaves the row's pose verdicts open.", "",
+             "| row | seed | steps | a1 rise | rotation fall ° | rotation / identity | verdict |",
+             "|---|---|---|---|---|---|---|"]
     for label, per_seed in curves.items():
         for k, (_, c) in enumerate(per_seed, start=seed):
             cells = [_signed(c.a1_rise, 4), _signed(c.rot_fall, 3)] if c.steps else ["-", "-"]
-            lines.append(f"| {label} | {k} | {c.steps or '-'} | " + " | ".join(cells) + f" | {c.text} |")
+            ratio = "-" if c.rot_ratio != c.rot_ratio else f"{c.rot_ratio:.2f}"
+            ratio += " (at identity)" if c.pose_at_identity else ""
+            lines.append(f"| {label} | {k} | {c.steps or '-'} | " + " | ".join(cells) + f" | {ratio} | {c.text} |")
     return lines + [""]
 
 
@@ -395,6 +401,7 @@ def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timin
     seed_text = f"seed {seed}" if seeds == 1 else f"seeds {seed}-{seed + seeds - 1}"
     marks = {label: row_mark([c for _, c in per_seed]) for label, per_seed in curves.items()}
     improving = {label for label, per_seed in curves.items() if any(c.status == IMPROVING for _, c in per_seed)}
+    at_identity = {label for label, per_seed in curves.items() if any(c.pose_at_identity for _, c in per_seed)}
     lines = [f"# Ablation: preset `{preset}`, {seed_text}", "", split,
              f"Best value per column among the methods on the same data in bold"
              + ("" if seeds == 1 else f"; learned rows are mean \u00b1 std (ddof 1) over {seeds} seeds, "
@@ -412,7 +419,7 @@ def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timin
              "resampled in pairs by seed index, 150-frame blocks resampled alike for both rows; "
              f"`train` is the `{train_label}` row, `unseen` every other test set pooled; a1 is "
              "pooled over pixels, rot_mean over frames, rpe_rot_mean over frame-to-frame steps.", ""]
-    lines += verdict_lines(learned, train_label, CLAIMS, still_improving=improving)
+    lines += verdict_lines(learned, train_label, CLAIMS, still_improving=improving, pose_at_identity=at_identity)
     lines += [""] + _convergence_markdown(curves, seed)
     lines += ["## Figures", ""]
     if any(c is not None and len(c) for per_seed in curves.values() for c, _ in per_seed):

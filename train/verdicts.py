@@ -6,7 +6,10 @@ better). Pools: "train" (the training-data row) and "unseen" (every other test s
 Verdict: `holds` if every difference's 95 % interval lies above 0, `reversed` if any lies below
 0, else `not resolved`; a claim involving a row that was still improving when training stopped
 (train.convergence) is `not resolved (row still improving)` whatever its intervals say, since
-they compare networks that had not finished learning. A claim whose rows are not in the run, or whose evaluations lack its
+they compare networks that had not finished learning. A claim about pose (a POSE_BLOCK_KEYS metric)
+involving a row whose pose network stayed at identity (train.convergence.POSE_RATIO) is
+`not resolved (row's pose at identity)` likewise: it would compare a loss with an untrained
+network, not with another loss. A claim whose rows are not in the run, or whose evaluations lack its
 metric's per-frame errors, is skipped with a note.
 Adding a claim is one entry in CLAIMS, e.g.
     Claim("self+light beats self on unseen subjects in depth a1", "a1",
@@ -20,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from train.bootstrap import bootstrap
-from train.pooling import blocks, has_blocks
+from train.pooling import POSE_BLOCK_KEYS, blocks, has_blocks
 
 TRAIN, UNSEEN = "train", "unseen"
 VERDICTS = ("holds", "reversed", "not resolved")
@@ -75,11 +78,14 @@ def verdict(intervals: list[tuple[float, float]]) -> str:
     return "not resolved"
 
 
-def judged(by_intervals: str, improving: list[str]) -> str:
-    """The verdict's text: the intervals' verdict, unless a row still improving leaves it open."""
-    if not improving:
+def judged(by_intervals: str, improving: list[str], at_identity: list[str] = ()) -> str:
+    """The verdict's text: the intervals' verdict, unless a row still improving, or (for a pose
+    claim) a row whose pose stayed at identity, leaves it open."""
+    reasons = ([f"{', '.join(improving)} still improving"] if improving else []) + \
+              [f"{row}'s pose at identity" for row in at_identity]
+    if not reasons:
         return by_intervals
-    return f"the intervals alone: {by_intervals}; not resolved ({', '.join(improving)} still improving)"
+    return f"the intervals alone: {by_intervals}; not resolved ({'; '.join(reasons)})"
 
 
 def _describe(metric: str, terms: tuple[Term, ...]) -> str:
@@ -92,11 +98,14 @@ def _describe(metric: str, terms: tuple[Term, ...]) -> str:
 
 
 def verdict_lines(evals: dict[str, list[dict[str, list[dict]]]], train_set: str,
-                  claims=CLAIMS, still_improving: set[str] = frozenset()) -> list[str]:
+                  claims=CLAIMS, still_improving: set[str] = frozenset(),
+                  pose_at_identity: set[str] = frozenset()) -> list[str]:
     """One Markdown line per claim. evals: row -> per seed (the same count for every row) ->
     test set label -> the per-sequence entries evaluate() wrote; train_set: the label of the
     training-data row (every other set is `unseen`); still_improving: the rows some seed of
-    which had not converged (their claims end `not resolved (... still improving)`)."""
+    which had not converged (their claims end `not resolved (... still improving)`);
+    pose_at_identity: the rows some seed of whose pose networks stayed at identity (their pose
+    claims end `not resolved (...'s pose at identity)`)."""
     lines = []
     for claim in claims:
         rows = sorted({row for d in claim.differences for _, row, _ in d})
@@ -129,5 +138,6 @@ def verdict_lines(evals: dict[str, list[dict[str, list[dict]]]], train_set: str,
             intervals.append((lo, hi))
             parts.append(f"{_describe(claim.metric, terms)} = {est:+.4f} [95 % CI {lo:+.4f}, {hi:+.4f}]")
         lines.append(f"- {claim.text}: " + "; ".join(parts) + f" ({S} seed{'s' if S > 1 else ''}): "
-                     + judged(verdict(intervals), [r for r in rows if r in still_improving]))
+                     + judged(verdict(intervals), [r for r in rows if r in still_improving],
+                              [r for r in rows if r in pose_at_identity] if claim.metric in POSE_BLOCK_KEYS else []))
     return lines
