@@ -35,6 +35,6 @@ want=$(cat pyproject.toml constraints.txt scripts/bootstrap.sh | sha256sum | cut
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     echo "bootstrap: installing pinned packages into $VENV"
     "$VENV/bin/python" -m pip install -q --upgrade pip
-    "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[train,test,view]"
+    "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[train,test,view,sfm]"
     echo "$want" > "$stamp"
 fi

@@ -32,6 +32,14 @@ def test_export_layouts_are_the_exporters():
     assert simcol3d.export.__defaults__[-1] == real_options.SIMCOL3D_SCENE
 
 
+def test_the_sfm_tables_are_what_the_pipeline_uses():
+    from real import sfm
+    from train.trainer import PRESETS
+    assert sfm.SFM_MAPPERS is real_options.SFM_MAPPERS
+    assert sfm.SfmSettings().init_min_tri_angle_deg == real_options.SFM_INIT_MIN_TRI_ANGLE_DEG
+    assert real_options.SFM_RPE_STRIDE == PRESETS["converge"]["stride"] == PRESETS["medium"]["stride"]
+
+
 def test_network_size_takes_what_the_networks_take():
     import pytest
     from endosim import EndosimError
@@ -62,6 +70,7 @@ def test_every_choices_list_of_the_cli_is_its_table():
                 ("train", "light"): options.LIGHTS, ("eval", "protocol"): options.PROTOCOLS,
                 ("eval", "scaling"): tuple(options.SCALING_TO_PROTOCOL), ("fuse", "align"): options.ALIGNMENTS,
                 ("import simcol3d", "cam_pixels"): real_options.CAM_PIXELS,
-                ("export", "layout"): real_options.EXPORT_LAYOUTS}
+                ("export", "layout"): real_options.EXPORT_LAYOUTS,
+                ("sfm", "mapper"): real_options.SFM_MAPPERS, ("sfm", "scale"): real_options.SFM_SCALES}
     assert {key: tuple(c) for key, c in found.items()} == expected
     assert all(found[key] is expected[key] for key in expected if key != ("eval", "scaling"))

@@ -1,0 +1,270 @@
+"""`endosim sfm` (real/sfm.py, real/sfm_reference.py) and its scoring (train/sfm_report.py).
+
+The scoring is checked without pycolmap, on references built from the truth with planted errors
+of known size (scale drift, rotation drift, depth bias, dropped frames), which the report must
+give back at that size. The pipeline itself runs once on 40 frames at 144 x 128 (skipped, with
+the reason, without pycolmap): its reference must be a valid sequence holding the input's K,
+reproject its own points, and score close to the truth."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from endosim import EndosimError, config
+from endosim import format as fmt
+from real import sfm, sfm_reference
+from real.sfm_reference import Scale
+from train import sfm_report
+from train.metrics import umeyama
+
+N_FRAMES = 40
+
+
+def align(src, dst):
+    return umeyama(src, dst, degenerate="minimal")
+
+
+@pytest.fixture(scope="module")
+def render40(tmp_path_factory):
+    """40 default frames at 144 x 128, seed 2 (full mesh and texture: SIFT needs the texture)."""
+    from sim.generate import generate_sequence
+    cfg = config.replace(config.load("stomach"), "camera", width=144, height=128)
+    out = tmp_path_factory.mktemp("sfm") / "seq"
+    generate_sequence(cfg, 2, out, N_FRAMES, progress=False)
+    return out
+
+
+def rot_z(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+
+
+def planted_reference(truth: fmt.Sequence, out: Path, frames: list[int], kappa: float = 0.0,
+                      omega_deg: float = 0.0, bias: float = 0.0) -> Path:
+    """The truth's frames `frames` with planted errors: every camera step scaled by exp(kappa i)
+    (i the input frame), the orientations turned by a world rotation of omega_deg per frame (so
+    each frame-to-frame rotation is off by exactly omega_deg), depth times (1 + bias)."""
+    P = truth.poses
+    centres = [P[0, :3, 3]]
+    for i in range(1, len(truth)):
+        centres.append(centres[-1] + np.exp(kappa * i) * (P[i, :3, 3] - P[i - 1, :3, 3]))
+    poses = np.array([np.eye(4)] * len(frames))
+    for k, i in enumerate(frames):
+        poses[k, :3, :3] = rot_z(omega_deg * i) @ P[i, :3, :3]
+        poses[k, :3, 3] = centres[i]
+    source = {"generator": "planted", "frames": frames,
+              "unregistered": {str(i): "left out by the test" for i in range(len(truth)) if i not in frames}}
+    meta = fmt.make_meta(frames=len(frames), width=truth.width, height=truth.height, K=truth.K, fps=truth.fps,
+                         light=truth.meta["light"], source=source)
+    fmt.write_sequence(out, rgbs=(truth.rgb(i) for i in frames),
+                       depths=(truth.depth(i) * np.float32(1 + bias) for i in frames),
+                       timestamps=truth.timestamps[frames], poses=poses, meta=meta)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The scoring, on planted errors (no pycolmap)
+
+
+def test_the_exact_truth_scores_as_exact(render40, tmp_path):
+    truth = fmt.read_sequence(render40)
+    ref = planted_reference(truth, tmp_path / "ref", list(range(N_FRAMES)))
+    r = sfm_report.score(ref, render40, stride=7)
+    assert r["registration"]["rate"] == 1.0
+    assert r["ate"]["rmse_mm"] < 1e-6 and abs(r["ate"]["sim3_scale"] - 1) < 1e-9
+    assert all(p["rot_mean_deg"] < 1e-4 and p["trans_mean_mm"] < 1e-6 for p in r["rpe"])
+    assert abs(r["scale_drift"]["per_100_frames"]) < 1e-6
+    assert r["depth"]["abs_rel"] < 1e-6 and r["depth"]["a1"] == 1.0 and r["depth"]["completeness"] == 1.0
+
+
+def test_planted_drift_and_bias_are_reported_at_their_size(render40, tmp_path):
+    truth = fmt.read_sequence(render40)
+    frames = [i for i in range(N_FRAMES) if i not in (11, 12, 30)]
+    kappa, omega, bias = np.log(1.3) / 100, 0.05, 0.08      # +30 % scale per 100 frames, 0.05 deg a frame, +8 %
+    ref = planted_reference(truth, tmp_path / "ref", frames, kappa=kappa, omega_deg=omega, bias=bias)
+    sfm_report.write_report(ref, render40, stride=7)
+    r = json.loads((ref / sfm_report.REPORT_JSON).read_text())
+    assert r["registration"]["registered"] == 37 and r["registration"]["unregistered"].keys() == {"11", "12", "30"}
+    assert r["scale_drift"]["per_100_frames"] == pytest.approx(0.30, rel=0.05)
+    by_stride = {p["stride"]: p for p in r["rpe"]}
+    assert by_stride[1]["rot_mean_deg"] == pytest.approx(omega, rel=1e-3)      # world drift: exact per step
+    assert by_stride[7]["rot_mean_deg"] == pytest.approx(7 * omega, rel=1e-3)
+    assert r["depth"]["abs_rel"] == pytest.approx(bias, rel=1e-4)               # mm reference: scored as written
+    assert r["depth"]["a1"] == 1.0 and r["depth"]["completeness"] == 1.0
+    assert r["ate"]["rmse_mm"] > 0.01                                            # a drifting path does not fit one Sim(3)
+    assert "+30" in (ref / sfm_report.REPORT_MD).read_text() or "+29" in (ref / sfm_report.REPORT_MD).read_text()
+    assert (ref / sfm_report.REPORT_PNG).stat().st_size > 0
+
+
+def test_a_relative_reference_is_scaled_by_its_poses_scale(render40, tmp_path):
+    """Relative depth is scored after the camera centres' Sim(3) scale, so a bias survives it."""
+    truth = fmt.read_sequence(render40)
+    ref = planted_reference(truth, tmp_path / "ref", list(range(N_FRAMES)), bias=0.05)
+    meta = fmt.read_meta(ref)
+    poses = truth.poses.copy()
+    poses[:, :3, 3] *= 0.25                                     # a model in quarter units
+    meta["depth_unit"] = fmt.DEPTH_UNIT_RELATIVE
+    rel = tmp_path / "rel"
+    fmt.write_sequence(rel, rgbs=(truth.rgb(i) for i in range(N_FRAMES)),
+                       depths=(truth.depth(i) * np.float32(0.25 * 1.05) for i in range(N_FRAMES)),
+                       timestamps=truth.timestamps, poses=poses, meta=meta)
+    r = sfm_report.score(rel, render40, stride=7)
+    assert r["ate"]["sim3_scale"] == pytest.approx(4.0, rel=1e-9)
+    assert r["depth"]["abs_rel"] == pytest.approx(0.05, rel=1e-4)
+
+
+def test_a_reference_without_source_frames_is_refused(render40, tmp_path):
+    truth = fmt.read_sequence(render40)
+    ref = planted_reference(truth, tmp_path / "ref", [0, 1, 2])
+    meta = fmt.read_meta(ref)
+    del meta["source"]["frames"]
+    fmt.write_meta(ref, meta)
+    with pytest.raises(EndosimError, match="no source.frames"):
+        sfm_report.score(ref, render40, stride=1)
+
+
+# ---------------------------------------------------------------------------------------------
+# The writer's conventions, on a synthetic model (no pycolmap)
+
+
+def synthetic_model(points, poses, K, observations) -> sfm.SfmModel:
+    from endosim.lens import Lens
+    return sfm.SfmModel(frames=list(range(len(poses))), poses=np.asarray(poses, float), K=np.asarray(K, float),
+                        lens=Lens(), points=np.asarray(points, float), observations=observations, unregistered={})
+
+
+def test_sparse_depth_is_z_or_range_at_the_observed_pixel_nearest_kept():
+    K = np.array([[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]])
+    pose = np.eye(4)
+    pose[:3, 3] = [1.0, -2.0, 3.0]                     # camera centre off the origin
+    X_cam = np.array([[0.4, 0.2, 10.0], [0.8, 0.4, 20.0], [-1.0, 0.0, 8.0]])  # points 0 and 1 on one ray
+    points = X_cam + pose[:3, 3]
+    uv = X_cam[:, :2] / X_cam[:, 2:] * 50 + [15.5, 11.5]
+    obs = [np.column_stack([uv, np.arange(3)])]
+    model = synthetic_model(points, [pose], K, obs)
+    z = sfm_reference.sparse_depth(model, 0, 32, 24, 2.0, fmt.DEPTH_KIND_Z)
+    u, v = np.rint(uv).astype(int).T
+    assert z[v[0], u[0]] == pytest.approx(2 * 10.0) and z[v[2], u[2]] == pytest.approx(2 * 8.0)
+    assert np.count_nonzero(z) == 2                    # the farther point on the shared pixel is hidden
+    rng = sfm_reference.sparse_depth(model, 0, 32, 24, 1.0, fmt.DEPTH_KIND_RANGE)
+    assert rng[v[2], u[2]] == pytest.approx(np.linalg.norm(X_cam[2]))
+
+
+def test_the_similarity_moves_centres_and_turns_orientations():
+    rng = np.random.default_rng(0)
+    poses = np.array([np.eye(4)] * 5)
+    poses[:, :3, 3] = rng.normal(size=(5, 3))
+    poses[:, :3, :3] = [rot_z(a) for a in rng.uniform(-30, 30, 5)]
+    s, R, t = 3.0, rot_z(40.0), np.array([1.0, 2.0, 3.0])
+    out = sfm_reference.transform_poses(poses, s, R, t)
+    assert np.allclose(out[:, :3, 3], s * poses[:, :3, 3] @ R.T + t)
+    # a point seen in camera coordinates x_c: world s R (P x_c) + t equals P' (s x_c)
+    x_c = np.array([0.3, -0.2, 2.0])
+    assert np.allclose(s * R @ (poses[2, :3, :3] @ x_c + poses[2, :3, 3]) + t, out[2, :3, :3] @ (s * x_c) + out[2, :3, 3])
+    model = synthetic_model(np.zeros((0, 3)), poses, np.eye(3), [np.zeros((0, 3))] * 5)
+    s_mm, R1, t1 = sfm_reference.similarity(model, None, Scale("mm", 7.0), align)
+    first = sfm_reference.transform_poses(poses, s_mm, R1, t1)
+    assert np.allclose(first[0], np.eye(4)) and np.linalg.norm(first[-1, :3, 3]) == pytest.approx(7.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Refusals before any work (no pycolmap)
+
+
+def test_what_the_pipeline_cannot_use_is_refused_in_one_line(render40):
+    from types import SimpleNamespace
+    seq = fmt.read_sequence(render40)
+    omni = SimpleNamespace(path=seq.path, K=seq.K, width=seq.width, height=seq.height,
+                           lens=SimpleNamespace(model="OMNIDIRECTIONAL"))
+    with pytest.raises(EndosimError, match="camera model OMNIDIRECTIONAL has no COLMAP equivalent"):
+        sfm.colmap_camera(omni)
+    no_poses = fmt.read_sequence(render40)
+    no_poses.has_poses = False
+    with pytest.raises(EndosimError, match="--scale gt needs the sequence's true poses"):
+        sfm_reference.check_request(no_poses, sfm.SfmSettings(), Scale("gt"))
+    fisheye = fmt.read_sequence(render40)
+    fisheye.meta = dict(fisheye.meta, camera={"model": "OPENCV_FISHEYE", "k1": 0.0, "k2": 0.0, "k3": 0.0, "k4": 0.0})
+    with pytest.raises(EndosimError, match="--refine-intrinsics refines a pinhole K"):
+        sfm_reference.check_request(fisheye, sfm.SfmSettings(refine_intrinsics=True), Scale("relative"))
+
+
+def test_without_pycolmap_the_command_says_how_to_install_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "pycolmap", None)
+    with pytest.raises(EndosimError, match=r"needs pycolmap, which is not installed: pip install 'endosim\[sfm\]'"):
+        sfm.load_pycolmap()
+
+
+def run_sfm(*argv) -> None:
+    from cli import sfm as command
+    from cli.checks import check_arguments
+    parser = argparse.ArgumentParser()
+    command.add(parser.add_subparsers())
+    args = parser.parse_args(["sfm", *map(str, argv)])
+    check_arguments(args)
+    args.func(args)
+
+
+def test_an_output_inside_the_input_is_refused(render40):
+    with pytest.raises(EndosimError, match="inside"):
+        run_sfm(render40, "--out", render40 / "ref")
+
+
+# ---------------------------------------------------------------------------------------------
+# The pipeline (pycolmap)
+
+
+@pytest.fixture(scope="module")
+def sfm_run(render40, tmp_path_factory):
+    """`endosim sfm` on the 40 frames: (REF, the model it wrote REF from)."""
+    pytest.importorskip("pycolmap", reason="endosim sfm needs the sfm extra: pip install 'endosim[sfm]'")
+    ref = tmp_path_factory.mktemp("sfm_ref") / "ref"
+    models = []
+
+    def keep(*a, **k):
+        models.append(reconstruct(*a, **k))
+        return models[-1]
+    reconstruct = sfm.reconstruct
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sfm, "reconstruct", keep)
+        run_sfm(render40, "--out", ref)
+    return ref, models[0]
+
+
+def test_the_pipeline_writes_a_valid_scored_reference(sfm_run, render40):
+    fmt.validate(sfm_run[0], deep=True)
+    ref, truth = fmt.read_sequence(sfm_run[0]), fmt.read_sequence(render40)
+    source = ref.meta["source"]
+    assert source["generator"] == "endosim sfm" and set(source["stages"]) == {"features", "matching", "mapping",
+                                                                              "depth", "scale"}
+    assert source["stages"]["mapping"]["init_min_tri_angle_deg"] == 2.0
+    assert len(ref) + len(source["unregistered"]) == N_FRAMES and len(ref) >= 0.9 * N_FRAMES
+    assert np.array_equal(ref.K, truth.K)                                  # K held fixed
+    assert ref.depth_unit == "mm" and source["stages"]["scale"]["mode"] == "gt"
+    r = json.loads((sfm_run[0] / sfm_report.REPORT_JSON).read_text())
+    # measured 0.11 mm over a 6.0 mm path, RPE@1 0.064 deg, depth a1 0.98: bounds with room
+    assert r["ate"]["rmse_mm"] < 0.1 * r["ate"]["true_path_mm"]
+    assert r["rpe"][0]["rot_mean_deg"] < 0.5
+    assert r["depth"]["a1"] > 0.8 and 0 < r["depth"]["completeness"] < 0.2
+
+
+def test_the_model_reprojects_its_points_in_endosims_pixel_convention(sfm_run):
+    """A 0.5 px slip between COLMAP's pixel centres and ours would leave residuals of 0.5 px or more."""
+    model = sfm_run[1]
+    residuals = []
+    for k, P in enumerate(model.poses):
+        obs = model.observations[k]
+        X = (model.points[obs[:, 2].astype(int)] - P[:3, 3]) @ P[:3, :3]
+        uv = X @ model.K.T
+        residuals.append(np.linalg.norm(uv[:, :2] / uv[:, 2:] - obs[:, :2], axis=1))
+    assert np.median(np.concatenate(residuals)) < 0.3      # COLMAP's own mean: 0.2 px
+
+
+def test_a_different_request_is_refused_without_overwrite(sfm_run, render40):
+    with pytest.raises(EndosimError, match="overwrite"):
+        run_sfm(render40, "--out", sfm_run[0], "--seed", 1)
