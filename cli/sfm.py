@@ -5,7 +5,8 @@
 from __future__ import annotations
 
 from cli import checks
-from real.options import SFM_INIT_MIN_TRI_ANGLE_DEG, SFM_INSTALL_HINT, SFM_MAPPERS, SFM_RPE_STRIDE, SFM_SCALES
+from real.options import (SFM_DEPTHS, SFM_INIT_MIN_TRI_ANGLE_DEG, SFM_INSTALL_HINT, SFM_MAPPERS, SFM_RPE_STRIDE,
+                          SFM_SCALES)
 
 
 def add(sub) -> None:
@@ -26,6 +27,11 @@ def add(sub) -> None:
     scale.add_argument("--scale-mm", type=float, metavar="MM",
                        help="the known distance in mm between the camera centres of the first and the last "
                             "registered frame: REF in mm")
+    s.add_argument("--depth", choices=SFM_DEPTHS, default="sparse",
+                   help="sparse (default): each triangulated point's depth at its pixels; dense: plane-sweep "
+                        "multi-view stereo fused into REF/mesh.ply, depth ray cast from it (the paper's pipeline; "
+                        "minutes on a CPU)")
+    s.add_argument("--mvs-planes", type=int, default=48, help="depth planes of the dense sweep, evenly in inverse depth (default 48)")
     s.add_argument("--refine-intrinsics", action="store_true",
                    help="let bundle adjustment refine fx, fy, cx, cy (default: K held at meta.json's)")
     s.add_argument("--init-min-tri-angle", type=float, default=SFM_INIT_MIN_TRI_ANGLE_DEG, metavar="DEG",
@@ -54,6 +60,7 @@ def check(a) -> None:
     checks.int_range("--seed", a.seed, 0, 2 ** 31 - 1)
     checks.int_range("--threads", a.threads, 1, 1024)
     checks.int_range("--stride", a.stride, 1, 10_000)
+    checks.int_range("--mvs-planes", a.mvs_planes, 3, 4096)
     outputs.refuse_unusable(a.out, [a.path])
 
 
@@ -72,8 +79,17 @@ def run(args) -> None:
     settings = SfmSettings(mapper=args.mapper, refine_intrinsics=args.refine_intrinsics,
                            init_min_tri_angle_deg=args.init_min_tri_angle, overlap=args.overlap,
                            max_features=args.max_features, seed=args.seed, threads=args.threads)
+    densify = record = None
+    if args.depth == "dense":
+        from train.mvs import MvsSettings, fused_mesh
+        mvs = MvsSettings(planes=args.mvs_planes)
+        record = mvs.record()
+
+        def densify(rgbs, poses, K, sparse, progress=None):
+            return fused_mesh(rgbs, poses, K, sparse, mvs, progress=progress)
     r = build_reference(args.path, args.out, settings, scale,
-                        align=lambda src, dst: umeyama(src, dst, degenerate="minimal"), overwrite=args.overwrite)
+                        align=lambda src, dst: umeyama(src, dst, degenerate="minimal"), overwrite=args.overwrite,
+                        densify=densify, dense_record=record)
     st = r.stats
     print(f"{args.out}: {len(r.frames)} of {len(seq)} frames registered, {st['points']} points, reprojection "
           f"error {st['mean_reprojection_error_px']:.2f} px; scale {scale.mode} ({r.similarity['scale']:.4g})")

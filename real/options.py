@@ -8,6 +8,7 @@ SIMCOL3D_SCENE = "S1"                 # SimCol3D's trajectory name when exportin
 # endosim sfm (real/sfm.py, docs/sfm.md)
 SFM_MAPPERS = ("incremental", "global")           # COLMAP's incremental mapper, GLOMAP's global one
 SFM_SCALES = ("gt", "relative")                   # --scale; --scale-mm MM is the third way
+SFM_DEPTHS = ("sparse", "dense")                  # --depth: the SfM points, or MVS -> TSDF mesh -> ray cast
 SFM_INSTALL_HINT = "pip install 'endosim[sfm]' (pycolmap; see constraints.txt for the tested version)"
 SFM_INIT_MIN_TRI_ANGLE_DEG = 2.0                  # COLMAP's 16 finds no initial pair (docs/sfm.md)
 SFM_RPE_STRIDE = 14                               # the converge and medium presets' stride (train/trainer.py)

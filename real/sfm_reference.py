@@ -36,6 +36,10 @@ MAX_DEPTH_MM = fmt.DEFAULT_MAX_DEPTH_MM   # a point farther than the format's li
 
 # align(src, dst) -> (s, R, t) with dst ~ s R src + t: Umeyama's similarity (train.metrics.umeyama)
 Aligner = Callable[[np.ndarray, np.ndarray], tuple]
+# densify(rgbs, poses, K, sparse depths, progress) -> (vertices, faces, record): multi-view stereo
+# fused into a mesh in REF's units (train.mvs.fused_mesh, torch; passed in so real/ stays torch-free)
+Densifier = Callable[..., tuple]
+DEPTH_BATCH = 8   # poses per ray cast of the fused mesh
 
 
 @dataclass(frozen=True)
@@ -56,9 +60,12 @@ class SfmReport:
     stats: dict
 
 
-def check_request(seq: fmt.Sequence, settings: sfm.SfmSettings, scale: Scale) -> None:
+def check_request(seq: fmt.Sequence, settings: sfm.SfmSettings, scale: Scale, dense: bool = False) -> None:
     """Refuse, before any work, what cannot be done."""
     sfm.check_input(seq)
+    if dense and ("camera" in seq.meta or seq.depth_kind != fmt.DEPTH_KIND_Z):
+        raise EndosimError(f"{seq.path}: --depth dense sweeps planes through a pinhole camera; this sequence has "
+                           "a lens model (meta.json \"camera\"): use --depth sparse")
     if settings.refine_intrinsics and "camera" in seq.meta:
         raise EndosimError(f"{seq.path}: --refine-intrinsics refines a pinhole K; this sequence's lens model "
                            "(meta.json \"camera\") is held fixed, so leave the option out")
@@ -69,9 +76,9 @@ def check_request(seq: fmt.Sequence, settings: sfm.SfmSettings, scale: Scale) ->
         raise ValueError(f"scale mode {scale.mode!r}")
 
 
-def fingerprint(seq: fmt.Sequence, settings: sfm.SfmSettings, scale: Scale) -> dict:
+def fingerprint(seq: fmt.Sequence, settings: sfm.SfmSettings, scale: Scale, dense: dict | None) -> dict:
     return {"command": "sfm", "input": str(seq.path.resolve()), "settings": sfm.settings_record(settings),
-            "scale": scale.record()}
+            "scale": scale.record(), "dense": dense}
 
 
 def similarity(model: sfm.SfmModel, seq: fmt.Sequence, scale: Scale, align: Aligner) -> tuple[float, np.ndarray, np.ndarray]:
@@ -115,28 +122,55 @@ def sparse_depth(model: sfm.SfmModel, k: int, width: int, height: int, s: float,
     return depth
 
 
+def mesh_depths(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int,
+                poses: np.ndarray, progress: bool) -> list[np.ndarray]:
+    """z-depth of the mesh through each pixel centre at each pose (the renderer's ray cast, as
+    `endosim reference` renders a COLMAP model's mesh), 0 where no triangle is hit."""
+    from sim.render import Renderer
+    renderer = Renderer.depth_only(vertices, faces, K, width, height, two_sided=True)
+    out = []
+    with progress_bar(len(poses), progress, "sfm: depth from the mesh", "frame") as bar:
+        for a in range(0, len(poses), DEPTH_BATCH):
+            out.extend(np.asarray(d, np.float32) for d in renderer.depths(poses[a:a + DEPTH_BATCH]))
+            bar.update(min(DEPTH_BATCH, len(poses) - a))
+    return out
+
+
 def build_reference(seq_path, out, settings: sfm.SfmSettings, scale: Scale, align: Aligner,
-                    overwrite: bool = False, progress: bool = True) -> SfmReport:
+                    overwrite: bool = False, progress: bool = True, densify: Densifier | None = None,
+                    dense_record: dict | None = None) -> SfmReport:
+    """Write REF (module docstring). With ``densify`` its depth is rendered from the mesh that
+    densify fuses from multi-view stereo (``dense_record``: its settings, for the fingerprint)."""
     seq = fmt.read_sequence(seq_path)
-    check_request(seq, settings, scale)
-    with SequenceWriter(out, fingerprint(seq, settings, scale), overwrite=overwrite) as writer:
+    check_request(seq, settings, scale, dense=densify is not None)
+    dense_fp = dense_record if densify is not None else None
+    with SequenceWriter(out, fingerprint(seq, settings, scale, dense_fp), overwrite=overwrite) as writer:
         with tempfile.TemporaryDirectory(prefix="endosim-sfm-") as work:
             model = sfm.reconstruct(seq, Path(work), settings, progress=progress)
         s, R, t = similarity(model, seq, scale, align)
         poses = transform_poses(model.poses, s, R, t)
         kind = seq.depth_kind                   # as the input's: z, or range along the ray (a fisheye)
+        depths = [sparse_depth(model, k, seq.width, seq.height, s, kind) for k in range(len(model.frames))]
+        dense_info = None
+        if densify is not None:
+            with progress_bar(len(poses), progress, "sfm: multi-view stereo", "frame") as bar:
+                vertices, faces, dense_info = densify([seq.rgb(i) for i in model.frames], poses, model.K, depths,
+                                                      progress=bar.update)
+            depths = mesh_depths(vertices, faces, model.K, seq.width, seq.height, poses, progress)
+            writer.write_mesh(vertices, faces)
         with progress_bar(len(model.frames), progress, "sfm: writing the reference", "frame") as bar:
             for k, i in enumerate(model.frames):
-                writer.write_frame(k, seq.rgb(i), sparse_depth(model, k, seq.width, seq.height, s, kind))
+                writer.write_frame(k, seq.rgb(i), depths[k])
                 bar.update(1)
         writer.write_poses(seq.timestamps[model.frames], poses)
         sim = {"scale": s, "rotation": R.tolist(), "translation": t.tolist(), **scale.record(),
                "meaning": "SfM world x -> s R x + t"}
-        writer.finish(reference_meta(seq, model, settings, sim, kind))
+        writer.finish(reference_meta(seq, model, settings, sim, kind, dense_info))
     return SfmReport(Path(out), model.frames, model.unregistered, sim, model.stats)
 
 
-def reference_meta(seq: fmt.Sequence, model: sfm.SfmModel, settings: sfm.SfmSettings, sim: dict, kind: str) -> dict:
+def reference_meta(seq: fmt.Sequence, model: sfm.SfmModel, settings: sfm.SfmSettings, sim: dict, kind: str,
+                   dense: dict | None = None) -> dict:
     extra = {}
     if "camera" in seq.meta:                    # the input's lens model (COLMAP held it fixed)
         extra["camera"] = seq.meta["camera"]
@@ -159,8 +193,10 @@ def reference_meta(seq: fmt.Sequence, model: sfm.SfmModel, settings: sfm.SfmSett
             "mapping": {"mapper": settings.mapper, "init_min_tri_angle_deg": settings.init_min_tri_angle_deg,
                         "refine_intrinsics": settings.refine_intrinsics, "seed": settings.seed,
                         "threads": settings.threads},
-            "depth": {"method": "sparse: the z-depth of each observed triangulated point at its rounded pixel, "
-                                "0 elsewhere; no dense stereo", "depth_kind": kind},
+            "depth": ({"method": "sparse: the depth of each observed triangulated point at its rounded pixel, "
+                                 "0 elsewhere; no dense stereo", "depth_kind": kind} if dense is None else
+                      {"method": "dense: plane-sweep stereo, fused by TSDF into mesh.ply, depth ray cast from "
+                                 "the mesh at the SfM poses", "depth_kind": kind, "mvs": dense}),
             "scale": sim,
         },
         "model": {**{k: v for k, v in model.stats.items()}, "K": model.K.tolist(), "lens": model.lens.to_dict()},

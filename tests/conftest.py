@@ -79,6 +79,17 @@ def spot_sequence(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def render40(tmp_path_factory):
+    """40 default frames at 144 x 128, seed 2, full mesh and texture (SIFT and stereo need the
+    texture): the input of the `endosim sfm` tests (tests/test_sfm.py, tests/test_mvs.py)."""
+    from sim.generate import generate_sequence
+    cfg = config.replace(config.load("stomach"), "camera", width=144, height=128)
+    out = tmp_path_factory.mktemp("render40") / "seq"
+    generate_sequence(cfg, 2, out, 40, progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
 def tiny_seq(tmp_path_factory):
     """10 flat-lit frames at 64 x 64: 8 triplets, seconds to train on."""
     from smoke_training import tiny_sequence

@@ -33,6 +33,8 @@ EXCEPTIONS = {
     ("real.c3vd", "sim.camera", "module"),
     # reference depth is ray cast by the renderer, imported when an import runs
     ("real.reference", "sim.render", "function"),
+    # so is an SfM reference's depth from the mesh fused from its multi-view stereo
+    ("real.sfm_reference", "sim.render", "function"),
     # predict reads its input through the importers' readers (COLMAP cameras, image folders)
     ("train.predict", "real.colmap", "function"),
     ("train.predict", "real.frames", "function"),

@@ -71,6 +71,7 @@ def test_every_choices_list_of_the_cli_is_its_table():
                 ("eval", "scaling"): tuple(options.SCALING_TO_PROTOCOL), ("fuse", "align"): options.ALIGNMENTS,
                 ("import simcol3d", "cam_pixels"): real_options.CAM_PIXELS,
                 ("export", "layout"): real_options.EXPORT_LAYOUTS,
-                ("sfm", "mapper"): real_options.SFM_MAPPERS, ("sfm", "scale"): real_options.SFM_SCALES}
+                ("sfm", "mapper"): real_options.SFM_MAPPERS, ("sfm", "scale"): real_options.SFM_SCALES,
+                ("sfm", "depth"): real_options.SFM_DEPTHS}
     assert {key: tuple(c) for key, c in found.items()} == expected
     assert all(found[key] is expected[key] for key in expected if key != ("eval", "scaling"))

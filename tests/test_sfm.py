@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from endosim import EndosimError, config
+from endosim import EndosimError
 from endosim import format as fmt
 from real import sfm, sfm_reference
 from real.sfm_reference import Scale
@@ -28,16 +28,6 @@ N_FRAMES = 40
 
 def align(src, dst):
     return umeyama(src, dst, degenerate="minimal")
-
-
-@pytest.fixture(scope="module")
-def render40(tmp_path_factory):
-    """40 default frames at 144 x 128, seed 2 (full mesh and texture: SIFT needs the texture)."""
-    from sim.generate import generate_sequence
-    cfg = config.replace(config.load("stomach"), "camera", width=144, height=128)
-    out = tmp_path_factory.mktemp("sfm") / "seq"
-    generate_sequence(cfg, 2, out, N_FRAMES, progress=False)
-    return out
 
 
 def rot_z(deg: float) -> np.ndarray:
@@ -268,3 +258,26 @@ def test_the_model_reprojects_its_points_in_endosims_pixel_convention(sfm_run):
 def test_a_different_request_is_refused_without_overwrite(sfm_run, render40):
     with pytest.raises(EndosimError, match="overwrite"):
         run_sfm(render40, "--out", sfm_run[0], "--seed", 1)
+
+
+def test_dense_depth_is_ray_cast_from_the_densifiers_mesh(sfm_run, render40, tmp_path, monkeypatch):
+    """The dense path's wiring, with the true mesh standing in for the fused one: REF's depth is
+    then the truth's (the Sim(3)-scaled SfM poses are 0.1 mm off), and mesh.ply is written."""
+    from endosim.ply import read_ply
+    truth = fmt.read_sequence(render40)
+    vertices, faces = read_ply(truth.mesh_path)
+    calls = []
+
+    def densify(rgbs, poses, K, sparse, progress=None):
+        calls.append((len(rgbs), poses.shape, np.count_nonzero(sparse[0])))
+        return vertices, faces, {"stand-in": "true mesh"}
+    monkeypatch.setattr(sfm, "reconstruct", lambda *a, **k: sfm_run[1])
+    ref = tmp_path / "dense"
+    sfm_reference.build_reference(render40, ref, sfm.SfmSettings(), Scale("gt"), align, progress=False,
+                                  densify=densify, dense_record={"stand-in": True})
+    assert calls == [(len(sfm_run[1].frames), (len(sfm_run[1].frames), 4, 4), calls[0][2])] and calls[0][2] > 0
+    out = fmt.read_sequence(ref)
+    assert out.has_mesh and out.meta["source"]["stages"]["depth"]["mvs"] == {"stand-in": "true mesh"}
+    r = sfm_report.score(ref, render40, stride=7)
+    # measured: completeness 1.0, a1 0.94 (the SfM poses move fold edges); a wrong K or unscaled pose: far less
+    assert r["depth"]["completeness"] > 0.95 and r["depth"]["a1"] > 0.85
