@@ -22,6 +22,7 @@ REF/sfm_report.json, .md and .png. Every metric is the project's own (train/metr
 from __future__ import annotations
 
 import json
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -211,7 +212,7 @@ def figure(r: dict, path: Path) -> None:
             ax.set_ylabel("depth")
             ax.legend(fontsize=7)
     axes[-1, 0].set_xlabel("input frame")
-    fig.suptitle(r["summary"], fontsize=7)
+    fig.suptitle(textwrap.fill(r["summary"], 120), fontsize=7)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
