@@ -281,3 +281,26 @@ def test_dense_depth_is_ray_cast_from_the_densifiers_mesh(sfm_run, render40, tmp
     r = sfm_report.score(ref, render40, stride=7)
     # measured: completeness 1.0, a1 0.94 (the SfM poses move fold edges); a wrong K or unscaled pose: far less
     assert r["depth"]["completeness"] > 0.95 and r["depth"]["a1"] > 0.85
+
+
+def test_relative_and_known_length_scales_and_a_rerun(sfm_run, render40, tmp_path, monkeypatch):
+    """The same model written in its own units and from a known length; the same command twice."""
+    monkeypatch.setattr(sfm, "reconstruct", lambda *a, **k: sfm_run[1])
+    model = sfm_run[1]
+    rel = tmp_path / "rel"
+    for _ in range(2):                                  # the second run redoes it without --overwrite
+        sfm_reference.build_reference(render40, rel, sfm.SfmSettings(), Scale("relative"), align, progress=False)
+    out = fmt.read_sequence(rel)
+    assert out.depth_unit == fmt.DEPTH_UNIT_RELATIVE and np.allclose(out.poses[0], np.eye(4), atol=1e-9)
+    truth = fmt.read_sequence(render40)
+    span = np.linalg.norm(truth.poses[model.frames[-1], :3, 3] - truth.poses[model.frames[0], :3, 3])
+    mm = tmp_path / "mm"
+    sfm_reference.build_reference(render40, mm, sfm.SfmSettings(), Scale("mm", float(span)), align, progress=False)
+    r = sfm_report.score(mm, render40, stride=7)
+    assert fmt.read_sequence(mm).depth_unit == fmt.DEPTH_UNIT_MM
+    assert r["ate"]["sim3_scale"] == pytest.approx(1.0, abs=0.05)          # the length fixed the scale
+    # relative depth times the centres' Sim(3) scale is the --scale gt reference's depth
+    r_rel = sfm_report.score(rel, render40, stride=7)
+    r_gt = json.loads((sfm_run[0] / sfm_report.REPORT_JSON).read_text())
+    assert r_rel["depth"]["abs_rel"] == pytest.approx(r_gt["depth"]["abs_rel"], rel=1e-4)
+    assert r_rel["ate"]["rmse_mm"] == pytest.approx(r_gt["ate"]["rmse_mm"], rel=1e-6)
