@@ -130,7 +130,7 @@ def sweep(ref: torch.Tensor, srcs: torch.Tensor, T_src_ref: torch.Tensor, K: tor
     return torch.where(keep, (1.0 / inv_best).float(), torch.zeros_like(c_min))
 
 
-def consistent(depths: torch.Tensor, r: int, sources: list[int], T: np.ndarray, K: torch.Tensor,
+def consistent(depths: torch.Tensor, r: int, sources: list[int], T: dict[int, np.ndarray], K: torch.Tensor,
                settings: MvsSettings) -> torch.Tensor:
     """(H, W) bool: frame r's depth agrees with at least min_consistent of its sources' depths.
     T[s] maps frame r's points into frame s."""

@@ -30,7 +30,7 @@ import numpy as np
 from endosim import EndosimError
 from endosim import format as fmt
 from endosim.atomic import atomic_path, atomic_write_bytes, json_default
-from train.metrics import depth_metrics, pair_rotation_errors, relative_from_absolute, umeyama, _inv_rigid
+from train.metrics import _inv_rigid, depth_metrics, pair_rotation_errors, umeyama
 
 REPORT_JSON, REPORT_MD, REPORT_PNG = "sfm_report.json", "sfm_report.md", "sfm_report.png"
 DRIFT_WINDOW = 10       # registered frames per local-scale window (half of it between window starts)
