@@ -13,6 +13,7 @@ evaluation whose metrics.json exists is read back.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import json
 import platform
@@ -37,8 +38,11 @@ from train.methods import VARIANTS
 from train.evaluate import (VO_NAME, add_frame_to_frame_rotation, diagnostics_markdown, evaluate, evaluate_vo,
                             tables_markdown)
 from train.field_angle import field_angle_markdown
+from train.losses import LossWeights
 from train.pooling import has_blocks, pool
-from train.trainer import CHECKPOINT, make_config, train
+from train.sweep import Sweep, require_swept_row, sweep_rows
+from train.sweep_report import sweep_section
+from train.trainer import CHECKPOINT, config_to_dict, make_config, train
 from train.verdicts import CLAIMS, verdict_lines
 
 TRAIN_SUBJECTS = (3, 4, 5, 6)        # the paper's split
@@ -81,8 +85,9 @@ def render_subjects(out: Path, preset: str, seed: int, progress: bool) -> Path:
     return data
 
 
-def _trained(run: Path, cfg) -> bool:
-    """Whether run/ holds a finished training of cfg; refuses one trained on other data."""
+def _trained(run: Path, cfg, keys: tuple[str, ...] = ("weights",)) -> bool:
+    """Whether run/ holds a finished training of cfg; refuses one trained on other data, or
+    with other values of the config keys (the loss weights; a swept key)."""
     ckpt = run / CHECKPOINT
     if not ckpt.is_file():
         return False
@@ -91,6 +96,11 @@ def _trained(run: Path, cfg) -> bool:
     if data != cfg.data:
         raise EndosimError(f"{ckpt}: trained on {', '.join(data)}, not on {', '.join(cfg.data)}; "
                            "use another --out")
+    ours = config_to_dict(cfg)
+    for key in keys:
+        if key in saved["config"] and saved["config"][key] != ours[key]:
+            raise EndosimError(f"{ckpt}: trained with {key} {saved['config'][key]}, not {ours[key]}; "
+                               "use another --out")
     return saved["epoch"] >= cfg.epochs
 
 
@@ -158,7 +168,8 @@ def slug(label: str) -> str:
 
 def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None, seeds: int = 1,
            progress: bool = True, train_data: list[str | Path] | None = None,
-           test_data: list[str | Path] | None = None, val_data: list[str | Path] | None = None) -> Path:
+           test_data: list[str | Path] | None = None, val_data: list[str | Path] | None = None,
+           sweep: Sweep | None = None) -> Path:
     """Train every variant with seeds seed, seed+1, ..., seed+seeds-1 (each run in
     out/runs/<variant>/seed_<k>), evaluate it on every test set and on its training data, add
     the identity, mean-motion and VO baselines to Table II, write out/ablation.md.
@@ -168,14 +179,41 @@ def ablate(out: str | Path, preset: str = "small", seed: int = 0, variants=None,
     With train_data (sequence or dataset folders, all trained on together) and test_data (one or
     more; each is one test set, its sequences pooled): any data in the format, simulated or real.
     Every run is trained with learning curves (train.validation) on validation data: subject 7
-    for the paper's split, val_data with train_data (none given: no curves, and a note)."""
+    for the paper's split, val_data with train_data (none given: no curves, and a note).
+    sweep (train.sweep.parse_sweep): each row whose loss reads the swept weights (every row for
+    a TrainConfig key) becomes one row per value, labelled `<row> KEY=<value>`, trained and
+    evaluated like any other; ablation.md gains a `## Sweep` section and OUT/sweep.png (each
+    metric against the value, with its 95 % bootstrap interval). A value that gives the row's
+    own config shares the row's run folder."""
     with contextlib.ExitStack() as claimed:      # out/ablate.json, from claim_setup
         return _ablate(claimed, Path(out), preset, seed, variants, seeds, progress, train_data, test_data,
-                       val_data)
+                       val_data, sweep)
+
+
+def _config(overrides: dict, data, preset: str, seed: int, val):
+    """The TrainConfig of a row (overrides: its method and TrainConfig fields; weights as a
+    LossWeights or, from a sweep, a dict of its fields)."""
+    settings = dict(overrides)
+    if isinstance(settings.get("weights"), dict):
+        settings["weights"] = LossWeights(**settings["weights"])
+    return make_config(settings.pop("method"), [str(d) for d in data], preset, seed=seed, val=val, **settings)
+
+
+def _run_folders(variants: dict, bases: dict, base_variants: dict, preset: str, seed: int) -> dict[str, str]:
+    """{row: its folder name under runs/ and eval/}: slug(row), or the varied row's own when a
+    sweep's value gives exactly its config (so that value reuses that row's runs). Builds every
+    row's config first, so that a bad combination is refused before any work."""
+    folders = {}
+    for label, overrides in variants.items():
+        cfg = _config(overrides, (), preset, seed, None)
+        base = bases[label]
+        same = base != label and cfg == _config(base_variants[base], (), preset, seed, None)
+        folders[label] = slug(base if same else label)
+    return folders
 
 
 def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, variants, seeds: int,
-            progress: bool, train_data, test_data, val_data) -> Path:
+            progress: bool, train_data, test_data, val_data, sweep: Sweep | None = None) -> Path:
     if seeds < 1:
         raise ParameterError("seeds", f"must be at least 1, got {seeds}")
     if variants is None:
@@ -189,6 +227,9 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
         explicit = True
     else:
         explicit = True
+    if sweep is not None:      # refused before any work
+        require_swept_row(sweep, {label: v["method"] for label, v in variants.items()})
+        _run_folders(*sweep_rows(variants, sweep, dataclasses.asdict(LossWeights())), variants, preset, seed)
     t0 = time.perf_counter()
     if train_data is None:
         if test_data or val_data:
@@ -220,17 +261,20 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
     skipped = ""
     if not explicit:
         variants, skipped = runnable_variants(variants, train_dirs)
+    base_variants, bases = variants, {label: label for label in variants}
+    if sweep is not None:
+        variants, bases = sweep_rows(variants, sweep, dataclasses.asdict(LossWeights()))
+    folders = _run_folders(variants, bases, base_variants, preset, seed)
     evals, stride = {label: [] for label in variants}, None
     # seeds outermost: a run stopped part-way has every row for its first seeds
     for k in range(seed, seed + seeds):
         for label, overrides in variants.items():
-            settings = dict(overrides)
-            cfg = make_config(settings.pop("method"), [str(d) for d in train_dirs], preset, seed=k,
-                              val=tuple(str(d) for d in val_dirs) or None, **settings)
+            cfg = _config(overrides, train_dirs, preset, k, tuple(str(d) for d in val_dirs) or None)
             stride = stride or cfg.stride
-            run = out / "runs" / slug(label) / f"seed_{k}"
-            ev_root = out / "eval" / slug(label) / f"seed_{k}"
-            if not _evaluated_already(ev_root, test_sets, cfg) and not _trained(run, cfg):
+            run = out / "runs" / folders[label] / f"seed_{k}"
+            ev_root = out / "eval" / folders[label] / f"seed_{k}"
+            swept = (sweep.key,) if sweep is not None and sweep.key in dataclasses.asdict(cfg) else ()
+            if not _evaluated_already(ev_root, test_sets, cfg) and not _trained(run, cfg, ("weights", *swept)):
                 t = time.perf_counter()
                 train(cfg, run, resume=(run / CHECKPOINT).is_file(), progress=progress)
                 _record_timing(out, f"{label} seed {k}", time.perf_counter() - t)
@@ -261,12 +305,15 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
                                  update=functools.partial(_vo_up_to_date, stride or 1))]
     runs = {label: {"sequences": _rows(per_seed)} for label, per_seed in evals.items()}
     learned = {label: evals[label] for label in variants}
-    curves = _learning_curves(out, variants, seed, seeds)
+    curves = _learning_curves(out, folders, seed, seeds)
     if not val_dirs:
         split += (" No validation data (`--val`): the runs have no learning curves, so no row is "
                   "known to have converged and the verdicts do not take it into account.")
+    swept = [] if sweep is None else sweep_section(
+        learned, sweep, bases, train_label, out, {label: row_mark([c for _, c in curves[label]]) for label in variants},
+        own={label: label != bases[label] and folders[label] == slug(bases[label]) for label in variants})
     text = _report(runs, learned, preset, seed, seeds, _recorded_timings(out), time.perf_counter() - t0,
-                   split + skipped, list(test_sets)[0], train_label, variants, curves)
+                   split + skipped, list(test_sets)[0], train_label, folders, curves, swept)
     atomic_write_bytes(out / "ablation.md", text.encode())
     return out / "ablation.md"
 
@@ -281,14 +328,15 @@ def _refuse_tested(val_dirs: list[Path], test_sets: dict[str, list[Path]]) -> No
                                "data that no verdict is read on")
 
 
-def _learning_curves(out: Path, variants: dict, seed: int, seeds: int) -> dict[str, list]:
+def _learning_curves(out: Path, folders: dict[str, str], seed: int, seeds: int) -> dict[str, list]:
     """{row: [(curve or None, Convergence) per seed]} from each run's val.csv (train.curves'
-    reader); a run without one (trained before curves, or without --val) is `no curve`."""
+    reader; folders: row -> its folder under runs/); a run without one (trained before curves,
+    or without --val) is `no curve`."""
     out_curves = {}
-    for label in variants:
+    for label, folder in folders.items():
         per_seed = []
         for k in range(seed, seed + seeds):
-            curve = read_curve_if_any(out / "runs" / slug(label) / f"seed_{k}" / VAL_CSV)
+            curve = read_curve_if_any(out / "runs" / folder / f"seed_{k}" / VAL_CSV)
             per_seed.append((curve, judge(curve)))
         out_curves[label] = per_seed
     drawn = {label: [c for c, _ in per_seed if c is not None and len(c)] for label, per_seed in out_curves.items()}
@@ -387,8 +435,8 @@ def _spread(values: list) -> float | list:
 
 
 def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timings: dict,
-            seconds: float, split: str, first_set: str, train_label: str, variants: dict,
-            curves: dict[str, list]) -> str:
+            seconds: float, split: str, first_set: str, train_label: str, folders: dict[str, str],
+            curves: dict[str, list], swept: list[str] = ()) -> str:
     from importlib.metadata import version   # not `import mitsuba`: train never imports it
     versions = (f"endosim {endosim.__version__}, python {platform.python_version()}, torch "
                 f"{torch.__version__}, mitsuba {version('mitsuba')}, opencv {version('opencv-python-headless')}")
@@ -413,14 +461,14 @@ def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timin
              f"`train` is the `{train_label}` row, `unseen` every other test set pooled; a1 is "
              "pooled over pixels, rot_mean over frames, rpe_rot_mean over frame-to-frame steps.", ""]
     lines += verdict_lines(learned, train_label, CLAIMS, still_improving=improving)
-    lines += [""] + _convergence_markdown(curves, seed)
+    lines += [""] + list(swept) + _convergence_markdown(curves, seed)
     lines += ["## Figures", ""]
     if any(c is not None and len(c) for per_seed in curves.values() for c, _ in per_seed):
         lines.append(f"- learning curves of every run: [`{CURVES_PNG}`]({CURVES_PNG}); per run "
                      f"`runs/<row>/seed_<k>/{CURVES_PNG}` and `{VAL_CSV}`")
     first = slug(first_set)
-    for m in variants:
-        lines.append(f"- {m}: `eval/{slug(m)}/seed_{seed}/{first}/` (depth grid, trajectory and point "
+    for m, folder in folders.items():
+        lines.append(f"- {m}: `eval/{folder}/seed_{seed}/{first}/` (depth grid, trajectory and point "
                      "clouds per sequence)")
     lines.append(f"- {VO_NAME}: `eval/vo/{first}/trajectory_<sequence>.png`")
     lines += ["", "## How this was made", "", f"- command: `{' '.join(sys.argv)}`",
