@@ -6,14 +6,14 @@ from __future__ import annotations
 import argparse
 
 from cli import (ablate, check, compare, dataset, eval, export, export_colmap, fuse, importers, info,
-                 predict, preview, render, train, view, vo)
+                 perturb, predict, preview, render, train, view, vo)
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="endosim", description=(
         "Synthetic endoscope sequences of a procedural stomach with exact depth, pose and intrinsics."))
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for command in (render, dataset, info, train, eval, ablate, compare, vo, predict, fuse, preview, check, view):
+    for command in (render, dataset, info, train, eval, ablate, compare, vo, predict, fuse, preview, check, perturb, view):
         command.add(sub)
     importers.add_aliases(sub)        # `reference`: the old name of `import colmap`
     export.add(sub)
