@@ -24,7 +24,7 @@ def add(sub) -> None:
     a.add_argument("--methods", metavar="LIST", help="only these rows, comma-separated, e.g. "
                    f"direct,generalized (default: all of {', '.join(VARIANTS)}; the +light rows only "
                    "on spotlit training data); rows added later to the same --out reuse the finished ones")
-    a.add_argument("--sweep", metavar="KEY=V1,V2,...", help="one row per value of a loss weight or a training "
+    a.add_argument("--sweep", metavar="KEY=V1,V2,...", action="append", help="one row per value of a loss weight or a training "
                    f"setting, for each row whose loss reads it (keys: {', '.join(SWEEP_KEYS)}; supervised_scale "
                    "multiplies gamma, zeta and theta; zeta/theta sets their ratio, their product kept); "
                    "a figure of each metric against the value (docs/ablation.md, Sweeps)")
@@ -45,14 +45,17 @@ def check(a) -> None:
     checks.paths("--train", a.train)
     checks.paths("--test", a.test)     # --methods: run parses it first, before torch (train.methods)
     if a.sweep is not None:
-        sweep = parse_sweep(a.sweep)
+        if len(a.sweep) > 1:
+            raise EndosimError(f"--sweep given {len(a.sweep)} times ({'; '.join(a.sweep)}): one sweep per call "
+                               "(rows of several sweeps can share an --out, one call each)")
+        sweep = parse_sweep(a.sweep[0])
         rows = parse_variants(a.methods) if a.methods is not None else list(VARIANTS)
         require_swept_row(sweep, {row: VARIANTS[row]["method"] for row in rows})
 
 
 def run(args) -> None:
     variants = parse_variants(args.methods) if args.methods is not None else None   # before torch
-    sweep = parse_sweep(args.sweep) if args.sweep is not None else None
+    sweep = parse_sweep(args.sweep[0]) if args.sweep is not None else None
     from train.ablate import ablate
     path = ablate(args.out, args.preset, seed=args.seed, variants=variants, seeds=args.seeds,
                   progress=not args.quiet, train_data=args.train, test_data=args.test, val_data=args.val,

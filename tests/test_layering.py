@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("endosim", "sim", "train", "real", "cli")
 # what the CLI may import at module level from the layers below: names only, no torch or numpy
-CLI_TABLES = {"train.methods", "train.options", "real.options"}
+CLI_TABLES = {"train.methods", "train.options", "train.sweep", "real.options"}   # train.sweep: ablate --sweep's keys
 HEAVY = {"torch", "mitsuba", "drjit", "trimesh"}
 
 # (importing module, imported module, where): the only crossings the rules below allow.

@@ -97,6 +97,9 @@ def test_bad_sweeps_are_one_line_before_any_work(tmp_path, capsys, text, message
 
 def test_a_sweep_no_row_reads_is_refused_before_any_work(tmp_path, capsys):
     out = tmp_path / "abl"
+    assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet", "--sweep", "gamma=1,2",
+                 "--sweep", "lr=1e-4"]) == 1
+    assert "--sweep given 2 times (gamma=1,2; lr=1e-4): one sweep per call" in capsys.readouterr().err
     assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet", "--methods", "generalized,self",
                  "--sweep", f"{SUPERVISED_SCALE}=0.1,10"]) == 1
     err = capsys.readouterr().err
