@@ -76,7 +76,7 @@ def sweep_section(learned: dict, sweep: Sweep, bases: dict[str, str], train_labe
             lines.append(f"| {first['base']} | {value} | {pool} | "
                          + " | ".join(_cell(found.get(m)) for m, _ in METRICS) + f" | {marks.get(label, '-')} |")
     if points:
-        sweep_figure(points, sweep, out / SWEEP_PNG)
+        sweep_figure(points, sweep, out / SWEEP_PNG, own)
     return lines + [""]
 
 
@@ -89,9 +89,11 @@ def _positions(sweep: Sweep) -> tuple[list[float], bool]:
     return xs, min(xs) > 0 and max(xs) / min(xs) >= 10
 
 
-def sweep_figure(points: list[dict], sweep: Sweep, png: Path) -> None:
+def sweep_figure(points: list[dict], sweep: Sweep, png: Path, own: dict[str, bool] | None = None) -> None:
     """A panel per (pool, metric): every swept row's metric against the value, with its 95 %
-    interval; a row the sweep leaves as it is as a line with its interval as a band."""
+    interval, a dotted vertical line at the value that is the row's own config (own: row ->
+    whether it is); a row the sweep leaves as it is as a line with its interval as a band."""
+    own = own or {}
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -101,7 +103,7 @@ def sweep_figure(points: list[dict], sweep: Sweep, png: Path) -> None:
     xs, log = _positions(sweep)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     bases = list(dict.fromkeys(r["base"] for r in points))
-    fig, axes = plt.subplots(len(pools), len(metrics), figsize=(3.6 * len(metrics), 2.9 * len(pools)), squeeze=False)
+    fig, axes = plt.subplots(len(pools), len(metrics), figsize=(max(3.6 * len(metrics), 6.0), 2.9 * len(pools)), squeeze=False)
     for i, pool in enumerate(pools):
         for j, (metric, what) in enumerate(metrics):
             ax = axes[i][j]
@@ -114,6 +116,9 @@ def sweep_figure(points: list[dict], sweep: Sweep, png: Path) -> None:
                     y = np.array([r["estimate"] for r in swept])
                     err = np.array([[r["estimate"] - r["low"] for r in swept], [r["high"] - r["estimate"] for r in swept]])
                     ax.errorbar(x, y, yerr=np.nan_to_num(err), fmt="o-", color=c, capsize=2, ms=4, lw=1, label=base)
+                    for r in (r for r in swept if own.get(r["row"])):
+                        ax.axvline(xs[sweep.texts.index(r["text"])], color=c, ls=":", lw=0.9,
+                                   label=f"{base}'s own setting")
                 for r in (r for r in rs if r["value"] is None):
                     ax.axhline(r["estimate"], color=c, ls="--", lw=1, label=f"{base} (not swept)")
                     if math.isfinite(r["low"]) and math.isfinite(r["high"]):
