@@ -171,7 +171,7 @@ def test_a_sweeps_rows_are_the_runs_trained_alone(tmp_path, tiny_seq, other_tiny
         for cell in cells[3:6]:
             est, lo, hi = map(float, cell.replace("[", "").replace("]", "").replace(",", "").split())
             assert lo <= est <= hi or math.isnan(lo)
-        assert cells[6] == "converged" or cells[6].startswith("still improving")
+        assert cells[6].startswith(("converged", "still improving"))     # train.convergence.row_mark
     assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
     assert "direct supervised_scale=0.5 | 0 | 4 |" in text        # its learning curve, judged like every row
     stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/seed_0/last.pt")}
