@@ -105,7 +105,7 @@ def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_v
     assert main(["ablate", "--out", str(out), "--preset", "smoke", "--seeds", "2", "--quiet"]) == 0
     last = (out / "ablation.md").read_text()
     assert marks_of(last)["self"] in ("no curve", "still improving at 4 steps (1 of 2 seeds)")
-    assert "| self | 1 | - | - | - | no curve |" in last
+    assert "| self | 1 | - | - | - | - | no curve |" in last         # the rotation / identity column too
     assert not (out / "runs" / "self" / "seed_1" / "val.csv").exists()
 
 
@@ -145,7 +145,7 @@ def test_any_train_and_test_sets(tmp_path, tiny_seq, flat_sequence):
     assert "direct is best on the training subjects in depth a1: skipped, no `self` row" in verdicts
     assert sum(line.endswith(VERDICT_ENDINGS) for line in verdicts.splitlines()) == 4   # 1, 2 twice, 4
     assert "(2 seeds)" in verdicts and "\u00b1" in table1
-    assert "No validation data (`--val`)" in text and "| generalized | 0 | - | - | - | no curve |" in text
+    assert "No validation data (`--val`)" in text and "| generalized | 0 | - | - | - | - | no curve |" in text
     assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet",
                  "--train", str(flat_sequence), "--test", str(tiny_seq)]) == 1
 
