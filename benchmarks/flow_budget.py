@@ -18,6 +18,7 @@ import numpy as np
 
 from endosim import config
 from endosim.motion import flow_and_depth_shift
+from endosim.rotations import relative_pose
 
 
 def main() -> None:
@@ -46,7 +47,7 @@ def main() -> None:
         for s in strides:
             for d, t in zip(depth, targets):
                 for src in (t - s, t + s):
-                    f, e = flow_and_depth_shift(d, K, np.linalg.inv(P[src]) @ P[t])
+                    f, e = flow_and_depth_shift(d, K, relative_pose(P[src], P[t]))
                     flows[s].append(f)
                     shifts[s].append(e)
     print(f"size {w}x{h}, subjects 3-6 of dataset seed {args.seed}, {args.frames} frames each "

@@ -26,13 +26,14 @@ from warp_numpy import rotation, translation, warp  # noqa: E402
 from light_scene import gt_warp_errors, render_light_scene  # noqa: E402
 
 from endosim import config, format as fmt  # noqa: E402
+from endosim.rotations import relative_pose  # noqa: E402
 from sim.generate import generate_sequence  # noqa: E402
 
 
 def mean_error(seq, perturb=None) -> float:
     errs = []
     for t in range(len(seq) - 1):
-        T = np.linalg.inv(seq.poses[t + 1]) @ seq.poses[t]
+        T = relative_pose(seq.poses[t + 1], seq.poses[t])
         if perturb is not None:
             T = perturb @ T
         warped, valid = warp(seq.rgb(t + 1) / 255.0, seq.depth(t), T, seq.K, depth_s=seq.depth(t + 1))

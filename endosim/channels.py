@@ -48,14 +48,14 @@ import numpy as np
 
 from endosim import format as fmt
 from endosim import lens as lenses
+from endosim.rotations import relative_pose
 
 OCCLUSION_TOL = 0.02     # relative depth disagreement that makes a point occluded (docstring)
 
 
-def pixel_rays(K: np.ndarray, lens: lenses.Lens, size: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) unit camera-frame rays through the pixel centres of a (W, H) image; NaN where the
-    lens has none."""
-    return lenses.pixel_ray_grid(np.asarray(K, np.float64), lens, size)
+# (H, W, 3) unit camera-frame rays through the pixel centres of a (W, H) image, NaN where the lens
+# has none: endosim.lens's grid, named here too because the formulas above start from it.
+pixel_rays = lenses.pixel_ray_grid
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,13 +112,25 @@ def back_project(depth: np.ndarray, rays: np.ndarray, depth_kind: str) -> np.nda
     raise ValueError(f"depth_kind must be one of {fmt.DEPTH_KINDS}, got {depth_kind!r}")
 
 
-def point_depth(X: np.ndarray, depth_kind: str) -> np.ndarray:
-    """What a depth map of ``depth_kind`` stores for camera-frame points X (..., 3): z or range."""
-    return X[..., 2] if depth_kind == fmt.DEPTH_KIND_Z else np.linalg.norm(X, axis=-1)
+def point_depth(X, depth_kind: str):
+    """What a depth map of ``depth_kind`` stores for camera-frame points X (..., 3): z or range.
+    X may be a numpy array or a torch tensor (on any device): only indexing, ``**`` and ``sum``
+    are used; for numpy arrays ``(X ** 2).sum(-1) ** 0.5`` is ``np.linalg.norm(X, axis=-1)`` to the bit."""
+    return X[..., 2] if depth_kind == fmt.DEPTH_KIND_Z else (X ** 2).sum(-1) ** 0.5
 
 
-def _corners(img: np.ndarray, u: np.ndarray, v: np.ndarray):
-    """The four pixel values around (u, v) (clamped to the image) and the bilinear weights."""
+def bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """A map (H, W) at continuous pixel positions (u, v) (arrays of one shape; pixel centres at
+    integers, positions clamped to the image): the bilinear blend of the four pixel centres
+    around each position, and those four values (at (u0, v0), (u0 + 1, v0), (u0, v0 + 1),
+    (u0 + 1, v0 + 1)), so that a caller can ask all four to hold something, e.g. a depth map's
+    surface, and not blend across an edge against "no surface". The one bilinear sampler of the
+    numpy code (flow's occlusion test, real.consistency, real.check).
+
+    >>> value, corners = bilinear(np.array([[0.0, 1.0], [2.0, 3.0]]), np.array([0.5]), np.array([0.5]))
+    >>> float(value[0]), [float(c[0]) for c in corners]
+    (1.5, [0.0, 1.0, 2.0, 3.0])
+    """
     h, w = img.shape[:2]
     u = np.clip(u, 0, w - 1)
     v = np.clip(v, 0, h - 1)
@@ -128,7 +140,7 @@ def _corners(img: np.ndarray, u: np.ndarray, v: np.ndarray):
     fu, fv = u - u0, v - v0
     values = (img[v0, u0], img[v0, u1], img[v1, u0], img[v1, u1])
     weights = ((1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv)
-    return values, weights
+    return sum(wt * val for wt, val in zip(weights, values)), values
 
 
 def forward_flow(depth_i: np.ndarray, depth_j: np.ndarray, pose_i: np.ndarray, pose_j: np.ndarray,
@@ -142,19 +154,18 @@ def forward_flow(depth_i: np.ndarray, depth_j: np.ndarray, pose_i: np.ndarray, p
     h, w = depth_i.shape
     if rays is None:
         rays = pixel_rays(K, lens, (w, h))
-    T_j_i = np.linalg.inv(np.asarray(pose_j, np.float64)) @ np.asarray(pose_i, np.float64)
+    T_j_i = relative_pose(pose_j, pose_i)
     X_j = back_project(depth_i, rays, depth_kind) @ T_j_i[:3, :3].T + T_j_i[:3, 3]
     surface = np.isfinite(X_j).all(axis=-1)
     uv = lenses.project_rays(np.where(surface[..., None], X_j, [0.0, 0.0, 1.0]), K, lens)
     projected = surface & np.isfinite(uv).all(axis=-1)
     uv = np.where(projected[..., None], uv, 0.0)
-    grid = lenses._pixel_grid((w, h))
+    grid = lenses.pixel_centres((w, h))
     flow = np.where(projected[..., None], uv - grid, 0.0)
 
     u, v = uv[..., 0], uv[..., 1]
     inside = projected & (u >= -0.5) & (u < w - 0.5) & (v >= -0.5) & (v < h - 0.5)
-    values, weights = _corners(depth_j.astype(np.float64), u, v)
-    seen = sum(wt * val for wt, val in zip(weights, values))
+    seen, values = bilinear(depth_j.astype(np.float64), u, v)
     shows_surface = np.logical_and.reduce([val > 0 for val in values])
     with np.errstate(invalid="ignore"):
         d_w = point_depth(np.where(projected[..., None], X_j, 1.0), depth_kind)

@@ -459,7 +459,7 @@ def radial_camera(K: np.ndarray, lens: Lens, size_src: tuple[int, int], size_out
     K = np.asarray(K, dtype=np.float64)
     size_out = size_out or size_src
     sx, sy = size_out[0] / size_src[0], size_out[1] / size_src[1]
-    uv_out = _pixel_grid(size_out)
+    uv_out = pixel_centres(size_out)
     uv_src = np.stack([(uv_out[..., 0] + 0.5) / sx - 0.5, (uv_out[..., 1] + 0.5) / sy - 0.5], axis=-1)
     rays = unproject_pixels(uv_src, K, lens)
     theta_max = fold_angle(lens, K) * (1 - 1e-9)
@@ -482,7 +482,7 @@ def radial_camera(K: np.ndarray, lens: Lens, size_src: tuple[int, int], size_out
 def pixel_ray_grid(K: np.ndarray, lens: Lens, size: tuple[int, int]) -> np.ndarray:
     """(H, W, 3) unit camera-frame rays through every pixel centre of a (W, H) image; NaN
     where the lens has none."""
-    return unproject_pixels(_pixel_grid(size), K, lens)
+    return unproject_pixels(pixel_centres(size), K, lens)
 
 
 def _omni_a0(K: np.ndarray) -> float:
@@ -583,7 +583,7 @@ def _from_pixels(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
     return np.stack([x, y], axis=-1)
 
 
-def _pixel_grid(size: tuple[int, int]) -> np.ndarray:
+def pixel_centres(size: tuple[int, int]) -> np.ndarray:
     """(H, W, 2) coordinates (u, v) of every pixel centre of an image of size (W, H)."""
     w, h = size
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
@@ -593,7 +593,7 @@ def _pixel_grid(size: tuple[int, int]) -> np.ndarray:
 def raw_pixel_rays(K_raw: np.ndarray, lens: Lens, size_raw: tuple[int, int]) -> np.ndarray:
     """(H, W, 3) camera-frame ray directions (z = 1) through the centres of the raw lens image's
     pixels; NaN where the lens cannot be inverted. Casting these gives exact raw-lens depth."""
-    xy = undistort_points(_from_pixels(_pixel_grid(size_raw), K_raw), lens)
+    xy = undistort_points(_from_pixels(pixel_centres(size_raw), K_raw), lens)
     return np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1)
 
 
@@ -611,7 +611,7 @@ def undistort_maps(K_raw: np.ndarray, lens: Lens, K_out: np.ndarray,
     polynomial would put it on a raw pixel that belongs to a smaller ray, a mirrored ghost.
     So :func:`remap` gives 0 there and :func:`sampled_inside` is False; use that mask for depth.
     """
-    xy = _from_pixels(_pixel_grid(size_out), K_out)
+    xy = _from_pixels(pixel_centres(size_out), K_out)
     uv = _to_pixels(distort_points(xy, lens), K_raw)
     uv[~in_domain(xy, lens)] = _OUTSIDE
     return uv[..., 0].astype(np.float32), uv[..., 1].astype(np.float32)
@@ -622,7 +622,7 @@ def distort_maps(K_pinhole: np.ndarray, lens: Lens, K_raw: np.ndarray,
     """Maps (map_x, map_y), each (H_raw, W_raw) float32: the pinhole-image pixel coordinates
     (intrinsics K_pinhole) that each pixel of the distorted raw image (K_raw, lens, size_raw)
     samples. Pixels where the lens is not invertible get -1e6 (outside any image, so 0)."""
-    xy = undistort_points(_from_pixels(_pixel_grid(size_raw), K_raw), lens)
+    xy = undistort_points(_from_pixels(pixel_centres(size_raw), K_raw), lens)
     uv = np.nan_to_num(_to_pixels(xy, K_pinhole), nan=_OUTSIDE, posinf=_OUTSIDE, neginf=_OUTSIDE)
     return uv[..., 0].astype(np.float32), uv[..., 1].astype(np.float32)
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from endosim.rotations import relative_pose
+
 
 def rotation_vectors(R: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotations -> (N, 3) axis-angle vectors (radians), exact also near pi."""
@@ -39,7 +41,7 @@ def steps(poses: np.ndarray, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
     P = np.asarray(poses, dtype=np.float64)
     if len(P) <= stride:
         return np.zeros((0, 3)), np.zeros((0, 3))
-    T = np.linalg.inv(P[:-stride]) @ P[stride:]
+    T = relative_pose(P[:-stride], P[stride:])
     return T[:, :3, 3], np.degrees(rotation_vectors(T[:, :3, :3]))
 
 

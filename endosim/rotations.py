@@ -1,7 +1,11 @@
-"""Rotation matrices <-> unit quaternions, Hamilton convention, ``qx qy qz qw`` order (TUM's).
+"""Rotations and rigid transforms: the one place for their small algebra (numpy only).
 
-Used by the sequence format (poses.txt), the COLMAP reader/writer (which stores ``qw`` first:
-reorder at the call) and the SimCol3D adapter.
+- Rotation matrices <-> unit quaternions, Hamilton convention, ``qx qy qz qw`` order (TUM's):
+  the sequence format (poses.txt), the COLMAP reader/writer (which stores ``qw`` first: reorder
+  at the call) and the SimCol3D adapter. Why these and not scipy's ``Rotation``: docs/design.md,
+  "Rotations and rigid transforms".
+- The inverse of a rigid 4 x 4 and the relative pose ``T_s_t = inv(P_s) @ P_t`` of two
+  camera-to-world poses (docs/design.md, Conventions: it maps points of frame t into frame s).
 """
 
 from __future__ import annotations
@@ -74,3 +78,42 @@ def quat_to_rotation(q: np.ndarray) -> np.ndarray:
     R[:, 2, 1] = 2 * (y * z + x * w)
     R[:, 2, 2] = 1 - 2 * (x * x + y * y)
     return R[0] if single else R
+
+
+def rigid_inverse(P: np.ndarray) -> np.ndarray:
+    """Inverses of rigid transforms (4, 4) or (..., 4, 4): ``[R^T, -R^T t; 0 0 0 1]``.
+
+    Exact in the rotation (a transpose) where a general matrix inverse rounds; the bottom row
+    of the input is not read, so it must be a rigid transform.
+
+    >>> P = np.eye(4); P[:3, 3] = (1.0, 2.0, 3.0)
+    >>> rigid_inverse(P)[:3, 3].tolist()
+    [-1.0, -2.0, -3.0]
+    """
+    P = np.asarray(P, dtype=np.float64)
+    if P.shape[-2:] != (4, 4):
+        raise ValueError(f"expected (..., 4, 4) rigid transforms, got shape {P.shape}")
+    out = np.zeros_like(P)
+    Rt = np.swapaxes(P[..., :3, :3], -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, P[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def relative_pose(P_s: np.ndarray, P_t: np.ndarray) -> np.ndarray:
+    """``T_s_t = inv(P_s) @ P_t`` of camera-to-world poses (..., 4, 4), broadcast against each
+    other: it maps points of camera t into camera s (``X_s = T_s_t @ X_t``), the transform that
+    carries target pixels into a source image.
+
+    ``inv`` is numpy's general inverse, not :func:`rigid_inverse`: the two agree to rounding on
+    the format's poses (rotations orthonormal to 1e-9), and the files made from relative poses
+    keep their bytes: the flow channel, and meta.json's motion summary, which
+    tests/test_pinned_output.py pins byte for byte (the rigid inverse moves its last digits).
+
+    >>> P_s, P_t = np.eye(4), np.eye(4)
+    >>> P_t[:3, 3] = (0.0, 0.0, 5.0)             # camera t is 5 mm ahead of camera s
+    >>> relative_pose(P_s, P_t)[:3, 3].tolist()
+    [0.0, 0.0, 5.0]
+    """
+    return np.linalg.inv(np.asarray(P_s, dtype=np.float64)) @ np.asarray(P_t, dtype=np.float64)

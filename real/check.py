@@ -44,9 +44,10 @@ from scipy import ndimage
 
 from endosim import EndosimError
 from endosim import format as fmt
-from endosim.channels import Camera
+from endosim.channels import Camera, bilinear
 from endosim.atomic import atomic_path, atomic_write_bytes
 from endosim.outputs import claim_file
+from endosim.rotations import relative_pose, rigid_inverse
 from real.consistency import pair_disagreement
 
 GAPS = (1, 2, 4)
@@ -86,17 +87,6 @@ class Verdict:
 
 
 # ---- shared geometry ------------------------------------------------------------------------
-
-def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """img (H, W, C) at continuous (u, v) (callers keep them inside [0, W-1] x [0, H-1])."""
-    h, w = img.shape[:2]
-    u0 = np.clip(np.floor(u).astype(np.int64), 0, w - 2)
-    v0 = np.clip(np.floor(v).astype(np.int64), 0, h - 2)
-    fu, fv = (u - u0)[..., None], (v - v0)[..., None]
-    top = img[v0, u0] * (1 - fu) + img[v0, u0 + 1] * fu
-    bottom = img[v0 + 1, u0] * (1 - fu) + img[v0 + 1, u0 + 1] * fu
-    return top * (1 - fv) + bottom * fv
-
 
 def log_grey(rgb: np.ndarray) -> np.ndarray:
     """(H, W) log of the grey level (channel mean, 0-1) plus LOG_FLOOR."""
@@ -154,15 +144,15 @@ def warp_error_map(rgb_t, rgb_s, depth_t, depth_s, T_s_t, camera: Camera, shift=
         ok = (us >= 0) & (us <= w - 1) & (vs >= 0) & (vs <= h - 1)
     us, vs = np.where(ok, us, 0.0), np.where(ok, vs, 0.0)
     if pixels is None:
-        seen = _bilinear(depth_s[..., None].astype(np.float64), us, vs)[..., 0]
+        seen = bilinear(depth_s.astype(np.float64), us, vs)[0]
         ok &= np.abs(seen - z) < OCCLUSION_TOL * np.maximum(z, 1e-6)
         ok &= within_field(camera, (w, h)) & lit(rgb_t)
-        ok &= _bilinear(lit(rgb_s)[..., None].astype(np.float64), us, vs)[..., 0] == 1.0
+        ok &= np.logical_and.reduce(bilinear(lit(rgb_s), us, vs)[1])     # all four pixels around lit
         ok = _with_neighbours(ok)
     else:
         ok = _with_neighbours(ok) & pixels
     log_s, (gv_t, gu_t) = images if images is not None else pair_images(rgb_t, rgb_s)
-    gv_s, gu_s = np.gradient(_bilinear(log_s[..., None], us, vs)[..., 0])
+    gv_s, gu_s = np.gradient(bilinear(log_s, us, vs)[0])
     return np.abs(gu_s - gu_t) + np.abs(gv_s - gv_t), ok
 
 
@@ -234,7 +224,7 @@ def photometric_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
         sums = {name: np.zeros(2) for name in cases}        # (true, perturbed) over the perturbed pixels
         for t, s in pairs:
             rgb_t, rgb_s, d_t, d_s = seq.rgb(t), seq.rgb(s), seq.depth(t), seq.depth(s)
-            T = rigid_inverse(seq.poses[s]) @ seq.poses[t]
+            T = relative_pose(seq.poses[s], seq.poses[t])
             images = pair_images(rgb_t, rgb_s)
             true, seen = warp_error_map(rgb_t, rgb_s, d_t, d_s, T, camera, images=images)
             errs["true"].append(true[seen].mean() if seen.any() else np.nan)
@@ -263,14 +253,6 @@ def photometric_check(seq, gaps=GAPS, max_pairs: int = MAX_PAIRS) -> dict:
         verdict = Verdict("consistent", f"every perturbation raises the error, the least by "
                                         f"{100 * (margin - 1):.0f} %")
     return {"gaps": per_gap, "verdict": verdict}
-
-
-def rigid_inverse(P: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid 4x4."""
-    out = np.eye(4)
-    out[:3, :3] = P[:3, :3].T
-    out[:3, 3] = -P[:3, :3].T @ P[:3, 3]
-    return out
 
 
 # ---- 2. depth consistency -------------------------------------------------------------------

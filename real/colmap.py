@@ -51,7 +51,7 @@ import numpy as np
 
 from endosim import EndosimError
 from endosim.atomic import atomic_write_bytes
-from endosim.rotations import quat_to_rotation, rotation_to_quat
+from endosim.rotations import quat_to_rotation, rigid_inverse, rotation_to_quat
 from endosim.lens import Lens
 from real.adapters import read_text
 
@@ -125,11 +125,7 @@ class Image:
 
     def camera_to_world(self) -> np.ndarray:
         """4x4 ``P_world_cam``, endosim's pose: the inverse of :meth:`world_to_camera`."""
-        T = self.world_to_camera()
-        P = np.eye(4)
-        P[:3, :3] = T[:3, :3].T
-        P[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-        return P
+        return rigid_inverse(self.world_to_camera())
 
 
 @dataclass(frozen=True)
@@ -149,9 +145,8 @@ def camera_from_K(camera_id: int, K: np.ndarray, width: int, height: int, lens: 
 
 def image_from_pose(image_id: int, pose_world_cam: np.ndarray, camera_id: int, name: str) -> Image:
     """A COLMAP image from endosim's camera-to-world pose (inverted to world-to-camera)."""
-    P = np.asarray(pose_world_cam, dtype=np.float64)
-    R = P[:3, :3].T
-    t = -R @ P[:3, 3]
+    T = rigid_inverse(pose_world_cam)               # world-to-camera, COLMAP's
+    R, t = T[:3, :3], T[:3, 3]
     qx, qy, qz, qw = rotation_to_quat(R)
     return Image(image_id, (qw, qx, qy, qz), tuple(t), camera_id, name)
 

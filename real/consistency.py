@@ -27,20 +27,15 @@ import numpy as np
 
 from endosim import EndosimError, channels
 from endosim import format as fmt
+from endosim.rotations import relative_pose
 
 
 def _bilinear_valid(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Bilinear depth at (u, v) and whether all four neighbours are inside and > 0."""
     h, w = depth.shape
-    u0, v0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
-    inside = (u0 >= 0) & (v0 >= 0) & (u0 + 1 < w) & (v0 + 1 < h)
-    u0c, v0c = np.clip(u0, 0, w - 2), np.clip(v0, 0, h - 2)
-    d00, d01 = depth[v0c, u0c], depth[v0c, u0c + 1]
-    d10, d11 = depth[v0c + 1, u0c], depth[v0c + 1, u0c + 1]
-    ok = inside & (d00 > 0) & (d01 > 0) & (d10 > 0) & (d11 > 0)
-    fu, fv = u - u0c, v - v0c
-    value = (d00 * (1 - fu) * (1 - fv) + d01 * fu * (1 - fv) + d10 * (1 - fu) * fv + d11 * fu * fv)
-    return value, ok
+    inside = (u >= 0) & (v >= 0) & (u < w - 1) & (v < h - 1)
+    value, corners = channels.bilinear(depth, u, v)
+    return value, inside & np.logical_and.reduce([c > 0 for c in corners])
 
 
 def pair_disagreement(depth_a: np.ndarray, depth_b: np.ndarray, pose_a: np.ndarray, pose_b: np.ndarray,
@@ -49,7 +44,7 @@ def pair_disagreement(depth_a: np.ndarray, depth_b: np.ndarray, pose_a: np.ndarr
     of a, through the camera (K, lens, and depth of its kind: z or range) of both frames."""
     X_a = camera.points(depth_a)
     X_a = X_a[np.isfinite(X_a).all(axis=-1)]
-    T = np.linalg.inv(np.asarray(pose_b, dtype=np.float64)) @ np.asarray(pose_a, dtype=np.float64)
+    T = relative_pose(pose_b, pose_a)
     X_b = X_a @ T[:3, :3].T + T[:3, 3]
     uv = camera.project(X_b)                               # NaN where camera b has no pixel for it
     seen_by_b = np.isfinite(uv).all(axis=-1)

@@ -62,6 +62,7 @@ from pathlib import Path
 import numpy as np
 
 from endosim import lens as lenses
+from endosim.rotations import rigid_inverse
 from real.adapters import (DatasetError, orthonormalize, output_size, read_text, resize_frame, versions,
                            write_converted)
 
@@ -186,15 +187,6 @@ def read_frame_poses(keyframe: Path) -> tuple[np.ndarray, str]:
         pose[:3, :3] = R[0]
         M[k] = pose
     return M, where
-
-
-def rigid_inverse(M: np.ndarray) -> np.ndarray:
-    """Inverses of rigid transforms (N, 4, 4)."""
-    out = np.tile(np.eye(4), (len(M), 1, 1))
-    Rt = np.swapaxes(M[:, :3, :3], 1, 2)
-    out[:, :3, :3] = Rt
-    out[:, :3, 3] = -np.einsum("nij,nj->ni", Rt, M[:, :3, 3])
-    return out
 
 
 def splat_depth(X_cam: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:

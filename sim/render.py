@@ -193,7 +193,7 @@ class MeshScene:
         else:
             # The lens's own unit rays; depth is range along them. A pixel without a ray (beyond
             # the lens's fold) casts along the axis and is set to 0 afterwards.
-            self._unit_dirs, self._has_ray = self._lens_rays(lenses._pixel_grid((width, height)).reshape(-1, 2))
+            self._unit_dirs, self._has_ray = self._lens_rays(lenses.pixel_centres((width, height)).reshape(-1, 2))
             self._z_per_length = np.where(self._has_ray, 1.0, 0.0)
         if not mi.variant().startswith("scalar"):   # the same directions, kept on the drjit side
             self._dirs_dr = self._to_dr(self._unit_dirs)
@@ -499,7 +499,7 @@ class Renderer(MeshScene):
             cells = np.stack(np.meshgrid(np.arange(grid[0]), np.arange(grid[1])), -1).reshape(-1, 2)[:spp]
             rng = np.random.default_rng(0)
             jitter = (cells[:, None, :] + rng.random((spp, self.width * self.height, 2))) / grid - 0.5
-            uv = lenses._pixel_grid((self.width, self.height)).reshape(1, -1, 2) + jitter
+            uv = lenses.pixel_centres((self.width, self.height)).reshape(1, -1, 2) + jitter
             dirs, ok = self._lens_rays(uv.reshape(-1, 2))
             self._sample_dirs[spp] = (self._to_dr(dirs), ok)
         return self._sample_dirs[spp]

@@ -25,6 +25,7 @@ import numpy as np
 from endosim import EndosimError
 from endosim import format as fmt
 from endosim.atomic import atomic_path
+from endosim.rotations import relative_pose
 from train.data import sequence_folders
 from train.metrics import pose_ape, relative_rotation_error, split_groups
 
@@ -43,7 +44,7 @@ def rotation_mean(R: np.ndarray) -> np.ndarray:
 def mean_motion(trajectories: list[np.ndarray], stride: int = 1) -> np.ndarray:
     """(4, 4) mean of T_i_{i+s} = inv(P_i) @ P_{i+s} over all the (N, 4, 4) camera-to-world
     trajectories (mm); translation: arithmetic mean, rotation: rotation_mean."""
-    steps = [np.linalg.inv(P[:-stride]) @ P[stride:] for P in map(np.asarray, trajectories) if len(P) > stride]
+    steps = [relative_pose(P[:-stride], P[stride:]) for P in map(np.asarray, trajectories) if len(P) > stride]
     if not steps:
         raise EndosimError(f"no training sequence is longer than the stride {stride}")
     T = np.concatenate(steps)

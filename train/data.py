@@ -31,6 +31,7 @@ from endosim import EndosimError
 from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.lens import resize_intrinsics
+from endosim.rotations import relative_pose
 from train.lighting import SpotLight
 from train.methods import BY_NAME
 from train.options import CHANNELS
@@ -312,7 +313,7 @@ class TripletDataset(torch.utils.data.Dataset):
         P = seq.poses
 
         def relative(s: int) -> torch.Tensor:
-            T = np.linalg.inv(P[s]) @ P[t]            # T_s_t: target points -> source frame
+            T = relative_pose(P[s], P[t])            # T_s_t: target points -> source frame
             T[:3, 3] /= self.depth_scale
             return torch.from_numpy(T).float()
         if self.lenses is not None:

@@ -28,6 +28,7 @@ from typing import Callable
 import numpy as np
 
 from endosim import EndosimError
+from endosim.rotations import relative_pose, rigid_inverse
 
 Predictor = Callable[[np.ndarray, np.ndarray], np.ndarray]
 AXES = ("x", "y", "z")
@@ -56,15 +57,6 @@ def rotation_vector(R: np.ndarray) -> np.ndarray:
 def _angle_deg(R: np.ndarray) -> np.ndarray:
     cos = np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
     return np.degrees(np.arccos(cos))
-
-
-def _inv(T: np.ndarray) -> np.ndarray:
-    out = np.zeros_like(T)
-    Rt = np.swapaxes(T[:, :3, :3], 1, 2)
-    out[:, :3, :3] = Rt
-    out[:, :3, 3] = -np.einsum("kij,kj->ki", Rt, T[:, :3, 3])
-    out[:, 3, 3] = 1.0
-    return out
 
 
 def _pearson(a: np.ndarray, b: np.ndarray) -> float:
@@ -104,7 +96,7 @@ def pose_diagnostics(predict: Predictor, poses: np.ndarray, stride: int = 1, pai
     nan = float("nan")
 
     def truth(i, j):
-        return _inv(P[j]) @ P[i]                               # T_j_i
+        return relative_pose(P[j], P[i])                       # T_j_i
 
     def starts(span: int) -> np.ndarray:
         """Evenly spaced start frames a with a + span inside the sequence."""
@@ -130,7 +122,7 @@ def pose_diagnostics(predict: Predictor, poses: np.ndarray, stride: int = 1, pai
         out["true_step_deg"] = float(_angle_deg(true[:, :3, :3]).mean())
         fwd = np.asarray(predict(a, b), dtype=np.float64)       # T_b_a
         back = np.asarray(predict(b, a), dtype=np.float64)      # T_a_b
-        inv_fwd = _inv(fwd)
+        inv_fwd = rigid_inverse(fwd)
         out["reversal_mm"] = float(np.linalg.norm(back[:, :3, 3] - inv_fwd[:, :3, 3], axis=1).mean())
         out["reversal_deg"] = float(_angle_deg(np.swapaxes(back[:, :3, :3], 1, 2) @ inv_fwd[:, :3, :3]).mean())
         r_pred, r_true = rotation_vector(fwd[:, :3, :3]), rotation_vector(true[:, :3, :3])

@@ -86,11 +86,6 @@ def _pixels(Xc: torch.Tensor, camera: Camera) -> tuple[torch.Tensor, torch.Tenso
     return uv[:, 0], uv[:, 1], ok
 
 
-def _point_depth(Xc: torch.Tensor, camera: Camera) -> torch.Tensor:
-    """What the camera's depth maps store for camera-frame points: z, or range (channels.point_depth)."""
-    return Xc[:, 2] if camera.depth_kind == fmt.DEPTH_KIND_Z else Xc.norm(dim=1)
-
-
 def integrate(depths: list[np.ndarray], poses: np.ndarray, camera: Camera, voxel: float, trunc: float,
               device: str = "cpu"):
     """TSDF of the frames -> (tsdf (nx, ny, nz) float32, weight (nx, ny, nz), origin (3,) mm):
@@ -119,7 +114,7 @@ def integrate(depths: list[np.ndarray], poses: np.ndarray, camera: Camera, voxel
         t = torch.as_tensor(P[:3, 3], device=dev)
         Xc = (X - t) @ R                                  # R^T (X - t), row vectors
         u, v, ok = _pixels(Xc, camera)
-        z = _point_depth(Xc, camera)
+        z = camera.depth_of(Xc)
         h, w = depth.shape
         ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
         D = torch.as_tensor(depth, device=dev, dtype=torch.float64)
@@ -209,7 +204,7 @@ def seen_points(points: np.ndarray, seq: fmt.Sequence, frames: list[int]) -> np.
         P = seq.poses[i]
         Xc = torch.from_numpy((points - P[:3, 3]) @ P[:3, :3])
         u, v, front = (a.numpy() for a in _pixels(Xc, camera))
-        z = _point_depth(Xc, camera).numpy()
+        z = camera.depth_of(Xc).numpy()
         ok = np.flatnonzero(front & (u >= 0) & (u < seq.width) & (v >= 0) & (v < seq.height))
         zk = z[ok]
         d = seq.depth(i)[v[ok], u[ok]]

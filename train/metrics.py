@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from endosim import EndosimError
+from endosim.rotations import relative_pose
 
 SCALINGS = ("sequence", "median")
 
@@ -227,23 +228,13 @@ def _check_poses(P, name: str) -> np.ndarray:
     return P
 
 
-def _inv_rigid(P: np.ndarray) -> np.ndarray:
-    """Inverse of rigid transforms (..., 4, 4): [R^T, -R^T t] (exact where inv() rounds)."""
-    out = np.zeros_like(P)
-    Rt = np.swapaxes(P[..., :3, :3], -1, -2)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, P[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
-
-
 def relative_from_absolute(P) -> np.ndarray:
     """Consecutive relative poses of a camera-to-world trajectory.
 
     P: (N, 4, 4) poses P_world_cam. Returns (N-1, 4, 4) T_i_{i+1} = inv(P_i) @ P_{i+1}, which
     maps points in camera i+1 to camera i (docs/design.md: T_s_t with source s = i, target t = i+1)."""
     P = _check_poses(P, "P")
-    return _inv_rigid(P[:-1]) @ P[1:]
+    return relative_pose(P[:-1], P[1:])
 
 
 def chain_relative(T_rel, first=None) -> np.ndarray:
@@ -345,7 +336,7 @@ def relative_rotation_error(pred, ref) -> dict:
     if len(ref) < 2:                          # no step: nothing to compare (nan, as JSON null)
         return {"rpe_rot_mean": float("nan"), "rpe_rot_median": float("nan"),
                 "rpe_rot_max": float("nan"), "rpe_steps": 0, "rpe_rot_errors": []}
-    err = pair_rotation_errors(_inv_rigid(pred[:-1]) @ pred[1:], _inv_rigid(ref[:-1]) @ ref[1:])
+    err = pair_rotation_errors(relative_pose(pred[:-1], pred[1:]), relative_pose(ref[:-1], ref[1:]))
     return {"rpe_rot_mean": float(err.mean()), "rpe_rot_median": float(np.median(err)),
             "rpe_rot_max": float(err.max()), "rpe_steps": int(len(err)), "rpe_rot_errors": err.tolist()}
 

@@ -28,7 +28,8 @@ from __future__ import annotations
 import numpy as np
 
 from endosim import EndosimError
-from train.metrics import _inv_rigid, depth_metrics, pose_ape, relative_rotation_error, rotation_angle
+from endosim.rotations import relative_pose
+from train.metrics import depth_metrics, pose_ape, relative_rotation_error, rotation_angle
 from train.options import PROTOCOLS, SCALING_TO_PROTOCOL   # torch-free: the CLI's choices
 
 
@@ -178,8 +179,8 @@ def monodepth2_pose(pred, ref, snippet: int = SNIPPET) -> dict:
     ates, res = [], []
     for i in range(len(ref) - 1):
         sl = slice(i, min(i + snippet, len(ref)))
-        g = _inv_rigid(ref[i]) @ ref[sl]
-        p = _inv_rigid(pred[i]) @ pred[sl]
+        g = relative_pose(ref[i], ref[sl])
+        p = relative_pose(pred[i], pred[sl])
         ates.append(snippet_ate(g[:, :3, 3], p[:, :3, 3]))
         res.append(float(np.mean(rotation_angle(g[:, :3, :3] @ np.swapaxes(p[:, :3, :3], 1, 2)))))
     return {"ate5_mean": float(np.mean(ates)), "ate5_std": float(np.std(ates)),
@@ -255,16 +256,16 @@ def simcol3d_pose(pred, ref) -> dict:
     ref = np.asarray(ref, dtype=np.float64)
     if pred.shape != ref.shape or len(ref) < 2:
         raise ValueError(f"pred {pred.shape} and ref {ref.shape} must be the same (M >= 2, 4, 4)")
-    Q = _inv_rigid(ref[:-1]) @ ref[1:]
-    P = _inv_rigid(pred[:-1]) @ pred[1:]
+    Q = relative_pose(ref[:-1], ref[1:])
+    P = relative_pose(pred[:-1], pred[1:])
     den = float(np.sum(P[:, :3, 3] ** 2))
     s = float(np.sum(Q[:, :3, 3] * P[:, :3, 3]) / den) if den > 0 else 0.0
-    G = _inv_rigid(ref[0]) @ ref                       # = the chained relative poses
-    H = _inv_rigid(pred[0]) @ pred
+    G = relative_pose(ref[0], ref)                     # = the chained relative poses
+    H = relative_pose(pred[0], pred)
     H[:, :3, 3] *= s                                   # scaling every step scales every position
     ate = np.linalg.norm(G[:, :3, 3] - H[:, :3, 3], axis=1)
     P[:, :3, 3] *= s
-    E = _inv_rigid(Q) @ P
+    E = relative_pose(Q, P)
     rte = np.linalg.norm(E[:, :3, 3], axis=1)
     rot = np.degrees(rotation_angle(E[:, :3, :3]))    # the original's arccos((tr - 1) / 2)
     return {"ate_median": float(np.median(ate)), "rte_median": float(np.median(rte)),

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from endosim import format as fmt
+from endosim.rotations import relative_pose
 from train.baselines import mean_motion
 from train.curves import CURVES_PNG, VAL_CSV, curve_from_rows, plot_curve, truncate_curve, write_curve
 from train.data import load_depth, load_image, require_references, sequence_folders
@@ -61,7 +62,7 @@ class _Sequence:
         self.i = evenly_spaced(len(seq) - s, VAL_PAIRS)
         self.j = self.i + s
         P = seq.poses
-        self.truth = np.linalg.inv(P[self.j]) @ P[self.i]                      # T_j_i
+        self.truth = relative_pose(P[self.j], P[self.i])                       # T_j_i
         self.predict = network_predictor(model, cfg, depth_scale, seq, device=device)
 
 

@@ -26,6 +26,7 @@ import numpy as np
 
 from endosim import format as fmt
 from endosim.atomic import atomic_path, atomic_write_bytes
+from endosim.rotations import relative_pose
 from real import scared as reader
 from real.exporters.common import ExportError, Report, number, require, write_text
 
@@ -45,7 +46,7 @@ def keyframe_cloud(seq: fmt.Sequence) -> list[str]:
 
 def camera_poses(seq: fmt.Sequence) -> np.ndarray:
     """Each frame's "camera-pose": keyframe camera -> frame camera, inv(pose_0^-1 pose_i) = pose_i^-1 pose_0."""
-    return reader.rigid_inverse(seq.poses) @ seq.poses[0]
+    return relative_pose(seq.poses, seq.poses[0])
 
 
 def write_calibration(path: Path, K: np.ndarray) -> None:
