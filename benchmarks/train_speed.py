@@ -157,14 +157,14 @@ def step_flops_and_networks(method: str, overrides: dict, batch: dict) -> tuple[
 
     from train.losses import method_loss
     from train.networks import DepthPoseModel
-    from train.trainer import _compensation, make_config
+    from train.trainer import batch_compensation, make_config
     torch.manual_seed(0)
     model = DepthPoseModel("red")
     cfg = make_config(method, ["unused"], "medium", **overrides)
     with FlopCounterMode(display=False) as counter:
         disps, poses = model(batch)
         loss, _ = method_loss(method, batch, disps, poses, cfg.min_depth, cfg.max_depth, cfg.weights,
-                              _compensation(cfg, batch, model))
+                              batch_compensation(cfg, batch, model))
         loss.backward()
 
     def networks():
@@ -199,7 +199,7 @@ def levers(data: Path, width: int, height: int) -> None:
     from train.data import TripletDataset
     from train.losses import method_loss
     from train.networks import DepthPoseModel
-    from train.trainer import _compensation, make_config
+    from train.trainer import batch_compensation, make_config
     light = {"light": "known"}
     batch = real_batch(data, width, height, light)
     torch.manual_seed(0)
@@ -212,7 +212,7 @@ def levers(data: Path, width: int, height: int) -> None:
         d = {k: v.clone().requires_grad_() for k, v in disps.items()}
         p = {k: v.clone().requires_grad_() for k, v in poses.items()}
         method_loss(method, batch, d, p, cfg.min_depth, cfg.max_depth, cfg.weights,
-                    _compensation(cfg, batch, model) if comp else None)[0].backward()
+                    batch_compensation(cfg, batch, model) if comp else None)[0].backward()
 
     def nets_fb(m=model, b=batch):
         d, p = m(b)

@@ -78,8 +78,8 @@ exposure change, as for a real scope's auto-exposure).
   frame's own metering and the earlier frames' (so it does not depend on the number of frames
   after it; its time constant is in ``source.config.render``); linear-light code comparing
   two frames must divide it out (``train.lighting.compensate``'s ``exposure_ratio``).
-  :func:`frame_exposures` reads it (None without the key: unknown). Folders written before it carried one exposure
-  per sequence in ``light.exposure``.
+  :func:`frame_exposures` reads it (None without the key: unknown). A folder without it may
+  carry one exposure per sequence in ``light.exposure``.
 - ``"tone"``: the tone curve between the exposed linear signal x and the value the sRGB
   encoding gets, ``{"curve": "shoulder", "gamma": g, "knee": k, "encoding": "sRGB"}`` with
   g > 0, 0 < k <= 1: ``u = max(x, 0)^g``, then ``y = u`` for u <= k and
@@ -563,7 +563,8 @@ def write_meta(seq: str | os.PathLike, meta: dict) -> Path:
     return path
 
 
-def _read_json_object(path: Path) -> dict:
+def read_json_object(path: Path) -> dict:
+    """A JSON file that must hold one object; one FormatError line naming it otherwise."""
     try:
         obj = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -577,7 +578,7 @@ def _read_json_object(path: Path) -> dict:
 
 def read_meta(seq: str | os.PathLike) -> dict:
     """Read ``<seq>/meta.json`` as a dict (no checks beyond being a JSON object)."""
-    return _read_json_object(Path(seq) / META_FILE)
+    return read_json_object(Path(seq) / META_FILE)
 
 
 def _is_int(v: Any) -> bool:
@@ -843,7 +844,7 @@ def remove_incomplete_marker(seq: str | os.PathLike) -> None:
 
 def read_incomplete_marker(seq: str | os.PathLike) -> dict:
     """The config an interrupted render was writing (what :func:`write_incomplete_marker` got)."""
-    return _read_json_object(Path(seq) / INCOMPLETE_MARKER)
+    return read_json_object(Path(seq) / INCOMPLETE_MARKER)
 
 
 def write_made_by(seq: str | os.PathLike, fingerprint: Any) -> None:

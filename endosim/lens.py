@@ -482,7 +482,7 @@ def radial_camera(K: np.ndarray, lens: Lens, size_src: tuple[int, int], size_out
 def pixel_ray_grid(K: np.ndarray, lens: Lens, size: tuple[int, int]) -> np.ndarray:
     """(H, W, 3) unit camera-frame rays through every pixel centre of a (W, H) image; NaN
     where the lens has none."""
-    return unproject_pixels(pixel_centres(size), K, lens)
+    return unproject_pixels(pixel_centres(size), np.asarray(K, dtype=np.float64), lens)
 
 
 def _omni_a0(K: np.ndarray) -> float:

@@ -194,3 +194,76 @@ def test_building_the_cli_parser_is_light():
 def test_real_never_imports_torch_or_train():
     mods = tops(loaded_after("import real.reference, real.colmap, real.c3vd, real.simcol3d, endosim.lens"))
     assert not {"torch", "train"} & mods
+
+
+# --------------------------------------------------------------------------------------------
+# Private names stay in their module
+
+# Where modules' code lives: the packages, and the benchmarks that import them. tests/ is left
+# out: a test may reach into the internals of the module it tests.
+CODE_DIRS = PACKAGES + ("benchmarks",)
+
+
+def private_uses(source: str, module: str, modules: set[str]) -> list[str]:
+    """`from X import _name` and `X._name` (X bound by an import) in one file, where X is another
+    of `modules`: a leading underscore means "this module only", so a name another module needs
+    is made public or moved, never borrowed. Dunder names (__version__) are public."""
+    tree = ast.parse(source)
+    bound = {}                                  # local name -> the module it is bound to
+    found = []
+
+    def private(name: str) -> bool:
+        return name.startswith("_") and not name.startswith("__")
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            for a in node.names:
+                full = f"{node.module}.{a.name}"
+                if full in modules:             # "from endosim import format as fmt": a module
+                    bound[a.asname or a.name] = full
+                elif private(a.name) and node.module != module:
+                    found.append(f"{module}:{node.lineno}: from {node.module} import {a.name}")
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                bound[a.asname or a.name.split(".")[0]] = a.name if a.asname else a.name.split(".")[0]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and private(node.attr):
+            parts, base = [], node.value
+            while isinstance(base, ast.Attribute):
+                parts.append(base.attr)
+                base = base.value
+            if isinstance(base, ast.Name) and base.id in bound:
+                target = ".".join([bound[base.id], *reversed(parts)])
+                if target in modules and target != module:
+                    found.append(f"{module}:{node.lineno}: {target}.{node.attr}")
+    return found
+
+
+def code_modules() -> dict[str, Path]:
+    out = {}
+    for folder in CODE_DIRS:
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            out[".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")] = path
+    return out
+
+
+def test_no_module_uses_another_modules_private_names():
+    modules = code_modules()
+    assert len(modules) > 60                    # the walk found the source
+    found = [use for name, path in modules.items()
+             for use in private_uses(path.read_text(encoding="utf-8"), name, set(modules))]
+    assert found == []
+
+
+def test_private_uses_are_seen():
+    modules = {"endosim.format", "endosim.lens", "train.metrics", "train.protocols", "train"}
+    code = ("from endosim import format as fmt\n"
+            "import endosim.lens\n"
+            "from train.metrics import _inv, depth_metrics\n"
+            "def f():\n"
+            "    return fmt._read(1), endosim.lens._grid(2), fmt.read_meta, fmt.__name__\n")
+    assert private_uses(code, "train.protocols", modules) == [
+        "train.protocols:3: from train.metrics import _inv",
+        "train.protocols:5: endosim.format._read", "train.protocols:5: endosim.lens._grid"]
+    own = "import train.metrics\nx = train.metrics._inv\n"
+    assert private_uses(own, "train.metrics", modules) == []          # its own names: allowed

@@ -24,6 +24,7 @@ from endosim import format as fmt
 from endosim.atomic import atomic_path, atomic_write_bytes
 from endosim import lens as lenses
 from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME
+from train.cells import cell_text, mean_std
 from train.data import load_image, require_references, resize_intrinsics, sequence_folders
 from train.diagnostics import flatten, pose_diagnostics
 from train.field_angle import DEFAULT_HALF_FOV_DEG, field_angle_markdown, ray_angles, split_by_field_angle
@@ -149,7 +150,7 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
     """Score ckpt on every sequence of data into out/ (metrics.json, metrics.md); with figures
     also the depth grid, trajectory plot and point clouds per sequence (the slow part: an
     ablation draws them for one seed only). protocol: one of train.protocols.PROTOCOLS
-    (default `paper`); scaling, its former name, is an alias (`sequence` -> paper, `median` ->
+    (default `paper`); scaling is an alias (`sequence` -> paper, `median` ->
     monodepth2). Only `paper` writes depth_groups (what pooling and the bootstrap read) and, on a
     wide-angle sequence, `field_angle`: depth inside and outside half_fov_deg off the axis
     (train.field_angle). Any checkpoint scores on any camera: metrics.json records the training
@@ -222,11 +223,11 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
 
 
 def add_frame_to_frame_rotation(result: dict, data: list[str | Path], out: str | Path) -> dict:
-    """A network evaluation written before the per-step rotation errors existed, brought up to
-    date: each sequence's trajectory is predicted again (the pose network only: seconds, where
-    the depth of every frame took minutes) and scored frame to frame (relative_rotation_error,
-    at the run's stride), the rest kept, out/metrics.json rewritten. Returned as it was when up
-    to date already or when its checkpoint is gone (results kept without checkpoints)."""
+    """A network evaluation without the per-step rotation errors (rpe_rot_*) gets them: each
+    sequence's trajectory is predicted again (the pose network only: seconds, where the depth
+    of every frame takes minutes) and scored frame to frame (relative_rotation_error, at the
+    run's stride), the rest kept, out/metrics.json rewritten. Returned as it is when it has them
+    already or when its checkpoint is gone (results kept without checkpoints)."""
     entries = result["sequences"]
     if has_blocks(list(entries.values()), "rpe_rot_mean") or not Path(result["checkpoint"]).is_file():
         return result
@@ -273,20 +274,6 @@ def evaluate_vo(data: list[str | Path], out: str | Path, group: int = 150, strid
     return results
 
 
-def _value(v):
-    """A table value: a float, None (not computable) or [mean, std] over seeds -> (mean, std)."""
-    if isinstance(v, (list, tuple)):
-        return (None if v[0] is None else float(v[0])), (None if v[1] is None else float(v[1]))
-    return (None if v is None or (isinstance(v, float) and not math.isfinite(v)) else float(v)), None
-
-
-def _cell(v, digits: int = 4) -> str:
-    mean, std = _value(v)
-    if mean is None or not math.isfinite(mean):
-        return "-"
-    return f"{mean:.{digits}f}" + ("" if std is None or not math.isfinite(std) else f" \u00b1 {std:.{digits}f}")
-
-
 def tables_markdown(runs: dict[str, dict], protocol: str = "paper", marks: dict[str, str] | None = None) -> str:
     """Tables I (depth) and II (pose) in the paper's layout: one row per method and data set;
     with several methods, the best value per column among the methods on the same data is in
@@ -311,16 +298,16 @@ def tables_markdown(runs: dict[str, dict], protocol: str = "paper", marks: dict[
             floor = next((w for m2, s2, w in rows if m2 == MEAN_MOTION_NAME and s2 == s), None)
             cells = []
             for k in keys:
-                mean = _value(v[k])[0] if k in v else None
+                mean = mean_std(v[k])[0] if k in v else None
                 if mean is None:
                     cells.append("-")
                     continue
                 pick = max if k in higher_is_better else min
-                means = [_value(w[k])[0] for w in rivals if k in w]
+                means = [mean_std(w[k])[0] for w in rivals if k in w]
                 best = len(rivals) > 1 and k != "tracked" and mean == pick(x for x in means if x is not None)
-                text = f"**{_cell(v[k])}**" if best else _cell(v[k])
+                text = f"**{cell_text(v[k])}**" if best else cell_text(v[k])
                 if (kind == "pose" and k in ("trans_mean", "rot_mean", "rpe_rot_mean") and floor is not None
-                        and m not in NOT_LEARNED and k in floor and mean >= _value(floor[k])[0]):
+                        and m not in NOT_LEARNED and k in floor and mean >= mean_std(floor[k])[0]):
                     text += " " + DAGGER
                     marked.append(m)
                 cells.append(text)
@@ -367,9 +354,9 @@ def diagnostics_markdown(runs: dict[str, dict]) -> str:
         cells = []
         for _, key in DIAGNOSTIC_COLUMNS:
             if isinstance(key, tuple):
-                cells.append("/".join(_cell(_value(d.get(k))[0], 2) for k in key))
+                cells.append("/".join(cell_text(mean_std(d.get(k))[0], 2) for k in key))
             else:
-                cells.append(_cell(_value(d.get(key))[0], 3))
+                cells.append(cell_text(mean_std(d.get(key))[0], 3))
         lines.append(f"| {m} | {s} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

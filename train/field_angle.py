@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from endosim import lens as lenses
+from train.cells import cell_text, mean_std
 from train.metrics import depth_groups, depth_metrics
 
 DEFAULT_HALF_FOV_DEG = 50.0          # the default pinhole's fov_deg (100, across the width) / 2
@@ -85,7 +86,6 @@ def flat(split: dict) -> dict:
 def field_angle_markdown(runs: dict[str, dict]) -> str:
     """The split as a table, one row per method, data set and region holding `field_angle`
     (per sequence as evaluate writes it, or flat as pooled; values may be [mean, std])."""
-    from train.evaluate import _cell, _value
     rows = []
     for m, r in runs.items():
         for s, entry in r["sequences"].items():
@@ -102,10 +102,10 @@ def field_angle_markdown(runs: dict[str, dict]) -> str:
              "| method | data | region | pixels | " + " | ".join(METRIC_KEYS) + " |",
              "|---|---|---|---|" + "---|" * len(METRIC_KEYS)]
     for m, s, f in sorted(rows, key=lambda row: row[1]):
-        h = _value(f["half_fov_deg"])[0]
+        h = mean_std(f["half_fov_deg"])[0]
         for r in REGIONS:
-            pixels = _value(f[f"{r}_pixels"])[0]
-            cells = [_cell(f.get(f"{r}_{k}")) for k in METRIC_KEYS]
+            pixels = mean_std(f[f"{r}_pixels"])[0]
+            cells = [cell_text(f.get(f"{r}_{k}")) for k in METRIC_KEYS]
             lines.append(f"| {m} | {s} | {REGION_TEXT[r].format(h=h)} | "
                          f"{'-' if pixels is None else f'{pixels:.0f}'} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -181,7 +181,7 @@ def read_intrinsics_file(path: str | Path, size: tuple[int, int]) -> tuple[np.nd
     if path.is_dir():
         path = path / fmt.META_FILE
     if path.suffix.lower() == ".json":
-        meta = fmt._read_json_object(path)
+        meta = fmt.read_json_object(path)
         try:
             K = np.asarray(meta["K"], dtype=np.float64)
             file_size = (int(meta["width"]), int(meta["height"]))

@@ -52,7 +52,7 @@ class TrainConfig:
     stride: int = 1                # sources at t - stride and t + stride (validation and eval use it)
     # A stride curriculum: the strides of the first epochs, one each, before `stride` (the
     # photometric pose signal is strong at short strides and weak at long ones, docs/ablation.md
-    # "The pose signal"). Absent in older checkpoints: () (every epoch at `stride`).
+    # "The pose signal"). A checkpoint without the key loads with (): every epoch at `stride`.
     stride_warmup: tuple[int, ...] = ()
     scales: tuple[int, ...] = (0, 1, 2, 3)
     weights: LossWeights = field(default_factory=LossWeights)
@@ -63,12 +63,12 @@ class TrainConfig:
     pretrained: str | None = None
     # Light-aware photometric terms (train.lighting, docs/light.md): "off" (the paper: plain
     # photometric constancy), "known" (the spot profile from the data's meta.json), "learned"
-    # (a monotone profile fitted with the networks). Absent in older checkpoints: "off".
+    # (a monotone profile fitted with the networks). A checkpoint without the key loads with "off".
     light: str = "off"
     light_gain: bool = True        # per-pair least-squares gain (auto-gain drift) when light is on
     light_lr_factor: float = 100.0  # the learned profile's lr is lr x this (few, slow parameters)
     # Learning curves (train.validation): validation sequence or dataset folders, scored every
-    # val_every steps (0: a quarter of an epoch) and after the last. Absent in older checkpoints.
+    # val_every steps (0: a quarter of an epoch) and after the last. A checkpoint without it: ().
     val: tuple[str, ...] = ()
     val_every: int = 0
 
@@ -270,7 +270,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
                     disps, poses = net(batch)
                 with phase("loss"):
                     loss, terms = method_loss(cfg.method, batch, disps, poses, cfg.min_depth,
-                                              cfg.max_depth, cfg.weights, _compensation(cfg, batch, model))
+                                              cfg.max_depth, cfg.weights, batch_compensation(cfg, batch, model))
                 bad = [k for k, v in terms.items() if not math.isfinite(v)]
                 if bad or not torch.isfinite(loss):
                     raise NonFiniteLoss(f"non-finite loss at step {step} (epoch {epoch + 1}) in term(s) "
@@ -350,7 +350,7 @@ def _epoch_batches(dataset, cfg: TrainConfig, epoch: int, rank: int, world: int)
     return [mine[i * cfg.batch_size:(i + 1) * cfg.batch_size].tolist() for i in range(n)]
 
 
-def _compensation(cfg: TrainConfig, batch: dict, model: DepthPoseModel) -> Compensation | None:
+def batch_compensation(cfg: TrainConfig, batch: dict, model: DepthPoseModel) -> Compensation | None:
     """The light model of this batch's photometric terms (None: light off)."""
     if cfg.light == "off":
         return None
