@@ -18,7 +18,7 @@ def add(sub) -> None:
         "ATE), scale-shift (per-frame scale and shift of inverse depth, as MiDaS), simcol3d (the "
         "SimCol3D challenge's metrics: median ATE and RTE)"))
     e.add_argument("--scaling", choices=tuple(SCALING_TO_PROTOCOL), help=(
-        "former name of --protocol: sequence = paper, median = monodepth2"))
+        "an alias of --protocol: sequence = paper, median = monodepth2"))
     e.add_argument("--half-fov-deg", type=float, default=50.0, metavar="DEG", help=(
         "on a wide-angle test sequence, also score depth inside and outside this angle off the axis "
         "(default 50: the half field of view of the default 100-degree pinhole; docs/optics.md)"))

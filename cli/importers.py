@@ -188,12 +188,12 @@ IMPORTERS = {
         "and write sequence format v1 (poses camera-to-world, mm). Unregistered images are "
         "reported and split the output into OUT/part_01, OUT/part_02, ...", _colmap_args, _import_colmap),
 }
-# Old verbs kept working: `endosim reference ...` is `endosim import colmap ...`.
+# Verbs that are aliases of an importer: `endosim reference ...` is `endosim import colmap ...`.
 ALIASES = {"reference": "colmap"}
 
 
 def add_aliases(sub) -> None:
-    """The old verbs, each the same as its `import NAME`."""
+    """The alias verbs (ALIASES), each the same as its `import NAME`."""
     for alias, name in ALIASES.items():
         q = sub.add_parser(alias, help=f"the same as `import {name}`: {IMPORTERS[name].help}",
                            description=IMPORTERS[name].description)
@@ -213,7 +213,7 @@ def add(sub) -> None:
 
 
 def check(a) -> None:
-    if a.dataset == "colmap":          # `import colmap` is the former `reference` verb
+    if a.dataset == "colmap":          # `import colmap`, also called as the `reference` verb
         return _check_colmap(a)
     checks.path("SRC", a.src)
     checks.path("--out", a.out)

@@ -15,8 +15,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for command in (render, dataset, info, train, eval, ablate, compare, vo, predict, fuse, preview, check, view):
         command.add(sub)
-    importers.add_aliases(sub)        # `reference`: the old name of `import colmap`
+    importers.add_aliases(sub)        # `reference`: an alias of `import colmap`
     export.add(sub)
-    export_colmap.add(sub)        # `export --layout colmap`'s first name
+    export_colmap.add(sub)        # `export --layout colmap` under a verb of its own
     importers.add(sub)
     return p

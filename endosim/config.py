@@ -184,14 +184,14 @@ LIGHT_MODES = ("spot", "flat")
 # Camera models and how many lens_params each takes.
 CAMERA_MODELS = {"pinhole": 0, "opencv_fisheye": 4, "omnidirectional": 3}
 FOV_AXES = ("x", "diagonal")
-# [camera] keys a scene (or a dict written before camera models existed) may leave out; to_dict
-# leaves them out at these values, so a pinhole's dict (fingerprint, meta.json) is unchanged.
+# [camera] keys a scene or a recorded config dict (meta.json's source.config) may leave out;
+# to_dict leaves them out at these values, so a pinhole's dict (fingerprint, meta.json) has none.
 CAMERA_DEFAULTS = {"model": "pinhole", "fov_axis": "x", "lens_params": [], "mask": "none"}
 MASKS = ("none", "round", "octagon")
-# Likewise [render] sampler: every sequence made before the key existed used "independent";
-# and exposure_time_constant: each of their frames was exposed on its own metering (0).
+# Likewise [render] sampler ("independent") and exposure_time_constant (0: each frame exposed on
+# its own metering): the values a recorded config without the keys was rendered with.
 RENDER_DEFAULTS = {"sampler": "independent", "exposure_time_constant": 0.0}
-# [fluid] is optional as a whole (a scene, or a dict written before it existed, leaves it out);
+# [fluid] is optional as a whole (a scene or a recorded config dict may leave it out);
 # to_dict leaves the section out while it is all at these values (no fluid, no bubbles), so the
 # fingerprint and meta.json of every scene without fluid are unchanged.
 FLUID_DEFAULTS = {k: tomlconfig.plain(v) for k, v in dataclasses.asdict(FluidConfig()).items()}

@@ -242,7 +242,7 @@ class SequenceWriter(SequenceFolder):
                 existing = [fmt.read_incomplete_marker(p) for p in interrupted]
             elif self.meta_fingerprint is not None:
                 existing = [self.meta_fingerprint(fmt.read_meta(p)) for p in ours]
-            else:                      # finished: MADE_BY_FILE says by what (None: older, or not ours)
+            else:                      # finished: MADE_BY_FILE says by what (None: no record, or not ours)
                 existing = [fmt.read_made_by(p) for p in ours]
                 existing = None if None in existing else existing
         except fmt.FormatError:

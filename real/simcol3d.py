@@ -103,7 +103,7 @@ def unity_to_opencv(positions_cm: np.ndarray, quats_xyzw: np.ndarray) -> np.ndar
 # comparing with frames 9, 6 and 3 through the dataset's poses (real/consistency.py), the median
 # depth disagreement is
 #   0.50 mm  with the loader's row-major reading (fx 227.604, fy 237.5, cx 227.604, cy 237.5),
-#   0.51 mm  with this importer's former reading (the same, cx and cy shifted by -0.5),
+#   0.51 mm  with the same reading and cx, cy shifted by -0.5,
 #   0.32 mm  with fx = fy = 227.604 and cx = cy = 237.5 (or 237.0: the data cannot tell them apart);
 # and a focal sweep with the centre at 237.5 gives 0.339 mm at 220, 0.3225 at 227.6, 0.342 at 235
 # and 0.354 at 237.5: the minimum is at value 1 = value 3. So the file is read as fx = value 1,

@@ -37,10 +37,11 @@ from sim.trajectory import make_trajectory, motion_stats
 
 
 CHUNK = 8   # frames rendered before their depth pass and writes (see Renderer.depths)
-# Seed streams: SeedSequence([seed, stream, frame]) (frame_seed; PROBE_STREAM was the old
-# exposure probes', kept so that the other numbers stay), [seed, SUBFRAME_STREAM, frame,
-# k] (subframe_seed); randomize.py draws its per-sequence values from [seed, RANDOMIZE_STREAM].
-# A new stream takes the next free number; sim/fluid.py's bubbles draw from [seed, FLUID_STREAM].
+# Seed streams: SeedSequence([seed, stream, frame]) (frame_seed), [seed, SUBFRAME_STREAM, frame,
+# k] (subframe_seed); randomize.py draws its per-sequence values from [seed, RANDOMIZE_STREAM],
+# sim/fluid.py's bubbles from [seed, FLUID_STREAM]. A stream's number is part of every value
+# drawn from it, so numbers are never reused or moved (a seed's sequence stays byte for byte the
+# same); PROBE_STREAM is reserved and nothing draws from it. A new stream takes the next free number.
 FRAME_STREAM, PROBE_STREAM, NOISE_STREAM, SUBFRAME_STREAM = 0, 1, 3, 4
 FLUID_STREAM = 5
 
@@ -285,8 +286,8 @@ def read_exposure_progress(out: Path) -> dict[int, float]:
     """The metered exposures (meter_exposure, before auto_exposure's smoothing) of the frames
     an interrupted render wrote (format.EXPOSURES_PROGRESS_FILE). The smoothed exposure of a
     frame needs the metering of every frame before it, so the record keeps the metered ones;
-    with time constant 0 they are the applied ones, which is what renders before the loop
-    recorded (their fingerprint is the same, so such a record resumes right)."""
+    with time constant 0 they are the applied ones, so a record of applied exposures (same
+    fingerprint) resumes right."""
     path = out / fmt.EXPOSURES_PROGRESS_FILE
     if not path.is_file():
         return {}

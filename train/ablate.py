@@ -126,9 +126,8 @@ def claim_setup(out: Path, preset: str, train_dirs: list[Path], val_dirs: list[P
     """out/ablate.json records the preset and training data every row of this --out shares
     (the mean-motion baseline and the cached evaluations depend on them); a later call with
     other ones is refused, whichever rows it asks for, so rows added later with --methods
-    reuse the finished ones and never mix data. A folder from before this file gets one; one
-    from before the validation data were recorded is not refused for them (its runs have no
-    curves to mix).
+    reuse the finished ones and never mix data. A folder without the file gets one; a file
+    that records no validation data is not refused for them (its runs have no curves to mix).
     Refused here; the file is written when the returned claim is entered, and taken away
     again if the ablation then fails before writing anything else (endosim.outputs.Claim), so
     a refused command never leaves a record that refuses the corrected one."""
@@ -244,7 +243,7 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
         folder = out / "eval" / "baselines" / slug(label)
         saved = {n: folder / n.replace(" ", "_") / "metrics.json" for n in (IDENTITY_NAME, MEAN_MOTION_NAME)}
         results = {n: json.loads(p.read_text()) for n, p in saved.items() if p.is_file()}
-        # computed again (seconds) when missing or older than their frame-to-frame rotation
+        # computed (seconds) when missing or without their frame-to-frame rotation errors
         if len(results) < len(saved) or not all(has_blocks(list(r["sequences"].values()), "rpe_rot_mean")
                                                 for r in results.values()):
             results = evaluate_baselines(train_dirs, seqs, folder, stride=stride or 1)
@@ -283,7 +282,7 @@ def _refuse_tested(val_dirs: list[Path], test_sets: dict[str, list[Path]]) -> No
 
 def _learning_curves(out: Path, variants: dict, seed: int, seeds: int) -> dict[str, list]:
     """{row: [(curve or None, Convergence) per seed]} from each run's val.csv (train.curves'
-    reader); a run without one (trained before curves, or without --val) is `no curve`."""
+    reader); a run without one (trained without --val, or with no val.csv kept) is `no curve`."""
     out_curves = {}
     for label in variants:
         per_seed = []
@@ -302,7 +301,7 @@ def _convergence_markdown(curves: dict[str, list], seed: int) -> list[str]:
     """The `## Learning curves` section: the rule, the figure, one line per run."""
     drawn = any(c is not None and len(c) for per_seed in curves.values() for c, _ in per_seed)
     where = (f"all of them are drawn in [curves.png]({CURVES_PNG})" if drawn else
-             "no run here has one (trained without validation data, or before curves existed)")
+             "no run here has one (trained without validation data, or without a val.csv)")
     lines = ["## Learning curves", "",
              f"Every run is scored on the validation data during training (`RUN/val.csv`, "
              f"`RUN/curves.png`); {where}. A run is "
@@ -340,7 +339,7 @@ def _record_timing(out: Path, run: str, seconds: float) -> None:
 
 
 def _vo_up_to_date(stride: int, result: dict, seqs: list[Path], folder: Path) -> dict:
-    """A VO evaluation from before the per-step rotation errors, or with them at another stride,
+    """A VO evaluation without the per-step rotation errors, or with them at another stride,
     run again (there is no network to reuse)."""
     entries = list(result["sequences"].values())
     if has_blocks(entries, "rpe_rot_mean") and all(e["pose"].get("rpe_stride") == stride for e in entries):
@@ -351,7 +350,7 @@ def _vo_up_to_date(stride: int, result: dict, seqs: list[Path], folder: Path) ->
 def _evaluated(folder: Path, test_sets: dict, evaluate_one, update=None) -> dict[str, list[dict]]:
     """{test set label: [per-sequence entries]}; each set is evaluated into folder/<label>/
     once, and read back from its metrics.json when re-run (through update(result, seqs, folder)
-    when given: an evaluation of an older version brought up to date)."""
+    when given, which adds what a metrics.json without the frame-to-frame errors lacks)."""
     rows = {}
     for label, seqs in test_sets.items():
         ev = folder / slug(label)

@@ -107,8 +107,8 @@ def pool(entries: list[dict]) -> dict:
 
 
 def has_blocks(entries: list[dict], metric: str) -> bool:
-    """Whether every entry carries what blocks() needs for metric (evaluations made before the
-    per-step rotation errors have no rpe_rot_mean blocks)."""
+    """Whether every entry carries what blocks() needs for metric (an evaluation without the
+    per-step rotation errors has no rpe_rot_mean blocks)."""
     if metric in DEPTH_BLOCK_KEYS:
         return all("depth_groups" in e for e in entries)
     key = metric.replace("_mean", "_errors")
