@@ -34,7 +34,7 @@ from train.data import TripletDataset  # noqa: E402
 from train.geometry import camera_of, pose_vec_to_mat  # noqa: E402
 from train.losses import SOURCES, photometric_error, photometric_term  # noqa: E402
 from train.networks import DepthPoseModel, normalise_input  # noqa: E402
-from train.trainer import _epoch_batches, make_config  # noqa: E402
+from train.trainer import epoch_batches, make_config  # noqa: E402
 from train.validation import Validator  # noqa: E402
 
 
@@ -84,7 +84,7 @@ def main() -> None:
     print(f"pose network alone on L_r->p: {w}x{h}, stride {cfg.stride}, lr {cfg.lr:g}, "
           f"{args.steps} steps, out {out}", flush=True)
     while step < args.steps:
-        for indices in _epoch_batches(dataset, cfg, epoch, 0, 1):
+        for indices in epoch_batches(dataset, cfg, epoch, 0, 1):
             batch = torch.utils.data.default_collate([dataset[i] for i in indices])
             loss = ref_to_photo(batch, predicted_poses(model, batch))
             optimizer.zero_grad(set_to_none=True)
