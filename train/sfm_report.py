@@ -30,7 +30,8 @@ import numpy as np
 from endosim import EndosimError
 from endosim import format as fmt
 from endosim.atomic import atomic_path, atomic_write_bytes, json_default
-from train.metrics import _inv_rigid, depth_metrics, pair_rotation_errors, umeyama
+from endosim.rotations import relative_pose
+from train.metrics import depth_metrics, pair_rotation_errors, umeyama
 
 REPORT_JSON, REPORT_MD, REPORT_PNG = "sfm_report.json", "sfm_report.md", "sfm_report.png"
 DRIFT_WINDOW = 10       # registered frames per local-scale window (half of it between window starts)
@@ -64,8 +65,8 @@ def rpe(ref_poses: np.ndarray, true_poses: np.ndarray, frames: list[int], stride
     if not pairs:
         return {"stride": stride, "pairs": 0, "rot_mean_deg": None, "trans_mean_mm": None}
     a, b = np.array(pairs).T
-    T_ref = _inv_rigid(ref_poses[a]) @ ref_poses[b]
-    T_true = _inv_rigid(true_poses[a]) @ true_poses[b]
+    T_ref = relative_pose(ref_poses[a], ref_poses[b])
+    T_true = relative_pose(true_poses[a], true_poses[b])
     rot = pair_rotation_errors(T_ref, T_true)
     trans = np.linalg.norm(scale * T_ref[:, :3, 3] - T_true[:, :3, 3], axis=1)
     step = np.linalg.norm(T_true[:, :3, 3], axis=1)
