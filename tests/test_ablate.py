@@ -14,7 +14,7 @@ from endosim import EndosimError
 from cli import main
 from train.ablate import ablate, slug
 
-VERDICT_ENDINGS = ("holds", "reversed", "not resolved", "still improving)")
+VERDICT_ENDINGS = ("holds", "reversed", "not resolved", "still improving)", "pose at identity)")
 
 
 def claim_rows(line: str) -> set[str]:
@@ -22,6 +22,19 @@ def claim_rows(line: str) -> set[str]:
     from train.verdicts import CLAIMS
     claim = next(c for c in CLAIMS if line.startswith(f"- {c.text}:"))
     return {row for d in claim.differences for _, row, _ in d}
+
+
+def held_open(line: str, improving: set[str], at_identity: set[str]) -> str:
+    """The `not resolved (...)` a verdict line must end with ("" if none): its rows still
+    improving, and for a pose claim its rows whose pose stayed at identity (train.verdicts)."""
+    from train.pooling import POSE_BLOCK_KEYS
+    from train.verdicts import CLAIMS
+    claim = next(c for c in CLAIMS if line.startswith(f"- {c.text}:"))
+    rows = claim_rows(line)
+    reasons = [f"{', '.join(sorted(rows & improving))} still improving"] if rows & improving else []
+    if claim.metric in POSE_BLOCK_KEYS:
+        reasons += [f"{row}'s pose at identity" for row in sorted(rows & at_identity)]
+    return f"not resolved ({'; '.join(reasons)})" if reasons else ""
 
 
 def marks_of(text: str) -> dict[str, str]:
@@ -68,12 +81,14 @@ def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_v
             assert read_curve(out / "runs" / slug(m) / f"seed_{k}" / "val.csv").steps.tolist() == [1, 2, 3, 4]
     marks = marks_of(text)
     assert set(marks) >= {"self", "direct", "generalized"} and marks["identity"] == "-"
-    assert all(marks[m] == "converged" or marks[m].startswith("still improving at 4 steps")
+    status = {m: mark.split(", pose at identity")[0] for m, mark in marks.items()}
+    assert all(status[m] == "converged" or status[m].startswith("still improving at 4 steps")
                for m in ("self", "direct", "generalized", "self+light", "generalized+light"))
     improving = {m for m, mark in marks.items() if mark.startswith("still improving")}
+    at_identity = {m for m, mark in marks.items() if ", pose at identity (" in mark}
     for line in lines:
-        held = sorted(claim_rows(line) & improving)
-        assert line.endswith(f"not resolved ({', '.join(held)} still improving)") == bool(held), line
+        expected = held_open(line, improving, at_identity)
+        assert line.endswith(expected) if expected else "not resolved (" not in line, line
     assert "## Learning curves" in text and "[curves.png](curves.png)" in text
     assert (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
     # each seed is its own run, trained with its own seed
