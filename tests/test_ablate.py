@@ -120,7 +120,8 @@ def test_smoke_ablation_with_two_seeds_writes_tables_baselines_diagnostics_and_v
     assert main(["ablate", "--out", str(out), "--preset", "smoke", "--seeds", "2", "--quiet"]) == 0
     last = (out / "ablation.md").read_text()
     # (4 smoke steps leave a pose at identity or not, by chance: the mark's pose part is optional)
-    assert marks_of(last)["self"].split(", pose at identity")[0] in ("no curve", "still improving at 4 steps (1 of 2 seeds)")
+    self_status = marks_of(last)["self"].split(", pose at identity")[0]
+    assert self_status in ("no curve", "still improving at 4 steps (1 of 2 seeds)")
     assert "| self | 1 | - | - | - | - | no curve |" in last         # the rotation / identity column too
     assert not (out / "runs" / "self" / "seed_1" / "val.csv").exists()
 
