@@ -31,28 +31,18 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from train.data import TripletDataset  # noqa: E402
-from train.geometry import camera_of, pose_vec_to_mat  # noqa: E402
-from train.losses import SOURCES, photometric_error, photometric_term  # noqa: E402
-from train.networks import DepthPoseModel, normalise_input  # noqa: E402
+from train.geometry import camera_of  # noqa: E402
+from train.losses import SOURCES, identity_error, photometric_term  # noqa: E402
+from train.networks import DepthPoseModel  # noqa: E402
 from train.trainer import epoch_batches, make_config  # noqa: E402
 from train.validation import Validator  # noqa: E402
-
-
-def predicted_poses(model: DepthPoseModel, batch: dict) -> dict:
-    """The pose network's T_prev_t and T_next_t, as DepthPoseModel.forward (without the depth)."""
-    prev, target, nxt = (normalise_input(batch.get("aug_" + k, batch[k]), model.channels)
-                         for k in ("prev", "target", "next"))
-    return {"prev": pose_vec_to_mat(*model.pose(prev, target), invert=True),
-            "next": pose_vec_to_mat(*model.pose(target, nxt))}
 
 
 def ref_to_photo(batch: dict, poses: dict) -> torch.Tensor:
     """L_r->p of one batch (train.losses.generalized_loss's "ref_to_photo")."""
     target, sources = batch["target"], [batch[s] for s in SOURCES]
-    with torch.no_grad():
-        identity_min = torch.stack([photometric_error(target, s) for s in sources]).min(0).values
     return photometric_term(target, sources, batch["depth"], [poses[s] for s in SOURCES], camera_of(batch),
-                            identity_min, image_mask=batch.get("mask")).loss()
+                            identity_error(target, sources), image_mask=batch.get("mask")).loss()
 
 
 def main() -> None:
@@ -86,7 +76,7 @@ def main() -> None:
     while step < args.steps:
         for indices in epoch_batches(dataset, cfg, epoch, 0, 1):
             batch = torch.utils.data.default_collate([dataset[i] for i in indices])
-            loss = ref_to_photo(batch, predicted_poses(model, batch))
+            loss = ref_to_photo(batch, model.poses(batch))
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from train.data import TripletDataset  # noqa: E402
 from train.geometry import mat_to_pose_vec, pose_vec_to_mat, warp  # noqa: E402
 from train.losses import masked_mean, photometric_error  # noqa: E402
+from train.metrics import pair_rotation_errors  # noqa: E402
 
 EXPOSURE_BINS = (1.0, 1.1, 1.3, math.inf)   # max(r, 1/r): within 10 %, 10-30 %, beyond 30 %
 
@@ -82,13 +83,6 @@ def signal(b: dict, start_deg: float = 0.0, masked: bool = False, seed: int = 0)
             "pairs": len(rot), "degrees": float(true_aa.norm(dim=-1).rad2deg().median())}
 
 
-def rotation_error_deg(T: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
-    """(B,) angle of R^T R_true in degrees."""
-    R = T[:, :3, :3].transpose(1, 2) @ truth[:, :3, :3]
-    cos = ((R.diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2).clamp(-1, 1)
-    return torch.rad2deg(torch.acos(cos))
-
-
 def descend(b: dict, steps: int, lr: float = 2e-3, masked: bool = False) -> dict[str, float]:
     """Free poses, one per pair, from identity, by Adam on the photometric error at the true
     depth: where the loss itself leads, with no network in between. Median rotation error of
@@ -102,10 +96,10 @@ def descend(b: dict, steps: int, lr: float = 2e-3, masked: bool = False) -> dict
         error_at(b, pose_vec_to_mat(aa, t), automask=masked).sum().backward()
         opt.step()
     with torch.no_grad():
-        reached = rotation_error_deg(pose_vec_to_mat(aa, t), b["T_next_t"])
-        still = rotation_error_deg(torch.eye(4).expand_as(b["T_next_t"]), b["T_next_t"])
-    return {"reached": float(reached.median()), "identity": float(still.median()),
-            "closer": float((reached < still).float().mean())}
+        reached = pair_rotation_errors(pose_vec_to_mat(aa, t).numpy(), b["T_next_t"].numpy())
+    still = pair_rotation_errors(np.broadcast_to(np.eye(4), (n, 4, 4)), b["T_next_t"].numpy())
+    return {"reached": float(np.median(reached)), "identity": float(np.median(still)),
+            "closer": float(np.mean(reached < still))}
 
 
 def exposure_table(b: dict) -> list[tuple[str, int, float, float]]:

@@ -146,6 +146,15 @@ def test_automask_hand_example():
     assert mu.tolist() == [[[[1.0, 0.0], [0.0, 1.0]]]]        # the tie at (1, 0) is masked out
 
 
+def test_identity_error_is_the_smaller_unwarped_error_without_gradient():
+    target = rand(1, 3, 8, 8, seed=1).requires_grad_()
+    near, far = target.detach() + 0.01, rand(1, 3, 8, 8, seed=2)
+    e = L.identity_error(target, [far, near])
+    assert not e.requires_grad and e.shape == (1, 1, 8, 8)
+    assert torch.equal(e, torch.minimum(L.photometric_error(target, far), L.photometric_error(target, near)).detach())
+    assert torch.equal(e, L.photometric_error(target, near).detach())   # the near source wins everywhere
+
+
 def test_smoothness_constant_disparity_is_zero():
     img = rand(2, 3, 5, 6)
     assert L.smoothness(torch.full((2, 1, 5, 6), 0.3, dtype=D), img) == 0

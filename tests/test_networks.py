@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from endosim import EndosimError
-from train.networks import (DepthDecoder, DepthNet, PoseDecoder, PoseNet, ResNet18Encoder,
+from train.networks import (DepthDecoder, DepthNet, DepthPoseModel, PoseDecoder, PoseNet, ResNet18Encoder,
                             disp_to_depth, input_normaliser, load_pretrained, normalise_input)
 
 torch.set_num_threads(2)
@@ -320,3 +320,17 @@ def test_depthnet_overfits_one_target_a_little():
         losses.append(loss.item())
     # measured losses[-1] / losses[0] 0.09-0.35 over seeds 0-9; seed 0 0.091 (AVX-512), 0.096 (AVX2)
     assert losses[-1] < 0.7 * losses[0], losses
+
+
+def test_model_poses_equal_forwards_poses_and_read_the_augmented_frames():
+    torch.manual_seed(0)
+    model = DepthPoseModel("rgb").eval()
+    frames = {k: torch.rand(2, 3, 64, 96) for k in ("prev", "target", "next")}
+    batch = {**frames, "aug_prev": frames["prev"].flip(-1)}
+    with torch.no_grad():
+        _, poses = model(batch)
+        alone = model.poses(batch)
+        clean = model.poses(frames)
+    assert set(alone) == {"prev", "next"}
+    assert all(torch.equal(alone[k], poses[k]) for k in alone)
+    assert torch.equal(alone["next"], clean["next"]) and not torch.equal(alone["prev"], clean["prev"])

@@ -120,6 +120,13 @@ def min_reprojection(errors: list[torch.Tensor], valid: list[torch.Tensor] | Non
     return torch.where(any_valid, best, torch.zeros_like(best)), any_valid
 
 
+def identity_error(target: torch.Tensor, sources: list[torch.Tensor], alpha: float = 0.85) -> torch.Tensor:
+    """(B, 1, H, W) the photometric error of not warping at all, the smaller over the sources:
+    what the automask compares against (monodepth2). No gradient flows through it."""
+    with torch.no_grad():
+        return torch.stack([photometric_error(target, s, alpha) for s in sources]).min(0).values
+
+
 def automask(reprojection_min: torch.Tensor, identity_min: torch.Tensor) -> torch.Tensor:
     """Auto-mask mu of eq. 4 (monodepth2): 1 where warping beats not warping at all.
 
@@ -418,8 +425,7 @@ def method_loss(method: str, batch: dict, disps: dict[int, torch.Tensor],
     target = batch["target"]
     sources = [batch[s] for s in SOURCES]
     H, W = target.shape[-2:]
-    with torch.no_grad():   # not warping at all: what the automask compares against
-        identity_min = torch.stack([photometric_error(target, s, weights.alpha) for s in sources]).min(0).values
+    identity_min = identity_error(target, sources, weights.alpha)
     scaled = []
     for s in sorted(disps):
         disp = F.interpolate(disps[s], size=(H, W), mode="bilinear", align_corners=False)

@@ -392,11 +392,19 @@ class DepthPoseModel(nn.Module):
         self.light = LearnedSpotProfile() if learned_light else None
 
     def forward(self, batch: Mapping[str, torch.Tensor]):
+        prev, target, nxt = self._inputs(batch)
+        return self.depth(target), self._poses(prev, target, nxt)
+
+    def poses(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """forward's poses alone, without running the depth network."""
+        return self._poses(*self._inputs(batch))
+
+    def _inputs(self, batch: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
         # the augmented frames when the dataset made them: augmentation is for the networks'
         # eyes only, the losses compare the clean prev/target/next
-        prev, target, nxt = (normalise_input(batch.get("aug_" + k, batch[k]), self.channels)
-                             for k in ("prev", "target", "next"))
-        disps = self.depth(target)
-        T_prev_t = pose_vec_to_mat(*self.pose(prev, target), invert=True)
-        T_next_t = pose_vec_to_mat(*self.pose(target, nxt))
-        return disps, {"prev": T_prev_t, "next": T_next_t}
+        return tuple(normalise_input(batch.get("aug_" + k, batch[k]), self.channels)
+                     for k in ("prev", "target", "next"))
+
+    def _poses(self, prev: torch.Tensor, target: torch.Tensor, nxt: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {"prev": pose_vec_to_mat(*self.pose(prev, target), invert=True),
+                "next": pose_vec_to_mat(*self.pose(target, nxt))}
