@@ -23,7 +23,7 @@ from train.methods import METHODS
 from train.networks import disp_to_depth
 
 __all__ = [
-    "masked_mean", "box_mean", "ssim", "photometric_error", "min_reprojection", "automask",
+    "masked_mean", "box_mean", "ssim", "photometric_error", "min_reprojection", "automask", "identity_error",
     "smoothness", "inverse_depth_loss", "pose_loss", "pose_loss_parts",
     "METHODS", "LOSSES", "LossWeights", "PhotometricTerm", "photometric_term", "method_loss",
 ]
