@@ -112,6 +112,7 @@ def synthetic_sequence(out: Path, frames: int, w: int, h: int) -> Path:
     the camera moving 0.3 mm a frame along its axis (speed does not depend on the pixels)."""
     import numpy as np
     from endosim import format as fmt
+    from endosim.writer import write_sequence
     rng = np.random.default_rng(0)
     K = np.array([[0.42 * w, 0, (w - 1) / 2], [0, 0.42 * w, (h - 1) / 2], [0, 0, 1.0]])
     poses = np.repeat(np.eye(4)[None], frames, axis=0)
@@ -119,8 +120,8 @@ def synthetic_sequence(out: Path, frames: int, w: int, h: int) -> Path:
     rgbs = [rng.integers(40, 220, (h, w, 3), dtype=np.uint8) for _ in range(frames)]
     depths = [np.full((h, w), 30.0 - 0.3 * i, np.float32) for i in range(frames)]
     meta = fmt.make_meta(frames=frames, width=w, height=h, K=K, fps=30.0, light={}, source={"gpu_check": True})
-    return fmt.write_sequence(out, rgbs=rgbs, depths=depths, timestamps=np.arange(frames) / 30.0, poses=poses,
-                              meta=meta)
+    return write_sequence(out, rgbs=rgbs, depths=depths, timestamps=np.arange(frames) / 30.0, poses=poses,
+                          meta=meta)
 
 
 def preset_rows(dev: torch.device, steps: int, work: Path) -> list[tuple]:

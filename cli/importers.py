@@ -16,8 +16,8 @@ from real.options import CAM_PIXELS   # numpy-free: the names only
 
 
 def _converted(args, out: Path) -> str:
-    from endosim import format as fmt
-    s = fmt.validate(out, deep=False)
+    from endosim.validate import validate
+    s = validate(out, deep=False)
     K = s["K"]
     return (f"wrote {s['frames']} frames {s['width']}x{s['height']} to {out} (a converted copy of {args.src}); "
             f"fx={K[0][0]:.3f} fy={K[1][1]:.3f} cx={K[0][2]:.2f} cy={K[1][2]:.2f}")

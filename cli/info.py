@@ -21,7 +21,8 @@ def check(a) -> None:
 def run(args) -> None:
     from endosim import format as fmt
     from endosim.motion import format_statistics, motion_statistics
-    summary = fmt.validate(args.path, deep=not args.shallow)
+    from endosim.validate import validate
+    summary = validate(args.path, deep=not args.shallow)
     if summary["kind"] == "dataset":
         print(f"{summary['path']}: dataset of {summary['count']} sequences, {summary['frames']} frames, valid")
         for name, s in summary["sequences"].items():

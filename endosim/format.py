@@ -1,142 +1,22 @@
-"""The endosim sequence format, version 1 (and 2 for wide-angle lenses): write, read and validate.
+"""The endosim sequence format, version 1 (and 2 for wide-angle lenses): its names, the codec of
+each file, meta.json's schema and the reader.
 
-One sequence is a folder (docs/design.md, "Sequence format v1")::
-
-    <seq>/meta.json        format, version, frames, width, height, fps, K, units, light, source
-    <seq>/rgb/NNNNNN.png   8-bit sRGB, (H, W, 3), RGB order
-    <seq>/depth/NNNNNN.npy float32 (H, W), z-depth in mm (or range: "depth_kind"), 0 = no surface
-    <seq>/poses.txt        TUM "timestamp tx ty tz qx qy qz qw", camera-to-world, mm, seconds
-    <seq>/mesh.ply         optional surface, world frame, mm
-    <seq>/normals/ flow/ occlusion/   optional channels (below)
-
-A dataset is a folder whose subfolders are sequences.
-
-Sequences without ground truth (real frames, ``endosim import frames``) declare it in meta.json
-with two optional keys, each either absent (the default: the data are there) or ``"none"``:
-
-- ``"depth": "none"``: there is no ``depth/`` folder; ``Sequence.depth(i)`` returns all zeros
-  (0 = no depth, as everywhere in this format) and ``has_depth`` is False;
-- ``"poses": "none"``: there is no ``poses.txt``; timestamps are ``i / fps``, ``Sequence.poses``
-  are identities (placeholders, never a measurement) and ``has_poses`` is False.
-
-Predicted sequences (``endosim predict``) may carry ``"depth_unit": "relative"`` instead of
-``"mm"``: the depth maps (and the poses' translations) are millimetres up to one unknown factor
-for the whole sequence, as a self-supervised network gives them; multiply by a factor found
-elsewhere (e.g. a Sim(3) alignment to a reference, ``endosim fuse``) to get millimetres.
-``Sequence.depth_unit`` holds the value. A reader older than this value refuses such a
-sequence (``depth_unit is 'relative', expected 'mm'``) rather than taking it for millimetres.
-
-Writers may declare the range their depth values lie in with the optional key
-``"depth_range_mm": [lo, hi]`` (0 <= lo < hi, finite; the renderer writes 0 and the diagonal of
-the stomach's bounding box, the farthest a surface can be from a camera inside it): every
-non-zero depth value must then satisfy lo <= value <= hi. Without the key (folders written
-before it, real data) a millimetre depth above :data:`DEFAULT_MAX_DEPTH_MM` is refused as no
-endoscope's view (a wrong unit, or garbage); relative depth has no default range. A reader
-older than the key ignores it, which is safe: the key only narrows what is valid.
-
-Wide-angle cameras (docs/optics.md) add two optional keys. A sequence that carries either one
-is written as **version 2**, so that a reader older than these keys (which knows version 1
-only) refuses it instead of taking range for z-depth and the lens for the pinhole of ``K``;
-every other sequence stays version 1, byte for byte. This reader opens both, and refuses a
-version-1 meta.json that declares either key (:func:`required_version`):
-
-- ``"camera"``: the lens model, as ``{"model": "OPENCV_FISHEYE", "k1": ..., "k4": ...,
-  "unprojection": "<the formula in words>", ...}`` (``endosim.lens.camera_meta``); ``K`` is then the
-  model's focal lengths and centre (for ``OMNIDIRECTIONAL``, ``[[a0, 0, cx], [0, a0, cy]]``).
-  Absent: the pinhole ``K`` describes the camera, as before.
-- ``"depth_kind"``: ``"z"`` (the default when absent: z-depth along the optical axis) or
-  ``"range"``: each depth value is the distance along its pixel's ray from the camera centre
-  (a fisheye's rays beyond 90 degrees have no positive z). ``Sequence.depth_kind`` holds it.
-  Code that needs z-depth of a pinhole must call :func:`require_pinhole_z` and so refuse a
-  range sequence with one clear line (or convert it through the camera model) rather than
-  read range as z.
-
-Optional ground-truth channels (``endosim render --channels``, docs/channels.md), listed in
-meta.json as ``"channels": [...]`` (a subset of :data:`CHANNELS`, in that order; absent: none):
-
-- ``normals/NNNNNN.npy``: float32 (H, W, 3), one per frame, the unit normal of the mesh's face
-  hit through each pixel centre, OpenCV camera frame, facing the camera; 0 where depth is 0;
-- ``flow/NNNNNN.npy``: float32 (H, W, 2), frames 0 .. N-2, forward optical flow to frame i + 1 in
-  pixels (u, then v); the last frame has no next frame and so no file;
-- ``occlusion/NNNNNN.png``: 8-bit greyscale, frames 0 .. N-2, that flow's codes ``OCC_*``
-  (0 valid, 1 no surface, 2 out of view, 3 occluded; ``endosim.channels``).
-
-``Sequence.normals(i)``, ``flow(i)``, ``occlusion(i)`` read them; :func:`validate` checks their
-names (and, deep, shapes, values and agreement with depth), and refuses a channel folder the
-list does not name. They leave the version alone: a reader older than the key ignores the
-extra folders, which is safe, since they are optional and change nothing else.
-
-Three optional keys describe how the camera made the images (docs/scenes.md, "Camera
-response" and "Lens mask"). They leave the version alone: a reader older than them still reads
-every file right (depth 0 already means "no depth", and the images are the images); only its
-linear-light code is approximate, as it would be on real data (a per-pair gain absorbs the
-exposure change, as for a real scope's auto-exposure).
-
-- ``"exposures"``: a list of ``frames`` positive numbers, frame i's exposure: the factor
-  between the scene's linear radiance and the sensor's signal (before noise, auto-gain and
-  the tone curve). The renderer's auto-exposure sets it per frame, a causal loop over the
-  frame's own metering and the earlier frames' (so it does not depend on the number of frames
-  after it; its time constant is in ``source.config.render``); linear-light code comparing
-  two frames must divide it out (``train.lighting.compensate``'s ``exposure_ratio``).
-  :func:`frame_exposures` reads it (None without the key: unknown). A folder without it may
-  carry one exposure per sequence in ``light.exposure``.
-- ``"tone"``: the tone curve between the exposed linear signal x and the value the sRGB
-  encoding gets, ``{"curve": "shoulder", "gamma": g, "knee": k, "encoding": "sRGB"}`` with
-  g > 0, 0 < k <= 1: ``u = max(x, 0)^g``, then ``y = u`` for u <= k and
-  ``y = k + (1 - k) (1 - exp(-(u - k) / (1 - k)))`` above (slope 1 at the knee, approaching 1,
-  so a bright wall rolls off instead of clipping). Its inverse, for linear-light code:
-  ``u = k - (1 - k) ln(1 - (y - k) / (1 - k))`` for k <= y < 1 (else u = y), ``x = u^(1/g)``
-  (y = 1, an 8-bit 255, is clipped: its x is unknown). Absent: ``y = min(x, 1)``, a hard clip
-  (knee 1, gamma 1: :func:`tone_params`). The curve acts after the exposure, sensor noise and auto-gain
-  (``light.exposure``, ``source.randomization.gain``), before the sRGB encoding; decode an 8-bit
-  value as ``x = tone^-1(srgb^-1(v / 255))`` (``train.lighting.camera_to_linear``).
-- ``"mask"``: the endoscope's lens mask, ``{"shape": "round" | "octagon", "centre": [cx, cy],
-  "radius": r}`` in pixels (pixel centres at integer coordinates). A pixel (u, v) is inside a
-  round mask when ``(u - cx)^2 + (v - cy)^2 <= r^2``, inside an octagonal one (regular, sides
-  axis-aligned and diagonal, apothem r) when ``|u - cx| <= r``, ``|v - cy| <= r`` and
-  ``|u - cx| + |v - cy| <= sqrt(2) r``. Outside it every frame is black (0, 0, 0) and its
-  depth (and normals) 0; :func:`image_mask` gives the (H, W) bool map, ``Sequence.image_mask``
-  holds it (None without the key). Readers must leave the pixels outside out of every
-  photometric comparison (their depth 0 already leaves them out of depth metrics).
-
-A sequence whose mesh has more than the wall (``[fluid]``: a fluid pool, bubbles;
-docs/scenes.md "Fluid and bubbles") declares its components in the optional key
-``"surfaces"``: ``{"wall": {"faces": [0, a]}, "fluid": {"faces": [a, b], "plane": {"normal":
-[nx, ny, nz], "offset_mm": d}, "level_mm": l}, "bubbles": {"faces": [b, c], "spheres": [[x, y,
-z, r], ...]}}``. ``faces`` is the half-open range of each component's triangles in mesh.ply
-(in that order, from 0, together all of them); the pool's surface is the plane ``n . x = d``
-(n the unit vector against gravity, world mm), ``l`` mm above the lumen's lowest point; each
-bubble is the sphere of centre (x, y, z) and radius r (mesh.ply holds an icosphere inscribed
-in it). Depth (and normals) are those of the first surface along each ray, the pool's surface
-and the bubbles included: the fluid is opaque to depth, as a stereo or structured-light
-measurement of it would be. The key leaves the version alone: mesh.ply is the union that depth
-agrees with, so a reader older than it ray-casts, fuses and checks the sequence right and only
-does not know which triangles are fluid. :func:`surface_ranges` reads it; :func:`validate`
-checks it (deep: against mesh.ply's face count). Absent: the mesh is all wall.
-
-Version 1 still: a reader older than these keys opens no such sequence silently wrong, it
-refuses it (``poses.txt: missing``, ``depth/: missing folder``). Code that needs ground truth
-(direct or generalized training, evaluation) must check ``has_depth`` / ``has_poses``.
-
-Every file is written through ``endosim.atomic.atomic_path``, so an interrupted writer never
-leaves a half-written file under its final name. A writer (``endosim.writer.SequenceWriter``)
-drops :data:`INCOMPLETE_MARKER` into the sequence folder when it starts and removes it when the
-last file is written; readers refuse a sequence that still carries it.
-
-Only numpy, Pillow and the standard library are used here: both ``sim`` and ``train`` import
-this module.
+The reference is docs/design.md ("Sequence format v1", "meta.json", "Compatibility", "Reading
+and checking"); comments here name its sections. Checking a whole folder is endosim.validate;
+the write protocol (incomplete marker, SequenceWriter, write_sequence) is endosim.writer, which
+writes every file through the codecs here. Only numpy, Pillow and the standard library are
+imported at module level: both ``sim`` and ``train`` import this module.
 """
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import math
 import operator
 import os
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 from PIL import Image
@@ -149,7 +29,7 @@ from endosim.rotations import quat_to_rotation, rotation_to_quat
 
 FORMAT_NAME = "endosim-sequence"
 FORMAT_VERSION = 1            # what every pinhole, z-depth sequence is written as
-LENS_FORMAT_VERSION = 2       # a sequence with a "camera" model or range depth (module docstring)
+LENS_FORMAT_VERSION = 2       # a sequence with a "camera" model or range depth (docs/design.md, "Compatibility")
 READ_VERSIONS = (FORMAT_VERSION, LENS_FORMAT_VERSION)
 INCOMPLETE_MARKER = ".incomplete.json"
 
@@ -158,7 +38,7 @@ POSES_FILE = "poses.txt"
 MESH_FILE = "mesh.ply"
 RGB_DIR = "rgb"
 DEPTH_DIR = "depth"
-# Optional ground-truth channels (module docstring, "Channels"): the folder of each is its name.
+# Optional ground-truth channels (docs/design.md, "Sequence format v1"; docs/channels.md): the folder of each is its name.
 NORMALS, FLOW, OCCLUSION = "normals", "flow", "occlusion"
 CHANNELS = (NORMALS, FLOW, OCCLUSION)        # the order meta.json lists them in
 CHANNELS_KEY = "channels"
@@ -177,12 +57,12 @@ EXPOSURES_PROGRESS_FILE = ".exposures.json"
 # running it again is known to be the same job (a render's meta.json says so itself).
 FORMAT_FILES = (META_FILE, POSES_FILE, MESH_FILE, INCOMPLETE_MARKER, EXPOSURES_PROGRESS_FILE, MADE_BY_FILE)
 
-# Optional camera response and lens mask (module docstring).
+# Optional camera response and lens mask (docs/design.md, "meta.json").
 EXPOSURES_KEY = "exposures"
 TONE_KEY, TONE_SHOULDER, TONE_ENCODING = "tone", "shoulder", "sRGB"
 MASK_KEY = "mask"
 MASK_SHAPES = ("round", "octagon")
-# Optional mesh components (module docstring): the wall, then these, in mesh.ply's face order.
+# Optional mesh components (docs/design.md, "meta.json", surfaces): the wall, then these, in mesh.ply's face order.
 SURFACES_KEY = "surfaces"
 SURFACE_NAMES = ("wall", "fluid", "bubbles")
 
@@ -193,17 +73,17 @@ REQUIRED_META_KEYS = (
     "depth_unit", "camera_axes", "pose",
 )
 FIXED_META_VALUES = {"depth_unit": "mm", "camera_axes": "opencv", "pose": "camera-to-world"}
-# depth_unit may also be "relative" (mm up to one unknown per-sequence factor; see the docstring).
+# depth_unit may also be "relative" (mm up to one unknown per-sequence factor; docs/design.md, "meta.json").
 DEPTH_UNIT_MM, DEPTH_UNIT_RELATIVE = "mm", "relative"
 DEPTH_UNITS = (DEPTH_UNIT_MM, DEPTH_UNIT_RELATIVE)
-# Optional "depth_kind" (see the module docstring): z-depth, the default, or range along the ray.
+# Optional "depth_kind" (docs/design.md, "meta.json"): z-depth, the default, or range along the ray.
 DEPTH_KIND_Z, DEPTH_KIND_RANGE = "z", "range"
 DEPTH_KINDS = (DEPTH_KIND_Z, DEPTH_KIND_RANGE)
-# Optional keys declaring missing ground truth (see the module docstring); "none" is the only value.
+# Optional keys declaring missing ground truth (docs/design.md, "meta.json"); "none" is the only value.
 NO_GROUND_TRUTH = "none"
 GROUND_TRUTH_KEYS = ("depth", "poses")
 
-# Optional key: the range non-zero depth values lie in, [lo, hi] mm (see the module docstring).
+# Optional key: the range non-zero depth values lie in, [lo, hi] mm (docs/design.md, "meta.json").
 DEPTH_RANGE_KEY = "depth_range_mm"
 # Without that key: 10 m is farther than any endoscope sees; more is a wrong unit or garbage.
 DEFAULT_MAX_DEPTH_MM = 10_000.0
@@ -227,7 +107,9 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {' '.join(str(exc).split())}"
 
 
-def _atomic_write_json(path: Path, obj: Any) -> None:
+def write_json_object(path: Path, obj: Any) -> None:
+    """Write ``obj`` to ``path`` atomically as JSON (indent 2, sorted keys); one FormatError line
+    naming the file when it cannot be written as JSON."""
     try:
         text = json.dumps(obj, indent=2, sort_keys=True, default=json_default, allow_nan=False)
     except (TypeError, ValueError) as e:
@@ -530,7 +412,7 @@ def make_meta(
 ) -> dict:
     """Build a ``meta.json`` dict (version 1, or 2 with a lens: :func:`required_version`); ``K`` is 3x3 in pixels, ``light``/``source`` are dicts.
 
-    ``depth_unit``: "mm" (default) or "relative" (predicted up to scale, see the module docstring).
+    ``depth_unit``: "mm" (default) or "relative" (predicted up to scale: docs/design.md, "meta.json").
     ``extra`` keys are added as they are (they may not override the fixed keys).
     """
     if depth_unit not in DEPTH_UNITS:
@@ -559,7 +441,7 @@ def make_meta(
 def write_meta(seq: str | os.PathLike, meta: dict) -> Path:
     """Write ``<seq>/meta.json`` atomically (indent 2, sorted keys)."""
     path = Path(seq) / META_FILE
-    _atomic_write_json(path, meta)
+    write_json_object(path, meta)
     return path
 
 
@@ -591,6 +473,18 @@ def _is_number(v: Any) -> bool:
 
 def _check_meta(meta: dict, path: Path) -> None:
     """Raise FormatError (naming ``path``, the meta.json) at the first thing wrong in ``meta``."""
+    _check_identity(meta, path)
+    _check_size(meta, path)
+    _check_fixed_values(meta, path)
+    _check_depth_keys(meta, path)
+    _check_channel_list(meta, path)
+    _check_response(meta, path)
+    _check_surfaces(meta, path)
+    _check_ground_truth_keys(meta, path)
+
+
+def _check_identity(meta: dict, path: Path) -> None:
+    """The required keys are there; format and version are ones this reader reads."""
     missing = [k for k in REQUIRED_META_KEYS if k not in meta]
     if missing:
         raise FormatError(f"{path}: missing keys {missing}")
@@ -603,6 +497,10 @@ def _check_meta(meta: dict, path: Path) -> None:
         raise FormatError(f"{path}: version {meta['version']} cannot declare a \"camera\" model or range depth "
                           f"(older readers would read them as a pinhole's z-depth); expected version "
                           f"{required_version(meta)}")
+
+
+def _check_size(meta: dict, path: Path) -> None:
+    """frames, width, height positive integers, fps a positive number, K a pinhole's matrix."""
     for key in ("frames", "width", "height"):
         if not _is_int(meta[key]) or meta[key] <= 0:
             raise FormatError(f"{path}: {key} must be a positive integer, got {meta[key]!r}")
@@ -616,6 +514,10 @@ def _check_meta(meta: dict, path: Path) -> None:
         raise FormatError(f"{path}: K must be a finite 3x3 matrix, got {meta['K']!r}")
     if K[2].tolist() != [0.0, 0.0, 1.0] or K[1, 0] != 0 or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise FormatError(f"{path}: K must be [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0, got {K.tolist()}")
+
+
+def _check_fixed_values(meta: dict, path: Path) -> None:
+    """The keys of FIXED_META_VALUES hold their value (depth_unit one of DEPTH_UNITS)."""
     for key, expected in FIXED_META_VALUES.items():
         if key == "depth_unit":
             if meta[key] not in DEPTH_UNITS:
@@ -624,6 +526,10 @@ def _check_meta(meta: dict, path: Path) -> None:
             continue
         if meta[key] != expected:
             raise FormatError(f"{path}: {key} is {meta[key]!r}, expected {expected!r}")
+
+
+def _check_depth_keys(meta: dict, path: Path) -> None:
+    """The optional "depth_range_mm", "depth_kind" and "camera" keys."""
     if DEPTH_RANGE_KEY in meta:
         r = meta[DEPTH_RANGE_KEY]
         if not (isinstance(r, list) and len(r) == 2 and all(_is_number(v) for v in r) and 0 <= r[0] < r[1]):
@@ -633,18 +539,25 @@ def _check_meta(meta: dict, path: Path) -> None:
                           f"{', '.join(map(repr, DEPTH_KINDS))}")
     if "camera" in meta and not (isinstance(meta["camera"], dict) and isinstance(meta["camera"].get("model"), str)):
         raise FormatError(f"{path}: camera must be an object with a \"model\", got {meta['camera']!r}")
-    if CHANNELS_KEY in meta:
-        listed = meta[CHANNELS_KEY]
-        if not (isinstance(listed, list) and all(isinstance(c, str) for c in listed)):
-            raise FormatError(f"{path}: {CHANNELS_KEY} must be a list of channel names, got {listed!r}")
-        unknown = [c for c in listed if c not in CHANNELS]
-        if unknown:
-            raise FormatError(f"{path}: unknown channel {unknown[0]!r} in {CHANNELS_KEY} (this endosim "
-                              f"knows {', '.join(CHANNELS)})")
-        if len(set(listed)) != len(listed):
-            raise FormatError(f"{path}: {CHANNELS_KEY} lists a channel twice: {listed!r}")
-    _check_response(meta, path)
-    _check_surfaces(meta, path)
+
+
+def _check_channel_list(meta: dict, path: Path) -> None:
+    """The optional "channels" key: a list of known channel names, each once."""
+    if CHANNELS_KEY not in meta:
+        return
+    listed = meta[CHANNELS_KEY]
+    if not (isinstance(listed, list) and all(isinstance(c, str) for c in listed)):
+        raise FormatError(f"{path}: {CHANNELS_KEY} must be a list of channel names, got {listed!r}")
+    unknown = [c for c in listed if c not in CHANNELS]
+    if unknown:
+        raise FormatError(f"{path}: unknown channel {unknown[0]!r} in {CHANNELS_KEY} (this endosim "
+                          f"knows {', '.join(CHANNELS)})")
+    if len(set(listed)) != len(listed):
+        raise FormatError(f"{path}: {CHANNELS_KEY} lists a channel twice: {listed!r}")
+
+
+def _check_ground_truth_keys(meta: dict, path: Path) -> None:
+    """The optional "depth" and "poses" keys take only the value "none"."""
     for key in GROUND_TRUTH_KEYS:
         if key in meta and meta[key] != NO_GROUND_TRUTH:
             raise FormatError(f"{path}: {key} is {meta[key]!r}; the only value this key takes is "
@@ -658,7 +571,7 @@ def frame_exposures(meta: dict) -> np.ndarray | None:
 
 
 def tone_meta(knee: float, gamma: float) -> dict:
-    """meta.json's "tone": gamma, then a shoulder at ``knee`` (module docstring)."""
+    """meta.json's "tone": gamma, then a shoulder at ``knee`` (docs/design.md, "meta.json")."""
     return {"curve": TONE_SHOULDER, "gamma": float(gamma), "knee": float(knee), "encoding": TONE_ENCODING}
 
 
@@ -679,7 +592,7 @@ def mask_meta(shape: str, width: int, height: int) -> dict | None:
 
 
 def image_mask(meta: dict) -> np.ndarray | None:
-    """(H, W) bool, True inside meta.json's lens mask (module docstring); None without one."""
+    """(H, W) bool, True inside meta.json's lens mask (docs/design.md, "meta.json"); None without one."""
     m = meta.get(MASK_KEY)
     if m is None:
         return None
@@ -692,7 +605,7 @@ def image_mask(meta: dict) -> np.ndarray | None:
 
 
 def _check_response(meta: dict, path: Path) -> None:
-    """The optional "exposures", "tone" and "mask" keys (module docstring)."""
+    """The optional "exposures", "tone" and "mask" keys (docs/design.md, "meta.json")."""
     if EXPOSURES_KEY in meta:
         e = meta[EXPOSURES_KEY]
         if not (isinstance(e, list) and len(e) == meta["frames"] and all(_is_number(v) and v > 0 for v in e)):
@@ -718,7 +631,7 @@ def _check_response(meta: dict, path: Path) -> None:
 def surfaces_meta(ranges: dict, plane: tuple | None = None, spheres: np.ndarray | None = None) -> dict:
     """meta.json's "surfaces": the face ranges ``ranges`` (name -> [first, end)) of the mesh's
     components, with the pool's ``plane`` (unit normal against gravity, offset mm, level mm)
-    and the bubbles' ``spheres`` (B, 4) = centre, radius (module docstring)."""
+    and the bubbles' ``spheres`` (B, 4) = centre, radius (docs/design.md, "meta.json")."""
     out = {name: {"faces": [int(a), int(b)]} for name, (a, b) in ranges.items()}
     if plane is not None:
         normal, offset, level = plane
@@ -735,7 +648,7 @@ def surface_ranges(meta: dict) -> dict[str, tuple[int, int]]:
 
 
 def _check_surfaces(meta: dict, path: Path) -> None:
-    """The optional "surfaces" key (module docstring): known names in order, each a face range
+    """The optional "surfaces" key (docs/design.md, "meta.json"): known names in order, each a face range
     following the one before, from 0; the plane a unit normal and an offset; spheres [x, y, z, r > 0]."""
     if SURFACES_KEY not in meta:
         return
@@ -826,38 +739,7 @@ def write_mesh(seq: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
 
 
 # --------------------------------------------------------------------------------------------
-# Incomplete marker
-
-
-def write_incomplete_marker(seq: str | os.PathLike, config: Any) -> Path:
-    """Mark ``seq`` as being rendered; ``config`` (JSON-able) is what a resume should re-render."""
-    path = Path(seq) / INCOMPLETE_MARKER
-    _atomic_write_json(path, config)
-    return path
-
-
-def remove_incomplete_marker(seq: str | os.PathLike) -> None:
-    """Mark ``seq`` complete (call after its last file is written); no error if already absent."""
-    with contextlib.suppress(FileNotFoundError):
-        (Path(seq) / INCOMPLETE_MARKER).unlink()
-
-
-def read_incomplete_marker(seq: str | os.PathLike) -> dict:
-    """The config an interrupted render was writing (what :func:`write_incomplete_marker` got)."""
-    return read_json_object(Path(seq) / INCOMPLETE_MARKER)
-
-
-def write_made_by(seq: str | os.PathLike, fingerprint: Any) -> None:
-    """Record the fingerprint a finished sequence was written with (``MADE_BY_FILE``)."""
-    _atomic_write_json(Path(seq) / MADE_BY_FILE, fingerprint)
-
-
-def read_made_by(seq: str | os.PathLike) -> Any:
-    """What :func:`write_made_by` recorded, or None (none recorded, or unreadable)."""
-    try:
-        return json.loads((Path(seq) / MADE_BY_FILE).read_text())
-    except (OSError, ValueError):
-        return None
+# Incomplete marker (written and removed by endosim.writer; readers refuse a folder carrying it)
 
 
 def is_incomplete(seq: str | os.PathLike) -> bool:
@@ -874,38 +756,6 @@ def _refuse_incomplete(seq: Path) -> None:
 
 # --------------------------------------------------------------------------------------------
 # Whole sequences
-
-
-def write_sequence(
-    seq: str | os.PathLike,
-    *,
-    rgbs: Iterable[np.ndarray],
-    depths: Iterable[np.ndarray],
-    timestamps: np.ndarray,
-    poses: np.ndarray,
-    meta: dict,
-    overwrite: bool = False,
-) -> Path:
-    """Write a whole sequence: frames (H, W, 3) uint8 and (H, W) float32 mm, poses (N, 4, 4).
-
-    Through ``endosim.writer.SequenceWriter``: the folder carries :data:`INCOMPLETE_MARKER`
-    (holding ``meta``) until everything is written, so a crash midway leaves a sequence that
-    readers refuse rather than a short one; a folder holding another sequence is replaced
-    only with ``overwrite``.
-    """
-    from endosim.writer import SequenceWriter   # writer.py is built on this module
-    seq = Path(seq)
-    n = int(meta["frames"])
-    with SequenceWriter(seq, meta, overwrite=overwrite) as w:
-        count = 0
-        for i, (rgb, depth) in enumerate(zip(rgbs, depths, strict=True)):
-            w.write_frame(i, rgb, depth)
-            count += 1
-        if count != n:
-            raise FormatError(f"{seq / META_FILE}: frames is {n} but {count} frames were given")
-        w.write_poses(timestamps, poses)
-        w.finish(meta)
-    return seq
 
 
 class Sequence:
@@ -969,7 +819,9 @@ class Sequence:
         """meta.json lists the optional channel ``name`` (normals, flow, occlusion)."""
         return name in self.channels
 
-    def _channel(self, name: str, i: int) -> np.ndarray:
+    def channel(self, name: str, i: int) -> np.ndarray:
+        """Frame ``i``'s file of the optional channel ``name`` (:meth:`normals`, :meth:`flow`,
+        :meth:`occlusion`), checked."""
         i = self._index(i)
         if not self.has_channel(name):
             raise FormatError(f"{self.path / META_FILE}: lists no {name!r} channel "
@@ -981,19 +833,19 @@ class Sequence:
     def normals(self, i: int) -> np.ndarray:
         """Frame ``i`` -> (H, W, 3) float32 unit normals of the mesh's face through each pixel
         centre, camera frame (OpenCV axes), facing the camera; 0 where there is no surface."""
-        return self._channel(NORMALS, i)
+        return self.channel(NORMALS, i)
 
     def flow(self, i: int) -> np.ndarray:
         """Frame ``i`` (not the last) -> (H, W, 2) float32 forward flow to frame i + 1 in pixels,
         u then v: the surface point at pixel (u, v) of frame i is at (u, v) + flow in frame i + 1
         (0 where it has no projection there); :meth:`occlusion` says where that is a correspondence."""
-        return self._channel(FLOW, i)
+        return self.channel(FLOW, i)
 
     def occlusion(self, i: int) -> np.ndarray:
         """Frame ``i`` (not the last) -> (H, W) uint8 codes of its flow: OCC_VALID (0), OCC_NO_SURFACE
         (1), OCC_OUT_OF_VIEW (2: outside frame i + 1, behind its camera or beyond its lens's fold),
         OCC_OCCLUDED (3: hidden in frame i + 1 by nearer surface). Valid flow: ``occlusion(i) == 0``."""
-        return self._channel(OCCLUSION, i)
+        return self.channel(OCCLUSION, i)
 
     @property
     def mesh_path(self) -> Path:
@@ -1009,7 +861,8 @@ def is_sequence(path: str | os.PathLike) -> bool:
     return (Path(path) / META_FILE).is_file()
 
 
-def _require_folder(path: Path) -> None:
+def require_folder(path: Path) -> None:
+    """FormatError unless ``path`` is an existing folder."""
     if not path.exists():
         raise FormatError(f"{path}: does not exist")
     if not path.is_dir():
@@ -1040,25 +893,8 @@ def _read_checked(seq: Path) -> Sequence:
 def read_sequence(path: str | os.PathLike) -> Sequence:
     """Open the sequence folder ``path``; checks meta.json and poses.txt, opens no frame."""
     path = Path(path)
-    _require_folder(path)
+    require_folder(path)
     return _read_checked(path)
-
-
-def _check_frame_files(seq: Path, folder: str, suffix: str, n: int) -> None:
-    """``<seq>/<folder>`` holds exactly NNNNNN<suffix> for 0 <= i < n."""
-    d = seq / folder
-    if not d.is_dir():
-        raise FormatError(f"{d}: missing folder")
-    expected = {f"{frame_name(i)}{suffix}" for i in range(n)}
-    # Hidden names are skipped: a killed writer can leave its ".<name>.tmp-<pid>" file behind,
-    # and that is litter, not an extra frame.
-    present = {p.name for p in d.iterdir() if not p.name.startswith(".")}
-    missing = sorted(expected - present)
-    if missing:
-        raise FormatError(f"{d / missing[0]}: missing frame file ({len(missing)} missing in {d})")
-    extra = sorted(present - expected)
-    if extra:
-        raise FormatError(f"{d / extra[0]}: unexpected file (meta.json says frames = {n})")
 
 
 def plausible_depth_range(meta: dict) -> tuple[float, float] | None:
@@ -1068,156 +904,3 @@ def plausible_depth_range(meta: dict) -> tuple[float, float] | None:
         lo, hi = meta[DEPTH_RANGE_KEY]
         return float(lo), float(hi)
     return (0.0, DEFAULT_MAX_DEPTH_MM) if meta.get("depth_unit") == DEPTH_UNIT_MM else None
-
-
-def _check_depth_range(path: Path, depth: np.ndarray, depth_range: tuple[float, float], meta: dict) -> None:
-    valid = depth[depth > 0]
-    lo, hi = depth_range
-    if valid.size and (valid.min() < lo or valid.max() > hi):
-        where = (f"meta.json {DEPTH_RANGE_KEY} [{lo:g}, {hi:g}]" if DEPTH_RANGE_KEY in meta
-                 else f"the plausible range for mm without {DEPTH_RANGE_KEY}, up to {hi:g}")
-        raise FormatError(f"{path}: depth {float(valid.min()):g} to {float(valid.max()):g} mm is outside {where}")
-
-
-def _check_channels(s: Sequence, i: int) -> None:
-    """Frame i's channel files open, and agree with its depth on where there is a surface."""
-    surface = s.depth(i) > 0 if s.has_depth else None
-    for name in s.channels:
-        if i >= channel_frames(name, len(s)):
-            continue
-        a = s._channel(name, i)
-        if surface is None:
-            continue
-        hit = np.any(a != 0, axis=-1) if name == NORMALS else (a != OCC_NO_SURFACE if name == OCCLUSION else None)
-        if hit is not None and (hit != surface).any():
-            what = "normals are 0" if name == NORMALS else f"code {OCC_NO_SURFACE} (no surface) is"
-            raise FormatError(f"{channel_path(s.path, name, i)}: {what} at {int((hit != surface).sum())} "
-                              "pixels other than where depth is 0")
-
-
-def _check_masked(s: Sequence, i: int) -> None:
-    """Frame i is black, and its depth 0, outside the lens mask (when there is one)."""
-    if s.image_mask is None:
-        return
-    outside = ~s.image_mask
-    if s.rgb(i)[outside].any():
-        raise FormatError(f"{rgb_path(s.path, i)}: pixels outside the lens mask (meta.json {MASK_KEY}) are not black")
-    if s.has_depth and s.depth(i)[outside].any():
-        raise FormatError(f"{depth_path(s.path, i)}: depth outside the lens mask (meta.json {MASK_KEY}) is not 0")
-
-
-def _validate_sequence(seq: Path, deep: bool) -> dict:
-    s = _read_checked(seq)
-    n = len(s)
-    dt = np.diff(s.timestamps)
-    if (dt <= 0).any():
-        k = int(np.flatnonzero(dt <= 0)[0])
-        raise FormatError(f"{seq / POSES_FILE}: timestamps not strictly increasing at frame {k + 1}")
-    R = s.poses[:, :3, :3]
-    if np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)).max() > 1e-9 or (np.linalg.det(R) <= 0).any():
-        raise FormatError(f"{seq / POSES_FILE}: a rotation is not orthonormal with det +1")
-    _check_frame_files(seq, RGB_DIR, ".png", n)
-    if s.has_depth:
-        _check_frame_files(seq, DEPTH_DIR, ".npy", n)
-    elif (seq / DEPTH_DIR).exists():
-        raise FormatError(f"{seq / DEPTH_DIR}: present, but meta.json declares \"depth\": \"none\"")
-
-    for name in CHANNELS:
-        count = channel_frames(name, n)
-        if s.has_channel(name) and (count or (seq / name).exists()):
-            _check_frame_files(seq, name, CHANNEL_SUFFIX[name], count)
-        elif not s.has_channel(name) and (seq / name).exists():
-            raise FormatError(f"{seq / name}: present, but meta.json's {CHANNELS_KEY} does not list "
-                              f"{name!r} (left by another render?)")
-
-    depth_stats: dict[str, Any] = {"depth_min_mm": None, "depth_max_mm": None, "depth_median_mm": None}
-    if deep and s.has_mesh:
-        from endosim.ply import PlyError, read_ply
-        try:
-            _, mesh_faces = read_ply(s.mesh_path)
-        except (PlyError, OSError) as e:
-            raise FormatError(f"{s.mesh_path}: not a readable mesh ({e})") from None
-        ranges = surface_ranges(s.meta)
-        if ranges and max(b for _, b in ranges.values()) != len(mesh_faces):
-            raise FormatError(f"{s.mesh_path}: has {len(mesh_faces)} faces, but meta.json's {SURFACES_KEY} "
-                              f"covers {max(b for _, b in ranges.values())}")
-    if deep:
-        lit = seen = False
-        depth_range = plausible_depth_range(s.meta)
-        for i in range(n):
-            # every frame is opened (decodes, its size and mode), not only until one is lit
-            lit = bool(s.rgb(i).any()) or lit
-            if s.has_depth:
-                depth = s.depth(i)
-                seen = seen or bool((depth > 0).any())
-                if depth_range is not None:
-                    _check_depth_range(depth_path(seq, i), depth, depth_range, s.meta)
-            _check_channels(s, i)
-            _check_masked(s, i)
-        if not lit:
-            raise FormatError(f"{seq / RGB_DIR}: every frame is black (all pixels 0): nothing was lit "
-                              "or exposed; such a sequence is no data")
-        if s.has_depth and not seen:
-            raise FormatError(f"{seq / DEPTH_DIR}: every depth map is 0 (no valid pixel in any frame); "
-                              "such depth is no data: write meta.json \"depth\": \"none\" if there is none")
-    if deep and s.has_depth:
-        # Statistics from a handful of evenly spaced frames: enough to spot a wrong unit.
-        sampled = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(n, 5))})
-        valid = np.concatenate([d[d > 0] for d in (s.depth(i) for i in sampled)])
-        if valid.size:
-            depth_stats = {
-                "depth_min_mm": float(valid.min()),
-                "depth_max_mm": float(valid.max()),
-                "depth_median_mm": float(np.median(valid)),
-            }
-        depth_stats["depth_sampled_frames"] = sampled
-
-    centres = s.poses[:, :3, 3]
-    return {
-        "kind": "sequence",
-        "path": str(seq),
-        "frames": n,
-        "width": s.width,
-        "height": s.height,
-        "K": s.K.tolist(),
-        "fps": s.fps,
-        "duration_s": n / s.fps,
-        "path_length_mm": float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()) if s.has_poses else None,
-        **depth_stats,
-        "has_depth": s.has_depth,
-        "has_poses": s.has_poses,
-        "has_mesh": s.has_mesh,
-        "channels": list(s.channels),
-        "deep": deep,
-    }
-
-
-def validate(path: str | os.PathLike, deep: bool = True) -> dict:
-    """Check a sequence folder, or a dataset folder of sequences; raise FormatError at the first problem.
-
-    Always checked: meta.json, poses.txt (one unit-quaternion line per frame, increasing
-    timestamps) and that rgb/ and depth/ hold exactly the expected file names. ``deep`` also
-    opens every frame and checks its shape, dtype and depth values (finite, >= 0).
-
-    Returns a summary: for a sequence ``frames width height K fps duration_s (frames / fps)
-    path_length_mm (sum of camera-centre displacements; None without poses) depth_min_mm
-    depth_max_mm depth_median_mm (valid pixels of up to 5 sampled frames; None unless deep, or
-    without depth) has_depth has_poses has_mesh``;
-    for a dataset ``count frames (total) sequences`` (name -> sequence summary).
-    """
-    path = Path(path)
-    _require_folder(path)
-    if is_sequence(path) or is_incomplete(path):
-        return _validate_sequence(path, deep)
-    children = sorted(p for p in path.iterdir() if p.is_dir() and (is_sequence(p) or is_incomplete(p)))
-    if not children:
-        what = "empty folder" if not any(path.iterdir()) else "no meta.json here or in any subfolder"
-        raise FormatError(f"{path}: not a sequence or dataset ({what})")
-    sequences = {p.name: _validate_sequence(p, deep) for p in children}
-    return {
-        "kind": "dataset",
-        "path": str(path),
-        "count": len(sequences),
-        "frames": sum(s["frames"] for s in sequences.values()),
-        "sequences": sequences,
-    }

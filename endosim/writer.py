@@ -1,4 +1,7 @@
-"""SequenceWriter: the one way an output folder of sequences is written.
+"""The format's write protocol (docs/design.md, "Write protocol"): SequenceWriter, the one way an
+output folder of sequences is written, the incomplete marker and made-by record it keeps, and
+:func:`write_sequence` for a whole sequence at once. Every file goes through endosim.format's
+codecs; this module is built on that one, never the other way round.
 
 The renderer (sim/generate.py), the importers (real/), reference and predict all write through
 it, in this order:
@@ -38,17 +41,49 @@ import os
 import re
 import shutil
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
 from endosim import EndosimError
 from endosim import format as fmt
 from endosim.atomic import is_temp_name, json_default
+from endosim.outputs import MADE_BY_FILE
 
 LOCK_FILE = ".endosim.lock"
 # Sub-sequences of one output (a reference import split at unregistered images): OUT/part_NN.
 PART_PATTERN = re.compile(r"part_\d+")
+
+
+def write_incomplete_marker(seq: str | os.PathLike, config: Any) -> Path:
+    """Mark ``seq`` as being rendered; ``config`` (JSON-able) is what a resume should re-render."""
+    path = Path(seq) / fmt.INCOMPLETE_MARKER
+    fmt.write_json_object(path, config)
+    return path
+
+
+def remove_incomplete_marker(seq: str | os.PathLike) -> None:
+    """Mark ``seq`` complete (call after its last file is written); no error if already absent."""
+    with contextlib.suppress(FileNotFoundError):
+        (Path(seq) / fmt.INCOMPLETE_MARKER).unlink()
+
+
+def read_incomplete_marker(seq: str | os.PathLike) -> dict:
+    """The config an interrupted render was writing (what :func:`write_incomplete_marker` got)."""
+    return fmt.read_json_object(Path(seq) / fmt.INCOMPLETE_MARKER)
+
+
+def write_made_by(seq: str | os.PathLike, fingerprint: Any) -> None:
+    """Record the fingerprint a finished sequence was written with (``MADE_BY_FILE``)."""
+    fmt.write_json_object(Path(seq) / MADE_BY_FILE, fingerprint)
+
+
+def read_made_by(seq: str | os.PathLike) -> Any:
+    """What :func:`write_made_by` recorded, or None (none recorded, or unreadable)."""
+    try:
+        return json.loads((Path(seq) / MADE_BY_FILE).read_text())
+    except (OSError, ValueError):
+        return None
 
 
 class FolderLock:
@@ -116,7 +151,7 @@ class SequenceFolder:
     def __init__(self, path: Path, fingerprint: dict, record: bool = False):
         self.path = path
         self.fingerprint = fingerprint
-        self.record = record        # finish() records the fingerprint (fmt.write_made_by)
+        self.record = record        # finish() records the fingerprint (write_made_by)
 
     def has_frame(self, i: int, depth: bool = True, normals: bool = False) -> bool:
         """Frame ``i``'s files are there (from a run this one resumes)."""
@@ -158,8 +193,8 @@ class SequenceFolder:
         """The last step: meta.json, then the incomplete marker goes."""
         fmt.write_meta(self.path, meta)
         if self.record:
-            fmt.write_made_by(self.path, self.fingerprint)
-        fmt.remove_incomplete_marker(self.path)
+            write_made_by(self.path, self.fingerprint)
+        remove_incomplete_marker(self.path)
         return self.path
 
 
@@ -218,7 +253,7 @@ class SequenceWriter(SequenceFolder):
             if not self.complete:
                 for part in self.parts:   # all marked before any is written: a crash leaves markers
                     part.path.mkdir(exist_ok=True)
-                    fmt.write_incomplete_marker(part.path, self.fingerprint)
+                    write_incomplete_marker(part.path, self.fingerprint)
         except BaseException:
             self.close()
             raise
@@ -239,11 +274,11 @@ class SequenceWriter(SequenceFolder):
         interrupted = [p for p in ours if fmt.is_incomplete(p)]
         try:
             if interrupted:
-                existing = [fmt.read_incomplete_marker(p) for p in interrupted]
+                existing = [read_incomplete_marker(p) for p in interrupted]
             elif self.meta_fingerprint is not None:
                 existing = [self.meta_fingerprint(fmt.read_meta(p)) for p in ours]
             else:                      # finished: MADE_BY_FILE says by what (None: no record, or not ours)
-                existing = [fmt.read_made_by(p) for p in ours]
+                existing = [read_made_by(p) for p in ours]
                 existing = None if None in existing else existing
         except fmt.FormatError:
             if not self.overwrite:
@@ -267,6 +302,37 @@ class SequenceWriter(SequenceFolder):
                 if folder != self.out and not any(folder.iterdir()):
                     folder.rmdir()
         return False
+
+
+def write_sequence(
+    seq: str | os.PathLike,
+    *,
+    rgbs: Iterable[np.ndarray],
+    depths: Iterable[np.ndarray],
+    timestamps: np.ndarray,
+    poses: np.ndarray,
+    meta: dict,
+    overwrite: bool = False,
+) -> Path:
+    """Write a whole sequence: frames (H, W, 3) uint8 and (H, W) float32 mm, poses (N, 4, 4).
+
+    Through :class:`SequenceWriter`: the folder carries ``format.INCOMPLETE_MARKER``
+    (holding ``meta``) until everything is written, so a crash midway leaves a sequence that
+    readers refuse rather than a short one; a folder holding another sequence is replaced
+    only with ``overwrite``.
+    """
+    seq = Path(seq)
+    n = int(meta["frames"])
+    with SequenceWriter(seq, meta, overwrite=overwrite) as w:
+        count = 0
+        for i, (rgb, depth) in enumerate(zip(rgbs, depths, strict=True)):
+            w.write_frame(i, rgb, depth)
+            count += 1
+        if count != n:
+            raise fmt.FormatError(f"{seq / fmt.META_FILE}: frames is {n} but {count} frames were given")
+        w.write_poses(timestamps, poses)
+        w.finish(meta)
+    return seq
 
 
 def differences(a: Any, b: Any, prefix: str = "") -> list[str]:

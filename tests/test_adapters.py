@@ -21,6 +21,8 @@ from scipy.spatial.transform import Rotation
 from endosim import EndosimError
 import cli
 from endosim import format as fmt
+from endosim.validate import validate
+from endosim.writer import write_sequence
 from real.c3vd import C3VD_CALIBRATION, OmniCalibration, import_c3vd, read_c3vd_poses
 from real import simcol3d
 from real.consistency import depth_consistency
@@ -116,7 +118,7 @@ def test_c3vd_undistorted(tmp_path):
     cal = small_calibration()
     poses, _, code = write_c3vd(src, cal=cal)
     import_c3vd(src, out, calibration=cal, progress=False)
-    fmt.validate(out)
+    validate(out)
     seq = fmt.read_sequence(out)
     # poses: equal to the truth (this fails if the column-major matrix were not transposed)
     np.testing.assert_allclose(seq.poses, poses, atol=1e-6)
@@ -168,7 +170,7 @@ def test_c3vd_user_intrinsics_copy_and_resize(tmp_path):
     poses, _, code = write_c3vd(src, n=2)
     given = (50.0, 51.0, 44.2, 35.7)
     out = import_c3vd(src, tmp_path / "seq", intrinsics=given, progress=False)
-    fmt.validate(out)
+    validate(out)
     seq = fmt.read_sequence(out)
     np.testing.assert_allclose(seq.K, [[50, 0, 44.2], [0, 51, 35.7], [0, 0, 1]])
     d = seq.depth(1)
@@ -181,7 +183,7 @@ def test_c3vd_user_intrinsics_copy_and_resize(tmp_path):
     assert seq.meta["source"]["intrinsics"]["origin"] == "user"
 
     small = import_c3vd(src, tmp_path / "small", intrinsics=given, size=(45, 36), progress=False)
-    fmt.validate(small)
+    validate(small)
     s2 = fmt.read_sequence(small)
     # pixel-centre rule: cx' = s (cx + 0.5) - 0.5 with s = 1/2
     np.testing.assert_allclose(s2.K, [[25, 0, (44.2 + 0.5) / 2 - 0.5], [0, 25.5, (35.7 + 0.5) / 2 - 0.5], [0, 0, 1]])
@@ -241,12 +243,12 @@ def test_c3vd_failure_midway_leaves_a_folder_readers_refuse(tmp_path):
         import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), progress=False)
     assert fmt.is_incomplete(out) and fmt.rgb_path(out, 1).exists()
     with pytest.raises(fmt.FormatError, match="incomplete"):
-        fmt.validate(out)
+        validate(out)
     Image.fromarray(code).save(src / "0002_depth.tiff")   # fixed: the same command now completes
     import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), progress=False)
-    assert fmt.validate(out)["frames"] == 3
+    assert validate(out)["frames"] == 3
     import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), progress=False)   # again: its own, redone
-    assert fmt.validate(out)["frames"] == 3
+    assert validate(out)["frames"] == 3
     with pytest.raises(EndosimError, match="--overwrite"):  # another import's sequence is not replaced silently
         import_c3vd(src, out, intrinsics=(51, 50, 44.5, 35.5), progress=False)
     import_c3vd(src, out, intrinsics=(51, 50, 44.5, 35.5), overwrite=True, progress=False)
@@ -262,7 +264,7 @@ def test_c3vd_all_zero_depth_is_refused(tmp_path):
     with pytest.raises(EndosimError, match=r"src: every depth map is 0 \(no valid depth in any of the 2 frames\)"):
         import_c3vd(src, out, intrinsics=(50, 50, 44.5, 35.5), progress=False)
     with pytest.raises(fmt.FormatError, match="incomplete"):
-        fmt.validate(out)
+        validate(out)
 
 
 def test_cli_import_c3vd_then_info(tmp_path, capsys):
@@ -329,7 +331,7 @@ def write_simcol(root, n=3, W=48, scene="S1"):
 def test_simcol3d_poses_depth_rgb_K(tmp_path):
     frames, poses, unity, depth_mm = write_simcol(tmp_path / "SyntheticColon_I")
     out = import_simcol3d(frames, tmp_path / "seq", progress=False)
-    fmt.validate(out)
+    validate(out)
     seq = fmt.read_sequence(out)
     np.testing.assert_allclose(seq.poses, poses, atol=1e-6)
     # cam.txt's centre W/2 = 24 (from the image corner) is (W - 1)/2 = 23.5 in OpenCV pixels
@@ -620,8 +622,8 @@ def test_depth_consistency_is_zero_for_a_flat_wall_and_grows_with_a_wrong_focal_
     depth = np.full((48, 64), 50.0, np.float32)
     meta = fmt.make_meta(frames=2, width=64, height=48, K=K, fps=10.0, light={}, source={})
     rgb = np.zeros((48, 64, 3), np.uint8)
-    fmt.write_sequence(tmp_path / "s", rgbs=[rgb, rgb], depths=[depth, depth], timestamps=np.array([0, 0.1]),
-                       poses=np.stack([np.eye(4), P1]), meta=meta)
+    write_sequence(tmp_path / "s", rgbs=[rgb, rgb], depths=[depth, depth], timestamps=np.array([0, 0.1]),
+                   poses=np.stack([np.eye(4), P1]), meta=meta)
     assert depth_consistency(tmp_path / "s", [(0, 1)]) < 1e-4
     # a tilted wall: a wrong focal length bends it
     v, u = np.mgrid[0:48, 0:64]
@@ -631,8 +633,8 @@ def test_depth_consistency_is_zero_for_a_flat_wall_and_grows_with_a_wrong_focal_
     # frame b sees the plane z + 0.5 x = 50 in world coordinates, camera shifted by +5 in x:
     # in camera b, x_w = x_b + 5, so z + 0.5 x_b = 47.5
     tilted_b[:] = 47.5 / (1 + 0.5 * X)
-    fmt.write_sequence(tmp_path / "t", rgbs=[rgb, rgb], depths=[tilted, tilted_b.astype(np.float32)],
-                       timestamps=np.array([0, 0.1]), poses=np.stack([np.eye(4), P1]), meta=meta)
+    write_sequence(tmp_path / "t", rgbs=[rgb, rgb], depths=[tilted, tilted_b.astype(np.float32)],
+                   timestamps=np.array([0, 0.1]), poses=np.stack([np.eye(4), P1]), meta=meta)
     good = depth_consistency(tmp_path / "t", [(0, 1)])
     bad = depth_consistency(tmp_path / "t", [(0, 1)], K=[[45.0, 0, 31.5], [0, 45.0, 23.5], [0, 0, 1]])
     assert good < 1e-3 and bad > 0.1, (good, bad)

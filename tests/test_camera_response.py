@@ -13,6 +13,7 @@ import torch
 
 from conftest import small_config
 from endosim import config, format as fmt
+from endosim.validate import validate
 from endosim.tomlconfig import ConfigError
 from sim import sensor
 from sim.generate import generate_sequence, srgb_encode
@@ -169,7 +170,7 @@ def test_masked_render_is_black_with_depth_zero_outside(masked):
         assert not masked.rgb(i)[~inside].any()
         assert not masked.depth(i)[~inside].any() and not masked.normals(i)[~inside].any()
         assert (masked.depth(i)[inside] > 0).all() and masked.rgb(i)[inside].any()
-    assert fmt.validate(masked.path)["frames"] == 4
+    assert validate(masked.path)["frames"] == 4
 
 
 def test_validate_refuses_light_outside_the_mask(masked, tmp_path):
@@ -180,12 +181,12 @@ def test_validate_refuses_light_outside_the_mask(masked, tmp_path):
     rgb[0, 0] = 9
     fmt.write_rgb(bad, 1, rgb)
     with pytest.raises(fmt.FormatError, match=r"000001.png: pixels outside the lens mask .* are not black"):
-        fmt.validate(bad)
+        validate(bad)
     meta = json.loads((masked.path / "meta.json").read_text())
     meta["mask"]["shape"] = "hexagon"
     fmt.write_meta(bad, meta)
     with pytest.raises(fmt.FormatError, match="mask must be"):
-        fmt.validate(bad, deep=False)
+        validate(bad, deep=False)
 
 
 def test_training_ignores_pixels_outside_the_mask(masked):

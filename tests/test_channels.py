@@ -15,6 +15,7 @@ import trimesh
 
 from conftest import FISHEYE_CAMERA, small_config
 from endosim import EndosimError, channels as ch, config, format as fmt, lens as L
+from endosim.validate import validate
 import cli
 from endosim.writer import remove_format_files
 from warp_numpy import bilinear, warp, warp_rays
@@ -291,7 +292,7 @@ def test_a_planted_occluder_in_a_rendered_frame(seq):
 def test_meta_lists_the_channels_and_validate_reports_them(seq_dir):
     meta = fmt.read_meta(seq_dir)
     assert meta["channels"] == list(ALL) and meta["version"] == 1
-    assert fmt.validate(seq_dir)["channels"] == list(ALL)
+    assert validate(seq_dir)["channels"] == list(ALL)
 
 
 def break_copy(seq_dir, tmp_path) -> Path:
@@ -313,7 +314,7 @@ def test_validate_refuses_damaged_channel_files(seq_dir, tmp_path, damage, messa
     d = break_copy(seq_dir, tmp_path)
     damage(d)
     with pytest.raises(fmt.FormatError, match=message):
-        fmt.validate(d)
+        validate(d)
 
 
 @pytest.mark.parametrize("listed, message", [(["flow", "depthx"], "unknown channel 'depthx'"),
@@ -333,7 +334,7 @@ def test_a_channel_folder_meta_json_does_not_list_is_refused_and_overwrite_remov
     meta["channels"] = ["normals"]
     fmt.write_meta(d, meta)
     with pytest.raises(fmt.FormatError, match="flow: present, but meta.json's channels does not list"):
-        fmt.validate(d)
+        validate(d)
     s = fmt.read_sequence(d)
     with pytest.raises(fmt.FormatError, match="lists no 'flow' channel"):
         s.flow(0)
@@ -360,7 +361,7 @@ def test_a_rerun_with_other_channels_is_not_complete(seq_dir, tmp_path):
     with pytest.raises(EndosimError, match=r"different config \(channels\)"):
         render(d, channels=())
     assert render(d, channels=("normals",), overwrite=True).rendered == N
-    assert fmt.validate(d)["channels"] == ["normals"] and not (d / "flow").exists()
+    assert validate(d)["channels"] == ["normals"] and not (d / "flow").exists()
 
 
 def digests(folder: Path) -> dict:
@@ -456,12 +457,12 @@ def test_a_randomised_render_and_a_dataset_carry_their_channels(tmp_path, capsys
     one; and `endosim dataset --channels` writes them for every subject."""
     out = tmp_path / "random"
     render(out, small_config("stomach_random", 48, 40, spp=2), frames=3)
-    assert fmt.validate(out)["channels"] == list(ALL)
+    assert validate(out)["channels"] == list(ALL)
     code = cli.main(["dataset", "--subjects", "2", "--n", "2", "--size", "48x40", "--spp", "1", "--quiet",
                      "--scene", "stomach_flat", "--out", str(tmp_path / "D"), "--channels", "flow"])
     assert code == 0, capsys.readouterr().err
     for k in (1, 2):
-        summary = fmt.validate(tmp_path / "D" / f"subject_{k}")
+        summary = validate(tmp_path / "D" / f"subject_{k}")
         assert summary["channels"] == ["flow"]
         assert sorted(p.name for p in (tmp_path / "D" / f"subject_{k}" / "flow").iterdir()) == ["000000.npy"]
     capsys.readouterr()

@@ -13,6 +13,7 @@ from conftest import FISHEYE_CAMERA, small_config
 from endosim import EndosimError, channels, config
 from endosim.channels import Camera
 from endosim import format as fmt
+from endosim.writer import write_sequence
 from endosim import lens as L
 from real.check import (check_sequence, depth_check, frame_pairs, lit, perturbations, readings, warp_error,
                         within_field)
@@ -24,9 +25,9 @@ def planted(src_path, out, depth=None, poses=None, K=None):
     meta = dict(src.meta)
     meta["K"] = (src.K if K is None else K(src.K.copy())).tolist()
     P = src.poses.copy() if poses is None else poses(src.poses.copy())
-    fmt.write_sequence(out, rgbs=(src.rgb(i) for i in range(len(src))),
-                       depths=((d if depth is None else depth(d)) for d in (src.depth(i) for i in range(len(src)))),
-                       timestamps=src.timestamps, poses=P, meta=meta)
+    write_sequence(out, rgbs=(src.rgb(i) for i in range(len(src))),
+                   depths=((d if depth is None else depth(d)) for d in (src.depth(i) for i in range(len(src)))),
+                   timestamps=src.timestamps, poses=P, meta=meta)
     return out
 
 

@@ -13,6 +13,8 @@ from PIL import Image
 
 import cli
 from endosim import format as fmt
+from endosim.validate import validate
+from endosim.writer import write_incomplete_marker
 
 TINY_SCENE = "[anatomy]\nrings = 120\nsegments = 64\n[texture]\nwidth = 128\nheight = 64\n"
 VENV_BIN = Path(sys.executable).parent
@@ -115,7 +117,7 @@ def test_render_interrupted_then_resumed(tmp_path, tiny, capsys, monkeypatch):
     assert code == 0, err
     last = stdout.strip().splitlines()[-1]
     assert last.startswith("wrote 2 frames to") and "resumed: 2 were there" in last
-    assert fmt.validate(out)["frames"] == 4
+    assert validate(out)["frames"] == 4
 
 
 def test_render_other_config_needs_overwrite(copy_of, tiny, capsys):
@@ -293,7 +295,7 @@ def test_info_nonexistent_path(tmp_path, capsys):
 
 
 def test_info_incomplete_sequence(copy_of, capsys):
-    fmt.write_incomplete_marker(copy_of, {"config": "whatever"})
+    write_incomplete_marker(copy_of, {"config": "whatever"})
     code, _, err = run(capsys, "info", copy_of)
     assert code == 1
     assert "incomplete" in error_line(err)
@@ -416,7 +418,7 @@ def test_dataset_with_process_pool(tmp_path, tiny, capsys):
                             "--scene", tiny, *DATASET_ARGS)
     assert code == 0, err
     assert len(stdout.strip().splitlines()) == 2
-    summary = fmt.validate(d)
+    summary = validate(d)
     assert summary["kind"] == "dataset" and summary["count"] == 2
     assert {fmt.read_meta(d / n)["source"]["seed"] for n in ("subject_1", "subject_2")} == {1, 2}
     # the workers' files are the ones a single process writes, byte for byte (sampler seeds do

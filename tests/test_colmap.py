@@ -12,6 +12,7 @@ from PIL import Image as PILImage
 from endosim import EndosimError
 import cli
 from endosim import format as fmt
+from endosim.validate import validate
 from endosim import lens as L
 from real import colmap
 from real.reference import import_reference, natural_key
@@ -167,7 +168,7 @@ def test_export_then_import_gives_the_same_sequence(flat_sequence, exported, tmp
     out = tmp_path / "ref"
     report = import_reference(exported, flat_sequence / "mesh.ply", flat_sequence / "rgb", out)
     assert report.parts == [out] and report.unregistered == []
-    fmt.validate(out)
+    validate(out)
     a, b = fmt.read_sequence(flat_sequence), fmt.read_sequence(out)
     assert len(b) == len(a) == 16
     np.testing.assert_allclose(b.poses, a.poses, atol=1e-6)
@@ -189,7 +190,7 @@ def test_unregistered_image_in_the_middle_splits_into_two_parts(flat_sequence, e
     report = import_reference(sparse, flat_sequence / "mesh.ply", flat_sequence / "rgb", out)
     assert report.unregistered == ["000005.png"]
     assert report.parts == [out / "part_01", out / "part_02"]
-    summary = fmt.validate(out)
+    summary = validate(out)
     assert summary["kind"] == "dataset" and summary["frames"] == 15
     a = fmt.read_sequence(flat_sequence)
     p1, p2 = fmt.read_sequence(out / "part_01"), fmt.read_sequence(out / "part_02")
@@ -346,7 +347,7 @@ def test_a_crash_midway_leaves_a_folder_readers_refuse(flat_sequence, exported, 
     # re-running the same command redoes it, without --overwrite (before: "pass --overwrite")
     monkeypatch.setattr(fmt, "write_depth", real_write)
     import_reference(exported, flat_sequence / "mesh.ply", flat_sequence / "rgb", tmp_path / "ref")
-    assert fmt.validate(tmp_path / "ref")["frames"] == 16
+    assert validate(tmp_path / "ref")["frames"] == 16
 
 
 def test_a_crash_in_the_second_part_is_redone_by_the_same_command(flat_sequence, exported, tmp_path, monkeypatch):
@@ -372,7 +373,7 @@ def test_a_crash_in_the_second_part_is_redone_by_the_same_command(flat_sequence,
     with pytest.raises(EndosimError, match=r"interrupted sequence made with a different config \(fps\)"):
         import_reference(*args, fps=10)
     import_reference(*args)
-    assert fmt.validate(out)["frames"] == 4
+    assert validate(out)["frames"] == 4
 
 
 def test_existing_output_is_refused_without_overwrite_and_user_files_survive(flat_sequence, exported, tmp_path):

@@ -14,6 +14,7 @@ import pytest
 
 from endosim import EndosimError
 from endosim import format as fmt
+from endosim.writer import write_sequence
 from real.check import check_sequence
 from real.exporters import EXPORT_FILE, c3vd, simcol3d, tum
 from cli import export as export_command
@@ -161,8 +162,8 @@ def test_depth_codes_and_clipping(spot_tiny, tmp_path, capsys):
     deep = tmp_path / "deep"
     a = fmt.read_sequence(spot_tiny)
     meta = dict(a.meta, depth_range_mm=[0.0, 1000.0])
-    fmt.write_sequence(deep, rgbs=(a.rgb(i) for i in range(len(a))), depths=(4 * a.depth(i) for i in range(len(a))),
-                       timestamps=a.timestamps, poses=a.poses, meta=meta)
+    write_sequence(deep, rgbs=(a.rgb(i) for i in range(len(a))), depths=(4 * a.depth(i) for i in range(len(a))),
+                   timestamps=a.timestamps, poses=a.poses, meta=meta)
     cli(deep, "--layout", "c3vd", "--out", tmp_path / "c3vd")
     err = capsys.readouterr().err
     assert err.count("warning") == 1 and "beyond 100 mm" in err and "_depth.tiff" in err

@@ -15,6 +15,7 @@ from conftest import small_config
 from endosim import config
 import cli
 from endosim import format as fmt
+from endosim.validate import validate
 from endosim.config import ConfigError, SceneValueError
 from sim import camera, fluid as fluids
 from sim.generate import build_subject, generate_sequence
@@ -232,7 +233,7 @@ def test_sequence_declares_its_surfaces_and_mesh_ply_is_their_union(tmp_path, cf
     out = tmp_path / "seq"
     generate_sequence(cfg, SEED, out, 3, progress=False)
     seq = fmt.read_sequence(out)
-    fmt.validate(out, deep=True)
+    validate(out, deep=True)
     meta = json.loads((out / fmt.META_FILE).read_text())
     assert meta["version"] == fmt.FORMAT_VERSION
     ranges = fmt.surface_ranges(meta)

@@ -10,6 +10,8 @@ import pytest
 from endosim import EndosimError
 from endosim import atomic, rotations
 from endosim import format as fmt
+from endosim.validate import validate
+from endosim.writer import remove_incomplete_marker, write_incomplete_marker, write_sequence
 from endosim.format import FormatError
 
 H, W, N = 6, 8, 3
@@ -43,7 +45,7 @@ def make_sequence(seq, n=N, seed=0):
     poses[:, 2, 3] = np.arange(n) * 2.0  # 2 mm forward per frame
     meta = fmt.make_meta(frames=n, width=W, height=H, K=K, fps=30, light={"type": "spot"},
                          source={"generator": "test", "seed": seed})
-    fmt.write_sequence(seq, rgbs=rgbs, depths=depths, timestamps=timestamps, poses=poses, meta=meta)
+    write_sequence(seq, rgbs=rgbs, depths=depths, timestamps=timestamps, poses=poses, meta=meta)
     return {"rgbs": rgbs, "depths": depths, "timestamps": timestamps, "poses": poses, "meta": meta}
 
 
@@ -56,7 +58,7 @@ def seq(tmp_path):
 
 def assert_error_names(path, fragment, deep=True):
     with pytest.raises(FormatError) as info:
-        fmt.validate(path, deep=deep)
+        validate(path, deep=deep)
     msg = str(info.value)
     assert fragment in msg, msg
     assert "\n" not in msg
@@ -279,10 +281,10 @@ def test_read_sequence_is_lazy_and_checks_index(seq):
 
 
 def test_read_sequence_refuses_incomplete(seq):
-    fmt.write_incomplete_marker(seq, {"seed": 0})
+    write_incomplete_marker(seq, {"seed": 0})
     with pytest.raises(FormatError, match="incomplete sequence"):
         fmt.read_sequence(seq)
-    fmt.remove_incomplete_marker(seq)
+    remove_incomplete_marker(seq)
     assert len(fmt.read_sequence(seq)) == N
 
 
@@ -293,8 +295,8 @@ def test_write_sequence_leaves_marker_when_interrupted(tmp_path):
 
     meta = fmt.make_meta(frames=2, width=W, height=H, K=K, fps=30, light={}, source={})
     with pytest.raises(RuntimeError):
-        fmt.write_sequence(tmp_path, rgbs=frames(), depths=[np.zeros((H, W), np.float32)] * 2,
-                           timestamps=np.arange(2.0), poses=np.tile(np.eye(4), (2, 1, 1)), meta=meta)
+        write_sequence(tmp_path, rgbs=frames(), depths=[np.zeros((H, W), np.float32)] * 2,
+                       timestamps=np.arange(2.0), poses=np.tile(np.eye(4), (2, 1, 1)), meta=meta)
     assert json.loads((tmp_path / fmt.INCOMPLETE_MARKER).read_text())["frames"] == 2
     assert_error_names(tmp_path, "incomplete sequence")
 
@@ -303,7 +305,7 @@ def test_write_sequence_leaves_marker_when_interrupted(tmp_path):
 
 
 def test_validate_good_sequence(seq):
-    summary = fmt.validate(seq)
+    summary = validate(seq)
     assert summary["kind"] == "sequence" and summary["frames"] == N
     assert (summary["width"], summary["height"]) == (W, H)
     assert summary["K"] == K and summary["fps"] == 30
@@ -311,13 +313,13 @@ def test_validate_good_sequence(seq):
     assert summary["path_length_mm"] == pytest.approx(2.0 * (N - 1))
     assert 10.0 <= summary["depth_min_mm"] <= summary["depth_median_mm"] <= summary["depth_max_mm"] <= 50.0
     assert summary["has_mesh"] is False
-    shallow = fmt.validate(seq, deep=False)
+    shallow = validate(seq, deep=False)
     assert shallow["frames"] == N and shallow["depth_min_mm"] is None
 
 
 def test_validate_ignores_leftover_temp_file(seq):
     (seq / "rgb" / ".000001.png.tmp-99.png").write_bytes(b"half")
-    assert fmt.validate(seq)["frames"] == N
+    assert validate(seq)["frames"] == N
 
 
 def test_validate_missing_frame(seq):
@@ -335,7 +337,7 @@ def test_validate_truncated_npy(seq):
     p.write_bytes(p.read_bytes()[:-10])
     msg = assert_error_names(seq, str(p))
     assert "truncated" in msg
-    fmt.validate(seq, deep=False)  # shallow validation does not open frames
+    validate(seq, deep=False)  # shallow validation does not open frames
 
 
 def test_validate_truncated_png(seq):
@@ -386,7 +388,7 @@ def test_validate_bad_meta_values(seq, key, value):
 
 
 def test_validate_incomplete_marker(seq):
-    fmt.write_incomplete_marker(seq, {"seed": 0})
+    write_incomplete_marker(seq, {"seed": 0})
     msg = assert_error_names(seq, str(seq))
     assert "incomplete sequence" in msg and "re-run" in msg
 
@@ -395,7 +397,7 @@ def test_validate_dataset(tmp_path):
     make_sequence(tmp_path / "subject_1", n=3, seed=1)
     make_sequence(tmp_path / "subject_2", n=2, seed=2)
     (tmp_path / "notes").mkdir()  # a folder that is not a sequence is ignored
-    summary = fmt.validate(tmp_path)
+    summary = validate(tmp_path)
     assert summary["kind"] == "dataset" and summary["count"] == 2 and summary["frames"] == 5
     assert sorted(summary["sequences"]) == ["subject_1", "subject_2"]
     assert summary["sequences"]["subject_2"]["frames"] == 2
@@ -443,14 +445,14 @@ def test_sequence_without_depth_and_poses_reads_and_validates(tmp_path):
     np.testing.assert_allclose(s.timestamps, [0, 0.04, 0.08])
     with pytest.raises(IndexError):
         s.depth(3)
-    summary = fmt.validate(seq_path, deep=True)
+    summary = validate(seq_path, deep=True)
     assert summary["has_depth"] is False and summary["has_poses"] is False
     assert summary["path_length_mm"] is None and summary["depth_median_mm"] is None
     # only depth declared none: poses are read from poses.txt
     d = _no_truth_sequence(tmp_path / "d", depth="none")
     fmt.write_poses(d, np.arange(3) / 25.0, np.tile(np.eye(4), (3, 1, 1)))
     s = fmt.read_sequence(d)
-    assert s.has_poses and not s.has_depth and fmt.validate(d)["path_length_mm"] == 0.0
+    assert s.has_poses and not s.has_depth and validate(d)["path_length_mm"] == 0.0
 
 
 def test_old_readers_refuse_rather_than_misread(tmp_path):
@@ -481,7 +483,7 @@ def test_declared_none_but_present_is_an_error(tmp_path):
     (seq_path / fmt.POSES_FILE).unlink()
     fmt.write_depth(seq_path, 0, np.zeros((12, 16), np.float32))
     with pytest.raises(fmt.FormatError, match=r"depth: present, but meta\.json declares"):
-        fmt.validate(seq_path)
+        validate(seq_path)
 
 
 def test_relative_depth_unit_is_read_and_other_units_refused(seq):
@@ -490,7 +492,7 @@ def test_relative_depth_unit_is_read_and_other_units_refused(seq):
     meta = fmt.read_meta(seq)
     meta["depth_unit"] = "relative"
     fmt.write_meta(seq, meta)
-    fmt.validate(seq, deep=False)
+    validate(seq, deep=False)
     assert fmt.read_sequence(seq).depth_unit == "relative"
     built = fmt.make_meta(frames=1, width=8, height=8, K=np.eye(3), fps=30.0, light={}, source={},
                           depth_unit="relative")

@@ -17,6 +17,7 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings, strategies as st   # noqa: E402
 
 from endosim import EndosimError, config, format as fmt   # noqa: E402
+from endosim.validate import validate
 import cli
 from cli import checks
 from endosim.anatomy_kinds import KINDS   # noqa: E402
@@ -77,7 +78,7 @@ def test_scene_loader_raises_only_endosim_errors(data):
                 args.func(args)
             assert not out.exists()
             with pytest.raises(fmt.FormatError):
-                fmt.validate(out)
+                validate(out)
             return
         assert isinstance(cfg, config.SceneConfig)
         config.check(cfg, str(path))       # what was accepted passes the checks again

@@ -12,6 +12,7 @@ import pytest
 from conftest import small_config
 from endosim import EndosimError, config
 from endosim import format as fmt
+from endosim.validate import validate
 from endosim.format import FormatError
 from sim import camera
 from sim.dataset import subject_plan
@@ -57,7 +58,7 @@ def reference(tmp_path_factory) -> Path:
 
 def test_report_and_files(reference):
     assert not fmt.is_incomplete(reference)
-    summary = fmt.validate(reference)
+    summary = validate(reference)
     assert summary["frames"] == N
     assert (summary["width"], summary["height"]) == (64, 56)
     assert summary["has_mesh"]
@@ -123,7 +124,7 @@ def test_flat_light_has_unit_exposure(tmp_path):
     assert meta["light"]["mode"] == "flat"
     assert meta["exposures"] == [1.0, 1.0]
     assert "intensity" not in meta["light"]
-    fmt.validate(out)
+    validate(out)
 
 
 # --------------------------------------------------------------------------------------------
@@ -234,7 +235,7 @@ def test_resume_after_interruption(reference, tmp_path, monkeypatch, scene):
     assert fmt.is_incomplete(out)
     assert (out / fmt.INCOMPLETE_MARKER).is_file()
     with pytest.raises(FormatError, match="incomplete"):
-        fmt.validate(out)
+        validate(out)
     with pytest.raises(FormatError, match="incomplete"):
         fmt.read_sequence(out)
     assert hidden_litter(out) == []
@@ -245,7 +246,7 @@ def test_resume_after_interruption(reference, tmp_path, monkeypatch, scene):
     assert report.frames == N
     assert report.rendered == N - written
     assert not fmt.is_incomplete(out)
-    fmt.validate(out)
+    validate(out)
     assert_same_bytes(full, out)
 
 
@@ -314,7 +315,7 @@ def test_folder_with_other_config_is_refused_then_overwritten(tmp_path, change):
 
     report = render(out, overwrite=True, **kw)
     assert report.rendered == kw["frames"]
-    summary = fmt.validate(out)
+    summary = validate(out)
     assert summary["frames"] == kw["frames"]
     meta = fmt.read_meta(out)
     assert meta["source"]["seed"] == kw["seed"]
@@ -334,7 +335,7 @@ def test_interrupted_folder_with_other_config_is_refused(tmp_path, monkeypatch):
     with pytest.raises(EndosimError, match="--overwrite"):
         render(out, frames=3, seed=SEED + 1)
     assert render(out, frames=3, seed=SEED + 1, overwrite=True).rendered == 3
-    fmt.validate(out)
+    validate(out)
 
 
 def test_overwrite_replaces_sequence_with_damaged_meta(tmp_path):
@@ -344,7 +345,7 @@ def test_overwrite_replaces_sequence_with_damaged_meta(tmp_path):
     with pytest.raises(EndosimError):          # without overwrite: refused, fine
         render(out, frames=2)
     assert render(out, frames=2, overwrite=True).rendered == 2
-    fmt.validate(out)
+    validate(out)
 
 
 def test_non_sequence_folder_is_refused(tmp_path):
@@ -369,7 +370,7 @@ def test_empty_existing_folder_is_used(tmp_path):
     out = tmp_path / "empty"
     out.mkdir()
     assert render(out, frames=2).rendered == 2
-    fmt.validate(out)
+    validate(out)
 
 
 @pytest.mark.parametrize("frames", [0, -1])

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from endosim import format as fmt, interrupts
+from endosim.validate import validate
 
 ROOT = Path(__file__).resolve().parent.parent
 RENDER = ["-m", "cli", "render", "--n", "10", "--size", "32x24", "--spp", "1", "--quiet"]
@@ -91,11 +92,11 @@ def test_interrupted_render_exits_130_and_resumes(stage, tmp_path):
     assert r.stderr.strip().splitlines() == [HINT], r.stderr      # no traceback, no Mitsuba message
     assert fmt.is_incomplete(out)
     with pytest.raises(fmt.FormatError, match="incomplete"):
-        fmt.validate(out)
+        validate(out)
     if stage != "mitsuba-import":    # the frame-loop one also resumes: the folder becomes whole
         r = _render(out, None)
         assert r.returncode == 0, r.stderr
-        assert fmt.validate(out)["frames"] == 10
+        assert validate(out)["frames"] == 10
 
 
 def _cli(stage: str, *argv: str) -> subprocess.CompletedProcess:

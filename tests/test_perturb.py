@@ -16,6 +16,8 @@ from scipy.spatial.transform import Rotation
 
 from cli import main
 from endosim import format as fmt
+from endosim.validate import validate
+from endosim.writer import write_sequence
 from real.perturb import DRIFT_FRAMES, blur_depth
 
 FX = 20.0
@@ -42,8 +44,8 @@ def synthetic(path: Path, n: int, turning: bool = True, size: tuple[int, int] = 
     K = [[FX, 0, (W - 1) / 2], [0, FX, (H - 1) / 2], [0, 0, 1]]
     meta = fmt.make_meta(frames=n, width=W, height=H, K=K, fps=30.0, light={"mode": "flat"},
                          source={"generator": "tests/test_perturb.py"})
-    return fmt.write_sequence(path, rgbs=(rgb for _ in range(n)), depths=(depth(i) for i in range(n)),
-                              timestamps=np.arange(n) / 30.0, poses=poses, meta=meta)
+    return write_sequence(path, rgbs=(rgb for _ in range(n)), depths=(depth(i) for i in range(n)),
+                          timestamps=np.arange(n) / 30.0, poses=poses, meta=meta)
 
 
 N = 300         # frames of the long sequence: the pose noise's sizes are measured over them
@@ -63,7 +65,7 @@ def depth_seq(tmp_path_factory):
 
 def perturbed(src: Path, out: Path, *flags: str) -> fmt.Sequence:
     assert main(["perturb", str(src), "--out", str(out), "--quiet", *flags]) == 0
-    fmt.validate(out)
+    validate(out)
     return fmt.read_sequence(out)
 
 

@@ -11,6 +11,7 @@ from PIL import Image
 
 from endosim import EndosimError
 from endosim import format as fmt
+from endosim.validate import validate
 from cli import main
 from train.evaluate import predict_trajectory
 from train.inference import load_checkpoint, predict_depths
@@ -27,7 +28,7 @@ def ckpts(tiny_seq, smoke_checkpoint):
 def test_sequence_input_gives_evaluations_depth_and_trajectory(ckpts, tiny_seq, tmp_path):
     report = predict(ckpts["gen"], tiny_seq, tmp_path / "p", progress=False)
     assert report.frames == report.read == 10 and report.depth_unit == "mm"
-    fmt.validate(tmp_path / "p")                          # deep: every frame readable
+    validate(tmp_path / "p")                          # deep: every frame readable
     out = fmt.read_sequence(tmp_path / "p")
     model, cfg, scale = load_checkpoint(ckpts["gen"])
     pred, _ = predict_depths(model, cfg, scale, tiny_seq)

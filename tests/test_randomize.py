@@ -12,6 +12,7 @@ import pytest
 from conftest import small_config
 from endosim import EndosimError, config
 from endosim import format as fmt
+from endosim.validate import validate
 from endosim.config import ConfigError
 from endosim import lens as lenses
 from endosim.lens import Lens
@@ -448,7 +449,7 @@ def test_subframe_seeds_have_their_own_stream():
 
 
 def test_stomach_random_writes_a_valid_sequence_with_its_draws_in_meta(random_seq):
-    summary = fmt.validate(random_seq)
+    summary = validate(random_seq)
     assert summary["frames"] == 5 and (summary["width"], summary["height"]) == (96, 80)
     cfg = small_config(RANDOM, 96, 80, spp=4)
     meta = fmt.read_meta(random_seq)

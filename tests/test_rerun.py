@@ -19,6 +19,7 @@ import pytest
 from endosim import outputs
 import cli
 from endosim import format as fmt
+from endosim.validate import validate
 
 
 def run(capsys, *argv) -> tuple[int, str]:
@@ -116,7 +117,7 @@ def test_predict_again_redoes_its_own_sequence(two_seqs, smoke_checkpoint, tmp_p
     code, err = run(capsys, *argv)
     assert code == 0, err
     assert set(files(out)) == set(first) and files(out)["meta.json"] > first["meta.json"]
-    fmt.validate(out)
+    validate(out)
     code, err = run(capsys, "predict", "--ckpt", ckpt, "--input", other, "--out", out, "--quiet")
     assert code == 1 and "made with a different config (input)" in err, err
 
@@ -162,7 +163,7 @@ def test_reference_again_redoes_its_own_parts(tiny_seq, tmp_path, capsys):
     code, err = run(capsys, *argv)
     assert code == 0, err
     for part in ("part_01", "part_02"):
-        fmt.validate(out / part)
+        validate(out / part)
         assert json.loads((out / part / outputs.MADE_BY_FILE).read_text())["importer"] == "reference"
 
 

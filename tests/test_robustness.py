@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from endosim import format as fmt
+from endosim.writer import write_sequence
 import cli
 from endosim.lens import Lens
 
@@ -25,9 +26,9 @@ def write_seq(path: Path, depth_value: float = 50.0, rgb_value: int = 120, frame
     poses[:, 2, 3] = np.arange(n)
     meta = fmt.make_meta(frames=n, width=W, height=H, K=[[10, 0, 8], [0, 10, 6], [0, 0, 1]], fps=30.0,
                          light={}, source={}, **meta_extra)
-    fmt.write_sequence(path, rgbs=[np.full((H, W, 3), rgb_value, np.uint8)] * n,
-                       depths=[np.full((H, W), depth_value, np.float32)] * n,
-                       timestamps=np.arange(n) / 30.0, poses=poses, meta=meta)
+    write_sequence(path, rgbs=[np.full((H, W, 3), rgb_value, np.uint8)] * n,
+                   depths=[np.full((H, W), depth_value, np.float32)] * n,
+                   timestamps=np.arange(n) / 30.0, poses=poses, meta=meta)
     return path
 
 

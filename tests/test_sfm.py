@@ -18,6 +18,8 @@ import pytest
 
 from endosim import EndosimError
 from endosim import format as fmt
+from endosim.validate import validate
+from endosim.writer import write_sequence
 from real import sfm, sfm_reference
 from real.sfm_reference import Scale
 from train import sfm_report
@@ -52,9 +54,9 @@ def planted_reference(truth: fmt.Sequence, out: Path, frames: list[int], kappa: 
               "unregistered": {str(i): "left out by the test" for i in range(len(truth)) if i not in frames}}
     meta = fmt.make_meta(frames=len(frames), width=truth.width, height=truth.height, K=truth.K, fps=truth.fps,
                          light=truth.meta["light"], source=source)
-    fmt.write_sequence(out, rgbs=(truth.rgb(i) for i in frames),
-                       depths=(truth.depth(i) * np.float32(1 + bias) for i in frames),
-                       timestamps=truth.timestamps[frames], poses=poses, meta=meta)
+    write_sequence(out, rgbs=(truth.rgb(i) for i in frames),
+                   depths=(truth.depth(i) * np.float32(1 + bias) for i in frames),
+                   timestamps=truth.timestamps[frames], poses=poses, meta=meta)
     return out
 
 
@@ -101,9 +103,9 @@ def test_a_relative_reference_is_scaled_by_its_poses_scale(render40, tmp_path):
     poses[:, :3, 3] *= 0.25                                     # a model in quarter units
     meta["depth_unit"] = fmt.DEPTH_UNIT_RELATIVE
     rel = tmp_path / "rel"
-    fmt.write_sequence(rel, rgbs=(truth.rgb(i) for i in range(N_FRAMES)),
-                       depths=(truth.depth(i) * np.float32(0.25 * 1.05) for i in range(N_FRAMES)),
-                       timestamps=truth.timestamps, poses=poses, meta=meta)
+    write_sequence(rel, rgbs=(truth.rgb(i) for i in range(N_FRAMES)),
+                   depths=(truth.depth(i) * np.float32(0.25 * 1.05) for i in range(N_FRAMES)),
+                   timestamps=truth.timestamps, poses=poses, meta=meta)
     r = sfm_report.score(rel, render40, stride=7)
     assert r["ate"]["sim3_scale"] == pytest.approx(4.0, rel=1e-9)
     assert r["depth"]["abs_rel"] == pytest.approx(0.05, rel=1e-4)
@@ -227,7 +229,7 @@ def sfm_run(render40, tmp_path_factory):
 
 
 def test_the_pipeline_writes_a_valid_scored_reference(sfm_run, render40):
-    fmt.validate(sfm_run[0], deep=True)
+    validate(sfm_run[0], deep=True)
     ref, truth = fmt.read_sequence(sfm_run[0]), fmt.read_sequence(render40)
     source = ref.meta["source"]
     assert source["generator"] == "endosim sfm" and set(source["stages"]) == {"features", "matching", "mapping",

@@ -15,6 +15,7 @@ from PIL import Image
 
 from endosim import EndosimError
 from endosim import format as fmt
+from endosim.writer import write_sequence
 from train import view
 from cli import view as view_command
 
@@ -33,8 +34,8 @@ def write_seq(path: Path, poses: np.ndarray, depth_scale: float = 1.0, **extra) 
     meta = fmt.make_meta(frames=n, width=W, height=H, K=K, fps=10.0, light={"mode": "unknown"},
                          source=extra.pop("source", {"generator": "test"}), **extra)
     depths = [np.full((H, W), (20.0 + i) * depth_scale, np.float32) for i in range(n)]
-    return fmt.write_sequence(path, rgbs=[rng.integers(0, 255, (H, W, 3), dtype=np.uint8) for _ in range(n)],
-                              depths=depths, timestamps=np.arange(n) / 10.0, poses=poses, meta=meta)
+    return write_sequence(path, rgbs=[rng.integers(0, 255, (H, W, 3), dtype=np.uint8) for _ in range(n)],
+                          depths=depths, timestamps=np.arange(n) / 10.0, poses=poses, meta=meta)
 
 
 def truth_poses(n: int = N) -> np.ndarray:

@@ -17,8 +17,9 @@ import pytest
 from endosim import EndosimError
 import cli
 from endosim import format as fmt
+from endosim.validate import validate
 from endosim.outputs import MADE_BY_FILE
-from endosim.writer import LOCK_FILE, FolderLock, SequenceWriter
+from endosim.writer import LOCK_FILE, FolderLock, SequenceWriter, write_incomplete_marker, write_sequence
 
 H, W = 12, 16
 K = [[20.0, 0.0, 7.5], [0.0, 20.0, 5.5], [0.0, 0.0, 1.0]]
@@ -26,9 +27,9 @@ K = [[20.0, 0.0, 7.5], [0.0, 20.0, 5.5], [0.0, 0.0, 1.0]]
 
 def small_sequence(seq: Path, n: int = 2, value: int = 7, **kw) -> dict:
     meta = fmt.make_meta(frames=n, width=W, height=H, K=K, fps=30.0, light={}, source={"value": value})
-    fmt.write_sequence(seq, rgbs=[np.full((H, W, 3), value, np.uint8)] * n,
-                       depths=[np.full((H, W), 10.0, np.float32)] * n, timestamps=np.arange(n) / 30.0,
-                       poses=np.tile(np.eye(4), (n, 1, 1)), meta=meta, **kw)
+    write_sequence(seq, rgbs=[np.full((H, W, 3), value, np.uint8)] * n,
+                   depths=[np.full((H, W), 10.0, np.float32)] * n, timestamps=np.arange(n) / 30.0,
+                   poses=np.tile(np.eye(4), (n, 1, 1)), meta=meta, **kw)
     return meta
 
 
@@ -102,7 +103,7 @@ def test_a_lock_held_by_another_process_names_it_and_dies_with_it(tmp_path):
         holder.wait(timeout=30)
     assert (seq / LOCK_FILE).exists()           # the file stays, but it locks nothing
     small_sequence(seq)
-    fmt.validate(seq)
+    validate(seq)
     assert not (seq / LOCK_FILE).exists()
 
 
@@ -113,7 +114,7 @@ def test_a_lock_held_by_another_process_names_it_and_dies_with_it(tmp_path):
 def test_refusal_lists_the_keys_that_differ(tmp_path):
     seq = tmp_path / "seq"
     seq.mkdir()
-    fmt.write_incomplete_marker(seq, {"a": 1, "cfg": {"spp": 2, "size": [8, 8]}, "gone": 0})
+    write_incomplete_marker(seq, {"a": 1, "cfg": {"spp": 2, "size": [8, 8]}, "gone": 0})
     before = snapshot(seq)
     with pytest.raises(EndosimError, match=r"interrupted sequence made with a different config "
                                            r"\(cfg\.spp, gone, new\); pass --overwrite"):
@@ -187,7 +188,7 @@ def test_overwrite_deletes_only_the_formats_files(tmp_path):
     small_sequence(seq, n=1, overwrite=True)
     assert sorted(snapshot(seq)) == [MADE_BY_FILE, "depth/000000.npy", "meta.json", "notes.txt", "poses.txt",
                                      "rgb/000000.png"]
-    fmt.validate(seq)
+    validate(seq)
 
 
 def test_a_folder_that_holds_no_sequence_is_never_touched(tmp_path):

@@ -21,6 +21,7 @@ import pytest
 
 from conftest import small_config
 from endosim import format as fmt
+from endosim.writer import write_sequence
 from endosim.outputs import MADE_BY_FILE
 from pinned_output import POSE_ATOL, render_stack
 
@@ -60,8 +61,8 @@ def make_write_sequence(root: Path) -> Path:
     K = [[20.0, 0.0, 7.5], [0.0, 20.0, 5.5], [0.0, 0.0, 1.0]]
     meta = fmt.make_meta(frames=n, width=w, height=h, K=K, fps=30.0, light={"mode": "flat"},
                          source={"generator": "test"})
-    return fmt.write_sequence(root / "ws", rgbs=rgbs, depths=depths, timestamps=np.arange(n) / 30.0,
-                              poses=poses, meta=meta)
+    return write_sequence(root / "ws", rgbs=rgbs, depths=depths, timestamps=np.arange(n) / 30.0,
+                          poses=poses, meta=meta)
 
 
 def make_render(root: Path, scene: str) -> Path:

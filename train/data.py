@@ -32,6 +32,7 @@ from endosim import format as fmt
 from endosim import lens as lenses
 from endosim.lens import resize_intrinsics
 from endosim.rotations import relative_pose
+from endosim.validate import validate
 from train.lighting import SpotLight
 from train.methods import BY_NAME
 from train.options import CHANNELS
@@ -143,7 +144,7 @@ def sequence_folders(paths: list[str | Path]) -> list[Path]:
     """Sequence folders from a mix of sequence and dataset folders (validated shallowly)."""
     out = []
     for p in map(Path, paths):
-        summary = fmt.validate(p, deep=False)
+        summary = validate(p, deep=False)
         out += [p] if summary["kind"] == "sequence" else [p / name for name in summary["sequences"]]
     return out
 
