@@ -3,7 +3,7 @@
 PLY is Greg Turk's 1994 format: an ASCII header (``ply``, ``format ascii|binary_little_endian|
 binary_big_endian 1.0``, ``element NAME COUNT``, ``property TYPE NAME`` or ``property list
 COUNT_TYPE INDEX_TYPE NAME``, ``end_header``) followed by the elements in header order. Used by
-``endosim info`` (endosim.format.validate) so that a garbage or truncated mesh.ply is refused
+``endosim info`` (endosim.validate.validate) so that a garbage or truncated mesh.ply is refused
 instead of passed; numpy only, like endosim.format.
 """
 

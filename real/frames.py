@@ -3,7 +3,7 @@
 ``endosim import frames DIR --K fx,fy,cx,cy --out SEQ``: the PNG and JPEG files of DIR (not its
 subfolders), in natural name order (``img_2`` before ``img_10``, see real.reference.natural_key),
 become frames 0..N-1. There is no depth and no pose: meta.json declares ``"depth": "none"`` and
-``"poses": "none"`` (endosim/format.py) and the folder holds neither depth/ nor poses.txt, so
+``"poses": "none"`` (docs/design.md, "meta.json") and the folder holds neither depth/ nor poses.txt, so
 readers know, and readers older than those keys refuse the sequence instead of misreading it.
 Such a sequence serves self-supervised training (``train --method self``), ``info`` and
 ``preview``; direct and generalized training refuse it.

@@ -26,7 +26,7 @@ Depth. ``v`` mm; 0 is no depth; ``v >= 300`` is the saturation ("at least 300 mm
 measurement) and becomes 0, as C3VD's clamped code does. The depth is a stereo network's
 estimate, not a measurement: meta.json says so (``source.depth_origin``).
 
-Poses. The split has none: meta.json declares ``"poses": "none"`` (endosim/format.py), so
+Poses. The split has none: meta.json declares ``"poses": "none"`` (docs/design.md, "meta.json"), so
 ``endosim check`` runs only its RGB/depth alignment, direct training refuses it, and
 self-supervised training and depth evaluation use it.
 

@@ -443,7 +443,7 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
         for i, linear, depth, face in zip(chunk, images, depths, faces):   # stops at the first failure
             frame_chain = dataclasses.replace(chain, exposure=exposures[i])
             rgb = srgb_encode(frame_chain.apply(linear, i, frame_seed(seed, i, NOISE_STREAM)))
-            if outside is not None:      # the lens mask: black, no depth (format.py, "mask")
+            if outside is not None:      # the lens mask: black, no depth (docs/design.md, meta.json "mask")
                 rgb[outside], depth[outside] = 0, 0.0
                 if face is not None:
                     face[outside] = 0.0

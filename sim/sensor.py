@@ -58,7 +58,7 @@ def add_noise(signal: np.ndarray, shot: float, read: float, rng: np.random.Gener
 
 
 def tone_curve(x: np.ndarray, knee: float, gamma: float = 1.0) -> np.ndarray:
-    """The camera's tone curve (endosim/format.py, "tone"): u = max(x, 0)^gamma (the contrast
+    """The camera's tone curve (docs/design.md, meta.json "tone"): u = max(x, 0)^gamma (the contrast
     of a scope's processing: gamma > 1 darkens the shadows and saturates the colours), then a
     soft shoulder: u up to the knee, knee + (1 - knee) (1 - exp(-(u - knee) / (1 - knee)))
     above, slope 1 at the knee and never above 1, so a wall lit well over the knee still has

@@ -220,7 +220,7 @@ class TripletDataset(torch.utils.data.Dataset):
     again. With light=True also light_cutoff, light_beam_width (float32 scalars, radians): the
     spotlight of the item's sequence from its meta.json "light" (train.lighting.SpotLight);
     every sequence must then be spotlit. The camera's response, when any sequence declares it
-    (endosim/format.py; a sequence without gets the neutral value): tone_knee, tone_gamma
+    (docs/design.md, "meta.json"; a sequence without gets the neutral value): tone_knee, tone_gamma
     (float32 scalars; 1, 1: plain sRGB) of meta.json "tone"; exposure_ratio_prev,
     exposure_ratio_next (float32 scalars, e_t / e_s of meta.json "exposures"; 1 without); mask
     (1, H, W) float32, 1 inside the lens mask (meta.json "mask"; at another size, 1 where the

@@ -22,7 +22,7 @@ Assumptions (each one breaks on real data to some degree; docs/light.md):
   exactly this).
 - The camera's response is known: meta.json's per-frame "exposures" (the auto-exposure) are
   divided out (``compensate``'s ``exposure_ratio``), its tone curve ("tone": a gamma and a soft
-  shoulder, endosim/format.py) is inverted with sRGB (``camera_to_linear``). A per-frame camera
+  shoulder, docs/design.md "meta.json") is inverted with sRGB (``camera_to_linear``). A per-frame camera
   auto-gain (`[randomize] gain`, recorded in meta.json source.randomization.gain) is absorbed by
   the per-pair gain of ``compensate`` when it is on. Vignetting is not modelled.
 - Normals come from the target depth (finite differences of back-projected neighbours), so they
@@ -87,7 +87,7 @@ def linear_to_srgb(x: torch.Tensor) -> torch.Tensor:
 
 
 # --------------------------------------------------------------------------------------------
-# The camera's tone curve (endosim/format.py, "tone"; sim.sensor.tone_curve writes it)
+# The camera's tone curve (docs/design.md, meta.json "tone"; sim.sensor.tone_curve writes it)
 
 def _per_item(v, like: torch.Tensor):
     """A float, or a (B,) tensor shaped to broadcast over a (B, ...) tensor."""

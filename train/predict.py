@@ -11,7 +11,7 @@ sequence folder. OUT becomes a sequence folder holding, for every kept frame (ev
 - ``depth/``: the depth network's output times the checkpoint's ``depth_scale``, in mm for a
   model trained with ground truth (direct, generalized); a self-supervised model's depth (and
   translation) is only known up to one factor, so meta.json then says ``"depth_unit":
-  "relative"`` (endosim/format.py). It is z-depth for a pinhole, and for a wide-angle lens
+  "relative"`` (docs/design.md, "meta.json"). It is z-depth for a pinhole, and for a wide-angle lens
   (OPENCV_FISHEYE, OMNIDIRECTIONAL: a sequence's meta.json "camera", a meta.json or a COLMAP
   OPENCV_FISHEYE camera as --intrinsics) range along each pixel's ray, as a network trained on
   such frames learnt it (meta.json "camera" and ``"depth_kind": "range"``; 0 where the lens has
