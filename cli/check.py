@@ -34,7 +34,7 @@ def check(a):
 
 
 def run(args) -> None:
-    from real.check import check_sequence, failed_checks, load_checkable, report_text, write_report
+    from endosim.check import check_sequence, failed_checks, load_checkable, report_text, write_report
     out = Path(args.out)            # the default is set where --out is claimed (check, above)
     load_checkable(args.path)       # before any work
     result = check_sequence(args.path)

@@ -63,7 +63,7 @@ class Camera:
     """A camera as the geometry of a sequence reads it: K (OpenCV pixels, meta.json's), the lens
     model (meta.json "camera"; the pinhole of K without one) and what its depth maps store
     (meta.json "depth_kind": z-depth, or range along each pixel's ray). One type for the checks
-    (real.check, real.consistency) and fusion (train.fuse); ``dataclasses.replace`` gives a
+    (endosim.check, endosim.consistency) and fusion (train.fuse); ``dataclasses.replace`` gives a
     misreading of it (another K, the other depth kind)."""
     K: np.ndarray
     lens: lenses.Lens = lenses.Lens()
@@ -125,7 +125,7 @@ def bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray,
     around each position, and those four values (at (u0, v0), (u0 + 1, v0), (u0, v0 + 1),
     (u0 + 1, v0 + 1)), so that a caller can ask all four to hold something, e.g. a depth map's
     surface, and not blend across an edge against "no surface". The one bilinear sampler of the
-    numpy code (flow's occlusion test, real.consistency, real.check).
+    numpy code (flow's occlusion test, endosim.consistency, endosim.check).
 
     >>> value, corners = bilinear(np.array([[0.0, 1.0], [2.0, 3.0]]), np.array([0.5]), np.array([0.5]))
     >>> float(value[0]), [float(c[0]) for c in corners]

@@ -46,7 +46,7 @@ What the dataset's own code establishes (github.com/DurrLab/C3VD):
   Scaramuzza's MATLAB toolbox, whose image coordinates put the top-left pixel's centre at (1, 1):
   +1 is that 1-based origin, and 678.5448 is the same point 0-based. Not verified: the config.ini
   of the registered videos is not in the repository, and no C3VD frames are at hand to run
-  real.consistency.depth_consistency on imports with both centres (a synthetic fixture would
+  endosim.consistency.depth_consistency on imports with both centres (a synthetic fixture would
   only give back the centre it was rendered with). The importer is unchanged; docs/real-data.md
   says how to run that check on real data.
 

@@ -100,7 +100,7 @@ def unity_to_opencv(positions_cm: np.ndarray, quats_xyzw: np.ndarray) -> np.ndar
 # row by row although the dataset's loader reads them so (sequence_folders_quat.py:
 # np.genfromtxt(cam.txt).reshape((3, 3)) -> fx 227.604, fy 237.5, cx 227.604, cy 237.5). The frames,
 # which are the data, overrule that loader. Back-projecting frame 0's depth of SyntheticColon_I and
-# comparing with frames 9, 6 and 3 through the dataset's poses (real/consistency.py), the median
+# comparing with frames 9, 6 and 3 through the dataset's poses (endosim/consistency.py), the median
 # depth disagreement is
 #   0.50 mm  with the loader's row-major reading (fx 227.604, fy 237.5, cx 227.604, cy 237.5),
 #   0.51 mm  with the same reading and cx, cy shifted by -0.5,

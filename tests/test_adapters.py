@@ -25,7 +25,7 @@ from endosim.validate import validate
 from endosim.writer import write_sequence
 from real.c3vd import C3VD_CALIBRATION, OmniCalibration, import_c3vd, read_c3vd_poses
 from real import simcol3d
-from real.consistency import depth_consistency
+from endosim.consistency import depth_consistency
 from real.simcol3d import import_simcol3d
 
 

@@ -15,7 +15,7 @@ from endosim.channels import Camera
 from endosim import format as fmt
 from endosim.writer import write_sequence
 from endosim import lens as L
-from real.check import (check_sequence, depth_check, frame_pairs, lit, perturbations, readings, warp_error,
+from endosim.check import (check_sequence, depth_check, frame_pairs, lit, perturbations, readings, warp_error,
                         within_field)
 
 

@@ -15,7 +15,7 @@ import pytest
 from endosim import EndosimError
 from endosim import format as fmt
 from endosim.writer import write_sequence
-from real.check import check_sequence
+from endosim.check import check_sequence
 from real.exporters import EXPORT_FILE, c3vd, simcol3d, tum
 from cli import export as export_command
 

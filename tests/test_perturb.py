@@ -256,7 +256,7 @@ def test_check_flags_the_bigger_perturbations_and_passes_a_copy(tiny_seq, tmp_pa
     misreading agrees 0.84 as badly (below 0.95: `suspect`). A copy, and a copy scaled by 1.3
     (a similarity: every warp the same), give the unperturbed numbers: consistent (as do 30 %
     holes, which remove depth rather than falsify it: not run here)."""
-    from real.check import check_sequence
+    from endosim.check import check_sequence
 
     def statuses(*flags):
         out = tmp_path / "_".join(f.strip("-") for f in flags) if flags else tmp_path / "copy"

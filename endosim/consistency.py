@@ -12,7 +12,7 @@ With exact depth, poses and K the disagreement is the depth maps' own error (qua
 rendering). A wrong K (focal length, principal point) or wrong poses bend the back-projected
 surface away from frame b's: the median grows. Surfaces seen in a but hidden in b disagree too;
 the median ignores them while they are a minority. This is how the SimCol3D cam.txt reading was
-decided (see real/simcol3d.py) and is a check any imported sequence with depth and poses can run.
+decided (see real/simcol3d.py) and is a check any sequence with depth and poses can run.
 
 Conventions: OpenCV camera axes, pixel centre of (u, v) at (u, v), poses camera-to-world in mm,
 depth in mm with 0 = no surface, z-depth or range as meta.json's "depth_kind" says (endosim.format).

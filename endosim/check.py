@@ -17,7 +17,7 @@ pinhole of K without one): every check back-projects and projects through it.
    degree (about each camera axis) and +-1 mm (along each axis), over the same pixels. Exact
    ground truth is a strict minimum: every perturbation raises the error.
 2. Depth consistency (``depth``): the median disagreement between frames' depth maps through
-   the poses and the camera (real.consistency, the check that decided the SimCol3D cam.txt
+   the poses and the camera (endosim.consistency, the check that decided the SimCol3D cam.txt
    reading), with the stored reading and with the usual misreadings: transposed rotations,
    inverted poses (world-to-camera stored), the principal point half a pixel off, fx and fy
    swapped, the focal length 5 % off, and range read as z-depth or z-depth as range. A
@@ -40,15 +40,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import ndimage
 
 from endosim import EndosimError
 from endosim import format as fmt
 from endosim.channels import Camera, bilinear
 from endosim.atomic import atomic_path, atomic_write_bytes
 from endosim.outputs import claim_file
+from endosim.consistency import pair_disagreement
 from endosim.rotations import relative_pose, rigid_inverse
-from real.consistency import pair_disagreement
 
 GAPS = (1, 2, 4)
 MAX_PAIRS = 6                      # pairs per gap, evenly spread over the sequence
@@ -96,6 +95,7 @@ def log_grey(rgb: np.ndarray) -> np.ndarray:
 def lit(rgb: np.ndarray) -> np.ndarray:
     """(H, W) pixels more than 2 px from any unlit one (grey at or below UNLIT): black borders,
     lens masks and the dark beyond the light's cone are left out, and so are their rims."""
+    from scipy import ndimage      # here: the foundation imports only numpy and Pillow at module level
     return ndimage.binary_erosion(rgb.astype(np.float64).mean(axis=2) / 255.0 > UNLIT, iterations=2,
                                   border_value=1)
 
@@ -371,6 +371,7 @@ def edge_vectors(rgb: np.ndarray, depth: np.ndarray, camera: Camera) -> tuple[np
     gy_d, gx_d = np.gradient(z)
     field = within_field(camera, depth.shape[::-1])
     shown = lit(rgb) & field
+    from scipy import ndimage
     near = ndimage.binary_erosion(valid, iterations=2, border_value=1) & field
     return (np.stack([np.where(shown, gx_i, 0.0), np.where(shown, gy_i, 0.0)]),
             np.stack([np.where(near, gx_d, 0.0), np.where(near, gy_d, 0.0)]))
