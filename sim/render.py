@@ -29,10 +29,8 @@ have no positive z.
 from __future__ import annotations
 
 import functools
-import glob
 import math
 import os
-import re
 import sys
 from dataclasses import dataclass
 
@@ -41,25 +39,7 @@ import numpy as np
 from endosim import EndosimError, config, interrupts
 from endosim import lens as lenses
 from endosim.config import LightConfig, RenderConfig
-from sim import camera
-
-_LLVM_GLOBS = ("/usr/lib/x86_64-linux-gnu/libLLVM*.so*", "/usr/lib/aarch64-linux-gnu/libLLVM*.so*",
-               "/usr/lib/llvm-*/lib/libLLVM*.so*", "/usr/lib64/libLLVM*.so*",
-               "/usr/local/lib/libLLVM*.so*")
-FAST_LLVM_HINT = "apt-get update && apt-get install libllvm19"
-
-
-def libllvm_version(path: str) -> int | None:
-    """Major version from a libLLVM file name: libLLVM-15.so.1 -> 15, libLLVM.so.19.1 -> 19."""
-    m = re.search(r"libLLVM(?:-(\d+)|\.so\.(\d+))", os.path.basename(path))
-    return int(m.group(1) or m.group(2)) if m else None
-
-
-def find_libllvm(min_version: int = 16) -> str | None:
-    """Path of the newest libLLVM >= min_version on this machine, or None."""
-    found = [(libllvm_version(p), p) for pattern in _LLVM_GLOBS for p in glob.glob(pattern)]
-    good = sorted((v, p) for v, p in found if v is not None and v >= min_version)
-    return good[-1][1] if good else None
+from sim import camera, llvm
 
 
 def _has_cuda() -> bool:
@@ -71,8 +51,8 @@ def variant() -> str:
     """Pick and set the Mitsuba variant once per process.
 
     ENDOSIM_VARIANT forces one. Otherwise cuda_ad_rgb when a GPU is there, llvm_ad_rgb when a
-    libLLVM >= 16 is found (drjit 1.5 aborts the whole process on the first render with 14 or
-    15, so this must be decided before drjit ever compiles a kernel), else scalar_rgb with a
+    libLLVM >= 16 is found (sim.llvm; drjit 1.5 aborts the whole process on the first render with
+    14 or 15, so this must be decided before drjit ever compiles a kernel), else scalar_rgb with a
     one-line warning saying how to get the fast variant.
     """
     forced = os.environ.get("ENDOSIM_VARIANT")
@@ -83,13 +63,12 @@ def variant() -> str:
             return _set_variant("cuda_ad_rgb")
         except Exception:   # noqa: BLE001  (no usable driver: fall through to the CPU)
             pass
-    given = os.environ.get("DRJIT_LIBLLVM_PATH")
-    llvm = given if given and (libllvm_version(given) or 99) >= 16 else find_libllvm()
-    if llvm:
-        os.environ["DRJIT_LIBLLVM_PATH"] = llvm   # make drjit take this one, not an older one
+    libllvm = llvm.usable_libllvm()
+    if libllvm:
+        os.environ["DRJIT_LIBLLVM_PATH"] = libllvm   # make drjit take this one, not an older one
         return _set_variant("llvm_ad_rgb")
     print("endosim: warning: libLLVM >= 16 not found, rendering with the ~20x slower scalar_rgb "
-          f"variant; for the fast llvm_ad_rgb one run (as root): {FAST_LLVM_HINT}", file=sys.stderr)
+          f"variant; for the fast llvm_ad_rgb one run (as root): {llvm.FAST_LLVM_HINT}", file=sys.stderr)
     return _set_variant("scalar_rgb")
 
 
@@ -171,7 +150,7 @@ class MeshScene:
         if not self._sensor and mi.variant().startswith("scalar"):
             raise EndosimError(f"camera model {self.lens.model} renders along its own rays, which needs a "
                                f"vectorised Mitsuba variant (llvm_ad_rgb or cuda_ad_rgb), not {mi.variant()}; "
-                               f"for llvm run (as root): {FAST_LLVM_HINT}")
+                               f"for llvm run (as root): {llvm.FAST_LLVM_HINT}")
         self._pose = np.eye(4)
 
     def _finish(self, scene: dict) -> None:

@@ -11,7 +11,7 @@ import pytest
 import trimesh
 
 from endosim import config
-from sim import camera, render
+from sim import camera, llvm, render
 from warp_numpy import rotation
 
 W, H = 96, 80
@@ -161,11 +161,11 @@ def test_spotlight_moves_with_the_camera():
 
 
 def test_libllvm_version_from_file_names():
-    assert render.libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1") == 15
-    assert render.libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1") == 19
-    assert render.libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM-14.0.6.so.1") == 14
-    assert render.libllvm_version("/usr/lib/llvm-16/lib/libLLVM-16.so") == 16
-    assert render.libllvm_version("/usr/lib/libfoo.so") is None
+    assert llvm.libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1") == 15
+    assert llvm.libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1") == 19
+    assert llvm.libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM-14.0.6.so.1") == 14
+    assert llvm.libllvm_version("/usr/lib/llvm-16/lib/libLLVM-16.so") == 16
+    assert llvm.libllvm_version("/usr/lib/libfoo.so") is None
 
 
 def test_fallback_to_scalar_variant_warns_and_still_renders_depth():
@@ -173,8 +173,8 @@ def test_fallback_to_scalar_variant_warns_and_still_renders_depth():
     one line, and depth still comes out right (here a plane at 12 mm, 8 x 6 pixels)."""
     code = (
         "import os, numpy as np, trimesh\n"
-        "import sim.render as r\n"
-        "r.find_libllvm = lambda *a, **k: None\n"
+        "import sim.llvm, sim.render as r\n"
+        "sim.llvm.find_libllvm = lambda *a, **k: None\n"
         "os.environ.pop('DRJIT_LIBLLVM_PATH', None)\n"
         "print(r.variant())\n"
         "from endosim import config\n"
