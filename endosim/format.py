@@ -755,7 +755,7 @@ def _refuse_incomplete(seq: Path) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# Whole sequences
+# Reading whole sequences
 
 
 class Sequence:
