@@ -40,10 +40,10 @@ def run(args) -> None:
     from train.protocols import TABLE_KEYS, resolve
     protocol = resolve(args.protocol, args.scaling)        # a conflict is an error before any work
     results = evaluate(args.ckpt, args.data, args.out, protocol=protocol, half_fov_deg=args.half_fov_deg)
-    if results.get("camera_note"):
-        print(results["camera_note"])
+    if results.camera_note:
+        print(results.camera_note)
     depth_keys, pose_keys = TABLE_KEYS[protocol]
-    for name, r in results["sequences"].items():
+    for name, r in results.sequences.items():
         d, p = r["depth"], r["pose"]
         if protocol == "paper":
             print(f"{name}: a1 {d['a1']:.3f}, rel {d['rel_mean']:.3f}; rot {p['rot_mean']:.4f}, "
@@ -52,4 +52,4 @@ def run(args) -> None:
             print(f"{name} ({protocol}): " + ", ".join(f"{k} {d[k]:.4g}" for k in depth_keys) + "; "
                   + ", ".join(f"{k} {p[k]:.4g}" for k in pose_keys))
     print(f"wrote {args.out}/metrics.json, metrics.md and figures; "
-          f"inference {results['inference_fps']:.1f} frames/s (depth + pose)")
+          f"inference {results.inference_fps:.1f} frames/s (depth + pose)")

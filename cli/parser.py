@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 
 from cli import (ablate, check, compare, dataset, eval, export, export_colmap, fuse, importers, info,
-                 perturb, predict, preview, render, sfm, train, view, vo)
+                 perturb, predict, preview, render, sfm, train, upgrade_results, view, vo)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -14,7 +14,7 @@ def build_parser() -> argparse.ArgumentParser:
         "Synthetic endoscope sequences of a procedural stomach with exact depth, pose and intrinsics."))
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for command in (render, dataset, info, train, eval, ablate, compare, vo, predict, fuse, preview, check, perturb,
-                    view, sfm):
+                    view, sfm, upgrade_results):
         command.add(sub)
     importers.add_aliases(sub)        # `reference`: an alias of `import colmap`
     export.add(sub)

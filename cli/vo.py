@@ -23,7 +23,7 @@ def check(a):
 def run(args) -> None:
     from train.evaluate import evaluate_vo
     results = evaluate_vo(args.data, args.out)
-    for name, r in results["sequences"].items():
+    for name, r in results.sequences.items():
         p = r["pose"]
         print(f"{name}: tracked {p['tracked']:.1%} of steps; rot {p['rot_mean']:.4f}, "
               f"trans {p['trans_mean']:.2f} mm")

@@ -7,7 +7,8 @@ data in the format (--train DIR --test DIR ...), e.g. sim-to-real.
 
 Every step is skipped when its output is complete, so re-running continues where a stop left
 off: the dataset renders only missing frames, a training run resumes from its last.pt, an
-evaluation whose metrics.json exists is read back.
+evaluation whose metrics.json exists is read back (train.results: one of another results
+version, or none, is refused; `endosim upgrade-results` converts those once).
 """
 
 from __future__ import annotations
@@ -35,11 +36,12 @@ from train.convergence import A1_RISE, IMPROVING, POSE_RATIO, ROT_FALL, judge, r
 from train.curves import CURVES_PNG, VAL_CSV, plot_rows, read_curve_if_any
 from train.data import sequence_folders
 from train.methods import VARIANTS
-from train.evaluate import (VO_NAME, add_frame_to_frame_rotation, diagnostics_markdown, evaluate, evaluate_vo,
-                            tables_markdown)
+from train.eval_report import diagnostics_markdown, tables_markdown
+from train.evaluate import evaluate, evaluate_vo
 from train.field_angle import field_angle_markdown
 from train.losses import LossWeights
-from train.pooling import has_blocks, pool
+from train.pooling import pool
+from train.results import METRICS_FILE, TIMINGS_FILE, VO_NAME, read_evaluation, read_timings, write_timings
 from train.sweep import Sweep, require_swept_row, sweep_rows
 from train.sweep_report import sweep_section
 from train.trainer import CHECKPOINT, config_to_dict, make_config, train
@@ -118,11 +120,11 @@ def _evaluated_already(ev_root: Path, test_sets: dict, cfg) -> bool:
     """Whether every test set of a run is evaluated already: then the run needs no checkpoint
     (results kept without their large checkpoints resume without retraining). Refuses
     evaluations of a run trained on other data, as _trained refuses its checkpoint."""
-    files = [ev_root / slug(t) / "metrics.json" for t in test_sets]
+    files = [ev_root / slug(t) / METRICS_FILE for t in test_sets]
     if not all(f.is_file() for f in files):
         return False
     for f in files:
-        data = tuple(json.loads(f.read_text()).get("trained_on", ()))
+        data = tuple(read_evaluation(f).trained_on or ())
         if data != cfg.data:
             raise EndosimError(f"{f}: evaluates a run trained on {', '.join(data) or 'unknown data'}, "
                                f"not on {', '.join(cfg.data)}; use another --out")
@@ -279,20 +281,17 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
                 _record_timing(out, f"{label} seed {k}", time.perf_counter() - t)
             # figures for the first seed's test sets only (ablation.md links those)
             evals[label].append(_evaluated(ev_root, test_sets, lambda seqs, ev, run=run, k=k: evaluate(
-                run / CHECKPOINT, seqs, ev, figures=k == seed and ev.name != slug(train_label)),
-                update=add_frame_to_frame_rotation))
+                run / CHECKPOINT, seqs, ev, figures=k == seed and ev.name != slug(train_label))))
     for name in (IDENTITY_NAME, MEAN_MOTION_NAME):
         evals[name] = [{}]
     for label, seqs in test_sets.items():
         folder = out / "eval" / "baselines" / slug(label)
-        saved = {n: folder / n.replace(" ", "_") / "metrics.json" for n in (IDENTITY_NAME, MEAN_MOTION_NAME)}
-        results = {n: json.loads(p.read_text()) for n, p in saved.items() if p.is_file()}
-        # computed (seconds) when missing or without their frame-to-frame rotation errors
-        if len(results) < len(saved) or not all(has_blocks(list(r["sequences"].values()), "rpe_rot_mean")
-                                                for r in results.values()):
+        saved = {n: folder / n.replace(" ", "_") / METRICS_FILE for n in (IDENTITY_NAME, MEAN_MOTION_NAME)}
+        results = {n: read_evaluation(p) for n, p in saved.items() if p.is_file()}
+        if len(results) < len(saved):              # computed (seconds) when missing
             results = evaluate_baselines(train_dirs, seqs, folder, stride=stride or 1)
         for n, r in results.items():
-            evals[n][0][label] = list(r["sequences"].values())
+            evals[n][0][label] = r.entries()
     # OpenCV's essential-matrix tracking needs a pinhole: no VO row on wide-angle test sets
     pinhole_sets = {t: seqs for t, seqs in test_sets.items() if all(_is_pinhole(d) for d in seqs)}
     if len(pinhole_sets) < len(test_sets):
@@ -301,7 +300,7 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
                   + ": a wide-angle lens (OpenCV's essential-matrix tracking needs a pinhole).")
     vo = functools.partial(evaluate_vo, stride=stride or 1)     # its RPE at the networks' stride
     evals[VO_NAME] = [_evaluated(out / "eval" / "vo", pinhole_sets, vo,
-                                 update=functools.partial(_vo_up_to_date, stride or 1))]
+                                 valid=lambda r: all(e["pose"].get("rpe_stride") == (stride or 1) for e in r.entries()))]
     runs = {label: {"sequences": _rows(per_seed)} for label, per_seed in evals.items()}
     learned = {label: evals[label] for label in variants}
     curves = _learning_curves(out, folders, seed, seeds)
@@ -375,46 +374,33 @@ def _signed(v: float, digits: int) -> str:
     return "-" if v != v else f"{v:+.{digits}f}"
 
 
-TIMINGS = "timings.json"
-
-
 def _recorded_timings(out: Path) -> dict[str, float]:
     """{"<row> seed <k>": seconds} of every training this --out has run, in any call, from
-    out/timings.json, so that a report written later still has them. A call stopped before its
-    run finished records nothing: a resumed run counts the call that finished it."""
-    path = out / TIMINGS
-    return json.loads(path.read_text()) if path.is_file() else {}
+    out/timings.json (train.results), so that a report written later still has them. A call
+    stopped before its run finished records nothing: a resumed run counts the call that
+    finished it."""
+    path = out / TIMINGS_FILE
+    return read_timings(path) if path.is_file() else {}
 
 
 def _record_timing(out: Path, run: str, seconds: float) -> None:
     known = _recorded_timings(out)
     known[run] = known.get(run, 0.0) + seconds
-    atomic_write_bytes(out / TIMINGS, (json.dumps(known, indent=2) + "\n").encode())
+    write_timings(known, out / TIMINGS_FILE)
 
 
-def _vo_up_to_date(stride: int, result: dict, seqs: list[Path], folder: Path) -> dict:
-    """A VO evaluation without the per-step rotation errors, or with them at another stride,
-    run again (there is no network to reuse)."""
-    entries = list(result["sequences"].values())
-    if has_blocks(entries, "rpe_rot_mean") and all(e["pose"].get("rpe_stride") == stride for e in entries):
-        return result
-    return evaluate_vo(seqs, folder, stride=stride)
-
-
-def _evaluated(folder: Path, test_sets: dict, evaluate_one, update=None) -> dict[str, list[dict]]:
+def _evaluated(folder: Path, test_sets: dict, evaluate_one, valid=None) -> dict[str, list[dict]]:
     """{test set label: [per-sequence entries]}; each set is evaluated into folder/<label>/
-    once, and read back from its metrics.json when re-run (through update(result, seqs, folder)
-    when given, which adds what a metrics.json without the frame-to-frame errors lacks)."""
+    once, and read back from its metrics.json (train.results.read_evaluation) when re-run,
+    unless valid(result) says it was made with other settings (VO's steps at another stride:
+    evaluated again, there is no network to reuse)."""
     rows = {}
     for label, seqs in test_sets.items():
         ev = folder / slug(label)
-        if (ev / "metrics.json").is_file():
-            result = json.loads((ev / "metrics.json").read_text())
-            if update is not None:
-                result = update(result, seqs, ev)
-        else:
+        result = read_evaluation(ev / METRICS_FILE) if (ev / METRICS_FILE).is_file() else None
+        if result is None or (valid is not None and not valid(result)):
             result = evaluate_one(seqs, ev)
-        rows[label] = list(result["sequences"].values())
+        rows[label] = result.entries()
     return rows
 
 

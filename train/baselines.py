@@ -17,17 +17,16 @@ world frame's axes, not the motion).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from endosim import EndosimError
 from endosim import format as fmt
-from endosim.atomic import atomic_path
 from endosim.rotations import relative_pose
 from train.data import sequence_folders
 from train.metrics import pose_ape, relative_rotation_error, split_groups
+from train.results import Evaluation, write_evaluation
 
 IDENTITY_NAME = "identity"
 MEAN_MOTION_NAME = "mean motion"
@@ -66,17 +65,17 @@ def constant_motion_trajectory(step: np.ndarray, ref: np.ndarray, group: int) ->
 
 
 def evaluate_baselines(train_data: list[str | Path], data: list[str | Path], out: str | Path,
-                       stride: int = 1, group: int = 150) -> dict[str, dict]:
-    """Both baselines on each sequence of data: {name: {"method", "step", "sequences": {seq:
-    {"frames", "pose"}}}}, also written to out/<name>/metrics.json (name with _ for spaces).
+                       stride: int = 1, group: int = 150) -> dict[str, Evaluation]:
+    """Both baselines on each sequence of data: {name: its Evaluation (train.results: method,
+    step, stride, sequences {seq: {"frames", "pose"}})}, also written to out/<name>/metrics.json
+    (name with _ for spaces).
     Poses of every stride-th frame in groups of max(3, group // stride), as evaluate() does, and
     the frame-to-frame rotation error (train.metrics.relative_rotation_error)."""
     out = Path(out)
     step = {IDENTITY_NAME: np.eye(4),
             MEAN_MOTION_NAME: mean_motion([fmt.read_sequence(p).poses for p in sequence_folders(train_data)], stride)}
     pose_group = max(3, group // stride)
-    results = {name: {"method": name, "step": T.tolist(), "stride": stride, "sequences": {}}
-               for name, T in step.items()}
+    results = {name: Evaluation(method=name, step=T.tolist(), stride=stride) for name, T in step.items()}
     for path in sequence_folders(data):
         seq = fmt.read_sequence(path)
         ref = seq.poses[::stride]
@@ -84,10 +83,9 @@ def evaluate_baselines(train_data: list[str | Path], data: list[str | Path], out
             # APE re-anchors each group; the frame-to-frame error is of the unbroken chain of steps
             pose = {**pose_ape(constant_motion_trajectory(T, ref, pose_group), ref, group=pose_group),
                     **relative_rotation_error(constant_motion_trajectory(T, ref, len(ref)), ref)}
-            results[name]["sequences"][path.name] = {"frames": len(seq), "pose": {**pose, "stride": stride}}
+            results[name].sequences[path.name] = {"frames": len(seq), "pose": {**pose, "stride": stride}}
     for name, r in results.items():
         folder = out / name.replace(" ", "_")
         folder.mkdir(parents=True, exist_ok=True)
-        with atomic_path(folder / "metrics.json") as tmp:
-            tmp.write_text(json.dumps(r, indent=2))
+        write_evaluation(r, folder)
     return results

@@ -12,7 +12,6 @@ resampled alike for both. Verdict: `B better`, `B worse` (the interval excludes 
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 
@@ -21,9 +20,9 @@ import numpy as np
 from endosim import EndosimError
 from train.ablate import slug
 from train.bootstrap import bootstrap
-from train.evaluate import VO_NAME
 from train.methods import VARIANTS
 from train.pooling import blocks, has_blocks
+from train.results import METRICS_FILE, VO_NAME, read_evaluation
 
 UNSEEN, TRAIN = "unseen", "train"
 # (metric, +1 if higher is better else -1, what it is)
@@ -61,9 +60,9 @@ def read_ablation(folder: str | Path) -> dict[str, dict[int, dict[str, list[dict
 
 
 def _sets(folder: Path) -> dict[str, list[dict]]:
-    """{test set folder name: its per-sequence entries} of folder/<set>/metrics.json."""
-    return {m.parent.name: list(json.loads(m.read_text())["sequences"].values())
-            for m in sorted(folder.glob("*/metrics.json"))}
+    """{test set folder name: its per-sequence entries} of folder/<set>/metrics.json
+    (train.results.read_evaluation)."""
+    return {m.parent.name: read_evaluation(m).entries() for m in sorted(folder.glob(f"*/{METRICS_FILE}"))}
 
 
 def _pools(sets: list[str]) -> dict[str, list[str]]:

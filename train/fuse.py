@@ -405,7 +405,7 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
                      f"median {numbers['accuracy_median_mm']:.2f} mm, completeness median "
                      f"{numbers['completeness_median_mm']:.2f} mm")
     result["seconds"] = time.perf_counter() - t0
-    from train.evaluate import json_text
+    from train.results import json_text
     with atomic_path(out / "recon.json") as tmp:
         tmp.write_text(json_text(result))
     return result

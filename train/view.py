@@ -22,7 +22,6 @@ The recording goes to an .rrd file (``out``) or to a viewer spawned for it (``sp
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -35,9 +34,9 @@ from endosim.atomic import atomic_path
 from endosim.outputs import refuse_unusable
 from endosim.ply import PlyError, read_ply
 from train.options import VIEW_INSTALL_HINT as INSTALL_HINT, VIEW_MAX_FRAMES as MAX_FRAMES
+from train.results import METRICS_FILE, Evaluation, read_evaluation
 
 APPLICATION = "endosim view"
-METRICS_FILE = "metrics.json"
 KINDS = ("sequence", "prediction", "evaluation")
 TRUTH_COLOUR = (40, 180, 60)
 PREDICTION_COLOUR = (230, 50, 40)
@@ -67,16 +66,10 @@ def input_kind(path: str | os.PathLike) -> str:
                        f"{METRICS_FILE} (an evaluation)")
 
 
-def read_metrics(folder: Path) -> dict:
-    """An evaluation's metrics.json, checked to hold its per-sequence results."""
-    path = folder / METRICS_FILE
-    try:
-        metrics = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as e:
-        raise EndosimError(f"{path}: not readable JSON ({e})") from None
-    if not isinstance(metrics, dict) or not isinstance(metrics.get("sequences"), dict):
-        raise EndosimError(f"{path}: has no \"sequences\" object, so it is not an evaluation's metrics.json")
-    return metrics
+def read_metrics(folder: Path) -> Evaluation:
+    """An evaluation's metrics.json (train.results.read_evaluation: versioned, checked to hold
+    its per-sequence results)."""
+    return read_evaluation(folder / METRICS_FILE)
 
 
 def default_every(frames: int) -> int:
@@ -86,7 +79,7 @@ def default_every(frames: int) -> int:
 
 def read_cloud(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(points (N, 3) mm, colours (N, 3) uint8) of an evaluation's cloud_*.ply
-    (train.evaluate.write_point_cloud: ASCII, x y z red green blue)."""
+    (train.eval_report.write_point_cloud: ASCII, x y z red green blue)."""
     data = path.read_bytes()
     head, sep, body = data.partition(b"end_header\n")
     props = [line.split()[-1] for line in head.decode(errors="replace").splitlines() if line.startswith("property")]
@@ -206,7 +199,7 @@ def log_evaluation(rec, rr, folder: Path) -> dict:
         rec.log("evaluation/metrics", rr.TextDocument((folder / "metrics.md").read_text(encoding="utf-8"),
                                                         media_type=rr.MediaType.MARKDOWN), static=True)
     clouds = 0
-    for name in metrics["sequences"]:
+    for name in metrics.sequences:
         base = f"evaluation/{name}"
         for figure in ("depth", "trajectory"):
             png = folder / f"{figure}_{name}.png"
@@ -219,7 +212,7 @@ def log_evaluation(rec, rr, folder: Path) -> dict:
                 points, colours = read_cloud(ply)
                 rec.log(f"{base}/cloud/{role}", rr.Points3D(points, colors=colours), static=True)
                 clouds += 1
-    return {"sequences": list(metrics["sequences"]), "clouds": clouds}
+    return {"sequences": list(metrics.sequences), "clouds": clouds}
 
 
 # --------------------------------------------------------------------------------------------
