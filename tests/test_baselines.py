@@ -57,10 +57,10 @@ def test_baselines_frame_to_frame_rotation_is_of_their_unbroken_chain(tmp_path, 
     res = evaluate_baselines([flat_sequence], [flat_sequence], tmp_path, stride=1, group=6)
     P = fmt.read_sequence(flat_sequence).poses
     true_steps = np.degrees(rotation_angle(np.swapaxes(P[:-1, :3, :3], 1, 2) @ P[1:, :3, :3]))
-    pose = res["identity"]["sequences"][flat_sequence.name]["pose"]
+    pose = res["identity"].sequences[flat_sequence.name]["pose"]
     np.testing.assert_allclose(pose["rpe_rot_errors"], true_steps, atol=1e-9)
     assert pose["rpe_steps"] == len(P) - 1 and pose["groups"] > 1
-    mean = res["mean motion"]["sequences"][flat_sequence.name]["pose"]["rpe_rot_errors"]
+    mean = res["mean motion"].sequences[flat_sequence.name]["pose"]["rpe_rot_errors"]
     chained = mean_motion([P], 1)
     expected = np.degrees(rotation_angle(np.swapaxes(P[:-1, :3, :3] @ chained[:3, :3], 1, 2) @ P[1:, :3, :3]))
     np.testing.assert_allclose(mean, expected, atol=1e-9)

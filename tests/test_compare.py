@@ -10,6 +10,7 @@ import pytest
 from endosim import EndosimError
 from cli import main
 from train.compare import compare, compare_markdown, read_ablation
+from train.results import VO_NAME, Evaluation, write_evaluation
 
 SETS = {"subject_1": 4, "subject_2": 3, "train_3-6": 6}        # test set folder -> 150-frame groups
 
@@ -33,7 +34,7 @@ def _ablation(root, rows=("direct", "generalized"), seeds=(0, 1, 2), a1_shift=0.
                 folder = root / "eval" / row / f"seed_{k}" / name
                 folder.mkdir(parents=True)
                 entry = _entry(rng, a1_shift, rpe_scale, groups)
-                (folder / "metrics.json").write_text(json.dumps({"sequences": {name: entry}}))
+                write_evaluation(Evaluation(method=row, sequences={name: entry}), folder)
     return root
 
 
@@ -94,7 +95,7 @@ def test_vo_is_compared_in_pose_only(tmp_path):
         for s, groups in SETS.items():
             entry = _entry(np.random.default_rng(len(s)), rpe_scale=scale, groups=groups)
             (root / "eval" / "vo" / s).mkdir(parents=True)
-            (root / "eval" / "vo" / s / "metrics.json").write_text(json.dumps({"sequences": {s: {"pose": entry["pose"]}}}))
+            write_evaluation(Evaluation(method=VO_NAME, sequences={s: {"pose": entry["pose"]}}), root / "eval" / "vo" / s)
         roots.append(read_ablation(root))
     vo = [r for r in compare(*roots) if r["row"] == "VO (OpenCV)"]
     assert {r["metric"] for r in vo} == {"rpe_rot_mean", "rot_mean"} and all(r["seeds"] == [0] for r in vo)
@@ -125,6 +126,22 @@ def test_command_prints_the_table_and_refuses_a_folder_without_evaluations(tmp_p
     assert main(["compare", str(tmp_path / "a"), str(tmp_path / "empty")]) == 1
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "no eval/ folder" in err
+
+
+def test_an_unversioned_or_unknown_version_evaluation_is_refused_in_one_line(tmp_path, capsys):
+    """compare reads every metrics.json through train.results: one without a version (written
+    before results were versioned) or of another version is refused, naming the file."""
+    root = _ablation(tmp_path / "a", rows=("direct",), seeds=(0,))
+    path = root / "eval" / "direct" / "seed_0" / "subject_2" / "metrics.json"
+    saved = json.loads(path.read_text())
+    for version, why in ((None, "no results version (expected 1)"), (99, "results version 99, expected 1")):
+        obj = {k: v for k, v in saved.items() if k != "version"}
+        if version is not None:
+            obj["version"] = version
+        path.write_text(json.dumps(obj))
+        assert main(["compare", str(root), str(root)]) == 1
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and f"{path}: {why}" in err, err
 
 
 def test_figure_is_drawn_replaced_by_the_same_compare_and_else_only_with_overwrite(tmp_path, capsys):

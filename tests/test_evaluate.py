@@ -10,8 +10,10 @@ import trimesh
 
 from PIL import Image
 
-from train.evaluate import evaluate, inference_rate, predict_trajectory, tables_markdown
+from train.eval_report import tables_markdown
+from train.evaluate import evaluate, inference_rate, predict_trajectory
 from train.inference import load_checkpoint
+from train.results import RESULTS_VERSION
 from train.trainer import make_config
 
 
@@ -24,6 +26,7 @@ def test_evaluate_writes_metrics_tables_and_figures(run, tiny_seq, tmp_path):
     results = evaluate(run, [tiny_seq], tmp_path / "ev", group=5)
     name = tiny_seq.name
     saved = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert saved["version"] == RESULTS_VERSION and list(saved)[:2] == ["version", "checkpoint"]
     assert saved["sequences"][name]["frames"] == 10
     depth, pose = saved["sequences"][name]["depth"], saved["sequences"][name]["pose"]
     assert set(("a1", "a2", "a3", "rel_mean", "rel_max", "rel_median")) <= set(depth)
@@ -42,7 +45,7 @@ def test_evaluate_writes_metrics_tables_and_figures(run, tiny_seq, tmp_path):
         assert diag[key] is None or diag[key] >= 0, key
     assert set(diag["corr"]) == {"rot_x", "rot_y", "rot_z", "trans_x", "trans_y", "trans_z"}
     assert set(diag["stride_slope"]) == {"trans", "rot"} and diag["pairs"] == 9
-    assert saved["inference_fps"] == pytest.approx(results["inference_fps"]) and np.isfinite(saved["inference_fps"])
+    assert saved["inference_fps"] == pytest.approx(results.inference_fps) and np.isfinite(saved["inference_fps"])
     md = (tmp_path / "ev" / "metrics.md").read_text()
     assert "Table I" in md and "Table II" in md and "**" not in md      # one method: nothing to rank
     assert "## Pose diagnostics" in md and "| generalized | " + name + " |" in md
@@ -94,7 +97,7 @@ def test_pose_is_evaluated_at_the_training_stride(tiny_seq, flat_sequence, smoke
     assert cfg.stride == 2
     assert predict_trajectory(model, cfg, scale, tiny_seq, stride=2).shape == (5, 4, 4)   # frames 0, 2, .., 8
     result = evaluate(ckpt, [flat_sequence], tmp_path / "ev", group=6)
-    pose = result["sequences"][flat_sequence.name]["pose"]
+    pose = result.sequences[flat_sequence.name]["pose"]
     # 16 frames -> 8 poses in groups of 3; the tail of 2 joins the group before it
     assert pose["stride"] == 2 and pose["frames"] == 8 and pose["group_sizes"] == [3, 5]
 
@@ -147,8 +150,8 @@ def test_paper_protocol_gives_the_papers_numbers(run, tiny_seq, tmp_path):
     pred, ref = predict_depths(model, cfg, scale, tiny_seq)
     traj = predict_trajectory(model, cfg, scale, tiny_seq)
     expected_pose = pose_ape(traj, fmt.read_sequence(tiny_seq).poses, group=5)
-    e = r["sequences"][tiny_seq.name]
-    assert r["protocol"] == "paper" and r["scaling"] == "sequence"
+    e = r.sequences[tiny_seq.name]
+    assert r.protocol == "paper" and r.scaling == "sequence"
     assert e["depth"] == depth_metrics(pred, ref, "sequence")
     assert e["depth_groups"] == depth_groups(pred, ref, "sequence", 5)
     assert {k: e["pose"][k] for k in expected_pose} == expected_pose

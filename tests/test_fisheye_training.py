@@ -77,25 +77,25 @@ def test_eval_across_camera_kinds_says_how_depth_was_read(tiny_fisheye, tiny_seq
         runs[name] = tmp_path / name / trainer.CHECKPOINT
     assert torch.load(runs["fisheye"], weights_only=False)["camera"] == "OPENCV_FISHEYE"
     r = evaluate(runs["pinhole"], [tiny_fisheye], tmp_path / "p_on_f", figures=False, half_fov_deg=40.0)
-    assert r["trained_camera"] == "PINHOLE" and r["half_fov_deg"] == 40.0
-    entry = r["sequences"][tiny_fisheye.name]
+    assert r.trained_camera == "PINHOLE" and r.half_fov_deg == 40.0
+    entry = r.sequences[tiny_fisheye.name]
     assert entry["camera"] == "OPENCV_FISHEYE" and entry["depth_kind"] == "range"
-    assert "Trained on PINHOLE frames, evaluated on OPENCV_FISHEYE" in r["camera_note"]
+    assert "Trained on PINHOLE frames, evaluated on OPENCV_FISHEYE" in r.camera_note
     fa = entry["field_angle"]
     assert fa["half_fov_deg"] == 40.0 and fa["inner"]["pixels"] > 0 and fa["outer"]["pixels"] > 0
     assert fa["inner"]["pixels"] + fa["outer"]["pixels"] == entry["depth_groups"][0]["valid"]
     md = (tmp_path / "p_on_f" / "metrics.md").read_text()
     assert md.startswith("Trained on PINHOLE") and "| direct | seq | theta > 40 deg, sequence scale |" in md
     back = evaluate(runs["fisheye"], [tiny_seq], tmp_path / "f_on_p", figures=False)
-    assert "Trained on OPENCV_FISHEYE frames, evaluated on PINHOLE" in back["camera_note"]
-    assert "field_angle" not in back["sequences"][tiny_seq.name]
+    assert "Trained on OPENCV_FISHEYE frames, evaluated on PINHOLE" in back.camera_note
+    assert "field_angle" not in back.sequences[tiny_seq.name]
     same = evaluate(runs["fisheye"], [tiny_fisheye], tmp_path / "f_on_f", figures=False)
-    assert same["camera_note"] == "" and "field_angle" in same["sequences"][tiny_fisheye.name]
+    assert same.camera_note == "" and "field_angle" in same.sequences[tiny_fisheye.name]
     # a checkpoint from before the camera was recorded: read from its training data's meta.json
     state = torch.load(runs["pinhole"], weights_only=False)
     del state["camera"]
     torch.save(state, tmp_path / "old.pt")
-    assert evaluate(tmp_path / "old.pt", [tiny_fisheye], tmp_path / "old", figures=False)["trained_camera"] == "PINHOLE"
+    assert evaluate(tmp_path / "old.pt", [tiny_fisheye], tmp_path / "old", figures=False).trained_camera == "PINHOLE"
 
 
 def test_lens_camera_projects_points_at_and_beyond_the_fold_in_float32():

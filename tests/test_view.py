@@ -149,10 +149,11 @@ def test_a_prediction_whose_reference_is_gone_is_refused(seq, tmp_path):
 
 def test_an_evaluation_logs_its_clouds_figures_and_tables(tmp_path):
     pytest.importorskip("rerun")
-    from train.evaluate import json_text, write_point_cloud
+    from train.eval_report import write_point_cloud
+    from train.results import Evaluation, write_evaluation
     ev = tmp_path / "eval"
     ev.mkdir()
-    (ev / "metrics.json").write_text(json_text({"checkpoint": "x.pt", "sequences": {"subject_1": {}}}))
+    write_evaluation(Evaluation(checkpoint="x.pt", method="self", sequences={"subject_1": {}}), ev)
     (ev / "metrics.md").write_text("| method | abs_rel |\n|---|---|\n| self | 0.1 |\n")
     Image.new("RGB", (40, 20), (9, 9, 9)).save(ev / "depth_subject_1.png")
     depth = np.full((H, W), 30.0, np.float32)
@@ -170,6 +171,16 @@ def test_an_evaluation_logs_its_clouds_figures_and_tables(tmp_path):
     assert "/evaluation/subject_1/depth_figure" in got
     assert "/evaluation/subject_1/trajectory_figure" not in got     # absent file: nothing logged
     assert "abs_rel" in got["/evaluation/metrics"]["TextDocument:text"][0][0]
+
+
+def test_an_unversioned_evaluation_is_refused_naming_its_file(tmp_path):
+    """metrics.json is read through train.results: one written before results were versioned
+    is refused in one line that names the file and the conversion."""
+    ev = tmp_path / "eval"
+    ev.mkdir()
+    (ev / "metrics.json").write_text('{"method": "self", "sequences": {"subject_1": {}}}')
+    with pytest.raises(EndosimError, match=r"eval/metrics.json: no results version .*upgrade-results"):
+        view.input_kind(ev)
 
 
 def test_refusals_come_before_any_file_is_written(seq, tmp_path):
