@@ -227,48 +227,44 @@ def test_the_setup_record_names_data_inside_the_folder_relative_to_it(tmp_path, 
         claim_setup(moved, "medium", [moved / "data" / "subject_4", tmp_path / "elsewhere"])
 
 
-def test_evaluations_from_before_the_frame_to_frame_rotation_are_brought_up_to_date(tmp_path, tiny_seq):
-    """A re-run over evaluations that lack rpe_rot_errors (made by an older version) adds them
-    from the kept checkpoint (the same values a fresh evaluation gives), recomputes the
-    baselines' and VO's (VO's between poses at the networks' stride), retrains nothing, and
-    refuses an evaluation that is not of its checkpoint."""
+def test_unversioned_evaluations_are_refused_until_upgraded_then_read_back(tmp_path, tiny_seq, capsys):
+    """A re-run reads every evaluation back through train.results: files as an older endosim
+    wrote them (no version; timings.json a flat {run: seconds}) are refused in one line naming
+    one and `endosim upgrade-results`; converted, they are read back, nothing is trained or
+    evaluated again and the tables are the same. VO's steps taken at another stride than the
+    networks' are evaluated again."""
     out = tmp_path / "old"
-    ablate(out, "smoke", variants=["direct"], progress=False, train_data=[tiny_seq], test_data=[tiny_seq])
-    net = next((out / "eval" / "direct" / "seed_0").glob("*/metrics.json"))
-    base = next((out / "eval" / "baselines").glob("*/identity/metrics.json"))
+    argv = ["ablate", "--out", str(out), "--preset", "smoke", "--methods", "direct", "--train", str(tiny_seq),
+            "--test", str(tiny_seq), "--quiet"]
+    assert main(argv) == 0
+    first = (out / "ablation.md").read_text()
+    files = sorted(out.rglob("metrics.json"))
     vo = next((out / "eval" / "vo").glob("*/metrics.json"))
-    fresh = {p: json.loads(p.read_text()) for p in (net, base, vo)}
-    stride = next(iter(fresh[net]["sequences"].values()))["pose"]["stride"]
-    assert all(e["pose"]["rpe_stride"] == stride for e in fresh[vo]["sequences"].values())
-    for p, result in fresh.items():
+    stride = next(iter(json.loads(next((out / "eval" / "direct" / "seed_0").glob("*/metrics.json")).read_text())
+                       ["sequences"].values()))["pose"]["stride"]
+    for p in files:                    # as endosim wrote them before results were versioned
         old = json.loads(p.read_text())
-        for e in old["sequences"].values():
-            for k in ("rpe_rot_errors", "rpe_rot_mean", "rpe_rot_median", "rpe_rot_max", "rpe_steps"):
-                e["pose"].pop(k)
-        p.write_text(json.dumps(old))
+        assert old.pop("version") == 1
+        p.write_text(json.dumps(old, indent=2))
+    (out / "timings.json").write_text(json.dumps(json.loads((out / "timings.json").read_text())["seconds"]))
     ckpt = out / "runs" / "direct" / "seed_0" / "last.pt"
-    stamp = ckpt.stat().st_mtime_ns
-    ablate(out, "smoke", variants=["direct"], progress=False, train_data=[tiny_seq], test_data=[tiny_seq])
-    assert ckpt.stat().st_mtime_ns == stamp
-    for p, result in fresh.items():
-        again = json.loads(p.read_text())
-        for name, e in result["sequences"].items():
-            np.testing.assert_allclose(again["sequences"][name]["pose"]["rpe_rot_errors"],
-                                       e["pose"]["rpe_rot_errors"], rtol=1e-6)
-    assert "rpe_rot_mean |" in (out / "ablation.md").read_text()
+    capsys.readouterr()
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "metrics.json: no results version" in err and "upgrade-results" in err
+    assert main(["upgrade-results", str(out)]) == 0
+    assert f"{len(files) + 1} file(s) converted" in capsys.readouterr().out
+    stamps = {p: p.stat().st_mtime_ns for p in [ckpt, *files]}
+    assert main(argv) == 0
+    assert {p: p.stat().st_mtime_ns for p in [ckpt, *files]} == stamps        # read back, nothing redone
+    again = (out / "ablation.md").read_text()
+    assert again.split("## How this was made")[0] == first.split("## How this was made")[0]
     other = json.loads(vo.read_text())            # VO's steps taken at another stride: run again
     for e in other["sequences"].values():
         e["pose"]["rpe_stride"] = stride + 6
     vo.write_text(json.dumps(other))
-    ablate(out, "smoke", variants=["direct"], progress=False, train_data=[tiny_seq], test_data=[tiny_seq])
+    assert main(argv) == 0
     assert all(e["pose"]["rpe_stride"] == stride for e in json.loads(vo.read_text())["sequences"].values())
-    tampered = json.loads(net.read_text())
-    for e in tampered["sequences"].values():
-        e["pose"].pop("rpe_rot_errors")
-        e["pose"]["rot_mean"] *= 1.1
-    net.write_text(json.dumps(tampered))
-    with pytest.raises(EndosimError, match="is not that of .*evaluate it again"):
-        ablate(out, "smoke", variants=["direct"], progress=False, train_data=[tiny_seq], test_data=[tiny_seq])
 
 
 def test_six_finished_subjects_are_kept_as_they_are(tmp_path, tiny_seq, monkeypatch):
