@@ -64,7 +64,8 @@ def test_a_reader_refuses_what_is_not_laid_out_as_a_result(tmp_path):
     for obj, message in (({"version": 1, "sequences": {}}, "needs a \"method\" string"),
                          ({"version": 1, "method": "m", "sequences": {}, "extra": 1}, "unknown field 'extra'"),
                          ({"version": 1, "method": "m", "sequences": {"s": {"pose": {}, "x": 0}}},
-                          "sequence 's' has an unknown field 'x'")):
+                          "sequence 's' has an unknown field 'x'"),
+                         ({"version": 1, "method": "m", "sequences": {}, "stride": "2"}, "stride is str '2', not int")):
         path.write_text(json.dumps(obj))
         with pytest.raises(EndosimError, match=message):
             read_evaluation(path)

@@ -89,6 +89,11 @@ class Evaluation:
             raise EndosimError(f"{path}: unknown field {unknown[0]!r}; not a metrics.json that endosim writes")
         if not isinstance(obj.get("method"), str) or not isinstance(obj.get("sequences"), dict):
             raise EndosimError(f"{path}: needs a \"method\" string and a \"sequences\" object")
+        for name, kinds in FIELD_TYPES.items():
+            value = obj.get(name)
+            if value is not None and (not isinstance(value, kinds) or isinstance(value, bool)):
+                raise EndosimError(f"{path}: {name} is {type(value).__name__} {value!r}, not "
+                                   + " or ".join(k.__name__ for k in kinds))
         for name, entry in obj["sequences"].items():
             if not isinstance(entry, dict):
                 raise EndosimError(f"{path}: sequence {name!r} is not an object")
@@ -96,6 +101,12 @@ class Evaluation:
             if extra:
                 raise EndosimError(f"{path}: sequence {name!r} has an unknown field {extra[0]!r}")
         return cls(**{k: v for k, v in obj.items() if k != "version"})
+
+
+# the JSON types of the optional fields (null: not recorded, or a number that was not finite)
+FIELD_TYPES = {"checkpoint": (str,), "protocol": (str,), "protocol_source": (str,), "scaling": (str,),
+               "trained_on": (list,), "trained_camera": (str,), "half_fov_deg": (int, float), "step": (list,),
+               "stride": (int,), "camera_note": (str,), "inference_fps": (int, float)}
 
 
 def _metrics_path(path: str | Path) -> Path:
