@@ -114,8 +114,8 @@ def diagnostics_markdown(runs: dict[str, dict]) -> str:
 def sequence_figures(name: str, seq, cfg, pred: np.ndarray, ref: np.ndarray, scale: float, traj: np.ndarray,
                      group: int, stride: int, out: Path) -> None:
     """The figures of the sequence `name` in out/: depth_<name>.png (the prediction times scale),
-    trajectory_<seq>.png (traj against the reference poses of every stride-th frame, the first
-    group of them) and cloud_<seq>_{pred,ref}.ply (the middle frame)."""
+    trajectory_<name>.png (traj against the reference poses of every stride-th frame, the first
+    group of them) and cloud_<name>_{pred,ref}.ply (the middle frame)."""
     depth_figure(seq, cfg, pred, ref, scale, out / f"depth_{name}.png")
     trajectory_figure(traj, seq.poses[::stride], group, out / f"trajectory_{name}.png", stride)
     K = resize_intrinsics(seq.K, (seq.width, seq.height), (cfg.width, cfg.height))
