@@ -118,8 +118,9 @@ def command_lines(draw):
     name = draw(st.sampled_from(sorted(SUBPARSERS)))
     sub = SUBPARSERS[name]
     argv = [name]
-    for _ in range(draw(st.integers(0, 6))):
-        argv.append(draw(st.sampled_from(options(sub))))
+    flags = options(sub)             # upgrade-results has none: its one argument is positional
+    for _ in range(draw(st.integers(0, 6)) if flags else 0):
+        argv.append(draw(st.sampled_from(flags)))
         if draw(st.booleans()):
             argv.append(draw(arg_text))
     if draw(st.booleans()):
