@@ -127,7 +127,8 @@ def synthetic_sequence(out: Path, frames: int, w: int, h: int) -> Path:
 def preset_rows(dev: torch.device, steps: int, work: Path) -> list[tuple]:
     """PRESET_METHOD trained by train() for `steps` steps of PRESET on a synthetic sequence."""
     from train.ablate import DATASETS
-    from train.trainer import make_config, train
+    from train.config import make_config
+    from train.trainer import train
     w, h = DATASETS[PRESET]["size"]
     probe = make_config(PRESET_METHOD, ["unused"], PRESET)
     seq = synthetic_sequence(work / "preset_seq", 2 * probe.stride + 8, w, h)

@@ -43,7 +43,8 @@ from train.geometry import camera_of  # noqa: E402
 from train.losses import SOURCES, identity_error, photometric_term  # noqa: E402
 from train.metrics import pair_rotation_errors  # noqa: E402
 from train.networks import DepthPoseModel  # noqa: E402
-from train.trainer import epoch_batches, make_config  # noqa: E402
+from train.config import make_config
+from train.trainer import epoch_batches  # noqa: E402
 from train.validation import Validator  # noqa: E402
 
 

@@ -23,7 +23,7 @@ from PIL import Image
 
 from train.networks import DepthPoseModel
 from train.predict import predict
-from train.trainer import config_to_dict, make_config
+from train.config import config_to_dict, make_config
 
 
 def main() -> None:

@@ -29,7 +29,8 @@ from train.methods import VARIANTS  # noqa: E402
 CHILD = r"""
 import json, sys, tempfile
 from pathlib import Path
-from train.trainer import make_config, train
+from train.config import make_config
+from train.trainer import train
 a = json.loads(sys.argv[1])
 cfg = make_config(a["method"], [a["data"]], "medium", width=a["width"], height=a["height"], epochs=1,
                   steps_per_epoch=a["steps"], seed=a["seed"], **a["overrides"])

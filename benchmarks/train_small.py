@@ -26,7 +26,8 @@ def main() -> None:
     args = ap.parse_args()
     from train.inference import load_checkpoint, predict_depths
     from train.metrics import depth_metrics
-    from train.trainer import make_config, train
+    from train.config import make_config
+    from train.trainer import train
 
     data = Path(args.data)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp()) / args.method

@@ -45,7 +45,8 @@ WARM_UP = 2          # optimiser steps left out of the median: allocation, threa
 # their steps in turn, so a slow spell of a shared machine hits both alike.
 CHILD = r"""
 import inspect, json, sys, tempfile, time, torch
-from train.trainer import make_config, train
+from train.config import make_config
+from train.trainer import train
 args = json.loads(sys.argv[1])
 cfg = make_config(args["method"], [args["data"]], "medium", width=args["width"], height=args["height"],
                   epochs=1, steps_per_epoch=args["steps"] + args["warm_up"], **args["overrides"])
@@ -157,7 +158,8 @@ def step_flops_and_networks(method: str, overrides: dict, batch: dict) -> tuple[
 
     from train.losses import method_loss
     from train.networks import DepthPoseModel
-    from train.trainer import batch_compensation, make_config
+    from train.config import make_config
+    from train.trainer import batch_compensation
     torch.manual_seed(0)
     model = DepthPoseModel("red")
     cfg = make_config(method, ["unused"], "medium", **overrides)
@@ -199,7 +201,8 @@ def levers(data: Path, width: int, height: int) -> None:
     from train.data import TripletDataset
     from train.losses import method_loss
     from train.networks import DepthPoseModel
-    from train.trainer import batch_compensation, make_config
+    from train.config import make_config
+    from train.trainer import batch_compensation
     light = {"light": "known"}
     batch = real_batch(data, width, height, light)
     torch.manual_seed(0)

@@ -34,7 +34,8 @@ def main() -> None:
     import torch
     from train.curves import CURVES_PNG, VAL_CSV, plot_curve, read_curve
     from train.inference import load_checkpoint
-    from train.trainer import CHECKPOINT, make_config, train
+    from train.config import make_config
+    from train.trainer import CHECKPOINT, train
     from train.validation import Validator
     out = Path(args.out or tempfile.mkdtemp(prefix="val_cost_"))
     cfg = make_config(args.method, [args.data], args.preset, epochs=args.epochs, steps_per_epoch=args.steps_per_epoch,

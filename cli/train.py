@@ -115,7 +115,8 @@ def _weights(pairs: list[str] | None):
 
 
 def run(args) -> None:
-    from train.trainer import make_config, train
+    from train.config import make_config
+    from train.trainer import train
     cfg = make_config(args.method, args.data, args.preset, epochs=args.epochs, weights=_weights(args.weight),
                       batch_size=args.batch_size, lr=args.lr, channels=args.channels,
                       seed=args.seed, stride=args.stride, stride_warmup=args.stride_warmup,

@@ -34,10 +34,11 @@ def small_config(scene: str = "stomach", width: int = 64, height: int = 56, spp:
 @pytest.fixture(scope="session")
 def smoke_checkpoint(tmp_path_factory):
     """``smoke_checkpoint(method, sequence, **overrides)`` -> the last.pt of a smoke run of the
-    method on that one sequence (train.trainer.make_config's overrides, e.g. stride=2). Each
+    method on that one sequence (train.config.make_config's overrides, e.g. stride=2). Each
     (method, sequence, overrides) is trained once per test session; tests read the checkpoint
     and write elsewhere."""
-    from train.trainer import make_config, train
+    from train.config import make_config
+    from train.trainer import train
     made = {}
 
     def make(method: str, sequence, **overrides) -> Path:

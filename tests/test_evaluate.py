@@ -14,7 +14,7 @@ from train.eval_report import tables_markdown
 from train.evaluate import evaluate, inference_rate, predict_trajectory
 from train.inference import load_checkpoint
 from train.results import RESULTS_VERSION
-from train.trainer import make_config
+from train.config import make_config
 
 
 @pytest.fixture(scope="module")

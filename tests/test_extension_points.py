@@ -43,7 +43,7 @@ def test_method_properties_drive_ground_truth_and_depth_unit():
 
 
 def test_unknown_method_names_the_parameter_and_the_cli_the_flag(tmp_path, capsys):
-    from train.trainer import make_config
+    from train.config import make_config
     with pytest.raises(ParameterError, match="^method must be one of self, direct, generalized, got 'x'$"):
         make_config("x", [str(tmp_path)])
 

@@ -15,7 +15,8 @@ from smoke_training import SMOKE_DESCENT, loss_ratio
 from test_trainer import LEARNT
 from train import trainer
 from train.geometry import LensCamera, backproject, project
-from train.trainer import make_config, train
+from train.config import make_config
+from train.trainer import train
 
 
 def lens_camera(K, lens, size_src, size_out):

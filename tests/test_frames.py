@@ -82,7 +82,8 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, damage, wher
 
 
 def test_training_self_accepts_frames_and_direct_refuses_naming_the_sequence(tmp_path):
-    from train.trainer import make_config, train
+    from train.config import make_config
+    from train.trainer import train
     src = tmp_path / "video"
     write_frames(src)
     seq = import_frames(src, tmp_path / "seq", K=(50, 50, 31.5, 31.5), progress=False)
@@ -110,7 +111,8 @@ def test_triplets_of_frames_have_zero_depth_and_identity_poses(tmp_path):
 
 def test_eval_and_vo_refuse_sequences_without_references(tmp_path, capsys):
     """Scoring against placeholder zeros and identities would be a silent wrong result."""
-    from train.trainer import make_config, train
+    from train.config import make_config
+    from train.trainer import train
     src = tmp_path / "video"
     write_frames(src)
     seq = import_frames(src, tmp_path / "seq", K=(50, 50, 31.5, 31.5), progress=False)

@@ -112,6 +112,48 @@ def violations(imports: list[Import]) -> list[str]:
     return bad
 
 
+def import_cycles(imports: list[Import], modules: set[str]) -> list[list[str]]:
+    """The groups of modules that import one another, directly or round a loop (at module level
+    or inside a function alike: a lazy import only hides a circle), each sorted; [] when none.
+    An import of a name resolves to the module that holds it ("endosim.EndosimError" ->
+    "endosim")."""
+    def owner(target: str) -> str | None:
+        parts = target.split(".")
+        return next((".".join(parts[:k]) for k in range(len(parts), 0, -1) if ".".join(parts[:k]) in modules), None)
+
+    graph = {m: set() for m in modules}
+    for imp in imports:
+        dst = owner(imp.target)
+        if imp.module in graph and dst and dst != imp.module:
+            graph[imp.module].add(dst)
+    reach = {}
+    for m in graph:                                # every module each one reaches
+        seen, stack = set(), [m]
+        while stack:
+            for nxt in graph[stack.pop()] - seen:
+                seen.add(nxt)
+                stack.append(nxt)
+        reach[m] = seen
+    groups = {tuple(sorted(n for n in reach[m] if m in reach[n])) for m in graph if m in reach[m]}
+    return sorted(list(g) for g in groups)
+
+
+def test_no_module_imports_round_a_circle():
+    imports = all_imports()
+    modules = {i.module for i in imports} | {m for m in code_modules() if top(m) in PACKAGES}
+    assert "endosim.format" in modules and "endosim.writer" in modules
+    assert import_cycles(imports, modules) == []
+
+
+def test_import_cycles_are_seen():
+    code = {"train.x": "from train import y\n", "train.y": "def f():\n    from train.z import g\n",
+            "train.z": "from train.x import X\n", "train.w": "from train.x import X\n"}
+    imports = [i for m, src in code.items() for i in imports_of(src, m)]
+    assert import_cycles(imports, set(code)) == [["train.x", "train.y", "train.z"]]
+    code["train.z"] = "import numpy\n"
+    assert import_cycles([i for m, src in code.items() for i in imports_of(src, m)], set(code)) == []
+
+
 def test_every_import_statement_keeps_the_layers():
     imports = all_imports()
     assert len({i.module for i in imports}) > 40     # the walk found the source

@@ -9,15 +9,15 @@ from train import options
 
 
 def test_preset_names_are_the_trainers_presets():
-    from train.trainer import PRESETS
+    from train.config import PRESETS
     assert sorted(options.PRESET_NAMES) == sorted(PRESETS)
     assert len(set(options.PRESET_NAMES)) == len(options.PRESET_NAMES)
 
 
 def test_the_modules_check_values_against_the_same_lists():
     from real import simcol3d
-    from train import data, fuse, protocols, trainer
-    assert trainer.LIGHTS is options.LIGHTS
+    from train import config as train_config, data, fuse, protocols
+    assert train_config.LIGHTS is options.LIGHTS
     assert data.CHANNELS is options.CHANNELS
     assert protocols.PROTOCOLS is options.PROTOCOLS
     assert protocols.SCALING_TO_PROTOCOL is options.SCALING_TO_PROTOCOL
@@ -34,7 +34,7 @@ def test_export_layouts_are_the_exporters():
 
 def test_the_sfm_tables_are_what_the_pipeline_uses():
     from real import sfm
-    from train.trainer import PRESETS
+    from train.config import PRESETS
     assert sfm.SFM_MAPPERS is real_options.SFM_MAPPERS
     assert sfm.SfmSettings().init_min_tri_angle_deg == real_options.SFM_INIT_MIN_TRI_ANGLE_DEG
     assert real_options.SFM_RPE_STRIDE == PRESETS["converge"]["stride"] == PRESETS["medium"]["stride"]

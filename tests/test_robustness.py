@@ -83,7 +83,7 @@ def setup_out_file(name):
 
 def setup_resume_ckpt(tmp):
     import torch
-    from train.trainer import config_to_dict, make_config
+    from train.config import config_to_dict, make_config
     write_seq(tmp / "seq")
     (tmp / "run").mkdir()
     cfg = make_config("self", [str(tmp / "first")], "smoke")
@@ -92,7 +92,7 @@ def setup_resume_ckpt(tmp):
 
 def setup_resume_same_data(tmp):
     import torch
-    from train.trainer import config_to_dict, make_config
+    from train.config import config_to_dict, make_config
     write_seq(tmp / "seq")
     (tmp / "run").mkdir()
     cfg = make_config("self", [str(tmp / "seq")], "smoke")

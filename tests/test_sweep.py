@@ -23,7 +23,7 @@ def test_the_tables_name_the_losses_weights_and_the_trainers_fields():
     import dataclasses
     from train.losses import LossWeights
     from train.methods import METHODS
-    from train.trainer import TrainConfig
+    from train.config import TrainConfig
     assert WEIGHT_KEYS == tuple(f.name for f in dataclasses.fields(LossWeights))
     assert dataclasses.asdict(LossWeights()) == PAPER
     assert set(CONFIG_KEYS) <= {f.name for f in dataclasses.fields(TrainConfig)}
@@ -186,7 +186,7 @@ def test_a_run_folder_trained_with_other_weights_is_refused(tmp_path, tiny_seq, 
     import shutil
     from train.ablate import _trained
     from train.losses import LossWeights
-    from train.trainer import make_config
+    from train.config import make_config
     run = tmp_path / "run"
     run.mkdir()
     shutil.copy(smoke_checkpoint("direct", tiny_seq), run / "last.pt")

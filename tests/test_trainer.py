@@ -13,8 +13,10 @@ import pytest
 import torch
 
 from endosim import EndosimError
+from train import config as train_config
 from train import trainer
-from train.trainer import NonFiniteLoss, make_config, train
+from train.config import make_config
+from train.trainer import NonFiniteLoss, train
 from smoke_training import SMOKE_DESCENT, loss_ratio
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -93,7 +95,7 @@ def test_stride_warmup_trains_its_epochs_at_their_strides_and_resumes(tiny_seq, 
     a run resumed after the warm-up equals an uninterrupted one; validation keeps stride."""
     args = dict(steps_per_epoch=2, stride=2, stride_warmup=(1,), seed=4)
     cfg = make_config("self", [str(tiny_seq)], "smoke", epochs=3, **args)
-    assert [trainer.epoch_stride(cfg, e) for e in range(3)] == [1, 2, 2]
+    assert [train_config.epoch_stride(cfg, e) for e in range(3)] == [1, 2, 2]
     train(cfg, tmp_path / "full", progress=False)
     assert [(r["epoch"], r["stride"]) for r in rows(tmp_path / "full")] == [(1, 1), (1, 1), (2, 2), (2, 2),
                                                                             (3, 2), (3, 2)]
@@ -101,9 +103,9 @@ def test_stride_warmup_trains_its_epochs_at_their_strides_and_resumes(tiny_seq, 
     train(cfg, tmp_path / "part", resume=True, progress=False)
     assert [r["total"] for r in rows(tmp_path / "full")] == [r["total"] for r in rows(tmp_path / "part")]
     saved = torch.load(tmp_path / "full" / trainer.CHECKPOINT, weights_only=False)["config"]
-    assert trainer.config_from_dict(saved) == cfg
+    assert train_config.config_from_dict(saved) == cfg
     del saved["stride_warmup"]                       # a checkpoint from before the curriculum
-    assert trainer.config_from_dict(saved).stride_warmup == ()
+    assert train_config.config_from_dict(saved).stride_warmup == ()
     with pytest.raises(EndosimError, match="warm-up of 3 epochs leaves none of the 3 at stride 2"):
         make_config("self", [str(tiny_seq)], "smoke", epochs=3, stride=2, stride_warmup=(1, 1, 1))
     with pytest.raises(EndosimError, match="stride must be at least 1"):
@@ -113,10 +115,10 @@ def test_stride_warmup_trains_its_epochs_at_their_strides_and_resumes(tiny_seq, 
 def test_converge_preset_ends_at_the_medium_stride():
     """The converge preset evaluates at the medium preset's stride, after a warm-up at shorter ones."""
     cfg = make_config("self", ["unused"], "converge")
-    assert cfg.stride == trainer.PRESETS["medium"]["stride"] and max(cfg.stride_warmup) < cfg.stride
+    assert cfg.stride == train_config.PRESETS["medium"]["stride"] and max(cfg.stride_warmup) < cfg.stride
     assert list(cfg.stride_warmup) == sorted(cfg.stride_warmup)
     from train.ablate import DATASETS
-    assert set(DATASETS) == set(trainer.PRESETS)            # ablate renders data for every preset
+    assert set(DATASETS) == set(train_config.PRESETS)            # ablate renders data for every preset
 
 
 def test_a_start_killed_before_its_first_checkpoint_leaves_no_rows_behind(tiny_seq, tmp_path):
@@ -179,10 +181,10 @@ def test_light_settings(tiny_seq, tmp_path, capsys):
                  "--preset", "smoke", "--quiet", "--light", "known"])
     assert code == 1 and "flat-lit" in capsys.readouterr().err
     # a checkpoint written before the light fields existed still loads, with light off
-    d = trainer.config_to_dict(make_config("self", [str(tiny_seq)], "smoke"))
+    d = train_config.config_to_dict(make_config("self", [str(tiny_seq)], "smoke"))
     for key in ("light", "light_gain", "light_lr_factor"):
         del d[key]
-    assert trainer.config_from_dict(d).light == "off"
+    assert train_config.config_from_dict(d).light == "off"
 
 
 @pytest.mark.parametrize("method,light", [("self", "known"), ("generalized", "learned")])

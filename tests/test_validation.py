@@ -12,7 +12,8 @@ import torch
 from cli import main
 from train import trainer
 from train.curves import COLUMNS, CURVES_PNG, FIRST_LINE, VAL_CSV, read_curve, write_curve
-from train.trainer import make_config, train
+from train.config import make_config
+from train.trainer import train
 
 
 def _cfg(seq, **overrides):

@@ -44,7 +44,8 @@ from train.pooling import pool
 from train.results import METRICS_FILE, TIMINGS_FILE, VO_NAME, read_evaluation, read_timings, write_timings
 from train.sweep import Sweep, require_swept_row, sweep_rows
 from train.sweep_report import sweep_section
-from train.trainer import CHECKPOINT, config_to_dict, make_config, train
+from train.config import config_to_dict, make_config
+from train.trainer import CHECKPOINT, train
 from train.verdicts import CLAIMS, verdict_lines
 
 TRAIN_SUBJECTS = (3, 4, 5, 6)        # the paper's split

@@ -11,7 +11,7 @@ from endosim import EndosimError
 from endosim import format as fmt
 from train.data import load_depth, load_image
 from train.networks import DepthPoseModel, disp_to_depth, normalise_input
-from train.trainer import config_from_dict
+from train.config import config_from_dict
 
 
 def load_checkpoint(path: str | Path, device: str = "cpu"):

@@ -2,7 +2,7 @@
 them before torch is loaded: the names each option takes (the modules that use them import them
 from here, so each list is written once) and the image sizes the networks take.
 
-PRESET_NAMES mirrors the keys of train.trainer.PRESETS (configs that live with the trainer);
+PRESET_NAMES mirrors the keys of train.config.PRESETS;
 tests/test_options.py ties the two. The training methods have their own table, train.methods.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from endosim import EndosimError
 
-PRESET_NAMES = ("paper", "converge", "medium", "small", "smoke")   # train.trainer.PRESETS
+PRESET_NAMES = ("paper", "converge", "medium", "small", "smoke")   # train.config.PRESETS
 LIGHTS = ("off", "known", "learned")      # the light model of the photometric terms (docs/light.md)
 CHANNELS = ("red", "gray", "rgb")         # the networks' input
 PROTOCOLS = ("paper", "monodepth2", "scale-shift", "simcol3d")     # how eval aligns and scores

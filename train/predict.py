@@ -61,7 +61,7 @@ from train.inference import load_checkpoint
 from train.methods import BY_NAME as METHODS_BY_NAME
 from train.networks import disp_to_depth, normalise_input
 from train.options import network_size
-from train.trainer import config_to_dict
+from train.config import config_to_dict
 
 PREVIEW_FILE = "preview.png"
 VIDEO_FPS_DEFAULT = 30.0
