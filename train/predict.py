@@ -288,12 +288,8 @@ def _depth_unit(method: str) -> str:
     return fmt.DEPTH_UNIT_MM if METHODS_BY_NAME[method].metric_depth else fmt.DEPTH_UNIT_RELATIVE
 
 
-def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | None = None,
-            intrinsics: str | Path | None = None, size: tuple[int, int] | None = None,
-            device: str = "cpu", batch: int = 8, every: int = 1, fps: float | None = None,
-            overwrite: bool = False, progress: bool = True) -> PredictReport:
-    """Predict depth and poses for the frames of ``src`` into the sequence folder ``out``."""
-    t0 = time.perf_counter()
+def _check_arguments(batch: int, every: int, fps: float | None, device: str) -> None:
+    """Refuse a bad --batch, --every, --fps or --device before anything is opened."""
     if batch < 1:
         raise ParameterError("batch", f"must be at least 1, got {batch}")
     if every < 1:
@@ -302,36 +298,228 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
         raise ParameterError("fps", f"must be a positive number, got {fps}")
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ParameterError("device", f"{device}: CUDA is not available on this machine")
+
+
+def _check_channels(source: Source, channels: str, ckpt: str | Path) -> None:
+    """Refuse a grayscale source for a checkpoint that reads colour: it would see channels unlike
+    any it was trained on."""
+    if source.gray and channels != "gray":
+        raise EndosimError(f"{source.path}: the frames are grayscale (R = G = B) but {ckpt} was trained on "
+                           f"'{channels}' input; a grayscale source can feed only a gray checkpoint")
+
+
+def _network_size(source: Source, size: tuple[int, int] | None, batch: int, cfg) -> tuple[int, int]:
+    """The (W, H) the networks run at: --size, or the frames' own size when it is one the networks
+    take and fits in memory at this batch."""
+    if size is not None:
+        network_size("--size", size)
+        return size
+    size = source.size
+    try:     # the frames' own size: the same rule and memory check as --size (train.options)
+        network_size("frames of", size)
+    except EndosimError:
+        raise EndosimError(f"{source.path}: frames are {size[0]}x{size[1]}, not a size the networks take "
+                           f"(divisible by 32, at least 64x64); pass --size WxH (the checkpoint was "
+                           f"trained at {cfg.width}x{cfg.height})") from None
+    resources.require_memory(batch * size[0] * size[1] * resources.BYTES_PER_PREDICT_PIXEL,
+                             f"{source.path}: predict at the frames' size {size[0]}x{size[1]} with --batch {batch}")
+    return size
+
+
+def _check_enough_frames(source: Source, count: int | None, stride: int, what: str) -> None:
+    """Refuse fewer than stride + 1 frames: the pose network needs one pair at its training stride."""
+    if count is not None and count < stride + 1:
+        raise EndosimError(f"{source.path}: {count} {what}; the pose network (training stride {stride}) "
+                           f"needs at least {stride + 1}")
+
+
+def _check_frame(source: Source, j: int, rgb: np.ndarray) -> None:
+    """Refuse a decoded frame whose size differs from the first one's."""
+    if rgb.shape[:2] != (source.size[1], source.size[0]):
+        raise EndosimError(f"{source.path}: frame {j} is {rgb.shape[1]}x{rgb.shape[0]}, "
+                           f"frame 0 is {source.size[0]}x{source.size[1]}")
+
+
+def _output_camera(K_src: np.ndarray, lens_src: lenses.Lens, crop: tuple[int, int, int, int],
+                   size: tuple[int, int]) -> tuple[np.ndarray, lenses.Lens]:
+    """(K, lens) of the frames as the network sees them: the crop shifts the principal point,
+    the resize scales about the pixel centres (endosim.lens.resize_camera)."""
+    K_crop = K_src.copy()
+    K_crop[0, 2] -= crop[0]
+    K_crop[1, 2] -= crop[1]
+    return lenses.resize_camera(K_crop, lens_src, crop[2:], size)
+
+
+class _Networks:
+    """The checkpoint's networks over a stream of prepared frames: each kept frame's depth is
+    written as its batch fills, and the pose network's motion between consecutive nodes (frames
+    0, s, 2s, ...) is collected, also in batches; a window of the last 2s inputs serves the pairs."""
+
+    def __init__(self, model, cfg, depth_scale: float, device: str, writer: SequenceWriter,
+                 has_ray: np.ndarray | None, batch: int, every: int):
+        self.model, self.cfg, self.depth_scale, self.device = model, cfg, depth_scale, device
+        self.writer, self.has_ray, self.batch, self.every = writer, has_ray, batch, every
+        self.stride = cfg.stride
+        self.kept: list[int] = []
+        self.steps: list[np.ndarray] = []             # T_i_{i+s} of consecutive nodes, mm
+        self.written = 0
+        self.depth_batch: list[tuple[torch.Tensor, np.ndarray]] = []
+        self.pose_batch: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self.window: collections.deque = collections.deque(maxlen=2 * self.stride)   # (index, network input)
+
+    def net_input(self, x: torch.Tensor) -> torch.Tensor:
+        """A prepared (3, H, W) frame as the networks take it: the checkpoint's channels, normalised."""
+        return normalise_input(select_channels(x, self.cfg.channels)[None], self.cfg.channels).to(self.device)
+
+    @torch.no_grad()
+    def motion(self, pairs) -> list[np.ndarray]:
+        """T_a_b in mm for each pair (a, b) of network inputs, in one pose-network batch."""
+        a = torch.cat([p[0] for p in pairs])
+        b = torch.cat([p[1] for p in pairs])
+        T = pose_vec_to_mat(*self.model.pose(a, b), invert=True).double().cpu().numpy()   # T_a_b
+        T[:, :3, 3] *= self.depth_scale
+        return list(T)
+
+    @torch.no_grad()
+    def flush_depth(self) -> None:
+        """Run the depth network on the pending kept frames and write them."""
+        x = torch.cat([d[0] for d in self.depth_batch])
+        disp = self.model.depth(x)[0]
+        depth = disp_to_depth(disp, self.cfg.min_depth, self.cfg.max_depth)[1][:, 0].cpu().numpy() * self.depth_scale
+        if self.has_ray is not None:
+            depth = np.where(self.has_ray, depth, 0.0)
+        for (_, rgb8), d in zip(self.depth_batch, depth):
+            self.writer.write_frame(self.written, rgb8, d.astype(np.float32))
+            self.written += 1
+        self.depth_batch.clear()
+
+    def flush_pose(self) -> None:
+        """Run the pose network on the pending node pairs."""
+        self.steps.extend(self.motion(self.pose_batch))
+        self.pose_batch.clear()
+
+    def feed(self, j: int, img: torch.Tensor) -> None:
+        """Take frame j (prepared): queue its depth when it is kept, its pair with frame j - s when
+        it is a node, and run a batch that is full."""
+        s = self.stride
+        x = self.net_input(img)
+        self.window.append((j, x))
+        if j % self.every == 0:
+            self.kept.append(j)
+            rgb8 = (img.permute(1, 2, 0).numpy() * 255.0).round().clip(0, 255).astype(np.uint8)
+            self.depth_batch.append((x, rgb8))
+            if len(self.depth_batch) == self.batch:
+                self.flush_depth()
+        if j % s == 0 and j > 0:
+            previous = next(v for i, v in self.window if i == j - s)
+            self.pose_batch.append((previous, x))
+            if len(self.pose_batch) == self.batch:
+                self.flush_pose()
+
+    def flush(self) -> None:
+        """Run the batches still pending after the last frame."""
+        if self.depth_batch:
+            self.flush_depth()
+        if self.pose_batch:
+            self.flush_pose()
+
+    def poses(self) -> np.ndarray:
+        """(N, 4, 4) poses of the kept frames: chained nodes, interpolated between, the network
+        over (j - s, j) after the last node."""
+        s = self.stride
+        nodes = {0: np.eye(4)}
+        for m, T in enumerate(self.steps):
+            nodes[(m + 1) * s] = nodes[m * s] @ T
+        last = max(nodes)
+        inside = interpolate_poses(nodes, [j for j in self.kept if j <= last])
+        tail = [j for j in self.kept if j > last]
+        if tail:
+            frames_at = dict(self.window)
+            anchors = interpolate_poses(nodes, [j - s for j in tail])
+            for j, T in zip(tail, self.motion([(frames_at[j - s], frames_at[j]) for j in tail])):
+                inside[j] = anchors[j - s] @ T
+        poses = np.stack([inside[j] for j in self.kept])
+        # orthonormalise (float64 products of float32 network rotations drift by ~1e-7)
+        U, _, Vt = np.linalg.svd(poses[:, :3, :3])
+        poses[:, :3, :3] = U @ Vt
+        return poses
+
+
+def _run_networks(nets: _Networks, source: Source, crop: tuple[int, int, int, int],
+                  size: tuple[int, int], progress: bool) -> tuple[np.ndarray, int]:
+    """(poses of the kept frames, frames decoded): every frame of the source through the
+    networks, under a progress bar."""
+    bar = progress_bar(source.count or 0, progress, f"predict {source.path.name}", "frame")
+    n_read = 0
+    try:
+        for j, rgb in enumerate(source.frames()):
+            _check_frame(source, j, rgb)
+            nets.feed(j, _prepare(rgb, crop, size))
+            n_read = j + 1
+            bar.update(1)
+        nets.flush()
+        _check_enough_frames(source, n_read, nets.stride, "frames decoded")
+        return nets.poses(), n_read
+    finally:
+        bar.close()
+
+
+def _pose_method(s: int) -> str:
+    """meta.json's account of how the poses were made at training stride s."""
+    return (f"pose network at its training stride {s}, chained over frames 0, {s}, {2 * s}, ... "
+            "from the identity at frame 0" +
+            ("" if s == 1 else "; frames between two chained frames: rotation slerp and camera "
+             f"centre linear between them; frames after the last chained frame: the network's "
+             f"motion over (j - {s}, j) applied to the interpolated pose of j - {s}"))
+
+
+def _predicted_by(ckpt: str | Path, cfg, depth_scale: float, source: Source, kept: list[int], every: int,
+                  crop: tuple[int, int, int, int], size: tuple[int, int], device: str, unit: str,
+                  wide: bool) -> dict:
+    """meta.json ``source.predicted_by``: the checkpoint, the input, what was kept and how each
+    output was made; a sequence input with poses is named as the reference."""
+    predicted_by = {
+        "checkpoint": str(Path(ckpt).resolve()), "method": cfg.method, "config": config_to_dict(cfg),
+        "depth_scale_mm": depth_scale, "input": str(source.path.resolve()), "input_kind": source.kind,
+        "source_frames": kept, "every": every, "source_size": list(source.size),
+        "crop": list(crop), "size": list(size), "device": device,
+        "rgb": "the input frames as the network saw them: centre crop (x0, y0, w, h) = crop, then "
+               "area-resized (antialiased bilinear) to size, 8-bit",
+        "depth": ("network depth x depth_scale_mm, mm" if unit == fmt.DEPTH_UNIT_MM else
+                  "network depth x depth_scale_mm: self-supervised, so mm only up to one unknown factor "
+                  "(depth_unit relative); translations share that factor") +
+                 ("; range along each pixel's ray (a wide-angle checkpoint's depth), 0 where the lens has "
+                  "no ray" if wide else ""),
+        "poses": _pose_method(cfg.stride),
+    }
+    if source.sequence is not None and source.sequence.has_poses:
+        predicted_by["reference"] = str(source.path.resolve())
+    return predicted_by
+
+
+def _light_of(source: Source) -> dict:
+    """The light of a sequence input, else a record that it is not known."""
+    return (source.sequence.meta.get("light") if source.sequence is not None else None) or {
+        "mode": "unknown", "description": "predicted from frames; light not recorded"}
+
+
+def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | None = None,
+            intrinsics: str | Path | None = None, size: tuple[int, int] | None = None,
+            device: str = "cpu", batch: int = 8, every: int = 1, fps: float | None = None,
+            overwrite: bool = False, progress: bool = True) -> PredictReport:
+    """Predict depth and poses for the frames of ``src`` into the sequence folder ``out``."""
+    t0 = time.perf_counter()
+    _check_arguments(batch, every, fps, device)
     model, cfg, depth_scale = load_checkpoint(ckpt, device)
     source = open_source(src, fps)
     K_src, lens_src = resolve_intrinsics(source, K, intrinsics)
     from train.evaluate import trained_camera
     check_camera(trained_camera(ckpt, cfg), lens_src, str(source.path), ckpt)
-    if source.gray and cfg.channels != "gray":
-        raise EndosimError(f"{source.path}: the frames are grayscale (R = G = B) but {ckpt} was trained on "
-                           f"'{cfg.channels}' input; a grayscale source can feed only a gray checkpoint")
-    train_size = f"{cfg.width}x{cfg.height}"
-    if size is None:
-        size = source.size
-        try:     # the frames' own size: the same rule and memory check as --size (train.options)
-            network_size("frames of", size)
-        except EndosimError:
-            raise EndosimError(f"{source.path}: frames are {size[0]}x{size[1]}, not a size the networks take "
-                               f"(divisible by 32, at least 64x64); pass --size WxH (the checkpoint was "
-                               f"trained at {train_size})") from None
-        resources.require_memory(batch * size[0] * size[1] * resources.BYTES_PER_PREDICT_PIXEL,
-                                 f"{source.path}: predict at the frames' size {size[0]}x{size[1]} with --batch {batch}")
-    else:
-        network_size("--size", size)
-    s = cfg.stride
-    if source.count is not None and source.count < s + 1:
-        raise EndosimError(f"{source.path}: {source.count} frames; the pose network (training stride {s}) "
-                           f"needs at least {s + 1}")
+    _check_channels(source, cfg.channels, ckpt)
+    size = _network_size(source, size, batch, cfg)
+    _check_enough_frames(source, source.count, cfg.stride, "frames")
     crop = crop_for(source.size, size)
-    K_crop = K_src.copy()
-    K_crop[0, 2] -= crop[0]
-    K_crop[1, 2] -= crop[1]
-    K_out, lens_out = lenses.resize_camera(K_crop, lens_src, crop[2:], size)
+    K_out, lens_out = _output_camera(K_src, lens_src, crop, size)
     wide = not lens_out.is_pinhole
     # a pixel where the lens has no ray has no depth
     has_ray = np.isfinite(lenses.pixel_ray_grid(K_out, lens_out, size)).all(axis=-1) if wide else None
@@ -339,121 +527,18 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
     fingerprint = {"predict": str(Path(ckpt).resolve()), "input": str(source.path.resolve()),
                    "size": list(size), "every": every}
     with SequenceWriter(out, fingerprint, overwrite=overwrite) as writer:
-
-        kept: list[int] = []
-        steps: list[np.ndarray] = []             # T_i_{i+s} of consecutive nodes, mm
-        depth_batch: list[tuple[torch.Tensor, np.ndarray]] = []
-        pose_batch: list[tuple[torch.Tensor, torch.Tensor]] = []
-        window: collections.deque = collections.deque(maxlen=2 * s)   # (index, network input)
-
-        def net_input(x: torch.Tensor) -> torch.Tensor:
-            return normalise_input(select_channels(x, cfg.channels)[None], cfg.channels).to(device)
-
-        @torch.no_grad()
-        def motion(pairs) -> list[np.ndarray]:
-            a = torch.cat([p[0] for p in pairs])
-            b = torch.cat([p[1] for p in pairs])
-            T = pose_vec_to_mat(*model.pose(a, b), invert=True).double().cpu().numpy()   # T_a_b
-            T[:, :3, 3] *= depth_scale
-            return list(T)
-
-        @torch.no_grad()
-        def flush_depth() -> None:
-            x = torch.cat([d[0] for d in depth_batch])
-            disp = model.depth(x)[0]
-            depth = disp_to_depth(disp, cfg.min_depth, cfg.max_depth)[1][:, 0].cpu().numpy() * depth_scale
-            if has_ray is not None:
-                depth = np.where(has_ray, depth, 0.0)
-            for (_, rgb8), d in zip(depth_batch, depth):
-                k = len(kept_written)
-                writer.write_frame(k, rgb8, d.astype(np.float32))
-                kept_written.append(k)
-            depth_batch.clear()
-
-        def flush_pose() -> None:
-            steps.extend(motion(pose_batch))
-            pose_batch.clear()
-
-        kept_written: list[int] = []
-        bar = progress_bar(source.count or 0, progress, f"predict {source.path.name}", "frame")
-        n_read = 0
-        try:
-            for j, rgb in enumerate(source.frames()):
-                if rgb.shape[:2] != (source.size[1], source.size[0]):
-                    raise EndosimError(f"{source.path}: frame {j} is {rgb.shape[1]}x{rgb.shape[0]}, "
-                                       f"frame 0 is {source.size[0]}x{source.size[1]}")
-                img = _prepare(rgb, crop, size)
-                x = net_input(img)
-                window.append((j, x))
-                if j % every == 0:
-                    kept.append(j)
-                    rgb8 = (img.permute(1, 2, 0).numpy() * 255.0).round().clip(0, 255).astype(np.uint8)
-                    depth_batch.append((x, rgb8))
-                    if len(depth_batch) == batch:
-                        flush_depth()
-                if j % s == 0 and j > 0:
-                    previous = next(v for i, v in window if i == j - s)
-                    pose_batch.append((previous, x))
-                    if len(pose_batch) == batch:
-                        flush_pose()
-                n_read = j + 1
-                bar.update(1)
-            if depth_batch:
-                flush_depth()
-            if pose_batch:
-                flush_pose()
-            if n_read < s + 1:
-                raise EndosimError(f"{source.path}: {n_read} frames decoded; the pose network (training "
-                                   f"stride {s}) needs at least {s + 1}")
-            # poses: chained nodes, interpolated between, network over (j - s, j) after the last node
-            nodes = {0: np.eye(4)}
-            for m, T in enumerate(steps):
-                nodes[(m + 1) * s] = nodes[m * s] @ T
-            last = max(nodes)
-            inside = interpolate_poses(nodes, [j for j in kept if j <= last])
-            tail = [j for j in kept if j > last]
-            if tail:
-                frames_at = dict(window)
-                anchors = interpolate_poses(nodes, [j - s for j in tail])
-                for j, T in zip(tail, motion([(frames_at[j - s], frames_at[j]) for j in tail])):
-                    inside[j] = anchors[j - s] @ T
-            poses = np.stack([inside[j] for j in kept])
-            # orthonormalise (float64 products of float32 network rotations drift by ~1e-7)
-            U, _, Vt = np.linalg.svd(poses[:, :3, :3])
-            poses[:, :3, :3] = U @ Vt
-        finally:
-            bar.close()
+        nets = _Networks(model, cfg, depth_scale, device, writer, has_ray, batch, every)
+        poses, n_read = _run_networks(nets, source, crop, size, progress)
+        kept = nets.kept
         times = (source.timestamps[kept] if source.timestamps is not None
                  else np.asarray(kept, dtype=np.float64) / source.fps)
         writer.write_poses(times, poses)
         unit = _depth_unit(cfg.method)
-        pose_method = (f"pose network at its training stride {s}, chained over frames 0, {s}, {2 * s}, ... "
-                       "from the identity at frame 0" +
-                       ("" if s == 1 else "; frames between two chained frames: rotation slerp and camera "
-                        f"centre linear between them; frames after the last chained frame: the network's "
-                        f"motion over (j - {s}, j) applied to the interpolated pose of j - {s}"))
-        predicted_by = {
-            "checkpoint": str(Path(ckpt).resolve()), "method": cfg.method, "config": config_to_dict(cfg),
-            "depth_scale_mm": depth_scale, "input": str(source.path.resolve()), "input_kind": source.kind,
-            "source_frames": kept, "every": every, "source_size": list(source.size),
-            "crop": list(crop), "size": list(size), "device": device,
-            "rgb": "the input frames as the network saw them: centre crop (x0, y0, w, h) = crop, then "
-                   "area-resized (antialiased bilinear) to size, 8-bit",
-            "depth": ("network depth x depth_scale_mm, mm" if unit == fmt.DEPTH_UNIT_MM else
-                      "network depth x depth_scale_mm: self-supervised, so mm only up to one unknown factor "
-                      "(depth_unit relative); translations share that factor") +
-                     ("; range along each pixel's ray (a wide-angle checkpoint's depth), 0 where the lens has "
-                      "no ray" if wide else ""),
-            "poses": pose_method,
-        }
-        if source.sequence is not None and source.sequence.has_poses:
-            predicted_by["reference"] = str(source.path.resolve())
-        light = (source.sequence.meta.get("light") if source.sequence is not None else None) or {
-            "mode": "unknown", "description": "predicted from frames; light not recorded"}
+        predicted_by = _predicted_by(ckpt, cfg, depth_scale, source, kept, every, crop, size, device, unit, wide)
         camera = ({"camera": lenses.camera_meta(lens_out, K_out), "depth_kind": fmt.DEPTH_KIND_RANGE}
                   if wide else {})
         meta = fmt.make_meta(frames=len(kept), width=size[0], height=size[1], K=K_out,
-                             fps=source.fps / every, light=light,
+                             fps=source.fps / every, light=_light_of(source),
                              source={"predicted_by": predicted_by}, depth_unit=unit, **camera)
         writer.finish(meta)
     from endosim.preview import contact_sheet
