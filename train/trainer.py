@@ -173,6 +173,131 @@ def _save_atomic(obj, path: Path) -> None:
         torch.save(obj, f)
 
 
+def _resumed(cfg: TrainConfig, ckpt_path: Path, given: dict[str, tuple[str, ...]] | None) -> tuple[TrainConfig, dict]:
+    """(the saved run's config, its checkpoint) for --resume: refused when the checkpoint is
+    missing or was trained with another method, other data or other explicit flags."""
+    if not ckpt_path.is_file():
+        raise EndosimError(f"{ckpt_path}: no checkpoint to resume from")
+    state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    saved = config_from_dict(state["config"])
+    if saved.method != cfg.method:
+        raise EndosimError(f"{ckpt_path}: was trained with --method {saved.method}, not {cfg.method}")
+    if _resolved(cfg.data) != _resolved(saved.data):
+        raise EndosimError(f"{ckpt_path}: was trained on --data {' '.join(saved.data)}, not "
+                           f"{' '.join(cfg.data)}; resume with the same --data, or start a new --out")
+    for flag, names in (given or {}).items():
+        ours, theirs = (tuple(getattr(c, n) for n in names) for c in (cfg, saved))
+        if ours != theirs:
+            shown = lambda v: "x".join(map(str, v))   # noqa: E731  (--size: WxH)
+            raise EndosimError(f"{ckpt_path}: {flag} {shown(ours)} differs from the run's {shown(theirs)}; "
+                               "--resume continues the run as it was started (only --epochs may grow): "
+                               f"drop {flag}, or start a new --out")
+    # resume exactly what was started; only the number of epochs may grow
+    return dataclasses.replace(saved, epochs=max(cfg.epochs, saved.epochs)), state
+
+
+def _make_model(cfg: TrainConfig, state: dict | None, dev: torch.device, timer: PhaseTimer | None) -> DepthPoseModel:
+    """The networks on ``dev``, with the pretrained encoders on a fresh start and the timer's hooks."""
+    model = DepthPoseModel(cfg.channels, cfg.scales, learned_light=cfg.light == "learned")
+    if cfg.pretrained and not state:
+        load_pretrained(model.depth.encoder, cfg.pretrained, frames=1)
+        load_pretrained(model.pose.encoder, cfg.pretrained, frames=2)
+    model.to(dev)
+    if timer:
+        timer.attach(model)
+    return model
+
+
+def _make_optimiser(cfg: TrainConfig, model: DepthPoseModel):
+    """(Adam, its StepLR schedule); a learned light profile gets its own, larger lr."""
+    nets = [p for name, p in model.named_parameters() if not name.startswith("light.")]
+    groups = [{"params": nets}]
+    if model.light is not None:
+        groups.append({"params": list(model.light.parameters()), "lr": cfg.lr * cfg.light_lr_factor})
+    # fused: one kernel over all parameters, a third of the per-tensor loop's time on the CPU
+    # (the same update up to float32 rounding; docs/benchmarks.md, "Training speed")
+    optimizer = torch.optim.Adam(groups, lr=cfg.lr, fused=True)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_epoch, gamma=0.1)
+    return optimizer, scheduler
+
+
+@dataclass
+class _Run:
+    """What the epochs of one training run share, and the epoch, step and checkpoint that
+    advance it. ``log`` and ``validate`` are rank 0's (None elsewhere)."""
+    cfg: TrainConfig
+    dataset: TripletDataset
+    model: DepthPoseModel
+    net: torch.nn.Module            # the model, or its DistributedDataParallel wrapper
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.StepLR
+    dev: torch.device
+    phase: object                   # a PhaseTimer's phase context, or no_timer
+    ckpt_path: Path
+    rank: int
+    world: int
+    log: object
+    validate: object
+    step: int
+    last_terms: dict = field(default_factory=dict)
+
+    def train_step(self, indices: list[int], epoch: int) -> dict:
+        """One optimiser step on the triplets ``indices``; returns the loss terms. A non-finite
+        loss stops the run (the checkpoint keeps the last good epoch)."""
+        cfg, phase = self.cfg, self.phase
+        with phase("data"):
+            batch = _to(torch.utils.data.default_collate([self.dataset[i] for i in indices]), self.dev)
+        with phase("forward"):
+            disps, poses = self.net(batch)
+        with phase("loss"):
+            loss, terms = method_loss(cfg.method, batch, disps, poses, cfg.min_depth,
+                                      cfg.max_depth, cfg.weights, batch_compensation(cfg, batch, self.model))
+        bad = [k for k, v in terms.items() if not math.isfinite(v)]
+        if bad or not torch.isfinite(loss):
+            raise NonFiniteLoss(f"non-finite loss at step {self.step} (epoch {epoch + 1}) in term(s) "
+                                f"{', '.join(bad) or 'total'}; {self.ckpt_path} keeps the last good epoch")
+        with phase("backward"):
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+        with phase("optimiser"):
+            self.optimizer.step()
+        return terms
+
+    def run_epoch(self, epoch: int, progress: bool) -> None:
+        """This rank's steps of one epoch, each logged and (when due) validated, under a progress bar."""
+        cfg = self.cfg
+        batches = epoch_batches(self.dataset, cfg, epoch, self.rank, self.world)
+        self.model.train()
+        bar = progress_bar(len(batches), progress and self.rank == 0,
+                           f"{cfg.method} epoch {epoch + 1}/{cfg.epochs}", "step")
+        for indices in batches:
+            terms = self.train_step(indices, epoch)
+            self.step += 1
+            self.last_terms = terms
+            with self.phase("log"):
+                if self.log:
+                    self.log.write(json.dumps({"step": self.step, "epoch": epoch + 1,
+                                               "lr": self.scheduler.get_last_lr()[0],
+                                               "stride": self.dataset.stride, **terms}) + "\n")
+                bar.set_postfix(loss=f"{terms['total']:.4f}")
+                bar.update(1)
+            if self.validate:
+                with self.phase("validate"):
+                    self.validate(self.step, cfg.epochs * len(batches))
+        bar.close()
+
+    def save(self, epoch: int) -> None:
+        """Flush the log and write the checkpoint after epoch ``epoch`` (0-based)."""
+        cfg = self.cfg
+        self.log.flush()
+        with self.phase("checkpoint"):
+            _save_atomic({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                          "scheduler": self.scheduler.state_dict(), "config": config_to_dict(cfg),
+                          "method": cfg.method, "seed": cfg.seed, "epoch": epoch + 1, "step": self.step,
+                          "depth_scale": self.dataset.depth_scale, "camera": self.dataset.camera_model,
+                          "torch": torch.__version__}, self.ckpt_path)
+
+
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str = "auto",
           progress: bool = True, given: dict[str, tuple[str, ...]] | None = None,
           timer: PhaseTimer | None = None) -> dict:
@@ -190,24 +315,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
     ckpt_path = out / CHECKPOINT
     state = None
     if resume:
-        if not ckpt_path.is_file():
-            raise EndosimError(f"{ckpt_path}: no checkpoint to resume from")
-        state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        saved = config_from_dict(state["config"])
-        if saved.method != cfg.method:
-            raise EndosimError(f"{ckpt_path}: was trained with --method {saved.method}, not {cfg.method}")
-        if _resolved(cfg.data) != _resolved(saved.data):
-            raise EndosimError(f"{ckpt_path}: was trained on --data {' '.join(saved.data)}, not "
-                               f"{' '.join(cfg.data)}; resume with the same --data, or start a new --out")
-        for flag, names in (given or {}).items():
-            ours, theirs = (tuple(getattr(c, n) for n in names) for c in (cfg, saved))
-            if ours != theirs:
-                shown = lambda v: "x".join(map(str, v))   # noqa: E731  (--size: WxH)
-                raise EndosimError(f"{ckpt_path}: {flag} {shown(ours)} differs from the run's {shown(theirs)}; "
-                                   "--resume continues the run as it was started (only --epochs may grow): "
-                                   f"drop {flag}, or start a new --out")
-        # resume exactly what was started; only the number of epochs may grow
-        cfg = dataclasses.replace(saved, epochs=max(cfg.epochs, saved.epochs))
+        cfg, state = _resumed(cfg, ckpt_path, given)
     elif ckpt_path.exists():
         raise EndosimError(f"{out}: holds a training run already; pass --resume or choose another --out")
 
@@ -217,22 +325,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
                              depth_scale=state["depth_scale"] if state else None,
                              augment=cfg.augment, seed=cfg.seed, stride=cfg.stride,
                              light=cfg.light == "known")
-    model = DepthPoseModel(cfg.channels, cfg.scales, learned_light=cfg.light == "learned")
-    if cfg.pretrained and not state:
-        load_pretrained(model.depth.encoder, cfg.pretrained, frames=1)
-        load_pretrained(model.pose.encoder, cfg.pretrained, frames=2)
-    model.to(dev)
-    phase = timer or no_timer
-    if timer:
-        timer.attach(model)
-    nets = [p for name, p in model.named_parameters() if not name.startswith("light.")]
-    groups = [{"params": nets}]
-    if model.light is not None:
-        groups.append({"params": list(model.light.parameters()), "lr": cfg.lr * cfg.light_lr_factor})
-    # fused: one kernel over all parameters, a third of the per-tensor loop's time on the CPU
-    # (the same update up to float32 rounding; docs/benchmarks.md, "Training speed")
-    optimizer = torch.optim.Adam(groups, lr=cfg.lr, fused=True)
-    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_epoch, gamma=0.1)
+    model = _make_model(cfg, state, dev, timer)
+    optimizer, scheduler = _make_optimiser(cfg, model)
     start_epoch, step = 0, 0
     if state:
         model.load_state_dict(state["model"])
@@ -255,52 +349,15 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
         # first checkpoint leaves a log that no run owns) would repeat steps
         _truncate_log(out / LOG, step)
     log = open(out / LOG, "a", buffering=1) if rank == 0 else None   # line-buffered: tail -f works
-    last_terms: dict = {}
+    run = _Run(cfg, dataset, model, net, optimizer, scheduler, dev, timer or no_timer, ckpt_path,
+               rank, world, log, validate, step)
     completed = False
     try:
         for epoch in range(start_epoch, cfg.epochs):
-            batches = epoch_batches(dataset, cfg, epoch, rank, world)
-            model.train()
-            bar = progress_bar(len(batches), progress and rank == 0,
-                               f"{cfg.method} epoch {epoch + 1}/{cfg.epochs}", "step")
-            for indices in batches:
-                with phase("data"):
-                    batch = _to(torch.utils.data.default_collate([dataset[i] for i in indices]), dev)
-                with phase("forward"):
-                    disps, poses = net(batch)
-                with phase("loss"):
-                    loss, terms = method_loss(cfg.method, batch, disps, poses, cfg.min_depth,
-                                              cfg.max_depth, cfg.weights, batch_compensation(cfg, batch, model))
-                bad = [k for k, v in terms.items() if not math.isfinite(v)]
-                if bad or not torch.isfinite(loss):
-                    raise NonFiniteLoss(f"non-finite loss at step {step} (epoch {epoch + 1}) in term(s) "
-                                        f"{', '.join(bad) or 'total'}; {ckpt_path} keeps the last good epoch")
-                with phase("backward"):
-                    optimizer.zero_grad(set_to_none=True)
-                    loss.backward()
-                with phase("optimiser"):
-                    optimizer.step()
-                step += 1
-                last_terms = terms
-                with phase("log"):
-                    if log:
-                        log.write(json.dumps({"step": step, "epoch": epoch + 1, "lr": scheduler.get_last_lr()[0],
-                                              "stride": dataset.stride, **terms}) + "\n")
-                    bar.set_postfix(loss=f"{terms['total']:.4f}")
-                    bar.update(1)
-                if validate:
-                    with phase("validate"):
-                        validate(step, cfg.epochs * len(batches))
-            bar.close()
+            run.run_epoch(epoch, progress)
             scheduler.step()
             if rank == 0:
-                log.flush()
-                with phase("checkpoint"):
-                    _save_atomic({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                                  "scheduler": scheduler.state_dict(), "config": config_to_dict(cfg),
-                                  "method": cfg.method, "seed": cfg.seed, "epoch": epoch + 1, "step": step,
-                                  "depth_scale": dataset.depth_scale, "camera": dataset.camera_model,
-                                  "torch": torch.__version__}, ckpt_path)
+                run.save(epoch)
         completed = True
     finally:
         if log:
@@ -311,7 +368,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
             torch.distributed.destroy_process_group()
     if rank == 0:
         plot_log(out / LOG, out / "losses.png")
-    return {"epochs": cfg.epochs, "steps": step, "terms": last_terms, "depth_scale": dataset.depth_scale}
+    return {"epochs": cfg.epochs, "steps": run.step, "terms": run.last_terms, "depth_scale": dataset.depth_scale}
 
 
 def _resolved(paths) -> list[str]:
