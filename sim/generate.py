@@ -429,7 +429,6 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
                meter_exposure(render_frame(renderer, poses, i, seed, drawn), cfg_drawn)
                for i in range(frames) if i not in todo}
     loop = ExposureLoop(cfg.trajectory.fps, cfg_drawn.render.exposure_time_constant)
-    render_seconds = 0.0
     bar = progress_bar(len(todo), progress, f"render {out.name}", "frame")
 
     def write(chunk, images, cast):
@@ -450,8 +449,33 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
             writer.write_frame(i, rgb, depth, face)
         return len(chunk)
 
-    # Frames go in chunks: the RGB images of a chunk, then their depth in one ray cast; a second
-    # thread writes the chunk's files while the next chunk renders.
+    render_seconds = _render_chunks(todo, renderer, depth_renderer, subject, seed, drawn, normals, write, bar)
+    bar.close()
+
+    if channels:   # flow and occlusion need the next frame's depth: after every frame is on disk
+        write_motion_channels(writer, channels, poses, K, subject.lens,
+                              depth_renderer.depth_kind, cam.width, cam.height, interrupts.boundary)
+    source = _source_meta(writer, seed, drawn, optics, subject, render)
+    extra = _extra_meta(subject, K, depth_renderer.depth_kind, channels, tone, mask)
+    # the record goes before meta.json: killed in between, a resume meters those frames again
+    loop.extend(metered[j] for j in range(len(loop.applied), frames))   # frames after the last one rendered
+    (out / fmt.EXPOSURES_PROGRESS_FILE).unlink(missing_ok=True)
+    writer.finish(fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
+                                fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames),
+                                **{fmt.EXPOSURES_KEY: loop.applied},
+                                source=source, **{fmt.DEPTH_RANGE_KEY: depth_range(subject.lumen.vertices)},
+                                **extra))
+    return len(todo), render_seconds
+
+
+def _render_chunks(todo: list[int], renderer, depth_renderer, subject: Subject, seed: int, drawn: dict,
+                   normals: bool, write, bar) -> float:
+    """Render the frames ``todo`` and hand them to ``write`` (chunk, images, depth cast) in
+    chunks of CHUNK: the RGB images of a chunk, then their depth in one ray cast; a second
+    thread writes the chunk's files while the next chunk renders. Returns the seconds inside
+    mi.render."""
+    poses = subject.poses
+    render_seconds = 0.0
     with ThreadPoolExecutor(1) as pool:
         pending = None
         for chunk in np.array_split(todo, max(1, -(-len(todo) // CHUNK))):
@@ -467,37 +491,38 @@ def _render_frames(writer: SequenceWriter, cfg: config.SceneConfig, cfg_drawn: c
             pending = pool.submit(write, chunk, images, depth_renderer.depths(poses[chunk], normals=normals))
         if pending:
             bar.update(pending.result())
-    bar.close()
+    return render_seconds
 
+
+def _source_meta(writer: SequenceWriter, seed: int, drawn: dict, optics: sensor.Optics | None,
+                 subject: Subject, render) -> dict:
+    """meta.json's "source" of a render: generator, seed, config, versions, the drawn motion
+    and randomisation, and the raw camera behind a drawn lens."""
     source = {"generator": f"endosim {endosim.__version__}", "seed": int(seed),
               "config": writer.fingerprint["config"], "versions": _versions(render),
-              "motion": {"drawn": subject.motion, **motion_stats(poses)}, "randomization": drawn}
+              "motion": {"drawn": subject.motion, **motion_stats(subject.poses)}, "randomization": drawn}
     if optics is not None:
         source["raw_camera"] = optics.to_dict()
-    wide = {} if subject.lens.is_pinhole else {"camera": camera_meta(subject.lens, K),
-                                               "depth_kind": depth_renderer.depth_kind}
-    if channels:   # flow and occlusion need the next frame's depth: after every frame is on disk
-        write_motion_channels(writer, channels, poses, K, subject.lens,
-                              depth_renderer.depth_kind, cam.width, cam.height, interrupts.boundary)
-        wide[fmt.CHANNELS_KEY] = list(channels)
+    return source
+
+
+def _extra_meta(subject: Subject, K: np.ndarray, depth_kind: str, channels: tuple[str, ...],
+                tone: tuple[float, float], mask: dict | None) -> dict:
+    """meta.json's optional keys of a render: a wide-angle lens's camera and depth kind, the
+    channels written, the tone curve, the lens mask and the fluid's surfaces, where they apply."""
+    extra = {} if subject.lens.is_pinhole else {"camera": camera_meta(subject.lens, K), "depth_kind": depth_kind}
+    if channels:
+        extra[fmt.CHANNELS_KEY] = list(channels)
     if tone != (1.0, 1.0):
-        wide[fmt.TONE_KEY] = fmt.tone_meta(*tone)
+        extra[fmt.TONE_KEY] = fmt.tone_meta(*tone)
     if mask is not None:
-        wide[fmt.MASK_KEY] = mask
+        extra[fmt.MASK_KEY] = mask
     if subject.fluid is not None:
         f = subject.fluid
-        wide[fmt.SURFACES_KEY] = fmt.surfaces_meta(
-            mesh.ranges, plane=(f.up, f.height, f.level_mm) if f.level_mm > 0 else None,
+        extra[fmt.SURFACES_KEY] = fmt.surfaces_meta(
+            subject.surfaces.ranges, plane=(f.up, f.height, f.level_mm) if f.level_mm > 0 else None,
             spheres=np.column_stack([f.centres, f.radii]) if len(f.radii) else None)
-    # the record goes before meta.json: killed in between, a resume meters those frames again
-    loop.extend(metered[j] for j in range(len(loop.applied), frames))   # frames after the last one rendered
-    (out / fmt.EXPOSURES_PROGRESS_FILE).unlink(missing_ok=True)
-    writer.finish(fmt.make_meta(frames=frames, width=cam.width, height=cam.height, K=K.tolist(),
-                                fps=cfg.trajectory.fps, light=light_meta(cfg_drawn, drawn, frames),
-                                **{fmt.EXPOSURES_KEY: loop.applied},
-                                source=source, **{fmt.DEPTH_RANGE_KEY: depth_range(subject.lumen.vertices)},
-                                **wide))
-    return len(todo), render_seconds
+    return extra
 
 
 def depth_range(vertices: np.ndarray) -> list[float]:
