@@ -338,11 +338,9 @@ def align_to_reference(seq: fmt.Sequence, ref: fmt.Sequence, frames: list[int], 
             "degenerate": degenerate, "frames": len(frames), "align": align, "method": method}
 
 
-def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | None = None,
-         reference: str | Path | None = None, device: str = "cpu", align: str = "sim3") -> dict:
-    """Fuse the sequence ``data`` into ``out/mesh.ply``; score it when a surface is known.
-    ``align``: how a predicted sequence is put into its reference's frame (align_to_reference)."""
-    t0 = time.perf_counter()
+def _check_arguments(align: str, voxel: float, trunc: float | None, device: str) -> float:
+    """Refuse a bad --align, --voxel-mm, --trunc-mm or --device; returns the truncation (3
+    voxels unless given)."""
     if align not in ALIGNMENTS:
         raise ParameterError("align", f"must be one of {', '.join(ALIGNMENTS)}, got {align!r}")
     if not (np.isfinite(voxel) and voxel > 0):
@@ -352,27 +350,37 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
         raise ParameterError("trunc", f"must be at least the voxel size {voxel:g}, got {trunc}")
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ParameterError("device", f"{device}: CUDA is not available on this machine")
-    data, out = Path(data), Path(out)
-    seq = fmt.read_sequence(data)
-    if not seq.has_depth or not seq.has_poses:
-        raise EndosimError(f"{data}: has no depth or no poses (meta.json declares none); fuse needs both")
+    return trunc
+
+
+def _reference_of(seq: fmt.Sequence, data: Path, reference: str | Path | None,
+                  align: str) -> tuple[fmt.Sequence, list[int], dict | None]:
+    """(the sequence that scores the fusion, its frames that ``seq``'s frames are, the alignment
+    into its frame or None): the given reference, or the one a predicted sequence names, or
+    ``seq`` itself; a reference other than ``seq`` is aligned to (align_to_reference)."""
     by = seq.meta.get("source", {}).get("predicted_by") if isinstance(seq.meta.get("source"), dict) else None
     reference = reference or (by or {}).get("reference")
     frames = list(range(len(seq)))
-    ref_seq, alignment = seq, None
-    if reference is not None:
-        ref_seq = fmt.read_sequence(reference)
-        if by is not None:
-            frames = [int(i) for i in by["source_frames"]]
-        if len(frames) != len(seq) or max(frames) >= len(ref_seq):
-            raise EndosimError(f"{reference}: does not hold the {len(seq)} source frames of {data}")
-        if not ref_seq.has_poses:
-            raise EndosimError(f"{reference}: has no poses to align to")
-        if Path(reference).resolve() != data.resolve():
-            if align == "se3" and seq.depth_unit == fmt.DEPTH_UNIT_RELATIVE:
-                raise EndosimError(f"{data}: depth is relative (up to scale), so --align se3 cannot "
-                                   "fuse it at its own scale; use --align sim3")
-            alignment = align_to_reference(seq, ref_seq, frames, align)
+    if reference is None:
+        return seq, frames, None
+    ref_seq = fmt.read_sequence(reference)
+    if by is not None:
+        frames = [int(i) for i in by["source_frames"]]
+    if len(frames) != len(seq) or max(frames) >= len(ref_seq):
+        raise EndosimError(f"{reference}: does not hold the {len(seq)} source frames of {data}")
+    if not ref_seq.has_poses:
+        raise EndosimError(f"{reference}: has no poses to align to")
+    if Path(reference).resolve() == data.resolve():
+        return ref_seq, frames, None
+    if align == "se3" and seq.depth_unit == fmt.DEPTH_UNIT_RELATIVE:
+        raise EndosimError(f"{data}: depth is relative (up to scale), so --align se3 cannot "
+                           "fuse it at its own scale; use --align sim3")
+    return ref_seq, frames, align_to_reference(seq, ref_seq, frames, align)
+
+
+def _aligned(seq: fmt.Sequence, alignment: dict | None) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(poses, depth maps) of ``seq`` carried into the reference's frame by the alignment (its
+    rotation and translation on the poses, its scale on both); as they are without one."""
     poses = seq.poses.copy()
     scale = 1.0
     if alignment is not None:
@@ -380,7 +388,40 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
         R, t = np.asarray(alignment["rotation"]), np.asarray(alignment["translation_mm"])
         poses[:, :3, :3] = R @ poses[:, :3, :3]
         poses[:, :3, 3] = scale * poses[:, :3, 3] @ R.T + t
-    depths = [seq.depth(i) * np.float32(scale) for i in range(len(seq))]
+    return poses, [seq.depth(i) * np.float32(scale) for i in range(len(seq))]
+
+
+def _score_into(result: dict, vertices: np.ndarray, faces: np.ndarray, seq: fmt.Sequence, ref_seq: fmt.Sequence,
+                frames: list[int], aligned: bool, data: Path, out: Path) -> None:
+    """Score the mesh against the reference's mesh where that is known and in mm (or aligned):
+    the numbers into ``result``, the error figure into out/recon.png; else a note why not."""
+    if not aligned and seq.depth_unit == fmt.DEPTH_UNIT_RELATIVE:
+        result["note"] = "depth is relative and no reference was given: the mesh is up to scale"
+    mesh_ref = ref_seq.mesh_path
+    if ref_seq.has_mesh and not ref_seq.has_depth:
+        result["note"] = f"{ref_seq.path}: has a mesh but no depth maps to tell what was seen: not scored"
+    elif ref_seq.has_mesh and (seq.depth_unit == fmt.DEPTH_UNIT_MM or aligned):
+        numbers, samples = score(vertices, faces, mesh_ref, ref_seq, frames)
+        result["reference_mesh"] = str(mesh_ref.resolve())
+        result["score"] = numbers
+        f2 = numbers["fscore"]["2mm"]["f"]
+        error_figure(samples, out / "recon.png", f"{data.name}: F-score at 2 mm {f2:.3f}, accuracy "
+                     f"median {numbers['accuracy_median_mm']:.2f} mm, completeness median "
+                     f"{numbers['completeness_median_mm']:.2f} mm")
+
+
+def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | None = None,
+         reference: str | Path | None = None, device: str = "cpu", align: str = "sim3") -> dict:
+    """Fuse the sequence ``data`` into ``out/mesh.ply``; score it when a surface is known.
+    ``align``: how a predicted sequence is put into its reference's frame (align_to_reference)."""
+    t0 = time.perf_counter()
+    trunc = _check_arguments(align, voxel, trunc, device)
+    data, out = Path(data), Path(out)
+    seq = fmt.read_sequence(data)
+    if not seq.has_depth or not seq.has_poses:
+        raise EndosimError(f"{data}: has no depth or no poses (meta.json declares none); fuse needs both")
+    ref_seq, frames, alignment = _reference_of(seq, data, reference, align)
+    poses, depths = _aligned(seq, alignment)
     tsdf, weight, origin = integrate(depths, poses, Camera.of(seq), voxel, trunc, device)
     vertices, faces = surface_nets(tsdf, weight, origin, voxel)
     if len(faces) == 0:
@@ -391,19 +432,7 @@ def fuse(data: str | Path, out: str | Path, voxel: float = 1.0, trunc: float | N
               "grid": list(tsdf.shape), "origin_mm": origin.tolist(), "vertices": int(len(vertices)),
               "triangles": int(len(faces)), "depth_unit": seq.depth_unit,
               "fusion": "projective TSDF in torch, surface nets (train/fuse.py)", "alignment": alignment}
-    if alignment is None and seq.depth_unit == fmt.DEPTH_UNIT_RELATIVE:
-        result["note"] = "depth is relative and no reference was given: the mesh is up to scale"
-    mesh_ref = ref_seq.mesh_path
-    if ref_seq.has_mesh and not ref_seq.has_depth:
-        result["note"] = f"{ref_seq.path}: has a mesh but no depth maps to tell what was seen: not scored"
-    elif ref_seq.has_mesh and (seq.depth_unit == fmt.DEPTH_UNIT_MM or alignment is not None):
-        numbers, samples = score(vertices, faces, mesh_ref, ref_seq, frames)
-        result["reference_mesh"] = str(mesh_ref.resolve())
-        result["score"] = numbers
-        f2 = numbers["fscore"]["2mm"]["f"]
-        error_figure(samples, out / "recon.png", f"{data.name}: F-score at 2 mm {f2:.3f}, accuracy "
-                     f"median {numbers['accuracy_median_mm']:.2f} mm, completeness median "
-                     f"{numbers['completeness_median_mm']:.2f} mm")
+    _score_into(result, vertices, faces, seq, ref_seq, frames, alignment is not None, data, out)
     result["seconds"] = time.perf_counter() - t0
     from train.evaluate import json_text
     with atomic_path(out / "recon.json") as tmp:
