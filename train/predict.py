@@ -308,7 +308,7 @@ def _check_channels(source: Source, channels: str, ckpt: str | Path) -> None:
                            f"'{channels}' input; a grayscale source can feed only a gray checkpoint")
 
 
-def _network_size(source: Source, size: tuple[int, int] | None, batch: int, cfg) -> tuple[int, int]:
+def _run_size(source: Source, size: tuple[int, int] | None, batch: int, cfg) -> tuple[int, int]:
     """The (W, H) the networks run at: --size, or the frames' own size when it is one the networks
     take and fits in memory at this batch."""
     if size is not None:
@@ -516,7 +516,7 @@ def predict(ckpt: str | Path, src: str | Path, out: str | Path, *, K: tuple | No
     from train.evaluate import trained_camera
     check_camera(trained_camera(ckpt, cfg), lens_src, str(source.path), ckpt)
     _check_channels(source, cfg.channels, ckpt)
-    size = _network_size(source, size, batch, cfg)
+    size = _run_size(source, size, batch, cfg)
     _check_enough_frames(source, source.count, cfg.stride, "frames")
     crop = crop_for(source.size, size)
     K_out, lens_out = _output_camera(K_src, lens_src, crop, size)

@@ -15,8 +15,10 @@ import dataclasses
 import json
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 import torch
@@ -232,12 +234,12 @@ class _Run:
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.StepLR
     dev: torch.device
-    phase: object                   # a PhaseTimer's phase context, or no_timer
+    phase: Callable                 # phase name -> context manager: a PhaseTimer, or no_timer
     ckpt_path: Path
     rank: int
     world: int
-    log: object
-    validate: object
+    log: IO[str] | None
+    validate: Callable[[int, int], None] | None    # a train.validation.Validator
     step: int
     last_terms: dict = field(default_factory=dict)
 
