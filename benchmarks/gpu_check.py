@@ -111,6 +111,7 @@ def synthetic_sequence(out: Path, frames: int, w: int, h: int) -> Path:
     """A sequence in the format without a renderer: a smooth random texture on a wall 30 mm away,
     the camera moving 0.3 mm a frame along its axis (speed does not depend on the pixels)."""
     import numpy as np
+
     from endosim import format as fmt
     from endosim.writer import write_sequence
     rng = np.random.default_rng(0)
@@ -190,6 +191,7 @@ def check_depth(seq_dir: str) -> int:
     """The tests' ray-cast check on every CHECK_EVERY-th frame; prints one verdict line."""
     import numpy as np
     import trimesh
+
     from endosim import config, format as fmt
     from sim import render
     seq = fmt.read_sequence(seq_dir)

@@ -22,12 +22,14 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-from warp_numpy import rotation, translation, warp  # noqa: E402
-from light_scene import gt_warp_errors, render_light_scene  # noqa: E402
-
-from endosim import config, format as fmt  # noqa: E402
+from endosim import (
+    config,  # noqa: E402
+    format as fmt,
+)
 from endosim.rotations import relative_pose  # noqa: E402
+from light_scene import gt_warp_errors, render_light_scene  # noqa: E402
 from sim.generate import generate_sequence  # noqa: E402
+from warp_numpy import rotation, translation, warp  # noqa: E402
 
 
 def mean_error(seq, perturb=None) -> float:

@@ -28,9 +28,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-from light_scene import exposure_ratio, load_pair, occlusion_free, render_light_scene  # noqa: E402
-
 from endosim import format as fmt  # noqa: E402
+from light_scene import exposure_ratio, load_pair, occlusion_free, render_light_scene  # noqa: E402
 from train.geometry import warp  # noqa: E402
 from train.lighting import Compensation, SpotLight, compensate  # noqa: E402
 

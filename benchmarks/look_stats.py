@@ -23,8 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from endosim import config
-from endosim import format as fmt
+from endosim import config, format as fmt
 
 # (preset, seed): the stomach_random row is seed 4
 CASES = [("stomach", 1), ("stomach_random", 4), ("colon", 1), ("colon_random", 4)]

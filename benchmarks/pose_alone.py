@@ -38,12 +38,12 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from train.config import make_config
 from train.data import TripletDataset  # noqa: E402
 from train.geometry import camera_of  # noqa: E402
 from train.losses import SOURCES, identity_error, photometric_term  # noqa: E402
 from train.metrics import pair_rotation_errors  # noqa: E402
 from train.networks import DepthPoseModel  # noqa: E402
-from train.config import make_config
 from train.trainer import epoch_batches  # noqa: E402
 from train.validation import Validator  # noqa: E402
 

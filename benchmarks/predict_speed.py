@@ -21,9 +21,9 @@ import numpy as np
 import torch
 from PIL import Image
 
+from train.config import config_to_dict, make_config
 from train.networks import DepthPoseModel
 from train.predict import predict
-from train.config import config_to_dict, make_config
 
 
 def main() -> None:

@@ -36,9 +36,9 @@ METHODS = ("self", "direct", "generalized")
 
 def child(training: bool, seeds: int) -> None:
     """Print this process's numbers as JSON (run under a stack's environment)."""
+    from endosim import config
     from pinned_output import CASES, render_case
     from sim.generate import build_subject
-    from endosim import config
     out = {"cases": {}, "subjects": {}, "training": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for scene, seed, frames in CASES:

@@ -24,9 +24,9 @@ def main() -> None:
     ap.add_argument("--out", help="run folder (default: a temporary one)")
     ap.add_argument("--test", default="subject_1")
     args = ap.parse_args()
+    from train.config import make_config
     from train.inference import load_checkpoint, predict_depths
     from train.metrics import depth_metrics
-    from train.config import make_config
     from train.trainer import train
 
     data = Path(args.data)

@@ -26,7 +26,6 @@ import os
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -156,9 +155,9 @@ def step_flops_and_networks(method: str, overrides: dict, batch: dict) -> tuple[
     """(FLOPs of one training step, seconds of the networks' forward + backward alone)."""
     from torch.utils.flop_counter import FlopCounterMode
 
+    from train.config import make_config
     from train.losses import method_loss
     from train.networks import DepthPoseModel
-    from train.config import make_config
     from train.trainer import batch_compensation
     torch.manual_seed(0)
     model = DepthPoseModel("red")
@@ -196,12 +195,11 @@ def levers(data: Path, width: int, height: int) -> None:
     (the direct loss for SSIM's mean, generalized+light's for the light model), and the ratio."""
     import torch.nn.functional as F
 
-    from train import losses
-    from train import memo as memo_module
+    from train import losses, memo as memo_module
+    from train.config import make_config
     from train.data import TripletDataset
     from train.losses import method_loss
     from train.networks import DepthPoseModel
-    from train.config import make_config
     from train.trainer import batch_compensation
     light = {"light": "known"}
     batch = real_batch(data, width, height, light)

@@ -32,9 +32,10 @@ def main() -> None:
     ap.add_argument("--out", help="run folder (default: a temporary one)")
     args = ap.parse_args()
     import torch
+
+    from train.config import make_config
     from train.curves import CURVES_PNG, VAL_CSV, plot_curve, read_curve
     from train.inference import load_checkpoint
-    from train.config import make_config
     from train.trainer import CHECKPOINT, train
     from train.validation import Validator
     out = Path(args.out or tempfile.mkdtemp(prefix="val_cost_"))

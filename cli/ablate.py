@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from endosim import EndosimError, outputs
 from cli import checks
-from train.methods import VARIANTS, parse_variants   # torch-free: the names only
-from train.sweep import KEYS as SWEEP_KEYS, parse_sweep, require_swept_row
+from endosim import EndosimError, outputs
+from train.methods import VARIANTS, parse_variants  # torch-free: the names only
 from train.options import PRESET_NAMES
+from train.sweep import KEYS as SWEEP_KEYS, parse_sweep, require_swept_row
+
+__all__ = ["add", "check", "run"]
 
 
 def add(sub) -> None:

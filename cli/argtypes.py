@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+__all__ = ["size", "strides", "shard", "intrinsics"]
+
 
 def size(text: str) -> tuple[int, int]:
     """'288x256' -> (288, 256)."""

@@ -23,6 +23,12 @@ from pathlib import Path
 
 from endosim import EndosimError, outputs, resources
 
+__all__ = [
+    "MAX_SEED", "MAX_FRAMES", "MAX_SUBJECTS", "MAX_WORKERS", "MAX_SHEET_FRAMES", "int_range", "positive",
+    "unit_interval", "OVERWRITE_FOLDER_HELP", "path", "paths", "folders", "finite_intrinsics", "check_device",
+    "frames_memory", "check_arguments", "join_negative_values",
+]
+
 # Seeds feed numpy's SeedSequence, which takes any integer >= 0; int64 is what we promise.
 MAX_SEED = 2 ** 63 - 1
 # 10 million frames: 93 hours at 30 fps, far beyond any real sequence.
@@ -88,7 +94,7 @@ def check_device(flag: str, name: str | None) -> None:
     m = re.fullmatch(r"cuda(?::(\d+))?", name)
     if not m:
         raise EndosimError(f"{flag} must be auto, cpu, cuda or cuda:N, got '{name}'")
-    import torch   # only here: the check needs it, and only for a CUDA device
+    import torch  # only here: the check needs it, and only for a CUDA device
     if not torch.cuda.is_available():
         raise EndosimError(f"{flag} {name}: CUDA is not available on this machine "
                            f"(torch {torch.__version__}); use --device cpu")

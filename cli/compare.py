@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from endosim import EndosimError, outputs
 from cli import checks
+from endosim import EndosimError, outputs
+
+__all__ = ["add", "check", "run"]
 
 
 def add(sub) -> None:

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from endosim import EndosimError
 from cli import argtypes, checks, render
+from endosim import EndosimError
+
+__all__ = ["add", "check", "run"]
 
 
 def add(sub) -> None:
@@ -29,7 +31,7 @@ def check(a) -> None:
     checks.int_range("--workers", a.workers, 1, checks.MAX_WORKERS)
     if a.seed + a.subjects > checks.MAX_SEED:
         raise EndosimError(f"--seed {a.seed} + --subjects {a.subjects} exceeds the largest seed {checks.MAX_SEED}")
-    from endosim import format as fmt      # light: numpy and Pillow
+    from endosim import format as fmt  # light: numpy and Pillow
     if fmt.is_sequence(a.out) or fmt.is_incomplete(a.out):
         raise EndosimError(f"--out {a.out} holds a sequence, not a dataset: subject folders written "
                            "inside it would hide in it; choose another --out")

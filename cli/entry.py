@@ -11,9 +11,9 @@ import signal
 import sys
 from pathlib import Path
 
-from endosim import EndosimError, ParameterError, interrupts
 from cli import checks
 from cli.parser import build_parser
+from endosim import EndosimError, ParameterError, interrupts
 
 __all__ = ["build_parser", "main"]
 

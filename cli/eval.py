@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-from endosim import EndosimError, outputs
 from cli import checks
-from train.options import PROTOCOLS, SCALING_TO_PROTOCOL   # torch-free: the names only
+from endosim import EndosimError, outputs
+from train.options import PROTOCOLS, SCALING_TO_PROTOCOL  # torch-free: the names only
+
+__all__ = ["add", "check", "run"]
 
 
 def add(sub) -> None:

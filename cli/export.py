@@ -5,6 +5,8 @@ from __future__ import annotations
 from cli import checks
 from real.options import EXPORT_LAYOUTS, SIMCOL3D_SCENE
 
+__all__ = ["add", "check", "run"]
+
 
 def add(sub) -> None:
     x = sub.add_parser(
@@ -29,7 +31,7 @@ def check(a) -> None:
 
 
 def run(args) -> None:
-    from real.exporters import export_sequence     # claims --out itself, before writing
+    from real.exporters import export_sequence  # claims --out itself, before writing
     report = export_sequence(args.path, args.out, args.layout, overwrite=args.overwrite, scene=args.scene)
     print(f"wrote the {args.layout} layout of {args.path} into {args.out} (see {args.out}/EXPORT.md)")
     for line in report.lost:

@@ -3,9 +3,11 @@ true surface is known."""
 
 from __future__ import annotations
 
-from endosim import outputs
 from cli import checks
-from train.options import ALIGNMENTS   # torch-free: the names only
+from endosim import outputs
+from train.options import ALIGNMENTS  # torch-free: the names only
+
+__all__ = ["add", "check", "run"]
 
 
 def add(sub) -> None:

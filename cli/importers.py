@@ -10,9 +10,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from endosim import outputs
 from cli import argtypes, checks
-from real.options import CAM_PIXELS   # numpy-free: the names only
+from endosim import outputs
+from real.options import CAM_PIXELS  # numpy-free: the names only
+
+__all__ = ["Importer", "IMPORTERS", "add_aliases", "add", "check", "run"]
 
 
 def _converted(args, out: Path) -> str:

@@ -6,6 +6,8 @@ from pathlib import Path
 
 from cli import checks
 
+__all__ = ["add", "check", "run"]
+
 
 def add(sub) -> None:
     i = sub.add_parser("info", help="validate a sequence or dataset and summarise it")

@@ -5,8 +5,29 @@ from __future__ import annotations
 
 import argparse
 
-from cli import (ablate, check, compare, dataset, eval, export, export_colmap, fuse, importers, info,
-                 perturb, predict, preview, render, sfm, train, upgrade_results, view, vo)
+from cli import (
+    ablate,
+    check,
+    compare,
+    dataset,
+    eval,
+    export,
+    export_colmap,
+    fuse,
+    importers,
+    info,
+    perturb,
+    predict,
+    preview,
+    render,
+    sfm,
+    train,
+    upgrade_results,
+    view,
+    vo,
+)
+
+__all__ = ["build_parser"]
 
 
 def build_parser() -> argparse.ArgumentParser:

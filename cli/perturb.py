@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import math
 
-from endosim import EndosimError, outputs
 from cli import checks
+from endosim import EndosimError, outputs
+
+__all__ = ["add", "perturbation", "check", "run"]
 
 # real.perturb.Perturbation's fields, each the dest of its flag (--rot-noise-deg ...): the units in the names
 FIELDS = ("rot_noise_deg", "trans_noise_mm", "drift_deg", "drift_mm", "scale", "depth_noise", "depth_bias_mm",

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-from endosim import outputs, resources
 from cli import argtypes, checks
-from train.options import network_size   # torch-free: the sizes the networks take
+from endosim import outputs, resources
+from train.options import network_size  # torch-free: the sizes the networks take
+
+__all__ = ["add", "check", "run"]
 
 
 def add(sub) -> None:

@@ -6,8 +6,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from endosim import EndosimError, outputs
 from cli import argtypes, checks
+from endosim import EndosimError, outputs
+
+__all__ = ["scene_args", "scene_config", "parse_channels", "report_line", "add", "check", "run"]
 
 
 def scene_args(p: argparse.ArgumentParser) -> None:
@@ -38,7 +40,7 @@ def scene_config(args):
 def parse_channels(text: str | None) -> tuple[str, ...]:
     """``--channels normals,flow`` -> the channels in format order; EndosimError naming a bad
     value. An empty (default) value asks for none."""
-    from endosim.format import CHANNELS   # light: numpy and Pillow
+    from endosim.format import CHANNELS  # light: numpy and Pillow
     names = [c.strip() for c in (text or "").split(",")]
     if not any(names):
         return ()

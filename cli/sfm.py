@@ -5,8 +5,16 @@
 from __future__ import annotations
 
 from cli import checks
-from real.options import (SFM_DEPTHS, SFM_INIT_MIN_TRI_ANGLE_DEG, SFM_INSTALL_HINT, SFM_MAPPERS, SFM_RPE_STRIDE,
-                          SFM_SCALES)
+from real.options import (
+    SFM_DEPTHS,
+    SFM_INIT_MIN_TRI_ANGLE_DEG,
+    SFM_INSTALL_HINT,
+    SFM_MAPPERS,
+    SFM_RPE_STRIDE,
+    SFM_SCALES,
+)
+
+__all__ = ["add", "check", "run"]
 
 
 def add(sub) -> None:

@@ -6,10 +6,12 @@ import math
 import time
 from pathlib import Path
 
-from endosim import EndosimError, outputs, resources
 from cli import argtypes, checks
-from train.methods import METHODS     # torch-free: the names only
+from endosim import EndosimError, outputs, resources
+from train.methods import METHODS  # torch-free: the names only
 from train.options import CHANNELS, LIGHTS, PRESET_NAMES
+
+__all__ = ["WEIGHT_RULES", "add", "parse_weights", "check", "run"]
 
 # `--weight NAME=VALUE`: the loss constants (train.losses.LossWeights, whose fields these are;
 # tests/test_robustness.py checks that they agree) and the range each takes. alpha mixes SSIM

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from cli import checks
 
+__all__ = ["add", "check", "run"]
+
 
 def add(sub) -> None:
     u = sub.add_parser("upgrade-results", help="one-off: version the metrics.json and timings.json under DIR "

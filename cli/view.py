@@ -5,6 +5,8 @@ from __future__ import annotations
 from cli import checks
 from train.options import VIEW_INSTALL_HINT, VIEW_MAX_FRAMES
 
+__all__ = ["add", "check", "run"]
+
 
 def add(sub) -> None:
     v = sub.add_parser(

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-from endosim import outputs
 from cli import checks
+from endosim import outputs
+
+__all__ = ["add", "check", "run"]
 
 
 def add(sub) -> None:

@@ -5,6 +5,8 @@ Importing it stays light (no torch, no mitsuba) and changes no process-wide sett
 command line (the `cli` package) makes the ones it needs.
 """
 
+__all__ = ["EndosimError", "ParameterError"]
+
 __version__ = "0.1.0"
 
 

@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass
 from typing import Callable, ClassVar
 
+__all__ = ["DEFAULT_KIND", "MAX_LENGTH_MM", "StomachConfig", "ColonConfig", "AnatomyKind", "KINDS"]
+
 DEFAULT_KIND = "stomach"      # the kind of a scene whose [anatomy] table names none
 
 

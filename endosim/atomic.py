@@ -18,6 +18,8 @@ import numpy as np
 
 from endosim import EndosimError
 
+__all__ = ["os", "temp_path", "is_temp_name", "atomic_path", "atomic_write_bytes", "json_default"]
+
 # .<name>.tmp-<pid><suffix>, possibly followed by the ".npy" np.save appends (see atomic_path)
 _TEMP_NAME = re.compile(r"\..+\.tmp-\d+(\.[^.]+)*")
 

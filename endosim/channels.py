@@ -46,9 +46,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from endosim import format as fmt
-from endosim import lens as lenses
+from endosim import format as fmt, lens as lenses
 from endosim.rotations import relative_pose
+
+__all__ = [
+    "OCCLUSION_TOL", "pixel_rays", "Camera", "back_project", "point_depth", "bilinear", "forward_flow",
+    "write_motion_channels",
+]
 
 OCCLUSION_TOL = 0.02     # relative depth disagreement that makes a point occluded (docstring)
 

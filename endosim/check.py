@@ -41,13 +41,19 @@ from pathlib import Path
 
 import numpy as np
 
-from endosim import EndosimError
-from endosim import format as fmt
-from endosim.channels import Camera, bilinear
+from endosim import EndosimError, format as fmt
 from endosim.atomic import atomic_path, atomic_write_bytes
-from endosim.outputs import claim_file
+from endosim.channels import Camera, bilinear
 from endosim.consistency import pair_disagreement
+from endosim.outputs import claim_file
 from endosim.rotations import relative_pose, rigid_inverse
+
+__all__ = [
+    "Verdict", "log_grey", "lit", "within_field", "warp_error_map", "pair_images", "warp_error", "perturbations",
+    "frame_pairs", "photometric_check", "readings", "disagreement", "depth_check", "headlight_shading", "edge_vectors",
+    "is_flat_lit", "alignment_scores", "alignment_check", "unmet_needs", "load_checkable", "check_sequence",
+    "failed_checks", "report_text", "figure", "refuse_existing", "write_report",
+]
 
 GAPS = (1, 2, 4)
 MAX_PAIRS = 6                      # pairs per gap, evenly spread over the sequence
@@ -95,7 +101,7 @@ def log_grey(rgb: np.ndarray) -> np.ndarray:
 def lit(rgb: np.ndarray) -> np.ndarray:
     """(H, W) pixels more than 2 px from any unlit one (grey at or below UNLIT): black borders,
     lens masks and the dark beyond the light's cone are left out, and so are their rims."""
-    from scipy import ndimage      # here: the foundation imports only numpy and Pillow at module level
+    from scipy import ndimage  # here: the foundation imports only numpy and Pillow at module level
     return ndimage.binary_erosion(rgb.astype(np.float64).mean(axis=2) / 255.0 > UNLIT, iterations=2,
                                   border_value=1)
 

@@ -21,8 +21,12 @@ from endosim import resources, tomlconfig
 from endosim.anatomy_kinds import DEFAULT_KIND, KINDS, MAX_LENGTH_MM
 from endosim.tomlconfig import ConfigError
 
-__all__ = ["ConfigError", "SceneConfig", "load", "from_dict", "to_dict", "replace", "override", "check",
-           "preset_names", "scene_path", "ROOT_PRESET", "SECTIONS"]
+__all__ = [
+    "ConfigError", "SceneConfig", "load", "from_dict", "to_dict", "replace", "override", "check", "preset_names",
+    "scene_path", "ROOT_PRESET", "SECTIONS", "SCENES_DIR", "SceneValueError", "naming_scene", "TextureConfig",
+    "TrajectoryConfig", "CameraConfig", "LightConfig", "RenderConfig", "RandomizeConfig", "FluidConfig",
+    "FLUID_DEFAULTS", "SAMPLERS", "sampler_takes", "sampler_count", "memory_estimate",
+]
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 ROOT_PRESET = KINDS[DEFAULT_KIND].preset    # the default scene
@@ -452,6 +456,7 @@ def _check_lens(c: CameraConfig, need) -> None:
     before the lens's fold, at a radius no more than MAX_LENS_STRETCH times an equidistant
     fisheye's. (sim/camera.model_camera finds the same fold, but without the scene file.)"""
     import numpy as np
+
     from endosim import lens as lenses
     t = 0.5 * math.radians(c.fov_deg)
     if c.model == "opencv_fisheye":

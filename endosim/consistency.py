@@ -25,9 +25,10 @@ from typing import Iterable
 
 import numpy as np
 
-from endosim import EndosimError, channels
-from endosim import format as fmt
+from endosim import EndosimError, channels, format as fmt
 from endosim.rotations import relative_pose
+
+__all__ = ["pair_disagreement", "depth_consistency"]
 
 
 def _bilinear_valid(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -21,11 +21,24 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from endosim import EndosimError
-from endosim import lens as lenses
+from endosim import EndosimError, lens as lenses
 from endosim.atomic import atomic_path, atomic_write_bytes, json_default
 from endosim.outputs import MADE_BY_FILE
 from endosim.rotations import quat_to_rotation, rotation_to_quat
+
+__all__ = [
+    "Image", "FORMAT_VERSION", "LENS_FORMAT_VERSION", "INCOMPLETE_MARKER", "META_FILE", "POSES_FILE", "MESH_FILE",
+    "RGB_DIR", "DEPTH_DIR", "FLOW", "NORMALS", "OCCLUSION", "CHANNELS", "CHANNELS_KEY", "CHANNEL_SUFFIX",
+    "OCC_NO_SURFACE", "OCC_OCCLUDED", "OCC_OUT_OF_VIEW", "OCC_VALID", "FORMAT_DIRS", "EXPOSURES_PROGRESS_FILE",
+    "FORMAT_FILES", "EXPOSURES_KEY", "TONE_KEY", "MASK_KEY", "SURFACES_KEY", "DEPTH_UNIT_MM", "DEPTH_UNIT_RELATIVE",
+    "DEPTH_KIND_RANGE", "DEPTH_KIND_Z", "DEPTH_KINDS", "NO_GROUND_TRUTH", "DEPTH_RANGE_KEY", "DEFAULT_MAX_DEPTH_MM",
+    "FormatError", "write_json_object", "frame_name", "rgb_path", "depth_path", "write_rgb", "write_depth",
+    "channel_path", "channel_frames", "write_channel", "write_normals", "write_flow", "write_occlusion", "read_depth",
+    "write_poses", "read_poses", "required_version", "make_meta", "write_meta", "read_json_object", "read_meta",
+    "frame_exposures", "tone_meta", "tone_params", "mask_meta", "image_mask", "surfaces_meta", "surface_ranges",
+    "require_pinhole_z", "declared_channels", "declares_no_depth", "declares_no_poses", "write_mesh", "is_incomplete",
+    "Sequence", "is_sequence", "require_folder", "read_sequence", "plausible_depth_range",
+]
 
 FORMAT_NAME = "endosim-sequence"
 FORMAT_VERSION = 1            # what every pinhole, z-depth sequence is written as
@@ -154,7 +167,7 @@ def _write_png(path: Path, pixels: np.ndarray) -> None:
     adaptive row filters, then zlib Huffman coding without string matching (Z_HUFFMAN_ONLY).
     Measured on default frames (docs/benchmarks.md): 3.4 ms and 72 kB a frame, against 4.9 ms and
     84 kB for Pillow at zlib level 1 (the writer runs beside the renderer, on the same cores)."""
-    import cv2        # here: importing it costs ~0.13 s, and reading frames never needs it
+    import cv2  # here: importing it costs ~0.13 s, and reading frames never needs it
     ok, data = cv2.imencode(".png", np.ascontiguousarray(pixels),
                             [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
                              cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY])

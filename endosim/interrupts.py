@@ -24,6 +24,8 @@ import signal
 import threading
 from typing import Iterator
 
+__all__ = ["os", "deferred", "boundary", "stage"]
+
 _TEST_ENV = "ENDOSIM_TEST_SIGINT"
 _counts: dict[str, int] = {}
 

@@ -65,6 +65,14 @@ import numpy as np
 
 from endosim import EndosimError
 
+__all__ = [
+    "RADIAL_MODELS", "LensError", "Lens", "resize_intrinsics", "resize_camera", "distort_points", "undistort_points",
+    "monotonic_radius", "in_domain", "fold_angle", "unproject_pixels", "project_rays", "camera_meta",
+    "lens_from_camera_meta", "radial_camera", "pixel_ray_grid", "omni_fold_radius", "project_points", "pixel_centres",
+    "raw_pixel_rays", "undistort_maps", "distort_maps", "remap", "sampled_inside", "undistort_image", "distort_image",
+    "choose_pinhole",
+]
+
 # Distortion parameter names per model, in COLMAP's order (after fx fy cx cy).
 PARAM_NAMES: dict[str, tuple[str, ...]] = {
     "PINHOLE": (),

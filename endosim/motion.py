@@ -13,6 +13,8 @@ import numpy as np
 
 from endosim.rotations import relative_pose
 
+__all__ = ["rotation_vectors", "steps", "motion_statistics", "format_statistics", "flow_and_depth_shift"]
+
 
 def rotation_vectors(R: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotations -> (N, 3) axis-angle vectors (radians), exact also near pi."""

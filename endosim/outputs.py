@@ -30,6 +30,11 @@ from pathlib import Path
 
 from endosim import EndosimError
 
+__all__ = [
+    "MADE_BY_FILE", "PNG_KEY", "made_by", "refuse_unusable", "read_folder_marker", "Claim", "claim_folder",
+    "claim_file", "png_stamp", "stamp_png",
+]
+
 MADE_BY_FILE = ".endosim-made-by.json"
 PNG_KEY = "endosim-made-by"
 
@@ -70,7 +75,7 @@ def refuse_unusable(path: str | Path, inputs, flag: str = "--out") -> None:
 
 
 def _temp_name(name: str) -> bool:
-    from endosim.atomic import is_temp_name    # here: endosim.atomic imports numpy
+    from endosim.atomic import is_temp_name  # here: endosim.atomic imports numpy
     return is_temp_name(name)
 
 

@@ -10,6 +10,8 @@ from PIL import Image, ImageDraw
 from endosim import ParameterError, format as fmt
 from endosim.atomic import atomic_path
 
+__all__ = ["colour_depth", "contact_sheet"]
+
 
 def colour_depth(depth: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """(H, W) mm -> (H, W, 3) uint8, turbo colour map, near (lo) red to far (hi) blue; 0 = black."""

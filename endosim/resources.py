@@ -12,6 +12,11 @@ import os
 
 from endosim import EndosimError
 
+__all__ = [
+    "BYTES_PER_PIXEL", "BYTES_PER_SAMPLE", "BYTES_PER_VERTEX", "BYTES_PER_TEXEL", "BYTES_PER_TRAIN_PIXEL",
+    "BYTES_PER_PREDICT_PIXEL", "BYTES_PER_FRAME", "physical_memory", "gib", "require_memory",
+]
+
 GIB = 1024 ** 3
 # Bytes per image pixel while rendering: pixel-centre rays (float64, three copies), the drjit
 # directions, a chunk of RGB images (sim/generate.CHUNK = 8, float32 x 3), its depth and the film.

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+__all__ = ["rotation_to_quat", "quat_to_rotation", "rigid_inverse", "relative_pose"]
+
 
 def rotation_to_quat(R: np.ndarray) -> np.ndarray:
     """Rotation matrices (3, 3) or (N, 3, 3) -> unit quaternions (4,) or (N, 4), ``qx qy qz qw``.

@@ -16,6 +16,10 @@ from typing import Any, Callable
 
 from endosim import EndosimError
 
+__all__ = [
+    "ConfigError", "read_toml", "merge", "resolve", "as_tuple", "plain", "check_type", "split_top", "build", "replace",
+]
+
 
 class ConfigError(EndosimError):
     pass

@@ -17,6 +17,8 @@ import numpy as np
 from endosim import format as fmt
 from endosim.format import FormatError, Sequence
 
+__all__ = ["validate"]
+
 
 def validate(path: str | os.PathLike, deep: bool = True) -> dict:
     """Check a sequence folder, or a dataset folder of sequences; raise FormatError at the first problem.

@@ -45,10 +45,15 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from endosim import EndosimError
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt
 from endosim.atomic import is_temp_name, json_default
 from endosim.outputs import MADE_BY_FILE
+
+__all__ = [
+    "LOCK_FILE", "write_incomplete_marker", "remove_incomplete_marker", "read_incomplete_marker", "write_made_by",
+    "read_made_by", "FolderLock", "SequenceFolder", "SequenceWriter", "write_sequence", "differences", "our_folders",
+    "remove_format_files",
+]
 
 LOCK_FILE = ".endosim.lock"
 # Sub-sequences of one output (a reference import split at unregistered images): OUT/part_NN.

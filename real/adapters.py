@@ -17,10 +17,15 @@ from typing import Callable
 import numpy as np
 from PIL import Image
 
-from endosim import EndosimError, ParameterError, __version__
-from endosim import format as fmt
+from endosim import EndosimError, ParameterError, __version__, format as fmt
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
+
+__all__ = [
+    "DatasetError", "numbered_files", "check_numbering", "paired_frames", "read_rgb8", "read_u16", "read_text",
+    "read_number_rows", "nearest_indices", "output_size", "resize_frame", "orthonormalize", "versions",
+    "write_converted",
+]
 
 
 class DatasetError(EndosimError):

@@ -73,11 +73,25 @@ from pathlib import Path
 
 import numpy as np
 
-from endosim import ParameterError
-from endosim import lens as lenses
-from real.adapters import (DatasetError, orthonormalize, paired_frames, read_number_rows,
-                           output_size, read_rgb8, read_u16, resize_frame, versions, write_converted)
+from endosim import ParameterError, lens as lenses
+from real.adapters import (
+    DatasetError,
+    orthonormalize,
+    output_size,
+    paired_frames,
+    read_number_rows,
+    read_rgb8,
+    read_u16,
+    resize_frame,
+    versions,
+    write_converted,
+)
 from sim import camera
+
+__all__ = [
+    "POSE_FILE", "DEPTH_MAX_MM", "DEPTH_CODE_MAX", "OmniCalibration", "C3VD_CALIBRATION", "read_c3vd_poses", "depth_mm",
+    "omni_to_pinhole_maps", "import_c3vd",
+]
 
 POSE_FILE = "pose.txt"
 DEPTH_MAX_MM = 100.0     # Render.cu MAX_DEPTH: depth / 100 mm is scaled to 0..65535

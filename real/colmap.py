@@ -51,9 +51,15 @@ import numpy as np
 
 from endosim import EndosimError
 from endosim.atomic import atomic_write_bytes
-from endosim.rotations import quat_to_rotation, rigid_inverse, rotation_to_quat
 from endosim.lens import Lens
+from endosim.rotations import quat_to_rotation, rigid_inverse, rotation_to_quat
 from real.adapters import read_text
+
+__all__ = [
+    "CAMERAS_FILE", "IMAGES_FILE", "POINTS_FILE", "COLMAP_PIXEL_OFFSET", "ColmapError", "Camera", "Image", "Model",
+    "camera_from_K", "image_from_pose", "read_cameras", "read_images", "read_cameras_binary", "read_images_binary",
+    "model_files", "read_model", "write_model", "export_sequence",
+]
 
 CAMERAS_FILE, IMAGES_FILE, POINTS_FILE = "cameras.txt", "images.txt", "points3D.txt"
 

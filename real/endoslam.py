@@ -54,13 +54,15 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from endosim import ParameterError
-from endosim import format as fmt
-from endosim import lens as lenses
+from endosim import ParameterError, format as fmt, lens as lenses
 from endosim.rotations import quat_to_rotation
-from real.adapters import (DatasetError, output_size, read_rgb8, read_text, resize_frame, versions,
-                           write_converted)
+from real.adapters import DatasetError, output_size, read_rgb8, read_text, resize_frame, versions, write_converted
 from real.simcol3d import FLIP
+
+__all__ = [
+    "numbered", "paired", "find_pose_file", "read_poses_csv", "unity_poses", "read_cam", "read_depth01",
+    "import_endoslam",
+]
 
 FRAMES_DIR, DEPTH_DIR = "Frames", "Pixelwise Depths"
 POSE_HEADER = ["tX", "tY", "tZ", "rX", "rY", "rZ", "rW", "time(s)"]   # RecordMotion.cs

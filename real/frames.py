@@ -19,13 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from endosim import ParameterError
-from endosim import format as fmt
-from endosim import lens as lenses
+from endosim import ParameterError, format as fmt, lens as lenses
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
 from real.adapters import DatasetError, output_size, read_rgb8, resize_frame, versions
 from real.reference import natural_key
+
+__all__ = ["list_frames", "check_intrinsics", "import_frames"]
 
 FRAME_SUFFIXES = {".png", ".jpg", ".jpeg"}
 

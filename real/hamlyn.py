@@ -43,8 +43,18 @@ from pathlib import Path
 import numpy as np
 
 from endosim import lens as lenses
-from real.adapters import (DatasetError, output_size, read_rgb8, read_text, read_u16, resize_frame, versions,
-                           write_converted)
+from real.adapters import (
+    DatasetError,
+    output_size,
+    read_rgb8,
+    read_text,
+    read_u16,
+    resize_frame,
+    versions,
+    write_converted,
+)
+
+__all__ = ["read_intrinsics", "paired", "depth_mm", "import_hamlyn"]
 
 IMAGE_DIR, DEPTH_DIR, K_FILE = "image01", "depth01", "intrinsics.txt"
 SATURATION_MM = 300     # Endo-Depth-and-Motion README: "The saturation depth is 300 [mm]"

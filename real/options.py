@@ -1,6 +1,11 @@
 """What real's options may be, without importing numpy, so the command line can offer them as
 choices before any importer is loaded (the importers import them from here)."""
 
+__all__ = [
+    "CAM_PIXELS", "EXPORT_LAYOUTS", "SIMCOL3D_SCENE", "SFM_MAPPERS", "SFM_SCALES", "SFM_DEPTHS", "SFM_INSTALL_HINT",
+    "SFM_INIT_MIN_TRI_ANGLE_DEG", "SFM_RPE_STRIDE",
+]
+
 CAM_PIXELS = ("corner", "centre")     # SimCol3D: the origin of cam.txt's cx, cy (real/simcol3d.py)
 EXPORT_LAYOUTS = ("c3vd", "simcol3d", "scared", "tum", "colmap")   # real.exporters.LAYOUTS
 SIMCOL3D_SCENE = "S1"                 # SimCol3D's trajectory name when exporting (Frames_S1, ...)

@@ -46,11 +46,15 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
-from endosim import EndosimError, ParameterError
-from endosim import format as fmt
+from endosim import EndosimError, ParameterError, format as fmt
 from endosim.atomic import atomic_path
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
+
+__all__ = [
+    "DRIFT_FRAMES", "Perturbation", "perturb_poses", "blur_depth", "perturb_depth", "least_depth", "check_applicable",
+    "perturb_sequence",
+]
 
 MODEL = "endosim perturb v1"        # the fingerprint's: a change of what the options mean changes it
 DRIFT_FRAMES = 100                  # drift is given per this many frames

@@ -21,11 +21,14 @@ from pathlib import Path
 import numpy as np
 
 import endosim
-from endosim import EndosimError, ParameterError
-from endosim import format as fmt
-from endosim import lens as lenses
+from endosim import EndosimError, ParameterError, format as fmt, lens as lenses
 from endosim.writer import SequenceFolder, SequenceWriter
 from real import colmap
+
+__all__ = [
+    "ReferenceInputError", "ReferenceReport", "natural_key", "list_images", "split_at_gaps", "load_mesh", "read_rgb",
+    "output_pinhole", "import_reference",
+]
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 DEPTH_BATCH = 8   # poses per ray cast (one drjit kernel for several frames)
@@ -220,7 +223,7 @@ def import_reference(sparse_dir: str | Path, mesh_path: str | Path, images_dir: 
     keep_lens: an OPENCV_FISHEYE camera's images are copied as they are, the lens is meta.json's
     "camera" and depth is range along each raw pixel's ray (docs/optics.md); no balance.
     """
-    from sim.render import Renderer   # mitsuba is imported here, not with the package
+    from sim.render import Renderer  # mitsuba is imported here, not with the package
     sparse_dir, mesh_path, images_dir, out = map(Path, (sparse_dir, mesh_path, images_dir, out))
     _check_options(scale, fps, balance)
     model = colmap.read_model(sparse_dir)

@@ -63,8 +63,12 @@ import numpy as np
 
 from endosim import lens as lenses
 from endosim.rotations import rigid_inverse
-from real.adapters import (DatasetError, orthonormalize, output_size, read_text, resize_frame, versions,
-                           write_converted)
+from real.adapters import DatasetError, orthonormalize, output_size, read_text, resize_frame, versions, write_converted
+
+__all__ = [
+    "CALIBRATION_FILE", "CLOUD_FILE", "VIDEO_FILE", "FRAME_DATA_TAR", "POSE_KEY", "read_calibration", "read_cloud",
+    "read_frame_poses", "splat_depth", "dataset_number", "import_scared",
+]
 
 CALIBRATION_FILE = "endoscope_calibration.yaml"
 CLOUD_FILE = "point_cloud.obj"

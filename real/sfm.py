@@ -27,12 +27,16 @@ from time import perf_counter
 
 import numpy as np
 
-from endosim import EndosimError
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt
 from endosim.lens import Lens
 from endosim.progress import progress_bar
 from real import colmap
 from real.options import SFM_INIT_MIN_TRI_ANGLE_DEG, SFM_INSTALL_HINT, SFM_MAPPERS
+
+__all__ = [
+    "SFM_MAPPERS", "SfmSettings", "SfmModel", "load_pycolmap", "colmap_camera", "check_input", "reconstruct",
+    "unregistered_reasons", "settings_record",
+]
 
 # Reasons need thresholds: the mapper's own (IncrementalPipelineOptions.min_num_matches = 15;
 # a frame with fewer SIFT features than that cannot reach it with any neighbour).

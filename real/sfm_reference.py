@@ -25,11 +25,15 @@ from typing import Callable
 import numpy as np
 
 import endosim
-from endosim import EndosimError
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
 from real import sfm
+
+__all__ = [
+    "Scale", "SfmReport", "check_request", "fingerprint", "similarity", "transform_poses", "sparse_depth",
+    "mesh_depths", "build_reference", "reference_meta",
+]
 
 GENERATOR = "endosim sfm"
 MAX_DEPTH_MM = fmt.DEFAULT_MAX_DEPTH_MM   # a point farther than the format's limit is an outlier: left out

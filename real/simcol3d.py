@@ -72,9 +72,24 @@ import numpy as np
 
 from endosim import lens as lenses
 from endosim.rotations import quat_to_rotation
-from real.adapters import (DatasetError, paired_frames, read_number_rows, read_rgb8, read_text, read_u16,
-                           output_size, resize_frame, versions, write_converted)
+from real.adapters import (
+    DatasetError,
+    output_size,
+    paired_frames,
+    read_number_rows,
+    read_rgb8,
+    read_text,
+    read_u16,
+    resize_frame,
+    versions,
+    write_converted,
+)
 from real.options import CAM_PIXELS
+
+__all__ = [
+    "CAM_FILE", "CM_TO_MM", "DEPTH_MM_PER_CODE", "FLIP", "unity_to_opencv", "SIMCOL_PAIRS", "ROW_MAJOR", "cam_layout",
+    "read_cam", "import_simcol3d",
+]
 
 CAM_FILE = "cam.txt"
 CM_TO_MM = 10.0

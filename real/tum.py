@@ -22,8 +22,22 @@ from pathlib import Path
 import numpy as np
 
 from endosim.rotations import quat_to_rotation
-from real.adapters import (DatasetError, output_size, read_number_rows, read_rgb8, read_text, read_u16,
-                           resize_frame, versions, write_converted)
+from real.adapters import (
+    DatasetError,
+    output_size,
+    read_number_rows,
+    read_rgb8,
+    read_text,
+    read_u16,
+    resize_frame,
+    versions,
+    write_converted,
+)
+
+__all__ = [
+    "DEPTH_DIR", "RGB_DIR", "DEPTH_LIST", "GROUNDTRUTH", "INTRINSICS", "RGB_LIST", "MM_PER_M", "CODES_PER_MM",
+    "TumError", "read_list", "nearest", "read_intrinsics", "import_tum",
+]
 
 RGB_DIR, DEPTH_DIR = "rgb", "depth"
 RGB_LIST, DEPTH_LIST, GROUNDTRUTH, INTRINSICS = "rgb.txt", "depth.txt", "groundtruth.txt", "intrinsics.txt"

@@ -13,8 +13,18 @@ from __future__ import annotations
 import numpy as np
 
 from endosim.anatomy_kinds import StomachConfig
-from sim.lumen import (Lumen, clear_of_bend, dome_rings, ring_counts, ring_directions,
-                       rotation_minimising_frames, smoothstep, tube_mesh)
+from sim.lumen import (
+    Lumen,
+    clear_of_bend,
+    dome_rings,
+    ring_counts,
+    ring_directions,
+    rotation_minimising_frames,
+    smoothstep,
+    tube_mesh,
+)
+
+__all__ = ["make_stomach"]
 
 
 def _centreline(cfg: StomachConfig, s: np.ndarray, rng: np.random.Generator):

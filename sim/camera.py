@@ -11,6 +11,8 @@ import numpy as np
 
 from endosim.lens import Lens, LensError, fold_angle, project_rays
 
+__all__ = ["intrinsics", "model_camera", "pixel_rays", "ray_length_to_z", "opencv_to_mitsuba", "project"]
+
 # Mitsuba's look_at frame is OpenCV's rotated 180 degrees about z (measured here: a point to the
 # world's +x of the optical axis renders left of centre). Applying it on the right of a
 # camera-to-world pose converts the camera frame; it is its own inverse.

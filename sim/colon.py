@@ -30,8 +30,18 @@ from scipy.spatial import cKDTree
 
 from endosim import EndosimError
 from endosim.anatomy_kinds import ColonConfig
-from sim.lumen import (Lumen, clear_of_bend, dome_rings, ring_counts, ring_directions,
-                       rotation_minimising_frames, smoothstep, tube_mesh)
+from sim.lumen import (
+    Lumen,
+    clear_of_bend,
+    dome_rings,
+    ring_counts,
+    ring_directions,
+    rotation_minimising_frames,
+    smoothstep,
+    tube_mesh,
+)
+
+__all__ = ["make_colon"]
 
 STEP_MM = 0.5            # sampling of the smoothed centreline
 REDRAWS = 20             # subjects drawn again at most, when the tube would touch itself

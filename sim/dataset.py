@@ -16,6 +16,8 @@ from typing import Iterator
 from endosim.config import SceneConfig
 from sim.generate import RenderReport, generate_sequence
 
+__all__ = ["subject_plan", "generate_dataset"]
+
 
 def subject_plan(subjects: int, seed: int, shard: tuple[int, int] | None) -> list[tuple[str, int]]:
     """[(folder name, seed)] of the subjects this shard renders."""

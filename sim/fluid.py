@@ -26,6 +26,12 @@ from scipy.spatial import cKDTree
 from endosim.config import FluidConfig, SceneValueError
 from sim.lumen import Lumen
 
+__all__ = [
+    "CELL_MM", "OVERSHOOT_CELLS", "SPHERE_SUBDIVISIONS", "FLUID_ROUGHNESS", "FLUID_SPECULAR", "BUBBLE_ROUGHNESS",
+    "BUBBLE_SPECULAR", "WATER_IOR", "Fluid", "Surfaces", "union", "make_fluid", "plane_basis", "plane_section",
+    "inside_plane", "pool_sheet",
+]
+
 CELL_MM = 1.0             # grid step of the pool's triangulation (flat: only its edge depends on it)
 OVERSHOOT_CELLS = 3       # the sheet runs this many cells (>= 1) past the wall, hidden behind it
 EMBED = 0.3               # a bubble's centre sits this x its radius off the wall, inside the lumen
@@ -188,7 +194,7 @@ def pool_sheet(lumen: Lumen, up: np.ndarray, height: float, lowest: np.ndarray):
     u = lo[0] + (np.arange(nu) + 0.5) * CELL_MM                        # cell centres
     v = lo[1] + (np.arange(nv) + 0.5) * CELL_MM
     inside = inside_plane(seg2, u, v)
-    from scipy import ndimage      # here: importing it costs ~0.3 s of every render's start-up
+    from scipy import ndimage  # here: importing it costs ~0.3 s of every render's start-up
     labels, _ = ndimage.label(inside)
     # the sheet over the lowest point: the inside cell nearest to it, seen along gravity (a pool
     # narrower than a cell has none: its cell, the overshoot covers the rest)
@@ -253,7 +259,7 @@ def _spheres(centres: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.nda
     """One mesh of an icosphere per (centre, radius), faces wound outwards."""
     if not len(radii):
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-    import trimesh.creation          # only with bubbles: ~0.4 s to import
+    import trimesh.creation  # only with bubbles: ~0.4 s to import
     unit = trimesh.creation.icosphere(subdivisions=SPHERE_SUBDIVISIONS)
     v, f = np.asarray(unit.vertices), np.asarray(unit.faces, np.int64)
     vertices = (centres[:, None, :] + radii[:, None, None] * v[None]).reshape(-1, 3)

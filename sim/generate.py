@@ -12,12 +12,12 @@ render resumes where it stopped and a reader never mistakes a partial sequence f
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 import dataclasses
 import functools
 import json
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +35,13 @@ from sim.lumen import Lumen, make_lumen
 from sim.texture import make_albedo
 from sim.trajectory import make_trajectory, motion_stats
 
+__all__ = [
+    "NOISE_STREAM", "SUBFRAME_STREAM", "RenderReport", "srgb_encode", "frame_seed", "subframe_seed", "fingerprint",
+    "fingerprint_of_meta", "Subject", "build_subject", "fluid_parts", "make_renderer", "blur_samples", "render_frame",
+    "centre_region", "luminance", "clip_headroom", "meter_exposure", "auto_exposure", "ExposureLoop",
+    "read_exposure_progress", "write_exposure_progress", "tone_params", "make_optics", "make_renderers", "light_meta",
+    "generate_sequence", "depth_range",
+]
 
 CHUNK = 8   # frames rendered before their depth pass and writes (see Renderer.depths)
 # Seed streams: SeedSequence([seed, stream, frame]) (frame_seed), [seed, SUBFRAME_STREAM, frame,
@@ -370,7 +377,7 @@ def generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, f
 
 def _generate_sequence(cfg: config.SceneConfig, seed: int, out_dir: str | Path, frames: int,
                        overwrite: bool, progress: bool, channels: tuple[str, ...] = ()) -> RenderReport:
-    from sim import render   # mitsuba is imported here, not when the package is
+    from sim import render  # mitsuba is imported here, not when the package is
     start = time.perf_counter()
     if frames < 1:
         raise ParameterError("frames", f"must be at least 1, got {frames}")
@@ -534,7 +541,7 @@ def depth_range(vertices: np.ndarray) -> list[float]:
 
 def _versions(render) -> dict:
     import platform
-    from importlib.metadata import version     # not `import trimesh`: ~0.4 s for its version string
+    from importlib.metadata import version  # not `import trimesh`: ~0.4 s for its version string
     return {"endosim": endosim.__version__, "python": platform.python_version(),
             "numpy": np.__version__, "trimesh": version("trimesh"), **render.versions()}
 

@@ -12,6 +12,8 @@ import glob
 import os
 import re
 
+__all__ = ["FAST_LLVM_HINT", "libllvm_version", "find_libllvm", "usable_libllvm"]
+
 MIN_VERSION = 16
 _LLVM_GLOBS = ("/usr/lib/x86_64-linux-gnu/libLLVM*.so*", "/usr/lib/aarch64-linux-gnu/libLLVM*.so*",
                "/usr/lib/llvm-*/lib/libLLVM*.so*", "/usr/lib64/libLLVM*.so*",

@@ -14,6 +14,11 @@ import numpy as np
 
 from endosim.anatomy_kinds import KINDS
 
+__all__ = [
+    "Lumen", "make_lumen", "smoothstep", "ring_counts", "dome_rings", "rotation_minimising_frames", "clear_of_bend",
+    "ring_directions", "tube_mesh", "tube_faces",
+]
+
 
 @dataclass(frozen=True)
 class Lumen:

@@ -22,6 +22,8 @@ import numpy as np
 
 from endosim import config
 
+__all__ = ["SCENE_VALUES", "EFFECTS", "LENS_KEYS", "draw", "uniform", "gain_walk"]
+
 RANDOMIZE_STREAM = 2     # SeedSequence([seed, 2]); frame_seed uses ([seed, stream, frame])
 
 # [randomize] key -> (section, key) of the scene value it replaces

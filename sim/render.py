@@ -36,10 +36,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from endosim import EndosimError, config, interrupts
-from endosim import lens as lenses
+from endosim import EndosimError, config, interrupts, lens as lenses
 from endosim.config import LightConfig, RenderConfig
 from sim import camera, llvm
+
+__all__ = ["variant", "versions", "MeshData", "Part", "smooth_normals", "MeshScene", "DepthRenderer", "Renderer"]
 
 
 def _has_cuda() -> bool:

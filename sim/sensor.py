@@ -30,6 +30,10 @@ import numpy as np
 from endosim import lens as lenses
 from endosim.config import SceneValueError
 
+__all__ = [
+    "vignetting_falloff", "add_noise", "tone_curve", "pose_at", "subframe_poses", "Optics", "make_optics", "Sensor",
+]
+
 
 @functools.lru_cache(maxsize=8)    # one size per sequence: computed once, not per frame
 def vignetting_falloff(width: int, height: int, strength: float) -> np.ndarray:

@@ -22,6 +22,8 @@ import numpy as np
 
 from endosim.config import TextureConfig
 
+__all__ = ["smooth_noise", "make_albedo", "line_halfwidth", "subsurface_blur"]
+
 
 def smooth_noise(rng: np.random.Generator, shape: tuple[int, int],
                  size_px: tuple[float, float]) -> np.ndarray:

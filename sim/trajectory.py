@@ -40,6 +40,8 @@ from endosim.config import SceneValueError, TrajectoryConfig
 from endosim.motion import steps
 from sim.lumen import Lumen
 
+__all__ = ["smooth_signal", "WallProximity", "ACCEL_MM", "ACCEL_DEG", "Trajectory", "make_trajectory", "motion_stats"]
+
 if TYPE_CHECKING:
     from sim.fluid import Fluid
 
@@ -248,7 +250,7 @@ def make_trajectory(cfg: TrajectoryConfig, lumen: Lumen, frames: int,
     u, v = smooth_signal(r_drift, t, (0.04, 0.15)), smooth_signal(r_drift, t, (0.04, 0.15))
     drift = cfg.offset * free[:, None] * (u[:, None] * normal + v[:, None] * binormal) / np.sqrt(2)
     position = centre + drift
-    from sim.fluid import union        # the wall alone without fluid
+    from sim.fluid import union  # the wall alone without fluid
     mesh = union(lumen, fluid)
     wall = WallProximity(mesh.vertices, mesh.faces)
     for _ in range(20):

@@ -78,6 +78,7 @@ def occlusion_free(depth_t, depth_s, T_s_t, K, tol: float = 0.02):
 def exposure_ratio(seq, t: int, s: int):
     """(1,) float64 e_t / e_s of a sequence's meta.json "exposures" (1 without them)."""
     import torch
+
     from endosim import format as fmt
     e = fmt.frame_exposures(seq.meta)
     return torch.tensor([1.0 if e is None else e[t] / e[s]], dtype=torch.float64)
@@ -92,7 +93,7 @@ def gt_warp_errors(spot_seq, flat_seq, gap: int, comp=None, exposures: bool = Tr
         Compensation.for_meta); exposures=False leaves the exposure ratio out.
     All three over the same pixels: warp-valid, unoccluded, and kept by compensate's masks
     (saturation, grazing, beam) on the spotlit frames."""
-    import torch
+
     from train.geometry import warp
     from train.lighting import compensate
     sums = {"flat": 0.0, "spot": 0.0, "modelled": 0.0}

@@ -77,6 +77,7 @@ def render_stack() -> dict:
     """What the bytes depend on besides the code: the Mitsuba build and variant, the CPU's
     instruction set, the C library and any emulation knob (module docstring)."""
     import platform
+
     from sim import render
     v = render.versions()
     stack = {"mitsuba": v["mitsuba"], "drjit": v["drjit"], "variant": v["variant"],

@@ -34,8 +34,7 @@ def loss_ratio(method: str, seq: Path, seed: int, run: Path, epochs: int = 6, st
                **overrides) -> float:
     """after / before of a smoke run of `epochs` x `steps` steps (lr 3e-4 unless given) on `seq`:
     1 when nothing was learnt."""
-    from train import config as train_config
-    from train import trainer
+    from train import config as train_config, trainer
     cfg = train_config.make_config(method, [str(seq)], "smoke", epochs=epochs, steps_per_epoch=steps,
                               lr=overrides.pop("lr", 3e-4), seed=seed, **overrides)
     summary = trainer.train(cfg, run, progress=False)

@@ -7,11 +7,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from endosim import EndosimError
 from cli import main
+from endosim import EndosimError
 from train.ablate import ablate, slug
 
 VERDICT_ENDINGS = ("holds", "reversed", "not resolved", "still improving)", "pose at identity)")
@@ -272,6 +271,7 @@ def test_six_finished_subjects_are_kept_as_they_are(tmp_path, tiny_seq, monkeypa
     finished set is a finished step, whatever this version would render."""
     import shutil
     import subprocess
+
     from train import ablate as ablate_module
     calls = []
     monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: calls.append(cmd))

@@ -18,14 +18,13 @@ import pytest
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
-from endosim import EndosimError
 import cli
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt
+from endosim.consistency import depth_consistency
 from endosim.validate import validate
 from endosim.writer import write_sequence
-from real.c3vd import C3VD_CALIBRATION, OmniCalibration, import_c3vd, read_c3vd_poses
 from real import simcol3d
-from endosim.consistency import depth_consistency
+from real.c3vd import C3VD_CALIBRATION, OmniCalibration, import_c3vd, read_c3vd_poses
 from real.simcol3d import import_simcol3d
 
 
@@ -579,9 +578,9 @@ def write_simcol_layout(root, seq, scene="S1"):
 def simcol_like(tmp_path_factory):
     """10 frames rendered at 475 x 475 with SimCol3D's camera (f = 227.60416, centred), stored in
     SimCol3D's layout and imported back."""
+    from conftest import small_config
     from endosim import config
     from sim.generate import generate_sequence
-    from conftest import small_config
     base = tmp_path_factory.mktemp("simcol_like")
     cfg = small_config("stomach_flat", SIMCOL_W, SIMCOL_W, spp=1)
     cfg = config.replace(cfg, "camera", fov_deg=SIMCOL_FOV_DEG)

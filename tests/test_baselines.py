@@ -8,8 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from endosim import EndosimError
-from train.baselines import constant_motion_trajectory, mean_motion, rotation_mean
-from train.baselines import evaluate_baselines
+from train.baselines import constant_motion_trajectory, evaluate_baselines, mean_motion, rotation_mean
 from train.metrics import chain_relative, pose_ape
 
 

@@ -13,12 +13,19 @@ import torch
 
 from conftest import small_config
 from endosim import config, format as fmt
-from endosim.validate import validate
 from endosim.tomlconfig import ConfigError
+from endosim.validate import validate
 from sim import sensor
 from sim.generate import generate_sequence, srgb_encode
-from train.lighting import (Compensation, SpotLight, camera_to_linear, compensate, linear_to_camera,
-                            linear_to_tone, tone_to_linear)
+from train.lighting import (
+    Compensation,
+    SpotLight,
+    camera_to_linear,
+    compensate,
+    linear_to_camera,
+    linear_to_tone,
+    tone_to_linear,
+)
 
 SEED = 1
 

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import trimesh
 
+import cli
 from conftest import FISHEYE_CAMERA, small_config
 from endosim import EndosimError, channels as ch, config, format as fmt, lens as L
 from endosim.validate import validate
-import cli
 from endosim.writer import remove_format_files
 from warp_numpy import bilinear, warp, warp_rays
 

@@ -10,13 +10,19 @@ import numpy as np
 import pytest
 
 from conftest import FISHEYE_CAMERA, small_config
-from endosim import EndosimError, channels, config
+from endosim import channels, config, format as fmt, lens as L
 from endosim.channels import Camera
-from endosim import format as fmt
+from endosim.check import (
+    check_sequence,
+    depth_check,
+    frame_pairs,
+    lit,
+    perturbations,
+    readings,
+    warp_error,
+    within_field,
+)
 from endosim.writer import write_sequence
-from endosim import lens as L
-from endosim.check import (check_sequence, depth_check, frame_pairs, lit, perturbations, readings, warp_error,
-                        within_field)
 
 
 def planted(src_path, out, depth=None, poses=None, K=None):

@@ -9,11 +9,9 @@ import numpy as np
 import pytest
 from PIL import Image as PILImage
 
-from endosim import EndosimError
 import cli
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt, lens as L
 from endosim.validate import validate
-from endosim import lens as L
 from real import colmap
 from real.reference import import_reference, natural_key
 

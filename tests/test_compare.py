@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from endosim import EndosimError
 from cli import main
+from endosim import EndosimError
 from train.compare import compare, compare_markdown, read_ablation
 from train.results import VO_NAME, Evaluation, write_evaluation
 

@@ -341,8 +341,8 @@ def test_camera_model_keys():
         config.replace(cfg, "camera", fov_deg=175.0)
     with pytest.raises(ConfigError, match="for a pinhole"):
         config.replace(config.load("stomach"), "camera", fov_deg=170.0)
-    from sim import camera
     from endosim.lens import LensError
+    from sim import camera
     with pytest.raises(LensError, match="beyond the lens's fold"):
         camera.model_camera(64, 48, 170.0, "opencv_fisheye", "x", (-0.2, 0.0, 0.0, 0.0))
 

@@ -7,8 +7,19 @@ import numpy as np
 import pytest
 
 from endosim import EndosimError
-from train.convergence import (A1_RISE, CONVERGED, IMPROVING, NO_CURVE, POSE_RATIO, ROT_FALL, TOO_SHORT,
-                               Convergence, judge, row_mark, window_change)
+from train.convergence import (
+    A1_RISE,
+    CONVERGED,
+    IMPROVING,
+    NO_CURVE,
+    POSE_RATIO,
+    ROT_FALL,
+    TOO_SHORT,
+    Convergence,
+    judge,
+    row_mark,
+    window_change,
+)
 from train.curves import COLUMNS, FIRST_LINE, curve_from_rows, read_curve, read_curve_if_any, write_curve
 from train.verdicts import judged
 

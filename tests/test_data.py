@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from endosim import EndosimError
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt
 from train.data import TripletDataset, resize_depth, resize_intrinsics, select_channels
 from warp_numpy import warp
 
@@ -197,6 +196,7 @@ def test_augmentation_only_changes_what_the_networks_see(flat_sequence):
 
 def test_light_items_carry_the_sequences_spot(light_sequences, flat_sequence):
     import math
+
     from endosim import EndosimError
     item = TripletDataset([light_sequences[0]], channels="red", light=True)[0]
     assert float(item["light_cutoff"]) == pytest.approx(math.radians(70.0))

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from endosim import EndosimError
 import train.dataset as public
+from endosim import EndosimError
 
 DOC = Path(__file__).resolve().parents[1] / "README.md"
 EXAMPLE_SEQ = "out/stomach_seed1"

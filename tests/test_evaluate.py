@@ -7,14 +7,13 @@ import json
 import numpy as np
 import pytest
 import trimesh
-
 from PIL import Image
 
+from train.config import make_config
 from train.eval_report import tables_markdown
 from train.evaluate import evaluate, inference_rate, predict_trajectory
 from train.inference import load_checkpoint
 from train.results import RESULTS_VERSION
-from train.config import make_config
 
 
 @pytest.fixture(scope="module")
@@ -63,6 +62,7 @@ def test_inference_rate_is_frames_over_the_timed_seconds(monkeypatch):
     """frames / seconds of depth + pose calls, the warm-up excluded: on a fake clock a depth
     call takes 30 ms (the first, warm-up, one 1 s more) and a pose call 20 ms, so 20 frames/s."""
     import types
+
     import train.evaluate
     clock, calls = [100.0], []
 

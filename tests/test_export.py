@@ -12,12 +12,11 @@ import json
 import numpy as np
 import pytest
 
-from endosim import EndosimError
-from endosim import format as fmt
-from endosim.writer import write_sequence
-from endosim.check import check_sequence
-from real.exporters import EXPORT_FILE, c3vd, simcol3d, tum
 from cli import export as export_command
+from endosim import EndosimError, format as fmt
+from endosim.check import check_sequence
+from endosim.writer import write_sequence
+from real.exporters import EXPORT_FILE, c3vd, simcol3d, tum
 
 # the layout's half code (mm): what quantised depth may differ by
 HALF_CODE = {"c3vd": 0.5 * 100 / 65535, "simcol3d": 0.5 * 200 / 255, "tum": 0.1, "scared": 1e-4, "colmap": 1e-3}

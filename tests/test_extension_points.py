@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import pytest
 
-from endosim import EndosimError, ParameterError
 import cli
 from cli import importers
 from cli.entry import _flag
+from endosim import EndosimError, ParameterError
 from train import methods
 
 
@@ -72,8 +72,8 @@ def test_unknown_adapter_is_a_clear_error(capsys):
 
 def test_each_adapter_runs_its_own_importer(tmp_path, capsys):
     """No fall-through: a frames import with a bad K fails in the frames adapter (naming --K)."""
-    from PIL import Image
     import numpy as np
+    from PIL import Image
     src = tmp_path / "video"
     src.mkdir()
     Image.fromarray(np.zeros((16, 16, 3), np.uint8)).save(src / "a.png")

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import FISHEYE_CAMERA, small_config
+from conftest import FISHEYE_CAMERA
 from endosim import EndosimError, lens as L
 from sim import camera
 from smoke_training import SMOKE_DESCENT, loss_ratio
 from test_trainer import LEARNT
 from train import trainer
-from train.geometry import LensCamera, backproject, project
 from train.config import make_config
+from train.geometry import LensCamera, backproject, project
 from train.trainer import train
 
 

@@ -11,12 +11,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import small_config
-from endosim import config
 import cli
-from endosim import format as fmt
-from endosim.validate import validate
+from conftest import small_config
+from endosim import config, format as fmt
 from endosim.config import ConfigError, SceneValueError
+from endosim.validate import validate
 from sim import camera, fluid as fluids
 from sim.generate import build_subject, generate_sequence
 
@@ -290,7 +289,7 @@ def test_spot_light_shades_the_pool_with_its_own_bsdf(subject, cfg):
     """Under the spot the pool shows its own colour (a diffuse base under a glossy layer), not
     the mucosa's: the median green/red of its pixels is the fluid's, far from the wall's."""
     r, K, pose = looking_down_at_the_pool(cfg, subject)
-    f, lumen = subject.fluid, subject.lumen
+    f = subject.fluid
     img = r.rgb(seed=1).reshape(-1, 3).astype(np.float64)
     depth = r.depth(pose).ravel()
     d = camera_rays(pose, K, 64, 56)

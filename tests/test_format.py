@@ -7,12 +7,10 @@ import os
 import numpy as np
 import pytest
 
-from endosim import EndosimError
-from endosim import atomic, rotations
-from endosim import format as fmt
+from endosim import EndosimError, atomic, format as fmt, rotations
+from endosim.format import FormatError
 from endosim.validate import validate
 from endosim.writer import remove_incomplete_marker, write_incomplete_marker, write_sequence
-from endosim.format import FormatError
 
 H, W, N = 6, 8, 3
 K = [[10.0, 0.0, (W - 1) / 2], [0.0, 10.0, (H - 1) / 2], [0.0, 0.0, 1.0]]

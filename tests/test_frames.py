@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from endosim import EndosimError
 import cli
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt
 from real.frames import import_frames
 
 W, H = 64, 64

@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from endosim import EndosimError
-from endosim import format as fmt
 from cli import main
+from endosim import EndosimError, format as fmt
 from train.fuse import fuse, surface_nets
 from train.predict import predict
 
@@ -61,8 +60,9 @@ def test_wrong_depth_scores_low(tiny_seq, tmp_path):
 def test_predicted_sequence_is_sim3_aligned_before_fusing(tiny_seq, tmp_path):
     """A 'prediction' that is the truth at half scale in a rotated, shifted world: the alignment
     finds scale 2, and the fused mesh matches the reference again."""
-    from train.geometry import axis_angle_to_matrix
     import torch
+
+    from train.geometry import axis_angle_to_matrix
     T = np.eye(4)
     T[:3, :3] = 0.5 * axis_angle_to_matrix(torch.tensor([[0.3, -0.2, 0.5]], dtype=torch.float64))[0].numpy()
     T[:3, 3] = [10.0, -4.0, 7.0]
@@ -161,6 +161,7 @@ def test_nearest_distances_exact_near_and_bounded_far():
     nearly equidistant from its whole wall: what made fuse of a poor prediction take > 300 s)
     they are at most FAR_GRID_MM * sqrt(3) too long, never too short (issue 27, finding 15)."""
     from scipy.spatial import cKDTree
+
     from train import fuse as fuse_module
     rng = np.random.default_rng(0)
     angle, z = rng.uniform(0, 2 * np.pi, 200_000), rng.uniform(0, 100, 200_000)

@@ -3,6 +3,7 @@ line's argument checks. Whatever the values, they raise nothing but EndosimError
 exit 2), and a scene that is refused leaves no folder behind. No render is run: an accepted
 input is only loaded and checked. Bounded (max_examples) to stay within a few seconds."""
 
+# ruff: noqa: E402   (the imports after importorskip run only when hypothesis is there)
 from __future__ import annotations
 
 import dataclasses
@@ -13,14 +14,14 @@ from pathlib import Path
 
 import pytest
 
-hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings, strategies as st   # noqa: E402
+hypothesis = pytest.importorskip("hypothesis")   # the imports below need it
+from hypothesis import HealthCheck, given, settings, strategies as st
 
-from endosim import EndosimError, config, format as fmt   # noqa: E402
-from endosim.validate import validate
 import cli
 from cli import checks
-from endosim.anatomy_kinds import KINDS   # noqa: E402
+from endosim import EndosimError, config, format as fmt
+from endosim.anatomy_kinds import KINDS
+from endosim.validate import validate
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True, database=None,   # no .hypothesis/ folder
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])

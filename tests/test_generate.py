@@ -10,10 +10,9 @@ import numpy as np
 import pytest
 
 from conftest import small_config
-from endosim import EndosimError, config
-from endosim import format as fmt
-from endosim.validate import validate
+from endosim import EndosimError, config, format as fmt
 from endosim.format import FormatError
+from endosim.validate import validate
 from sim import camera
 from sim.dataset import subject_plan
 from sim.generate import generate_sequence, srgb_encode
@@ -157,6 +156,7 @@ def test_renderer_build_is_deterministic():
     import os
 
     import mitsuba as mi
+
     from sim import render as sim_render
     if sim_render.variant().startswith("scalar") or (os.cpu_count() or 1) < 2:
         pytest.skip("the race needs a parallel (llvm/cuda) variant and >= 2 cores")

@@ -11,9 +11,19 @@ import torch
 from endosim import EndosimError
 from sim.generate import srgb_encode
 from train.geometry import pose_vec_to_mat
-from train.lighting import (Compensation, LearnedSpotProfile, SpotLight, compensate,
-                            irradiance_ratio, least_squares_gain, light_terms, linear_to_srgb,
-                            spot_profile, srgb_to_linear, surface_normals)
+from train.lighting import (
+    Compensation,
+    LearnedSpotProfile,
+    SpotLight,
+    compensate,
+    irradiance_ratio,
+    least_squares_gain,
+    light_terms,
+    linear_to_srgb,
+    spot_profile,
+    srgb_to_linear,
+    surface_normals,
+)
 
 
 def camera(W=8, H=6, f=5.0, dtype=torch.float64):

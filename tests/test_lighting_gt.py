@@ -14,8 +14,7 @@ from endosim import format as fmt
 from light_scene import MIN_MEAN_STEP_MM, exposure_ratio, gt_warp_errors, load_pair, occlusion_free
 from train.data import TripletDataset
 from train.geometry import pose_vec_to_mat
-from train.lighting import (Compensation, LearnedSpotProfile, SpotLight, compensate,
-                            irradiance_ratio, spot_profile)
+from train.lighting import Compensation, LearnedSpotProfile, SpotLight, compensate, irradiance_ratio, spot_profile
 from train.losses import photometric_error, photometric_term
 from train.memo import Memo
 

@@ -9,8 +9,7 @@ import torch
 
 from train.data import TripletDataset
 from train.geometry import camera_of, mat_to_pose_vec, pose_vec_to_mat
-from train.losses import (inverse_depth_loss, method_loss, photometric_error,
-                          photometric_term, pose_loss)
+from train.losses import inverse_depth_loss, method_loss, photometric_error, photometric_term, pose_loss
 from train.networks import DepthPoseModel
 
 

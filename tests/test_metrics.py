@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from scipy.spatial.transform import Rotation
 
-from train.metrics import (DegenerateAlignment, chain_relative, depth_metrics, pose_ape,
-                           relative_from_absolute, split_groups, umeyama)
+from train.metrics import (
+    DegenerateAlignment,
+    chain_relative,
+    depth_metrics,
+    pose_ape,
+    relative_from_absolute,
+    split_groups,
+    umeyama,
+)
 
 
 def test_hand_computed_sequence_scaling():

@@ -9,8 +9,18 @@ import pytest
 import torch
 
 from endosim import EndosimError
-from train.networks import (DepthDecoder, DepthNet, DepthPoseModel, PoseDecoder, PoseNet, ResNet18Encoder,
-                            disp_to_depth, input_normaliser, load_pretrained, normalise_input)
+from train.networks import (
+    DepthDecoder,
+    DepthNet,
+    DepthPoseModel,
+    PoseDecoder,
+    PoseNet,
+    ResNet18Encoder,
+    disp_to_depth,
+    input_normaliser,
+    load_pretrained,
+    normalise_input,
+)
 
 torch.set_num_threads(2)
 
@@ -59,8 +69,11 @@ def test_encoder_state_dict_matches_torchvision_names_and_shapes():
     assert list(got) == list(resnet18_expected())  # same order too
 
 
+def count(module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
 def test_parameter_counts():
-    count = lambda m: sum(p.numel() for p in m.parameters())
     assert count(ResNet18Encoder(3)) == 11_689_512 - 513_000  # torchvision resnet18 minus fc
     assert count(ResNet18Encoder(1)) == 11_176_512 - 64 * 2 * 7 * 7
     assert count(ResNet18Encoder(3).conv1) == 64 * 3 * 49

@@ -42,6 +42,7 @@ def test_the_sfm_tables_are_what_the_pipeline_uses():
 
 def test_network_size_takes_what_the_networks_take():
     import pytest
+
     from endosim import EndosimError
     options.network_size("--size", None)
     options.network_size("--size", (96, 64))
@@ -53,6 +54,7 @@ def test_network_size_takes_what_the_networks_take():
 def test_every_choices_list_of_the_cli_is_its_table():
     """Each option with choices offers exactly its table (a new one fails here until listed)."""
     import argparse
+
     import cli
     from train.methods import METHODS
 

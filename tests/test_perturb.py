@@ -4,7 +4,6 @@ meta.json; `endosim check` flags the bigger perturbations and passes an unpertur
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path

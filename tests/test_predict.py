@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from endosim import EndosimError
-from endosim import format as fmt
-from endosim.validate import validate
 from cli import main
+from endosim import EndosimError, format as fmt
+from endosim.validate import validate
 from train.evaluate import predict_trajectory
 from train.inference import load_checkpoint, predict_depths
 from train.predict import crop_for, predict
@@ -215,9 +214,10 @@ def test_finished_output_is_not_overwritten_without_flag(ckpts, tiny_seq, tmp_pa
 
 
 def test_interpolated_rotation_is_on_the_geodesic():
-    from train.predict import interpolate_poses
-    from train.geometry import axis_angle_to_matrix
     import torch
+
+    from train.geometry import axis_angle_to_matrix
+    from train.predict import interpolate_poses
     R = axis_angle_to_matrix(torch.tensor([[0.0, 0.0, 0.6]], dtype=torch.float64))[0].numpy()
     Pb = np.eye(4)
     Pb[:3, :3], Pb[:3, 3] = R, [4.0, 0.0, 0.0]

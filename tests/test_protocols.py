@@ -10,9 +10,18 @@ from scipy.spatial.transform import Rotation
 
 from endosim import EndosimError
 from train.metrics import depth_metrics, pose_ape, relative_rotation_error
-from train.protocols import (monodepth2_depth, monodepth2_pose, resolve, scale_and_shift,
-                             scale_shift_depth, score_depth, score_pose, simcol3d_depth, simcol3d_pose,
-                             snippet_ate)
+from train.protocols import (
+    monodepth2_depth,
+    monodepth2_pose,
+    resolve,
+    scale_and_shift,
+    scale_shift_depth,
+    score_depth,
+    score_pose,
+    simcol3d_depth,
+    simcol3d_pose,
+    snippet_ate,
+)
 
 
 def poses(positions, rotations=None) -> np.ndarray:

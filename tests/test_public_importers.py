@@ -14,11 +14,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from endosim import EndosimError
-from endosim import format as fmt
 from cli import main
-from endosim.rotations import rotation_to_quat
+from endosim import EndosimError, format as fmt
 from endosim.check import check_sequence
+from endosim.rotations import rotation_to_quat
 
 W, H = 96, 80
 K = np.array([[90.0, 0.0, 47.5], [0.0, 92.0, 39.5], [0.0, 0.0, 1.0]])

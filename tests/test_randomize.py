@@ -10,15 +10,25 @@ import numpy as np
 import pytest
 
 from conftest import small_config
-from endosim import EndosimError, config
-from endosim import format as fmt
-from endosim.validate import validate
+from endosim import EndosimError, config, format as fmt, lens as lenses
 from endosim.config import ConfigError
-from endosim import lens as lenses
 from endosim.lens import Lens
+from endosim.validate import validate
 from sim import camera, randomize, sensor
-from sim.generate import (NOISE_STREAM, SUBFRAME_STREAM, auto_exposure, build_subject, meter_exposure, tone_params,
-                          frame_seed, generate_sequence, make_renderer, render_frame, srgb_encode, subframe_seed)
+from sim.generate import (
+    NOISE_STREAM,
+    SUBFRAME_STREAM,
+    auto_exposure,
+    build_subject,
+    frame_seed,
+    generate_sequence,
+    make_renderer,
+    meter_exposure,
+    render_frame,
+    srgb_encode,
+    subframe_seed,
+    tone_params,
+)
 
 SEED = 11
 RANDOM = "stomach_random"

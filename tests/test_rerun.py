@@ -16,9 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from endosim import outputs
 import cli
-from endosim import format as fmt
+from endosim import format as fmt, outputs
 from endosim.validate import validate
 
 

@@ -8,10 +8,18 @@ import re
 
 import pytest
 
-from endosim import EndosimError
 from cli import main
-from train.results import (RESULTS_VERSION, VO_NAME, Evaluation, read_evaluation, read_timings, upgrade_results,
-                           write_evaluation, write_timings)
+from endosim import EndosimError
+from train.results import (
+    RESULTS_VERSION,
+    VO_NAME,
+    Evaluation,
+    read_evaluation,
+    read_timings,
+    upgrade_results,
+    write_evaluation,
+    write_timings,
+)
 
 POSE = {"frames": 4, "groups": 1, "group_sizes": [4], "rot_mean": 0.5, "rot_errors": [0.25, 0.5, 0.5, 0.75],
         "trans_mean": 1.25, "rpe_rot_mean": 0.125, "rpe_rot_errors": [0.125, 0.125, 0.125], "rpe_steps": 3,

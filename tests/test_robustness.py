@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from endosim import format as fmt
-from endosim.writer import write_sequence
 import cli
+from endosim import format as fmt
 from endosim.lens import Lens
+from endosim.writer import write_sequence
 
 H, W = 12, 16
 
@@ -83,6 +83,7 @@ def setup_out_file(name):
 
 def setup_resume_ckpt(tmp):
     import torch
+
     from train.config import config_to_dict, make_config
     write_seq(tmp / "seq")
     (tmp / "run").mkdir()
@@ -92,6 +93,7 @@ def setup_resume_ckpt(tmp):
 
 def setup_resume_same_data(tmp):
     import torch
+
     from train.config import config_to_dict, make_config
     write_seq(tmp / "seq")
     (tmp / "run").mkdir()
@@ -436,6 +438,7 @@ def test_disk_full_names_the_file(tmp_path, capsys, monkeypatch):
 def test_weight_rules_name_every_loss_weight():
     """cli.train.WEIGHT_RULES (torch-free) covers exactly train.losses.LossWeights."""
     import dataclasses
+
     from cli import train as train_command
     from train.losses import LossWeights
     assert list(train_command.WEIGHT_RULES) == [f.name for f in dataclasses.fields(LossWeights)]

@@ -9,8 +9,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from endosim import channels
-from endosim import format as fmt
+from endosim import channels, format as fmt
 from endosim.rotations import relative_pose, rigid_inverse
 
 

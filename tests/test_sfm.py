@@ -16,8 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from endosim import EndosimError
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt
 from endosim.validate import validate
 from endosim.writer import write_sequence
 from real import sfm, sfm_reference

@@ -11,19 +11,28 @@ from pathlib import Path
 import pytest
 import torch
 
-from endosim import EndosimError
 from cli import main
-from train.sweep import (CONFIG_KEYS, POSE_RATIO, SUPERVISED_SCALE, WEIGHT_KEYS, WEIGHTS_READ, parse_sweep,
-                         sweep_rows, swept_overrides)
+from endosim import EndosimError
+from train.sweep import (
+    CONFIG_KEYS,
+    POSE_RATIO,
+    SUPERVISED_SCALE,
+    WEIGHT_KEYS,
+    WEIGHTS_READ,
+    parse_sweep,
+    sweep_rows,
+    swept_overrides,
+)
 
 PAPER = dict(alpha=0.85, smoothness=1e-3, gamma=30.0, psi=15.0, zeta=15.0, theta=160.0)
 
 
 def test_the_tables_name_the_losses_weights_and_the_trainers_fields():
     import dataclasses
+
+    from train.config import TrainConfig
     from train.losses import LossWeights
     from train.methods import METHODS
-    from train.config import TrainConfig
     assert WEIGHT_KEYS == tuple(f.name for f in dataclasses.fields(LossWeights))
     assert dataclasses.asdict(LossWeights()) == PAPER
     assert set(CONFIG_KEYS) <= {f.name for f in dataclasses.fields(TrainConfig)}
@@ -184,9 +193,10 @@ def test_a_run_folder_trained_with_other_weights_is_refused(tmp_path, tiny_seq, 
     """A row's folder holding a run of other loss weights (made by hand, or an older sweep) is
     not taken for that row."""
     import shutil
+
     from train.ablate import _trained
-    from train.losses import LossWeights
     from train.config import make_config
+    from train.losses import LossWeights
     run = tmp_path / "run"
     run.mkdir()
     shutil.copy(smoke_checkpoint("direct", tiny_seq), run / "last.pt")

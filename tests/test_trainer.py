@@ -13,11 +13,10 @@ import pytest
 import torch
 
 from endosim import EndosimError
-from train import config as train_config
-from train import trainer
+from smoke_training import SMOKE_DESCENT, loss_ratio
+from train import config as train_config, trainer
 from train.config import make_config
 from train.trainer import NonFiniteLoss, train
-from smoke_training import SMOKE_DESCENT, loss_ratio
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -8,8 +8,8 @@ import pytest
 import trimesh
 
 from endosim import EndosimError, config
-from sim.anatomy import make_stomach
 from endosim.motion import motion_statistics, rotation_vectors, steps
+from sim.anatomy import make_stomach
 from sim.generate import build_subject
 from sim.lumen import make_lumen
 from sim.trajectory import ACCEL_DEG, ACCEL_MM, WallProximity, _stroke_arc, make_trajectory, motion_stats

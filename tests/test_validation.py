@@ -11,8 +11,8 @@ import torch
 
 from cli import main
 from train import trainer
-from train.curves import COLUMNS, CURVES_PNG, FIRST_LINE, VAL_CSV, read_curve, write_curve
 from train.config import make_config
+from train.curves import COLUMNS, CURVES_PNG, FIRST_LINE, VAL_CSV, read_curve, write_curve
 from train.trainer import train
 
 
@@ -133,6 +133,7 @@ def test_cli_val_errors_come_before_any_work(tiny_seq, tmp_path, capsys, flags, 
 
 def test_a_validation_sequence_without_poses_is_refused_before_training(tiny_seq, tmp_path):
     import shutil
+
     from endosim import EndosimError
     from endosim.format import POSES_FILE
     seq = tmp_path / "noposes"

@@ -13,11 +13,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from endosim import EndosimError
-from endosim import format as fmt
+from cli import view as view_command
+from endosim import EndosimError, format as fmt
 from endosim.writer import write_sequence
 from train import view
-from cli import view as view_command
 
 W, H, N = 32, 24, 12
 K = [[20.0, 0, (W - 1) / 2], [0, 20.0, (H - 1) / 2], [0, 0, 1]]

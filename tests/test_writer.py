@@ -14,11 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from endosim import EndosimError
 import cli
-from endosim import format as fmt
-from endosim.validate import validate
+from endosim import EndosimError, format as fmt
 from endosim.outputs import MADE_BY_FILE
+from endosim.validate import validate
 from endosim.writer import LOCK_FILE, FolderLock, SequenceWriter, write_incomplete_marker, write_sequence
 
 H, W = 12, 16
@@ -129,7 +128,7 @@ def test_resume_keeps_frames_and_removes_a_killed_writers_temp_files(tmp_path):
     w.write_frame(0, np.zeros((H, W, 3), np.uint8), np.ones((H, W), np.float32))
     w.close()                                           # as if killed after frame 0
     litter = [seq / "rgb" / f".000001.png.tmp-{os.getpid() + 1}.png",
-              seq / "depth" / ".000001.npy.tmp-4242.npy", seq / f".meta.json.tmp-77.json"]
+              seq / "depth" / ".000001.npy.tmp-4242.npy", seq / ".meta.json.tmp-77.json"]
     for p in litter:
         p.write_bytes(b"half")
     keep = seq / "rgb" / "notes.tmp"                  # not a temp name of ours

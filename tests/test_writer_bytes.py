@@ -21,8 +21,8 @@ import pytest
 
 from conftest import small_config
 from endosim import format as fmt
-from endosim.writer import write_sequence
 from endosim.outputs import MADE_BY_FILE
+from endosim.writer import write_sequence
 from pinned_output import POSE_ATOL, render_stack
 
 
@@ -73,24 +73,24 @@ def make_render(root: Path, scene: str) -> Path:
 
 
 def make_frames(root: Path) -> Path:
-    from test_frames import write_frames
     from real.frames import import_frames
+    from test_frames import write_frames
     write_frames(root / "video")
     return import_frames(root / "video", root / "fr", K=(50, 50, 31.5, 31.5), size=None, fps=25.0,
                          overwrite=False, progress=False)
 
 
 def make_c3vd(root: Path) -> Path:
-    from test_adapters import small_calibration, write_c3vd
     from real.c3vd import import_c3vd
+    from test_adapters import small_calibration, write_c3vd
     cal = small_calibration()
     write_c3vd(root / "c3vd", cal=cal)
     return import_c3vd(root / "c3vd", root / "c3", calibration=cal, fps=30.0, progress=False)
 
 
 def make_simcol3d(root: Path) -> Path:
-    from test_adapters import write_simcol
     from real.simcol3d import import_simcol3d
+    from test_adapters import write_simcol
     frames, *_ = write_simcol(root / "simcol")
     return import_simcol3d(frames, root / "sc", scene=None, size=None, fps=30.0, cam_pixels="corner",
                            overwrite=False, progress=False)

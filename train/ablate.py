@@ -27,26 +27,26 @@ import numpy as np
 import torch
 
 import endosim
-from endosim import EndosimError, ParameterError, outputs
-from endosim import format as fmt
-from endosim import lens as lenses
+from endosim import EndosimError, ParameterError, format as fmt, lens as lenses, outputs
 from endosim.atomic import atomic_write_bytes
 from train.baselines import IDENTITY_NAME, MEAN_MOTION_NAME, evaluate_baselines
+from train.config import config_to_dict, make_config
 from train.convergence import A1_RISE, IMPROVING, POSE_RATIO, ROT_FALL, judge, row_mark
 from train.curves import CURVES_PNG, VAL_CSV, plot_rows, read_curve_if_any
 from train.data import sequence_folders
-from train.methods import VARIANTS
 from train.eval_report import diagnostics_markdown, tables_markdown
 from train.evaluate import evaluate, evaluate_vo
 from train.field_angle import field_angle_markdown
 from train.losses import LossWeights
+from train.methods import VARIANTS
 from train.pooling import pool
 from train.results import METRICS_FILE, TIMINGS_FILE, VO_NAME, read_evaluation, read_timings, write_timings
 from train.sweep import Sweep, require_swept_row, sweep_rows
 from train.sweep_report import sweep_section
-from train.config import config_to_dict, make_config
 from train.trainer import CHECKPOINT, train
 from train.verdicts import CLAIMS, verdict_lines
+
+__all__ = ["VARIANTS", "DATASETS", "render_subjects", "runnable_variants", "SETUP", "claim_setup", "slug", "ablate"]
 
 TRAIN_SUBJECTS = (3, 4, 5, 6)        # the paper's split
 TEST_SUBJECTS = (1, 2)
@@ -429,7 +429,7 @@ def _spread(values: list) -> float | list:
 def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timings: dict,
             seconds: float, split: str, first_set: str, train_label: str, folders: dict[str, str],
             curves: dict[str, list], swept: list[str] = ()) -> str:
-    from importlib.metadata import version   # not `import mitsuba`: train never imports it
+    from importlib.metadata import version  # not `import mitsuba`: train never imports it
     versions = (f"endosim {endosim.__version__}, python {platform.python_version()}, torch "
                 f"{torch.__version__}, mitsuba {version('mitsuba')}, opencv {version('opencv-python-headless')}")
     seed_text = f"seed {seed}" if seeds == 1 else f"seeds {seed}-{seed + seeds - 1}"
@@ -437,7 +437,7 @@ def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timin
     improving = {label for label, per_seed in curves.items() if any(c.status == IMPROVING for _, c in per_seed)}
     at_identity = {label for label, per_seed in curves.items() if any(c.pose_at_identity for _, c in per_seed)}
     lines = [f"# Ablation: preset `{preset}`, {seed_text}", "", split,
-             f"Best value per column among the methods on the same data in bold"
+             "Best value per column among the methods on the same data in bold"
              + ("" if seeds == 1 else f"; learned rows are mean \u00b1 std (ddof 1) over {seeds} seeds, "
                 "each seed's metrics pooled over the set's pixels and frames") + ". "
              f"`{VO_NAME}` is the classical monocular visual-odometry baseline (no depth); `tracked` "

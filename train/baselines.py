@@ -21,12 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-from endosim import EndosimError
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt
 from endosim.rotations import relative_pose
 from train.data import sequence_folders
 from train.metrics import pose_ape, relative_rotation_error, split_groups
 from train.results import Evaluation, write_evaluation
+
+__all__ = [
+    "IDENTITY_NAME", "MEAN_MOTION_NAME", "rotation_mean", "mean_motion", "constant_motion_trajectory",
+    "evaluate_baselines",
+]
 
 IDENTITY_NAME = "identity"
 MEAN_MOTION_NAME = "mean motion"

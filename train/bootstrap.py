@@ -21,6 +21,8 @@ import numpy as np
 
 from endosim import EndosimError
 
+__all__ = ["bootstrap"]
+
 N_BOOT = 2000
 SEED = 20240909
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+__all__ = ["mean_std", "cell_text"]
+
 
 def mean_std(v) -> tuple[float | None, float | None]:
     """A table value -> (mean, std): a float gives (it, None); None or a non-finite float gives

@@ -24,6 +24,8 @@ from train.methods import VARIANTS
 from train.pooling import blocks, has_blocks
 from train.results import METRICS_FILE, VO_NAME, read_evaluation
 
+__all__ = ["read_ablation", "compare", "compare_markdown", "forest_plot"]
+
 UNSEEN, TRAIN = "unseen", "train"
 # (metric, +1 if higher is better else -1, what it is)
 METRICS = (("a1", 1, "depth a1"),
@@ -137,6 +139,7 @@ def forest_plot(records: list[dict], name_a: str, name_b: str, png: str | Path) 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
+
     from endosim.atomic import atomic_path
     if not records:
         raise EndosimError("no row and metric that both ablations evaluated: nothing to plot")

@@ -15,6 +15,8 @@ from endosim import EndosimError, ParameterError
 from train.losses import METHODS, LossWeights
 from train.options import LIGHTS
 
+__all__ = ["LIGHTS", "TrainConfig", "PRESETS", "make_config", "epoch_stride", "config_to_dict", "config_from_dict"]
+
 
 @dataclass(frozen=True)
 class TrainConfig:

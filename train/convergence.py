@@ -27,6 +27,11 @@ import numpy as np
 
 from train.curves import Curve
 
+__all__ = [
+    "A1_RISE", "ROT_FALL", "POSE_RATIO", "CONVERGED", "IMPROVING", "NO_CURVE", "TOO_SHORT", "Convergence",
+    "window_change", "judge", "row_mark", "pose_mark",
+]
+
 A1_RISE = 0.01          # depth a1 (a fraction of pixels)
 ROT_FALL = 0.2          # frame-to-frame rotation error, degrees
 WINDOW = 0.25           # the last quarter of the steps

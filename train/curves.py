@@ -29,6 +29,11 @@ import numpy as np
 from endosim import EndosimError
 from endosim.atomic import atomic_path, atomic_write_bytes
 
+__all__ = [
+    "VAL_CSV", "CURVES_PNG", "FIRST_LINE", "COLUMNS", "Curve", "curve_from_rows", "write_curve", "read_curve",
+    "read_curve_if_any", "truncate_curve", "plot_curve", "plot_rows",
+]
+
 VAL_CSV = "val.csv"
 CURVES_PNG = "curves.png"
 VERSION = 1

@@ -27,15 +27,19 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from endosim import EndosimError
-from endosim import format as fmt
-from endosim import lens as lenses
+from endosim import EndosimError, format as fmt, lens as lenses
 from endosim.lens import resize_intrinsics
 from endosim.rotations import relative_pose
 from endosim.validate import validate
 from train.lighting import SpotLight
 from train.methods import BY_NAME
 from train.options import CHANNELS
+
+__all__ = [
+    "resize_intrinsics", "CHANNELS", "select_channels", "resize_depth", "load_image", "load_depth", "median_depth",
+    "NEEDS_GROUND_TRUTH", "require_references", "require_ground_truth", "sequence_folders", "lens_tables",
+    "resize_mask", "camera_responses", "TripletDataset",
+]
 
 # TripletDataset keeps the frames and depth maps it has decoded and resized, up to this many
 # bytes: each frame is read once per run instead of once per triplet it is in (a medium subject

@@ -33,8 +33,7 @@ from pathlib import Path
 
 import torch
 
-from endosim import EndosimError
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt
 from train.data import CHANNELS, TripletDataset as _Triplets
 
 GROUND_TRUTH = fmt.CHANNELS          # normals, flow, occlusion

@@ -30,6 +30,8 @@ import numpy as np
 from endosim import EndosimError
 from endosim.rotations import relative_pose, rigid_inverse
 
+__all__ = ["rotation_vector", "pose_diagnostics", "flatten"]
+
 Predictor = Callable[[np.ndarray, np.ndarray], np.ndarray]
 AXES = ("x", "y", "z")
 KEYS = ("true_step_mm", "true_step_deg", "identity_pair_mm", "identity_pair_deg", "reversal_mm",

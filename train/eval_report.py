@@ -19,6 +19,11 @@ from train.diagnostics import flatten
 from train.protocols import HIGHER_IS_BETTER, TABLE_KEYS, TITLES
 from train.results import VO_NAME
 
+__all__ = [
+    "tables_markdown", "diagnostics_markdown", "sequence_figures", "depth_figure", "trajectory_figure",
+    "write_point_cloud",
+]
+
 # Rows that learn nothing from images; every other row of Table II is checked against mean motion.
 NOT_LEARNED = (VO_NAME, IDENTITY_NAME, MEAN_MOTION_NAME)
 DAGGER = "\u2020"
@@ -162,6 +167,7 @@ def trajectory_figure(pred: np.ndarray, ref: np.ndarray, group: int, png: Path, 
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     from train.metrics import umeyama
     n = min(group, len(ref))
     a, b = pred[:n, :3, 3], ref[:n, :3, 3]

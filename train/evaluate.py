@@ -19,10 +19,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from endosim import EndosimError
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt, lens as lenses
 from endosim.atomic import atomic_path
-from endosim import lens as lenses
 from train.data import load_image, require_references, sequence_folders
 from train.diagnostics import pose_diagnostics
 from train.eval_report import diagnostics_markdown, sequence_figures, tables_markdown, trajectory_figure
@@ -33,6 +31,11 @@ from train.metrics import depth_groups, depth_metrics, pose_ape, relative_rotati
 from train.networks import normalise_input
 from train.protocols import CITES, TABLE_KEYS, resolve, score_depth, score_pose
 from train.results import VO_NAME, Evaluation, write_evaluation
+
+__all__ = [
+    "network_predictor", "predict_trajectory", "inference_rate", "trained_camera", "camera_note", "evaluate",
+    "evaluate_vo",
+]
 
 DEPTH_KEYS, POSE_KEYS = TABLE_KEYS["paper"]
 

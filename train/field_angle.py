@@ -28,6 +28,11 @@ from endosim import lens as lenses
 from train.cells import cell_text, mean_std
 from train.metrics import depth_groups, depth_metrics
 
+__all__ = [
+    "DEFAULT_HALF_FOV_DEG", "REGIONS", "METRIC_KEYS", "ray_angles", "split_by_field_angle", "flat",
+    "field_angle_markdown",
+]
+
 DEFAULT_HALF_FOV_DEG = 50.0          # the default pinhole's fov_deg (100, across the width) / 2
 REGIONS = ("inner", "outer", "inner_alone", "inner_as_z")
 REGION_TEXT = {"inner": "theta <= {h:g} deg, sequence scale", "outer": "theta > {h:g} deg, sequence scale",
@@ -96,7 +101,7 @@ def field_angle_markdown(runs: dict[str, dict]) -> str:
         return ""
     lines = ["## Depth by field angle: what does the periphery add?", "",
              "On wide-angle test data only. theta is the angle of a pixel's ray from the optical axis; "
-             f"`inner` and `outer` share the sequence's scale; `own scale` fits the inner pixels alone; "
+             "`inner` and `outer` share the sequence's scale; `own scale` fits the inner pixels alone; "
              "`read as z` takes the prediction as z-depth (range = z / cos theta), as a pinhole network "
              "was trained to give (docs/optics.md).", "",
              "| method | data | region | pixels | " + " | ".join(METRIC_KEYS) + " |",

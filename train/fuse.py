@@ -40,7 +40,6 @@ and its depth is multiplied by the same scale before fusing. recon.json records 
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,11 +47,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from endosim import EndosimError, ParameterError, channels
-from endosim import format as fmt
+from endosim import EndosimError, ParameterError, channels, format as fmt
 from endosim.atomic import atomic_path
 from endosim.channels import Camera
 from train.options import ALIGNMENTS
+
+__all__ = [
+    "ALIGNMENTS", "integrate", "surface_nets", "seen_points", "FAR_MM", "FAR_GRID_MM", "nearest_distances", "Samples",
+    "score", "error_figure", "align_to_reference", "fuse",
+]
 
 THRESHOLDS_MM = (1.0, 2.0, 5.0)
 MAX_VOXELS = 200_000_000

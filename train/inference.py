@@ -7,11 +7,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from endosim import EndosimError
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt
+from train.config import config_from_dict
 from train.data import load_depth, load_image
 from train.networks import DepthPoseModel, disp_to_depth, normalise_input
-from train.config import config_from_dict
+
+__all__ = ["load_checkpoint", "predict_depths", "depth_mm"]
 
 
 def load_checkpoint(path: str | Path, device: str = "cpu"):

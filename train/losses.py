@@ -24,8 +24,9 @@ from train.networks import disp_to_depth
 
 __all__ = [
     "masked_mean", "box_mean", "ssim", "photometric_error", "min_reprojection", "automask", "identity_error",
-    "smoothness", "inverse_depth_loss", "pose_loss", "pose_loss_parts",
-    "METHODS", "LOSSES", "LossWeights", "PhotometricTerm", "photometric_term", "method_loss",
+    "smoothness", "inverse_depth_loss", "pose_loss", "pose_loss_parts", "METHODS", "LOSSES", "LossWeights",
+    "PhotometricTerm", "photometric_term", "method_loss", "SOURCES", "LossInputs", "self_loss", "direct_loss",
+    "generalized_loss",
 ]
 
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+__all__ = ["Memo", "memoised"]
+
 
 class Memo:
     """Values keyed by a name and the objects (tensors, a light model) they are computed from,

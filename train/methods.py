@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+__all__ = ["Method", "BY_NAME", "METHODS", "VARIANTS", "parse_variants"]
+
 
 @dataclass(frozen=True)
 class Method:

@@ -14,6 +14,12 @@ import numpy as np
 from endosim import EndosimError
 from endosim.rotations import relative_pose
 
+__all__ = [
+    "depth_metrics", "depth_groups", "pooled_rel_median", "DegenerateAlignment", "umeyama", "relative_from_absolute",
+    "chain_relative", "split_groups", "pose_ape", "rotation_angle", "relative_rotation_error", "pair_rotation_errors",
+    "translation_direction_errors",
+]
+
 SCALINGS = ("sequence", "median")
 
 

@@ -33,6 +33,8 @@ import torch.nn.functional as F
 from endosim import EndosimError
 from train.geometry import backproject, project, transform_points, warp
 
+__all__ = ["MvsSettings", "gray", "choose_sources", "sweep", "consistent", "dense_depths", "fused_mesh"]
+
 
 @dataclass(frozen=True)
 class MvsSettings:

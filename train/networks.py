@@ -31,8 +31,13 @@ from torch import nn
 
 from endosim import EndosimError
 from train.data import select_channels
-from train.lighting import LearnedSpotProfile
 from train.geometry import pose_vec_to_mat
+from train.lighting import LearnedSpotProfile
+
+__all__ = [
+    "input_normaliser", "normalise_input", "BasicBlock", "ResNet18Encoder", "load_pretrained", "DepthDecoder",
+    "disp_to_depth", "PoseDecoder", "DepthNet", "PoseNet", "DepthPoseModel",
+]
 
 # ImageNet statistics of RGB images in [0, 1] (what torchvision's pretrained weights expect).
 IMAGENET_MEAN = (0.485, 0.456, 0.406)

@@ -10,6 +10,11 @@ from __future__ import annotations
 
 from endosim import EndosimError
 
+__all__ = [
+    "PRESET_NAMES", "LIGHTS", "CHANNELS", "PROTOCOLS", "SCALING_TO_PROTOCOL", "ALIGNMENTS", "VIEW_INSTALL_HINT",
+    "VIEW_MAX_FRAMES", "network_size",
+]
+
 PRESET_NAMES = ("paper", "converge", "medium", "small", "smoke")   # train.config.PRESETS
 LIGHTS = ("off", "known", "learned")      # the light model of the photometric terms (docs/light.md)
 CHANNELS = ("red", "gray", "rgb")         # the networks' input

@@ -14,6 +14,8 @@ import time
 from collections import defaultdict
 from contextlib import contextmanager, nullcontext
 
+__all__ = ["STEP_PHASES", "PhaseTimer", "no_timer"]
+
 STEP_PHASES = ("data", "depth", "pose", "forward", "loss", "backward", "optimiser", "log")
 
 

@@ -20,6 +20,11 @@ from endosim import EndosimError
 from train.diagnostics import flatten
 from train.metrics import pooled_rel_median
 
+__all__ = [
+    "POSE_BLOCK_KEYS", "pooled_depth", "pooled_pose", "pooled_diagnostics", "pooled_field_angle", "pool", "has_blocks",
+    "blocks",
+]
+
 DEPTH_BLOCK_KEYS = ("a1", "a2", "a3")
 POSE_BLOCK_KEYS = ("rot_mean", "trans_mean", "rpe_rot_mean")
 

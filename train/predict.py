@@ -50,18 +50,21 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from endosim import EndosimError, ParameterError, resources
-from endosim import format as fmt
-from endosim import lens as lenses
+from endosim import EndosimError, ParameterError, format as fmt, lens as lenses, resources
 from endosim.progress import progress_bar
 from endosim.writer import SequenceWriter
+from train.config import config_to_dict
 from train.data import select_channels
 from train.geometry import pose_vec_to_mat
 from train.inference import load_checkpoint
 from train.methods import BY_NAME as METHODS_BY_NAME
 from train.networks import disp_to_depth, normalise_input
 from train.options import network_size
-from train.config import config_to_dict
+
+__all__ = [
+    "check_camera", "Source", "PredictReport", "open_source", "read_intrinsics_file", "resolve_intrinsics", "crop_for",
+    "interpolate_poses", "predict",
+]
 
 PREVIEW_FILE = "preview.png"
 VIDEO_FPS_DEFAULT = 30.0
@@ -134,6 +137,7 @@ def open_source(src: str | Path, fps: float | None = None) -> Source:
                       lambda: (seq.rgb(i) for i in range(len(seq))), seq, seq.timestamps)
     if src.is_dir():
         from PIL import Image
+
         from real.frames import list_frames
         files = list_frames(src)
         first = _read_image(files[0])

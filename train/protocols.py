@@ -30,8 +30,13 @@ import numpy as np
 from endosim import EndosimError
 from endosim.rotations import relative_pose
 from train.metrics import depth_metrics, pose_ape, relative_rotation_error, rotation_angle
-from train.options import PROTOCOLS, SCALING_TO_PROTOCOL   # torch-free: the CLI's choices
+from train.options import PROTOCOLS, SCALING_TO_PROTOCOL  # torch-free: the CLI's choices
 
+__all__ = [
+    "PROTOCOLS", "SCALING_TO_PROTOCOL", "CITES", "TABLE_KEYS", "HIGHER_IS_BETTER", "TITLES", "resolve",
+    "compute_errors", "monodepth2_depth", "snippet_ate", "monodepth2_pose", "scale_and_shift", "scale_shift_depth",
+    "simcol3d_depth", "simcol3d_pose", "score_depth", "score_pose",
+]
 
 # monodepth2 evaluate_depth.py, evaluate(): MIN_DEPTH = 1e-3, MAX_DEPTH = 80 (KITTI, metres).
 # AF-SfMLearner evaluate_depth.py, evaluate() (SCARED, depth in mm): MIN_DEPTH = 1e-3,

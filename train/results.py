@@ -25,6 +25,11 @@ from pathlib import Path
 from endosim import EndosimError
 from endosim.atomic import atomic_path, atomic_write_bytes
 
+__all__ = [
+    "RESULTS_VERSION", "METRICS_FILE", "TIMINGS_FILE", "VO_NAME", "json_text", "Evaluation", "write_evaluation",
+    "read_evaluation", "write_timings", "read_timings", "upgrade_results",
+]
+
 RESULTS_VERSION = 1
 METRICS_FILE = "metrics.json"
 TIMINGS_FILE = "timings.json"

@@ -27,11 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
-from endosim import EndosimError
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt
 from endosim.atomic import atomic_path, atomic_write_bytes, json_default
 from endosim.rotations import relative_pose
 from train.metrics import depth_metrics, pair_rotation_errors, umeyama
+
+__all__ = [
+    "REPORT_JSON", "REPORT_MD", "REPORT_PNG", "source_frames", "ate", "rpe", "scale_drift", "depth_scores", "score",
+    "summary_line", "markdown", "figure", "write_report", "remove_report",
+]
 
 REPORT_JSON, REPORT_MD, REPORT_PNG = "sfm_report.json", "sfm_report.md", "sfm_report.png"
 DRIFT_WINDOW = 10       # registered frames per local-scale window (half of it between window starts)
@@ -161,7 +165,7 @@ def summary_line(r: dict) -> str:
 
 def markdown(r: dict) -> str:
     g = r["registration"]
-    lines = [f"# SfM reference scored against the truth", "",
+    lines = ["# SfM reference scored against the truth", "",
              f"Reference `{r['reference']}`, truth `{r['truth']}`; depth unit {r['depth_unit']}.", "",
              f"- registration: {g['registered']} of {g['frames']} frames ({100 * g['rate']:.1f} %)"]
     for i, why in g["unregistered"].items():

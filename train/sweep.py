@@ -28,6 +28,11 @@ from dataclasses import dataclass
 from endosim import EndosimError
 from train.options import CHANNELS, LIGHTS
 
+__all__ = [
+    "WEIGHT_KEYS", "WEIGHTS_READ", "SUPERVISED_SCALE", "POSE_RATIO", "CONFIG_KEYS", "KEYS", "Sweep", "parse_sweep",
+    "require_swept_row", "swept_overrides", "sweep_rows",
+]
+
 WEIGHT_KEYS = ("alpha", "smoothness", "gamma", "psi", "zeta", "theta")   # train.losses.LossWeights' fields
 MAX_WEIGHT = 1e6
 # The weights each method's loss reads (train.losses; tests/test_sweep.py checks it against the losses).

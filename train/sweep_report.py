@@ -13,6 +13,8 @@ from train.bootstrap import bootstrap
 from train.pooling import blocks, has_blocks
 from train.sweep import Sweep
 
+__all__ = ["sweep_points", "sweep_section", "sweep_figure"]
+
 SWEEP_PNG = "sweep.png"
 UNSEEN, TRAIN = "unseen", "train"
 # (metric, what the table and figure call it)
@@ -97,6 +99,7 @@ def sweep_figure(points: list[dict], sweep: Sweep, png: Path, own: dict[str, boo
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     from endosim.atomic import atomic_path
     pools = [p for p in (UNSEEN, TRAIN) if any(r["pool"] == p for r in points)]
     metrics = [(m, w) for m, w in METRICS if any(r["metric"] == m for r in points)]

@@ -26,13 +26,17 @@ import torch
 from endosim import EndosimError
 from endosim.atomic import atomic_path, atomic_write_bytes
 from endosim.progress import progress_bar
+from train.config import TrainConfig, config_from_dict, config_to_dict, epoch_stride
+from train.curves import CURVES_PNG, VAL_CSV
 from train.data import TripletDataset, require_ground_truth
 from train.lighting import Compensation, SpotLight
-from train.config import TrainConfig, config_from_dict, config_to_dict, epoch_stride
 from train.losses import method_loss
 from train.networks import DepthPoseModel, load_pretrained
-from train.curves import CURVES_PNG, VAL_CSV
 from train.phases import PhaseTimer, no_timer
+
+__all__ = [
+    "method_loss", "CHECKPOINT", "LOG", "NonFiniteLoss", "train", "epoch_batches", "batch_compensation", "plot_log",
+]
 
 CHECKPOINT = "last.pt"
 LOG = "log.jsonl"
@@ -232,7 +236,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, device: str =
     # learning curves: rank 0 scores the networks after steps (RUN/val.csv, curves.png)
     validate = None
     if cfg.val and rank == 0:
-        from train.validation import Validator    # here: it imports train.evaluate, which imports this module
+        from train.validation import Validator  # here: it imports train.evaluate, which imports this module
         validate = Validator(cfg, out, model, dataset.depth_scale, dev, step)
     net = model
     if world > 1:

@@ -37,6 +37,8 @@ from train.evaluate import network_predictor
 from train.inference import depth_mm
 from train.metrics import depth_groups, pair_rotation_errors, translation_direction_errors
 
+__all__ = ["depth_mm", "evenly_spaced", "Validator"]
+
 # Per validation sequence: the forward work of about four training batches, so an evaluation
 # every 25 steps should cost a few percent of training (docs/ablation.md, "Learning curves",
 # says what benchmarks/val_cost.py has measured of it).

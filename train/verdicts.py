@@ -25,6 +25,8 @@ import numpy as np
 from train.bootstrap import bootstrap
 from train.pooling import POSE_BLOCK_KEYS, blocks, has_blocks
 
+__all__ = ["Claim", "CLAIMS", "verdict", "judged", "verdict_lines"]
+
 TRAIN, UNSEEN = "train", "unseen"
 VERDICTS = ("holds", "reversed", "not resolved")
 

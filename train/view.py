@@ -28,13 +28,18 @@ from pathlib import Path
 
 import numpy as np
 
-from endosim import EndosimError, ParameterError
-from endosim import format as fmt
+from endosim import EndosimError, ParameterError, format as fmt
 from endosim.atomic import atomic_path
 from endosim.outputs import refuse_unusable
 from endosim.ply import PlyError, read_ply
 from train.options import VIEW_INSTALL_HINT as INSTALL_HINT, VIEW_MAX_FRAMES as MAX_FRAMES
 from train.results import METRICS_FILE, Evaluation, read_evaluation
+
+__all__ = [
+    "MAX_FRAMES", "load_rerun", "input_kind", "read_metrics", "default_every", "read_cloud", "alignment",
+    "log_sequence", "log_mesh", "plan_sequence", "log_prediction_or_sequence", "log_evaluation", "check_out",
+    "recorded_input", "view",
+]
 
 APPLICATION = "endosim view"
 KINDS = ("sequence", "prediction", "evaluation")

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = ["VOResult", "run_vo"]
 
 MIN_TRACKS = 30          # fewer surviving tracks than this: the step is lost
 MIN_INLIERS = 20         # fewer cheirality inliers than this: the step is lost

@@ -12,11 +12,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from endosim import format as fmt
-from endosim import outputs
+from endosim import format as fmt, outputs
 from real.exporters import c3vd, colmap, scared, simcol3d, tum
-from real.options import SIMCOL3D_SCENE
 from real.exporters.common import EXPORT_FILE, ExportError, Report, write_export_md
+from real.options import SIMCOL3D_SCENE
 
 LAYOUTS = {"c3vd": c3vd.export, "simcol3d": simcol3d.export, "scared": scared.export, "tum": tum.export,
            "colmap": colmap.export}

@@ -25,6 +25,8 @@ from endosim import format as fmt
 from real import c3vd as reader
 from real.exporters.common import Quantiser, Report, number, require, write_image, write_text
 
+__all__ = ["number", "INTRINSICS_FILE", "depth_quantiser", "pose_line", "export"]
+
 INTRINSICS_FILE = "pinhole_intrinsics.txt"
 
 

@@ -12,6 +12,8 @@ from endosim import format as fmt
 from real import colmap as reader
 from real.exporters.common import ExportError, Report
 
+__all__ = ["export"]
+
 
 def export(seq: fmt.Sequence, out: Path, report: Report) -> None:
     try:

@@ -13,9 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from endosim import EndosimError
-from endosim import format as fmt
+from endosim import EndosimError, format as fmt
 from endosim.atomic import atomic_write_bytes
+
+__all__ = [
+    "EXPORT_FILE", "ExportError", "Report", "require", "Quantiser", "number", "write_text", "write_image",
+    "write_export_md",
+]
 
 EXPORT_FILE = "EXPORT.md"
 

@@ -30,6 +30,8 @@ from endosim.rotations import relative_pose
 from real import scared as reader
 from real.exporters.common import ExportError, Report, number, require, write_text
 
+__all__ = ["keyframe_cloud", "camera_poses", "write_calibration", "write_video", "write_frame_data", "export"]
+
 FOURCC = "mp4v"     # what OpenCV's bundled FFmpeg writes everywhere; lossy
 
 

@@ -29,6 +29,8 @@ from real import simcol3d as reader
 from real.exporters.common import ExportError, Quantiser, Report, number, require, write_image, write_text
 from real.options import SIMCOL3D_SCENE
 
+__all__ = ["rotation_to_quat", "depth_quantiser", "opencv_to_unity", "cam_line", "export"]
+
 CORNER_SHIFT = 0.5      # cam.txt's principal point is measured from the image corner
 
 

@@ -28,6 +28,8 @@ from endosim.rotations import rotation_to_quat
 from real import tum as reader
 from real.exporters.common import Quantiser, Report, number, require, write_image, write_text
 
+__all__ = ["depth_quantiser", "stamp", "groundtruth_line", "export"]
+
 
 def depth_quantiser() -> Quantiser:
     return Quantiser(codes_per_mm=reader.CODES_PER_MM, top=65535, beyond=0)
