@@ -70,39 +70,45 @@ def package_modules() -> dict[str, Module]:
 
 def taken_names(tree: ast.Module, modules: set[str]) -> set[tuple[str, str]]:
     """(module, name) for every name this file takes from one of `modules`."""
+    bound, taken = _imported(tree, modules)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute):
+            owner_name = _attribute_owner(node, bound, modules)
+            if owner_name:
+                taken.add(owner_name)
+    return taken
+
+
+def _imported(tree: ast.Module, modules: set[str]) -> tuple[dict[str, str], set[tuple[str, str]]]:
+    """({local name: the module it is bound to}, {(module, name) taken by `from module import name`})."""
     bound, taken = {}, set()
     for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module in modules:
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             for a in node.names:
                 if f"{node.module}.{a.name}" in modules:           # a submodule, bound as a name
                     bound[a.asname or a.name] = f"{node.module}.{a.name}"
-                elif a.name != "*":
+                elif node.module in modules and a.name != "*":
                     taken.add((node.module, a.name))
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            for a in node.names:
-                if f"{node.module}.{a.name}" in modules:
-                    bound[a.asname or a.name] = f"{node.module}.{a.name}"
         elif isinstance(node, ast.Import):
-            for a in node.names:
-                if a.asname:
-                    bound[a.asname] = a.name
-                else:                                               # "import a.b" binds a
-                    bound[a.name.split(".")[0]] = a.name.split(".")[0]
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Attribute):
-            parts, base = [node.attr], node.value
-            while isinstance(base, ast.Attribute):
-                parts.append(base.attr)
-                base = base.value
-            if isinstance(base, ast.Name) and base.id in bound:
-                dotted = [bound[base.id], *reversed(parts)]
-                for k in range(len(dotted) - 1, 0, -1):            # the longest module prefix
-                    owner = ".".join(dotted[:k])
-                    if owner in modules:
-                        if ".".join(dotted[:k + 1]) not in modules:
-                            taken.add((owner, dotted[k]))
-                        break
-    return taken
+            for a in node.names:                                    # "import a.b" binds a
+                bound[a.asname or a.name.split(".")[0]] = a.name if a.asname else a.name.split(".")[0]
+    return bound, taken
+
+
+def _attribute_owner(node: ast.Attribute, bound: dict[str, str], modules: set[str]) -> tuple[str, str] | None:
+    """(module, name) when `node` reads a name of a module bound by an import (x.y.NAME), else None."""
+    parts, base = [node.attr], node.value
+    while isinstance(base, ast.Attribute):
+        parts.append(base.attr)
+        base = base.value
+    if not (isinstance(base, ast.Name) and base.id in bound):
+        return None
+    dotted = [bound[base.id], *reversed(parts)]
+    for k in range(len(dotted) - 1, 0, -1):                        # the longest module prefix
+        owner = ".".join(dotted[:k])
+        if owner in modules:
+            return None if ".".join(dotted[:k + 1]) in modules else (owner, dotted[k])
+    return None
 
 
 def names_taken_by_others(modules: dict[str, Module]) -> dict[str, set[str]]:

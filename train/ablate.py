@@ -218,34 +218,77 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
             progress: bool, train_data, test_data, val_data, sweep: Sweep | None = None) -> Path:
     if seeds < 1:
         raise ParameterError("seeds", f"must be at least 1, got {seeds}")
-    if variants is None:
-        variants = VARIANTS
-        explicit = False
-    elif not isinstance(variants, dict):
-        unknown = [v for v in variants if v not in VARIANTS]
-        if unknown:
-            raise EndosimError(f"unknown variant '{unknown[0]}' (one of {', '.join(VARIANTS)})")
-        variants = {v: VARIANTS[v] for v in variants}
-        explicit = True
-    else:
-        explicit = True
+    variants, explicit = _chosen_variants(variants)
     if sweep is not None:      # refused before any work
         require_swept_row(sweep, {label: v["method"] for label, v in variants.items()})
         _run_folders(*sweep_rows(variants, sweep, dataclasses.asdict(LossWeights())), variants, preset, seed)
     t0 = time.perf_counter()
+    split = _data_split(claimed, out, preset, seed, progress, train_data, test_data, val_data)
+    skipped = ""
+    if not explicit:
+        variants, skipped = runnable_variants(variants, split.train_dirs)
+    base_variants, bases = variants, {label: label for label in variants}
+    if sweep is not None:
+        variants, bases = sweep_rows(variants, sweep, dataclasses.asdict(LossWeights()))
+    folders = _run_folders(variants, bases, base_variants, preset, seed)
+    evals, stride = _train_and_evaluate(out, variants, folders, split, preset, seed, seeds, sweep, progress)
+    _evaluate_baselines(evals, out, split, stride)
+    text = split.text + _evaluate_vo(evals, out, split, stride)
+    runs = {label: {"sequences": _rows(per_seed)} for label, per_seed in evals.items()}
+    learned = {label: evals[label] for label in variants}
+    curves = _learning_curves(out, folders, seed, seeds)
+    if not split.val_dirs:
+        text += (" No validation data (`--val`): the runs have no learning curves, so no row is "
+                 "known to have converged and the verdicts do not take it into account.")
+    swept = [] if sweep is None else sweep_section(
+        learned, sweep, bases, split.train_label, out,
+        {label: row_mark([c for _, c in curves[label]]) for label in variants},
+        own={label: label != bases[label] and folders[label] == slug(bases[label]) for label in variants})
+    report = _report(runs, learned, preset, seed, seeds, _recorded_timings(out), time.perf_counter() - t0,
+                     text + skipped, list(split.test_sets)[0], split.train_label, folders, curves, swept)
+    atomic_write_bytes(out / "ablation.md", report.encode())
+    return out / "ablation.md"
+
+
+def _chosen_variants(variants) -> tuple[dict, bool]:
+    """The rows to run as {label: overrides}, and whether the caller named them (a named row is
+    run as asked; the default rows skip what the training data cannot feed)."""
+    if variants is None:
+        return VARIANTS, False
+    if isinstance(variants, dict):
+        return variants, True
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown:
+        raise EndosimError(f"unknown variant '{unknown[0]}' (one of {', '.join(VARIANTS)})")
+    return {v: VARIANTS[v] for v in variants}, True
+
+
+@dataclasses.dataclass
+class _Split:
+    """What an ablation trains, validates and tests on, and the sentence that says so."""
+    train_dirs: list[Path]
+    val_dirs: list[Path]
+    test_sets: dict[str, list[Path]]   # {test set label: its sequences}, the training data last
+    train_label: str
+    text: str
+
+
+def _data_split(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, progress: bool,
+                train_data, test_data, val_data) -> _Split:
+    """The paper's subjects, rendered into out/data when missing, or the data given; the
+    folders claimed for this call."""
     if train_data is None:
         if test_data or val_data:
             raise EndosimError(f"{'--test' if test_data else '--val'} needs --train (without it, the paper's "
                                "subjects are rendered)")
         data = out / "data"
-        val_dirs = [data / f"subject_{VAL_SUBJECT}"]
-        claimed.enter_context(claim_setup(out, preset, [data / f"subject_{k}" for k in TRAIN_SUBJECTS], val_dirs))
-        render_subjects(out, preset, seed, progress)
         train_dirs = [data / f"subject_{k}" for k in TRAIN_SUBJECTS]
-        test_sets = {f"subject_{k}": [data / f"subject_{k}"] for k in TEST_SUBJECTS}
-        train_label = "train (3-6)"
-        split = ("Train on subjects 3-6, test on subjects 1 and 2 (the paper's split); the "
-                 "`train (3-6)` row pools the training subjects' pixels and frames.")
+        val_dirs = [data / f"subject_{VAL_SUBJECT}"]
+        claimed.enter_context(claim_setup(out, preset, train_dirs, val_dirs))
+        render_subjects(out, preset, seed, progress)
+        split = _Split(train_dirs, val_dirs, {f"subject_{k}": [data / f"subject_{k}"] for k in TEST_SUBJECTS},
+                       "train (3-6)", "Train on subjects 3-6, test on subjects 1 and 2 (the paper's split); the "
+                       "`train (3-6)` row pools the training subjects' pixels and frames.")
     else:
         if not test_data:
             raise EndosimError("--train needs at least one --test data set")
@@ -256,65 +299,64 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
         claimed.enter_context(claim_setup(out, preset, train_dirs, val_dirs))
         names = " ".join(map(str, train_data))
         count = f"{len(train_dirs)} sequence" + ("s" if len(train_dirs) > 1 else "")
-        train_label = f"train ({count})"
-        split = (f"Train on `{names}` ({count}); each test set's row pools its sequences' pixels "
-                 "and frames; the `train (...)` row is the training data itself.")
-    test_sets[train_label] = train_dirs
-    skipped = ""
-    if not explicit:
-        variants, skipped = runnable_variants(variants, train_dirs)
-    base_variants, bases = variants, {label: label for label in variants}
-    if sweep is not None:
-        variants, bases = sweep_rows(variants, sweep, dataclasses.asdict(LossWeights()))
-    folders = _run_folders(variants, bases, base_variants, preset, seed)
+        split = _Split(train_dirs, val_dirs, test_sets, f"train ({count})",
+                       f"Train on `{names}` ({count}); each test set's row pools its sequences' pixels "
+                       "and frames; the `train (...)` row is the training data itself.")
+    split.test_sets[split.train_label] = split.train_dirs
+    return split
+
+
+def _train_and_evaluate(out: Path, variants: dict, folders: dict[str, str], split: _Split, preset: str,
+                        seed: int, seeds: int, sweep: Sweep | None, progress: bool) -> tuple[dict, int | None]:
+    """Every row's runs, trained where not done yet and evaluated on every test set:
+    ({row: [per seed {test set: entries}]}, the runs' stride)."""
     evals, stride = {label: [] for label in variants}, None
     # seeds outermost: a run stopped part-way has every row for its first seeds
     for k in range(seed, seed + seeds):
         for label, overrides in variants.items():
-            cfg = _config(overrides, train_dirs, preset, k, tuple(str(d) for d in val_dirs) or None)
+            cfg = _config(overrides, split.train_dirs, preset, k, tuple(str(d) for d in split.val_dirs) or None)
             stride = stride or cfg.stride
             run = out / "runs" / folders[label] / f"seed_{k}"
             ev_root = out / "eval" / folders[label] / f"seed_{k}"
             swept = (sweep.key,) if sweep is not None and sweep.key in dataclasses.asdict(cfg) else ()
-            if not _evaluated_already(ev_root, test_sets, cfg) and not _trained(run, cfg, ("weights", *swept)):
+            if not _evaluated_already(ev_root, split.test_sets, cfg) and not _trained(run, cfg, ("weights", *swept)):
                 t = time.perf_counter()
                 train(cfg, run, resume=(run / CHECKPOINT).is_file(), progress=progress)
                 _record_timing(out, f"{label} seed {k}", time.perf_counter() - t)
             # figures for the first seed's test sets only (ablation.md links those)
-            evals[label].append(_evaluated(ev_root, test_sets, lambda seqs, ev, run=run, k=k: evaluate(
-                run / CHECKPOINT, seqs, ev, figures=k == seed and ev.name != slug(train_label))))
+            evals[label].append(_evaluated(ev_root, split.test_sets, lambda seqs, ev, run=run, k=k: evaluate(
+                run / CHECKPOINT, seqs, ev, figures=k == seed and ev.name != slug(split.train_label))))
+    return evals, stride
+
+
+def _evaluate_baselines(evals: dict, out: Path, split: _Split, stride: int | None) -> None:
+    """The identity and mean-motion rows into evals, read back or computed (seconds) per test set."""
     for name in (IDENTITY_NAME, MEAN_MOTION_NAME):
         evals[name] = [{}]
-    for label, seqs in test_sets.items():
+    for label, seqs in split.test_sets.items():
         folder = out / "eval" / "baselines" / slug(label)
         saved = {n: folder / n.replace(" ", "_") / METRICS_FILE for n in (IDENTITY_NAME, MEAN_MOTION_NAME)}
         results = {n: read_evaluation(p) for n, p in saved.items() if p.is_file()}
-        if len(results) < len(saved):              # computed (seconds) when missing
-            results = evaluate_baselines(train_dirs, seqs, folder, stride=stride or 1)
+        if len(results) < len(saved):
+            results = evaluate_baselines(split.train_dirs, seqs, folder, stride=stride or 1)
         for n, r in results.items():
             evals[n][0][label] = r.entries()
-    # OpenCV's essential-matrix tracking needs a pinhole: no VO row on wide-angle test sets
-    pinhole_sets = {t: seqs for t, seqs in test_sets.items() if all(_is_pinhole(d) for d in seqs)}
-    if len(pinhole_sets) < len(test_sets):
-        split += (f" `{VO_NAME}` has no row on "
-                  + ", ".join(f"`{t}`" for t in test_sets if t not in pinhole_sets)
-                  + ": a wide-angle lens (OpenCV's essential-matrix tracking needs a pinhole).")
-    vo = functools.partial(evaluate_vo, stride=stride or 1)     # its RPE at the networks' stride
+
+
+def _evaluate_vo(evals: dict, out: Path, split: _Split, stride: int | None) -> str:
+    """The VO row into evals (its RPE at the networks' stride), on the pinhole test sets only:
+    OpenCV's essential-matrix tracking needs a pinhole. Returns the sentence naming the sets
+    it left out ("" when none)."""
+    pinhole_sets = {t: seqs for t, seqs in split.test_sets.items() if all(_is_pinhole(d) for d in seqs)}
+    vo = functools.partial(evaluate_vo, stride=stride or 1)
     evals[VO_NAME] = [_evaluated(out / "eval" / "vo", pinhole_sets, vo,
-                                 valid=lambda r: all(e["pose"].get("rpe_stride") == (stride or 1) for e in r.entries()))]
-    runs = {label: {"sequences": _rows(per_seed)} for label, per_seed in evals.items()}
-    learned = {label: evals[label] for label in variants}
-    curves = _learning_curves(out, folders, seed, seeds)
-    if not val_dirs:
-        split += (" No validation data (`--val`): the runs have no learning curves, so no row is "
-                  "known to have converged and the verdicts do not take it into account.")
-    swept = [] if sweep is None else sweep_section(
-        learned, sweep, bases, train_label, out, {label: row_mark([c for _, c in curves[label]]) for label in variants},
-        own={label: label != bases[label] and folders[label] == slug(bases[label]) for label in variants})
-    text = _report(runs, learned, preset, seed, seeds, _recorded_timings(out), time.perf_counter() - t0,
-                   split + skipped, list(test_sets)[0], train_label, folders, curves, swept)
-    atomic_write_bytes(out / "ablation.md", text.encode())
-    return out / "ablation.md"
+                                 valid=lambda r: all(e["pose"].get("rpe_stride") == (stride or 1)
+                                                     for e in r.entries()))]
+    if len(pinhole_sets) == len(split.test_sets):
+        return ""
+    return (f" `{VO_NAME}` has no row on "
+            + ", ".join(f"`{t}`" for t in split.test_sets if t not in pinhole_sets)
+            + ": a wide-angle lens (OpenCV's essential-matrix tracking needs a pinhole).")
 
 
 def _refuse_tested(val_dirs: list[Path], test_sets: dict[str, list[Path]]) -> None:
