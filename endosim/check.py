@@ -51,8 +51,8 @@ from endosim.rotations import relative_pose, rigid_inverse
 __all__ = [
     "Verdict", "log_grey", "lit", "within_field", "warp_error_map", "pair_images", "warp_error", "perturbations",
     "frame_pairs", "photometric_check", "readings", "disagreement", "depth_check", "headlight_shading", "edge_vectors",
-    "is_flat_lit", "alignment_scores", "alignment_check", "unmet_needs", "load_checkable", "check_sequence",
-    "failed_checks", "report_text", "figure", "refuse_existing", "write_report",
+    "is_flat_lit", "alignment_scores", "alignment_check", "unmet_needs", "depth_coverage", "load_checkable",
+    "check_sequence", "failed_checks", "report_text", "figure", "refuse_existing", "write_report",
 ]
 
 GAPS = (1, 2, 4)
@@ -77,6 +77,10 @@ ALIGN_RADIUS = 3
 # planted 2 px shift is found to 0.1 px (pinhole), 0.45 px (fisheye) (docs/check.md).
 ALIGN_SUSPECT_PX = 0.5
 ALIGN_INCONSISTENT_PX = 1.0
+# Depth that covers less of the frame than this share (median over a few frames) is sparse, as an
+# SfM point reference's (0.3-1.3 % of the pixels, docs/sfm.md; dense references and renders: 70-100 %):
+# too few pixels for a warp, a comparison between frames or an edge map.
+MIN_DEPTH_COVERAGE = 0.05
 
 
 @dataclass
@@ -466,7 +470,19 @@ def unmet_needs(seq: fmt.Sequence) -> dict[str, str]:
     if is_flat_lit(seq):
         unmet["alignment"] = ("flat-lit (meta.json light mode \"flat\"): the image is the albedo, "
                               "whose edges do not follow the depth's")
+    coverage = depth_coverage(seq)
+    if coverage < MIN_DEPTH_COVERAGE:
+        sparse = (f"sparse depth: {100 * coverage:.2g} % of the pixels have one (median of a few frames; "
+                  f"the checks need {100 * MIN_DEPTH_COVERAGE:g} %), as an SfM point reference's "
+                  "(`endosim sfm --depth dense` makes a dense one)")
+        unmet = {name: "; ".join(filter(None, (unmet.get(name), sparse))) for name in CHECKS}
     return unmet
+
+
+def depth_coverage(seq: fmt.Sequence, frames: int = 6) -> float:
+    """The median share of pixels with depth (> 0) over `frames` frames spread along the sequence."""
+    picks = np.unique(np.linspace(0, len(seq) - 1, min(frames, len(seq))).round().astype(int))
+    return float(np.median([np.mean(seq.depth(int(k)) > 0) for k in picks]))
 
 
 def load_checkable(path) -> fmt.Sequence:

@@ -13,8 +13,10 @@ from conftest import FISHEYE_CAMERA, small_config
 from endosim import channels, config, format as fmt, lens as L
 from endosim.channels import Camera
 from endosim.check import (
+    CHECKS,
     check_sequence,
     depth_check,
+    depth_coverage,
     frame_pairs,
     lit,
     perturbations,
@@ -118,6 +120,22 @@ def test_flat_lit_renders_are_consistent_where_they_can_be_checked(which, reques
     assert statuses(result) == {"photometric": "consistent", "depth": "consistent", "alignment": "not checked"}, \
         texts(result)
     assert "flat-lit" in result["alignment"]["verdict"].why
+
+
+def one_in_a_hundred(d):
+    """Depth kept on one pixel in 100 (a 10 x 10 grid's corners), as an SfM point reference's."""
+    out = np.zeros_like(d)
+    out[::10, ::10] = d[::10, ::10]
+    return out
+
+
+def test_sparse_depth_is_not_checked_and_says_why(tiny_spot, tmp_path):
+    seq = planted(tiny_spot, tmp_path / "sparse", depth=one_in_a_hundred)
+    coverage = depth_coverage(fmt.read_sequence(seq))
+    assert 0.005 < coverage < 0.015 and depth_coverage(fmt.read_sequence(tiny_spot)) > 0.9
+    result = check_sequence(seq)
+    assert statuses(result) == dict.fromkeys(CHECKS, "not checked")
+    assert all(f"sparse depth: {100 * coverage:.2g} % of the pixels" in result[k]["verdict"].why for k in CHECKS)
 
 
 @pytest.mark.parametrize("which, tol", [("tiny_spot", 0.3), ("wide_spot", 0.5)])
