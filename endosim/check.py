@@ -49,10 +49,10 @@ from endosim.outputs import claim_file
 from endosim.rotations import relative_pose, rigid_inverse
 
 __all__ = [
-    "Verdict", "log_grey", "lit", "within_field", "warp_error_map", "pair_images", "warp_error", "perturbations",
-    "frame_pairs", "photometric_check", "readings", "disagreement", "depth_check", "headlight_shading", "edge_vectors",
-    "is_flat_lit", "alignment_scores", "alignment_check", "unmet_needs", "depth_coverage", "load_checkable",
-    "check_sequence", "failed_checks", "report_text", "figure", "refuse_existing", "write_report",
+    "CHECKS", "Verdict", "log_grey", "lit", "within_field", "warp_error_map", "pair_images", "warp_error",
+    "perturbations", "frame_pairs", "photometric_check", "readings", "disagreement", "depth_check", "headlight_shading",
+    "edge_vectors", "is_flat_lit", "alignment_scores", "alignment_check", "unmet_needs", "depth_coverage",
+    "load_checkable", "check_sequence", "failed_checks", "report_text", "figure", "refuse_existing", "write_report",
 ]
 
 GAPS = (1, 2, 4)

@@ -243,7 +243,8 @@ def _ablate(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int, va
     swept = [] if sweep is None else sweep_section(
         learned, sweep, bases, split.train_label, out,
         {label: row_mark([c for _, c in curves[label]]) for label in variants},
-        own={label: label != bases[label] and folders[label] == slug(bases[label]) for label in variants})
+        own={label: label != bases[label] and folders[label] == slug(bases[label]) for label in variants},
+        **_open_rows(curves))
     report = _report(runs, learned, preset, seed, seeds, _recorded_timings(out), time.perf_counter() - t0,
                      text + skipped, list(split.test_sets)[0], split.train_label, folders, curves, swept)
     atomic_write_bytes(out / "ablation.md", report.encode())
@@ -468,6 +469,15 @@ def _spread(values: list) -> float | list:
             float(ok.std(ddof=1)) if ok.size > 1 else float("nan")]
 
 
+def _open_rows(curves: dict[str, list]) -> dict[str, set[str]]:
+    """The rows some seed of which leaves a verdict open: still improving, or (for pose) with its
+    pose network at identity (train.verdicts)."""
+    return {"still_improving": {label for label, per_seed in curves.items()
+                                if any(c.status == IMPROVING for _, c in per_seed)},
+            "pose_at_identity": {label for label, per_seed in curves.items()
+                                 if any(c.pose_at_identity for _, c in per_seed)}}
+
+
 def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timings: dict,
             seconds: float, split: str, first_set: str, train_label: str, folders: dict[str, str],
             curves: dict[str, list], swept: list[str] = ()) -> str:
@@ -476,8 +486,6 @@ def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timin
                 f"{torch.__version__}, mitsuba {version('mitsuba')}, opencv {version('opencv-python-headless')}")
     seed_text = f"seed {seed}" if seeds == 1 else f"seeds {seed}-{seed + seeds - 1}"
     marks = {label: row_mark([c for _, c in per_seed]) for label, per_seed in curves.items()}
-    improving = {label for label, per_seed in curves.items() if any(c.status == IMPROVING for _, c in per_seed)}
-    at_identity = {label for label, per_seed in curves.items() if any(c.pose_at_identity for _, c in per_seed)}
     lines = [f"# Ablation: preset `{preset}`, {seed_text}", "", split,
              "Best value per column among the methods on the same data in bold"
              + ("" if seeds == 1 else f"; learned rows are mean \u00b1 std (ddof 1) over {seeds} seeds, "
@@ -495,7 +503,7 @@ def _report(runs: dict, learned: dict, preset: str, seed: int, seeds: int, timin
              "resampled in pairs by seed index, 150-frame blocks resampled alike for both rows; "
              f"`train` is the `{train_label}` row, `unseen` every other test set pooled; a1 is "
              "pooled over pixels, rot_mean over frames, rpe_rot_mean over frame-to-frame steps.", ""]
-    lines += verdict_lines(learned, train_label, CLAIMS, still_improving=improving, pose_at_identity=at_identity)
+    lines += verdict_lines(learned, train_label, CLAIMS, **_open_rows(curves))
     lines += [""] + list(swept) + _convergence_markdown(curves, seed)
     lines += ["## Figures", ""]
     if any(c is not None and len(c) for per_seed in curves.values() for c, _ in per_seed):

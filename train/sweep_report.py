@@ -12,14 +12,17 @@ import numpy as np
 from train.bootstrap import bootstrap
 from train.pooling import blocks, has_blocks
 from train.sweep import Sweep
+from train.verdicts import UNSEEN as UNSEEN_POOL, Claim, judge_claim, verdict, verdict_lines
 
-__all__ = ["sweep_points", "sweep_section", "sweep_figure"]
+__all__ = ["sweep_points", "sweep_section", "sweep_verdicts", "sweep_figure"]
 
 SWEEP_PNG = "sweep.png"
 UNSEEN, TRAIN = "unseen", "train"
 # (metric, what the table and figure call it)
 METRICS = (("a1", "depth a1"), ("rpe_rot_mean", "frame-to-frame rotation error (°)"),
            ("rot_mean", "rotation APE (°)"))
+# what the sweep's verdicts judge, on unseen data: (metric, its name, whether higher is better)
+JUDGED = (("a1", "depth a1", True), ("rpe_rot_mean", "frame-to-frame rotation error (rpe_rot_mean)", False))
 
 
 def sweep_points(learned: dict[str, list[dict[str, list[dict]]]], sweep: Sweep, bases: dict[str, str],
@@ -53,9 +56,10 @@ def _cell(r: dict | None) -> str:
 
 
 def sweep_section(learned: dict, sweep: Sweep, bases: dict[str, str], train_label: str, out: Path,
-                  marks: dict[str, str], own: dict[str, bool] | None = None) -> list[str]:
-    """The `## Sweep` lines of ablation.md; draws out/sweep.png. own: row -> whether its value
-    gives the varied row's own config (marked `*`)."""
+                  marks: dict[str, str], own: dict[str, bool] | None = None,
+                  still_improving: set[str] = frozenset(), pose_at_identity: set[str] = frozenset()) -> list[str]:
+    """The `## Sweep` lines of ablation.md, its table and verdicts (sweep_verdicts); draws
+    out/sweep.png. own: row -> whether its value gives the varied row's own config (marked `*`)."""
     points = sweep_points(learned, sweep, bases, train_label)
     own = own or {}
     weights = ", ".join(sweep.weights())
@@ -79,7 +83,73 @@ def sweep_section(learned: dict, sweep: Sweep, bases: dict[str, str], train_labe
                          + " | ".join(_cell(found.get(m)) for m, _ in METRICS) + f" | {marks.get(label, '-')} |")
     if points:
         sweep_figure(points, sweep, out / SWEEP_PNG, own)
+    return lines + [""] + sweep_verdicts(learned, sweep, bases, train_label, points, own,
+                                         still_improving, pose_at_identity)
+
+
+def _better(a: str, b: str, higher: bool) -> tuple:
+    """The difference that is > 0 when row a beats row b on unseen data."""
+    return ((1, a, UNSEEN_POOL), (-1, b, UNSEEN_POOL)) if higher else ((1, b, UNSEEN_POOL), (-1, a, UNSEEN_POOL))
+
+
+def sweep_verdicts(learned: dict, sweep: Sweep, bases: dict[str, str], train_label: str, points: list[dict],
+                   own: dict[str, bool], still_improving: set[str] = frozenset(),
+                   pose_at_identity: set[str] = frozenset()) -> list[str]:
+    """The questions a sweep of a row's weights answers (the paper's premise that direct's weights
+    are hard to find), per swept row and judged metric, on unseen data:
+    - does the row at its best value beat each row the sweep leaves as it is?
+    - how far is its own setting (the paper's weights) from its best?
+    - which values are within the best's interval (its lead over them not resolved): the band."""
+    swept = list(dict.fromkeys(bases[r] for r in learned if bases[r] != r))
+    if not swept:
+        return []
+    references = [r for r in learned if bases[r] == r]
+    lines = ["### Verdicts of the sweep", "",
+             "On unseen data, with the verdicts' paired bootstrap. The best value is the one with the best "
+             "point estimate on the same data, so its lead is flattered (the winner of several): read its "
+             "claims with the band, whose width is the finding when the intervals are wide.", ""]
+    for base in swept:
+        rows = [r for r in learned if bases[r] == base]
+        text = {r["row"]: r["text"] for r in points if r["row"] in rows}
+        for metric, what, higher in JUDGED:
+            est = {r["row"]: r["estimate"] for r in points
+                   if r["row"] in rows and r["pool"] == UNSEEN and r["metric"] == metric}
+            if len(est) < 2:
+                lines.append(f"- {base}, {what}: skipped, fewer than two values evaluated on unseen data.")
+                continue
+            best = (max if higher else min)(est, key=est.get)
+            name = f"{base} at its best `{sweep.key}={text[best]}`"
+            claims = [Claim(f"{name} beats {ref} on unseen data in {what}", metric, (_better(best, ref, higher),))
+                      for ref in references]
+            paper = next((r for r in rows if own.get(r)), None)
+            if paper is not None and paper != best:
+                claims.append(Claim(f"{name} beats its own setting `{sweep.key}={text[paper]}` on unseen data "
+                                    f"in {what} (how far the paper's weights are from the best)", metric,
+                                    (_better(best, paper, higher),)))
+            lines += verdict_lines(learned, train_label, claims, still_improving, pose_at_identity)
+            if paper == best:
+                lines.append(f"- {base}'s own setting `{sweep.key}={text[paper]}` is its best in {what} "
+                             "by the point estimate.")
+            lines.append(_band_line(learned, train_label, sweep, base, rows, best, text, metric, what, higher))
     return lines + [""]
+
+
+def _band_line(learned, train_label, sweep: Sweep, base: str, rows: list[str], best: str, text: dict,
+               metric: str, what: str, higher: bool) -> str:
+    """The values whose difference from the best has an interval that does not exclude 0."""
+    within = []
+    for r in rows:
+        if r == best:
+            within.append(r)
+            continue
+        j = judge_claim(learned, train_label, Claim("", metric, (_better(best, r, higher),)))
+        if not j.skipped and verdict(list(j.intervals)) != "holds":
+            within.append(r)
+    values = [sweep.values[sweep.texts.index(text[r])] for r in within if text.get(r) is not None]
+    numbers = [float(v) for v in values if not isinstance(v, str)]
+    span = (f", a span of {max(numbers) / min(numbers):.3g}x" if len(numbers) > 1 and min(numbers) > 0 else "")
+    return (f"- {base}'s band in {what}: {len(within)} of {len(rows)} values within the best's interval "
+            f"(`{'`, `'.join(text[r] for r in within)}`){span}.")
 
 
 def _positions(sweep: Sweep) -> tuple[list[float], bool]:

@@ -25,7 +25,8 @@ import numpy as np
 from train.bootstrap import bootstrap
 from train.pooling import POSE_BLOCK_KEYS, blocks, has_blocks
 
-__all__ = ["Claim", "CLAIMS", "verdict", "judged", "verdict_lines"]
+__all__ = ["UNSEEN", "Claim", "CLAIMS", "verdict", "judged", "Judged", "judge_claim", "claim_rows", "open_reasons",
+           "verdict_lines"]
 
 TRAIN, UNSEEN = "train", "unseen"
 VERDICTS = ("holds", "reversed", "not resolved")
@@ -99,6 +100,62 @@ def _describe(metric: str, terms: tuple[Term, ...]) -> str:
     return " ".join(parts)
 
 
+@dataclass(frozen=True)
+class Judged:
+    """A claim's bootstrap: per difference, its estimate and 95 % interval; or why it was skipped."""
+    estimates: tuple[float, ...] = ()
+    intervals: tuple[tuple[float, float], ...] = ()
+    seeds: int = 0
+    skipped: str = ""                   # the reason, when the claim could not be judged
+
+    def parts(self, claim: Claim) -> list[str]:
+        return [f"{_describe(claim.metric, terms)} = {est:+.4f} [95 % CI {lo:+.4f}, {hi:+.4f}]"
+                for terms, est, (lo, hi) in zip(claim.differences, self.estimates, self.intervals)]
+
+
+def judge_claim(evals: dict[str, list[dict[str, list[dict]]]], train_set: str, claim: Claim) -> Judged:
+    """The paired bootstrap of each of the claim's differences (seeds and blocks resampled
+    together for every cell), over the seeds every row of the claim has."""
+    rows = claim_rows(claim)
+    missing = [r for r in rows if r not in evals]
+    if missing:
+        return Judged(skipped=f"no `{'`, `'.join(missing)}` row in this run")
+    sets = {TRAIN: [train_set], UNSEEN: [s for s in evals[rows[0]][0] if s != train_set]}
+    if not all(sets[p] for d in claim.differences for _, _, p in d):
+        return Judged(skipped="no unseen test set in this run")
+    S = min(len(evals[r]) for r in rows)
+    if not all(has_blocks(entries, claim.metric) for r in rows for k in range(S) for entries in evals[r][k].values()):
+        return Judged(skipped=f"these evaluations predate `{claim.metric}`'s per-frame errors (evaluate the "
+                              "runs again)")
+    cells, pools = {}, {}
+    for row in rows:
+        for pool, labels in sets.items():
+            per_seed = [blocks([e for s in labels for e in evals[row][k][s]], claim.metric) for k in range(S)]
+            cells[row, pool] = (np.stack([n for n, _ in per_seed]), np.stack([d for _, d in per_seed]))
+            pools[row, pool] = pool
+    estimates, intervals = [], []
+    for terms in claim.differences:
+        used = {(row, pool) for _, row, pool in terms}
+
+        def stat(v, terms=terms):
+            return sum(c * v[row, pool] for c, row, pool in terms)
+        est, lo, hi = bootstrap({k: cells[k] for k in used}, {k: pools[k] for k in used}, stat)
+        estimates.append(est)
+        intervals.append((lo, hi))
+    return Judged(tuple(estimates), tuple(intervals), S)
+
+
+def claim_rows(claim: Claim) -> list[str]:
+    return sorted({row for d in claim.differences for _, row, _ in d})
+
+
+def open_reasons(claim: Claim, still_improving: set[str], pose_at_identity: set[str]) -> tuple[list[str], list[str]]:
+    """(the claim's rows still improving, those whose pose stayed at identity when it is a pose claim)."""
+    rows = claim_rows(claim)
+    return ([r for r in rows if r in still_improving],
+            [r for r in rows if r in pose_at_identity] if claim.metric in POSE_BLOCK_KEYS else [])
+
+
 def verdict_lines(evals: dict[str, list[dict[str, list[dict]]]], train_set: str,
                   claims=CLAIMS, still_improving: set[str] = frozenset(),
                   pose_at_identity: set[str] = frozenset()) -> list[str]:
@@ -110,36 +167,11 @@ def verdict_lines(evals: dict[str, list[dict[str, list[dict]]]], train_set: str,
     claims end `not resolved (...'s pose at identity)`)."""
     lines = []
     for claim in claims:
-        rows = sorted({row for d in claim.differences for _, row, _ in d})
-        missing = [r for r in rows if r not in evals]
-        if missing:
-            lines.append(f"- {claim.text}: skipped, no `{'`, `'.join(missing)}` row in this run.")
+        j = judge_claim(evals, train_set, claim)
+        if j.skipped:
+            lines.append(f"- {claim.text}: skipped, {j.skipped}.")
             continue
-        sets = {TRAIN: [train_set], UNSEEN: [s for s in evals[rows[0]][0] if s != train_set]}
-        if not all(sets[p] for d in claim.differences for _, _, p in d):
-            lines.append(f"- {claim.text}: skipped, no unseen test set in this run.")
-            continue
-        S = min(len(evals[r]) for r in rows)
-        if not all(has_blocks(entries, claim.metric) for r in rows for k in range(S) for entries in evals[r][k].values()):
-            lines.append(f"- {claim.text}: skipped, these evaluations predate `{claim.metric}`'s per-frame "
-                         "errors (evaluate the runs again).")
-            continue
-        cells, pools = {}, {}
-        for row in rows:
-            for pool, labels in sets.items():
-                per_seed = [blocks([e for s in labels for e in evals[row][k][s]], claim.metric) for k in range(S)]
-                cells[row, pool] = (np.stack([n for n, _ in per_seed]), np.stack([d for _, d in per_seed]))
-                pools[row, pool] = pool
-        parts, intervals = [], []
-        for terms in claim.differences:
-            used = {(row, pool) for _, row, pool in terms}
-
-            def stat(v, terms=terms):
-                return sum(c * v[row, pool] for c, row, pool in terms)
-            est, lo, hi = bootstrap({k: cells[k] for k in used}, {k: pools[k] for k in used}, stat)
-            intervals.append((lo, hi))
-            parts.append(f"{_describe(claim.metric, terms)} = {est:+.4f} [95 % CI {lo:+.4f}, {hi:+.4f}]")
-        lines.append(f"- {claim.text}: " + "; ".join(parts) + f" ({S} seed{'s' if S > 1 else ''}): "
-                     + judged(verdict(intervals), [r for r in rows if r in still_improving],
-                              [r for r in rows if r in pose_at_identity] if claim.metric in POSE_BLOCK_KEYS else []))
+        seeds = f"{j.seeds} seed{'s' if j.seeds > 1 else ''}"
+        lines.append(f"- {claim.text}: " + "; ".join(j.parts(claim)) + f" ({seeds}): "
+                     + judged(verdict(list(j.intervals)), *open_reasons(claim, still_improving, pose_at_identity)))
     return lines
