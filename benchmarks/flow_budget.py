@@ -52,7 +52,8 @@ def main() -> None:
                     shifts[s].append(e)
     print(f"size {w}x{h}, subjects 3-6 of dataset seed {args.seed}, {args.frames} frames each "
           f"(K fx {K[0, 0]:.1f})")
-    print(f"{'stride':>6s} {'median flow px':>15s} {'p10 flow':>9s} {'median shift of 10 % depth px':>30s} {'p10 shift':>10s}")
+    print(f"{'stride':>6s} {'median flow px':>15s} {'p10 flow':>9s} "
+          f"{'median shift of 10 % depth px':>30s} {'p10 shift':>10s}")
     for s in strides:
         f, e = np.concatenate(flows[s]), np.concatenate(shifts[s])
         print(f"{s:6d} {np.median(f):15.2f} {np.percentile(f, 10):9.2f} {np.median(e):30.3f} "

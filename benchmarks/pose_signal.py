@@ -5,14 +5,14 @@ item 4; docs/ablation.md, "The pose signal").
         [--size 96x64] [--automask DEG] [--descend STEPS]
 
 For every stride and `--pairs` (target, target + stride) pairs spread evenly over the given
-sequences (red channel, at the sequences' own size or --size, as the trainer resizes), it warps the source with the TRUE depth and a
-pose at identity, where an untrained pose network starts, and takes the gradient of the
-photometric error (eq. 1, as generalized's L_r->p, averaged over the valid pixels) with respect
-to the rotation and translation vectors. It prints the cosine between the descent direction
-(minus the gradient) and the true motion, median over the pairs, for rotation and translation
-direction, and for the pairs rotating more than 10 degrees. The automask is left out: at
-identity the warped source is the source itself and the automask masks every pixel, so the
-loss's gradient there is that of the plain error.
+sequences (red channel, at the sequences' own size or --size, as the trainer resizes), it warps
+the source with the TRUE depth and a pose at identity, where an untrained pose network starts,
+and takes the gradient of the photometric error (eq. 1, as generalized's L_r->p, averaged over
+the valid pixels) with respect to the rotation and translation vectors. It prints the cosine
+between the descent direction (minus the gradient) and the true motion, median over the pairs,
+for rotation and translation direction, and for the pairs rotating more than 10 degrees. The
+automask is left out: at identity the warped source is the source itself and the automask masks
+every pixel, so the loss's gradient there is that of the plain error.
 
 With --descend STEPS, it also lets free poses, one per pair, descend from identity by Adam on the
 same error (no network in between) and prints where they end: whether the loss itself leads to

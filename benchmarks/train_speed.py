@@ -250,7 +250,8 @@ def levers(data: Path, width: int, height: int) -> None:
     rows.append(("channels_last", "networks f+b", plain, _median_time(lambda: nets_fb(last, cl_batch))))
     model.to(memory_format=torch.contiguous_format)
     big = torch.utils.data.default_collate([kept[i] for i in range(0, 16 * 37, 37)])
-    rows.append(("batch 16 instead of 8, per 8 images", "networks f+b", plain, _median_time(lambda: nets_fb(model, big)) / 2))
+    rows.append(("batch 16 instead of 8, per 8 images", "networks f+b", plain,
+                 _median_time(lambda: nets_fb(model, big)) / 2))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     rows.append((f"{threads} threads instead of 1", "networks f+b", _median_time(nets_fb), plain))

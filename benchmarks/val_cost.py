@@ -54,16 +54,17 @@ def main() -> None:
     draw_cpu = time.process_time() - cpu0
     evals = curve["eval_cpu_s"]
     train_cpu = run_cpu - evals.sum() - setup_cpu - draw_cpu * cfg.epochs
-    print(f"{args.preset} preset, {cfg.width}x{cfg.height}, {cfg.epochs} epochs, {steps} steps of {args.method}, --val-every "
-          f"{args.every}, torch threads {torch.get_num_threads()}; run {run_wall:.0f} s wall, {run_cpu:.0f} s CPU")
+    print(f"{args.preset} preset, {cfg.width}x{cfg.height}, {cfg.epochs} epochs, {steps} steps of {args.method}, "
+          f"--val-every {args.every}, torch threads {torch.get_num_threads()}; "
+          f"run {run_wall:.0f} s wall, {run_cpu:.0f} s CPU")
     print("| part | CPU s | per unit | share of training |")
     print("|---|---|---|---|")
     print(f"| training ({steps} steps) | {train_cpu:.1f} | {train_cpu / steps:.2f} s/step | 100 % |")
     print(f"| evaluations ({len(evals)}) | {evals.sum():.1f} | {np.median(evals):.2f} s median | "
           f"{100 * evals.sum() / train_cpu:.1f} % |")
     print(f"| validator set-up (once) | {setup_cpu:.1f} | | {100 * setup_cpu / train_cpu:.1f} % |")
-    print(f"| drawing {CURVES_PNG} (x {cfg.epochs}, once an epoch) | {draw_cpu * cfg.epochs:.1f} | {draw_cpu:.2f} s each | "
-          f"{100 * draw_cpu * cfg.epochs / train_cpu:.1f} % |")
+    print(f"| drawing {CURVES_PNG} (x {cfg.epochs}, once an epoch) | {draw_cpu * cfg.epochs:.1f} | "
+          f"{draw_cpu:.2f} s each | {100 * draw_cpu * cfg.epochs / train_cpu:.1f} % |")
     print(f"evaluation wall times: {', '.join(f'{v:.1f}' for v in curve['eval_s'])} s")
 
 

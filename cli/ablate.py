@@ -26,10 +26,11 @@ def add(sub) -> None:
     a.add_argument("--methods", metavar="LIST", help="only these rows, comma-separated, e.g. "
                    f"direct,generalized (default: all of {', '.join(VARIANTS)}; the +light rows only "
                    "on spotlit training data); rows added later to the same --out reuse the finished ones")
-    a.add_argument("--sweep", metavar="KEY=V1,V2,...", action="append", help="one row per value of a loss weight or a training "
-                   f"setting, for each row whose loss reads it (keys: {', '.join(SWEEP_KEYS)}; supervised_scale "
-                   "multiplies gamma, zeta and theta; zeta/theta sets their ratio, their product kept); "
-                   "a figure of each metric against the value (docs/ablation.md, Sweeps)")
+    a.add_argument("--sweep", metavar="KEY=V1,V2,...", action="append",
+                   help="one row per value of a loss weight or a training setting, for each row whose loss reads it "
+                   f"(keys: {', '.join(SWEEP_KEYS)}; supervised_scale multiplies gamma, zeta and theta; zeta/theta "
+                   "sets their ratio, their product kept); a figure of each metric against the value "
+                   "(docs/ablation.md, Sweeps)")
     a.add_argument("--quiet", action="store_true")
     a.set_defaults(func=run, check=check)
 

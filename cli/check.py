@@ -20,9 +20,11 @@ def add(sub) -> None:
         "image edges. One verdict per check: consistent, suspect (...) or inconsistent (...)."))
     ck.add_argument("path", metavar="SEQ", help="sequence folder with depth (mm) and poses")
     ck.add_argument("--out", help="folder for check.json, check.txt, check.png (default ./check_<SEQ name>)")
-    ck.add_argument("--overwrite", action="store_true", help="replace the report files in an --out that holds something else than this check's own "
+    ck.add_argument("--overwrite", action="store_true",
+                    help="replace the report files in an --out that holds something else than this check's own "
                     "earlier report of SEQ (that one is replaced without it)")
-    ck.add_argument("--strict", action="store_true", help="exit 1 unless every check is consistent (one not checked fails it too)")
+    ck.add_argument("--strict", action="store_true",
+                    help="exit 1 unless every check is consistent (one not checked fails it too)")
     ck.set_defaults(func=run, check=check)
 
 

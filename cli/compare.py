@@ -21,7 +21,8 @@ def add(sub) -> None:
     cp.add_argument("b", metavar="B", help="the other one")
     cp.add_argument("--names", metavar="A,B", help="what the table calls them (default: the folders)")
     cp.add_argument("--figure", metavar="FILE.png", help="also draw the differences and intervals, a panel per metric")
-    cp.add_argument("--overwrite", action="store_true", help="replace a --figure file this command did not make from A and B")
+    cp.add_argument("--overwrite", action="store_true",
+                    help="replace a --figure file this command did not make from A and B")
     cp.set_defaults(func=run, check=check)
 
 

@@ -18,7 +18,8 @@ def add(sub) -> None:
     x.add_argument("--layout", required=True, choices=EXPORT_LAYOUTS, help="the dataset layout to write")
     x.add_argument("--out", required=True, help="folder to write the layout into")
     x.add_argument("--scene", default=SIMCOL3D_SCENE,
-                   help=f"SimCol3D's trajectory name: Frames_<scene>, SavedPosition_<scene>.txt (default {SIMCOL3D_SCENE})")
+                   help="SimCol3D's trajectory name: Frames_<scene>, SavedPosition_<scene>.txt "
+                   f"(default {SIMCOL3D_SCENE})")
     x.add_argument("--overwrite", action="store_true",
                    help="replace the files this command writes in an --out that holds something else (its own "
                         "earlier export of SEQ in the same layout is replaced without it)")

@@ -128,7 +128,8 @@ def _frames_args(q: argparse.ArgumentParser) -> None:
 
 
 def _colmap_args(q: argparse.ArgumentParser) -> None:
-    q.add_argument("--colmap", required=True, metavar="SPARSE_DIR", help="COLMAP model folder: text (cameras.txt, images.txt) or binary (cameras.bin, images.bin)")
+    q.add_argument("--colmap", required=True, metavar="SPARSE_DIR",
+                   help="COLMAP model folder: text (cameras.txt, images.txt) or binary (cameras.bin, images.bin)")
     q.add_argument("--mesh", required=True, metavar="MESH", help="surface mesh (.ply or .obj), reconstruction units")
     q.add_argument("--images", required=True, metavar="IMAGES_DIR", help="COLMAP's image folder")
     q.add_argument("--out", required=True, help="output sequence (or dataset of parts)")

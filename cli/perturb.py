@@ -16,7 +16,8 @@ FIELDS = ("rot_noise_deg", "trans_noise_mm", "drift_deg", "drift_mm", "scale", "
 
 
 def add(sub) -> None:
-    p = sub.add_parser("perturb", help="a copy of a sequence whose depth and poses carry errors of a known kind and size",
+    p = sub.add_parser("perturb",
+                       help="a copy of a sequence whose depth and poses carry errors of a known kind and size",
                        description="Write a copy of SEQ whose references (depth maps, poses.txt) carry errors of a "
                        "known kind and size, drawn from --seed and recorded in meta.json source; the frames are the "
                        "source's files, hard-linked. Pose noise and drift are applied in the camera frame; --scale "

@@ -15,7 +15,8 @@ def add(sub) -> None:
     v.add_argument("path", help="sequence folder")
     v.add_argument("-o", "--output", default="sheet.png", help="PNG to write (default sheet.png)")
     v.add_argument("--frames", type=int, default=6, help="frames on the sheet (default 6)")
-    v.add_argument("--overwrite", action="store_true", help="replace an -o file this command did not make from this sequence")
+    v.add_argument("--overwrite", action="store_true",
+                   help="replace an -o file this command did not make from this sequence")
     v.set_defaults(func=run, check=check)
 
 

@@ -39,7 +39,8 @@ def add(sub) -> None:
                    help="sparse (default): each triangulated point's depth at its pixels; dense: plane-sweep "
                         "multi-view stereo fused into REF/mesh.ply, depth ray cast from it (the paper's pipeline; "
                         "minutes on a CPU)")
-    s.add_argument("--mvs-planes", type=int, default=48, help="depth planes of the dense sweep, evenly in inverse depth (default 48)")
+    s.add_argument("--mvs-planes", type=int, default=48,
+                   help="depth planes of the dense sweep, evenly in inverse depth (default 48)")
     s.add_argument("--refine-intrinsics", action="store_true",
                    help="let bundle adjustment refine fx, fy, cx, cy (default: K held at meta.json's)")
     s.add_argument("--init-min-tri-angle", type=float, default=SFM_INIT_MIN_TRI_ANGLE_DEG, metavar="DEG",

@@ -26,8 +26,9 @@ WEIGHT_RULES = {
 # train's flags -> the TrainConfig fields they set: what --resume must find unchanged
 TRAIN_FLAG_FIELDS = {"lr": ("lr",), "batch_size": ("batch_size",), "weight": ("weights",),
                      "size": ("width", "height"), "channels": ("channels",), "seed": ("seed",),
-                     "stride": ("stride",), "stride_warmup": ("stride_warmup",), "steps_per_epoch": ("steps_per_epoch",), "light": ("light",),
-                     "pretrained": ("pretrained",), "val": ("val",), "val_every": ("val_every",)}
+                     "stride": ("stride",), "stride_warmup": ("stride_warmup",),
+                     "steps_per_epoch": ("steps_per_epoch",), "light": ("light",), "pretrained": ("pretrained",),
+                     "val": ("val",), "val_every": ("val_every",)}
 
 
 def add(sub) -> None:
