@@ -111,7 +111,8 @@ class ColonConfig:
         out += _length_problems(self, ("jitter_mm", "flexure_mm", "fold_width_mm", "fold_arch_mm",
                                        "haustra_bulge_mm", "taenia_width_mm", "taenia_depth_mm", "noise_mm"))
         if not self.haustra_spacing_mm[1] <= MAX_LENGTH_MM:
-            out.append(f"anatomy.haustra_spacing_mm must be <= {MAX_LENGTH_MM:g} mm, got {list(self.haustra_spacing_mm)}")
+            out.append(f"anatomy.haustra_spacing_mm must be <= {MAX_LENGTH_MM:g} mm, "
+                       f"got {list(self.haustra_spacing_mm)}")
         if not 0 <= self.haustra_span[0] < self.haustra_span[1] <= 1:
             out.append(f"anatomy.haustra_span must be 0 <= a < b <= 1, got {list(self.haustra_span)}")
         lo, hi = self.haustra_spacing_mm

@@ -220,7 +220,8 @@ def _multijitter_count(n: int) -> int:
 SAMPLERS = {
     "independent": (lambda n: n >= 1, "any count"),
     "stratified": (lambda n: math.isqrt(n) ** 2 == n, "a square (1, 4, 9, 16, ...)"),
-    "multijitter": (lambda n: _multijitter_count(n) == n, "a multiple of floor(sqrt(spp)) (1, 2, 3, 4, 6, 8, 9, 12, 16, ...)"),
+    "multijitter": (lambda n: _multijitter_count(n) == n,
+                    "a multiple of floor(sqrt(spp)) (1, 2, 3, 4, 6, 8, 9, 12, 16, ...)"),
     "ldsampler": (lambda n: _is_power_of_four(n), "a power of four (4, 16, 64, ...)"),
     "orthogonal": (lambda n: _is_prime(math.isqrt(n)) and math.isqrt(n) ** 2 == n,
                    "the square of a prime (4, 9, 25, 49, ...)"),
@@ -396,7 +397,8 @@ def check(cfg: SceneConfig, source: str, memory: bool = True) -> None:
     need(0 < r.roughness <= 1, f"render.roughness must be in (0, 1], got {r.roughness}")
     need(lt.intensity > 0, f"light.intensity must be > 0, got {lt.intensity}")
     tx = cfg.texture
-    need(all(0 < v <= 1 for v in tx.mucosa_rgb), f"texture.mucosa_rgb values must be in (0, 1], got {list(tx.mucosa_rgb)}")
+    need(all(0 < v <= 1 for v in tx.mucosa_rgb),
+         f"texture.mucosa_rgb values must be in (0, 1], got {list(tx.mucosa_rgb)}")
     need(tx.mottle >= 0 and tx.vessels >= 0, "texture.mottle and texture.vessels must be >= 0")
     need(tx.vessel_width_mm > 0, f"texture.vessel_width_mm must be > 0, got {tx.vessel_width_mm}")
     need(len(tx.scatter_mm) == 3 and all(0 <= v <= 20 for v in tx.scatter_mm),
@@ -468,8 +470,9 @@ def _check_lens(c: CameraConfig, need) -> None:
     if not (math.isfinite(s) and s > 0):
         with np.errstate(all="ignore"):
             fold = math.degrees(lenses.fold_angle(unit, np.eye(3)))
-        need(False, f"camera.lens_params {list(c.lens_params)} ({c.model}): the ray at fov_deg / 2 = {math.degrees(t):g} "
-                    f"degrees is beyond the lens's fold ({fold:.4g} degrees): narrow fov_deg or change lens_params")
+        need(False, f"camera.lens_params {list(c.lens_params)} ({c.model}): "
+                    f"the ray at fov_deg / 2 = {math.degrees(t):g} degrees is beyond the lens's fold "
+                    f"({fold:.4g} degrees): narrow fov_deg or change lens_params")
     need(s <= MAX_LENS_STRETCH * t,
          f"camera.lens_params {list(c.lens_params)} ({c.model}, fov_deg {c.fov_deg:g}) put the field's edge "
          f"{s / t:.3g} times further out than an undistorted fisheye (at most {MAX_LENS_STRETCH:g}): the focal "

@@ -51,7 +51,8 @@ POSES_FILE = "poses.txt"
 MESH_FILE = "mesh.ply"
 RGB_DIR = "rgb"
 DEPTH_DIR = "depth"
-# Optional ground-truth channels (docs/design.md, "Sequence format v1"; docs/channels.md): the folder of each is its name.
+# Optional ground-truth channels (docs/design.md, "Sequence format v1"; docs/channels.md): the
+# folder of each is its name.
 NORMALS, FLOW, OCCLUSION = "normals", "flow", "occlusion"
 CHANNELS = (NORMALS, FLOW, OCCLUSION)        # the order meta.json lists them in
 CHANNELS_KEY = "channels"
@@ -423,7 +424,8 @@ def make_meta(
     *, frames: int, width: int, height: int, K: Any, fps: float, light: dict, source: dict,
     depth_unit: str = DEPTH_UNIT_MM, **extra: Any
 ) -> dict:
-    """Build a ``meta.json`` dict (version 1, or 2 with a lens: :func:`required_version`); ``K`` is 3x3 in pixels, ``light``/``source`` are dicts.
+    """Build a ``meta.json`` dict (version 1, or 2 with a lens: :func:`required_version`); ``K`` is
+    3x3 in pixels, ``light``/``source`` are dicts.
 
     ``depth_unit``: "mm" (default) or "relative" (predicted up to scale: docs/design.md, "meta.json").
     ``extra`` keys are added as they are (they may not override the fixed keys).

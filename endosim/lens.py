@@ -160,8 +160,9 @@ class Lens:
 
 def resize_intrinsics(K: np.ndarray, old_size: tuple[int, int], new_size: tuple[int, int]) -> np.ndarray:
     """K for an image resized from (W, H) to (W', H'). Pixel centres sit at integers, so the
-    image edge is at -0.5 and a coordinate maps as u' = s (u + 0.5) - 0.5 (docs/design.md: pixel (u, v) has its centre at (u, v)).
-    One function for the trainer's resizing and the dataset converters'."""
+    image edge is at -0.5 and a coordinate maps as u' = s (u + 0.5) - 0.5 (docs/design.md: pixel
+    (u, v) has its centre at (u, v)). One function for the trainer's resizing and the dataset
+    converters'."""
     sx, sy = new_size[0] / old_size[0], new_size[1] / old_size[1]
     K2 = np.array(K, dtype=np.float64)
     K2[0, 0], K2[0, 1], K2[0, 2] = K[0, 0] * sx, K[0, 1] * sx, sx * (K[0, 2] + 0.5) - 0.5
@@ -446,7 +447,8 @@ def lens_from_camera_meta(camera: dict | None) -> Lens:
     """The Lens of meta.json's "camera" (absent: the pinhole of K)."""
     if camera is None:
         return Lens()
-    return Lens.from_dict({k: v for k, v in camera.items() if k in ("model",) + PARAM_NAMES.get(camera.get("model"), ())})
+    return Lens.from_dict({k: v for k, v in camera.items()
+                           if k in ("model",) + PARAM_NAMES.get(camera.get("model"), ())})
 
 
 def radial_camera(K: np.ndarray, lens: Lens, size_src: tuple[int, int], size_out: tuple[int, int] | None = None,

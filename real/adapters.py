@@ -242,8 +242,8 @@ def write_converted(out: Path, *, fingerprint: dict, n: int, frame: Callable[[in
         finally:
             bar.close()
         if not seen:    # endosim info refuses such a folder too: depth that is 0 everywhere is no data
-            raise DatasetError(f"{source.get('source_folder', desc)}: every depth map is 0 (no valid depth in any of the "
-                               f"{n} frames): nothing to import as ground truth")
+            raise DatasetError(f"{source.get('source_folder', desc)}: every depth map is 0 "
+                               f"(no valid depth in any of the {n} frames): nothing to import as ground truth")
         if poses is not None:
             w.write_poses(np.arange(n) / fps if timestamps is None else np.asarray(timestamps, np.float64), poses)
         no_poses = {} if poses is not None else {"poses": fmt.NO_GROUND_TRUTH}

@@ -306,7 +306,8 @@ def import_c3vd(src: str | Path, out: str | Path, *, intrinsics: tuple[float, fl
 
     fingerprint = {"importer": "c3vd", "source": str(src.resolve()),
                    "intrinsics": list(intrinsics) if intrinsics is not None else None,
-                   "size": list(plan.out_size), "fps": fps, "focal": focal, **({"keep_lens": True} if keep_lens else {})}
+                   "size": list(plan.out_size), "fps": fps, "focal": focal,
+                   **({"keep_lens": True} if keep_lens else {})}
     source = {"dataset": "C3VD (Bobrow et al., Medical Image Analysis 2023; https://durrlab.github.io/C3VD/)",
               "adapter": "real.c3vd.import_c3vd", "source_folder": str(src.resolve()),
               "sequence": src.name, "conversions": BASE_CONVERSIONS + [plan.conversion],

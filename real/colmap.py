@@ -16,8 +16,8 @@ The file format is COLMAP's "Output Format" page (https://colmap.github.io/forma
 Pixel centres: COLMAP "uses the convention that the upper left image corner has coordinate
 (0, 0) and the center of the upper left most pixel has coordinate (0.5, 0.5)" (COLMAP docs,
 "Database Format", section "Keypoints and Descriptors", https://colmap.github.io/database.html).
-endosim puts that centre at (0, 0) (docs/design.md, "Conventions"), so ``cx_ours = cx_colmap - 0.5`` (and ``cy`` likewise);
-focal lengths and distortion act on normalised coordinates and do not change.
+endosim puts that centre at (0, 0) (docs/design.md, "Conventions"), so ``cx_ours = cx_colmap - 0.5``
+(and ``cy`` likewise); focal lengths and distortion act on normalised coordinates and do not change.
 
 Binary models (what COLMAP writes by default) follow the layout of COLMAP's writer
 (src/colmap/scene/reconstruction_io.cc, WriteCamerasBinary / WriteImagesBinary; the docs'

@@ -152,7 +152,8 @@ def reconstruct(seq: fmt.Sequence, work: Path, settings: SfmSettings, progress: 
     rec = models[0]
     model = _to_arrays(rec, names, camera)
     stats = {"models": len(models), "model_sizes": [int(r.num_reg_images()) for r in models],
-             "points": int(rec.num_points3D()), "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+             "points": int(rec.num_points3D()),
+             "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
              "mean_track_length": float(rec.compute_mean_track_length()), "seconds": seconds,
              "colmap": f"pycolmap {pycolmap.__version__} ({pycolmap.COLMAP_version})",
              "cuda": bool(pycolmap.has_cuda)}

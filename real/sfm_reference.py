@@ -85,7 +85,8 @@ def fingerprint(seq: fmt.Sequence, settings: sfm.SfmSettings, scale: Scale, dens
             "scale": scale.record(), "dense": dense}
 
 
-def similarity(model: sfm.SfmModel, seq: fmt.Sequence, scale: Scale, align: Aligner) -> tuple[float, np.ndarray, np.ndarray]:
+def similarity(model: sfm.SfmModel, seq: fmt.Sequence, scale: Scale,
+               align: Aligner) -> tuple[float, np.ndarray, np.ndarray]:
     """(s, R, t) taking SfM world points x to REF's world: s R x + t."""
     centres = model.poses[:, :3, 3]
     if scale.mode == "gt":
@@ -96,7 +97,8 @@ def similarity(model: sfm.SfmModel, seq: fmt.Sequence, scale: Scale, align: Alig
     if scale.mode == "mm":
         span = float(np.linalg.norm(centres[-1] - centres[0]))
         if span <= 0:
-            raise EndosimError("--scale-mm: the first and last registered cameras coincide, so no length fixes the scale")
+            raise EndosimError("--scale-mm: the first and last registered cameras coincide, "
+                               "so no length fixes the scale")
         s = scale.mm / span
     return s, first[:3, :3], s * first[:3, 3]
 

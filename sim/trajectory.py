@@ -5,8 +5,8 @@ tip, not all the same way:
 - Along the lumen, the tip makes strokes: it pushes (advances along +arc, towards the antrum
   in the stomach), pulls back, or pauses and only looks around, each stroke lasting
   `stroke_s` seconds. The sequence's own speed is drawn log-uniformly from `speed_mm_s` (a
-  few mm/s to about 40 mm/s); each stroke moves at 0.7-1.3 times it. A stroke heads back towards where the clip started with
-  probability 0.5 + 0.45 min(1, distance / HOME_MM), as when surveying one region; one that
+  few mm/s to about 40 mm/s); each stroke moves at 0.7-1.3 times it. A stroke heads back towards where the clip
+  started with probability 0.5 + 0.45 min(1, distance / HOME_MM), as when surveying one region; one that
   would leave `span` turns back or stops at its end. It starts anywhere in `span`, in
   either direction. In a lumen with a withdrawal direction (the colon, `Lumen.withdrawal`) the
   clip is a withdrawal as in colonoscopy instead: it starts anywhere in `span` moving in that
@@ -246,7 +246,8 @@ def make_trajectory(cfg: TrajectoryConfig, lumen: Lumen, frames: int,
             i = int(np.argmax(flooded))
             raise SceneValueError(f"the fluid pool (fluid.level_mm = {fluid.level_mm} mm) comes within "
                                   f"trajectory.wall_margin_mm = {cfg.wall_margin_mm} mm of the centreline at arc "
-                                  f"{arc[i]:.0f} mm: give a shallower pool, a smaller margin or another trajectory.span")
+                                  f"{arc[i]:.0f} mm: give a shallower pool, a smaller margin or another "
+                                  "trajectory.span")
     u, v = smooth_signal(r_drift, t, (0.04, 0.15)), smooth_signal(r_drift, t, (0.04, 0.15))
     drift = cfg.offset * free[:, None] * (u[:, None] * normal + v[:, None] * binormal) / np.sqrt(2)
     position = centre + drift
