@@ -126,8 +126,8 @@ def compare_markdown(records: list[dict], name_a: str, name_b: str) -> str:
              "|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         seeds = ",".join(map(str, r["seeds"]))
-        lines.append(f"| {r['row']} | {r['what']} | {r['pool']} | {seeds} | {r['A']:.4f} | {r['B']:.4f} | {r['difference']:+.4f} "
-                     f"| [{r['low']:+.4f}, {r['high']:+.4f}] | {r['verdict']} |")
+        lines.append(f"| {r['row']} | {r['what']} | {r['pool']} | {seeds} | {r['A']:.4f} | {r['B']:.4f} "
+                     f"| {r['difference']:+.4f} | [{r['low']:+.4f}, {r['high']:+.4f}] | {r['verdict']} |")
     return "\n".join(lines) + "\n"
 
 

@@ -204,7 +204,8 @@ def camera_responses(sequences: list, size: tuple[int, int]) -> list[dict] | Non
         r = {}
         if any(v is not None for v in tones):
             knee, gamma = tone or (1.0, 1.0)
-            r.update(tone_knee=torch.tensor(knee, dtype=torch.float32), tone_gamma=torch.tensor(gamma, dtype=torch.float32))
+            r.update(tone_knee=torch.tensor(knee, dtype=torch.float32),
+                     tone_gamma=torch.tensor(gamma, dtype=torch.float32))
         if any(v is not None for v in exposures):
             r["exposures"] = e if e is not None else np.ones(len(s))
         if any(v is not None for v in masks):

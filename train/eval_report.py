@@ -147,8 +147,10 @@ def depth_figure(seq, cfg, pred: np.ndarray, ref: np.ndarray, s: float, png: Pat
         img = load_image(seq, int(i), "rgb", (cfg.width, cfg.height)).permute(1, 2, 0).numpy()
         err = np.where(valid[i], np.abs(pred[i] * s - ref[i]), np.nan)
         for ax, data, title, kw in ((row[0], img, f"frame {i}", {}),
-                                    (row[1], np.where(valid[i], ref[i], np.nan), "reference mm", dict(cmap="turbo_r", vmin=lo, vmax=hi)),
-                                    (row[2], pred[i] * s, "prediction (scaled)", dict(cmap="turbo_r", vmin=lo, vmax=hi)),
+                                    (row[1], np.where(valid[i], ref[i], np.nan), "reference mm",
+                                     dict(cmap="turbo_r", vmin=lo, vmax=hi)),
+                                    (row[2], pred[i] * s, "prediction (scaled)",
+                                     dict(cmap="turbo_r", vmin=lo, vmax=hi)),
                                     (row[3], err, "|error| mm", dict(cmap="magma", vmin=0, vmax=0.2 * hi))):
             im = ax.imshow(data, **kw)
             ax.set_title(title, fontsize=8)

@@ -190,7 +190,8 @@ def evaluate(ckpt: str | Path, data: list[str | Path], out: str | Path, scaling:
     runs = {cfg.method: result.to_dict()}
     with atomic_path(out / "metrics.md") as tmp:
         tmp.write_text((result.camera_note + "\n\n" if result.camera_note else "")
-                       + tables_markdown(runs, protocol) + "\n" + diagnostics_markdown(runs) + field_angle_markdown(runs))
+                       + tables_markdown(runs, protocol) + "\n" + diagnostics_markdown(runs)
+                       + field_angle_markdown(runs))
     return result
 
 

@@ -148,8 +148,10 @@ def consistent(depths: torch.Tensor, r: int, sources: list[int], T: dict[int, np
         X_s = transform_points(T_sr, backproject(d_r, Kd))
         uv_s, _ = project(X_s, Kd)
         # the source's point at that pixel, back in frame r
-        rays_s = torch.linalg.inv(Kd[0]) @ torch.cat([uv_s[0].reshape(2, -1), torch.ones(1, H * W, dtype=torch.float64)])
-        X_back = torch.linalg.inv(T_sr[0])[:3, :3] @ (rays_s * d_s_at.reshape(1, -1)) + torch.linalg.inv(T_sr[0])[:3, 3:]
+        rays_s = torch.linalg.inv(Kd[0]) @ torch.cat([uv_s[0].reshape(2, -1),
+                                                      torch.ones(1, H * W, dtype=torch.float64)])
+        X_back = (torch.linalg.inv(T_sr[0])[:3, :3] @ (rays_s * d_s_at.reshape(1, -1))
+                  + torch.linalg.inv(T_sr[0])[:3, 3:])
         uv_back = (Kd[0] @ X_back)
         z_back = uv_back[2].reshape(H, W)
         uv_back = (uv_back[:2] / uv_back[2:].clamp(min=1e-9)).reshape(2, H, W)
@@ -192,11 +194,13 @@ def dense_depths(rgbs: list[np.ndarray], poses: np.ndarray, K: np.ndarray, spars
         out = []
         for r in range(n):
             T = {s: inv[s] @ poses[r] for s in sources[r]}
-            keep = consistent(raw, r, sources[r], T, Kt, settings) if sources[r] else torch.zeros_like(raw[r], dtype=torch.bool)
+            keep = (consistent(raw, r, sources[r], T, Kt, settings) if sources[r]
+                    else torch.zeros_like(raw[r], dtype=torch.bool))
             out.append(torch.where(keep, raw[r], torch.zeros_like(raw[r])).numpy().astype(np.float32))
     info = {"method": "plane sweep, NCC, geometric filter (train/mvs.py)", **settings.record(),
             "frames_without_sources": [r for r in range(n) if not sources[r]],
-            "raw_fraction": float((raw > 0).float().mean()), "kept_fraction": float(np.mean([(d > 0).mean() for d in out]))}
+            "raw_fraction": float((raw > 0).float().mean()),
+            "kept_fraction": float(np.mean([(d > 0).mean() for d in out]))}
     return out, info
 
 

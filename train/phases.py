@@ -40,7 +40,8 @@ class PhaseTimer:
             net = getattr(model, name)
             net.register_forward_pre_hook(lambda *_, s=started: s.append(time.perf_counter()))
             net.register_forward_hook(
-                lambda *_, s=started, n=name: self.seconds.__setitem__(n, self.seconds[n] + time.perf_counter() - s.pop()))
+                lambda *_, s=started, n=name: self.seconds.__setitem__(
+                    n, self.seconds[n] + time.perf_counter() - s.pop()))
 
     def shares(self) -> dict[str, float]:
         """Each phase's share of the steps' time, with forward's remainder (input normalisation,

@@ -173,24 +173,27 @@ def markdown(r: dict) -> str:
     if "ate" in r:
         a = r["ate"]
         lines.append(f"- camera-centre ATE after Sim(3): RMS {a['rmse_mm']:.4f} mm, median {a['median_mm']:.4f}, "
-                     f"max {a['max_mm']:.4f} over a {a['true_path_mm']:.2f} mm path; Sim(3) scale {a['sim3_scale']:.5f}")
+                     f"max {a['max_mm']:.4f} over a {a['true_path_mm']:.2f} mm path; "
+                     f"Sim(3) scale {a['sim3_scale']:.5f}")
         for p in r["rpe"]:
             if p["pairs"]:
-                lines.append(f"- RPE at stride {p['stride']} ({p['pairs']} pairs, true step {p['true_step_mean_mm']:.3f} "
-                             f"mm): rotation {p['rot_mean_deg']:.4f} deg mean, translation {p['trans_mean_mm']:.4f} mm mean")
+                lines.append(f"- RPE at stride {p['stride']} ({p['pairs']} pairs, "
+                             f"true step {p['true_step_mean_mm']:.3f} mm): rotation {p['rot_mean_deg']:.4f} deg mean, "
+                             f"translation {p['trans_mean_mm']:.4f} mm mean")
             else:
                 lines.append(f"- RPE at stride {p['stride']}: no pair of registered frames that far apart")
         d = r["scale_drift"]
         if d["per_100_frames"] is not None:
-            lines.append(f"- scale drift: {100 * d['per_100_frames']:+.2f} % per 100 frames (local scale over windows of "
-                         f"{d['window_frames']} frames, max/min {d['max_over_min']:.4f})")
+            lines.append(f"- scale drift: {100 * d['per_100_frames']:+.2f} % per 100 frames "
+                         f"(local scale over windows of {d['window_frames']} frames, max/min {d['max_over_min']:.4f})")
     if r.get("depth"):
         d = r["depth"]
         if d["abs_rel"] is None:
             lines.append("- depth: no pixel where both the reference and the truth have depth")
         else:
-            lines.append(f"- depth (pixels where both have it, scale {d['scale_applied']:.5g}): AbsRel {d['abs_rel']:.4f}, "
-                         f"a1 {d['a1']:.4f}; completeness {100 * d['completeness']:.3f} % of true-depth pixels")
+            lines.append(f"- depth (pixels where both have it, scale {d['scale_applied']:.5g}): "
+                         f"AbsRel {d['abs_rel']:.4f}, a1 {d['a1']:.4f}; "
+                         f"completeness {100 * d['completeness']:.3f} % of true-depth pixels")
     lines += ["", f"![errors along the sequence]({REPORT_PNG})", ""]
     return "\n".join(lines)
 

@@ -106,7 +106,8 @@ def sweep_figure(points: list[dict], sweep: Sweep, png: Path, own: dict[str, boo
     xs, log = _positions(sweep)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     bases = list(dict.fromkeys(r["base"] for r in points))
-    fig, axes = plt.subplots(len(pools), len(metrics), figsize=(max(3.6 * len(metrics), 6.0), 2.9 * len(pools)), squeeze=False)
+    fig, axes = plt.subplots(len(pools), len(metrics), figsize=(max(3.6 * len(metrics), 6.0), 2.9 * len(pools)),
+                             squeeze=False)
     for i, pool in enumerate(pools):
         for j, (metric, what) in enumerate(metrics):
             ax = axes[i][j]
@@ -117,7 +118,8 @@ def sweep_figure(points: list[dict], sweep: Sweep, png: Path, own: dict[str, boo
                 if swept:
                     x = [xs[sweep.texts.index(r["text"])] for r in swept]
                     y = np.array([r["estimate"] for r in swept])
-                    err = np.array([[r["estimate"] - r["low"] for r in swept], [r["high"] - r["estimate"] for r in swept]])
+                    err = np.array([[r["estimate"] - r["low"] for r in swept],
+                                    [r["high"] - r["estimate"] for r in swept]])
                     ax.errorbar(x, y, yerr=np.nan_to_num(err), fmt="o-", color=c, capsize=2, ms=4, lw=1, label=base)
                     for r in (r for r in swept if own.get(r["row"])):
                         ax.axvline(xs[sweep.texts.index(r["text"])], color=c, ls=":", lw=0.9,

@@ -120,7 +120,8 @@ def verdict_lines(evals: dict[str, list[dict[str, list[dict]]]], train_set: str,
             lines.append(f"- {claim.text}: skipped, no unseen test set in this run.")
             continue
         S = min(len(evals[r]) for r in rows)
-        if not all(has_blocks(entries, claim.metric) for r in rows for k in range(S) for entries in evals[r][k].values()):
+        if not all(has_blocks(entries, claim.metric)
+                   for r in rows for k in range(S) for entries in evals[r][k].values()):
             lines.append(f"- {claim.text}: skipped, these evaluations predate `{claim.metric}`'s per-frame "
                          "errors (evaluate the runs again).")
             continue
