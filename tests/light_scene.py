@@ -101,7 +101,8 @@ def gt_warp_errors(spot_seq, flat_seq, gap: int, comp=None, exposures: bool = Tr
     for t in range(len(spot_seq) - gap):
         tgt, src, d_t, T, K, d_s = load_pair(spot_seq, t, t + gap)
         f_tgt, f_src = load_pair(flat_seq, t, t + gap)[:2]
-        relit, valid = compensate(tgt, src, d_t, T, K, comp, exposure_ratio(spot_seq, t, t + gap) if exposures else None)
+        relit, valid = compensate(tgt, src, d_t, T, K, comp,
+                                  exposure_ratio(spot_seq, t, t + gap) if exposures else None)
         valid = valid & occlusion_free(d_t, d_s, T, K)
         plain, _ = warp(src, d_t, T, K)
         flat, _ = warp(f_src, d_t, T, K)

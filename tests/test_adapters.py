@@ -102,7 +102,8 @@ def write_c3vd(folder, n=3, cal=None, poses=None):
 
 def test_c3vd_pose_line_as_the_dataset_prints_it(tmp_path):
     # A line as C3VD's files print it (6 digits, translation in values 13-15, mm).
-    line = "0.9481,0.31052,-0.068436,0,-0.314613,0.947302,-0.0603197,0,0.046099,0.0787199,0.99583,0,55.2977,39.3949,-109.741,1"
+    line = ("0.9481,0.31052,-0.068436,0,-0.314613,0.947302,-0.0603197,0,"
+            "0.046099,0.0787199,0.99583,0,55.2977,39.3949,-109.741,1")
     (tmp_path / "pose.txt").write_text(line + "\n")
     P = read_c3vd_poses(tmp_path / "pose.txt")[0]
     np.testing.assert_array_equal(P[:3, 3], [55.2977, 39.3949, -109.741])
@@ -312,7 +313,8 @@ def write_simcol(root, n=3, W=48, scene="S1"):
     (root / "cam.txt").write_bytes(f"{f:g} 0 {f:g} 0 {c:g} {c:g} 0 0 1".encode())
     poses = truth_poses(n, seed=1)
     unity = [unity_from_truth(P) for P in poses]
-    (root / f"SavedPosition_{scene}.txt").write_text("".join(" ".join(repr(float(x)) for x in p) + "\n" for p, _ in unity))
+    (root / f"SavedPosition_{scene}.txt").write_text(
+        "".join(" ".join(repr(float(x)) for x in p) + "\n" for p, _ in unity))
     (root / f"SavedRotationQuaternion_{scene}.txt").write_text(
         "".join(" ".join(repr(float(x)) for x in q) + "\n" for _, q in unity))
     yy, xx = np.mgrid[0:W, 0:W]
@@ -483,7 +485,8 @@ def test_row_major_cam_txt_stays_readable(tmp_path):
 
 @pytest.mark.parametrize("text, where", [
     ("100 0 237.5 0 300 237.5 0 0 1", r"cam\.txt: read as row-major, fx = 100 and fy = 300 are not a camera"),
-    ("227 0 227 0 600 600 0 0 1", r"cam\.txt: read as simcol-pairs, the principal point \(599\.5, 599\.5\).* outside the 475x475"),
+    ("227 0 227 0 600 600 0 0 1",
+     r"cam\.txt: read as simcol-pairs, the principal point \(599\.5, 599\.5\).* outside the 475x475"),
     ("227 0 237.5 0 227 -3 0 0 1", r"cam\.txt: read as row-major, the principal point \(237, -3\.5\)"),
     ("1 2 3 4 5 6 7 8 9", r"cam\.txt: neither SimCol3D's"),
     ("227 0 227 0 237.5 237.5 0 0", r"cam\.txt: expected 9 numbers, got 8"),

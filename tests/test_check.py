@@ -178,8 +178,8 @@ def test_the_warp_and_its_perturbations(tiny_seq):
     seq = fmt.read_sequence(tiny_seq)
     err, seen = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), Camera.of(seq))
     assert err == pytest.approx(0.0, abs=1e-12) and seen.sum() > 0.9 * 64 * 64
-    shifted, used = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), Camera.of(seq), (1.0, 0.0),
-                               pixels=seen)
+    shifted, used = warp_error(seq.rgb(3), seq.rgb(3), seq.depth(3), seq.depth(3), np.eye(4), Camera.of(seq),
+                               (1.0, 0.0), pixels=seen)
     assert shifted > 0.001 and not (used & ~seen).any()            # scored on the truth's pixels only
     names = list(perturbations())
     assert len(names) == 16 and "+1 px u" in names and "-1 deg z" in names and "-1 mm y" in names

@@ -562,7 +562,8 @@ def test_text_and_binary_models_give_identical_sequences(flat_sequence, exported
     for kind, sparse in (("txt", exported), ("bin", binary)):
         outs[kind] = tmp_path / f"ref_{kind}"
         assert cli.main(["reference", "--colmap", str(sparse), "--mesh", str(flat_sequence / "mesh.ply"),
-                         "--images", str(flat_sequence / "rgb"), "--out", str(outs[kind])]) == 0, capsys.readouterr().err
+                         "--images", str(flat_sequence / "rgb"),
+                         "--out", str(outs[kind])]) == 0, capsys.readouterr().err
     a, b = fmt.read_sequence(outs["txt"]), fmt.read_sequence(outs["bin"])
     assert len(a) == len(b) == 16
     np.testing.assert_array_equal(a.K, b.K)
@@ -605,7 +606,8 @@ def test_opencv_fisheye_camera_kept_with_keep_lens(flat_sequence, exported, tmp_
         np.testing.assert_array_equal(b.rgb(i), raws[i])
         X = rays * b.depth(i)[..., None]                         # camera-frame points, mm
         uv = np.round(L.project_points(X, a.K, L.Lens())).astype(int)
-        inside = (b.depth(i) > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < size[0]) & (uv[..., 1] >= 0) & (uv[..., 1] < size[1])
+        inside = ((b.depth(i) > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < size[0])
+                  & (uv[..., 1] >= 0) & (uv[..., 1] < size[1]))
         assert inside.mean() > 0.5
         z_pinhole = a.depth(i)[uv[..., 1][inside], uv[..., 0][inside]]
         assert np.median(np.abs(X[..., 2][inside] / z_pinhole - 1)) < 0.01

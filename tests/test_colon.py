@@ -211,7 +211,8 @@ def test_kind_is_recorded_and_read_back():
     ('[anatomy]\nkind = "colon"\nrugae_count = 3\n', "unknown key.*anatomy.rugae_count"),
     ('[anatomy]\nkind = "colon"\nfold_height = [0.3, 0.9]\n', "fold_height"),
     ('[anatomy]\nkind = "colon"\nlayout_mm = [[0, 0, 0], [0, 0, 0], [9, 0, 0]]\n', "two equal consecutive"),
-    ('[anatomy]\nkind = "colon"\nlayout_mm = [[0, 0], [9, 0]]\n', r"layout_mm must be tuple\[tuple\[float, float, float\]"),
+    ('[anatomy]\nkind = "colon"\nlayout_mm = [[0, 0], [9, 0]]\n',
+     r"layout_mm must be tuple\[tuple\[float, float, float\]"),
 ])
 def test_kind_errors_are_clear(tmp_path, text, match):
     with pytest.raises(config.ConfigError, match=match):

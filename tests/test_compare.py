@@ -95,7 +95,8 @@ def test_vo_is_compared_in_pose_only(tmp_path):
         for s, groups in SETS.items():
             entry = _entry(np.random.default_rng(len(s)), rpe_scale=scale, groups=groups)
             (root / "eval" / "vo" / s).mkdir(parents=True)
-            write_evaluation(Evaluation(method=VO_NAME, sequences={s: {"pose": entry["pose"]}}), root / "eval" / "vo" / s)
+            write_evaluation(Evaluation(method=VO_NAME, sequences={s: {"pose": entry["pose"]}}),
+                             root / "eval" / "vo" / s)
         roots.append(read_ablation(root))
     vo = [r for r in compare(*roots) if r["row"] == "VO (OpenCV)"]
     assert {r["metric"] for r in vo} == {"rpe_rot_mean", "rot_mean"} and all(r["seeds"] == [0] for r in vo)
@@ -169,7 +170,8 @@ def test_only_ablates_own_training_row_is_the_train_pool(tmp_path):
     by = _by(compare(read_ablation(root), read_ablation(root)))
 
     def a1(name):
-        groups = json.loads((root / "eval" / "direct" / "seed_0" / name / "metrics.json").read_text())["sequences"][name]["depth_groups"]
+        metrics = json.loads((root / "eval" / "direct" / "seed_0" / name / "metrics.json").read_text())
+        groups = metrics["sequences"][name]["depth_groups"]
         return sum(g["a1"] for g in groups) / sum(g["valid"] for g in groups)
     assert by["direct", "a1", "unseen"]["A"] == pytest.approx(a1("train_set"))
     assert by["direct", "a1", "train"]["A"] == pytest.approx(a1("train_2_sequences"))

@@ -330,7 +330,8 @@ def test_camera_model_keys():
     """[camera] model / fov_axis / lens_params: checked; left out of a pinhole's dict (so its
     meta.json and fingerprint are unchanged), written for any other model."""
     cfg = config.load("stomach_fisheye")
-    assert cfg.camera.model == "opencv_fisheye" and config.to_dict(cfg)["camera"]["lens_params"] == [0.02, -0.004, 0.0, 0.0]
+    assert (cfg.camera.model == "opencv_fisheye"
+            and config.to_dict(cfg)["camera"]["lens_params"] == [0.02, -0.004, 0.0, 0.0])
     assert "model" not in config.to_dict(config.load("stomach"))["camera"]
     assert config.from_dict(config.to_dict(cfg)) == cfg
     with pytest.raises(ConfigError, match="camera.model must be one of"):

@@ -183,7 +183,8 @@ def test_augmentation_only_changes_what_the_networks_see(flat_sequence):
     disps = {0: (1 / d - 0.1) / (10.0 - 0.1)}
     poses = {"prev": plain["T_prev_t"], "next": plain["T_next_t"]}
     for method in ("self", "generalized"):
-        assert method_loss(method, aug, disps, poses, 0.1, 10.0)[1] == method_loss(method, plain, disps, poses, 0.1, 10.0)[1]
+        assert (method_loss(method, aug, disps, poses, 0.1, 10.0)[1]
+                == method_loss(method, plain, disps, poses, 0.1, 10.0)[1])
     # the networks see the augmented frames
     torch.manual_seed(0)
     model = DepthPoseModel("red", scales=(0,)).eval()

@@ -56,7 +56,8 @@ def test_import_offers_exactly_the_table_and_reference_is_colmap():
     parser = cli.build_parser()
     imp = subcommand(parser, "import")
     action = next(a for a in imp._actions if a.__class__.__name__ == "_SubParsersAction")
-    assert sorted(action.choices) == sorted(importers.IMPORTERS) == ["c3vd", "colmap", "endoslam", "frames", "hamlyn", "scared", "simcol3d"]
+    assert sorted(action.choices) == sorted(importers.IMPORTERS) == [
+        "c3vd", "colmap", "endoslam", "frames", "hamlyn", "scared", "simcol3d"]
     old = parser.parse_args(["reference", "--colmap", "S", "--mesh", "M", "--images", "I", "--out", "O"])
     new = parser.parse_args(["import", "colmap", "--colmap", "S", "--mesh", "M", "--images", "I", "--out", "O"])
     assert {**vars(old), "command": "import"} == vars(new)

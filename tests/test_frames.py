@@ -88,7 +88,8 @@ def test_training_self_accepts_frames_and_direct_refuses_naming_the_sequence(tmp
     seq = import_frames(src, tmp_path / "seq", K=(50, 50, 31.5, 31.5), progress=False)
     for method in ("direct", "generalized"):
         cfg = make_config(method, [str(seq)], "smoke")
-        with pytest.raises(EndosimError, match=rf"{seq}: has no ground-truth depth or poses .*; method {method} needs both, method self needs neither") as e:
+        with pytest.raises(EndosimError, match=rf"{seq}: has no ground-truth depth or poses .*; "
+                                               rf"method {method} needs both, method self needs neither") as e:
             train(cfg, tmp_path / f"run_{method}", device="cpu", progress=False)
         assert "\n" not in str(e.value)
         assert not (tmp_path / f"run_{method}").exists()

@@ -140,7 +140,8 @@ def test_the_cli_offers_exactly_the_alignments_fuse_knows():
     from cli import build_parser
     from train.fuse import ALIGNMENTS
     parser = build_parser()
-    fuse = next(a for a in parser._subparsers._group_actions[0].choices["fuse"]._actions if "--align" in a.option_strings)
+    fuse = next(a for a in parser._subparsers._group_actions[0].choices["fuse"]._actions
+                if "--align" in a.option_strings)
     assert tuple(fuse.choices) == ALIGNMENTS
 
 

@@ -151,4 +151,5 @@ def test_a_pose_claim_with_a_row_at_identity_is_not_resolved():
     held, = verdict_lines(evals, "train", (claim,), pose_at_identity={"a"})
     by_intervals = plain.rsplit(": ", 1)[1]
     assert by_intervals in ("holds", "reversed", "not resolved")
-    assert held == plain.rsplit(": ", 1)[0] + f": the intervals alone: {by_intervals}; not resolved (a's pose at identity)"
+    assert held == (plain.rsplit(": ", 1)[0]
+                    + f": the intervals alone: {by_intervals}; not resolved (a's pose at identity)")

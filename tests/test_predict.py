@@ -20,7 +20,8 @@ from train.predict import crop_for, predict
 @pytest.fixture(scope="module")
 def ckpts(tiny_seq, smoke_checkpoint):
     """Smoke checkpoints: generalized at stride 1 and 2 (red input), self at stride 1."""
-    return {"gen": smoke_checkpoint("generalized", tiny_seq), "gen2": smoke_checkpoint("generalized", tiny_seq, stride=2),
+    return {"gen": smoke_checkpoint("generalized", tiny_seq),
+            "gen2": smoke_checkpoint("generalized", tiny_seq, stride=2),
             "self": smoke_checkpoint("self", tiny_seq)}
 
 

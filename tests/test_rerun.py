@@ -83,7 +83,8 @@ def test_a_folder_made_by_something_else_is_still_refused(command, tiny_seq, tmp
                    "what this command writes there, or choose another --out")
     # another command's output is not this one's either
     (out / "report.txt").unlink()
-    (out / outputs.MADE_BY_FILE).write_text(json.dumps(outputs.made_by("vo" if command != "vo" else "eval", [tiny_seq])))
+    (out / outputs.MADE_BY_FILE).write_text(
+        json.dumps(outputs.made_by("vo" if command != "vo" else "eval", [tiny_seq])))
     (out / "metrics.json").write_text("{}")
     code, err = run(capsys, *FOLDER_COMMANDS[command](tmp_path / "x.pt", tiny_seq, out))
     assert code == 1 and "folder holds the output of `endosim " in err and (out / "metrics.json").read_text() == "{}"

@@ -88,7 +88,7 @@ def test_planted_drift_and_bias_are_reported_at_their_size(render40, tmp_path):
     assert by_stride[7]["rot_mean_deg"] == pytest.approx(7 * omega, rel=1e-3)
     assert r["depth"]["abs_rel"] == pytest.approx(bias, rel=1e-4)               # mm reference: scored as written
     assert r["depth"]["a1"] == 1.0 and r["depth"]["completeness"] == 1.0
-    assert r["ate"]["rmse_mm"] > 0.01                                            # a drifting path does not fit one Sim(3)
+    assert r["ate"]["rmse_mm"] > 0.01                                          # a drifting path does not fit one Sim(3)
     assert "+30" in (ref / sfm_report.REPORT_MD).read_text() or "+29" in (ref / sfm_report.REPORT_MD).read_text()
     assert (ref / sfm_report.REPORT_PNG).stat().st_size > 0
 
@@ -157,7 +157,8 @@ def test_the_similarity_moves_centres_and_turns_orientations():
     assert np.allclose(out[:, :3, 3], s * poses[:, :3, 3] @ R.T + t)
     # a point seen in camera coordinates x_c: world s R (P x_c) + t equals P' (s x_c)
     x_c = np.array([0.3, -0.2, 2.0])
-    assert np.allclose(s * R @ (poses[2, :3, :3] @ x_c + poses[2, :3, 3]) + t, out[2, :3, :3] @ (s * x_c) + out[2, :3, 3])
+    assert np.allclose(s * R @ (poses[2, :3, :3] @ x_c + poses[2, :3, 3]) + t,
+                       out[2, :3, :3] @ (s * x_c) + out[2, :3, 3])
     model = synthetic_model(np.zeros((0, 3)), poses, np.eye(3), [np.zeros((0, 3))] * 5)
     s_mm, R1, t1 = sfm_reference.similarity(model, None, Scale("mm", 7.0), align)
     first = sfm_reference.transform_poses(poses, s_mm, R1, t1)

@@ -158,7 +158,8 @@ def test_a_sweeps_rows_are_the_runs_trained_alone(tmp_path, tiny_seq, other_tiny
     curves = [(p / "val.csv").read_text().splitlines() for p in (row, plain)]     # all but the timing columns
     assert curves[0][1].endswith(",eval_s,eval_cpu_s")
     assert [line.split(",")[:-2] for line in curves[0]] == [line.split(",")[:-2] for line in curves[1]]
-    assert main(["eval", "--ckpt", str(plain / "last.pt"), "--data", str(other_tiny), "--out", str(tmp_path / "ev")]) == 0
+    assert main(["eval", "--ckpt", str(plain / "last.pt"), "--data", str(other_tiny),
+                 "--out", str(tmp_path / "ev")]) == 0
     from train.ablate import slug
     assert _metrics(out / "eval" / "direct_supervised_scale_0.5" / "seed_0" / slug(str(other_tiny)) / "metrics.json") \
         == _metrics(tmp_path / "ev" / "metrics.json")

@@ -31,8 +31,9 @@ def rows(run: Path) -> list[dict]:
 # seeds 0-9 (2026-12-21, one thread): self 0.64-0.90, direct 0.83-0.87, generalized 0.73-0.87;
 # through the fisheye (seeds 0-4) self 0.46-0.75, direct 0.87-0.88, generalized 0.73-0.92. The
 # emulated AVX2 and pre-AVX2 stacks move a seed's ratio by <= 0.004 (benchmarks/stack_drift.py
-# --training, seeds 0-1). Nothing learnt gives exactly 1 (test below). (The old measure, 24 steps of 2 triplets, gave 0.66-0.91 for self,
-# against a threshold of 0.9: the preset's StepLR had cut the lr tenfold after each 4 steps.)
+# --training, seeds 0-1). Nothing learnt gives exactly 1 (test below). (The old measure, 24
+# steps of 2 triplets, gave 0.66-0.91 for self, against a threshold of 0.9: the preset's StepLR
+# had cut the lr tenfold after each 4 steps.)
 LEARNT = 0.97
 
 

@@ -185,7 +185,8 @@ def test_output_is_byte_identical_to_before_the_refactor(name, tmp_path):
     # a render's meta.json says what made it; every other writer records its fingerprint
     records = sorted(str(p.relative_to(seq)) for p in Path(seq).rglob(MADE_BY_FILE))
     assert records == ([] if name.startswith("render") else
-                       ["part_01/" + MADE_BY_FILE, "part_02/" + MADE_BY_FILE] if name == "reference" else [MADE_BY_FILE])
+                       ["part_01/" + MADE_BY_FILE, "part_02/" + MADE_BY_FILE] if name == "reference" else
+                       [MADE_BY_FILE])
     if name in NUMERIC:
         file, numbers = NUMERIC[name]
         np.testing.assert_allclose(np.loadtxt(seq / file), numbers, rtol=0, atol=POSE_ATOL)
