@@ -11,7 +11,9 @@ setup:
 render: setup
 	.venv/bin/endosim render --n $(N) $(ARGS)
 
+# ruff first (pyproject.toml: line length, pyflakes, import order, function size): seconds
 test: setup
+	.venv/bin/ruff check .
 	.venv/bin/python -m pytest -q $(ARGS)
 
 bench: setup
