@@ -34,14 +34,19 @@ from real import colmap
 from real.options import SFM_INIT_MIN_TRI_ANGLE_DEG, SFM_INSTALL_HINT, SFM_MAPPERS
 
 __all__ = [
-    "SFM_MAPPERS", "SfmSettings", "SfmModel", "load_pycolmap", "colmap_camera", "check_input", "reconstruct",
-    "unregistered_reasons", "settings_record",
+    "SFM_MAPPERS", "MASK_MARGIN_PX", "SfmSettings", "SfmModel", "load_pycolmap", "colmap_camera", "check_input",
+    "reconstruct", "feature_mask", "write_feature_mask", "unregistered_reasons", "settings_record",
 ]
 
 # Reasons need thresholds: the mapper's own (IncrementalPipelineOptions.min_num_matches = 15;
 # a frame with fewer SIFT features than that cannot reach it with any neighbour).
 MIN_MATCHES = 15
 EXTRACT_CHUNK = 10        # frames per extraction call: the progress bar's step
+# A lens mask is shrunk by this much before it goes to SIFT (COLMAP's camera mask: no keypoint
+# where it is black), so that no keypoint sits on the black border's edge, whose gradient belongs
+# to the scope, not the scene. Chosen (about the finest octave's keypoint localisation), not measured.
+MASK_MARGIN_PX = 2
+FEATURE_MASK = "feature_mask.png"
 
 
 @dataclass(frozen=True)
@@ -116,6 +121,8 @@ def reconstruct(seq: fmt.Sequence, work: Path, settings: SfmSettings, progress: 
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = camera.model
     reader.camera_params = ",".join(repr(float(v)) for v in camera.params)
+    if seq.image_mask is not None:
+        reader.camera_mask_path = str(write_feature_mask(seq.image_mask, work / FEATURE_MASK))
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = settings.threads
     extraction.sift.max_num_features = settings.max_features
@@ -161,6 +168,19 @@ def reconstruct(seq: fmt.Sequence, work: Path, settings: SfmSettings, progress: 
     model.unregistered = unregistered_reasons(db, names, set(model.frames), in_other, pycolmap)
     model.stats = stats
     return model
+
+
+def feature_mask(inside: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 for COLMAP: 255 where SIFT may find keypoints (the lens mask shrunk by
+    MASK_MARGIN_PX), 0 elsewhere."""
+    from scipy import ndimage
+    return np.where(ndimage.binary_erosion(inside, iterations=MASK_MARGIN_PX), 255, 0).astype(np.uint8)
+
+
+def write_feature_mask(inside: np.ndarray, path: Path) -> Path:
+    from PIL import Image
+    Image.fromarray(feature_mask(inside)).save(path)
+    return path
 
 
 def _no_model_hint(settings: SfmSettings) -> str:

@@ -194,7 +194,8 @@ def reference_meta(seq: fmt.Sequence, model: sfm.SfmModel, settings: sfm.SfmSett
         "frames": model.frames,                     # REF frame k is input frame frames[k]
         "unregistered": {str(i): why for i, why in sorted(model.unregistered.items())},
         "stages": {
-            "features": {"method": "SIFT (COLMAP)", "max_features": settings.max_features},
+            "features": {"method": "SIFT (COLMAP)", "max_features": settings.max_features,
+                         "lens_mask_margin_px": None if seq.image_mask is None else sfm.MASK_MARGIN_PX},
             "matching": {"method": "sequential", "overlap": settings.overlap},
             "mapping": {"mapper": settings.mapper, "init_min_tri_angle_deg": settings.init_min_tri_angle_deg,
                         "refine_intrinsics": settings.refine_intrinsics, "seed": settings.seed,

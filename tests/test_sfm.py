@@ -306,3 +306,33 @@ def test_relative_and_known_length_scales_and_a_rerun(sfm_run, render40, tmp_pat
     r_gt = json.loads((sfm_run[0] / sfm_report.REPORT_JSON).read_text())
     assert r_rel["depth"]["abs_rel"] == pytest.approx(r_gt["depth"]["abs_rel"], rel=1e-4)
     assert r_rel["ate"]["rmse_mm"] == pytest.approx(r_gt["ate"]["rmse_mm"], rel=1e-6)
+
+
+def test_a_lens_mask_keeps_every_keypoint_inside_it(render40, tmp_path):
+    """A sequence with a round lens mask: SIFT is given it (shrunk by MASK_MARGIN_PX), so no
+    keypoint lies outside it, although the frames (a render without a border) have texture there."""
+    pycolmap = pytest.importorskip("pycolmap", reason="endosim sfm needs the sfm extra: pip install 'endosim[sfm]'")
+    truth, n = fmt.read_sequence(render40), 12
+    meta = {**truth.meta, "frames": n, fmt.MASK_KEY: fmt.mask_meta("round", truth.width, truth.height)}
+    if fmt.EXPOSURES_KEY in meta:
+        meta[fmt.EXPOSURES_KEY] = meta[fmt.EXPOSURES_KEY][:n]
+    write_sequence(tmp_path / "masked", rgbs=(truth.rgb(i) for i in range(n)),
+                   depths=(truth.depth(i) for i in range(n)), timestamps=truth.timestamps[:n],
+                   poses=truth.poses[:n], meta=meta)
+    seq = fmt.read_sequence(tmp_path / "masked")
+    inside = seq.image_mask
+    assert 0.5 < inside.mean() < 0.95                              # corners outside: texture there
+    shrunk = sfm.feature_mask(inside) > 0
+    assert (shrunk <= inside).all() and shrunk.sum() < inside.sum()
+    try:
+        sfm.reconstruct(seq, tmp_path / "work", sfm.SfmSettings(threads=1), progress=False)
+    except EndosimError:
+        pass                                    # 12 frames may map or not: the keypoints are the test
+    db = pycolmap.Database.open(tmp_path / "work" / "database.db")
+    try:
+        xy = np.concatenate([db.read_keypoints(im.image_id)[:, :2] for im in db.read_all_images()])
+    finally:
+        db.close()
+    assert len(xy) > 50 * n
+    u, v = (np.round(xy - 0.5).astype(int).T)                      # COLMAP's pixel centres are at +0.5
+    assert inside[v.clip(0, seq.height - 1), u.clip(0, seq.width - 1)].all()
