@@ -8,11 +8,12 @@ scalar_rgb, naming FAST_LLVM_HINT, when there is none. Standard library only.
 
 from __future__ import annotations
 
+import ctypes
 import glob
 import os
 import re
 
-__all__ = ["FAST_LLVM_HINT", "libllvm_version", "find_libllvm", "usable_libllvm"]
+__all__ = ["FAST_LLVM_HINT", "libllvm_version", "find_libllvm", "usable_libllvm", "host_cpu"]
 
 MIN_VERSION = 16
 _LLVM_GLOBS = ("/usr/lib/x86_64-linux-gnu/libLLVM*.so*", "/usr/lib/aarch64-linux-gnu/libLLVM*.so*",
@@ -39,3 +40,22 @@ def usable_libllvm() -> str | None:
     name carries no version), else the newest found (:func:`find_libllvm`); None without one."""
     given = os.environ.get("DRJIT_LIBLLVM_PATH")
     return given if given and (libllvm_version(given) or 99) >= MIN_VERSION else find_libllvm()
+
+
+def host_cpu(path: str | None = None) -> str | None:
+    """LLVM's name for this CPU (LLVMGetHostCPUName, e.g. "znver4", "znver5", "skylake-avx512"):
+    the target drjit's JIT compiles for, so two machines with the same instruction-set flags but
+    another name may render other last bits. None without a usable libLLVM."""
+    path = path or usable_libllvm()
+    if path is None:
+        return None
+    try:
+        lib = ctypes.CDLL(path)
+    except OSError:
+        return None
+    lib.LLVMGetHostCPUName.restype = ctypes.c_void_p
+    name = lib.LLVMGetHostCPUName()
+    try:
+        return ctypes.string_at(name).decode()
+    finally:
+        lib.LLVMDisposeMessage(ctypes.c_void_p(name))

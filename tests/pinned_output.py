@@ -8,8 +8,10 @@ an AVX-512 and an AVX2 machine. So the pins keep
   the tolerances of `compare_numbers`, which are set from the drift measured between stacks
   (benchmarks/stack_drift.py) and still fail a change of 1e-4 mm;
 - the byte digests of every file per stack (render_stack: Mitsuba, variant, CPU features,
-  libc, and the emulation knobs of tests/stacks.py when set), compared where the stack is one
-  that made them.
+  libc, LLVM's name for the CPU its JIT targets, and the emulation knobs of tests/stacks.py when
+  set), compared where the stack is one that made them. Two AVX-512 EPYCs (Zen 4 and Zen 5) with
+  the same features gave other reference-import bytes: hence llvm_cpu. Pins made before it was
+  recorded hold on any llvm_cpu (made_on).
 
 Run as a script to (re)write the pins from the current code, on this machine's stack:
     PYTHONPATH=$PWD python tests/pinned_output.py [CASE ...]          # the output changed
@@ -78,10 +80,12 @@ def render_stack() -> dict:
     instruction set, the C library and any emulation knob (module docstring)."""
     import platform
 
-    from sim import render
+    from sim import llvm, render
     v = render.versions()
     stack = {"mitsuba": v["mitsuba"], "drjit": v["drjit"], "variant": v["variant"],
              "cpu": cpu_features(), "libc": " ".join(platform.libc_ver())}
+    if v["variant"].startswith("llvm"):
+        stack["llvm_cpu"] = llvm.host_cpu()
     if stacks.emulated():
         stack["emulated"] = stacks.emulated()
     return stack
@@ -92,9 +96,16 @@ def stack_id(stack: dict) -> str:
     return json.dumps(stack, sort_keys=True)
 
 
+def made_on(pinned_stack: dict, stack: dict) -> bool:
+    """Whether pins made on `pinned_stack` hold on `stack`: every key it recorded is equal. Pins
+    made before a key existed (llvm_cpu) hold on any value of it."""
+    return all(stack.get(k) == v for k, v in pinned_stack.items())
+
+
 def pinned_digests(pins: dict, stack: dict) -> dict[str, dict[str, str]] | None:
     """{case: {file: sha256}} pinned on `stack`, or None where no pins were made on it."""
-    entry = pins["digests"].get(stack_id(stack))
+    entry = pins["digests"].get(stack_id(stack)) or next(
+        (e for e in pins["digests"].values() if made_on(e["stack"], stack)), None)
     return None if entry is None else entry["cases"]
 
 

@@ -160,6 +160,15 @@ def test_spotlight_moves_with_the_camera():
     assert img[H // 2, W // 2] > 2 * img[2, 2]
 
 
+def test_host_cpu_is_llvms_name_for_this_cpu():
+    """The pins' llvm_cpu (tests/pinned_output.render_stack): LLVM's own name, e.g. znver5."""
+    assert llvm.host_cpu("/nonexistent/libLLVM.so.19") is None
+    if llvm.usable_libllvm() is None:
+        pytest.skip("no libLLVM >= 16 on this machine")
+    name = llvm.host_cpu()
+    assert name and name == name.strip() and " " not in name      # "generic" where LLVM does not know it
+
+
 def test_libllvm_version_from_file_names():
     assert llvm.libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1") == 15
     assert llvm.libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1") == 19

@@ -23,7 +23,7 @@ from conftest import small_config
 from endosim import format as fmt
 from endosim.outputs import MADE_BY_FILE
 from endosim.writer import write_sequence
-from pinned_output import POSE_ATOL, render_stack
+from pinned_output import POSE_ATOL, made_on, render_stack
 
 
 def _canonical_meta(path: Path, root: Path) -> bytes:
@@ -133,7 +133,10 @@ MAKERS = {
 # AVX-512 one (AMD EPYC), same code. Keyed by the stack, as tests/pinned_output.render_stack.
 # The two spotlit ones re-pinned on the AVX2 machine for the auto-exposure loop (frames 1-2's
 # exposures and PNGs, meta.json's config.render.exposure_time_constant); their AVX-512 digests
-# went with it, until someone on such a machine adds them (the test skips them there).
+# went with it. On a Zen 5 EPYC (AVX-512, LLVM's "znver5") the code of the AVX2 pins (92a45d8
+# and after) gave another reference digest than the one pinned on a Zen 4 AVX-512 EPYC with the
+# same features: the JIT targets the CPU model, so the stack now records llvm_cpu, and the
+# AVX-512 digests are this Zen 5's, all three added with code whose AVX2 pins hold.
 PINNED: dict[str, str] = {
     'c3vd': 'e2757ea6e53f2cd2',   # 7 files: all but poses.txt, which is compared as numbers
     'frames': 'b3832638c1b068c4',   # 6 files
@@ -147,8 +150,10 @@ PINNED_ON_STACK: list[tuple[dict, dict[str, str]]] = [
         'render_stomach': '8fc801d9a48e68b2',   # 9 files
         'render_stomach_random': '41d9139bc7373df9',   # 9 files
     }),
-    ({**_EPYC, "cpu": ["avx512f", "avx2", "fma"]}, {
-        'reference': '4993ed1ba1263eae',   # 10 files (two parts)
+    ({**_EPYC, "cpu": ["avx512f", "avx2", "fma"], "llvm_cpu": "znver5"}, {
+        'reference': '5b9f09406069d20b',   # 10 files (two parts)
+        'render_stomach': 'f50dc2a962ffe490',   # 9 files
+        'render_stomach_random': '1bbd1785f4723b28',   # 9 files
     }),
 ]
 STACK_DEPENDENT = ("reference", "render_stomach", "render_stomach_random")
@@ -171,7 +176,7 @@ def pinned(name: str) -> str | None:
     if name not in STACK_DEPENDENT:
         return PINNED[name]
     here = render_stack()
-    return next((pins.get(name) for stack, pins in PINNED_ON_STACK if stack == here), None)
+    return next((pins[name] for stack, pins in PINNED_ON_STACK if made_on(stack, here) and name in pins), None)
 
 
 @pytest.mark.parametrize("name", sorted(MAKERS))
