@@ -96,10 +96,16 @@ def stack_id(stack: dict) -> str:
     return json.dumps(stack, sort_keys=True)
 
 
+# Keys render_stack gained after pins were made: a pin without one holds on any value of it
+LATER_KEYS = ("llvm_cpu",)
+
+
 def made_on(pinned_stack: dict, stack: dict) -> bool:
-    """Whether pins made on `pinned_stack` hold on `stack`: every key it recorded is equal. Pins
-    made before a key existed (llvm_cpu) hold on any value of it."""
-    return all(stack.get(k) == v for k, v in pinned_stack.items())
+    """Whether pins made on `pinned_stack` hold on `stack`: the same keys with the same values,
+    except that pins made before a key of LATER_KEYS existed hold on any value of it (an emulated
+    stack's "emulated" key, say, never matches a native pin)."""
+    return (all(stack.get(k) == v for k, v in pinned_stack.items())
+            and all(k in pinned_stack or k in LATER_KEYS for k in stack))
 
 
 def pinned_digests(pins: dict, stack: dict) -> dict[str, dict[str, str]] | None:

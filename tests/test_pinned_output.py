@@ -13,7 +13,7 @@ import json
 import numpy as np
 import pytest
 
-from pinned_output import CASES, PIN_FILE, compare_numbers, pinned_digests, render_case, render_stack
+from pinned_output import CASES, PIN_FILE, compare_numbers, made_on, pinned_digests, render_case, render_stack
 
 PINS = json.loads(PIN_FILE.read_text())
 pytestmark = pytest.mark.stack_sensitive         # also run on emulated stacks (test_other_stacks)
@@ -60,3 +60,12 @@ def test_a_change_of_a_tenth_of_a_micrometre_fails_the_numbers(scene):
     one["mesh"]["samples"][10][2] += 1e-4
     for changed in (pose, shifted, one):
         assert compare_numbers(changed, pinned), "a 1e-4 mm change passed the tolerances"
+
+
+def test_a_pin_holds_on_its_own_stack_and_an_older_pin_on_any_llvm_cpu():
+    native = {"cpu": ["avx512f", "avx2", "fma"], "libc": "glibc 2.36"}
+    assert made_on(native, {**native, "llvm_cpu": "znver5"})                 # made before llvm_cpu
+    assert made_on({**native, "llvm_cpu": "znver5"}, {**native, "llvm_cpu": "znver5"})
+    assert not made_on({**native, "llvm_cpu": "znver4"}, {**native, "llvm_cpu": "znver5"})
+    assert not made_on(native, {**native, "emulated": {"NPY_DISABLE_CPU_FEATURES": "X86_V4"}})
+    assert not made_on({**native, "cpu": ["avx2", "fma"]}, native)
