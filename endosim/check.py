@@ -51,8 +51,9 @@ from endosim.rotations import relative_pose, rigid_inverse
 __all__ = [
     "CHECKS", "Verdict", "log_grey", "lit", "within_field", "warp_error_map", "pair_images", "warp_error",
     "perturbations", "frame_pairs", "photometric_check", "readings", "disagreement", "depth_check", "headlight_shading",
-    "edge_vectors", "is_flat_lit", "alignment_scores", "alignment_check", "unmet_needs", "depth_coverage",
-    "load_checkable", "check_sequence", "failed_checks", "report_text", "figure", "refuse_existing", "write_report",
+    "edge_vectors", "is_flat_lit", "alignment_scores", "spread_frames", "alignment_check", "unmet_needs",
+    "depth_coverage", "load_checkable", "check_sequence", "failed_checks", "report_text", "figure", "refuse_existing",
+    "write_report",
 ]
 
 GAPS = (1, 2, 4)
@@ -420,8 +421,13 @@ def _refine(c_minus: float, c0: float, c_plus: float) -> float:
     return 0.0 if den >= 0 else float(np.clip(0.5 * (c_minus - c_plus) / den, -0.5, 0.5))
 
 
+def spread_frames(n: int, frames: int) -> list[int]:
+    """Up to `frames` frame indices evenly spread over 0 .. n-1, first and last included."""
+    return np.unique(np.linspace(0, n - 1, min(frames, n)).round().astype(int)).tolist()
+
+
 def alignment_check(seq, frames: int = 6, radius: int = ALIGN_RADIUS) -> dict:
-    picks = np.unique(np.linspace(0, len(seq) - 1, min(frames, len(seq))).round().astype(int)).tolist()
+    picks = spread_frames(len(seq), frames)
     scores = alignment_scores(seq, picks, radius)
     iy, ix = np.unravel_index(int(np.argmax(scores)), scores.shape)
     dx, dy = float(ix - radius), float(iy - radius)
@@ -481,8 +487,7 @@ def unmet_needs(seq: fmt.Sequence) -> dict[str, str]:
 
 def depth_coverage(seq: fmt.Sequence, frames: int = 6) -> float:
     """The median share of pixels with depth (> 0) over `frames` frames spread along the sequence."""
-    picks = np.unique(np.linspace(0, len(seq) - 1, min(frames, len(seq))).round().astype(int))
-    return float(np.median([np.mean(seq.depth(int(k)) > 0) for k in picks]))
+    return float(np.median([np.mean(seq.depth(k) > 0) for k in spread_frames(len(seq), frames)]))
 
 
 def load_checkable(path) -> fmt.Sequence:

@@ -110,8 +110,7 @@ def made_on(pinned_stack: dict, stack: dict) -> bool:
 
 def pinned_digests(pins: dict, stack: dict) -> dict[str, dict[str, str]] | None:
     """{case: {file: sha256}} pinned on `stack`, or None where no pins were made on it."""
-    entry = pins["digests"].get(stack_id(stack)) or next(
-        (e for e in pins["digests"].values() if made_on(e["stack"], stack)), None)
+    entry = next((e for e in pins["digests"].values() if made_on(e["stack"], stack)), None)
     return None if entry is None else entry["cases"]
 
 
