@@ -78,7 +78,7 @@ def run(args) -> None:
     from real.sfm import SfmSettings, load_pycolmap
     from real.sfm_reference import Scale, build_reference
     from train.metrics import umeyama
-    from train.sfm_report import remove_report, write_report
+    from train.sfm_report import reason_lines, remove_report, write_report
     load_pycolmap()                                   # one line without it, before any folder is touched
     seq = fmt.read_sequence(args.path)
     if args.scale_mm is not None:
@@ -102,8 +102,8 @@ def run(args) -> None:
     st = r.stats
     print(f"{args.out}: {len(r.frames)} of {len(seq)} frames registered, {st['points']} points, reprojection "
           f"error {st['mean_reprojection_error_px']:.2f} px; scale {scale.mode} ({r.similarity['scale']:.4g})")
-    for i, why in sorted(r.unregistered.items()):
-        print(f"  frame {i} not registered: {why}")
+    for line in reason_lines(r.unregistered):
+        print(f"  not registered: {line}")
     if seq.has_poses or seq.has_depth:
         report = write_report(args.out, args.path, stride=args.stride)
         print(f"  scored against {args.path}: {report['summary']} ({args.out}/sfm_report.md)")

@@ -91,6 +91,14 @@ def test_planted_drift_and_bias_are_reported_at_their_size(render40, tmp_path):
     assert r["ate"]["rmse_mm"] > 0.01                                          # a drifting path does not fit one Sim(3)
     assert "+30" in (ref / sfm_report.REPORT_MD).read_text() or "+29" in (ref / sfm_report.REPORT_MD).read_text()
     assert (ref / sfm_report.REPORT_PNG).stat().st_size > 0
+    assert "frames 11-12 (2): left out by the test" in (ref / sfm_report.REPORT_MD).read_text()
+
+
+def test_unregistered_frames_are_listed_as_runs_in_frame_order():
+    """meta.json's string keys sort 10 before 9; the runs are in frame order, one line each."""
+    reasons = {"10": "a", "9": "a", "11": "a", "2": "b", "3": "c", "100": "a"}
+    assert sfm_report.reason_runs(reasons) == [(2, 2, "b"), (3, 3, "c"), (9, 11, "a"), (100, 100, "a")]
+    assert sfm_report.reason_lines(reasons) == ["frame 2: b", "frame 3: c", "frames 9-11 (3): a", "frame 100: a"]
 
 
 def test_a_relative_reference_is_scaled_by_its_poses_scale(render40, tmp_path):

@@ -34,7 +34,7 @@ from train.metrics import depth_metrics, pair_rotation_errors, umeyama
 
 __all__ = [
     "REPORT_JSON", "REPORT_MD", "REPORT_PNG", "source_frames", "ate", "rpe", "scale_drift", "depth_scores", "score",
-    "summary_line", "markdown", "figure", "write_report", "remove_report",
+    "summary_line", "markdown", "figure", "write_report", "remove_report", "reason_runs", "reason_lines",
 ]
 
 REPORT_JSON, REPORT_MD, REPORT_PNG = "sfm_report.json", "sfm_report.md", "sfm_report.png"
@@ -163,13 +163,30 @@ def summary_line(r: dict) -> str:
     return ", ".join(parts)
 
 
+def reason_runs(reasons: dict) -> list[tuple[int, int, str]]:
+    """Frames left out as (first, last, reason): runs of consecutive frames with one reason, in frame
+    order (keys may be ints or meta.json's strings)."""
+    runs: list[tuple[int, int, str]] = []
+    for i, why in sorted((int(k), v) for k, v in reasons.items()):
+        if runs and runs[-1][1] == i - 1 and runs[-1][2] == why:
+            runs[-1] = (runs[-1][0], i, why)
+        else:
+            runs.append((i, i, why))
+    return runs
+
+
+def reason_lines(reasons: dict) -> list[str]:
+    """One line per run of reason_runs: `frame 7: why` or `frames 93-147 (55): why`."""
+    return [f"frame {a}: {why}" if a == b else f"frames {a}-{b} ({b - a + 1}): {why}"
+            for a, b, why in reason_runs(reasons)]
+
+
 def markdown(r: dict) -> str:
     g = r["registration"]
     lines = ["# SfM reference scored against the truth", "",
              f"Reference `{r['reference']}`, truth `{r['truth']}`; depth unit {r['depth_unit']}.", "",
              f"- registration: {g['registered']} of {g['frames']} frames ({100 * g['rate']:.1f} %)"]
-    for i, why in g["unregistered"].items():
-        lines.append(f"  - frame {i}: {why}")
+    lines += [f"  - {line}" for line in reason_lines(g["unregistered"])]
     if "ate" in r:
         a = r["ate"]
         lines.append(f"- camera-centre ATE after Sim(3): RMS {a['rmse_mm']:.4f} mm, median {a['median_mm']:.4f}, "
