@@ -10,6 +10,7 @@ from real.options import (
     SFM_INIT_MIN_TRI_ANGLE_DEG,
     SFM_INSTALL_HINT,
     SFM_MAPPERS,
+    SFM_PEAK_THRESHOLD,
     SFM_RPE_STRIDE,
     SFM_SCALES,
 )
@@ -48,6 +49,9 @@ def add(sub) -> None:
                         f"{SFM_INIT_MIN_TRI_ANGLE_DEG:g}; COLMAP's 16 finds none when the scope moves forward)")
     s.add_argument("--overlap", type=int, default=10, help="frames each frame is matched with ahead (default 10)")
     s.add_argument("--max-features", type=int, default=8192, help="SIFT features per frame (default 8192)")
+    s.add_argument("--peak-threshold", type=float, default=SFM_PEAK_THRESHOLD, metavar="T",
+                   help=f"SIFT's contrast threshold (default COLMAP's {SFM_PEAK_THRESHOLD:.4f}); smooth or small "
+                        "frames want less, e.g. 0.002 (docs/sfm.md)")
     s.add_argument("--seed", type=int, default=0, help="COLMAP's random seed (default 0)")
     s.add_argument("--threads", type=int, default=1, help="threads COLMAP may use (default 1: deterministic)")
     s.add_argument("--stride", type=int, default=SFM_RPE_STRIDE,
@@ -66,6 +70,7 @@ def check(a) -> None:
     checks.positive("--init-min-tri-angle", a.init_min_tri_angle)
     checks.int_range("--overlap", a.overlap, 1, 1000)
     checks.int_range("--max-features", a.max_features, 16, 1_000_000)
+    checks.positive("--peak-threshold", a.peak_threshold)
     checks.int_range("--seed", a.seed, 0, 2 ** 31 - 1)
     checks.int_range("--threads", a.threads, 1, 1024)
     checks.int_range("--stride", a.stride, 1, 10_000)
@@ -75,7 +80,7 @@ def check(a) -> None:
 
 def run(args) -> None:
     from endosim import format as fmt
-    from real.sfm import SfmSettings, load_pycolmap
+    from real.sfm import SfmSettings, load_pycolmap, low_registration_hint
     from real.sfm_reference import Scale, build_reference
     from train.metrics import umeyama
     from train.sfm_report import reason_lines, remove_report, write_report
@@ -87,7 +92,8 @@ def run(args) -> None:
         scale = Scale(args.scale or ("gt" if seq.has_poses else "relative"))
     settings = SfmSettings(mapper=args.mapper, refine_intrinsics=args.refine_intrinsics,
                            init_min_tri_angle_deg=args.init_min_tri_angle, overlap=args.overlap,
-                           max_features=args.max_features, seed=args.seed, threads=args.threads)
+                           max_features=args.max_features, peak_threshold=args.peak_threshold, seed=args.seed,
+                           threads=args.threads)
     densify = record = None
     if args.depth == "dense":
         from train.mvs import MvsSettings, fused_mesh
@@ -104,6 +110,9 @@ def run(args) -> None:
           f"error {st['mean_reprojection_error_px']:.2f} px; scale {scale.mode} ({r.similarity['scale']:.4g})")
     for line in reason_lines(r.unregistered):
         print(f"  not registered: {line}")
+    hint = low_registration_hint(len(r.frames), len(seq), st["median_features"])
+    if hint:
+        print(f"  {hint}")
     if seq.has_poses or seq.has_depth:
         report = write_report(args.out, args.path, stride=args.stride)
         print(f"  scored against {args.path}: {report['summary']} ({args.out}/sfm_report.md)")

@@ -16,4 +16,5 @@ SFM_SCALES = ("gt", "relative")                   # --scale; --scale-mm MM is th
 SFM_DEPTHS = ("sparse", "dense")                  # --depth: the SfM points, or MVS -> TSDF mesh -> ray cast
 SFM_INSTALL_HINT = "pip install 'endosim[sfm]' (pycolmap; see constraints.txt for the tested version)"
 SFM_INIT_MIN_TRI_ANGLE_DEG = 2.0                  # COLMAP's 16 finds no initial pair (docs/sfm.md)
+SFM_PEAK_THRESHOLD = 0.02 / 3                     # COLMAP's SIFT peak threshold (0.02 / octave resolution)
 SFM_RPE_STRIDE = 14                               # the converge and medium presets' stride (train/trainer.py)

@@ -31,16 +31,20 @@ from endosim import EndosimError, format as fmt
 from endosim.lens import Lens
 from endosim.progress import progress_bar
 from real import colmap
-from real.options import SFM_INIT_MIN_TRI_ANGLE_DEG, SFM_INSTALL_HINT, SFM_MAPPERS
+from real.options import SFM_INIT_MIN_TRI_ANGLE_DEG, SFM_INSTALL_HINT, SFM_MAPPERS, SFM_PEAK_THRESHOLD
 
 __all__ = [
     "SFM_MAPPERS", "MASK_MARGIN_PX", "SfmSettings", "SfmModel", "load_pycolmap", "colmap_camera", "check_input",
-    "reconstruct", "feature_mask", "write_feature_mask", "unregistered_reasons", "settings_record",
+    "reconstruct", "feature_mask", "write_feature_mask", "unregistered_reasons", "feature_counts",
+    "low_registration_hint", "settings_record",
 ]
 
 # Reasons need thresholds: the mapper's own (IncrementalPipelineOptions.min_num_matches = 15;
 # a frame with fewer SIFT features than that cannot reach it with any neighbour).
 MIN_MATCHES = 15
+# Fewer than this many features a frame (median) is what left 528 of 600 frames of a smooth 160 x 128
+# subject unregistered (median 41; 358 at --peak-threshold 0.002, all registered): the hint's trigger.
+LOW_FEATURES = 150
 EXTRACT_CHUNK = 10        # frames per extraction call: the progress bar's step
 # A lens mask is shrunk by this much before it goes to SIFT (COLMAP's camera mask: no keypoint
 # where it is black), so that no keypoint sits on the black border's edge, whose gradient belongs
@@ -57,12 +61,15 @@ class SfmSettings:
     init_min_tri_angle_deg: float = SFM_INIT_MIN_TRI_ANGLE_DEG   # COLMAP: 16; see the module docstring
     overlap: int = 10                       # sequential matching: frames matched ahead (COLMAP's default)
     max_features: int = 8192                # SIFT features per frame (COLMAP's default)
+    peak_threshold: float = SFM_PEAK_THRESHOLD   # SIFT's contrast threshold: lower finds more in smooth tissue
     seed: int = 0                           # COLMAP's random seed: the same frames give the same model
     threads: int = 1                        # determinism and a shared machine: one thread by default
 
     def __post_init__(self):
         if self.mapper not in SFM_MAPPERS:
             raise ValueError(f"mapper must be one of {SFM_MAPPERS}, got {self.mapper!r}")
+        if not self.peak_threshold > 0:
+            raise ValueError(f"peak_threshold must be positive, got {self.peak_threshold}")
 
 
 @dataclass
@@ -126,6 +133,7 @@ def reconstruct(seq: fmt.Sequence, work: Path, settings: SfmSettings, progress: 
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = settings.threads
     extraction.sift.max_num_features = settings.max_features
+    extraction.sift.peak_threshold = settings.peak_threshold
     with progress_bar(len(names), progress, "sfm: SIFT features", "frame") as bar:
         for a in range(0, len(names), EXTRACT_CHUNK):
             chunk = names[a:a + EXTRACT_CHUNK]
@@ -165,7 +173,9 @@ def reconstruct(seq: fmt.Sequence, work: Path, settings: SfmSettings, progress: 
              "colmap": f"pycolmap {pycolmap.__version__} ({pycolmap.COLMAP_version})",
              "cuda": bool(pycolmap.has_cuda)}
     in_other = {names.index(r.images[i].name): len(r.reg_image_ids()) for r in models[1:] for i in r.reg_image_ids()}
-    model.unregistered = unregistered_reasons(db, names, set(model.frames), in_other, pycolmap)
+    keypoints = feature_counts(db, names, pycolmap)
+    stats["median_features"] = float(np.median(keypoints))
+    model.unregistered = unregistered_reasons(db, names, set(model.frames), in_other, pycolmap, keypoints)
     model.stats = stats
     return model
 
@@ -227,9 +237,29 @@ def _to_arrays(rec, names: list[str], camera: colmap.Camera) -> SfmModel:
                     observations=observations, unregistered={})
 
 
+def feature_counts(db: Path, names: list[str], pycolmap) -> list[int]:
+    """SIFT keypoints the database holds for each frame (0 for a frame it has none for)."""
+    database = pycolmap.Database.open(db)
+    try:
+        ids = {im.name: im.image_id for im in database.read_all_images()}
+        return [database.num_keypoints_for_image(ids[name]) if name in ids else 0 for name in names]
+    finally:
+        database.close()
+
+
+def low_registration_hint(registered: int, frames: int, median_features: float) -> str | None:
+    """What to try when fewer than half the frames registered for want of features, else None."""
+    if registered >= 0.5 * frames or median_features >= LOW_FEATURES:
+        return None
+    return (f"only {registered} of {frames} frames registered, with a median of {median_features:.0f} SIFT features "
+            f"a frame: smooth or small frames want a lower --peak-threshold (0.002 registered all 600 frames of a "
+            f"160 x 128 subject that COLMAP's {SFM_PEAK_THRESHOLD:.4f} left at 72; docs/sfm.md)")
+
+
 def unregistered_reasons(db: Path, names: list[str], registered: set[int], in_other: dict[int, int],
-                         pycolmap) -> dict[int, str]:
-    """Why each frame outside the model is outside it, from what the database holds about it."""
+                         pycolmap, keypoints: list[int]) -> dict[int, str]:
+    """Why each frame outside the model is outside it, from what the database holds about it
+    (keypoints: feature_counts)."""
     database = pycolmap.Database.open(db)
     try:
         ids = {im.name: im.image_id for im in database.read_all_images()}
@@ -245,11 +275,10 @@ def unregistered_reasons(db: Path, names: list[str], registered: set[int], in_ot
             if i in in_other:
                 reasons[i] = f"registered in a separate model of {in_other[i]} frames that did not join the largest"
                 continue
-            keypoints = database.num_keypoints_for_image(ids[name]) if name in ids else 0
-            if keypoints < MIN_MATCHES:
-                reasons[i] = f"{keypoints} SIFT features (fewer than the {MIN_MATCHES} matches a frame needs)"
+            if keypoints[i] < MIN_MATCHES:
+                reasons[i] = f"{keypoints[i]} SIFT features (fewer than the {MIN_MATCHES} matches a frame needs)"
             elif best.get(ids[name], 0) < MIN_MATCHES:
-                reasons[i] = (f"{keypoints} SIFT features but at most {best.get(ids[name], 0)} geometrically "
+                reasons[i] = (f"{keypoints[i]} SIFT features but at most {best.get(ids[name], 0)} geometrically "
                               f"verified matches with a neighbour (needs {MIN_MATCHES})")
             else:
                 reasons[i] = (f"{best[ids[name]]} verified matches with a neighbour, but the mapper could not "

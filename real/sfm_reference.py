@@ -195,6 +195,7 @@ def reference_meta(seq: fmt.Sequence, model: sfm.SfmModel, settings: sfm.SfmSett
         "unregistered": {str(i): why for i, why in sorted(model.unregistered.items())},
         "stages": {
             "features": {"method": "SIFT (COLMAP)", "max_features": settings.max_features,
+                         "peak_threshold": settings.peak_threshold,
                          "lens_mask_margin_px": None if seq.image_mask is None else sfm.MASK_MARGIN_PX},
             "matching": {"method": "sequential", "overlap": settings.overlap},
             "mapping": {"mapper": settings.mapper, "init_min_tri_angle_deg": settings.init_min_tri_angle_deg,

@@ -20,6 +20,7 @@ from endosim import EndosimError, format as fmt
 from endosim.validate import validate
 from endosim.writer import write_sequence
 from real import sfm, sfm_reference
+from real.options import SFM_PEAK_THRESHOLD
 from real.sfm_reference import Scale
 from train import sfm_report
 from train.metrics import umeyama
@@ -316,18 +317,22 @@ def test_relative_and_known_length_scales_and_a_rerun(sfm_run, render40, tmp_pat
     assert r_rel["ate"]["rmse_mm"] == pytest.approx(r_gt["ate"]["rmse_mm"], rel=1e-6)
 
 
+def first_frames(truth: fmt.Sequence, n: int, path: Path, extra_meta: dict | None = None) -> fmt.Sequence:
+    """A copy of truth's first n frames (with extra meta.json keys)."""
+    meta = {**truth.meta, "frames": n, **(extra_meta or {})}
+    if fmt.EXPOSURES_KEY in meta:
+        meta[fmt.EXPOSURES_KEY] = meta[fmt.EXPOSURES_KEY][:n]
+    write_sequence(path, rgbs=(truth.rgb(i) for i in range(n)), depths=(truth.depth(i) for i in range(n)),
+                   timestamps=truth.timestamps[:n], poses=truth.poses[:n], meta=meta)
+    return fmt.read_sequence(path)
+
+
 def test_a_lens_mask_keeps_every_keypoint_inside_it(render40, tmp_path):
     """A sequence with a round lens mask: SIFT is given it (shrunk by MASK_MARGIN_PX), so no
     keypoint lies outside it, although the frames (a render without a border) have texture there."""
     pycolmap = pytest.importorskip("pycolmap", reason="endosim sfm needs the sfm extra: pip install 'endosim[sfm]'")
     truth, n = fmt.read_sequence(render40), 12
-    meta = {**truth.meta, "frames": n, fmt.MASK_KEY: fmt.mask_meta("round", truth.width, truth.height)}
-    if fmt.EXPOSURES_KEY in meta:
-        meta[fmt.EXPOSURES_KEY] = meta[fmt.EXPOSURES_KEY][:n]
-    write_sequence(tmp_path / "masked", rgbs=(truth.rgb(i) for i in range(n)),
-                   depths=(truth.depth(i) for i in range(n)), timestamps=truth.timestamps[:n],
-                   poses=truth.poses[:n], meta=meta)
-    seq = fmt.read_sequence(tmp_path / "masked")
+    seq = first_frames(truth, n, tmp_path / "masked", {fmt.MASK_KEY: fmt.mask_meta("round", truth.width, truth.height)})
     inside = seq.image_mask
     assert 0.5 < inside.mean() < 0.95                              # corners outside: texture there
     shrunk = sfm.feature_mask(inside) > 0
@@ -344,3 +349,26 @@ def test_a_lens_mask_keeps_every_keypoint_inside_it(render40, tmp_path):
     assert len(xy) > 50 * n
     u, v = (np.round(xy - 0.5).astype(int).T)                      # COLMAP's pixel centres are at +0.5
     assert inside[v.clip(0, seq.height - 1), u.clip(0, seq.width - 1)].all()
+
+
+def test_a_lower_peak_threshold_finds_more_features(render40, tmp_path):
+    """--peak-threshold reaches COLMAP's SIFT: the same frames give more keypoints at a lower one."""
+    pycolmap = pytest.importorskip("pycolmap", reason="endosim sfm needs the sfm extra: pip install 'endosim[sfm]'")
+    seq = first_frames(fmt.read_sequence(render40), 12, tmp_path / "first")
+    medians = {}
+    for t in (SFM_PEAK_THRESHOLD, SFM_PEAK_THRESHOLD / 4):
+        try:
+            sfm.reconstruct(seq, tmp_path / f"work_{t}", sfm.SfmSettings(peak_threshold=t), progress=False)
+        except EndosimError:
+            pass                                # 12 frames may map or not: the keypoints are the test
+        medians[t] = np.median(sfm.feature_counts(tmp_path / f"work_{t}" / "database.db",
+                                                  [fmt.frame_name(i) + ".png" for i in range(12)], pycolmap))
+    assert medians[SFM_PEAK_THRESHOLD / 4] > 1.2 * medians[SFM_PEAK_THRESHOLD] > 0    # measured: 467 against 325
+
+
+def test_few_features_and_few_frames_registered_give_the_peak_threshold_hint():
+    assert "--peak-threshold" in sfm.low_registration_hint(72, 600, 41)
+    assert sfm.low_registration_hint(72, 600, 400) is None        # features enough: another cause
+    assert sfm.low_registration_hint(400, 600, 41) is None        # most registered: nothing to say
+    with pytest.raises(ValueError, match="peak_threshold"):
+        sfm.SfmSettings(peak_threshold=0)
