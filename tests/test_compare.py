@@ -9,7 +9,7 @@ import pytest
 
 from cli import main
 from endosim import EndosimError
-from train.compare import compare, compare_markdown, read_ablation
+from train.compare import compare, compare_markdown, contrast, contrast_markdown, read_ablation
 from train.results import VO_NAME, Evaluation, write_evaluation
 
 SETS = {"subject_1": 4, "subject_2": 3, "train_3-6": 6}        # test set folder -> 150-frame groups
@@ -26,14 +26,16 @@ def _entry(rng, a1_shift=0.0, rpe_scale=1.0, groups=4):
 
 def _ablation(root, rows=("direct", "generalized"), seeds=(0, 1, 2), a1_shift=0.0, rpe_scale=1.0, sets=SETS):
     """An ablate output's eval/ tree with made-up per-group counts; the same rng stream for every
-    call, so two trees differ only by the planted shift and scale."""
+    call, so two trees differ only by the planted shift and scale (a1_shift: one for all rows, or
+    {row: shift})."""
     rng = np.random.default_rng(7)
     for row in rows:
         for k in seeds:
             for name, groups in sets.items():
                 folder = root / "eval" / row / f"seed_{k}" / name
                 folder.mkdir(parents=True)
-                entry = _entry(rng, a1_shift, rpe_scale, groups)
+                shift = a1_shift.get(row, 0.0) if isinstance(a1_shift, dict) else a1_shift
+                entry = _entry(rng, shift, rpe_scale, groups)
                 write_evaluation(Evaluation(method=row, sequences={name: entry}), folder)
     return root
 
@@ -175,3 +177,38 @@ def test_only_ablates_own_training_row_is_the_train_pool(tmp_path):
         return sum(g["a1"] for g in groups) / sum(g["valid"] for g in groups)
     assert by["direct", "a1", "unseen"]["A"] == pytest.approx(a1("train_set"))
     assert by["direct", "a1", "train"]["A"] == pytest.approx(a1("train_2_sequences"))
+
+
+def test_a_contrast_finds_the_row_that_loses_less(tmp_path):
+    """From A to B direct loses 0.05 a1 in every block and generalized nothing: "generalized loses
+    less than direct" holds, is the difference of the two rows' changes, and read the other way
+    round is reversed."""
+    a = read_ablation(_ablation(tmp_path / "a"))
+    b = read_ablation(_ablation(tmp_path / "b", a1_shift={"direct": -0.05}))
+    per_row = _by(compare(a, b))
+    by = {(r["metric"], r["pool"]): r for r in contrast(a, b, "generalized", "direct")}
+    r = by["a1", "unseen"]
+    assert r["change_x"] == pytest.approx(per_row["generalized", "a1", "unseen"]["difference"]) and r["change_x"] == 0
+    assert r["change_y"] == pytest.approx(per_row["direct", "a1", "unseen"]["difference"]) and r["change_y"] < -0.03
+    assert r["contrast"] == pytest.approx(r["change_x"] - r["change_y"]) and r["low"] > 0
+    assert r["verdict"] == "holds" and r["seeds"] == [0, 1, 2]
+    assert by["rpe_rot_mean", "unseen"]["verdict"] == "not resolved"      # rotation unchanged in both
+    back = {(r["metric"], r["pool"]): r for r in contrast(a, b, "direct", "generalized")}
+    assert back["a1", "unseen"]["verdict"] == "reversed"
+    table = contrast_markdown(list(by.values()), "exact", "sfm")
+    assert table.startswith('Claim: "generalized loses less than direct from exact to sfm"')
+    assert table.count("| holds |") >= 1
+
+
+def test_a_contrast_needs_both_rows_in_both_ablations(tmp_path, capsys):
+    a = _ablation(tmp_path / "a")
+    b = _ablation(tmp_path / "b", rows=("direct",))
+    with pytest.raises(EndosimError, match="ablation B has no generalized row"):
+        contrast(read_ablation(a), read_ablation(b), "generalized", "direct")
+    assert main(["compare", str(a), str(a), "--contrast", "generalized,direct"]) == 0
+    out = capsys.readouterr().out
+    assert '"generalized loses less than direct from' in out and out.count("| not resolved |") >= 1
+    for bad in ("generalized", "direct,direct", "generalized,nonsense"):
+        assert main(["compare", str(a), str(a), "--contrast", bad]) == 1
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "--contrast: expected two different rows" in err, err

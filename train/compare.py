@@ -8,6 +8,12 @@ means B is better: a1 higher, rotation error lower) gets a paired bootstrap inte
 (train.bootstrap): the seeds both ran, resampled in pairs by seed index, and the blocks
 resampled alike for both. Verdict: `B better`, `B worse` (the interval excludes 0) or
 `no difference resolved`.
+
+A *contrast* of two rows X and Y (`--contrast X,Y`) asks whether X loses less than Y from A to
+B: the difference of their oriented changes, X's (B - A) minus Y's, over the seeds all four
+cells ran, bootstrapped in one draw (seeds paired by index across rows too, as ablate's
+verdicts pair them). The claim "X loses less than Y" holds when its interval is above 0, is
+reversed below, and is not resolved otherwise.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ from train.methods import VARIANTS
 from train.pooling import blocks, has_blocks
 from train.results import METRICS_FILE, VO_NAME, read_evaluation
 
-__all__ = ["read_ablation", "compare", "compare_markdown", "forest_plot"]
+__all__ = ["read_ablation", "compare", "compare_markdown", "contrast", "contrast_markdown", "forest_plot"]
 
 UNSEEN, TRAIN = "unseen", "train"
 # (metric, +1 if higher is better else -1, what it is)
@@ -76,43 +82,108 @@ def _pools(sets: list[str]) -> dict[str, list[str]]:
     return {**alone, UNSEEN: unseen, TRAIN: train}
 
 
+def _cells(sides: dict[str, dict], rows: tuple[str, ...], seeds: list[int], labels: list[str], metric: str,
+           pool_name: str) -> dict | None:
+    """{(side, row): (num, den) (seeds, blocks)} of every side's rows on one pool, or None where
+    an entry lacks the metric's blocks; refuses sides of different strides or frames."""
+    entries = {(side, row): [[e for t in labels for e in d[row][k][t]] for k in seeds]
+               for side, d in sides.items() for row in rows}
+    if not labels or not all(has_blocks(e, metric) for es in entries.values() for e in es):
+        return None
+    cells = {}
+    for key, per_seed in entries.items():
+        nd = [blocks(e, metric) for e in per_seed]
+        cells[key] = (np.stack([n for n, _ in nd]), np.stack([d for _, d in nd]))
+    for row in rows:
+        if metric == "rpe_rot_mean":
+            strides = {side: sorted({e["pose"].get("rpe_stride") for es in entries[side, row] for e in es},
+                                    key=str) for side in sides}
+            if len({tuple(v) for v in strides.values()}) > 1:
+                raise EndosimError(f"{row}, {pool_name}: frame-to-frame steps of {strides['A']} frames "
+                                   f"against {strides['B']}; compare ablations of one stride")
+        shapes = [cells[side, row][0].shape[1] for side in sides]
+        if len(set(shapes)) > 1:
+            raise EndosimError(f"{row}, {pool_name}: the two ablations' test sets have different frames "
+                               f"({shapes[0]} and {shapes[1]} blocks); they must be the same sequences")
+    return cells
+
+
+def _shared(a: dict, b: dict, rows: tuple[str, ...]) -> tuple[list[int], list[str]]:
+    """The seeds every row ran in both ablations, and the test sets all of those evaluated."""
+    seeds = sorted(set.intersection(*(set(side[row]) for side in (a, b) for row in rows)))
+    if not seeds:
+        return [], []
+    return seeds, sorted(set.intersection(*(set(side[row][k]) for side in (a, b) for row in rows for k in seeds)))
+
+
+def _pooled(cells: dict) -> dict:
+    return {key: float(n.sum() / d.sum()) for key, (n, d) in cells.items()}    # over the seeds and blocks
+
+
 def compare(a: dict, b: dict, metrics=METRICS) -> list[dict]:
     """One record per (row both have, metric, pool): the seeds both evaluated, each side's value
     pooled over them, and the oriented difference with its 95 % interval and verdict. Pools:
     :func:`_pools` of the test sets both have."""
     out = []
     for row in (r for r in ROWS if r in a and r in b):
-        seeds = sorted(set(a[row]) & set(b[row]))
-        if not seeds:
-            continue
-        sets = sorted(set.intersection(*(set(side[row][k]) for side in (a, b) for k in seeds)))
-        for metric, sign, what in metrics:
+        seeds, sets = _shared(a, b, (row,))
+        for metric, sign, what in metrics if seeds else ():
             for pool_name, labels in _pools(sets).items():
-                entries = {side: [[e for t in labels for e in d[row][k][t]] for k in seeds]
-                           for side, d in (("A", a), ("B", b))}
-                if not labels or not all(has_blocks(e, metric) for es in entries.values() for e in es):
+                cells = _cells({"A": a, "B": b}, (row,), seeds, labels, metric, pool_name)
+                if cells is None:
                     continue
-                cells = {}
-                for side, per_seed in entries.items():
-                    nd = [blocks(e, metric) for e in per_seed]
-                    cells[side] = (np.stack([n for n, _ in nd]), np.stack([d for _, d in nd]))
-                strides = {side: {e["pose"].get("rpe_stride") for es in per_seed for e in es}
-                           for side, per_seed in entries.items()} if metric == "rpe_rot_mean" else {}
-                if strides and strides["A"] != strides["B"]:
-                    raise EndosimError(f"{row}, {pool_name}: frame-to-frame steps of {sorted(strides['A'])} frames "
-                                       f"against {sorted(strides['B'])}; compare ablations of one stride")
-                if cells["A"][0].shape != cells["B"][0].shape:
-                    raise EndosimError(f"{row}, {pool_name}: the two ablations' test sets have different frames "
-                                       f"({cells['A'][0].shape[1]} and {cells['B'][0].shape[1]} blocks); "
-                                       "they must be the same sequences")
-                est, lo, hi = bootstrap(cells, {"A": pool_name, "B": pool_name},
-                                        lambda v, s=sign: s * (v["B"] - v["A"]))
-                value = {side: float(n.sum() / d.sum()) for side, (n, d) in cells.items()}   # pooled over the seeds
+                est, lo, hi = bootstrap(cells, dict.fromkeys(cells, pool_name),
+                                        lambda v, s=sign: s * (v["B", row] - v["A", row]))
+                value = _pooled(cells)
                 verdict = "B better" if lo > 0 else "B worse" if hi < 0 else "no difference resolved"
                 out.append({"row": row, "metric": metric, "pool": pool_name, "what": what, "seeds": seeds,
-                            "A": value["A"], "B": value["B"], "difference": est, "low": lo, "high": hi,
+                            "A": value["A", row], "B": value["B", row], "difference": est, "low": lo, "high": hi,
                             "verdict": verdict})
     return out
+
+
+def contrast(a: dict, b: dict, x: str, y: str, metrics=METRICS) -> list[dict]:
+    """One record per (metric, pool) for the claim "x loses less than y from A to B": each row's
+    oriented change B - A, the contrast (x's minus y's) with its 95 % interval, and the verdict
+    (holds, reversed or not resolved). Refuses a row that either ablation lacks."""
+    for row in (x, y):
+        for name, side in (("A", a), ("B", b)):
+            if row not in side:
+                raise EndosimError(f"--contrast: ablation {name} has no {row} row (it has {', '.join(side) or 'none'})")
+    seeds, sets = _shared(a, b, (x, y))
+    out = []
+    for metric, sign, what in metrics if seeds else ():
+        for pool_name, labels in _pools(sets).items():
+            cells = _cells({"A": a, "B": b}, (x, y), seeds, labels, metric, pool_name)
+            if cells is None:
+                continue
+            est, lo, hi = bootstrap(cells, dict.fromkeys(cells, pool_name),
+                                    lambda v, s=sign: s * ((v["B", x] - v["A", x]) - (v["B", y] - v["A", y])))
+            value = _pooled(cells)
+            verdict = "holds" if lo > 0 else "reversed" if hi < 0 else "not resolved"
+            out.append({"x": x, "y": y, "metric": metric, "pool": pool_name, "what": what, "seeds": seeds,
+                        "change_x": sign * (value["B", x] - value["A", x]),
+                        "change_y": sign * (value["B", y] - value["A", y]),
+                        "contrast": est, "low": lo, "high": hi, "verdict": verdict})
+    return out
+
+
+def contrast_markdown(records: list[dict], name_a: str, name_b: str) -> str:
+    """The contrast as a Markdown table, one line per metric and pool."""
+    if not records:
+        return "No metric that both rows of both ablations evaluated.\n"
+    x, y = records[0]["x"], records[0]["y"]
+    lines = [f"Claim: \"{x} loses less than {y} from {name_a} to {name_b}\". Each row's change {name_b} - "
+             f"{name_a} is oriented (> 0: better in {name_b}); the contrast is {x}'s change minus {y}'s, with "
+             "its 95 % paired bootstrap interval (seeds paired by index across both rows and ablations, "
+             "150-frame blocks resampled alike).", "",
+             f"| metric | test data | seeds | {x} change | {y} change | contrast | 95 % CI | verdict |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in records:
+        lines.append(f"| {r['what']} | {r['pool']} | {','.join(map(str, r['seeds']))} | {r['change_x']:+.4f} "
+                     f"| {r['change_y']:+.4f} | {r['contrast']:+.4f} | [{r['low']:+.4f}, {r['high']:+.4f}] "
+                     f"| {r['verdict']} |")
+    return "\n".join(lines) + "\n"
 
 
 def compare_markdown(records: list[dict], name_a: str, name_b: str) -> str:
