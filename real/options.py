@@ -3,7 +3,7 @@ choices before any importer is loaded (the importers import them from here)."""
 
 __all__ = [
     "CAM_PIXELS", "EXPORT_LAYOUTS", "SIMCOL3D_SCENE", "SFM_MAPPERS", "SFM_SCALES", "SFM_DEPTHS", "SFM_INSTALL_HINT",
-    "SFM_INIT_MIN_TRI_ANGLE_DEG", "SFM_RPE_STRIDE",
+    "SFM_INIT_MIN_TRI_ANGLE_DEG", "SFM_PEAK_THRESHOLD", "SFM_RPE_STRIDE",
 ]
 
 CAM_PIXELS = ("corner", "centre")     # SimCol3D: the origin of cam.txt's cx, cy (real/simcol3d.py)

@@ -30,7 +30,7 @@ from train.methods import VARIANTS
 from train.pooling import blocks, has_blocks
 from train.results import METRICS_FILE, VO_NAME, read_evaluation
 
-__all__ = ["read_ablation", "compare", "compare_markdown", "contrast", "contrast_markdown", "forest_plot"]
+__all__ = ["ROWS", "read_ablation", "compare", "compare_markdown", "contrast", "contrast_markdown", "forest_plot"]
 
 UNSEEN, TRAIN = "unseen", "train"
 # (metric, +1 if higher is better else -1, what it is)
