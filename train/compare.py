@@ -29,6 +29,7 @@ from train.bootstrap import bootstrap
 from train.methods import VARIANTS
 from train.pooling import blocks, has_blocks
 from train.results import METRICS_FILE, VO_NAME, read_evaluation
+from train.verdicts import verdict
 
 __all__ = ["ROWS", "read_ablation", "compare", "compare_markdown", "contrast", "contrast_markdown", "forest_plot"]
 
@@ -135,10 +136,10 @@ def compare(a: dict, b: dict, metrics=METRICS) -> list[dict]:
                 est, lo, hi = bootstrap(cells, dict.fromkeys(cells, pool_name),
                                         lambda v, s=sign: s * (v["B", row] - v["A", row]))
                 value = _pooled(cells)
-                verdict = "B better" if lo > 0 else "B worse" if hi < 0 else "no difference resolved"
+                outcome = "B better" if lo > 0 else "B worse" if hi < 0 else "no difference resolved"
                 out.append({"row": row, "metric": metric, "pool": pool_name, "what": what, "seeds": seeds,
                             "A": value["A", row], "B": value["B", row], "difference": est, "low": lo, "high": hi,
-                            "verdict": verdict})
+                            "verdict": outcome})
     return out
 
 
@@ -160,11 +161,10 @@ def contrast(a: dict, b: dict, x: str, y: str, metrics=METRICS) -> list[dict]:
             est, lo, hi = bootstrap(cells, dict.fromkeys(cells, pool_name),
                                     lambda v, s=sign: s * ((v["B", x] - v["A", x]) - (v["B", y] - v["A", y])))
             value = _pooled(cells)
-            verdict = "holds" if lo > 0 else "reversed" if hi < 0 else "not resolved"
             out.append({"x": x, "y": y, "metric": metric, "pool": pool_name, "what": what, "seeds": seeds,
                         "change_x": sign * (value["B", x] - value["A", x]),
                         "change_y": sign * (value["B", y] - value["A", y]),
-                        "contrast": est, "low": lo, "high": hi, "verdict": verdict})
+                        "contrast": est, "low": lo, "high": hi, "verdict": verdict([(lo, hi)])})
     return out
 
 
