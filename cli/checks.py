@@ -111,8 +111,8 @@ def check_arguments(args: argparse.Namespace) -> list[outputs.Claim]:
     """Raise EndosimError at the first value of the parsed command line outside its range; the
     command's claimed outputs (`endosim.outputs.Claim`) otherwise, to enter around its work."""
     check = getattr(args, "check", None)
-    claim = check(args) if check else None
-    return [claim] if claim is not None else []
+    claim = check(args) if check else None      # a claim, a list of claims, or None
+    return list(claim) if isinstance(claim, list) else [claim] if claim is not None else []
 
 
 def _value_options(parser: argparse.ArgumentParser) -> set[str]:

@@ -1,4 +1,5 @@
-"""`endosim compare`: two ablations row by row, each difference with a paired interval and verdict."""
+"""`endosim compare`: ablations row by row, each difference with a paired interval and verdict;
+more than two, also each row's trend across them."""
 
 from __future__ import annotations
 
@@ -11,37 +12,75 @@ __all__ = ["add", "check", "run"]
 
 
 def add(sub) -> None:
-    cp = sub.add_parser("compare", help="two ablations side by side: does a change of data or code change each row?",
+    cp = sub.add_parser("compare", help="ablations side by side: does a change of data or code change each row?",
                         description=(
         "For every learned row both ablations ran, on the same test sequences (their geometry: "
         "a new look, lens or code on the same subjects), the difference B - A in depth a1 and "
         "rotation error over the seeds both ran, with a paired 95 % bootstrap interval and a "
-        "verdict; a Markdown table on standard output (docs/results.md)."))
-    cp.add_argument("a", metavar="A", help="an `endosim ablate` --out folder, or its kept evaluations")
-    cp.add_argument("b", metavar="B", help="the other one")
-    cp.add_argument("--names", metavar="A,B", help="what the table calls them (default: the folders)")
+        "verdict; a Markdown table on standard output (docs/results.md). With more ablations "
+        "(C ...: a reference made worse step by step), each one against A, and first the trend: "
+        "each row's unseen value in every ablation with its interval."))
+    cp.add_argument("ablations", nargs="+", metavar="A B [C ...]",
+                    help="`endosim ablate` --out folders, or their kept evaluations; each after the first is "
+                         "compared with the first")
+    cp.add_argument("--names", metavar="A,B,...", help="what the tables call them (default: the folders)")
     cp.add_argument("--contrast", metavar="X,Y",
                     help="also judge the claim \"row X loses less than row Y from A to B\" (e.g. generalized,direct): "
                          "X's change minus Y's, with its paired interval")
-    cp.add_argument("--figure", metavar="FILE.png", help="also draw the differences and intervals, a panel per metric")
+    cp.add_argument("--figure", metavar="FILE.png", help="also draw B - A and its intervals, a panel per metric "
+                    "(two ablations)")
+    cp.add_argument("--trend", metavar="FILE.png",
+                    help="also draw each row's unseen depth a1 and frame-to-frame rotation against the ablations, "
+                         "in the order given, with intervals")
+    cp.add_argument("--levels", metavar="X,...", help="the trend's x value of each ablation (e.g. an error level; "
+                    "default: evenly spaced, labelled by --names)")
+    cp.add_argument("--level-name", default="ablation", metavar="TEXT", help="the trend's x-axis label")
     cp.add_argument("--overwrite", action="store_true",
-                    help="replace a --figure file this command did not make from A and B")
+                    help="replace a --figure or --trend file this command did not make from these ablations")
     cp.set_defaults(func=run, check=check)
 
 
-def check(a):
-    checks.path("A", a.a)
-    checks.path("B", a.b)
-    if a.names is not None and (len(a.names.split(",")) != 2 or not all(n.strip() for n in a.names.split(","))):
-        raise EndosimError(f"--names: expected two names, A,B, got {a.names!r}")
+def check(a) -> list:
+    if len(a.ablations) < 2:
+        raise EndosimError(f"compare needs at least two ablations, got {len(a.ablations)}")
+    for folder in a.ablations:
+        checks.path("ablation", folder)
+    names = _names(a)
     if a.contrast is not None:
         _contrast_rows(a.contrast)
-    if a.figure is not None:
-        checks.path("--figure", a.figure)
-        claim = outputs.claim_file(a.figure, a.overwrite, "--figure", command="compare", inputs=[a.a, a.b])
-        if Path(a.figure).suffix.lower() != ".png":
-            raise EndosimError(f"--figure {a.figure}: the figure is a PNG; give a name ending in .png")
-        return claim
+    if a.levels is not None:
+        _levels(a.levels, len(names))
+    if a.figure is not None and len(a.ablations) != 2:
+        raise EndosimError(f"--figure draws two ablations, got {len(a.ablations)}; use --trend for more")
+    claims = []
+    for flag, png in (("--figure", a.figure), ("--trend", a.trend)):
+        if png is not None:
+            checks.path(flag, png)
+            if Path(png).suffix.lower() != ".png":
+                raise EndosimError(f"{flag} {png}: the figure is a PNG; give a name ending in .png")
+            claims.append(outputs.claim_file(png, a.overwrite, flag, command="compare", inputs=a.ablations))
+    if a.figure is not None and a.trend is not None and Path(a.figure).resolve() == Path(a.trend).resolve():
+        raise EndosimError(f"--figure and --trend are the same file, {a.figure}")
+    return claims
+
+
+def _names(a) -> list[str]:
+    if a.names is None:
+        return list(a.ablations)
+    names = [n.strip() for n in a.names.split(",")]
+    if len(names) != len(a.ablations) or not all(names):
+        raise EndosimError(f"--names: expected {len(a.ablations)} names, one per ablation, got {a.names!r}")
+    return names
+
+
+def _levels(text: str, n: int) -> list[float]:
+    try:
+        levels = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise EndosimError(f"--levels: expected {n} numbers, one per ablation, got {text!r}") from None
+    if len(levels) != n:
+        raise EndosimError(f"--levels: expected {n} numbers, one per ablation, got {text!r}")
+    return levels
 
 
 def _contrast_rows(text: str) -> tuple[str, str]:
@@ -53,14 +92,27 @@ def _contrast_rows(text: str) -> tuple[str, str]:
 
 
 def run(args) -> None:
-    from train.compare import compare, compare_markdown, contrast, contrast_markdown, forest_plot, read_ablation
-    names = args.names.split(",") if args.names else [args.a, args.b]
-    a, b = read_ablation(args.a), read_ablation(args.b)
-    records = compare(a, b)
-    print(compare_markdown(records, *names), end="")
-    if args.contrast is not None:
-        print()
-        print(contrast_markdown(contrast(a, b, *_contrast_rows(args.contrast)), *names), end="")
-    if args.figure:
-        forest_plot(records, *names, args.figure)
-        print(f"wrote {args.figure}")
+    from train.compare import (compare, compare_markdown, contrast, contrast_markdown, forest_plot, read_ablation,
+                               trend, trend_figure, trend_markdown)
+    names = _names(args)
+    ablations = [read_ablation(f) for f in args.ablations]
+    points = trend(ablations) if len(ablations) > 2 or args.trend else []
+    if len(ablations) > 2:
+        print(trend_markdown(points, names))
+    for b, name in zip(ablations[1:], names[1:]):
+        if len(ablations) > 2:
+            print(f"## {name} against {names[0]}\n")
+        records = compare(ablations[0], b)
+        print(compare_markdown(records, names[0], name), end="")
+        if args.contrast is not None:
+            print()
+            print(contrast_markdown(contrast(ablations[0], b, *_contrast_rows(args.contrast)), names[0], name), end="")
+        if len(ablations) > 2 and b is not ablations[-1]:
+            print()
+        if args.figure:
+            forest_plot(records, names[0], name, args.figure)
+            print(f"wrote {args.figure}")
+    if args.trend:
+        levels = _levels(args.levels, len(names)) if args.levels else None
+        trend_figure(points, names, levels, args.level_name, args.trend)
+        print(f"wrote {args.trend}")

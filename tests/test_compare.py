@@ -9,7 +9,7 @@ import pytest
 
 from cli import main
 from endosim import EndosimError
-from train.compare import compare, compare_markdown, contrast, contrast_markdown, read_ablation
+from train.compare import compare, compare_markdown, contrast, contrast_markdown, read_ablation, trend, trend_markdown
 from train.results import VO_NAME, Evaluation, write_evaluation
 
 SETS = {"subject_1": 4, "subject_2": 3, "train_3-6": 6}        # test set folder -> 150-frame groups
@@ -156,7 +156,7 @@ def test_figure_is_drawn_replaced_by_the_same_compare_and_else_only_with_overwri
     before = png.read_bytes()
     for ab, argv, why in (([b, a], ["--figure", str(png)], "holds the output of `endosim compare` of"),
                           ([a, b], ["--figure", str(tmp_path / "f.jpg")], "is a PNG"),
-                          ([a, b], ["--names", "only-one"], "expected two names")):
+                          ([a, b], ["--names", "only-one"], "expected 2 names, one per ablation")):
         capsys.readouterr()
         assert main(["compare", *ab, *argv]) == 1
         err = capsys.readouterr().err.strip()
@@ -212,3 +212,49 @@ def test_a_contrast_needs_both_rows_in_both_ablations(tmp_path, capsys):
         assert main(["compare", str(a), str(a), "--contrast", bad]) == 1
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "--contrast: expected two different rows" in err, err
+
+
+def test_a_trend_follows_each_row_across_ablations(tmp_path):
+    """direct's a1 planted 0, +0.05 and +0.1 higher in three ablations, generalized's unchanged:
+    the trend gives each value pooled over its own seeds (3, 2 and 2 here), inside its interval."""
+    roots = [_ablation(tmp_path / "a"),
+             _ablation(tmp_path / "b", seeds=(0, 1), a1_shift={"direct": 0.05}),
+             _ablation(tmp_path / "c", seeds=(0, 1), a1_shift={"direct": 0.1})]
+    points = trend([read_ablation(r) for r in roots])
+    by = {(p["row"], p["metric"], p["index"]): p for p in points}
+    assert {m for _, m, _ in by} == {"a1", "rpe_rot_mean"} and {i for *_, i in by} == {0, 1, 2}
+    assert [by["direct", "a1", i]["seeds"] for i in range(3)] == [[0, 1, 2], [0, 1], [0, 1]]
+    base = by["direct", "a1", 1]["estimate"] - 0.05           # b and c draw the same numbers, 2 seeds each
+    assert by["direct", "a1", 2]["estimate"] - 0.1 == pytest.approx(base, abs=2e-3)
+    assert by["generalized", "a1", 1]["estimate"] == by["generalized", "a1", 2]["estimate"]
+    for p in points:
+        assert p["low"] < p["estimate"] < p["high"]
+    table = trend_markdown(points, ["exact", "worse", "worst"])
+    assert "| direct | depth a1 |" in table and table.count("(2 seeds)") == 8
+
+
+def test_compare_of_several_ablations_prints_the_trend_and_each_against_the_first(tmp_path, capsys):
+    a, b, c = (str(_ablation(tmp_path / n, seeds=(0, 1), a1_shift=s)) for n, s in (("a", 0), ("b", 0.02), ("c", 0.04)))
+    png = tmp_path / "trend.png"
+    assert main(["compare", a, b, c, "--names", "exact,L1,L2", "--contrast", "generalized,direct",
+                 "--trend", str(png), "--levels", "0,0.33,1", "--level-name", "pose error"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("Each row on the unseen test sets") and "| exact | L1 | L2 |" in out
+    assert "## L1 against exact" in out and "## L2 against exact" in out
+    assert out.count('Claim: "generalized loses less than direct from exact to') == 2
+    assert png.stat().st_size > 0 and f"wrote {png}" in out
+    for argv, why in (([a], "compare needs at least two ablations, got 1"),
+                      ([a, b, c, "--figure", str(tmp_path / "f.png")], "--figure draws two ablations, got 3"),
+                      ([a, b, c, "--levels", "0,1"], "--levels: expected 3 numbers"),
+                      ([a, b, c, "--levels", "0,x,1"], "--levels: expected 3 numbers"),
+                      ([a, b, "--trend", str(tmp_path / "t.pdf")], "the figure is a PNG")):
+        assert main(["compare", *argv]) == 1
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and why in err, (argv, err)
+
+
+def test_a_trend_refuses_ablations_of_other_test_frames(tmp_path):
+    a = read_ablation(_ablation(tmp_path / "a"))
+    b = read_ablation(_ablation(tmp_path / "b", sets={"subject_1": 3, "subject_2": 3, "train_3-6": 6}))
+    with pytest.raises(EndosimError, match="different frames"):
+        trend([a, b])

@@ -14,6 +14,10 @@ B: the difference of their oriented changes, X's (B - A) minus Y's, over the see
 cells ran, bootstrapped in one draw (seeds paired by index across rows too, as ablate's
 verdicts pair them). The claim "X loses less than Y" holds when its interval is above 0, is
 reversed below, and is not resolved otherwise.
+
+A *trend* over several ablations (a reference made worse step by step) gives each row's value
+on the unseen test sets in every ablation, pooled over that ablation's own seeds, with its 95 %
+interval (seeds and blocks resampled), for a table and a figure of the metric against the level.
 """
 
 from __future__ import annotations
@@ -31,13 +35,15 @@ from train.pooling import blocks, has_blocks
 from train.results import METRICS_FILE, VO_NAME, read_evaluation
 from train.verdicts import verdict
 
-__all__ = ["ROWS", "read_ablation", "compare", "compare_markdown", "contrast", "contrast_markdown", "forest_plot"]
+__all__ = ["ROWS", "read_ablation", "compare", "compare_markdown", "contrast", "contrast_markdown", "forest_plot",
+           "trend", "trend_markdown", "trend_figure"]
 
 UNSEEN, TRAIN = "unseen", "train"
 # (metric, +1 if higher is better else -1, what it is)
 METRICS = (("a1", 1, "depth a1"),
            ("rpe_rot_mean", -1, "frame-to-frame rotation error (degrees)"),
            ("rot_mean", -1, "rotation APE (rot_mean)"))
+TREND_METRICS = METRICS[:2]            # what a trend follows: depth a1 and frame-to-frame rotation
 ROWS = (*VARIANTS, VO_NAME)           # the rows compared, in this order
 # the folder of ablate's training-data row: "train (3-6)" or "train (N sequences)"
 TRAIN_SET = re.compile(r"train_(3-6|\d+_sequences?)")
@@ -236,6 +242,75 @@ def forest_plot(records: list[dict], name_a: str, name_b: str, png: str | Path) 
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=7, frameon=False)
     fig.suptitle(f"{name_b} against {name_a}: > 0 means {name_b} is better (95 % interval)", fontsize=9)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
+    with atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+
+
+def trend(ablations: list[dict], metrics=TREND_METRICS) -> list[dict]:
+    """One record per (learned row every ablation has, metric, ablation by its index): the row's
+    metric on the unseen test sets that all of them evaluated, pooled over that ablation's seeds,
+    with its 95 % bootstrap interval. Refuses ablations whose test sets have different frames."""
+    out = []
+    for row in (r for r in VARIANTS if all(r in a for a in ablations)):
+        sets = sorted(set.intersection(*(set(s) for a in ablations for s in a[row].values())))
+        unseen = _pools(sets)[UNSEEN]
+        for metric, _, what in metrics:
+            cells = [_cells({i: a}, (row,), sorted(a[row]), unseen, metric, UNSEEN) for i, a in enumerate(ablations)]
+            if any(c is None for c in cells):
+                continue
+            frames = {c[i, row][0].shape[1] for i, c in enumerate(cells)}
+            if len(frames) > 1:
+                raise EndosimError(f"{row}: the ablations' unseen test sets have different frames ({sorted(frames)} "
+                                   "blocks); a trend needs the same sequences in all")
+            for i, c in enumerate(cells):
+                est, lo, hi = bootstrap(c, {(i, row): UNSEEN}, lambda v, key=(i, row): v[key])
+                out.append({"row": row, "metric": metric, "what": what, "index": i, "seeds": sorted(ablations[i][row]),
+                            "estimate": est, "low": lo, "high": hi})
+    return out
+
+
+def trend_markdown(points: list[dict], names: list[str]) -> str:
+    """The trend as a Markdown table: a line per row and metric, a column per ablation."""
+    if not points:
+        return "No row and metric that every ablation evaluated.\n"
+    lines = ["Each row on the unseen test sets, pooled over each ablation's seeds, with its 95 % bootstrap "
+             "interval (seeds and 150-frame blocks resampled).", "",
+             "| row | metric | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    for row, metric in dict.fromkeys((p["row"], p["metric"]) for p in points):
+        ps = sorted((p for p in points if p["row"] == row and p["metric"] == metric), key=lambda p: p["index"])
+        cells = [f"{p['estimate']:.4f} [{p['low']:.4f}, {p['high']:.4f}] ({len(p['seeds'])} seeds)" for p in ps]
+        lines.append(f"| {row} | {ps[0]['what']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def trend_figure(points: list[dict], names: list[str], levels: list[float] | None, level_name: str,
+                 png: str | Path) -> None:
+    """A panel per metric: every row's value against the level (levels, or the ablations in
+    order, labelled by name), with its 95 % interval."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from endosim.atomic import atomic_path
+    if not points:
+        raise EndosimError("no row and metric that every ablation evaluated: nothing to plot")
+    xs = list(levels) if levels is not None else list(range(len(names)))
+    panels = [(m, w) for m, _, w in TREND_METRICS if any(p["metric"] == m for p in points)]
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.8 * len(panels), 3.2), squeeze=False)
+    for ax, (metric, what) in zip(axes[0], panels):
+        for row in (r for r in VARIANTS if any(p["row"] == r for p in points)):
+            ps = sorted((p for p in points if p["row"] == row and p["metric"] == metric), key=lambda p: p["index"])
+            est = np.array([p["estimate"] for p in ps])
+            err = np.array([[p["estimate"] - p["low"] for p in ps], [p["high"] - p["estimate"] for p in ps]])
+            ax.errorbar([xs[p["index"]] for p in ps], est, yerr=err, fmt="o-", capsize=2, ms=4, lw=1, label=row)
+        ax.set_xticks(xs, [f"{x:g}\n{n}" if levels is not None else n for x, n in zip(xs, names)])
+        ax.set_xlabel(level_name, fontsize=8)
+        ax.set_title(f"{what}, unseen", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle("pooled over each ablation's seeds, 95 % bootstrap interval", fontsize=9)
+    fig.tight_layout()
     with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
