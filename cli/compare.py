@@ -92,27 +92,28 @@ def _contrast_rows(text: str) -> tuple[str, str]:
 
 
 def run(args) -> None:
-    from train.compare import (compare, compare_markdown, contrast, contrast_markdown, forest_plot, read_ablation,
-                               trend, trend_figure, trend_markdown)
+    from train import compare as tc
     names = _names(args)
-    ablations = [read_ablation(f) for f in args.ablations]
-    points = trend(ablations) if len(ablations) > 2 or args.trend else []
-    if len(ablations) > 2:
-        print(trend_markdown(points, names))
+    ablations = [tc.read_ablation(f) for f in args.ablations]
+    several = len(ablations) > 2
+    points = tc.trend([tc.read_ablation(f, identity=True) for f in args.ablations]) if several or args.trend else []
+    if several:
+        print(tc.trend_markdown(points, names))
     for b, name in zip(ablations[1:], names[1:]):
-        if len(ablations) > 2:
+        if several:
             print(f"## {name} against {names[0]}\n")
-        records = compare(ablations[0], b)
-        print(compare_markdown(records, names[0], name), end="")
+        records = tc.compare(ablations[0], b)
+        print(tc.compare_markdown(records, names[0], name), end="")
         if args.contrast is not None:
             print()
-            print(contrast_markdown(contrast(ablations[0], b, *_contrast_rows(args.contrast)), names[0], name), end="")
-        if len(ablations) > 2 and b is not ablations[-1]:
+            print(tc.contrast_markdown(tc.contrast(ablations[0], b, *_contrast_rows(args.contrast)), names[0], name),
+                  end="")
+        if several and b is not ablations[-1]:
             print()
         if args.figure:
-            forest_plot(records, names[0], name, args.figure)
+            tc.forest_plot(records, names[0], name, args.figure)
             print(f"wrote {args.figure}")
     if args.trend:
         levels = _levels(args.levels, len(names)) if args.levels else None
-        trend_figure(points, names, levels, args.level_name, args.trend)
+        tc.trend_figure(points, names, levels, args.level_name, args.trend)
         print(f"wrote {args.trend}")

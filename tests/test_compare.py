@@ -235,11 +235,21 @@ def test_a_trend_follows_each_row_across_ablations(tmp_path):
 
 def test_compare_of_several_ablations_prints_the_trend_and_each_against_the_first(tmp_path, capsys):
     a, b, c = (str(_ablation(tmp_path / n, seeds=(0, 1), a1_shift=s)) for n, s in (("a", 0), ("b", 0.02), ("c", 0.04)))
+    for root in (a, b, c):                  # the identity pose baseline: a line of rotation only
+        for name in ("subject_1", "subject_2"):
+            entry = _entry(np.random.default_rng(3), groups=SETS[name])
+            del entry["depth_groups"]
+            folder = tmp_path / root / "eval" / "baselines" / name / "identity"
+            folder.mkdir(parents=True)
+            write_evaluation(Evaluation(method="identity", sequences={name: entry}), folder)
     png = tmp_path / "trend.png"
     assert main(["compare", a, b, c, "--names", "exact,L1,L2", "--contrast", "generalized,direct",
                  "--trend", str(png), "--levels", "0,0.33,1", "--level-name", "pose error"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("Each row on the unseen test sets") and "| exact | L1 | L2 |" in out
+    identity = next(line for line in out.splitlines() if line.startswith("| identity pose (baseline) |"))
+    assert "frame-to-frame rotation" in identity
+    assert len(set(identity.rstrip(" |").split(" | ")[2:])) == 1         # the same test frames in all
     assert "## L1 against exact" in out and "## L2 against exact" in out
     assert out.count('Claim: "generalized loses less than direct from exact to') == 2
     assert png.stat().st_size > 0 and f"wrote {png}" in out

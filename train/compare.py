@@ -29,6 +29,7 @@ import numpy as np
 
 from endosim import EndosimError
 from train.ablate import slug
+from train.baselines import IDENTITY_NAME
 from train.bootstrap import bootstrap
 from train.methods import VARIANTS
 from train.pooling import blocks, has_blocks
@@ -49,11 +50,12 @@ ROWS = (*VARIANTS, VO_NAME)           # the rows compared, in this order
 TRAIN_SET = re.compile(r"train_(3-6|\d+_sequences?)")
 
 
-def read_ablation(folder: str | Path) -> dict[str, dict[int, dict[str, list[dict]]]]:
+def read_ablation(folder: str | Path, identity: bool = False) -> dict[str, dict[int, dict[str, list[dict]]]]:
     """{row: {seed: {test set folder name: per-sequence entries}}} of an ablation's
     eval/<row>/seed_<k>/<set>/metrics.json, and VO's eval/vo/<set>/metrics.json as the row
     VO_NAME with seed 0 (it learns nothing, so a change in it is the data's alone; the trivial
-    baselines see no images and are left out)."""
+    baselines see no images and are left out, but for the identity pose with ``identity``: the
+    line a trend's rotation is read against)."""
     root = Path(folder) / "eval"
     if not root.is_dir():
         raise EndosimError(f"{folder}: no eval/ folder (not an `endosim ablate` output)")
@@ -69,6 +71,10 @@ def read_ablation(folder: str | Path) -> dict[str, dict[int, dict[str, list[dict
     vo = _sets(root / "vo")
     if vo:
         rows[VO_NAME] = {0: vo}
+    still = {m.parent.parent.name: read_evaluation(m).entries()
+             for m in sorted((root / "baselines").glob(f"*/{slug(IDENTITY_NAME)}/{METRICS_FILE}"))}
+    if identity and still:
+        rows[IDENTITY_NAME] = {0: still}
     if not rows:
         raise EndosimError(f"{folder}: eval/ holds no evaluated row ({', '.join(VARIANTS)})")
     return rows
@@ -247,12 +253,16 @@ def forest_plot(records: list[dict], name_a: str, name_b: str, png: str | Path) 
     plt.close(fig)
 
 
+TREND_ROWS = (*VARIANTS, IDENTITY_NAME)
+
+
 def trend(ablations: list[dict], metrics=TREND_METRICS) -> list[dict]:
-    """One record per (learned row every ablation has, metric, ablation by its index): the row's
-    metric on the unseen test sets that all of them evaluated, pooled over that ablation's seeds,
-    with its 95 % bootstrap interval. Refuses ablations whose test sets have different frames."""
+    """One record per (learned row every ablation has, or the identity pose where read, metric,
+    ablation by its index): the row's metric on the unseen test sets that all of them evaluated,
+    pooled over that ablation's seeds, with its 95 % bootstrap interval. Refuses ablations whose
+    test sets have different frames."""
     out = []
-    for row in (r for r in VARIANTS if all(r in a for a in ablations)):
+    for row in (r for r in TREND_ROWS if all(r in a for a in ablations)):
         sets = sorted(set.intersection(*(set(s) for a in ablations for s in a[row].values())))
         unseen = _pools(sets)[UNSEEN]
         for metric, _, what in metrics:
@@ -279,8 +289,10 @@ def trend_markdown(points: list[dict], names: list[str]) -> str:
              "| row | metric | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
     for row, metric in dict.fromkeys((p["row"], p["metric"]) for p in points):
         ps = sorted((p for p in points if p["row"] == row and p["metric"] == metric), key=lambda p: p["index"])
-        cells = [f"{p['estimate']:.4f} [{p['low']:.4f}, {p['high']:.4f}] ({len(p['seeds'])} seeds)" for p in ps]
-        lines.append(f"| {row} | {ps[0]['what']} | " + " | ".join(cells) + " |")
+        still = row == IDENTITY_NAME
+        cells = [f"{p['estimate']:.4f} [{p['low']:.4f}, {p['high']:.4f}]" + ("" if still else
+                 f" ({len(p['seeds'])} seed{'s' * (len(p['seeds']) != 1)})") for p in ps]
+        lines.append(f"| {f'{row} pose (baseline)' if still else row} | {ps[0]['what']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -299,16 +311,18 @@ def trend_figure(points: list[dict], names: list[str], levels: list[float] | Non
     panels = [(m, w) for m, _, w in TREND_METRICS if any(p["metric"] == m for p in points)]
     fig, axes = plt.subplots(1, len(panels), figsize=(3.8 * len(panels), 3.2), squeeze=False)
     for ax, (metric, what) in zip(axes[0], panels):
-        for row in (r for r in VARIANTS if any(p["row"] == r for p in points)):
+        for row in (r for r in TREND_ROWS if any(p["row"] == r and p["metric"] == metric for p in points)):
             ps = sorted((p for p in points if p["row"] == row and p["metric"] == metric), key=lambda p: p["index"])
             est = np.array([p["estimate"] for p in ps])
             err = np.array([[p["estimate"] - p["low"] for p in ps], [p["high"] - p["estimate"] for p in ps]])
-            ax.errorbar([xs[p["index"]] for p in ps], est, yerr=err, fmt="o-", capsize=2, ms=4, lw=1, label=row)
+            still = row == IDENTITY_NAME
+            ax.errorbar([xs[p["index"]] for p in ps], est, yerr=err, fmt="--" if still else "o-", color="0.4" if still
+                        else None, capsize=2, ms=4, lw=1, label=f"{row} pose (baseline)" if still else row)
         ax.set_xticks(xs, [f"{x:g}\n{n}" if levels is not None else n for x, n in zip(xs, names)])
         ax.set_xlabel(level_name, fontsize=8)
         ax.set_title(f"{what}, unseen", fontsize=8)
         ax.tick_params(labelsize=7)
-    axes[0][0].legend(fontsize=7)
+        ax.legend(fontsize=7)
     fig.suptitle("pooled over each ablation's seeds, 95 % bootstrap interval", fontsize=9)
     fig.tight_layout()
     with atomic_path(png) as tmp:
