@@ -263,8 +263,15 @@ def test_compare_of_several_ablations_prints_the_trend_and_each_against_the_firs
         assert len(err.splitlines()) == 1 and why in err, (argv, err)
 
 
-def test_a_trend_refuses_ablations_of_other_test_frames(tmp_path):
+def test_a_trend_refuses_ablations_of_other_test_frames_or_strides(tmp_path):
     a = read_ablation(_ablation(tmp_path / "a"))
     b = read_ablation(_ablation(tmp_path / "b", sets={"subject_1": 3, "subject_2": 3, "train_3-6": 6}))
     with pytest.raises(EndosimError, match="different frames"):
         trend([a, b])
+    c = read_ablation(_ablation(tmp_path / "c"))
+    for per_seed in c["direct"].values():
+        for entries in per_seed.values():
+            for e in entries:
+                e["pose"]["rpe_stride"] = 7
+    with pytest.raises(EndosimError, match=r"direct: frame-to-frame steps of \[7, None\] frames"):
+        trend([c, a])

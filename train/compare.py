@@ -260,7 +260,7 @@ def trend(ablations: list[dict], metrics=TREND_METRICS) -> list[dict]:
     """One record per (learned row every ablation has, or the identity pose where read, metric,
     ablation by its index): the row's metric on the unseen test sets that all of them evaluated,
     pooled over that ablation's seeds, with its 95 % bootstrap interval. Refuses ablations whose
-    test sets have different frames."""
+    test sets have different frames or frame-to-frame strides."""
     out = []
     for row in (r for r in TREND_ROWS if all(r in a for a in ablations)):
         sets = sorted(set.intersection(*(set(s) for a in ablations for s in a[row].values())))
@@ -273,6 +273,11 @@ def trend(ablations: list[dict], metrics=TREND_METRICS) -> list[dict]:
             if len(frames) > 1:
                 raise EndosimError(f"{row}: the ablations' unseen test sets have different frames ({sorted(frames)} "
                                    "blocks); a trend needs the same sequences in all")
+            strides = {e["pose"].get("rpe_stride") for a in ablations for per in a[row].values() for t in unseen
+                       for e in per[t]} if metric == "rpe_rot_mean" else set()
+            if len(strides) > 1:
+                raise EndosimError(f"{row}: frame-to-frame steps of {sorted(strides, key=str)} frames in the "
+                                   "ablations; a trend needs one stride")
             for i, c in enumerate(cells):
                 est, lo, hi = bootstrap(c, {(i, row): UNSEEN}, lambda v, key=(i, row): v[key])
                 out.append({"row": row, "metric": metric, "what": what, "index": i, "seeds": sorted(ablations[i][row]),
