@@ -94,9 +94,10 @@ def _contrast_rows(text: str) -> tuple[str, str]:
 def run(args) -> None:
     from train import compare as tc
     names = _names(args)
-    ablations = [tc.read_ablation(f) for f in args.ablations]
-    several = len(ablations) > 2
-    points = tc.trend([tc.read_ablation(f, identity=True) for f in args.ablations]) if several or args.trend else []
+    several = len(args.ablations) > 2
+    # the identity row is read for the trend only; compare and contrast take ROWS, which it is not in
+    ablations = [tc.read_ablation(f, identity=several or bool(args.trend)) for f in args.ablations]
+    points = tc.trend(ablations) if several or args.trend else []
     if several:
         print(tc.trend_markdown(points, names))
     for b, name in zip(ablations[1:], names[1:]):

@@ -72,8 +72,8 @@ def read_ablation(folder: str | Path, identity: bool = False) -> dict[str, dict[
     if vo:
         rows[VO_NAME] = {0: vo}
     still = {m.parent.parent.name: read_evaluation(m).entries()
-             for m in sorted((root / "baselines").glob(f"*/{slug(IDENTITY_NAME)}/{METRICS_FILE}"))}
-    if identity and still:
+             for m in sorted((root / "baselines").glob(f"*/{slug(IDENTITY_NAME)}/{METRICS_FILE}"))} if identity else {}
+    if still:
         rows[IDENTITY_NAME] = {0: still}
     if not rows:
         raise EndosimError(f"{folder}: eval/ holds no evaluated row ({', '.join(VARIANTS)})")
