@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from endosim import EndosimError
-from train.bootstrap import bootstrap
+from train.bootstrap import bootstrap, bootstrap_one
 
 S, B = 3, 20
 
@@ -73,3 +73,10 @@ def test_cells_must_agree_on_seeds_and_blocks():
         bootstrap({"a": (num, num), "b": (num[:1], num[:1])}, POOLS, diff)
     with pytest.raises(EndosimError, match="pool 'test'"):
         bootstrap({"a": (num, num), "b": (num[:, :3], num[:, :3])}, POOLS, diff)
+
+
+def test_one_cell_is_its_pooled_metric_with_the_same_draws():
+    num, den = simulated(np.random.default_rng(4), 0.0)["a"]
+    est, lo, hi = bootstrap_one(num, den)
+    assert est == pytest.approx(num.sum() / den.sum(), rel=1e-12) and lo < est < hi
+    assert (est, lo, hi) == bootstrap({"x": (num, den)}, {"x": "any"}, lambda v: v["x"])

@@ -21,7 +21,7 @@ import numpy as np
 
 from endosim import EndosimError
 
-__all__ = ["bootstrap"]
+__all__ = ["bootstrap", "bootstrap_one"]
 
 N_BOOT = 2000
 SEED = 20240909
@@ -75,3 +75,9 @@ def bootstrap(cells: dict[Hashable, tuple[np.ndarray, np.ndarray]], pools: dict[
         return estimate, float("nan"), float("nan")
     lo, hi = np.quantile(reps, [(1 - level) / 2, (1 + level) / 2])
     return estimate, float(lo), float(hi)
+
+
+def bootstrap_one(num: np.ndarray, den: np.ndarray, **kwargs) -> tuple[float, float, float]:
+    """(estimate, low, high) of one cell's pooled metric, sum(num) / sum(den), seeds and blocks
+    resampled as in `bootstrap`."""
+    return bootstrap({0: (num, den)}, {0: "pool"}, lambda v: v[0], **kwargs)

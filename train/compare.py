@@ -30,7 +30,7 @@ import numpy as np
 from endosim import EndosimError
 from train.ablate import slug
 from train.baselines import IDENTITY_NAME
-from train.bootstrap import bootstrap
+from train.bootstrap import bootstrap, bootstrap_one
 from train.methods import VARIANTS
 from train.pooling import blocks, has_blocks
 from train.results import METRICS_FILE, VO_NAME, read_evaluation
@@ -279,7 +279,7 @@ def trend(ablations: list[dict], metrics=TREND_METRICS) -> list[dict]:
                 raise EndosimError(f"{row}: frame-to-frame steps of {sorted(strides, key=str)} frames in the "
                                    "ablations; a trend needs one stride")
             for i, c in enumerate(cells):
-                est, lo, hi = bootstrap(c, {(i, row): UNSEEN}, lambda v, key=(i, row): v[key])
+                est, lo, hi = bootstrap_one(*c[i, row])
                 out.append({"row": row, "metric": metric, "what": what, "index": i, "seeds": sorted(ablations[i][row]),
                             "estimate": est, "low": lo, "high": hi})
     return out

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from train.bootstrap import bootstrap
+from train.bootstrap import bootstrap_one
 from train.pooling import blocks, has_blocks
 from train.sweep import Sweep
 from train.verdicts import UNSEEN as UNSEEN_POOL, Claim, judge_claim, verdict, verdict_lines
@@ -41,8 +41,7 @@ def sweep_points(learned: dict[str, list[dict[str, list[dict]]]], sweep: Sweep, 
                 if not labels or not all(es and has_blocks(es, metric) for es in entries):
                     continue
                 nd = [blocks(es, metric) for es in entries]
-                cell = (np.stack([n for n, _ in nd]), np.stack([d for _, d in nd]))
-                est, lo, hi = bootstrap({label: cell}, {label: pool}, lambda v, label=label: v[label])
+                est, lo, hi = bootstrap_one(np.stack([n for n, _ in nd]), np.stack([d for _, d in nd]))
                 out.append({"row": label, "base": bases[label], "value": None if k is None else sweep.values[k],
                             "text": None if k is None else sweep.texts[k], "pool": pool, "metric": metric,
                             "what": what, "seeds": len(per_seed), "estimate": est, "low": lo, "high": hi})
