@@ -11,7 +11,7 @@ import pytest
 
 from cli import main
 from endosim import EndosimError
-from train.ablate import ablate, slug
+from train.ablate import ablate, label_test_sets, slug
 
 VERDICT_ENDINGS = ("holds", "reversed", "not resolved", "still improving)", "pose at identity)")
 
@@ -149,6 +149,7 @@ def test_any_train_and_test_sets(tmp_path, tiny_seq, flat_sequence):
            train_data=[tiny_seq], test_data=[tiny_seq, flat_sequence])
     text = (out / "ablation.md").read_text()
     table1, table2 = text.split("## Table II")
+    assert tiny_seq.name == flat_sequence.name              # two sets of one name: labelled by their paths
     for label in (str(tiny_seq), str(flat_sequence), "train (1 sequence)"):
         assert f"| generalized | {label} |" in table1 and f"| generalized | {label} |" in table2
         assert f"| VO (OpenCV) | {label} |" in table2
@@ -164,6 +165,14 @@ def test_any_train_and_test_sets(tmp_path, tiny_seq, flat_sequence):
     assert "No validation data (`--val`)" in text and "| generalized | 0 | - | - | - | - | no curve |" in text
     assert main(["ablate", "--out", str(out), "--preset", "smoke", "--quiet",
                  "--train", str(flat_sequence), "--test", str(tiny_seq)]) == 1
+
+
+def test_a_test_set_is_labelled_by_its_folder_name_unless_two_share_it(tmp_path, monkeypatch):
+    data = tmp_path / "data"
+    monkeypatch.chdir(data.mkdir() or data)
+    assert label_test_sets(["subject_1", str(data / "subject_2"), "../data/subject_3", "."]) \
+        == ["subject_1", "subject_2", "subject_3", "data"]
+    assert label_test_sets(["a/seq", "b/seq", "c"]) == ["a/seq", "b/seq", "c"]
 
 
 def test_methods_flag_is_checked_before_any_work(tmp_path, capsys):
@@ -186,8 +195,8 @@ def test_rows_added_later_reuse_the_finished_ones(tmp_path, tiny_seq, tiny_fishe
     assert main(args + ["--methods", "direct"]) == 0
     text = (out / "ablation.md").read_text()
     assert "| direct |" in text and "| self |" not in text
-    assert f"| direct | {tiny_fisheye} | theta <= 50 deg, sequence scale |" in text
-    assert f"| VO (OpenCV) | {tiny_fisheye} |" not in text and "| VO (OpenCV) | train (1 sequence) |" in text
+    assert f"| direct | {tiny_fisheye.name} | theta <= 50 deg, sequence scale |" in text    # labelled by its name
+    assert f"| VO (OpenCV) | {tiny_fisheye.name} |" not in text and "| VO (OpenCV) | train (1 sequence) |" in text
     assert "no row on" in text
     verdicts = text.split("## Verdicts")[1].split("## Figures")[0]
     assert all(line.endswith("row in this run.") for line in verdicts.splitlines() if line.startswith("- "))

@@ -160,8 +160,7 @@ def test_a_sweeps_rows_are_the_runs_trained_alone(tmp_path, tiny_seq, other_tiny
     assert [line.split(",")[:-2] for line in curves[0]] == [line.split(",")[:-2] for line in curves[1]]
     assert main(["eval", "--ckpt", str(plain / "last.pt"), "--data", str(other_tiny),
                  "--out", str(tmp_path / "ev")]) == 0
-    from train.ablate import slug
-    assert _metrics(out / "eval" / "direct_supervised_scale_0.5" / "seed_0" / slug(str(other_tiny)) / "metrics.json") \
+    assert _metrics(out / "eval" / "direct_supervised_scale_0.5" / "seed_0" / other_tiny.name / "metrics.json") \
         == _metrics(tmp_path / "ev" / "metrics.json")
     # the paper's weights are the direct row itself: one folder, no second training
     assert (out / "runs" / "direct" / "seed_0" / "last.pt").is_file()
@@ -169,7 +168,7 @@ def test_a_sweeps_rows_are_the_runs_trained_alone(tmp_path, tiny_seq, other_tiny
     text = (out / "ablation.md").read_text()
     table2 = text.split("## Table II")[1].split("\n## ")[0]
     for label in ("direct supervised_scale=0.5", "direct supervised_scale=1", "generalized"):
-        assert f"| {label} | {other_tiny} |" in table2 and f"| {label} | train (1 sequence) |" in table2
+        assert f"| {label} | {other_tiny.name} |" in table2 and f"| {label} | train (1 sequence) |" in table2
     section = text.split("## Sweep of `supervised_scale`")[1].split("\n## ")[0]
     lines = [line for line in section.splitlines() if line.startswith("| ") and "---" not in line][1:]
     assert [line.split(" | ")[:3] for line in lines] == [

@@ -46,7 +46,8 @@ from train.sweep_report import sweep_section
 from train.trainer import CHECKPOINT, train
 from train.verdicts import CLAIMS, verdict_lines
 
-__all__ = ["VARIANTS", "DATASETS", "render_subjects", "runnable_variants", "SETUP", "claim_setup", "slug", "ablate"]
+__all__ = ["VARIANTS", "DATASETS", "render_subjects", "runnable_variants", "SETUP", "claim_setup", "slug",
+           "label_test_sets", "ablate"]
 
 TRAIN_SUBJECTS = (3, 4, 5, 6)        # the paper's split
 TEST_SUBJECTS = (1, 2)
@@ -295,7 +296,7 @@ def _data_split(claimed: contextlib.ExitStack, out: Path, preset: str, seed: int
             raise EndosimError("--train needs at least one --test data set")
         train_dirs = sequence_folders(train_data)
         val_dirs = sequence_folders(val_data or [])
-        test_sets = {str(t): sequence_folders([t]) for t in test_data}
+        test_sets = {label: sequence_folders([t]) for label, t in zip(label_test_sets(test_data), test_data)}
         _refuse_tested(val_dirs, test_sets)
         claimed.enter_context(claim_setup(out, preset, train_dirs, val_dirs))
         names = " ".join(map(str, train_data))
@@ -358,6 +359,14 @@ def _evaluate_vo(evals: dict, out: Path, split: _Split, stride: int | None) -> s
     return (f" `{VO_NAME}` has no row on "
             + ", ".join(f"`{t}`" for t in split.test_sets if t not in pinhole_sets)
             + ": a wide-angle lens (OpenCV's essential-matrix tracking needs a pinhole).")
+
+
+def label_test_sets(test_data: list[str | Path]) -> list[str]:
+    """Each --test set's label (its row in the tables, its folder eval/<row>/seed_<k>/<label>): the
+    folder's name, so that `subject_1`, `../data/subject_1` and an absolute path all pair with the
+    paper's split in `compare`; the paths as given where two sets share a name."""
+    names = [Path(t).resolve().name for t in test_data]
+    return names if len(set(names)) == len(names) else [str(t) for t in test_data]
 
 
 def _refuse_tested(val_dirs: list[Path], test_sets: dict[str, list[Path]]) -> None:
