@@ -100,15 +100,16 @@ def run(args) -> None:
     points = tc.trend(ablations) if several or args.trend else []
     if several:
         print(tc.trend_markdown(points, names))
-    for b, name in zip(ablations[1:], names[1:]):
+    for b, name, folder in zip(ablations[1:], names[1:], args.ablations[1:]):
         if several:
             print(f"## {name} against {names[0]}\n")
         records = tc.compare(ablations[0], b)
         print(tc.compare_markdown(records, names[0], name), end="")
         if args.contrast is not None:
             print()
-            print(tc.contrast_markdown(tc.contrast(ablations[0], b, *_contrast_rows(args.contrast)), names[0], name),
-                  end="")
+            runs = {names[0]: tc.read_convergence(args.ablations[0]), name: tc.read_convergence(folder)}
+            claims = tc.contrast(ablations[0], b, *_contrast_rows(args.contrast), runs=runs)
+            print(tc.contrast_markdown(claims, names[0], name), end="")
         if several and b is not ablations[-1]:
             print()
         if args.figure:

@@ -3,13 +3,24 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
 
 from cli import main
 from endosim import EndosimError
-from train.compare import compare, compare_markdown, contrast, contrast_markdown, read_ablation, trend, trend_markdown
+from train.compare import (
+    compare,
+    compare_markdown,
+    contrast,
+    contrast_markdown,
+    read_ablation,
+    read_convergence,
+    trend,
+    trend_markdown,
+)
+from train.curves import write_curve
 from train.results import VO_NAME, Evaluation, write_evaluation
 
 SETS = {"subject_1": 4, "subject_2": 3, "train_3-6": 6}        # test set folder -> 150-frame groups
@@ -198,6 +209,46 @@ def test_a_contrast_finds_the_row_that_loses_less(tmp_path):
     table = contrast_markdown(list(by.values()), "exact", "sfm")
     assert table.startswith('Claim: "generalized loses less than direct from exact to sfm"')
     assert table.count("| holds |") >= 1
+
+
+def _runs(root, row, seeds, a1_end, rot_end):
+    """runs/<row>/seed_<k>/val.csv whose last quarter ends at a1 a1_end (flat at 0.9 before;
+    a rise of 0.05 is still improving) and rotation rot_end against identity's 10 degrees."""
+    for k in seeds:
+        steps = range(100, 1501, 100)
+        rows = [{"step": s, "a1": 0.9 + (a1_end - 0.9) * max(0, s - 1100) / 400, "rot_deg": rot_end,
+                 "tdir_deg": 30.0, "identity_rot_deg": 10.0, "constant_depth_a1": 0.4, "mean_motion_tdir_deg": 50.0}
+                for s in steps]
+        folder = root / "runs" / row / f"seed_{k}"
+        folder.mkdir(parents=True)
+        write_curve(folder / "val.csv", rows)
+
+
+def test_a_contrast_is_held_open_as_ablates_verdicts_are(tmp_path, capsys):
+    """The contrast that holds by its interval is held `not resolved` when a seed it uses was
+    still improving; a pose network at identity holds the pose metrics only; a run outside the
+    seeds compared, or without a curve, holds nothing."""
+    a, b = _ablation(tmp_path / "a"), _ablation(tmp_path / "b", a1_shift={"direct": -0.05})
+    for root in (a, b):
+        _runs(root, "generalized", (0, 1, 2), 0.9, 3.0)                  # converged, pose learnt
+        _runs(root, "direct", (0, 1), 0.9, 3.0)                          # seed 2 has no curve
+    _runs(a, "direct", (5,), 0.95, 9.5)                                 # a seed that is not compared
+    ea, eb = read_ablation(a), read_ablation(b)
+
+    def verdicts():
+        runs = {"exact": read_convergence(a), "sfm": read_convergence(b)}
+        return {(r["metric"], r["pool"]): r["verdict"] for r in contrast(ea, eb, "generalized", "direct", runs=runs)}
+    assert read_convergence(a)["direct"].keys() == {0, 1, 5}
+    assert verdicts()["a1", "unseen"] == "holds"
+    shutil.rmtree(b / "runs" / "generalized" / "seed_1")
+    _runs(b, "generalized", (1,), 0.95, 9.5)                            # still improving, pose at identity
+    v = verdicts()
+    assert v["a1", "unseen"] == "the intervals alone: holds; not resolved (generalized in sfm still improving)"
+    assert v["rpe_rot_mean", "unseen"].endswith(
+        "not resolved (generalized in sfm still improving; generalized in sfm's pose at identity)")
+    assert main(["compare", str(a), str(b), "--names", "exact,sfm", "--contrast", "generalized,direct"]) == 0
+    out = capsys.readouterr().out
+    assert "| the intervals alone: holds; not resolved (generalized in sfm still improving) |" in out
 
 
 def test_a_contrast_needs_both_rows_in_both_ablations(tmp_path, capsys):

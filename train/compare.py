@@ -15,6 +15,10 @@ cells ran, bootstrapped in one draw (seeds paired by index across rows too, as a
 verdicts pair them). The claim "X loses less than Y" holds when its interval is above 0, is
 reversed below, and is not resolved otherwise.
 
+The contrast's verdict follows ablate's rule (train.verdicts.judged): it is held `not resolved`
+where a seed of either row, in either ablation, was still improving (train.convergence, read
+from the runs' kept val.csv), and for a pose metric where one's pose network stayed at identity.
+
 A *trend* over several ablations (a reference made worse step by step) gives each row's value
 on the unseen test sets in every ablation, pooled over that ablation's own seeds, with its 95 %
 interval (seeds and blocks resampled), for a table and a figure of the metric against the level.
@@ -31,13 +35,15 @@ from endosim import EndosimError
 from train.ablate import slug
 from train.baselines import IDENTITY_NAME
 from train.bootstrap import bootstrap, bootstrap_one
+from train.convergence import IMPROVING, Convergence, judge
+from train.curves import VAL_CSV, read_curve_if_any
 from train.methods import VARIANTS
-from train.pooling import blocks, has_blocks
+from train.pooling import POSE_BLOCK_KEYS, blocks, has_blocks
 from train.results import METRICS_FILE, VO_NAME, read_evaluation
-from train.verdicts import verdict
+from train.verdicts import judged, verdict
 
-__all__ = ["ROWS", "read_ablation", "compare", "compare_markdown", "contrast", "contrast_markdown", "forest_plot",
-           "trend", "trend_markdown", "trend_figure"]
+__all__ = ["ROWS", "read_ablation", "read_convergence", "compare", "compare_markdown", "contrast", "contrast_markdown",
+           "forest_plot", "trend", "trend_markdown", "trend_figure"]
 
 UNSEEN, TRAIN = "unseen", "train"
 # (metric, +1 if higher is better else -1, what it is)
@@ -78,6 +84,18 @@ def read_ablation(folder: str | Path, identity: bool = False) -> dict[str, dict[
     if not rows:
         raise EndosimError(f"{folder}: eval/ holds no evaluated row ({', '.join(VARIANTS)})")
     return rows
+
+
+def read_convergence(folder: str | Path) -> dict[str, dict[int, Convergence]]:
+    """{row: {seed: the convergence of its run}} from an ablation's runs/<row>/seed_<k>/val.csv
+    (train.convergence's rule, as ablate applies it); a run without a kept curve is absent."""
+    out = {}
+    for label in VARIANTS:
+        runs = {int(d.name[5:]): judge(curve) for d in sorted((Path(folder) / "runs" / slug(label)).glob("seed_*"))
+                if re.fullmatch(r"seed_\d+", d.name) and (curve := read_curve_if_any(d / VAL_CSV)) is not None}
+        if runs:
+            out[label] = runs
+    return out
 
 
 def _sets(folder: Path) -> dict[str, list[dict]]:
@@ -155,15 +173,18 @@ def compare(a: dict, b: dict, metrics=METRICS) -> list[dict]:
     return out
 
 
-def contrast(a: dict, b: dict, x: str, y: str, metrics=METRICS) -> list[dict]:
+def contrast(a: dict, b: dict, x: str, y: str, metrics=METRICS, runs: dict[str, dict] | None = None) -> list[dict]:
     """One record per (metric, pool) for the claim "x loses less than y from A to B": each row's
     oriented change B - A, the contrast (x's minus y's) with its 95 % interval, and the verdict
-    (holds, reversed or not resolved). Refuses a row that either ablation lacks."""
+    (holds, reversed or not resolved). Refuses a row that either ablation lacks.
+    runs: {name of A, name of B: read_convergence of each}, which holds a verdict open (module
+    docstring); None judges by the intervals alone."""
     for row in (x, y):
         for name, side in (("A", a), ("B", b)):
             if row not in side:
                 raise EndosimError(f"--contrast: ablation {name} has no {row} row (it has {', '.join(side) or 'none'})")
     seeds, sets = _shared(a, b, (x, y))
+    improving, at_identity = _open_rows(runs or {}, (x, y), seeds)
     out = []
     for metric, sign, what in metrics if seeds else ():
         for pool_name, labels in _pools(sets).items():
@@ -176,8 +197,19 @@ def contrast(a: dict, b: dict, x: str, y: str, metrics=METRICS) -> list[dict]:
             out.append({"x": x, "y": y, "metric": metric, "pool": pool_name, "what": what, "seeds": seeds,
                         "change_x": sign * (value["B", x] - value["A", x]),
                         "change_y": sign * (value["B", y] - value["A", y]),
-                        "contrast": est, "low": lo, "high": hi, "verdict": verdict([(lo, hi)])})
+                        "contrast": est, "low": lo, "high": hi,
+                        "verdict": judged(verdict([(lo, hi)]), improving,
+                                          at_identity if metric in POSE_BLOCK_KEYS else [])})
     return out
+
+
+def _open_rows(runs: dict[str, dict], rows: tuple[str, ...], seeds: list[int]) -> tuple[list[str], list[str]]:
+    """The rows, as `row in NAME`, that some of the seeds ran still improving, and those whose
+    pose stayed at identity."""
+    def which(test) -> list[str]:
+        return [f"{row} in {name}" for name, conv in runs.items() for row in rows
+                if any(test(c) for k, c in conv.get(row, {}).items() if k in seeds)]
+    return which(lambda c: c.status == IMPROVING), which(lambda c: c.pose_at_identity)
 
 
 def contrast_markdown(records: list[dict], name_a: str, name_b: str) -> str:
