@@ -37,8 +37,8 @@ def _entry(rng, a1_shift=0.0, rpe_scale=1.0, groups=4):
 
 def _ablation(root, rows=("direct", "generalized"), seeds=(0, 1, 2), a1_shift=0.0, rpe_scale=1.0, sets=SETS):
     """An ablate output's eval/ tree with made-up per-group counts; the same rng stream for every
-    call, so two trees differ only by the planted shift and scale (a1_shift: one for all rows, or
-    {row: shift})."""
+    call, so two trees differ only by the planted shift and scale (each one for all rows, or
+    {row: value})."""
     rng = np.random.default_rng(7)
     for row in rows:
         for k in seeds:
@@ -46,7 +46,8 @@ def _ablation(root, rows=("direct", "generalized"), seeds=(0, 1, 2), a1_shift=0.
                 folder = root / "eval" / row / f"seed_{k}" / name
                 folder.mkdir(parents=True)
                 shift = a1_shift.get(row, 0.0) if isinstance(a1_shift, dict) else a1_shift
-                entry = _entry(rng, shift, rpe_scale, groups)
+                scale = rpe_scale.get(row, 1.0) if isinstance(rpe_scale, dict) else rpe_scale
+                entry = _entry(rng, shift, scale, groups)
                 write_evaluation(Evaluation(method=row, sequences={name: entry}), folder)
     return root
 
@@ -228,7 +229,7 @@ def test_a_contrast_is_held_open_as_ablates_verdicts_are(tmp_path, capsys):
     """The contrast that holds by its interval is held `not resolved` when a seed it uses was
     still improving; a pose network at identity holds the pose metrics only; a run outside the
     seeds compared, or without a curve, holds nothing."""
-    a, b = _ablation(tmp_path / "a"), _ablation(tmp_path / "b", a1_shift={"direct": -0.05})
+    a, b = _ablation(tmp_path / "a"), _ablation(tmp_path / "b", a1_shift={"direct": -0.05}, rpe_scale={"direct": 1.3})
     for root in (a, b):
         _runs(root, "generalized", (0, 1, 2), 0.9, 3.0)                  # converged, pose learnt
         _runs(root, "direct", (0, 1), 0.9, 3.0)                          # seed 2 has no curve
@@ -243,12 +244,13 @@ def test_a_contrast_is_held_open_as_ablates_verdicts_are(tmp_path, capsys):
     shutil.rmtree(b / "runs" / "generalized" / "seed_1")
     _runs(b, "generalized", (1,), 0.95, 9.5)                            # still improving, pose at identity
     v = verdicts()
-    assert v["a1", "unseen"] == "the intervals alone: holds; not resolved (generalized in sfm still improving)"
-    assert v["rpe_rot_mean", "unseen"].endswith(
-        "not resolved (generalized in sfm still improving; generalized in sfm's pose at identity)")
+    assert v["a1", "unseen"] == "the intervals alone: holds; not resolved (still improving: generalized in sfm)"
+    assert v["rpe_rot_mean", "unseen"] == ("the intervals alone: holds; not resolved (still improving: "
+                                           "generalized in sfm; pose at identity: generalized in sfm)")
+    assert v["rot_mean", "unseen"] == "not resolved"                  # by its interval already: nothing to hold
     assert main(["compare", str(a), str(b), "--names", "exact,sfm", "--contrast", "generalized,direct"]) == 0
     out = capsys.readouterr().out
-    assert "| the intervals alone: holds; not resolved (generalized in sfm still improving) |" in out
+    assert "| the intervals alone: holds; not resolved (still improving: generalized in sfm) |" in out
 
 
 def test_a_contrast_needs_both_rows_in_both_ablations(tmp_path, capsys):

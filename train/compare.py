@@ -15,9 +15,10 @@ cells ran, bootstrapped in one draw (seeds paired by index across rows too, as a
 verdicts pair them). The claim "X loses less than Y" holds when its interval is above 0, is
 reversed below, and is not resolved otherwise.
 
-The contrast's verdict follows ablate's rule (train.verdicts.judged): it is held `not resolved`
-where a seed of either row, in either ablation, was still improving (train.convergence, read
-from the runs' kept val.csv), and for a pose metric where one's pose network stayed at identity.
+The contrast's verdict follows ablate's rule (train.verdicts.judged): a `holds` or `reversed` is
+held `not resolved` where a seed of either row, in either ablation, was still improving
+(train.convergence, read from the runs' kept val.csv), and for a pose metric where one's pose
+network stayed at identity.
 
 A *trend* over several ablations (a reference made worse step by step) gives each row's value
 on the unseen test sets in every ablation, pooled over that ablation's own seeds, with its 95 %
@@ -40,7 +41,7 @@ from train.curves import VAL_CSV, read_curve_if_any
 from train.methods import VARIANTS
 from train.pooling import POSE_BLOCK_KEYS, blocks, has_blocks
 from train.results import METRICS_FILE, VO_NAME, read_evaluation
-from train.verdicts import judged, verdict
+from train.verdicts import verdict
 
 __all__ = ["ROWS", "read_ablation", "read_convergence", "compare", "compare_markdown", "contrast", "contrast_markdown",
            "forest_plot", "trend", "trend_markdown", "trend_figure"]
@@ -198,9 +199,19 @@ def contrast(a: dict, b: dict, x: str, y: str, metrics=METRICS, runs: dict[str, 
                         "change_x": sign * (value["B", x] - value["A", x]),
                         "change_y": sign * (value["B", y] - value["A", y]),
                         "contrast": est, "low": lo, "high": hi,
-                        "verdict": judged(verdict([(lo, hi)]), improving,
-                                          at_identity if metric in POSE_BLOCK_KEYS else [])})
+                        "verdict": _held(verdict([(lo, hi)]), improving,
+                                         at_identity if metric in POSE_BLOCK_KEYS else [])})
     return out
+
+
+def _held(by_intervals: str, improving: list[str], at_identity: list[str]) -> str:
+    """The verdict, or where the interval decides it and a run holds it open, `the intervals
+    alone: ...; not resolved (...)` (ablate's form, train.verdicts.judged, with the rows grouped)."""
+    reasons = [f"still improving: {', '.join(improving)}"] * bool(improving) + \
+              [f"pose at identity: {', '.join(at_identity)}"] * bool(at_identity)
+    if by_intervals == "not resolved" or not reasons:
+        return by_intervals
+    return f"the intervals alone: {by_intervals}; not resolved ({'; '.join(reasons)})"
 
 
 def _open_rows(runs: dict[str, dict], rows: tuple[str, ...], seeds: list[int]) -> tuple[list[str], list[str]]:
