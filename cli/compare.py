@@ -100,6 +100,7 @@ def run(args) -> None:
     points = tc.trend(ablations) if several or args.trend else []
     if several:
         print(tc.trend_markdown(points, names))
+    runs_a = tc.read_convergence(args.ablations[0]) if args.contrast is not None else {}
     for b, name, folder in zip(ablations[1:], names[1:], args.ablations[1:]):
         if several:
             print(f"## {name} against {names[0]}\n")
@@ -107,7 +108,7 @@ def run(args) -> None:
         print(tc.compare_markdown(records, names[0], name), end="")
         if args.contrast is not None:
             print()
-            runs = {names[0]: tc.read_convergence(args.ablations[0]), name: tc.read_convergence(folder)}
+            runs = {names[0]: runs_a, name: tc.read_convergence(folder)}
             claims = tc.contrast(ablations[0], b, *_contrast_rows(args.contrast), runs=runs)
             print(tc.contrast_markdown(claims, names[0], name), end="")
         if several and b is not ablations[-1]:

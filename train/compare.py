@@ -68,11 +68,7 @@ def read_ablation(folder: str | Path, identity: bool = False) -> dict[str, dict[
         raise EndosimError(f"{folder}: no eval/ folder (not an `endosim ablate` output)")
     rows = {}
     for label in VARIANTS:
-        seeds = {}
-        for seed_dir in sorted((root / slug(label)).glob("seed_*")):
-            sets = _sets(seed_dir)
-            if sets and re.fullmatch(r"seed_\d+", seed_dir.name):
-                seeds[int(seed_dir.name[5:])] = sets
+        seeds = {k: sets for k, seed_dir in _seed_dirs(root / slug(label)) if (sets := _sets(seed_dir))}
         if seeds:
             rows[label] = seeds
     vo = _sets(root / "vo")
@@ -92,11 +88,16 @@ def read_convergence(folder: str | Path) -> dict[str, dict[int, Convergence]]:
     (train.convergence's rule, as ablate applies it); a run without a kept curve is absent."""
     out = {}
     for label in VARIANTS:
-        runs = {int(d.name[5:]): judge(curve) for d in sorted((Path(folder) / "runs" / slug(label)).glob("seed_*"))
-                if re.fullmatch(r"seed_\d+", d.name) and (curve := read_curve_if_any(d / VAL_CSV)) is not None}
+        runs = {k: judge(curve) for k, d in _seed_dirs(Path(folder) / "runs" / slug(label))
+                if (curve := read_curve_if_any(d / VAL_CSV)) is not None}
         if runs:
             out[label] = runs
     return out
+
+
+def _seed_dirs(folder: Path) -> list[tuple[int, Path]]:
+    """(k, folder/seed_<k>) for each seed folder of a row, in name order."""
+    return [(int(d.name[5:]), d) for d in sorted(folder.glob("seed_*")) if re.fullmatch(r"seed_\d+", d.name)]
 
 
 def _sets(folder: Path) -> dict[str, list[dict]]:
